@@ -1,0 +1,1 @@
+"""Input/output: facility and parameter files, rosbag reading and writing, reports."""
