@@ -1,0 +1,340 @@
+"""Facility description: rigid parts, spring/damper supports, accelerometers and requirements.
+
+Coordinates are facility-frame (right-handed, z up), SI units throughout: m, kg, kg·m², N/m, N·s/m.
+`facility_from_mapping` turns a parsed file (plain dicts and lists) into validated, immutable objects and
+reports the first problem as a `FacilityError` naming the key path, e.g. ``supports[3].stiffness``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import FacilityError
+
+STANDARD_GRAVITY = 9.80665  # m/s², the value REP-145 accelerometers report at rest
+
+
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) (REP-103 fixed-axis order), radians.
+
+    Its columns are the rotated frame's axes expressed in the facility frame.
+    """
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid part of the isolated mass; `inertia` is about the part's own centre, facility axes."""
+
+    name: str
+    mass: float
+    center: np.ndarray
+    inertia: np.ndarray
+
+
+@dataclass(frozen=True)
+class Support:
+    """A spring/damper system; stiffness and damping act along its own axes (`rotation` columns)."""
+
+    name: str
+    position: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def stiffness_matrix(self) -> np.ndarray:
+        """3x3 translational stiffness in facility axes."""
+        return self.rotation @ np.diag(self.stiffness) @ self.rotation.T
+
+    def damping_matrix(self) -> np.ndarray:
+        """3x3 translational damping in facility axes."""
+        return self.rotation @ np.diag(self.damping) @ self.rotation.T
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A triaxial accelerometer on the block; `rotation` columns are its x, y, z axes in facility axes."""
+
+    name: str
+    topic: str
+    position: np.ndarray
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+
+@dataclass(frozen=True)
+class Requirements:
+    """Acceptance limits of the isolation system."""
+
+    max_frequency_hz: float = 3.0
+    transmissibility_db: float = -20.0
+    test_band_hz: tuple[float, float] = (5.0, 2000.0)
+
+
+@dataclass(frozen=True)
+class Facility:
+    """A complete, validated facility description."""
+
+    name: str
+    bodies: tuple[Body, ...]
+    supports: tuple[Support, ...]
+    sensors: tuple[Sensor, ...]
+    requirements: Requirements = field(default_factory=Requirements)
+    gravity: float = STANDARD_GRAVITY
+    source: str = "<facility>"
+
+    def support(self, name: str) -> Support:
+        """The support called `name` (FacilityError if there is none)."""
+        for s in self.supports:
+            if s.name == name:
+                return s
+        raise FacilityError(f"no support named {name!r}; supports are {', '.join(self.support_names)}",
+                            source=self.source)
+
+    @property
+    def support_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.supports)
+
+    @property
+    def sensor_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sensors)
+
+    def with_supports(self, supports: Sequence[Support]) -> Facility:
+        """A copy with other supports (used for fault injection and model updating)."""
+        return replace(self, supports=tuple(supports))
+
+    def with_bodies(self, bodies: Sequence[Body]) -> Facility:
+        """A copy with other bodies (payload changes)."""
+        return replace(self, bodies=tuple(bodies))
+
+    def transformed(self, rotation: np.ndarray, offset: np.ndarray) -> Facility:
+        """The same facility with every point mapped x -> R x + offset and every axis rotated by R."""
+        r = np.asarray(rotation, float)
+        t = np.asarray(offset, float)
+        bodies = tuple(replace(b, center=r @ b.center + t, inertia=r @ b.inertia @ r.T) for b in self.bodies)
+        supports = tuple(replace(s, position=r @ s.position + t, rotation=r @ s.rotation) for s in self.supports)
+        sensors = tuple(replace(s, position=r @ s.position + t, rotation=r @ s.rotation) for s in self.sensors)
+        return replace(self, bodies=bodies, supports=supports, sensors=sensors)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Parsing and validation of a plain mapping (from YAML or JSON)
+
+_TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "requirements", "gravity")
+_BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "note")
+_SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
+_SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
+_REQ_KEYS = ("max_frequency_hz", "transmissibility_db", "test_band_hz")
+
+
+class _Parser:
+    """Walks the mapping keeping the key path, so every error says exactly where it is."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, message: str) -> FacilityError:
+        return FacilityError(message, source=self.source, key=key)
+
+    def mapping(self, value: Any, key: str, allowed: Sequence[str], required: Sequence[str]) -> Mapping:
+        if not isinstance(value, Mapping):
+            raise self.fail(key, f"expected a mapping of keys, got {type(value).__name__}")
+        for k in value:
+            if k not in allowed:
+                near = difflib.get_close_matches(str(k), allowed, n=1)
+                hint = f"; did you mean {near[0]!r}?" if near else f"; valid keys: {', '.join(allowed)}"
+                raise self.fail(f"{key}.{k}" if key else str(k), f"unknown key{hint}")
+        for k in required:
+            if k not in value:
+                raise self.fail(key or "<top>", f"missing required key {k!r}")
+        return value
+
+    def number(self, value: Any, key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(key, f"expected a number, got {value!r}")
+        x = float(value)
+        if not math.isfinite(x):
+            raise self.fail(key, f"expected a finite number, got {value!r}")
+        if positive and x <= 0:
+            raise self.fail(key, f"must be positive, got {value!r}")
+        if nonnegative and x < 0:
+            raise self.fail(key, f"must not be negative, got {value!r}")
+        return x
+
+    def vector(self, value: Any, key: str, n: int = 3, *, positive: bool = False,
+               nonnegative: bool = False) -> np.ndarray:
+        if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != n:
+            raise self.fail(key, f"expected a list of {n} numbers, got {value!r}")
+        return np.array([self.number(v, f"{key}[{i}]", positive=positive, nonnegative=nonnegative)
+                         for i, v in enumerate(value)])
+
+    def matrix3(self, value: Any, key: str) -> np.ndarray:
+        if (not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 3
+                or any(not isinstance(row, Sequence) or isinstance(row, str) or len(row) != 3 for row in value)):
+            raise self.fail(key, f"expected a 3x3 list of lists, got {value!r}")
+        return np.array([[self.number(v, f"{key}[{i}][{j}]") for j, v in enumerate(row)]
+                         for i, row in enumerate(value)])
+
+    def name(self, value: Any, key: str) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise self.fail(key, f"expected a non-empty name, got {value!r}")
+        return value
+
+    def sequence(self, value: Any, key: str) -> Sequence:
+        if not isinstance(value, Sequence) or isinstance(value, str):
+            raise self.fail(key, f"expected a list, got {type(value).__name__}")
+        return value
+
+    def rotation(self, item: Mapping, key: str) -> np.ndarray:
+        if "orientation_deg" not in item:
+            return np.eye(3)
+        rpy = np.radians(self.vector(item["orientation_deg"], f"{key}.orientation_deg"))
+        return rotation_from_rpy(*rpy)
+
+
+def _check_inertia(p: _Parser, inertia: np.ndarray, key: str) -> None:
+    scale = max(float(np.max(np.abs(inertia))), 1e-300)
+    if not np.allclose(inertia, inertia.T, rtol=0, atol=1e-9 * scale):
+        raise p.fail(key, "inertia tensor is not symmetric (Ixy must equal Iyx etc.)")
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 0:
+        raise p.fail(key, f"inertia tensor is not positive definite (principal moments {eig.round(3).tolist()})")
+    # A real body's principal moments satisfy the triangle inequality (I1 <= I2 + I3).
+    if eig[2] > eig[0] + eig[1] + 1e-9 * scale:
+        raise p.fail(key, f"principal moments {eig.round(3).tolist()} violate I3 <= I1 + I2: no real body has them")
+
+
+def _body(p: _Parser, item: Any, key: str) -> Body:
+    item = p.mapping(item, key, _BODY_KEYS, ("name", "mass", "center"))
+    name = p.name(item["name"], f"{key}.name")
+    mass = p.number(item["mass"], f"{key}.mass", positive=True)
+    center = p.vector(item["center"], f"{key}.center")
+    given = [k for k in ("box", "inertia", "cylinder") if k in item]
+    if len(given) > 1:
+        raise p.fail(key, f"give only one of box, inertia, cylinder (got {', '.join(given)})")
+    if "box" in item:
+        a, b, c = p.vector(item["box"], f"{key}.box", positive=True)
+        inertia = mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
+    elif "cylinder" in item:
+        cyl = p.mapping(item["cylinder"], f"{key}.cylinder", ("radius", "height"), ("radius", "height"))
+        r = p.number(cyl["radius"], f"{key}.cylinder.radius", positive=True)
+        h = p.number(cyl["height"], f"{key}.cylinder.height", positive=True)
+        ixx = mass * (3 * r * r + h * h) / 12.0
+        inertia = np.diag([ixx, ixx, mass * r * r / 2.0])
+    elif "inertia" in item:
+        inertia = p.matrix3(item["inertia"], f"{key}.inertia")
+        _check_inertia(p, inertia, f"{key}.inertia")
+    else:
+        inertia = np.zeros((3, 3))  # a point mass
+    return Body(name=name, mass=mass, center=center, inertia=inertia)
+
+
+def _support(p: _Parser, item: Any, key: str) -> Support:
+    item = p.mapping(item, key, _SUPPORT_KEYS, ("name", "position", "stiffness"))
+    damping = (p.vector(item["damping"], f"{key}.damping", nonnegative=True)
+               if "damping" in item else np.zeros(3))
+    return Support(
+        name=p.name(item["name"], f"{key}.name"),
+        position=p.vector(item["position"], f"{key}.position"),
+        stiffness=p.vector(item["stiffness"], f"{key}.stiffness", nonnegative=True),
+        damping=damping,
+        rotation=p.rotation(item, key),
+    )
+
+
+def _sensor(p: _Parser, item: Any, key: str) -> Sensor:
+    item = p.mapping(item, key, _SENSOR_KEYS, ("name", "topic", "position"))
+    topic = p.name(item["topic"], f"{key}.topic")
+    if not topic.startswith("/"):
+        raise p.fail(f"{key}.topic", f"topic must be absolute (start with '/'), got {topic!r}")
+    return Sensor(name=p.name(item["name"], f"{key}.name"), topic=topic,
+                  position=p.vector(item["position"], f"{key}.position"), rotation=p.rotation(item, key))
+
+
+def _requirements(p: _Parser, item: Any) -> Requirements:
+    item = p.mapping(item, "requirements", _REQ_KEYS, ())
+    req = Requirements()
+    if "max_frequency_hz" in item:
+        req = replace(req, max_frequency_hz=p.number(item["max_frequency_hz"], "requirements.max_frequency_hz",
+                                                     positive=True))
+    if "transmissibility_db" in item:
+        req = replace(req, transmissibility_db=p.number(item["transmissibility_db"],
+                                                        "requirements.transmissibility_db"))
+    if "test_band_hz" in item:
+        lo, hi = p.vector(item["test_band_hz"], "requirements.test_band_hz", 2, positive=True)
+        if hi <= lo:
+            raise p.fail("requirements.test_band_hz", f"upper edge {hi} must exceed lower edge {lo}")
+        req = replace(req, test_band_hz=(lo, hi))
+    return req
+
+
+def _unique(p: _Parser, names: Sequence[str], key: str) -> None:
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in seen:
+            raise p.fail(f"{key}[{i}].name", f"duplicate name {n!r} (also {key}[{seen[n]}])")
+        seen[n] = i
+
+
+def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
+    """Validate a parsed facility file and build the `Facility`; raises `FacilityError` on the first problem."""
+    p = _Parser(source)
+    data = p.mapping(data, "", _TOP_KEYS, ("name", "bodies", "supports", "sensors"))
+    bodies = tuple(_body(p, b, f"bodies[{i}]") for i, b in enumerate(p.sequence(data["bodies"], "bodies")))
+    supports = tuple(_support(p, s, f"supports[{i}]")
+                     for i, s in enumerate(p.sequence(data["supports"], "supports")))
+    sensors = tuple(_sensor(p, s, f"sensors[{i}]") for i, s in enumerate(p.sequence(data["sensors"], "sensors")))
+    if not bodies:
+        raise p.fail("bodies", "at least one body is needed")
+    if not supports:
+        raise p.fail("supports", "at least one support is needed")
+    _unique(p, [b.name for b in bodies], "bodies")
+    _unique(p, [s.name for s in supports], "supports")
+    _unique(p, [s.name for s in sensors], "sensors")
+    topics = [s.topic for s in sensors]
+    for i, t in enumerate(topics):
+        if topics.index(t) != i:
+            raise p.fail(f"sensors[{i}].topic", f"topic {t!r} is used by two sensors")
+    facility = Facility(
+        name=p.name(data["name"], "name"),
+        bodies=bodies,
+        supports=supports,
+        sensors=sensors,
+        requirements=_requirements(p, data.get("requirements", {})),
+        gravity=p.number(data["gravity"], "gravity", positive=True) if "gravity" in data else STANDARD_GRAVITY,
+        source=source,
+    )
+    check_physics(facility)
+    return facility
+
+
+def check_physics(facility: Facility) -> None:
+    """Checks that need the assembled model: total inertia, restrained rigid-body motions, observability."""
+    from .model import RigidBodyModel, sensor_map  # local import: model builds on this module
+
+    p = _Parser(facility.source)
+    model = RigidBodyModel.from_facility(facility, check=False)
+    jeig = np.linalg.eigvalsh(model.mass_properties.inertia)
+    if jeig[0] <= 1e-12 * max(jeig[-1], 1e-300):
+        raise p.fail("bodies", "the parts have no rotational inertia about some axis (all point masses on a line?)")
+    free = model.unrestrained_motions()
+    if free:
+        raise p.fail("supports", f"supports leave rigid-body motion unrestrained (stiffness matrix singular): "
+                                 f"{'; '.join(free)}")
+    if facility.sensors:
+        h = sensor_map(facility.sensors, model.mass_properties.cg)
+        rank = np.linalg.matrix_rank(h, tol=1e-9 * np.linalg.norm(h))
+        if rank < 6:
+            raise p.fail("sensors", f"sensors observe only {rank} of the 6 rigid-body motions; "
+                                    f"add a triaxial sensor away from the line/point of the others")

@@ -1,0 +1,72 @@
+"""Reading facility files (YAML) into validated `Facility` objects, with one-line errors."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import yaml
+
+from ..core.errors import FacilityError
+from ..core.facility import Facility, facility_from_mapping
+
+PACKAGE = "isolation_monitor"
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads YAML 1.2 floats such as 2.47e6 (YAML 1.1 wants 2.47e+6)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                    |[-+]?\.(?:inf|Inf|INF)
+                    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def share_dir() -> Path:
+    """The package's share directory: the installed one under ROS, else the source tree."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        try:
+            path = Path(get_package_share_directory(PACKAGE))
+            if (path / "config").is_dir():
+                return path
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    return Path(__file__).resolve().parents[2]
+
+
+def default_facility_path() -> Path:
+    """The bundled reference facility (the paper's 350 t shaker block)."""
+    return share_dir() / "config" / "facilities" / "spacecraft_shaker_350t.yaml"
+
+
+def load_yaml(path: str | Path, what: str = "file") -> object:
+    """Parse a YAML file; any problem becomes one FacilityError line naming the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise FacilityError(f"{what} not found" if not p.exists() else f"{what} is not a regular file",
+                            source=str(p))
+    try:
+        with p.open(encoding="utf-8") as fh:
+            return yaml.load(fh, Loader=_Loader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else None
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise FacilityError(f"not valid YAML: {problem}", source=str(p), key=where) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FacilityError(f"cannot read: {exc}", source=str(p)) from None
+
+
+def load_facility(path: str | Path) -> Facility:
+    """Load and validate a facility file."""
+    return facility_from_mapping(load_yaml(path, "facility file"), source=str(path))
