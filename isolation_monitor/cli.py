@@ -1,10 +1,54 @@
-"""The isolation-monitor command."""
+"""The `isolation-monitor` command: one entry point, one module per subcommand.
+
+Each module in `isolation_monitor.commands` defines HELP (one line), `add_arguments(parser)` and
+`run(args) -> int`. User mistakes raise `IsolationMonitorError` and become one line on stderr, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
 import sys
+from collections.abc import Sequence
+
+from .core.errors import IsolationMonitorError
+
+# Subcommand name -> module; the order is the order in --help.
+COMMANDS: dict[str, str] = {
+    "model": "isolation_monitor.commands.model",
+    "demo": "isolation_monitor.commands.demo",
+}
 
 
-def main(argv=None) -> int:
-    print("isolation-monitor: under construction")
-    return 0
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="isolation-monitor",
+        description="Model, simulate, identify and monitor the rigid-body modes of a spring-isolated test block.",
+        epilog="Run 'isolation-monitor COMMAND --help' for a command's options. Units are SI throughout.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module_name in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=getattr(module, "DESCRIPTION", module.HELP),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except IsolationMonitorError as exc:
+        print(f"isolation-monitor {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"isolation-monitor {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
 
 
 if __name__ == "__main__":

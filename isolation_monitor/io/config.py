@@ -29,19 +29,16 @@ _Loader.add_implicit_resolver(
 
 
 def share_dir() -> Path:
-    """The package's share directory: the installed one under ROS, else the source tree."""
+    """The package's data directory: the source tree when run from it, else the installed ROS share dir."""
+    source_tree = Path(__file__).resolve().parents[2]
+    if (source_tree / "config" / "facilities").is_dir():
+        return source_tree
     try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory
 
-        try:
-            path = Path(get_package_share_directory(PACKAGE))
-            if (path / "config").is_dir():
-                return path
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    return Path(__file__).resolve().parents[2]
+        return Path(get_package_share_directory(PACKAGE))
+    except (ImportError, LookupError, OSError):
+        return source_tree
 
 
 def default_facility_path() -> Path:

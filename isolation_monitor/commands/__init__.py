@@ -1,0 +1,1 @@
+"""Subcommands of the isolation-monitor CLI (see isolation_monitor.cli)."""

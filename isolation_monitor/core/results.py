@@ -1,0 +1,84 @@
+"""Result types shared by identification, assessment, the ROS nodes and the offline analysis.
+
+Shapes are in the generalised coordinates q = (u, v, w, θx, θy, θz) about the model's CG (m and rad);
+times are seconds on the data's own clock (header stamps, or sim time).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class Level(IntEnum):
+    """Diagnostic levels with diagnostic_msgs/DiagnosticStatus byte values."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+@dataclass(frozen=True)
+class IdentifiedMode:
+    """One mode identified from data, with 1-σ uncertainties."""
+
+    frequency_hz: float
+    damping_ratio: float
+    shape: np.ndarray  # (6,) real-normalised, unit norm on sensor-point translations is NOT implied
+    frequency_std_hz: float = float("nan")
+    damping_std: float = float("nan")
+    mpc: float = float("nan")  # modal phase collinearity, 1 = real (classically damped) mode
+    complex_shape: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ChannelQuality:
+    """What preprocessing decided about one sensor in a window."""
+
+    sensor: str
+    used: bool
+    reason: str = ""  # why not used, or a warning ("gain", "polarity", "residual") when used
+    residual_ratio: float = float("nan")  # rms(non-rigid residual) / rms(signal) for this sensor
+    gap_fraction: float = 0.0  # share of samples missing or filled
+
+
+@dataclass(frozen=True)
+class DataQuality:
+    """Data-quality facts for one window."""
+
+    channels: tuple[ChannelQuality, ...] = ()
+    n_samples: int = 0
+    fs_hz: float = float("nan")  # the input rate
+    analysis_fs_hz: float = float("nan")  # the rate after decimation
+    gaps: int = 0
+    excitation_rms: float = float("nan")  # m/s², rms of the rigid-body acceleration
+    observable: bool = True
+    condition_number: float = float("nan")
+    notes: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Stabilisation:
+    """Stabilisation-diagram data: every pole at every model order, and which were kept as stable."""
+
+    orders: np.ndarray  # (n_poles,)
+    frequency_hz: np.ndarray  # (n_poles,)
+    damping_ratio: np.ndarray  # (n_poles,)
+    stable: np.ndarray  # (n_poles,) bool
+    singular_values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """Everything identification produced for one analysis window."""
+
+    start_s: float
+    end_s: float
+    modes: tuple[IdentifiedMode, ...]
+    quality: DataQuality
+    stabilisation: Stabilisation | None = None
+    harmonics_hz: tuple[float, ...] = ()  # harmonic components found and kept out of the mode list
+    tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
