@@ -17,6 +17,9 @@ from .core.errors import IsolationMonitorError
 COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
     "demo": "isolation_monitor.commands.demo",
+    "analyze": "isolation_monitor.commands.analyze",
+    "replay": "isolation_monitor.commands.replay",
+    "record": "isolation_monitor.commands.record",
 }
 
 

@@ -122,7 +122,7 @@ class ImuBag:
             reader = AnyReader(self.paths, default_typestore=get_typestore(Stores.ROS2_JAZZY))
             reader.open()
         except DAMAGE_ERRORS as exc:
-            raise BagError(f"{self.path}: cannot open bag: {_why(exc)}") from None
+            raise BagError(f"{self.path}: cannot open bag: {describe_error(exc)}") from None
         except FileNotFoundError as exc:
             raise BagError(f"{self.path}: cannot open bag: {exc}") from None
         self._reader = reader
@@ -245,7 +245,7 @@ class ImuBag:
             yield self._flush(conns, sensor_of, raws, times)
         if failure is not None:
             raise BagError(f"{self.path}: bag is damaged after {self.messages_read} good messages: "
-                           f"{_why(failure)}") from None
+                           f"{describe_error(failure)}") from None
 
     def _flush(self, conns: dict[int, Connection], sensor_of: dict[int, int], raws: dict[int, list[bytes]],
                times: dict[int, list[int]]) -> list[SensorChunk]:
@@ -291,7 +291,8 @@ class ImuBag:
         try:
             msg = self.reader.deserialize(raw, conn.msgtype)
         except (*DAMAGE_ERRORS, ValueError, TypeError) as exc:
-            raise BagError(f"{self.path}: undecodable {conn.msgtype} message on {conn.topic}: {_why(exc)}") from None
+            raise BagError(f"{self.path}: undecodable {conn.msgtype} message on {conn.topic}: "
+                           f"{describe_error(exc)}") from None
         a = msg.linear_acceleration
         return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, np.array([a.x, a.y, a.z])
 
@@ -310,7 +311,7 @@ def _dir_storage(p: Path) -> str:
     return "sqlite3" if any(p.glob("*.db3")) else "unknown"
 
 
-def _why(exc: BaseException) -> str:
+def describe_error(exc: BaseException) -> str:
     """One line naming the exception, for messages that end in a user-facing error."""
     text = " ".join(str(exc).split()) or "no detail"
     return f"{type(exc).__name__}: {text[:200]}"

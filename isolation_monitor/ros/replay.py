@@ -1,0 +1,117 @@
+"""Publish a recording with its original timing: raw CDR straight from the bag, and /clock for use_sim_time."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Connection
+from rosbags.typesys import Stores, get_typestore
+
+from ..core.errors import ConfigError
+from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
+from .record import message_class
+
+
+@dataclass(frozen=True)
+class ReplayStats:
+    """What a replay published: messages, loops run, and the bag span (s) it covered per loop."""
+
+    messages: int
+    loops: int
+    span_s: float
+
+
+def _transient_local(conn: Connection) -> bool:
+    """Whether the recording's publisher offered TRANSIENT_LOCAL (latched topics such as sim_truth)."""
+    profiles = getattr(conn.ext, "offered_qos_profiles", None) or []
+    return any(getattr(getattr(q, "durability", None), "name", "") == "TRANSIENT_LOCAL" for q in profiles)
+
+
+def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: Sequence[str] | None = None,
+           loop: bool = False, wait_s: float = 2.0, clock_hz: float = 100.0, max_loops: int | None = None,
+           on_status: Callable[[str], None] = print) -> ReplayStats:
+    """Publish every message of the bag at bag time / rate; Ctrl-C stops. Returns what was published."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    if not rate > 0:
+        raise ConfigError(f"--rate must be positive, got {rate}")
+    paths = bag_paths(path)
+    try:
+        reader = AnyReader(paths, default_typestore=get_typestore(Stores.ROS2_JAZZY))
+        reader.open()
+    except (*DAMAGE_ERRORS, FileNotFoundError) as exc:
+        raise BagError(f"{path}: cannot open bag: {describe_error(exc)}") from None
+    conns = [c for c in reader.connections if not topics or c.topic in topics]
+    if topics and (unknown := sorted(set(topics) - {c.topic for c in conns})):
+        reader.close()
+        have = ", ".join(sorted({c.topic for c in reader.connections}))
+        raise BagError(f"{path}: no topic {', '.join(unknown)} in the bag (it has {have})")
+    if not conns:
+        reader.close()
+        raise BagError(f"{path}: nothing to replay (no topics)")
+    start_ns, end_ns = int(reader.start_time), int(reader.end_time)
+    span_ns = max(1, end_ns - start_ns)
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    published = 0
+    loops = 0
+    try:
+        node = rclpy.create_node("isolation_monitor_replay", context=context)
+        pubs = {}
+        for c in conns:
+            if c.topic in pubs:
+                continue
+            durability = DurabilityPolicy.TRANSIENT_LOCAL if _transient_local(c) else DurabilityPolicy.VOLATILE
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+            pubs[c.topic] = node.create_publisher(message_class(c.msgtype), c.topic, qos)
+        clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
+        _wait_for_subscribers(list(pubs.values()), wait_s)
+        on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "
+                  f"{span_ns * 1e-9:.1f} s at rate {rate:g}" + (" with /clock" if clock else ""))
+        clock_step = int(1e9 / clock_hz)
+        try:
+            while True:
+                offset = loops * (span_ns + clock_step)  # /clock keeps running forward across loops
+                wall0 = time.monotonic()
+                last_clock = None
+                for conn, ts, raw in reader.messages(connections=conns):
+                    due = wall0 + (ts - start_ns) * 1e-9 / rate
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    if clock_pub is not None and (last_clock is None or ts - last_clock >= clock_step):
+                        msg = Clock()
+                        t = ts + offset
+                        msg.clock.sec, msg.clock.nanosec = divmod(t, 1_000_000_000)
+                        clock_pub.publish(msg)
+                        last_clock = ts
+                    pubs[conn.topic].publish(raw)
+                    published += 1
+                loops += 1
+                if not loop or (max_loops is not None and loops >= max_loops):
+                    break
+        except DAMAGE_ERRORS as exc:
+            raise BagError(f"{path}: bag is damaged after {published} replayed messages: "
+                           f"{describe_error(exc)}") from None
+        except KeyboardInterrupt:
+            on_status("replay interrupted")
+        node.destroy_node()
+    finally:
+        reader.close()
+        context.try_shutdown()
+    on_status(f"published {published} messages")
+    return ReplayStats(published, loops, span_ns * 1e-9)
+
+
+def _wait_for_subscribers(pubs: list, wait_s: float) -> None:
+    """Give discovery up to `wait_s` to match at least one subscriber on every topic (it can take ~3 s)."""
+    end = time.monotonic() + wait_s
+    while time.monotonic() < end and not all(p.get_subscription_count() > 0 for p in pubs):
+        time.sleep(0.02)
