@@ -210,6 +210,12 @@ class ImuBag:
             raise BagError(f"{self.path}: too few sensor messages to tell the sample rate")
         return float(1.0 / np.median(steps))
 
+    def timeline_offset_ns(self) -> int:
+        """Bag time minus header stamp of the first sensor message: places results on the input's timeline."""
+        for chunk in self._decode_iter(limit=1):
+            return int(chunk[0].log_ns[0] - round(chunk[0].stamps[0] * 1e9))
+        return 0
+
     # --- streaming ------------------------------------------------------------------------------------------------
     def chunks(self) -> Iterator[list[SensorChunk]]:
         """Every sensor message in bag order, decoded, in bounded chunks; raises BagError after yielding on damage."""

@@ -1,0 +1,300 @@
+"""A self-contained HTML report of an analysis: tables plus PNG figures (also embedded, so one file is enough).
+
+Figures: stabilisation diagram, singular-value spectrum, predicted-vs-identified MAC matrix, frequency and
+damping trends with 2-σ bands, and a 3-D sketch of the block on its supports with each mode shape.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..core.assess import Assessment, mac_matrix
+from ..core.model import RigidBodyModel, rigid_map
+from ..core.results import Level, WindowResult
+
+LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
+Record = tuple[WindowResult, Assessment]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    _pyplot().close(fig)
+    data = buf.getvalue()
+    path.write_bytes(data)
+    return data
+
+
+def representative(records: Sequence[Record]) -> int:
+    """The window the single-window figures show: the one pairing most predicted modes, latest on ties."""
+    best = max(range(len(records)), key=lambda k: (sum(m.identified is not None for m in records[k][1].matches), k))
+    return int(best)
+
+
+# --- figures --------------------------------------------------------------------------------------------------
+def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path) -> bytes:
+    """Poles against model order (stable ones filled), predicted frequencies as dashed lines."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    st = window.stabilisation
+    if st is not None and len(st.orders):
+        ax.scatter(st.frequency_hz[~st.stable], st.orders[~st.stable], s=8, c="#b0b0b0", label="pole")
+        ax.scatter(st.frequency_hz[st.stable], st.orders[st.stable], s=14, c="#1565c0", label="stable pole")
+    for k, m in enumerate(model.damped_modes()):
+        ax.axvline(m.frequency_hz, color="#c62828", ls="--", lw=1.0, zorder=3, label="predicted" if k == 0 else None)
+    for k, m in enumerate(window.modes):
+        ax.axvline(m.frequency_hz, color="#2e7d32", lw=1.2, alpha=0.6, label="identified" if k == 0 else None)
+    top = 1.5 * max(m.frequency_hz for m in model.damped_modes())
+    ax.set_xlim(0, top)
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("model order")
+    ax.set_title(f"Stabilisation diagram, window {window.start_s:.0f}-{window.end_s:.0f} s")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def singular_value_figure(window: WindowResult, path: Path) -> bytes:
+    """Singular values of the SSI block Toeplitz matrix: the gap shows the model order the data support."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    sv = np.asarray(window.stabilisation.singular_values if window.stabilisation is not None else [], float)
+    if sv.size:
+        ax.semilogy(np.arange(1, sv.size + 1), sv / sv[0], "o-", ms=3, color="#1565c0")
+        ax.set_xlim(0.5, min(sv.size, 60) + 0.5)
+    else:
+        ax.text(0.5, 0.5, "no singular values in this window", ha="center", transform=ax.transAxes)
+    ax.set_xlabel("singular value number")
+    ax.set_ylabel("σ / σ₁")
+    ax.set_title("Singular-value spectrum (SSI-cov Toeplitz matrix)")
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, path)
+
+
+def mac_figure(window: WindowResult, assessment: Assessment, model: RigidBodyModel, path: Path) -> bytes:
+    """MAC between every predicted and every identified mode, on the shapes at the sensors."""
+    plt = _pyplot()
+    h = model.sensor_map()
+    pred = model.damped_modes()
+    ident = sorted(window.modes, key=lambda m: m.frequency_hz)
+    fig, ax = plt.subplots(figsize=(1.2 + 1.0 * max(len(ident), 1), 5))
+    if ident:
+        mac = mac_matrix(np.array([h @ np.real(m.shape) for m in pred]),
+                         np.array([h @ np.real(m.shape) for m in ident]))
+        im = ax.imshow(mac, vmin=0, vmax=1, cmap="Blues")
+        for i in range(mac.shape[0]):
+            for j in range(mac.shape[1]):
+                ax.text(j, i, f"{mac[i, j]:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if mac[i, j] > 0.6 else "black")
+        ax.set_xticks(range(len(ident)), [f"{m.frequency_hz:.3f} Hz" for m in ident], rotation=45, ha="right")
+        fig.colorbar(im, ax=ax, fraction=0.05, label="MAC")
+    else:
+        ax.text(0.5, 0.5, "no identified modes", ha="center", transform=ax.transAxes)
+    ax.set_yticks(range(len(pred)), [f"{m.index} {m.label} {m.frequency_hz:.3f} Hz" for m in pred])
+    ax.set_xlabel("identified")
+    ax.set_ylabel("predicted")
+    ax.set_title("MAC, predicted vs identified")
+    return _save(fig, path)
+
+
+def trend_figure(records: Sequence[Record], quantity: str, path: Path) -> bytes:
+    """Per predicted mode: identified frequency or damping per window with a 2-σ band, and the prediction."""
+    plt = _pyplot()
+    matches0 = records[0][1].matches
+    n = len(matches0)
+    cols = 3
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(12, 2.8 * rows), squeeze=False, sharex=True)
+    t = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records])
+    t = t - records[0][0].start_s
+    for k in range(n):
+        ax = axes[k // cols][k % cols]
+        m0 = matches0[k]
+        val = np.full(len(records), np.nan)
+        std = np.full(len(records), np.nan)
+        for r, (_, a) in enumerate(records):
+            idm = a.matches[k].identified
+            if idm is not None:
+                val[r] = idm.frequency_hz if quantity == "frequency" else 100 * idm.damping_ratio
+                s = idm.frequency_std_hz if quantity == "frequency" else 100 * idm.damping_std
+                std[r] = s if np.isfinite(s) else 0.0
+        pred = m0.predicted_hz if quantity == "frequency" else 100 * m0.predicted_damping
+        ax.axhline(pred, color="#c62828", ls="--", lw=1, label="predicted")
+        ax.fill_between(t, val - 2 * std, val + 2 * std, color="#1565c0", alpha=0.2, label="±2σ")
+        ax.plot(t, val, "o-", color="#1565c0", ms=4, label="identified")
+        levels = [next((s.level for s in a.statuses if s.name.startswith(f"isolation_monitor: mode {k + 1} ")),
+                       Level.OK) for _, a in records]
+        bad = [r for r, lv in enumerate(levels) if lv >= Level.WARN and np.isfinite(val[r])]
+        if bad:
+            ax.scatter(t[bad], val[bad], s=40, facecolors="none",
+                       edgecolors=[LEVEL_COLOURS[levels[r]] for r in bad], lw=1.5, zorder=3)
+        ax.set_title(f"mode {m0.index} ({m0.label})", fontsize=10)
+        ax.set_ylabel("frequency (Hz)" if quantity == "frequency" else "damping (%)")
+        ax.grid(alpha=0.3)
+        if k == 0:
+            ax.legend(fontsize=7, loc="best")
+    for k in range(n, rows * cols):
+        axes[k // cols][k % cols].set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("time in recording (s)")
+    fig.suptitle(f"Identified {quantity} per window (circles: WARN/ERROR)", y=1.0)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _block_box(model: RigidBodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """Corner ranges of a box sketching the block: spans supports and sensors, from the floor to the sensors."""
+    f = model.facility
+    pts = np.array([s.position for s in f.supports] + [s.position for s in f.sensors])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    lo = np.array([lo[0], lo[1], min(0.0, lo[2])])
+    return lo, hi
+
+
+def _edges(lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if np.sum(corners[a] != corners[b]) == 1]
+    return [(corners[a], corners[b]) for a, b in pairs]
+
+
+def _displace(points: np.ndarray, shape: np.ndarray, cg: np.ndarray, scale: float) -> np.ndarray:
+    return np.array([p + scale * (rigid_map(p - cg) @ shape) for p in points])
+
+
+def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path) -> bytes:
+    """A 3-D sketch per predicted mode: block at rest (grey), predicted shape (red), identified shape (blue)."""
+    plt = _pyplot()
+    cg = model.mass_properties.cg
+    lo, hi = _block_box(model)
+    size = float(np.max(hi - lo))
+    edges = _edges(lo, hi)
+    pred = model.damped_modes()
+    h = model.sensor_map()
+    supports = np.array([s.position for s in model.facility.supports])
+    sensors = np.array([s.position for s in model.facility.sensors])
+    fig = plt.figure(figsize=(13, 8.5))
+    for k, (pm, match) in enumerate(zip(pred, assessment.matches, strict=True)):
+        ax = fig.add_subplot(2, 3, k + 1, projection="3d")
+        for a, b in edges:
+            ax.plot(*np.c_[a, b], color="#9e9e9e", lw=0.8)
+        ax.scatter(*supports.T, marker="^", s=18, c="#5d4037", label="supports")
+        ax.scatter(*sensors.T, marker="o", s=14, c="#000000", label="sensors")
+        shapes = [(np.real(pm.shape), "#c62828", "-", "predicted")]
+        if match.identified is not None:
+            s = np.real(match.identified.shape)
+            s = s if float((h @ s) @ (h @ np.real(pm.shape))) >= 0 else -s
+            shapes.append((s, "#1565c0", "--", "identified"))
+        for shape, colour, ls, label in shapes:
+            corner_motion = max(np.linalg.norm(rigid_map(p - cg) @ shape) for a, b in edges for p in (a, b))
+            scale = 0.2 * size / corner_motion if corner_motion > 0 else 0.0
+            for n, (a, b) in enumerate(edges):
+                da, db = _displace(np.array([a, b]), shape, cg, scale)
+                ax.plot(*np.c_[da, db], color=colour, ls=ls, lw=1.3, label=label if n == 0 else None)
+        text = f"{pm.frequency_hz:.3f} Hz predicted"
+        if match.identified is not None:
+            text += f"\n{match.identified.frequency_hz:.3f} Hz identified, MAC {match.mac:.2f}"
+        ax.set_title(f"mode {pm.index}: {pm.label}\n{text}", fontsize=9)
+        ax.set_box_aspect(tuple(np.maximum(hi - lo, 0.2 * size)))
+        ax.set_xlabel("x (m)", fontsize=7)
+        ax.set_ylabel("y (m)", fontsize=7)
+        ax.set_zlabel("z (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.view_init(elev=22, azim=-60)
+        if k == 0:
+            ax.legend(fontsize=7, loc="upper left")
+    fig.suptitle("Rigid-body mode shapes on the block (displacements exaggerated)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+# --- page -----------------------------------------------------------------------------------------------------
+def _fmt(x: float | None, spec: str) -> str:
+    return "–" if x is None or not np.isfinite(x) else format(x, spec)
+
+
+def _level_cell(level: Level) -> str:
+    return f'<td style="color:white;background:{LEVEL_COLOURS[level]};text-align:center">{level.name}</td>'
+
+
+def _mode_level(a: Assessment, index: int) -> Level:
+    return next((s.level for s in a.statuses if s.name.startswith(f"isolation_monitor: mode {index} ")), Level.OK)
+
+
+def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
+                 summary: dict, notes: Sequence[str] = ()) -> Path:
+    """Write `out_dir/index.html` and its PNG figures; returns the page's path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: list[tuple[str, str, bytes]] = []
+    if records:
+        k = representative(records)
+        w, a = records[k]
+        figures = [
+            ("stabilisation.png", "Stabilisation diagram of the window shown", stabilisation_figure(
+                w, model, out / "stabilisation.png")),
+            ("singular_values.png", "Singular-value spectrum", singular_value_figure(w, out / "singular_values.png")),
+            ("mac.png", "MAC matrix, predicted vs identified", mac_figure(w, a, model, out / "mac.png")),
+            ("frequency_trend.png", "Frequency trend", trend_figure(records, "frequency", out / "frequency_trend.png")),
+            ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png")),
+            ("mode_shapes.png", "Mode shapes", mode_shape_figure(a, model, out / "mode_shapes.png")),
+        ]
+    fac = model.facility
+    e = html.escape
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>isolation_monitor: {e(fac.name)}</title>",
+             "<style>body{font-family:sans-serif;margin:2em;max-width:1300px}table{border-collapse:collapse;"
+             "margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px}th{background:#eee}"
+             "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}</style></head><body>",
+             f"<h1>Isolation monitor report: {e(fac.name)}</h1>",
+             f"<p>Bag <code>{e(bag)}</code>; {len(records)} windows analysed. "
+             f"Overall: <b>{e(str(summary.get('status', '')))}</b>; isolation OK in "
+             f"{summary.get('isolation_ok_windows', 0)} of {len(records)} windows.</p>"]
+    parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
+    parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "
+                 "(Hz)</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping predicted (%)</th>"
+                 "<th>damping identified (%)</th><th>found in windows</th><th>worst status</th></tr>")
+    for m in summary.get("modes", []):
+        parts.append(f"<tr><td>{m['index']} {e(m['label'])}</td><td>{_fmt(m['predicted_hz'], '.4f')}</td>"
+                     f"<td>{_fmt(m['identified_hz'], '.4f')}</td><td>{_fmt(m['deviation_pct'], '+.2f')}</td>"
+                     f"<td>{_fmt(m['mac'], '.3f')}</td><td>{_fmt(100 * m['predicted_damping'], '.2f')}</td>"
+                     f"<td>{_fmt(100 * m['damping_ratio'] if m['damping_ratio'] is not None else None, '.2f')}</td>"
+                     f"<td>{m['windows_found']}</td>{_level_cell(Level[m['worst_level']])}</tr>")
+    parts.append("</table>")
+    for name, caption, data in figures:
+        b64 = base64.b64encode(data).decode()
+        parts.append(f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,{b64}'>"
+                     f"<p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>")
+    parts.append("<h2>Windows</h2><table><tr><th>start (s)</th><th>end (s)</th><th>mode</th><th>predicted (Hz)"
+                 "</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping (%)</th>"
+                 "<th>status</th></tr>")
+    for w, a in records:
+        for m in a.matches:
+            idm = m.identified
+            parts.append(f"<tr><td>{w.start_s:.1f}</td><td>{w.end_s:.1f}</td><td>{m.index} {e(m.label)}</td>"
+                         f"<td>{m.predicted_hz:.4f}</td><td>{_fmt(idm.frequency_hz if idm else None, '.4f')}</td>"
+                         f"<td>{_fmt(m.deviation_pct, '+.2f')}</td><td>{_fmt(m.mac, '.3f')}</td>"
+                         f"<td>{_fmt(100 * idm.damping_ratio if idm else None, '.2f')}</td>"
+                         f"{_level_cell(_mode_level(a, m.index))}</tr>")
+    parts.append("</table><h2>Diagnostics of the last window</h2><table><tr><th>name</th><th>level</th>"
+                 "<th>message</th></tr>")
+    for s in records[-1][1].statuses if records else ():
+        parts.append(f"<tr><td>{e(s.name)}</td>{_level_cell(s.level)}<td>{e(s.message)}</td></tr>")
+    parts.append("</table></body></html>")
+    page = out / "index.html"
+    page.write_text("\n".join(parts), encoding="utf-8")
+    return page

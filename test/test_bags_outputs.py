@@ -1,0 +1,115 @@
+"""Results bag, JSON document and HTML report from windows with known content (assessed by the real core)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from isolation_monitor.commands.analyze import Analysis, document, format_summary, format_window
+from isolation_monitor.core.assess import assess
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Stabilisation, WindowResult
+from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.layout import ModeTable, window_from_json
+from isolation_monitor.io.report import write_report
+from isolation_monitor.io.results_bag import ResultsBag
+
+MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
+
+
+def known_records(n: int = 6, shifted_mode: int = 4, shift: float = 0.93, seed: int = 0):
+    """Windows whose modes are the predicted ones with small scatter; one mode drops by `shift` in the second half."""
+    rng = np.random.default_rng(seed)
+    pred = MODEL.damped_modes()
+    records = []
+    for k in range(n):
+        modes = []
+        for m in pred:
+            f = m.frequency_hz * (1 + 0.001 * rng.normal()) * (shift if m.index == shifted_mode and k >= n // 2 else 1)
+            modes.append(IdentifiedMode(f, m.damping_ratio, np.real(m.shape), frequency_std_hz=0.002 * f,
+                                        damping_std=0.002))
+        f_poles = np.repeat([m.frequency_hz for m in modes], 5)
+        st = Stabilisation(np.tile(np.arange(10, 60, 10), 6), f_poles, np.full(30, 0.02), np.ones(30, bool),
+                           np.geomspace(1.0, 1e-6, 40))
+        q = DataQuality(channels=tuple(ChannelQuality(s.name, True) for s in MODEL.facility.sensors),
+                        n_samples=12000, fs_hz=200.0)
+        w = WindowResult(100.0 + 30.0 * k, 160.0 + 30.0 * k, tuple(modes), q, st)
+        records.append((w, assess(MODEL, w)))
+    return records
+
+
+def test_results_bag_is_readable_on_the_input_timeline(tmp_path):
+    records = known_records()
+    offset = 5_000_000_000
+    bag = ResultsBag(tmp_path / "results", MODEL, offset_ns=offset)
+    for w, a in records:
+        bag.write_window(w, a)
+    bag.close()
+    with AnyReader([tmp_path / "results"]) as reader:
+        topics = {c.topic: c.msgcount for c in reader.connections}
+        assert topics == {"/isolation_monitor/predicted_modes": 1, "/isolation_monitor/identified_modes": 6,
+                          "/isolation_monitor/window": 6, "/diagnostics": 6, "/isolation_monitor/isolation_ok": 6}
+        ok, tables, diag_times, windows = [], [], [], []
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/isolation_monitor/isolation_ok":
+                ok.append(msg.data)
+            elif conn.topic == "/isolation_monitor/identified_modes":
+                tables.append(ModeTable.from_layout(msg.layout.dim, msg.data))
+            elif conn.topic == "/diagnostics":
+                diag_times.append(t)
+                names = [s.name for s in msg.status]
+                assert "isolation_monitor: isolation" in names
+                assert msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 == pytest.approx(t * 1e-9 - 5.0)
+            elif conn.topic == "/isolation_monitor/window":
+                windows.append(window_from_json(msg.data)[0])
+    assert ok == [a.isolation_ok for _, a in records]
+    assert diag_times == [round(w.end_s * 1e9) + offset for w, _ in records]
+    assert np.allclose(tables[-1].column("frequency_hz"), sorted(m.frequency_hz for m in records[-1][0].modes))
+    assert [w.start_s for w in windows] == [w.start_s for w, _ in records]
+
+
+def test_results_bag_refuses_to_overwrite(tmp_path):
+    (tmp_path / "results").mkdir()
+    with pytest.raises(ValueError, match="already exists"):
+        ResultsBag(tmp_path / "results", MODEL)
+
+
+def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
+    records = known_records()
+    result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
+    doc = json.loads(json.dumps(document(result, MODEL)))
+    assert set(doc) == {"facility", "bag", "windows", "summary"}
+    w = doc["windows"][0]
+    assert set(w) == {"start_s", "end_s", "modes", "diagnostics"}
+    assert set(w["modes"][0]) == {"frequency_hz", "frequency_std_hz", "damping_ratio", "damping_std", "shape", "mac",
+                                  "predicted_index", "deviation_pct"}
+    assert set(w["diagnostics"][0]) == {"name", "level", "message", "values"}
+    assert {d["level"] for win in doc["windows"] for d in win["diagnostics"]} <= {"OK", "WARN", "ERROR", "STALE"}
+    first, last = doc["windows"][0], doc["windows"][-1]
+    assert all(d["level"] == "OK" for d in first["diagnostics"])
+    bad = {d["name"] for d in last["diagnostics"] if d["level"] != "OK"}
+    assert any(n.startswith("isolation_monitor: mode 4 ") for n in bad)
+    assert not any(n.startswith(f"isolation_monitor: mode {i} ") for n in bad for i in (1, 2, 3, 5, 6))
+    shifted = next(m for m in last["modes"] if m["predicted_index"] == 4)
+    assert shifted["deviation_pct"] == pytest.approx(-7.0, abs=0.5)
+    s = doc["summary"]
+    assert s["windows"] == 6 and s["complete"] is True
+    assert s["modes"][3]["worst_level"] == "ERROR" and s["modes"][0]["worst_level"] == "OK"
+    text = format_summary(s, "f", "b") + format_window(*records[-1])
+    assert "mode" in text and "ERROR" in text
+
+
+def test_report_page_is_self_contained_with_all_figures(tmp_path):
+    records = known_records()
+    result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
+    page = write_report(tmp_path / "report", records, MODEL, bag="b", summary=document(result, MODEL)["summary"])
+    text = page.read_text()
+    for name in ("stabilisation", "singular_values", "mac", "frequency_trend", "damping_trend", "mode_shapes"):
+        png = tmp_path / "report" / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert text.count("data:image/png;base64,") == 6
+    assert "surge" in text and "ERROR" in text
