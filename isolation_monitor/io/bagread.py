@@ -37,12 +37,11 @@ class BagError(DataError):
 
 @dataclass(frozen=True)
 class SensorChunk:
-    """Consecutive messages of one sensor: header stamps (s), specific force (n, 3) in m/s², bag times (ns)."""
+    """Messages of one sensor: header stamps (s) and specific force (n, 3) in m/s², in the sensor's axes."""
 
     sensor: int  # index into facility.sensors
     stamps: np.ndarray
     xyz: np.ndarray
-    log_ns: np.ndarray
 
 
 def bag_paths(path: str | Path) -> list[Path]:
@@ -212,58 +211,75 @@ class ImuBag:
 
     def timeline_offset_ns(self) -> int:
         """Bag time minus header stamp of the first sensor message: places results on the input's timeline."""
-        for chunk in self._decode_iter(limit=1):
-            return int(chunk[0].log_ns[0] - round(chunk[0].stamps[0] * 1e9))
+        for conn, ts, raw in self._raw_messages():
+            stamp, _ = self._deserialise(conn, raw)
+            return int(ts - round(stamp * 1e9))
         return 0
 
     # --- streaming ------------------------------------------------------------------------------------------------
     def chunks(self) -> Iterator[list[SensorChunk]]:
-        """Every sensor message in bag order, decoded, in bounded chunks; raises BagError after yielding on damage."""
+        """Every sensor message, decoded, in bounded chunks; raises BagError after yielding what came before damage.
+
+        Messages come reader by reader in storage order, not merged by time across readers (the aligner takes any
+        order, and skipping rosbags' heap merge is a good part of the speed).
+        """
         yield from self._decode_iter(limit=None)
+
+    def _raw_messages(self) -> Iterator[tuple[Connection, int, bytes]]:
+        """(connection, bag time ns, raw CDR) of the sensor topics, straight from each storage reader."""
+        owners: dict[int, tuple[object, list[Connection]]] = {}
+        wanted = {id(c) for c in self._all_connections()}
+        for c in self.reader.connections:  # in the order of the bag paths
+            if id(c) in wanted:
+                owners.setdefault(id(c.owner), (c.owner, []))[1].append(c)
+        for owner, conns in owners.values():
+            messages = owner.messages(connections=conns)  # type: ignore[attr-defined]
+            try:
+                yield from messages
+            finally:
+                messages.close()
 
     def _decode_iter(self, limit: int | None) -> Iterator[list[SensorChunk]]:
         # Keyed by object identity: connection ids repeat across the readers of a folder of segments.
         sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
         conns = {id(c): c for c in self._all_connections()}
         raws: dict[int, list[bytes]] = {cid: [] for cid in conns}
-        times: dict[int, list[int]] = {cid: [] for cid in conns}
+        append = {cid: lst.append for cid, lst in raws.items()}
+        size = self.chunk_messages if limit is None else min(limit, self.chunk_messages)
         pending = 0
-        count = 0
+        total = 0
         failure: BaseException | None = None
-        messages = self.reader.messages(connections=list(conns.values()))
+        messages = self._raw_messages()
         try:
-            for conn, ts, raw in messages:
-                key = id(conn)
-                raws[key].append(raw)
-                times[key].append(ts)
+            for conn, _, raw in messages:
+                append[id(conn)](raw)
                 pending += 1
-                count += 1
-                if pending >= self.chunk_messages or (limit is not None and count >= limit):
-                    yield self._flush(conns, sensor_of, raws, times)
+                if pending >= size:
+                    yield self._flush(conns, sensor_of, raws)
+                    total += pending
                     pending = 0
-                    if limit is not None and count >= limit:
+                    if limit is not None and total >= limit:
                         return
         except DAMAGE_ERRORS as exc:
             failure = exc
         finally:
             messages.close()
         if pending:
-            yield self._flush(conns, sensor_of, raws, times)
+            yield self._flush(conns, sensor_of, raws)
         if failure is not None:
             raise BagError(f"{self.path}: bag is damaged after {self.messages_read} good messages: "
                            f"{describe_error(failure)}") from None
 
-    def _flush(self, conns: dict[int, Connection], sensor_of: dict[int, int], raws: dict[int, list[bytes]],
-               times: dict[int, list[int]]) -> list[SensorChunk]:
+    def _flush(self, conns: dict[int, Connection], sensor_of: dict[int, int],
+               raws: dict[int, list[bytes]]) -> list[SensorChunk]:
         out = []
         for cid, lst in raws.items():
             if not lst:
                 continue
             stamps, xyz = self._decode(conns[cid], lst)
-            out.append(SensorChunk(sensor_of[cid], stamps, xyz, np.asarray(times[cid], np.int64)))
+            out.append(SensorChunk(sensor_of[cid], stamps, xyz))
             self.messages_read += len(lst)
             lst.clear()
-            times[cid].clear()
         return out
 
     def _decode(self, conn: Connection, raws: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
