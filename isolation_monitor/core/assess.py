@@ -1,0 +1,313 @@
+"""Assessment of one identified window against the predicted modes: pairing, deviations, status levels.
+
+Identified modes are paired one-to-one with predicted modes by an assignment on a cost that combines the
+relative frequency distance and 1 − MAC, where the MAC is computed on the shapes at the sensor points (these do
+not depend on where the CG is assumed to be). Each predicted mode, each sensor and the isolation as a whole get a
+`Status` with a stable name, a level and key-values whose keys carry their units; `isolation_ok` is what a shaker
+controller interlocks on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .errors import ConfigError, DataError
+from .model import RigidBodyModel
+from .results import IdentifiedMode, Level, WindowResult
+
+PREFIX = "isolation_monitor"
+_FORBIDDEN = 1e6
+
+
+def mode_status_name(index: int, label: str) -> str:
+    return f"{PREFIX}: mode {index} ({label})"
+
+
+def sensor_status_name(sensor: str) -> str:
+    return f"{PREFIX}: sensor {sensor}"
+
+
+ISOLATION_STATUS_NAME = f"{PREFIX}: isolation"
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """OK/WARN/ERROR limits. Percentages are of the predicted value; a limit of 0 disables that check."""
+
+    frequency_warn_pct: float = 2.0  # |f_id − f_pred| / f_pred above which a mode is WARN
+    frequency_error_pct: float = 5.0  # ... and ERROR
+    mac_warn: float = 0.8  # MAC below which a mode is WARN
+    mac_error: float = 0.5  # ... and ERROR
+    damping_warn_pct: float = 100.0  # |ζ_id − ζ_pred| / ζ_pred above which a mode is WARN
+    damping_error_pct: float = 0.0  # ... and ERROR (off by default: operational damping estimates scatter)
+    missing_level: Level = Level.WARN  # level of a predicted mode with no identified partner
+    pair_max_deviation_pct: float = 25.0  # modes further apart than this are never paired
+    pair_min_mac: float = 0.3  # nor modes whose shapes agree less than this
+    gap_warn_pct: float = 5.0  # share of a sensor's samples missing above which the sensor is WARN
+    gap_error_pct: float = 50.0  # ... and ERROR (a sensor not used by identification is always ERROR)
+    max_frequency_hz: float = 0.0  # an identified mode above this means a bridged isolation; 0: the facility's
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "missing_level":
+                if value not in (Level.OK, Level.WARN, Level.ERROR):
+                    raise ConfigError(f"missing_level must be OK, WARN or ERROR, got {value!r}")
+                object.__setattr__(self, f.name, Level(value))
+                continue
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"threshold {f.name} must be a finite number >= 0, got {value!r}")
+        pairs = (("frequency_warn_pct", "frequency_error_pct"), ("gap_warn_pct", "gap_error_pct"),
+                 ("damping_warn_pct", "damping_error_pct"))
+        for warn, error in pairs:
+            w, e = getattr(self, warn), getattr(self, error)
+            if w > 0 and e > 0 and e < w:
+                raise ConfigError(f"{error} ({e}) must not be below {warn} ({w})")
+        if self.mac_warn > 1 or self.mac_error > 1 or self.pair_min_mac > 1:
+            raise ConfigError("MAC thresholds (mac_warn, mac_error, pair_min_mac) must lie in [0, 1]")
+        if self.mac_error > self.mac_warn:
+            raise ConfigError(f"mac_error ({self.mac_error}) must not exceed mac_warn ({self.mac_warn})")
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The predicted modes as assessment sees them: names, frequencies, damping and shapes at the sensors."""
+
+    labels: tuple[str, ...]
+    frequency_hz: np.ndarray  # (m,)
+    damping_ratio: np.ndarray  # (m,)
+    sensor_shapes: np.ndarray  # (m, 3 * n_sensors)
+    sensor_names: tuple[str, ...]
+    sensor_map: np.ndarray  # (3 * n_sensors, 6): maps an identified shape in q to the sensors
+    max_frequency_hz: float
+    hardware_id: str
+
+    @classmethod
+    def from_model(cls, model: RigidBodyModel) -> Reference:
+        modes = model.damped_modes()
+        h = model.sensor_map()
+        return cls(labels=tuple(m.label for m in modes),
+                   frequency_hz=np.array([m.frequency_hz for m in modes]),
+                   damping_ratio=np.array([m.damping_ratio for m in modes]),
+                   sensor_shapes=np.array([h @ m.shape for m in modes]).reshape(len(modes), h.shape[0]),
+                   sensor_names=model.facility.sensor_names, sensor_map=h,
+                   max_frequency_hz=model.facility.requirements.max_frequency_hz,
+                   hardware_id=model.facility.name)
+
+    def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray, sensor_shapes: np.ndarray) -> Reference:
+        """The same names with new predicted values (a payload change); the mode count must not change."""
+        f = np.asarray(frequency_hz, float)
+        s = np.asarray(sensor_shapes, float)
+        if f.shape != self.frequency_hz.shape or s.shape != self.sensor_shapes.shape:
+            raise DataError(f"predicted modes changed shape: {f.shape[0]} modes x {s.shape[-1]} sensor columns, "
+                            f"expected {self.frequency_hz.size} x {self.sensor_shapes.shape[1]}")
+        return replace(self, frequency_hz=f, damping_ratio=np.asarray(damping_ratio, float), sensor_shapes=s)
+
+
+@dataclass(frozen=True)
+class Status:
+    """One diagnostic status (maps onto diagnostic_msgs/DiagnosticStatus)."""
+
+    name: str
+    level: Level
+    message: str
+    hardware_id: str
+    values: dict[str, str]
+
+
+@dataclass(frozen=True)
+class Match:
+    """A predicted mode and its identified partner (None when it has none)."""
+
+    index: int  # 1-based predicted mode number
+    label: str
+    predicted_hz: float
+    predicted_damping: float
+    identified: IdentifiedMode | None = None
+    deviation_pct: float = float("nan")  # 100 (f_id − f_pred) / f_pred
+    mac: float = float("nan")
+    damping_change_pct: float = float("nan")  # 100 (ζ_id − ζ_pred) / ζ_pred
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """Everything one window's assessment produced."""
+
+    matches: tuple[Match, ...]
+    statuses: tuple[Status, ...]
+    isolation_ok: bool
+    unpaired: tuple[IdentifiedMode, ...] = ()
+
+
+def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Modal assurance criterion between every row of `a` and every row of `b` (real shapes)."""
+    a = np.atleast_2d(np.asarray(a, float))
+    b = np.atleast_2d(np.asarray(b, float))
+    num = (a @ b.T) ** 2
+    den = np.outer(np.sum(a * a, axis=1), np.sum(b * b, axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(den > 0, num / den, 0.0)
+    return out
+
+
+def pair_modes(pred_f: np.ndarray, pred_shapes: np.ndarray, id_f: np.ndarray, id_shapes: np.ndarray,
+               thresholds: Thresholds) -> list[tuple[int, int, float]]:
+    """One-to-one assignment (predicted i, identified j, MAC) minimising frequency distance and 1 − MAC."""
+    if len(pred_f) == 0 or len(id_f) == 0:
+        return []
+    mac = mac_matrix(pred_shapes, id_shapes)
+    rel = np.abs(np.asarray(id_f)[None, :] - np.asarray(pred_f)[:, None]) / np.asarray(pred_f)[:, None]
+    gate_f = max(thresholds.pair_max_deviation_pct / 100.0, 1e-12)
+    cost = rel / gate_f + (1.0 - mac) / max(1.0 - thresholds.pair_min_mac, 1e-12)
+    forbidden = (rel > gate_f) | (mac < thresholds.pair_min_mac) | ~np.isfinite(cost)
+    cost = np.where(forbidden, _FORBIDDEN, cost)
+    rows, cols = linear_sum_assignment(cost)
+    return [(int(i), int(j), float(mac[i, j])) for i, j in zip(rows, cols, strict=True) if not forbidden[i, j]]
+
+
+def _level_above(value: float, warn: float, error: float) -> Level:
+    if not math.isfinite(value):
+        return Level.OK
+    if error > 0 and value > error:
+        return Level.ERROR
+    if warn > 0 and value > warn:
+        return Level.WARN
+    return Level.OK
+
+
+def _level_below(value: float, warn: float, error: float) -> Level:
+    if not math.isfinite(value):
+        return Level.OK
+    if value < error:
+        return Level.ERROR
+    if value < warn:
+        return Level.WARN
+    return Level.OK
+
+
+def _fmt(x: float, digits: int = 4) -> str:
+    return "nan" if not math.isfinite(x) else f"{x:.{digits}g}"
+
+
+def _mode_status(m: Match, ref: Reference, th: Thresholds) -> Status:
+    name = mode_status_name(m.index, m.label)
+    values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
+              "predicted damping ratio": _fmt(m.predicted_damping, 3)}
+    if m.identified is None:
+        return Status(name, th.missing_level, f"not identified (predicted {m.predicted_hz:.4g} Hz)",
+                      ref.hardware_id, values)
+    idm = m.identified
+    values.update({"identified frequency (Hz)": _fmt(idm.frequency_hz, 5),
+                   "frequency std (Hz)": _fmt(idm.frequency_std_hz, 3),
+                   "frequency deviation (%)": _fmt(m.deviation_pct, 3), "MAC": _fmt(m.mac, 3),
+                   "identified damping ratio": _fmt(idm.damping_ratio, 3),
+                   "damping change (%)": _fmt(m.damping_change_pct, 3)})
+    checks = [(_level_above(abs(m.deviation_pct), th.frequency_warn_pct, th.frequency_error_pct),
+               f"frequency {m.deviation_pct:+.2f} % from predicted"),
+              (_level_below(m.mac, th.mac_warn, th.mac_error), f"MAC {m.mac:.2f}"),
+              (_level_above(abs(m.damping_change_pct), th.damping_warn_pct, th.damping_error_pct),
+               f"damping {m.damping_change_pct:+.0f} % from predicted")]
+    level = max(level for level, _ in checks)
+    problems = [text for lv, text in checks if lv == level and lv > Level.OK]
+    summary = f"{idm.frequency_hz:.4g} Hz ({m.deviation_pct:+.2f} %), MAC {m.mac:.2f}"
+    message = "; ".join(problems) + f" ({summary})" if problems else summary
+    return Status(name, level, message, ref.hardware_id, values)
+
+
+def _sensor_statuses(window: WindowResult, ref: Reference, th: Thresholds) -> list[Status]:
+    by_name = {c.sensor: c for c in window.quality.channels}
+    out = []
+    for sensor in ref.sensor_names:
+        name = sensor_status_name(sensor)
+        hw = f"{ref.hardware_id}/{sensor}"
+        c = by_name.get(sensor)
+        if c is None:
+            out.append(Status(name, Level.WARN, "no data-quality record in the window", hw, {}))
+            continue
+        gap_pct = 100.0 * c.gap_fraction
+        values = {"used": str(c.used).lower(), "missing samples (%)": _fmt(gap_pct, 3),
+                  "residual ratio": _fmt(c.residual_ratio, 3)}
+        if not c.used:
+            level, message = Level.ERROR, f"not used: {c.reason or 'rejected'}"
+        else:
+            level = _level_above(gap_pct, th.gap_warn_pct, th.gap_error_pct)
+            message = f"{gap_pct:.1f} % of samples missing" if level > Level.OK else "OK"
+            if c.reason:
+                level = max(level, Level.WARN)
+                message = c.reason if message == "OK" else f"{message}; {c.reason}"
+        out.append(Status(name, level, message, hw, values))
+    return out
+
+
+def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: Thresholds | None = None,
+           identified_sensor_shapes: np.ndarray | None = None) -> Assessment:
+    """Pair, grade and summarise one window. Shapes at the sensors default to `sensor_map @ shape`."""
+    th = thresholds or Thresholds()
+    ref = model if isinstance(model, Reference) else Reference.from_model(model)
+    modes = tuple(window.modes)
+    if identified_sensor_shapes is None:
+        id_shapes = np.array([ref.sensor_map @ np.real(m.shape) for m in modes]).reshape(len(modes), -1)
+    else:
+        id_shapes = np.asarray(identified_sensor_shapes, float).reshape(len(modes), -1)
+    if len(modes) and id_shapes.shape[1] != ref.sensor_shapes.shape[1]:
+        raise DataError(f"identified shapes have {id_shapes.shape[1]} sensor columns, predicted "
+                        f"{ref.sensor_shapes.shape[1]}")
+    id_f = np.array([m.frequency_hz for m in modes])
+    pairs = {i: (j, mac) for i, j, mac in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th)}
+    matches = []
+    for i, label in enumerate(ref.labels):
+        fp, zp = float(ref.frequency_hz[i]), float(ref.damping_ratio[i])
+        if i not in pairs:
+            matches.append(Match(i + 1, label, fp, zp))
+            continue
+        j, mac = pairs[i]
+        idm = modes[j]
+        dz = 100.0 * (idm.damping_ratio - zp) / zp if zp > 0 else float("nan")
+        matches.append(Match(i + 1, label, fp, zp, idm, 100.0 * (idm.frequency_hz - fp) / fp, mac, dz))
+    paired = {j for j, _ in pairs.values()}
+    unpaired = tuple(m for j, m in enumerate(modes) if j not in paired)
+
+    mode_statuses = [_mode_status(m, ref, th) for m in matches]
+    limit = th.max_frequency_hz or ref.max_frequency_hz
+    above = sorted(m.frequency_hz for m in modes if m.frequency_hz > limit)
+    level = max((s.level for s in mode_statuses), default=Level.OK)
+    if above:
+        level = Level.ERROR
+        message = f"mode at {above[-1]:.3g} Hz above the {limit:.3g} Hz limit: isolation bridged or blocked"
+    elif level == Level.ERROR:
+        message = "a mode deviates beyond the error limit: " + ", ".join(
+            s.name.split(": ", 1)[1] for s in mode_statuses if s.level == Level.ERROR)
+    elif level == Level.WARN:
+        message = "deviations within warning range: " + ", ".join(
+            s.name.split(": ", 1)[1] for s in mode_statuses if s.level == Level.WARN)
+    else:
+        message = "all modes as predicted"
+    if not window.quality.observable:
+        level = max(level, Level.WARN)
+        message += "; sensors do not observe all 6 motions"
+    top = max((m.frequency_hz for m in modes), default=float("nan"))
+    iso = Status(ISOLATION_STATUS_NAME, level, message, ref.hardware_id, {
+        "highest identified frequency (Hz)": _fmt(top, 5), "frequency limit (Hz)": _fmt(limit, 4),
+        "modes identified": str(len(modes)), "modes paired": str(len(pairs)),
+        "window start (s)": f"{window.start_s:.3f}", "window end (s)": f"{window.end_s:.3f}",
+        "tags": ",".join(window.tags)})
+    statuses = (*mode_statuses, *_sensor_statuses(window, ref, th), iso)
+    return Assessment(tuple(matches), statuses, isolation_ok=level < Level.ERROR, unpaired=unpaired)
+
+
+def stale_statuses(ref: Reference, reason: str, previous: Sequence[Status] = ()) -> tuple[Status, ...]:
+    """Every status at STALE (data stopped), keeping the last values so a display still shows them."""
+    last = {s.name: s for s in previous}
+    names = [(mode_status_name(i + 1, label), ref.hardware_id) for i, label in enumerate(ref.labels)]
+    names += [(sensor_status_name(s), f"{ref.hardware_id}/{s}") for s in ref.sensor_names]
+    names.append((ISOLATION_STATUS_NAME, ref.hardware_id))
+    out = []
+    for name, hw in names:
+        old = last.get(name)
+        out.append(Status(name, Level.STALE, reason, hw, dict(old.values) if old else {}))
+    return tuple(out)

@@ -1,0 +1,80 @@
+"""io/layout.py: the numeric mode table and the window JSON round-trip exactly."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from isolation_monitor.core.errors import DataError
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
+from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.layout import (
+    Dimension,
+    ModeTable,
+    identified_table,
+    predicted_table,
+    window_from_json,
+    window_to_json,
+)
+
+
+@pytest.fixture(scope="module")
+def model() -> RigidBodyModel:
+    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+
+
+def test_predicted_table_layout(model):
+    modes = model.damped_modes()
+    table = predicted_table(modes, model.sensor_map(), model.facility.sensor_names)
+    dims, data = table.to_layout()
+    assert dims[0] == Dimension("mode", 6, 6 * len(table.fields))
+    assert dims[1].label.split(",")[:3] == ["index", "frequency_hz", "damping_ratio"]
+    assert dims[1].size == dims[1].stride == 3 + 6 + 12
+    # row-major: data[i * stride1 + j]
+    j = table.fields.index("frequency_hz")
+    assert data[2 * dims[1].stride + j] == modes[2].frequency_hz
+    back = ModeTable.from_layout(dims, data)
+    assert back.sensor_names == ("A1", "A2", "A3", "A4")
+    np.testing.assert_array_equal(back.values, table.values)
+    np.testing.assert_allclose(back.sensor_shapes()[0], model.sensor_map() @ modes[0].shape)
+
+
+def test_identified_table_is_sorted_and_has_uncertainties(model):
+    h = model.sensor_map()
+    modes = [IdentifiedMode(2.0, 0.02, np.eye(6)[0], 0.01, 0.003, 0.99),
+             IdentifiedMode(1.0, 0.03, np.eye(6)[1], 0.02, 0.004, 0.97)]
+    table = identified_table(modes, h, model.facility.sensor_names)
+    assert table.column("frequency_hz").tolist() == [1.0, 2.0]
+    assert table.column("frequency_std_hz").tolist() == [0.02, 0.01]
+    assert table.column("index").tolist() == [1, 2]
+    empty = identified_table([], h, model.facility.sensor_names)
+    dims, data = empty.to_layout()
+    assert dims[0].size == 0 and data == [] and ModeTable.from_layout(dims, data).n_modes == 0
+
+
+def test_inconsistent_layout_is_refused():
+    with pytest.raises(DataError, match="inconsistent"):
+        ModeTable.from_layout([Dimension("mode", 2, 6), Dimension("a,b,c", 3, 3)], [1.0] * 5)
+    with pytest.raises(DataError, match="not a mode table"):
+        ModeTable.from_layout([Dimension("x", 1, 1)], [1.0])
+    with pytest.raises(DataError, match="no field"):
+        ModeTable(("a",), np.zeros((1, 1))).column("b")
+
+
+def test_window_json_round_trip(model):
+    h = model.sensor_map()
+    w = WindowResult(10.0, 70.0, (IdentifiedMode(1.25, 0.04, np.arange(6.0), mpc=0.9),),
+                     DataQuality(channels=(ChannelQuality("A1", True, gap_fraction=0.1),
+                                           ChannelQuality("A2", False, reason="dead")), n_samples=1200,
+                                 fs_hz=20.0, notes=("x",)), tags=("running",))
+    back, shapes = window_from_json(window_to_json(w, h))
+    assert back.start_s == 10.0 and back.end_s == 70.0 and back.tags == ("running",)
+    assert back.modes[0].frequency_hz == 1.25 and np.isnan(back.modes[0].frequency_std_hz)
+    np.testing.assert_array_equal(back.modes[0].shape, np.arange(6.0))
+    np.testing.assert_allclose(shapes[0], h @ np.arange(6.0))
+    c = back.quality.channels[1]
+    assert (c.sensor, c.used, c.reason) == ("A2", False, "dead")
+    assert np.isnan(back.quality.channels[0].residual_ratio)
+    with pytest.raises(DataError):
+        window_from_json("{}")
