@@ -155,3 +155,12 @@ def test_mac_matrix_is_scale_and_sign_invariant():
 def test_bad_thresholds_are_refused(kwargs):
     with pytest.raises(ConfigError):
         Thresholds(**kwargs)
+
+
+def test_reference_update_keeps_names_on_the_same_motions(model):
+    """A payload that swaps surge and sway in frequency order must not swap what the names refer to."""
+    ref = Reference.from_model(model)
+    perm = [0, 1, 2, 4, 3, 5]
+    moved = ref.with_modes(ref.frequency_hz[perm], ref.damping_ratio[perm], ref.sensor_shapes[perm])
+    np.testing.assert_array_equal(moved.frequency_hz, ref.frequency_hz)
+    np.testing.assert_array_equal(moved.sensor_shapes, ref.sensor_shapes)

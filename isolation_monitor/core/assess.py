@@ -100,13 +100,19 @@ class Reference:
                    hardware_id=model.facility.name)
 
     def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray, sensor_shapes: np.ndarray) -> Reference:
-        """The same names with new predicted values (a payload change); the mode count must not change."""
+        """The same names with new predicted values (a payload change); the mode count must not change.
+
+        The new modes are matched to the old ones by shape (MAC assignment), so a name keeps meaning the same
+        motion even when a payload change reorders two close modes by frequency.
+        """
         f = np.asarray(frequency_hz, float)
         s = np.asarray(sensor_shapes, float)
         if f.shape != self.frequency_hz.shape or s.shape != self.sensor_shapes.shape:
             raise DataError(f"predicted modes changed shape: {f.shape[0]} modes x {s.shape[-1]} sensor columns, "
                             f"expected {self.frequency_hz.size} x {self.sensor_shapes.shape[1]}")
-        return replace(self, frequency_hz=f, damping_ratio=np.asarray(damping_ratio, float), sensor_shapes=s)
+        _, order = linear_sum_assignment(1.0 - mac_matrix(self.sensor_shapes, s))
+        return replace(self, frequency_hz=f[order], damping_ratio=np.asarray(damping_ratio, float)[order],
+                       sensor_shapes=s[order])
 
 
 @dataclass(frozen=True)

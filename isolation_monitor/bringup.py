@@ -1,0 +1,151 @@
+"""Launch-free bringup: the chosen nodes in this process, on one executor in a background thread.
+
+    with bringup(["model", "identifier", "monitor"], domain_id=42) as suite:
+        suite.wait_until(lambda: suite.node("monitor").windows > 0, timeout_s=60)
+
+Everything uses an explicit rclpy Context (never the global one) and is torn down in order on exit: the spin
+thread stops and joins, the executor and nodes are destroyed, the context is shut down. No thread exception, no
+participant left behind, and it can be entered any number of times in one process.
+"""
+
+from __future__ import annotations
+
+import importlib
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .core.errors import ConfigError
+
+NODE_KINDS = ("simulator", "model", "identifier", "monitor")
+
+
+_NODE_MODULES = {
+    "simulator": ("simulator_node", "SimulatorNode"),
+    "model": ("model_node", "RigidBodyModelNode"),
+    "identifier": ("identifier_node", "ModalIdentifierNode"),
+    "monitor": ("monitor_node", "DeviationMonitorNode"),
+}
+
+
+def _node_class(kind: str) -> type:
+    """The node class for a kind (imported lazily so `import isolation_monitor.bringup` stays cheap)."""
+    if kind not in _NODE_MODULES:
+        raise ConfigError(f"unknown node kind {kind!r}; choose from {', '.join(NODE_KINDS)}")
+    module, name = _NODE_MODULES[kind]
+    return getattr(importlib.import_module(f"isolation_monitor.ros.{module}"), name)
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node to start: its kind, its name (unique per graph) and parameter values."""
+
+    kind: str
+    name: str = ""
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Suite:
+    """The running nodes, their context and executor."""
+
+    context: Any
+    executor: Any
+    nodes: dict[str, Any]
+    domain_id: int | None
+
+    def node(self, kind_or_name: str) -> Any:
+        """A node by its kind ('monitor') or by its name."""
+        if kind_or_name in self.nodes:
+            return self.nodes[kind_or_name]
+        for n in self.nodes.values():
+            if n.get_name() == kind_or_name:
+                return n
+        raise KeyError(f"no node {kind_or_name!r}; running: {', '.join(self.nodes)}")
+
+    def wait_until(self, predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Poll `predicate` (the executor keeps spinning in its thread) until true or `timeout_s` passes."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(poll_s)
+        return bool(predicate())
+
+
+def _spin(executor: Any, stop: threading.Event, errors: list[BaseException]) -> None:
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    except ExternalShutdownException:
+        pass
+    except BaseException as exc:  # kept and re-raised in the caller's thread on exit
+        errors.append(exc)
+
+
+@contextmanager
+def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, use_sim_time: bool = False,
+            params_file: str | Path | None = None, parameters: Mapping[str, Any] | None = None,
+            name_suffix: str = "") -> Iterator[Suite]:
+    """Start `nodes` (kinds or NodeSpecs) in this process; yield the Suite; tear everything down on exit.
+
+    `parameters` apply to every node that declares them (e.g. facility_file); a NodeSpec's own parameters win;
+    `params_file` is a ROS parameter YAML (node names or /** as keys); `name_suffix` makes node names unique.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
+    classes = [_node_class(s.kind) for s in specs]
+    args = ["bringup"]
+    if params_file is not None:
+        if not Path(params_file).is_file():
+            raise ConfigError(f"{params_file}: parameter file not found")
+        args += ["--ros-args", "--params-file", str(params_file)]
+    context = Context()
+    rclpy.init(args=args, context=context, domain_id=domain_id)
+    created: dict[str, Any] = {}
+    executor = None
+    thread = None
+    stop = threading.Event()
+    errors: list[BaseException] = []
+    try:
+        executor = SingleThreadedExecutor(context=context)
+        for spec, cls in zip(specs, classes, strict=True):
+            declared = {p.name for p in cls.PARAMS}
+            values = {k: v for k, v in (parameters or {}).items() if k in declared}
+            values.update(spec.parameters)
+            overrides = [Parameter(k, value=v) for k, v in values.items()]
+            if use_sim_time and spec.kind != "simulator":
+                overrides.append(Parameter("use_sim_time", value=True))
+            name = (spec.name or cls.DEFAULT_NAME) + name_suffix
+            node = cls(name, context=context, parameter_overrides=overrides)
+            created[spec.kind if spec.kind not in created else name] = node
+            executor.add_node(node)
+        thread = threading.Thread(target=_spin, args=(executor, stop, errors), name="isolation_monitor-spin",
+                                  daemon=True)
+        thread.start()
+        yield Suite(context, executor, created, domain_id)
+    finally:
+        stop.set()
+        if thread is not None:
+            thread.join(timeout=10.0)
+        for node in created.values():
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
+        for node in created.values():
+            node.destroy_node()
+        context.try_shutdown()
+    if errors:
+        raise errors[0]

@@ -1,0 +1,152 @@
+"""What every node shell shares: QoS profiles, declared-and-validated parameters, the console-script main().
+
+Parameters follow one pattern: each node lists `ParamSpec`s; they are declared in `__init__` with their
+descriptions, an on-set callback validates a candidate set (current values plus the change) without side effects
+and refuses it with the `ConfigError` text as the reason, and a post-set callback applies accepted changes.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from ..core.errors import ConfigError, IsolationMonitorError
+
+# Model outputs, identified modes and the interlock: a late joiner gets the last value.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /diagnostics as ros/diagnostics' updater publishes it.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+# Shaker state subscriptions: reliable, volatile (matches volatile and transient-local publishers alike).
+STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+
+def sensor_qos(reliable: bool = False, depth: int = 0) -> QoSProfile:
+    """`qos_profile_sensor_data` (best effort, keep last 5), optionally RELIABLE and/or with another depth."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or qos_profile_sensor_data.depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else qos_profile_sensor_data.reliability,
+                      durability=qos_profile_sensor_data.durability)
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """A node parameter: name, default (its type is the parameter's type) and what it means, with units."""
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = False
+
+
+def require(condition: bool, message: str) -> None:
+    """Raise ConfigError(message) unless condition holds (for validators)."""
+    if not condition:
+        raise ConfigError(message)
+
+
+def positive(values: Mapping[str, Any], *names: str) -> None:
+    for n in names:
+        v = values[n]
+        require(isinstance(v, int | float) and math.isfinite(v) and v > 0,
+                f"{n} must be a finite number > 0, got {v!r}")
+
+
+def nonnegative(values: Mapping[str, Any], *names: str) -> None:
+    for n in names:
+        v = values[n]
+        require(isinstance(v, int | float) and math.isfinite(v) and v >= 0,
+                f"{n} must be a finite number >= 0, got {v!r}")
+
+
+def topic_names(values: Mapping[str, Any], *names: str) -> None:
+    for n in names:
+        v = values[n]
+        require(isinstance(v, str) and v.startswith("/") and " " not in v,
+                f"{n} must be an absolute topic name such as /a/b, got {v!r}")
+
+
+class ShellNode(Node):
+    """A node whose parameters are declared from `PARAMS`, validated by `validate` and applied by `apply`."""
+
+    PARAMS: tuple[ParamSpec, ...] = ()
+
+    def __init__(self, name: str, *, context: Context | None = None,
+                 parameter_overrides: Sequence[Parameter] | None = None, **kwargs: Any) -> None:
+        super().__init__(name, context=context, parameter_overrides=list(parameter_overrides or ()), **kwargs)
+        for spec in self.PARAMS:
+            self.declare_parameter(spec.name, spec.default,
+                                   ParameterDescriptor(description=spec.description, read_only=spec.read_only))
+        self.validate(self.param_values())  # bad start-up values: ConfigError, the node is not created
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+
+    def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
+        """Current values of this node's parameters, with `changes` applied on top."""
+        values = {spec.name: self.get_parameter(spec.name).value for spec in self.PARAMS}
+        values.update({p.name: p.value for p in changes if p.name in values})
+        return values
+
+    def validate(self, values: Mapping[str, Any]) -> None:
+        """Raise ConfigError if `values` cannot be used. Must not change the node."""
+
+    def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        """Put accepted values into effect."""
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        mine = [p for p in params if p.name in {s.name for s in self.PARAMS}]
+        if not mine:
+            return SetParametersResult(successful=True)
+        try:
+            self.validate(self.param_values(mine))
+        except IsolationMonitorError as exc:
+            self.get_logger().warning(f"refused parameter change: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        changed = {p.name for p in params} & {s.name for s in self.PARAMS}
+        if changed:
+            self.apply(self.param_values(), changed)
+
+
+def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
+    """Console-script body: init an explicit Context, build the node, spin until Ctrl-C, shut down cleanly.
+
+    A ConfigError while building (bad parameters, a facility file with a mistake) is one line and exit status 2.
+    """
+    argv = list(sys.argv if args is None else args)
+    context = Context()
+    rclpy.init(args=argv, context=context)
+    node = None
+    try:
+        try:
+            node = factory(context=context)
+        except (IsolationMonitorError, rclpy.exceptions.ParameterException) as exc:
+            print(f"{argv[0].rsplit('/', 1)[-1] if argv else 'node'}: error: {exc}", file=sys.stderr)
+            return 2
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            executor.shutdown()
+        return 0
+    finally:
+        if node is not None:
+            node.destroy_node()
+        context.try_shutdown()

@@ -1,0 +1,47 @@
+"""Conversions between core/io objects and ROS messages (the only place that knows both)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from ..core.assess import Status
+from ..core.results import Level
+from ..io.layout import Dimension, ModeTable
+
+
+def table_to_msg(table: ModeTable) -> Float64MultiArray:
+    """A mode table as a Float64MultiArray with the labelled dims of io/layout.py."""
+    dims, data = table.to_layout()
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=d.label, size=d.size, stride=d.stride) for d in dims]
+    msg.layout.data_offset = 0
+    msg.data = data
+    return msg
+
+
+def msg_to_table(msg: Float64MultiArray) -> ModeTable:
+    """Parse a mode-table message (DataError if it is not one)."""
+    dims = [Dimension(d.label, d.size, d.stride) for d in msg.layout.dim]
+    return ModeTable.from_layout(dims, list(msg.data))
+
+
+def status_to_msg(status: Status) -> DiagnosticStatus:
+    return DiagnosticStatus(level=bytes([int(status.level)]), name=status.name, message=status.message,
+                            hardware_id=status.hardware_id,
+                            values=[KeyValue(key=k, value=v) for k, v in status.values.items()])
+
+
+def msg_to_status(msg: DiagnosticStatus) -> Status:
+    level = msg.level[0] if isinstance(msg.level, bytes | bytearray) else int(msg.level)
+    return Status(msg.name, Level(level), msg.message, msg.hardware_id, {kv.key: kv.value for kv in msg.values})
+
+
+def diagnostic_array(statuses: Sequence[Status], stamp: Time) -> DiagnosticArray:
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = [status_to_msg(s) for s in statuses]
+    return msg

@@ -1,0 +1,182 @@
+"""deviation_monitor: grades each identified window against the predicted modes; /diagnostics and isolation_ok.
+
+Subscribes to the identifier's window documents and the model's predicted modes, publishes a DiagnosticArray
+every `diagnostics_period_s` (node clock, so sim time works) and the latched `isolation_ok` interlock, which is
+false on ERROR, on a mode above the frequency limit (bridged isolation), when stale, and before the first window.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import fields, replace
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.duration import Duration
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from ..core.assess import Reference, Status, Thresholds, assess, stale_statuses
+from ..core.errors import ConfigError, IsolationMonitorError
+from ..core.model import RigidBodyModel
+from ..core.results import Level
+from ..io.layout import window_from_json
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, run_node, topic_names
+from .convert import diagnostic_array, msg_to_table
+from .model_node import FACILITY_PARAM, PREDICTED_TOPIC, facility_from_param
+
+WINDOW_TOPIC = "/isolation_monitor/window"
+ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
+
+_THRESHOLD_HELP = {
+    "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
+    "frequency_error_pct": "... above which a mode is ERROR, %",
+    "mac_warn": "MAC (on sensor-point shapes) below which a mode is WARN",
+    "mac_error": "MAC below which a mode is ERROR",
+    "damping_warn_pct": "damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)",
+    "damping_error_pct": "damping change above which a mode is ERROR, % (0: off)",
+    "missing_level": "level of a predicted mode not identified in a window: OK, WARN or ERROR",
+    "pair_max_deviation_pct": "identified and predicted modes further apart than this are never paired, %",
+    "pair_min_mac": "... nor modes whose MAC is below this",
+    "gap_warn_pct": "share of a sensor's samples missing above which the sensor is WARN, %",
+    "gap_error_pct": "... and ERROR, % (a sensor rejected by identification is always ERROR)",
+    "max_frequency_hz": "an identified mode above this means a bridged isolation, Hz (0: the facility's limit)",
+}
+
+
+def _threshold_specs() -> tuple[ParamSpec, ...]:
+    defaults = Thresholds()
+    out = []
+    for f in fields(Thresholds):
+        value = getattr(defaults, f.name)
+        default = value.name if isinstance(value, Level) else float(value)
+        out.append(ParamSpec(f.name, default, _THRESHOLD_HELP[f.name]))
+    return tuple(out)
+
+
+def thresholds_from(values: Mapping[str, Any]) -> Thresholds:
+    """Thresholds from parameter values (ConfigError naming the bad one)."""
+    kwargs = {}
+    for f in fields(Thresholds):
+        v = values[f.name]
+        if f.name == "missing_level":
+            if not isinstance(v, str) or v.upper() not in ("OK", "WARN", "ERROR"):
+                raise ConfigError(f"missing_level must be OK, WARN or ERROR, got {v!r}")
+            v = Level[v.upper()]
+        kwargs[f.name] = v
+    return Thresholds(**kwargs)
+
+
+class DeviationMonitorNode(ShellNode):
+    """Thin shell around core.assess: windows in, statuses and the interlock out."""
+
+    DEFAULT_NAME = "deviation_monitor"
+    PARAMS = (
+        FACILITY_PARAM,
+        *_threshold_specs(),
+        ParamSpec("stale_timeout_s", 900.0, "no window for this long (node clock) turns every status STALE, s"),
+        ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s"),
+        ParamSpec("hardware_id", "", "hardware_id of the statuses; empty: the facility name"),
+        ParamSpec("window_topic", WINDOW_TOPIC, "identified windows (std_msgs/String JSON)", read_only=True),
+        ParamSpec("predicted_topic", PREDICTED_TOPIC, "predicted modes (Float64MultiArray)", read_only=True),
+        ParamSpec("isolation_ok_topic", ISOLATION_OK_TOPIC, "interlock output (std_msgs/Bool, latched)",
+                  read_only=True),
+        ParamSpec("diagnostics_topic", "/diagnostics", "diagnostics output", read_only=True),
+    )
+
+    def __init__(self, name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
+        values = self.param_values()
+        self._statuses: tuple[Status, ...] = ()
+        self._isolation_ok: bool | None = None
+        self._last_window = None  # node-clock time of the last window
+        self._fresh = False
+        self.windows = 0
+        self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
+        self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], LATCHED_QOS)
+        self._timer = None
+        self.apply(values, set(values))
+        self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS)
+        self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS)
+        self._publish_ok(False)
+
+    # -- parameters ----------------------------------------------------------------------------------------
+    def validate(self, values: Mapping[str, Any]) -> None:
+        thresholds_from(values)
+        positive(values, "stale_timeout_s", "diagnostics_period_s")
+        topic_names(values, "window_topic", "predicted_topic", "isolation_ok_topic", "diagnostics_topic")
+        if "facility_file" in values:
+            facility_from_param(values["facility_file"])
+
+    def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        self.thresholds = thresholds_from(values)
+        self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
+        if "facility_file" in changed or "hardware_id" in changed:
+            model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
+            ref = Reference.from_model(model)
+            if values["hardware_id"]:
+                ref = replace(ref, hardware_id=values["hardware_id"])
+            self.reference = ref
+            self._statuses = stale_statuses(ref, "waiting for the first identified window")
+        if "diagnostics_period_s" in changed:
+            if self._timer is not None:
+                self.destroy_timer(self._timer)
+            self._timer = self.create_timer(values["diagnostics_period_s"], self._tick)
+
+    # -- inputs --------------------------------------------------------------------------------------------
+    def _on_predicted(self, msg: Float64MultiArray) -> None:
+        try:
+            table = msg_to_table(msg)
+            self.reference = self.reference.with_modes(table.column("frequency_hz"), table.column("damping_ratio"),
+                                                       table.sensor_shapes())
+        except IsolationMonitorError as exc:
+            self.get_logger().error(f"ignoring predicted modes: {exc}")
+            return
+        self.get_logger().info("predicted modes updated: "
+                               + ", ".join(f"{f:.3f} Hz" for f in self.reference.frequency_hz))
+
+    def _on_window(self, msg: String) -> None:
+        try:
+            window, shapes = window_from_json(msg.data)
+            result = assess(self.reference, window, self.thresholds, identified_sensor_shapes=shapes)
+        except IsolationMonitorError as exc:
+            self.get_logger().error(f"ignoring window: {exc}")
+            return
+        self.windows += 1
+        self._statuses = result.statuses
+        self._last_window = self.get_clock().now()
+        self._fresh = True
+        self._publish_ok(result.isolation_ok)
+        self._publish_diagnostics()
+
+    # -- outputs -------------------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        now = self.get_clock().now()
+        if self._fresh and self._last_window is not None and now - self._last_window > self.stale_timeout:
+            self._fresh = False
+            age = (now - self._last_window).nanoseconds * 1e-9
+            self._statuses = stale_statuses(self.reference, f"no identified window for {age:.0f} s",
+                                            self._statuses)
+            self._publish_ok(False)
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        self._diag_pub.publish(diagnostic_array(self._statuses, self.get_clock().now().to_msg()))
+
+    def _publish_ok(self, ok: bool) -> None:
+        if ok != self._isolation_ok:
+            self._isolation_ok = ok
+            self._ok_pub.publish(Bool(data=ok))
+            log = self.get_logger().info if ok else self.get_logger().warning
+            log(f"isolation_ok = {str(ok).lower()}")
+
+    @property
+    def statuses(self) -> tuple[Status, ...]:
+        return self._statuses
+
+    @property
+    def isolation_ok(self) -> bool:
+        return bool(self._isolation_ok)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(DeviationMonitorNode, args)
