@@ -21,7 +21,7 @@ from typing import Any
 
 from .core.errors import ConfigError
 
-NODE_KINDS = ("simulator", "model", "identifier", "monitor")
+NODE_KINDS = ("simulator", "model", "identifier", "monitor", "probe")
 
 
 _NODE_MODULES = {
@@ -29,6 +29,7 @@ _NODE_MODULES = {
     "model": ("model_node", "RigidBodyModelNode"),
     "identifier": ("identifier_node", "ModalIdentifierNode"),
     "monitor": ("monitor_node", "DeviationMonitorNode"),
+    "probe": ("probe", "Probe"),
 }
 
 
@@ -80,13 +81,13 @@ class Suite:
 def _spin(executor: Any, stop: threading.Event, errors: list[BaseException]) -> None:
     from rclpy.executors import ExternalShutdownException
 
-    try:
-        while not stop.is_set():
+    while not stop.is_set():
+        try:
             executor.spin_once(timeout_sec=0.05)
-    except ExternalShutdownException:
-        pass
-    except BaseException as exc:  # kept and re-raised in the caller's thread on exit
-        errors.append(exc)
+        except ExternalShutdownException:
+            return
+        except Exception as exc:  # a failing callback: keep spinning, re-raise in the caller's thread on exit
+            errors.append(exc)
 
 
 @contextmanager
@@ -124,7 +125,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             values = {k: v for k, v in (parameters or {}).items() if k in declared}
             values.update(spec.parameters)
             overrides = [Parameter(k, value=v) for k, v in values.items()]
-            if use_sim_time and spec.kind != "simulator":
+            if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
             name = (spec.name or cls.DEFAULT_NAME) + name_suffix
             node = cls(name, context=context, parameter_overrides=overrides)

@@ -16,6 +16,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.context import Context
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -43,7 +44,8 @@ def sensor_qos(reliable: bool = False, depth: int = 0) -> QoSProfile:
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """A node parameter: name, default (its type is the parameter's type) and what it means, with units."""
+    """A node parameter: name, default (its type is the parameter's type; a `Parameter.Type` for a list that
+    starts empty) and what it means, with units."""
 
     name: str
     default: Any
@@ -95,9 +97,15 @@ class ShellNode(Node):
 
     def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
         """Current values of this node's parameters, with `changes` applied on top."""
-        values = {spec.name: self.get_parameter(spec.name).value for spec in self.PARAMS}
+        values = {spec.name: self._value(spec) for spec in self.PARAMS}
         values.update({p.name: p.value for p in changes if p.name in values})
         return values
+
+    def _value(self, spec: ParamSpec) -> Any:
+        try:
+            return self.get_parameter(spec.name).value
+        except ParameterUninitializedException:  # a typed list declared without a value
+            return []
 
     def validate(self, values: Mapping[str, Any]) -> None:
         """Raise ConfigError if `values` cannot be used. Must not change the node."""
@@ -134,7 +142,7 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
     try:
         try:
             node = factory(context=context)
-        except (IsolationMonitorError, rclpy.exceptions.ParameterException) as exc:
+        except (IsolationMonitorError, ParameterException) as exc:
             print(f"{argv[0].rsplit('/', 1)[-1] if argv else 'node'}: error: {exc}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor(context=context)

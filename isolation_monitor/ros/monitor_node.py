@@ -166,8 +166,10 @@ class DeviationMonitorNode(ShellNode):
         if ok != self._isolation_ok:
             self._isolation_ok = ok
             self._ok_pub.publish(Bool(data=ok))
-            log = self.get_logger().info if ok else self.get_logger().warning
-            log(f"isolation_ok = {str(ok).lower()}")
+            if ok:
+                self.get_logger().info("isolation_ok = true")
+            else:
+                self.get_logger().warning("isolation_ok = false")
 
     @property
     def statuses(self) -> tuple[Status, ...]:

@@ -1,0 +1,74 @@
+"""A listening node for the suite's outputs: the latest diagnostics per status name, isolation_ok, mode tables.
+
+`isolation-monitor up` draws its screen from it, and the tests observe the nodes through it over real DDS.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from std_msgs.msg import Bool, Float64MultiArray
+
+from ..core.assess import Status
+from ..io.layout import ModeTable
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS
+from .convert import msg_to_status, msg_to_table
+from .model_node import PREDICTED_TOPIC
+from .monitor_node import ISOLATION_OK_TOPIC
+
+IDENTIFIED_TOPIC = "/isolation_monitor/identified_modes"
+
+
+class Probe(Node):
+    """Subscribes to /diagnostics, isolation_ok and the mode tables; keeps what it heard (thread-safe reads)."""
+
+    DEFAULT_NAME = "isolation_monitor_probe"
+    PARAMS = ()
+
+    def __init__(self, name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
+        self._lock = threading.Lock()
+        self._statuses: dict[str, Status] = {}
+        self.diagnostics_count = 0
+        self.isolation_ok_history: list[bool] = []
+        self.predicted: ModeTable | None = None
+        self.predicted_count = 0
+        self.identified: ModeTable | None = None
+        self.identified_count = 0
+        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, DIAGNOSTICS_QOS)
+        self.create_subscription(Bool, ISOLATION_OK_TOPIC, self._on_ok, LATCHED_QOS)
+        self.create_subscription(Float64MultiArray, PREDICTED_TOPIC, self._on_predicted, LATCHED_QOS)
+        self.create_subscription(Float64MultiArray, IDENTIFIED_TOPIC, self._on_identified, LATCHED_QOS)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        with self._lock:
+            for s in msg.status:
+                self._statuses[s.name] = msg_to_status(s)
+            self.diagnostics_count += 1
+
+    def _on_ok(self, msg: Bool) -> None:
+        with self._lock:
+            self.isolation_ok_history.append(bool(msg.data))
+
+    def _on_predicted(self, msg: Float64MultiArray) -> None:
+        table = msg_to_table(msg)
+        with self._lock:
+            self.predicted, self.predicted_count = table, self.predicted_count + 1
+
+    def _on_identified(self, msg: Float64MultiArray) -> None:
+        table = msg_to_table(msg)
+        with self._lock:
+            self.identified, self.identified_count = table, self.identified_count + 1
+
+    @property
+    def statuses(self) -> dict[str, Status]:
+        with self._lock:
+            return dict(self._statuses)
+
+    @property
+    def isolation_ok(self) -> bool | None:
+        with self._lock:
+            return self.isolation_ok_history[-1] if self.isolation_ok_history else None

@@ -1,0 +1,180 @@
+"""simulator: publishes the simulated facility's accelerometers as sensor_msgs/Imu, in real time or faster.
+
+    ros2 run isolation_monitor simulator --ros-args -p speed:=10.0 -p publish_clock:=true \
+        -p faults:="['S07:kz=0.6']"
+
+Pacing runs on the steady (wall) clock whatever use_sim_time says, because with `publish_clock` this node is
+the clock: it then publishes /clock at the time of the newest sample and stamps messages on that time line
+(starting at `clock_start_s`); without it, messages are stamped on the node's clock at start-up plus sample time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu
+
+from ..core.errors import ConfigError
+from ..core.model import RigidBodyModel
+from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
+from .imu_codec import ImuEncoder
+from .model_node import FACILITY_PARAM, facility_from_param
+
+_MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead instead of bursting
+
+
+def build_simulation(values: Mapping[str, Any]):
+    """The core Simulator for these parameter values (faults applied); ConfigError on bad values."""
+    from ..core.simulate import Simulator
+
+    facility = facility_from_param(values["facility_file"])
+    faults = [f for f in values["faults"] if f.strip()]
+    model = RigidBodyModel.from_facility(facility)
+    sensor_faults = None
+    if faults:
+        try:
+            from ..core import faults as fault_mod
+        except ImportError:
+            raise ConfigError("faults are not available in this build (core/faults.py missing)") from None
+        model, sensor_faults = fault_mod.apply_faults(model, [fault_mod.parse_fault(f) for f in faults])
+    sim = Simulator(model, values["rate_hz"], seed=int(values["seed"]))
+    return sim, sensor_faults
+
+
+class SimulatorNode(ShellNode):
+    """Thin shell around core.simulate: pulls chunks ahead of time, publishes them on schedule."""
+
+    DEFAULT_NAME = "simulator"
+    PARAMS = (
+        FACILITY_PARAM,
+        ParamSpec("rate_hz", 200.0, "accelerometer output rate, Hz"),
+        ParamSpec("speed", 1.0, "speed-up over real time (10.0 = ten simulated seconds per wall second)"),
+        ParamSpec("publish_clock", False, "publish /clock (the simulated time line) for use_sim_time nodes",
+                  read_only=True),
+        ParamSpec("clock_start_s", 1000.0, "simulated time of the first sample when publish_clock is on, s"),
+        ParamSpec("seed", 0, "random seed of the excitation and sensor noise"),
+        ParamSpec("duration_s", 0.0, "stop publishing after this much simulated time, s (0: run until stopped)"),
+        ParamSpec("faults", Parameter.Type.STRING_ARRAY,
+                  "fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']"),
+        ParamSpec("sensor_reliable", False, "publish sensors RELIABLE instead of the sensor-data (best effort) QoS",
+                  read_only=True),
+        ParamSpec("qos_depth", 0, "history depth of the sensor publishers (0: the profile's default)",
+                  read_only=True),
+        ParamSpec("chunk_s", 0.5, "simulated seconds computed ahead per step of the core simulator, s"),
+    )
+
+    def __init__(self, name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
+        values = self.param_values()
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
+        self.published = 0
+        self.finished = False
+        self._timer = None
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if values["publish_clock"] else None
+        self._sim = None
+        self._facility = facility_from_param(values["facility_file"])
+        self._pubs = [self.create_publisher(Imu, s.topic, qos) for s in self._facility.sensors]
+        self._encoders = [ImuEncoder(s.name) for s in self._facility.sensors]
+        self.apply(values, set(values))
+
+    # -- parameters ----------------------------------------------------------------------------------------
+    def validate(self, values: Mapping[str, Any]) -> None:
+        positive(values, "rate_hz", "speed", "chunk_s")
+        nonnegative(values, "duration_s", "clock_start_s", "qos_depth")
+        require(values["seed"] >= 0, f"seed must be >= 0, got {values['seed']}")
+        require(values["rate_hz"] <= 5000.0, f"rate_hz above 5000 Hz is not supported, got {values['rate_hz']}")
+        if values["facility_file"] != self.get_parameter("facility_file").value and hasattr(self, "_pubs"):
+            facility = facility_from_param(values["facility_file"])
+            require(facility.sensor_names == self._facility.sensor_names
+                    and [s.topic for s in facility.sensors] == [s.topic for s in self._facility.sensors],
+                    "a new facility_file must have the same sensors and topics (restart the node otherwise)")
+        build_simulation(values)  # the facility loads, the faults parse, the rate suits the simulator
+
+    def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        self.speed = float(values["speed"])
+        self.duration_s = float(values["duration_s"])
+        restart = changed - {"speed", "duration_s"}
+        if restart or self._sim is None:
+            self._sim, self._sensor_faults = build_simulation(values)
+            self._chunk_n = max(1, round(values["chunk_s"] * values["rate_hz"]))
+            if self._clock_pub is not None:
+                self._epoch = float(values["clock_start_s"])
+            else:
+                self._epoch = self.get_clock().now().nanoseconds * 1e-9
+            self._pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+            self._next_idx: list[int] = []
+            self._sim_t = 0.0  # simulated time published so far
+            self.finished = False
+            self.get_logger().info(f"simulating {self._facility.name} at {values['rate_hz']:g} Hz, "
+                                   f"speed x{self.speed:g}" + (f", faults {values['faults']}"
+                                                               if values["faults"] else ""))
+        self._anchor_wall = self._steady.now().nanoseconds * 1e-9
+        self._anchor_sim = self._sim_t
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+        period = max(1.0 / (values["rate_hz"] * self.speed), 0.001)
+        self._timer = self.create_timer(period, self._tick, clock=self._steady)
+
+    # -- publishing ----------------------------------------------------------------------------------------
+    def _refill(self) -> None:
+        chunk = self._sim.step(self._chunk_n)
+        if self._sensor_faults is not None:
+            chunk = self._sensor_faults.apply(chunk)
+        self._pending = [chunk.messages(i) for i in range(len(self._pubs))]
+        self._next_idx = [0] * len(self._pubs)
+        self._chunk_end = float(chunk.t[-1]) + 1.0 / self._sim.fs
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        wall = self._steady.now().nanoseconds * 1e-9
+        target = self._anchor_sim + (wall - self._anchor_wall) * self.speed
+        if self.duration_s > 0:
+            target = min(target, self.duration_s)
+        if target - self._sim_t > _MAX_BACKLOG_S:  # stalled (debugger, overload): resynchronise
+            self._anchor_wall, self._anchor_sim = wall, self._sim_t
+            target = self._sim_t
+        while True:
+            if not self._pending:
+                self._refill()
+            exhausted = True
+            for k, (send_t, stamps, xyz) in enumerate(self._pending):
+                i0 = self._next_idx[k]
+                i1 = int(np.searchsorted(send_t, target, side="right"))
+                if i1 > i0:
+                    for buf in self._encoders[k].encode_many(stamps[i0:i1] + self._epoch, xyz[i0:i1]):
+                        self._pubs[k].publish(buf)
+                    self.published += i1 - i0
+                    self._next_idx[k] = i1
+                exhausted = exhausted and i1 >= len(send_t)
+            if not (exhausted and self._chunk_end <= target):
+                break
+            self._refill()
+        self._sim_t = target
+        if self._clock_pub is not None:
+            msg = ClockMsg()
+            ns = round((self._epoch + target) * 1e9)
+            msg.clock.sec, msg.clock.nanosec = divmod(ns, 1_000_000_000)
+            self._clock_pub.publish(msg)
+        if self.duration_s > 0 and target >= self.duration_s:
+            self.finished = True
+            self.get_logger().info(f"finished: {self.duration_s:g} s simulated, {self.published} messages")
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated seconds published so far."""
+        return self._sim_t
+
+    def close(self) -> None:
+        """Stop publishing (bringup calls this before tearing down)."""
+        self.finished = True
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SimulatorNode, args)

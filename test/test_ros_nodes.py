@@ -1,0 +1,124 @@
+"""Model and monitor nodes over real DDS: latched outputs, run-time payload, refused parameters, STALE, teardown."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Imu
+from std_msgs.msg import String
+
+from isolation_monitor.bringup import NodeSpec, bringup
+from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
+from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.layout import window_to_json
+from isolation_monitor.ros.common import LATCHED_QOS
+from isolation_monitor.ros.imu_codec import ImuEncoder, decode, decode_many
+from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
+
+TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
+
+
+@pytest.fixture(scope="module")
+def model() -> RigidBodyModel:
+    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+
+
+def window(model, scale=1.0, extra=()) -> str:
+    modes = tuple(IdentifiedMode(m.frequency_hz * scale, m.damping_ratio, m.shape) for m in model.damped_modes())
+    chans = tuple(ChannelQuality(s, True) for s in model.facility.sensor_names)
+    w = WindowResult(0.0, 60.0, modes + tuple(extra), DataQuality(channels=chans, n_samples=1200))
+    return window_to_json(w, model.sensor_map())
+
+
+@pytest.mark.parametrize("frame_id", ["", "A1", "sensor_with_a_long_name"])
+def test_imu_codec_matches_rclpy_serialization(frame_id):
+    enc = ImuEncoder(frame_id, variance=1e-10)
+    buf = enc.encode(12, 345_000_000, 0.1, -0.2, 9.81)
+    msg = deserialize_message(buf, Imu)
+    assert msg.header.frame_id == frame_id and msg.header.stamp.sec == 12
+    assert (msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z) == (0.1, -0.2, 9.81)
+    assert msg.orientation_covariance[0] == -1 and msg.linear_acceleration_covariance[8] == 1e-10
+    assert len(serialize_message(msg)) == len(buf)  # padding bytes are unspecified in CDR
+    assert decode(buf) == pytest.approx((12.345, 0.1, -0.2, 9.81))
+    t, xyz = decode_many(enc.encode_many(np.array([1.5, 2.25]), np.array([[1, 2, 3], [4, 5, 6.0]])))
+    np.testing.assert_allclose(t, [1.5, 2.25])
+    np.testing.assert_array_equal(xyz, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_model_node_latches_and_follows_payload(model):
+    with bringup(["model", "probe"], name_suffix="_payload") as suite:
+        probe, node = suite.node("probe"), suite.node("model")
+        assert suite.wait_until(lambda: probe.predicted is not None, TIMEOUT)
+        f0 = probe.predicted.column("frequency_hz")
+        np.testing.assert_allclose(f0, [m.frequency_hz for m in model.damped_modes()])
+        assert probe.predicted.sensor_names == model.facility.sensor_names
+        # a bad value is refused with its reason, the node keeps its model and keeps working
+        bad = node.set_parameters([Parameter("payload_position_m", value=[0.0, 1.0])])[0]
+        assert not bad.successful and "payload_position_m" in bad.reason
+        bad = node.set_parameters([Parameter("facility_file", value="/nonexistent.yaml")])[0]
+        assert not bad.successful and "not found" in bad.reason
+        n = probe.predicted_count
+        good = node.set_parameters_atomically([Parameter("payload_mass_kg", value=35000.0),
+                                               Parameter("payload_position_m", value=[0.0, 0.0, 6.0])])
+        assert good.successful
+        assert suite.wait_until(lambda: probe.predicted_count > n, TIMEOUT)
+        assert np.all(probe.predicted.column("frequency_hz")[:3] < f0[:3])  # heavier: lower pitch/roll/heave
+
+
+def test_bad_start_up_parameters_raise_one_clear_error():
+    with pytest.raises(ConfigError, match="mac_error"), \
+            bringup([NodeSpec("monitor", parameters={"mac_error": 0.95})], name_suffix="_bad"):
+        pass
+
+
+def test_monitor_grades_windows_interlocks_and_goes_stale(model):
+    params = {"stale_timeout_s": 1.0, "diagnostics_period_s": 0.2}
+    with bringup([NodeSpec("monitor", parameters=params), "probe"], name_suffix="_mon") as suite:
+        probe, monitor = suite.node("probe"), suite.node("monitor")
+        pub = monitor.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS)
+        assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)  # nothing identified yet
+        assert suite.wait_until(lambda: probe.statuses.get("isolation_monitor: isolation") is not None, TIMEOUT)
+        assert probe.statuses["isolation_monitor: isolation"].level == Level.STALE
+
+        pub.publish(String(data=window(model)))
+        assert suite.wait_until(lambda: probe.isolation_ok is True, TIMEOUT)
+        st = probe.statuses
+        assert st["isolation_monitor: mode 1 (pitch)"].level == Level.OK
+        assert st["isolation_monitor: mode 1 (pitch)"].hardware_id == model.facility.name
+        assert "frequency deviation (%)" in st["isolation_monitor: mode 1 (pitch)"].values
+        assert st["isolation_monitor: sensor A3"].level == Level.OK
+
+        bridged = IdentifiedMode(4.2, 0.02, model.damped_modes()[0].shape)
+        pub.publish(String(data=window(model, extra=(bridged,))))
+        assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
+        assert probe.statuses["isolation_monitor: isolation"].level == Level.ERROR
+
+        pub.publish(String(data=window(model, scale=1.03)))
+        assert suite.wait_until(
+            lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.WARN, TIMEOUT)
+        assert probe.isolation_ok is True
+        # refused at run time, with the reason; the node goes on grading
+        res = monitor.set_parameters([Parameter("frequency_error_pct", value=1.0)])[0]
+        assert not res.successful and "frequency_error_pct" in res.reason
+        assert monitor.set_parameters([Parameter("frequency_warn_pct", value=5.0)])[0].successful
+        pub.publish(String(data=window(model, scale=1.03)))
+        assert suite.wait_until(
+            lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.OK, TIMEOUT)
+        # no more windows: STALE and the interlock opens
+        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: isolation"].level == Level.STALE, TIMEOUT)
+        assert probe.isolation_ok is False
+        assert probe.statuses["isolation_monitor: mode 1 (pitch)"].values  # last values kept
+
+
+def test_bringup_leaves_no_threads_behind():
+    before = threading.active_count()
+    for i in range(3):
+        with bringup(["model"], name_suffix=f"_cycle{i}") as suite:
+            assert suite.node("model").model is not None
+    assert threading.active_count() == before
