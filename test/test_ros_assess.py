@@ -164,3 +164,22 @@ def test_reference_update_keeps_names_on_the_same_motions(model):
     moved = ref.with_modes(ref.frequency_hz[perm], ref.damping_ratio[perm], ref.sensor_shapes[perm])
     np.testing.assert_array_equal(moved.frequency_hz, ref.frequency_hz)
     np.testing.assert_array_equal(moved.sensor_shapes, ref.sensor_shapes)
+
+
+def test_shaker_log_tags_and_policies():
+    from isolation_monitor.core.assess import RUNNING_TAG, ShakerLog
+
+    log = ShakerLog("skip_running")
+    log.set_running(0.0, False)
+    log.set_phase(0.0, "setup")
+    log.set_running(100.0, True)
+    log.set_phase(100.0, "sine sweep")
+    log.set_running(200.0, False)
+    assert log.tags(10.0, 90.0) == ("phase:setup",)
+    assert log.tags(50.0, 150.0) == (RUNNING_TAG, "phase:setup", "phase:sine sweep")
+    assert log.tags(210.0, 300.0) == ("phase:sine sweep",)
+    assert not log.keep(log.tags(150.0, 250.0)) and log.keep(log.tags(210.0, 300.0))
+    assert ShakerLog("only_running").keep((RUNNING_TAG,)) and not ShakerLog("only_running").keep(())
+    assert ShakerLog().keep(())
+    with pytest.raises(ConfigError, match="shaker_policy"):
+        ShakerLog("sometimes")

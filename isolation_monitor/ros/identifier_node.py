@@ -1,0 +1,328 @@
+"""modal_identifier: facility Imu topics in, identified modes (+ uncertainties) and data quality out.
+
+Three stages, so that a window's identification never holds up the reception of samples:
+  1. raw subscription callbacks (executor thread) only append the serialized message to a per-sensor list;
+  2. a pump thread decodes them with numpy at fixed CDR offsets, aligns the sensors by header stamp
+     (core StreamAligner) into uniform rows and hands the rows to the worker;
+  3. the worker (a child process by default, so even the GIL is not shared; or a thread) runs the core
+     ModalPipeline and returns each finished window, which the pump publishes.
+Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (oldest dropped and
+counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows (`shaker_policy`).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from ..core.assess import PREFIX, SHAKER_POLICIES, ShakerLog, Status
+from ..core.errors import IsolationMonitorError
+from ..core.model import RigidBodyModel
+from ..core.results import Level, WindowResult
+from ..io.layout import identified_table, window_to_json
+from .common import (
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    STATE_QOS,
+    ParamSpec,
+    ShellNode,
+    positive,
+    require,
+    run_node,
+    sensor_qos,
+    topic_names,
+)
+from .convert import diagnostic_array, table_to_msg
+from .imu_codec import decode_many
+from .model_node import FACILITY_PARAM, facility_from_param
+from .monitor_node import WINDOW_TOPIC
+from .probe import IDENTIFIED_TOPIC
+
+IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
+WORKERS = ("process", "thread")
+
+
+def pipeline_config(values: Mapping[str, Any]):
+    """The core PipelineConfig for these parameter values (ConfigError on bad ones)."""
+    from ..core.pipeline import PipelineConfig
+
+    return PipelineConfig(window_s=float(values["window_s"]), overlap=float(values["overlap"]))
+
+
+def _identify_loop(model: RigidBodyModel, fs: float, config: Any, inbox: Any, outbox: Any) -> None:
+    """Worker body (thread or child process): rows in, finished windows out, until a None arrives."""
+    from ..core.pipeline import ModalPipeline
+
+    pipeline = ModalPipeline(model, fs, config)
+    while True:
+        item = inbox.get()
+        if item is None:
+            break
+        t, data = item
+        try:
+            windows = pipeline.push(t, data)
+        except IsolationMonitorError as exc:
+            outbox.put(("error", str(exc)))
+            continue
+        for w in windows:
+            outbox.put(("window", w))
+        outbox.put(("done", len(t)))
+
+
+class IdentificationWorker:
+    """Runs `_identify_loop` in a child process ('process') or a thread ('thread'); rows in, windows out."""
+
+    def __init__(self, kind: str, model: RigidBodyModel, fs: float, config: Any) -> None:
+        if kind == "process":
+            ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
+            self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
+            self._runner = ctx.Process(target=_identify_loop, args=(model, fs, config, self._inbox, self._outbox),
+                                       name="isolation_monitor-identify", daemon=True)
+        else:
+            self._inbox, self._outbox = queue.Queue(), queue.Queue()
+            self._runner = threading.Thread(target=_identify_loop, args=(model, fs, config, self._inbox,
+                                                                         self._outbox),
+                                            name="isolation_monitor-identify", daemon=True)
+        self._runner.start()
+        self.pending_rows = 0  # rows handed over and not yet processed
+
+    def submit(self, t: np.ndarray, data: np.ndarray) -> None:
+        self.pending_rows += len(t)
+        self._inbox.put((t, data))
+
+    def poll(self) -> tuple[list[WindowResult], list[str]]:
+        windows, errors = [], []
+        while True:
+            try:
+                kind, value = self._outbox.get_nowait()
+            except queue.Empty:
+                return windows, errors
+            if kind == "window":
+                windows.append(value)
+            elif kind == "done":
+                self.pending_rows -= value
+            else:
+                errors.append(value)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        self._inbox.put(None)
+        self._runner.join(timeout_s)
+        if isinstance(self._runner, mp.process.BaseProcess):
+            if self._runner.is_alive():
+                self._runner.terminate()
+                self._runner.join(2.0)
+            self._inbox.close()
+            self._outbox.close()
+            self._inbox.join_thread()
+            self._outbox.join_thread()
+
+
+class ModalIdentifierNode(ShellNode):
+    """Thin shell around core StreamAligner + ModalPipeline with lossless, bounded-memory reception."""
+
+    DEFAULT_NAME = "modal_identifier"
+    PARAMS = (
+        FACILITY_PARAM,
+        ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
+                  read_only=True),
+        ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True),
+        ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 1)", read_only=True),
+        ParamSpec("sensor_reliable", False, "subscribe to sensors RELIABLE instead of sensor-data (best effort)",
+                  read_only=True),
+        ParamSpec("qos_depth", 0, "history depth of the sensor subscriptions (0: the profile's default, 5; "
+                  "use >= 1000 at 1 kHz)", read_only=True),
+        ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
+                  "'thread'", read_only=True),
+        ParamSpec("pump_period_s", 0.1, "how often received samples are decoded, aligned and handed on, s"),
+        ParamSpec("max_backlog_s", 120.0, "data waiting for the worker beyond this is dropped (oldest first), s"),
+        ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
+                  "silent in the identifier status, s"),
+        ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
+                  "(ambient only) or 'only_running'"),
+        ParamSpec("shaker_running_topic", "/shaker/running", "shaker running state (std_msgs/Bool)",
+                  read_only=True),
+        ParamSpec("shaker_phase_topic", "/shaker/phase", "shaker test phase (std_msgs/String)", read_only=True),
+        ParamSpec("identified_topic", IDENTIFIED_TOPIC, "identified modes (Float64MultiArray, latched)",
+                  read_only=True),
+        ParamSpec("window_topic", WINDOW_TOPIC, "identified windows with data quality (String JSON, latched)",
+                  read_only=True),
+    )
+
+    def __init__(self, name: str | None = None, **kwargs: Any) -> None:
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
+        values = self.param_values()
+        self.model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
+        self.facility = self.model.facility
+        self.fs = float(values["rate_hz"])
+        self._sensor_map = self.model.sensor_map()
+        n = len(self.facility.sensors)
+        self._lock = threading.Lock()
+        self._raw: list[list[bytes]] = [[] for _ in range(n)]
+        self.received = np.zeros(n, np.int64)
+        self.dropped_rows = 0
+        self.windows: list[WindowResult] = []  # the most recent windows (bounded)
+        self.window_count = 0
+        self.errors: list[str] = []
+        self._last_wall = np.full(n, np.nan)
+        self._latest_stamp = float("nan")
+        self.apply(values, set(values))
+        self._shaker = ShakerLog(values["shaker_policy"])
+
+        from ..core.align import StreamAligner
+
+        self._aligner = StreamAligner(n, self.fs)
+        self._worker = IdentificationWorker(values["worker"], self.model, self.fs, pipeline_config(values))
+        self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
+        self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
+        group = MutuallyExclusiveCallbackGroup()
+        for i, s in enumerate(self.facility.sensors):
+            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True, callback_group=group)
+        self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS)
+        self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS)
+        self.create_timer(1.0, self._publish_status)
+        self._stop = threading.Event()
+        self._pump = threading.Thread(target=self._pump_loop, name="isolation_monitor-pump", daemon=True)
+        self._pump.start()
+
+    # -- parameters ----------------------------------------------------------------------------------------
+    def validate(self, values: Mapping[str, Any]) -> None:
+        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s")
+        require(0 <= values["overlap"] < 1, f"overlap must lie in [0, 1), got {values['overlap']}")
+        require(values["worker"] in WORKERS, f"worker must be one of {', '.join(WORKERS)}, got {values['worker']!r}")
+        require(values["shaker_policy"] in SHAKER_POLICIES,
+                f"shaker_policy must be one of {', '.join(SHAKER_POLICIES)}, got {values['shaker_policy']!r}")
+        require(values["qos_depth"] >= 0, f"qos_depth must be >= 0, got {values['qos_depth']}")
+        require(values["window_s"] * values["rate_hz"] >= 64,
+                f"window_s x rate_hz = {values['window_s'] * values['rate_hz']:g} samples; at least 64 are needed")
+        topic_names(values, "shaker_running_topic", "shaker_phase_topic", "identified_topic", "window_topic")
+        facility_from_param(values["facility_file"])
+        pipeline_config(values)
+
+    def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
+        self.pump_period_s = float(values["pump_period_s"])
+        self.max_backlog_rows = int(values["max_backlog_s"] * values["rate_hz"])
+        self.silence_timeout_s = float(values["silence_timeout_s"])
+        if "shaker_policy" in changed and hasattr(self, "_shaker"):
+            self._shaker = replace(self._shaker, policy=values["shaker_policy"])
+
+    # -- reception (executor thread): as little as possible --------------------------------------------------
+    def _make_callback(self, i: int):
+        raw, lock = self._raw[i], self._lock
+
+        def on_imu(buf: bytes) -> None:
+            with lock:
+                raw.append(buf)
+
+        return on_imu
+
+    def _on_running(self, msg: Bool) -> None:
+        with self._lock:
+            self._shaker.set_running(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+
+    def _on_phase(self, msg: String) -> None:
+        with self._lock:
+            self._shaker.set_phase(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+
+    # -- pump thread ---------------------------------------------------------------------------------------
+    def _pump_loop(self) -> None:
+        while not self._stop.wait(self.pump_period_s):
+            try:
+                self._pump_once()
+            except Exception as exc:  # keep receiving whatever a bad batch did; report it
+                self.errors.append(f"pump: {exc!r}")
+                self.get_logger().error(f"pump failed: {exc!r}")
+
+    def _pump_once(self) -> None:
+        with self._lock:
+            batches = [b[:] for b in self._raw]
+            for b in self._raw:
+                b.clear()
+        now = time.monotonic()
+        for i, bufs in enumerate(batches):
+            if not bufs:
+                continue
+            stamps, xyz = decode_many(bufs)
+            self.received[i] += len(bufs)
+            self._last_wall[i] = now
+            self._latest_stamp = max(float(stamps.max()), self._latest_stamp) if np.isfinite(
+                self._latest_stamp) else float(stamps.max())
+            self._aligner.add(i, stamps, xyz)
+        t, data = self._aligner.pop()
+        if len(t):
+            if self._worker.pending_rows + len(t) > self.max_backlog_rows:
+                self.dropped_rows += len(t)  # the worker cannot keep up: drop, count, report
+            else:
+                self._worker.submit(t, data)
+        windows, errors = self._worker.poll()
+        self.errors.extend(errors)
+        del self.errors[:-20]
+        for w in windows:
+            self._publish_window(w)
+
+    def _publish_window(self, w: WindowResult) -> None:
+        with self._lock:
+            tags = self._shaker.tags(w.start_s, w.end_s)
+            keep = self._shaker.keep(tags)
+        w = replace(w, tags=tuple(w.tags) + tags)
+        self.window_count += 1
+        self.windows = [*self.windows[-9:], w]
+        if not keep:
+            self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s not assessed ({self._shaker.policy})")
+            return
+        table = identified_table(w.modes, self._sensor_map, self.facility.sensor_names)
+        self._ident_pub.publish(table_to_msg(table))
+        self._window_pub.publish(String(data=window_to_json(w, self._sensor_map)))
+        self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s: "
+                               + ", ".join(f"{m.frequency_hz:.3f} Hz" for m in sorted(w.modes,
+                                                                                     key=lambda m: m.frequency_hz)))
+
+    # -- own status ----------------------------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        now = time.monotonic()
+        values = {"windows": str(self.window_count), "dropped samples": str(self.dropped_rows),
+                  "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
+        silent = []
+        for i, s in enumerate(self.facility.sensors):
+            values[f"{s.name} messages"] = str(int(self.received[i]))
+            age = now - self._last_wall[i]
+            if not np.isfinite(age) or age > self.silence_timeout_s:
+                silent.append(s.name)
+        level, message = Level.OK, "receiving all sensors"
+        if silent:
+            level, message = Level.WARN, f"no messages from {', '.join(silent)}"
+        if self.dropped_rows:
+            level, message = Level.WARN, f"{message}; {self.dropped_rows} samples dropped (identification too slow)"
+        if self.errors:
+            message += f"; last error: {self.errors[-1]}"
+        status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)
+        self._diag_pub.publish(diagnostic_array([status], self.get_clock().now().to_msg()))
+
+    def close(self) -> None:
+        """Stop the pump and the worker (bringup calls this; destroy_node does too)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._pump.join(5.0)
+        self._worker.close()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ModalIdentifierNode, args)
+
