@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -132,9 +133,15 @@ class Facility:
 # Parsing and validation of a plain mapping (from YAML or JSON)
 
 _TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "requirements", "gravity")
-_BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "note")
+_BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "orientation_deg", "note")
 _SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
 _SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
+TOP_LEVEL = "top level"  # the key path reported for problems with the file as a whole
+
+
+def _is_list(value: Any) -> bool:
+    """A YAML list or a numpy array (facilities built in code), never a string."""
+    return isinstance(value, Sequence | np.ndarray) and not isinstance(value, str | bytes)
 _REQ_KEYS = ("max_frequency_hz", "transmissibility_db", "test_band_hz")
 
 
@@ -149,51 +156,51 @@ class _Parser:
 
     def mapping(self, value: Any, key: str, allowed: Sequence[str], required: Sequence[str]) -> Mapping:
         if not isinstance(value, Mapping):
-            raise self.fail(key, f"expected a mapping of keys, got {type(value).__name__}")
+            got = "an empty file" if value is None and key == TOP_LEVEL else f"a {_kind(value)}"
+            raise self.fail(key, f"expected a mapping of keys ({', '.join(required) or 'key: value'}), got {got}")
         for k in value:
             if k not in allowed:
-                near = difflib.get_close_matches(str(k), allowed, n=1)
+                near = difflib.get_close_matches(str(k), allowed, n=1, cutoff=0.5)
                 hint = f"; did you mean {near[0]!r}?" if near else f"; valid keys: {', '.join(allowed)}"
-                raise self.fail(f"{key}.{k}" if key else str(k), f"unknown key{hint}")
+                raise self.fail(f"{key}.{k}" if key != TOP_LEVEL else str(k), f"unknown key {str(k)!r}{hint}")
         for k in required:
             if k not in value:
-                raise self.fail(key or "<top>", f"missing required key {k!r}")
+                raise self.fail(key, f"missing required key {k!r}")
         return value
 
     def number(self, value: Any, key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"expected a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise self.fail(key, f"expected a number, got {_show(value)}")
         x = float(value)
         if not math.isfinite(x):
-            raise self.fail(key, f"expected a finite number, got {value!r}")
+            raise self.fail(key, f"expected a finite number, got {_show(value)}")
         if positive and x <= 0:
-            raise self.fail(key, f"must be positive, got {value!r}")
+            raise self.fail(key, f"must be positive, got {_show(value)}")
         if nonnegative and x < 0:
-            raise self.fail(key, f"must not be negative, got {value!r}")
+            raise self.fail(key, f"must not be negative, got {_show(value)}")
         return x
 
     def vector(self, value: Any, key: str, n: int = 3, *, positive: bool = False,
                nonnegative: bool = False) -> np.ndarray:
-        if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != n:
-            raise self.fail(key, f"expected a list of {n} numbers, got {value!r}")
+        if not _is_list(value) or len(value) != n:
+            raise self.fail(key, f"expected a list of {n} numbers, got {_show(value)}")
         return np.array([self.number(v, f"{key}[{i}]", positive=positive, nonnegative=nonnegative)
                          for i, v in enumerate(value)])
 
     def matrix3(self, value: Any, key: str) -> np.ndarray:
-        if (not isinstance(value, Sequence) or isinstance(value, str) or len(value) != 3
-                or any(not isinstance(row, Sequence) or isinstance(row, str) or len(row) != 3 for row in value)):
-            raise self.fail(key, f"expected a 3x3 list of lists, got {value!r}")
+        if not _is_list(value) or len(value) != 3 or any(not _is_list(row) or len(row) != 3 for row in value):
+            raise self.fail(key, f"expected a 3x3 list of lists [[Ixx, Ixy, Ixz], [..], [..]], got {_show(value)}")
         return np.array([[self.number(v, f"{key}[{i}][{j}]") for j, v in enumerate(row)]
                          for i, row in enumerate(value)])
 
     def name(self, value: Any, key: str) -> str:
         if not isinstance(value, str) or not value.strip():
-            raise self.fail(key, f"expected a non-empty name, got {value!r}")
+            raise self.fail(key, f"expected a non-empty name, got {_show(value)}")
         return value
 
     def sequence(self, value: Any, key: str) -> Sequence:
-        if not isinstance(value, Sequence) or isinstance(value, str):
-            raise self.fail(key, f"expected a list, got {type(value).__name__}")
+        if not _is_list(value):
+            raise self.fail(key, f"expected a list, got a {_kind(value)}")
         return value
 
     def rotation(self, item: Mapping, key: str) -> np.ndarray:
@@ -201,6 +208,21 @@ class _Parser:
             return np.eye(3)
         rpy = np.radians(self.vector(item["orientation_deg"], f"{key}.orientation_deg"))
         return rotation_from_rpy(*rpy)
+
+
+def _kind(value: Any) -> str:
+    """A user's word for a parsed value's type."""
+    if isinstance(value, Mapping):
+        return "mapping"
+    if _is_list(value):
+        return "list"
+    return "null" if value is None else type(value).__name__
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """A value for an error message, cut short so the message stays one readable line."""
+    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _check_inertia(p: _Parser, inertia: np.ndarray, key: str) -> None:
@@ -237,29 +259,29 @@ def _body(p: _Parser, item: Any, key: str) -> Body:
         _check_inertia(p, inertia, f"{key}.inertia")
     else:
         inertia = np.zeros((3, 3))  # a point mass
-    return Body(name=name, mass=mass, center=center, inertia=inertia)
+    rot = p.rotation(item, key)  # body axes -> facility axes; the shapes above are given in body axes
+    return Body(name=name, mass=mass, center=center, inertia=rot @ inertia @ rot.T)
 
 
 def _support(p: _Parser, item: Any, key: str) -> Support:
     item = p.mapping(item, key, _SUPPORT_KEYS, ("name", "position", "stiffness"))
+    name = p.name(item["name"], f"{key}.name")
+    position = p.vector(item["position"], f"{key}.position")
+    stiffness = p.vector(item["stiffness"], f"{key}.stiffness", nonnegative=True)
     damping = (p.vector(item["damping"], f"{key}.damping", nonnegative=True)
                if "damping" in item else np.zeros(3))
-    return Support(
-        name=p.name(item["name"], f"{key}.name"),
-        position=p.vector(item["position"], f"{key}.position"),
-        stiffness=p.vector(item["stiffness"], f"{key}.stiffness", nonnegative=True),
-        damping=damping,
-        rotation=p.rotation(item, key),
-    )
+    return Support(name=name, position=position, stiffness=stiffness, damping=damping,
+                   rotation=p.rotation(item, key))
 
 
 def _sensor(p: _Parser, item: Any, key: str) -> Sensor:
     item = p.mapping(item, key, _SENSOR_KEYS, ("name", "topic", "position"))
+    name = p.name(item["name"], f"{key}.name")
     topic = p.name(item["topic"], f"{key}.topic")
     if not topic.startswith("/"):
         raise p.fail(f"{key}.topic", f"topic must be absolute (start with '/'), got {topic!r}")
-    return Sensor(name=p.name(item["name"], f"{key}.name"), topic=topic,
-                  position=p.vector(item["position"], f"{key}.position"), rotation=p.rotation(item, key))
+    return Sensor(name=name, topic=topic, position=p.vector(item["position"], f"{key}.position"),
+                  rotation=p.rotation(item, key))
 
 
 def _requirements(p: _Parser, item: Any) -> Requirements:
@@ -279,35 +301,41 @@ def _requirements(p: _Parser, item: Any) -> Requirements:
     return req
 
 
-def _unique(p: _Parser, names: Sequence[str], key: str) -> None:
+def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> None:
     seen: dict[str, int] = {}
     for i, n in enumerate(names):
         if n in seen:
-            raise p.fail(f"{key}[{i}].name", f"duplicate name {n!r} (also {key}[{seen[n]}])")
+            raise p.fail(f"{key}[{i}].{what}", f"duplicate {what} {n!r} (also {key}[{seen[n]}])")
         seen[n] = i
 
 
+def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
+    """Parse the non-empty list `data[key]` item by item, then check its names are unique."""
+    raw = p.sequence(data[key], key)
+    if len(raw) == 0:
+        raise p.fail(key, "at least one entry is needed, got an empty list")
+    items = tuple(parse(p, item, f"{key}[{i}]") for i, item in enumerate(raw))
+    _unique(p, [x.name for x in items], key)
+    return items
+
+
 def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
-    """Validate a parsed facility file and build the `Facility`; raises `FacilityError` on the first problem."""
+    """Validate a parsed facility file and build the `Facility`; raises `FacilityError` on the first problem.
+
+    Checks go in file order (name, bodies, supports, sensors, requirements, gravity), each list item by item,
+    then the checks that need the whole model (inertia, unrestrained motions, observability).
+    """
     p = _Parser(source)
-    data = p.mapping(data, "", _TOP_KEYS, ("name", "bodies", "supports", "sensors"))
-    bodies = tuple(_body(p, b, f"bodies[{i}]") for i, b in enumerate(p.sequence(data["bodies"], "bodies")))
-    supports = tuple(_support(p, s, f"supports[{i}]")
-                     for i, s in enumerate(p.sequence(data["supports"], "supports")))
-    sensors = tuple(_sensor(p, s, f"sensors[{i}]") for i, s in enumerate(p.sequence(data["sensors"], "sensors")))
-    if not bodies:
-        raise p.fail("bodies", "at least one body is needed")
-    if not supports:
-        raise p.fail("supports", "at least one support is needed")
-    _unique(p, [b.name for b in bodies], "bodies")
-    _unique(p, [s.name for s in supports], "supports")
-    _unique(p, [s.name for s in sensors], "sensors")
-    topics = [s.topic for s in sensors]
-    for i, t in enumerate(topics):
-        if topics.index(t) != i:
-            raise p.fail(f"sensors[{i}].topic", f"topic {t!r} is used by two sensors")
+    data = p.mapping(data, TOP_LEVEL, _TOP_KEYS, ("name", "bodies", "supports", "sensors"))
+    name = p.name(data["name"], "name")
+    if "description" in data and not isinstance(data["description"], str):
+        raise p.fail("description", f"expected text, got a {_kind(data['description'])}")
+    bodies = _items(p, data, "bodies", _body)
+    supports = _items(p, data, "supports", _support)
+    sensors = _items(p, data, "sensors", _sensor)
+    _unique(p, [s.topic for s in sensors], "sensors", "topic")
     facility = Facility(
-        name=p.name(data["name"], "name"),
+        name=name,
         bodies=bodies,
         supports=supports,
         sensors=sensors,
@@ -321,20 +349,20 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
 
 def check_physics(facility: Facility) -> None:
     """Checks that need the assembled model: total inertia, restrained rigid-body motions, observability."""
-    from .model import RigidBodyModel, sensor_map  # local import: model builds on this module
+    from .model import RigidBodyModel, null_motions, sensor_map  # local import: model builds on this module
 
     p = _Parser(facility.source)
     model = RigidBodyModel.from_facility(facility, check=False)
     jeig = np.linalg.eigvalsh(model.mass_properties.inertia)
     if jeig[0] <= 1e-12 * max(jeig[-1], 1e-300):
         raise p.fail("bodies", "the parts have no rotational inertia about some axis (all point masses on a line?)")
-    free = model.unrestrained_motions()
+    free = null_motions(model.K)
     if free:
-        raise p.fail("supports", f"supports leave rigid-body motion unrestrained (stiffness matrix singular): "
-                                 f"{'; '.join(free)}")
-    if facility.sensors:
-        h = sensor_map(facility.sensors, model.mass_properties.cg)
-        rank = np.linalg.matrix_rank(h, tol=1e-9 * np.linalg.norm(h))
-        if rank < 6:
-            raise p.fail("sensors", f"sensors observe only {rank} of the 6 rigid-body motions; "
-                                    f"add a triaxial sensor away from the line/point of the others")
+        raise p.fail("supports", f"the supports leave {len(free)} rigid-body motion(s) unrestrained "
+                                 f"({', '.join(free)}): the stiffness matrix is singular; add stiffness that "
+                                 f"resists them")
+    h = sensor_map(facility.sensors, model.mass_properties.cg)
+    blind = null_motions(h)
+    if blind:
+        raise p.fail("sensors", f"the sensors observe only {6 - len(blind)} of the 6 rigid-body motions (not "
+                                f"{', '.join(blind)}); add a triaxial sensor off the line through the others")

@@ -78,6 +78,11 @@ class Mode:
     energy: np.ndarray  # modal kinetic-energy fraction per generalised coordinate (sums to 1)
     complex_shape: np.ndarray | None = None
 
+    @property
+    def damped_frequency_hz(self) -> float:
+        """Frequency of the decaying oscillation, f·√(1 − ζ²) (= Im λ / 2π for a damped mode)."""
+        return self.frequency_hz * float(np.sqrt(max(1.0 - self.damping_ratio**2, 0.0)))
+
     def to_dict(self) -> dict:
         return {"index": self.index, "frequency_hz": self.frequency_hz, "damping_ratio": self.damping_ratio,
                 "label": self.label, "shape": [float(x) for x in self.shape],
@@ -85,10 +90,20 @@ class Mode:
 
 
 def energy_fractions(shape: np.ndarray, mass: np.ndarray) -> np.ndarray:
-    """Kinetic-energy share of each generalised coordinate in a mode: φᵢ (Mφ)ᵢ / φᵀMφ."""
-    s = np.real(shape)
-    e = s * (mass @ s)
-    return e / e.sum()
+    """Kinetic-energy share of each generalised coordinate in a mode; non-negative, sums to 1.
+
+    Translations get m·uᵢ² exactly. The rotational energy θᵀJθ is exact as a total; with a full inertia tensor
+    its cross terms belong to no single axis, so it is shared over θx, θy, θz in proportion to Jᵢᵢθᵢ².
+    """
+    s = np.real(np.asarray(shape))
+    m = np.asarray(mass, float)
+    e = np.empty(6)
+    e[:3] = np.diag(m)[:3] * s[:3] ** 2
+    rot = s[3:] @ m[3:, 3:] @ s[3:]
+    diag = np.diag(m)[3:] * s[3:] ** 2
+    e[3:] = rot * diag / diag.sum() if diag.sum() > 0 else 0.0
+    total = e.sum()
+    return e / total if total > 0 else np.full(6, 1.0 / 6.0)
 
 
 def mode_label(energy: np.ndarray, threshold: float = 0.2) -> str:
@@ -99,17 +114,37 @@ def mode_label(energy: np.ndarray, threshold: float = 0.2) -> str:
     return "+".join(names)
 
 
+def null_motions(a: np.ndarray, rtol: float = 1e-9) -> list[str]:
+    """Names of the motions q with a·q ≈ 0 (a: any matrix over the 6 generalised coordinates).
+
+    The null space is put in reduced form (pivoted QR), so e.g. vertical-only supports give exactly
+    'surge', 'sway', 'yaw' rather than an arbitrary mix of them.
+    """
+    _, sv, vt = np.linalg.svd(np.asarray(a, float))
+    sv = np.concatenate([sv, np.zeros(6 - sv.size)])
+    null = vt.T[:, sv <= rtol * max(float(sv.max()), 1e-300)]
+    if null.shape[1] == 0:
+        return []
+    _, _, piv = scipy.linalg.qr(null.T, pivoting=True)
+    basis = null @ np.linalg.inv(null[piv[: null.shape[1]], :])
+    return [mode_label(b**2 / np.sum(b**2), threshold=0.2) for b in basis.T]
+
+
 def _normalise_sign(shape: np.ndarray) -> np.ndarray:
     """Make the largest-magnitude component positive (a mode shape's sign is arbitrary)."""
     i = int(np.argmax(np.abs(shape)))
     return shape if np.real(shape[i]) >= 0 else -shape
 
 
-def complex_to_real(shape: np.ndarray) -> np.ndarray:
-    """Real-normalise a complex shape: rotate to the phase that maximises the real part, keep that part."""
+def complex_to_real(shape: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+    """Real-normalise a complex shape: turn it to the phase that maximises its real part and keep that part.
+
+    The phase is that of the principal axis of the components in the complex plane, so the result is
+    independent of the shape's arbitrary complex scale; `weight` (e.g. the mass matrix) weights the components.
+    """
     s = np.asarray(shape, complex)
-    # Phase of the principal axis of the points in the complex plane (least-squares straight line).
-    angle = 0.5 * np.angle(np.sum(s * s))
+    w = np.eye(s.size) if weight is None else np.asarray(weight, float)
+    angle = 0.5 * np.angle(s @ w @ s)  # maximises Re(e^{-iα}s)ᵀ W Re(e^{-iα}s) over α
     return np.real(s * np.exp(-1j * angle))
 
 
@@ -155,14 +190,8 @@ class RigidBodyModel:
 
     # ---------------------------------------------------------------------------------------------------
     def unrestrained_motions(self) -> list[str]:
-        """Descriptions of the motions the supports do not resist (empty when K is positive definite)."""
-        w, v = np.linalg.eigh(self.K)
-        tol = 1e-9 * max(float(np.max(np.abs(w))), 1e-300)
-        out = []
-        for j in np.nonzero(w <= tol)[0]:
-            e = np.abs(v[:, j]) ** 2
-            out.append(mode_label(e / e.sum(), threshold=0.2))
-        return out
+        """Names of the motions the supports do not resist (empty when K is positive definite)."""
+        return null_motions(self.K)
 
     def point_map(self, point: np.ndarray) -> np.ndarray:
         """3x6 map from q to the motion of a facility-frame point on the block."""
@@ -204,7 +233,7 @@ class RigidBodyModel:
         for i in keep:
             cshape = vec[:6, i]
             cshape = cshape / cshape[np.argmax(np.abs(cshape))]
-            shape = complex_to_real(cshape)
+            shape = complex_to_real(cshape, self.M)
             shape = _normalise_sign(shape / np.sqrt(shape @ self.M @ shape))
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.abs(lam[i]) / (2 * np.pi)),
@@ -215,6 +244,21 @@ class RigidBodyModel:
     # ---------------------------------------------------------------------------------------------------
     def _receptance(self, omega: float) -> np.ndarray:
         return np.linalg.inv(self.K - omega * omega * self.M + 1j * omega * self.C)
+
+    def accelerance(self, frequency_hz: np.ndarray, force_point: np.ndarray,
+                    response_point: np.ndarray) -> FrequencyResponse:
+        """Acceleration of `response_point` per unit force at `force_point` (m/s² per N), 3 outputs x 3 inputs.
+
+        Eq. 11 with F_e = T(force point)ᵀ f and a still ground: q̈ = −ω² H F_e.
+        """
+        f = np.asarray(frequency_hz, float)
+        tf = self.point_map(force_point)
+        tr = self.point_map(response_point)
+        out = np.empty((f.size, 3, 3), complex)
+        for k, fk in enumerate(f):
+            w = 2 * np.pi * fk
+            out[k] = -w * w * tr @ self._receptance(w) @ tf.T
+        return FrequencyResponse(f, out, ("force_x", "force_y", "force_z"), ("x", "y", "z"))
 
     def ground_transmissibility(self, frequency_hz: np.ndarray, point: np.ndarray) -> FrequencyResponse:
         """Absolute acceleration of a block point per unit ground acceleration, 3 outputs x 3 inputs.
