@@ -11,12 +11,14 @@
 #     corner systems; the block is carried under the flanges; the CG lies near the spring level.
 # Assumed here (not given by the paper), chosen within plausible ranges so that the model lands within 3 % of the
 # paper's "Math Mod." column:
-#   - springs act at the underside of the flange (z = 2.5 m), half-way across the 1 m overhang (y = +-1.72 m);
+#   - springs act at the underside of the flange (z = 2.5 m), near the middle of its 1 m overhang
+#     (y = +-1.72 m; the overhang spans |y| = 1.25 ... 2.25 m);
 #   - the 10 lines are evenly spaced over 7.95 m (x = -3.975 ... 3.975 m);
-#   - payload of 57 t: shaker 40 t with its CG 1.0 m above the block top, a 9 t base plate (3 x 3 x 0.3 m) on
-#     the top, an 8 t slip table (2 x 2 x 0.5 m) centred 3.5 m on the -x side;
+#   - payload of 57 t: shaker 40 t with its CG 1.0 m above the block top, a 9 t base plate on the top (inertia
+#     of a 3 x 3 x 0.3 m slab; only its mass and inertia matter, not its density), an 8 t slip table
+#     (2 x 2 x 0.5 m) centred 3.5 m on the -x side, 0.05 m above the block top;
 #   - shaker inertia about its own centre 2.2e4 / 2.2e4 / 2.7e4 kg·m² (a compact 2 m class body);
-#   - corner dampers of 30 kN·s/m along each axis, giving 1.5-4.5 % modal damping (the paper gives no value);
+#   - corner dampers of 30 kN·s/m along each axis, giving 1.5-4.2 % modal damping (the paper gives no value);
 #   - the 5 t of spring-system mass is neglected, as the paper does;
 #   - four triaxial accelerometers on the block top near its corners.
 name: spacecraft-shaker-350t

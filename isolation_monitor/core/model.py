@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from .errors import ConfigError
 from .facility import Facility, Sensor
@@ -318,3 +319,26 @@ class RigidBodyModel:
         """(highest rigid-body frequency below requirements.max_frequency_hz, that frequency in Hz)."""
         top = max(m.frequency_hz for m in self.undamped_modes())
         return top < self.facility.requirements.max_frequency_hz, top
+
+
+def mac_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray], weight: np.ndarray | None = None) -> np.ndarray:
+    """Modal assurance criterion |aᵢᴴ W bⱼ|² / ((aᵢᴴ W aᵢ)(bⱼᴴ W bⱼ)) for every pair; W = I by default."""
+    am = np.atleast_2d(np.asarray(a, complex))
+    bm = np.atleast_2d(np.asarray(b, complex))
+    w = np.eye(am.shape[1]) if weight is None else np.asarray(weight, float)
+    cross = np.abs(am.conj() @ w @ bm.T) ** 2
+    na = np.real(np.einsum("ij,jk,ik->i", am.conj(), w, am))
+    nb = np.real(np.einsum("ij,jk,ik->i", bm.conj(), w, bm))
+    return cross / np.outer(na, nb)
+
+
+def pair_modes(a: Sequence[Mode], b: Sequence[Mode], weight: np.ndarray | None = None) -> list[int | None]:
+    """For each mode in `a`, the index of its partner in `b` (best total MAC, one-to-one; None if b is short)."""
+    if not a or not b:
+        return [None] * len(a)
+    mac = mac_matrix([m.shape for m in a], [m.shape for m in b], weight)
+    rows, cols = scipy.optimize.linear_sum_assignment(-mac)
+    out: list[int | None] = [None] * len(a)
+    for r, c in zip(rows, cols, strict=True):
+        out[r] = int(c)
+    return out

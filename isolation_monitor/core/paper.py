@@ -43,7 +43,7 @@ def math_frequencies_hz() -> tuple[float, ...]:
     return tuple(m.math_hz for m in TABLE1)
 
 
-def test_frequencies_hz() -> tuple[float, ...]:
+def measured_frequencies_hz() -> tuple[float, ...]:
     """The paper's measured frequencies (middle of a range) in mode order."""
     return tuple(m.test_mid_hz for m in TABLE1)
 
