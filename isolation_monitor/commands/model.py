@@ -70,8 +70,8 @@ def _print_tables(s: dict[str, Any], n_parts: tuple[int, int, int]) -> None:
     for row in s["inertia_kgm2"]:
         print("    " + "  ".join(f"{x:12.5g}" for x in row))
     print()
-    print("mode  f undamped  f damped  zeta    label               dominant energy")
-    print("         (Hz)       (Hz)     (%)")
+    print("mode  f undamped  f natural  zeta    label               dominant energy")
+    print("      Eq.14 (Hz) Eq.11 (Hz)  (%)")
     names = ("u", "v", "w", "θx", "θy", "θz")
     for m in s["modes"]:
         e = m["energy"]
