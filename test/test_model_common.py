@@ -20,7 +20,7 @@ def block_mapping(*, mass: float = 8000.0, box: tuple[float, float, float] = (4.
                   stiffness: tuple[float, float, float] = (2.0e5, 1.5e5, 1.0e5),
                   damping: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
     """A solid box centred at the origin on 4 equal supports at (±x0, ±y0, z0), 3 sensors on its top corners."""
-    half = 0.5 * np.asarray(box)
+    half = [0.5 * float(b) for b in box]
     corners = [(sx, sy) for sx in (1, -1) for sy in (1, -1)]
     return {
         "name": "test-block",

@@ -364,5 +364,7 @@ def check_physics(facility: Facility) -> None:
     h = sensor_map(facility.sensors, model.mass_properties.cg)
     blind = null_motions(h)
     if blind:
-        raise p.fail("sensors", f"the sensors observe only {6 - len(blind)} of the 6 rigid-body motions (not "
-                                f"{', '.join(blind)}); add a triaxial sensor off the line through the others")
+        why = ("rotations about the one sensor's position are invisible" if len(facility.sensors) == 1 else
+               "rotations about the line through the sensors are invisible")
+        raise p.fail("sensors", f"the sensors observe only {6 - len(blind)} of the 6 rigid-body motions ({why}); "
+                                f"use at least 3 triaxial sensors not on one line")
