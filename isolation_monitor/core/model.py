@@ -186,7 +186,8 @@ class RigidBodyModel:
         if check:
             free = model.unrestrained_motions()
             if free:
-                raise ConfigError(f"supports leave rigid-body motion unrestrained: {'; '.join(free)}")
+                raise ConfigError(f"{facility.source}: the supports leave {', '.join(free)} unrestrained "
+                                  f"(singular stiffness matrix)")
         return model
 
     # ---------------------------------------------------------------------------------------------------
