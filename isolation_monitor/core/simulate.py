@@ -1,0 +1,536 @@
+"""Exact discrete-time simulation of the isolation model (paper Eq. 11) and of the accelerometers on the block.
+
+Eq. 11 in relative coordinates, x = (q, q̇) with q the block motion relative to the ground:
+    M q̈ + C q̇ + K q = −M G a_g + F,   G = [I₃; 0] (uniform ground translation), F = generalised force.
+Inputs u = (a_g, F) are held constant over each internal step h (zero-order hold), so
+x[i+1] = e^{Ah} x[i] + (∫₀ʰ e^{As} ds) B u[i] is exact; it is evaluated in the eigenbasis of A, one first-order
+recursion per mode, which streams with constant memory. The block's absolute acceleration is
+q̈ + G a_g = M⁻¹ (F − K q − C q̇); each sensor reads its specific force R_sᵀ (a_point + g e_z) (REP-145: +g on z
+at rest), plus white sensor noise. The internal rate is an integer multiple of the output rate; a linear-phase
+FIR anti-alias filter (group delay compensated, as in delta-sigma accelerometers) runs before decimation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.signal
+
+from .errors import ConfigError
+from .model import Mode, RigidBodyModel, rigid_map
+
+MICRO_G = 9.80665e-6  # m/s² per µg
+
+
+def _vec3(value: Sequence[float], what: str, *, nonnegative: bool = True) -> tuple[float, float, float]:
+    arr = np.asarray(value, float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or (nonnegative and np.any(arr < 0)):
+        raise ConfigError(f"{what} must be 3 finite{' non-negative' if nonnegative else ''} numbers, got {value!r}")
+    return (float(arr[0]), float(arr[1]), float(arr[2]))
+
+
+def _band(band: tuple[float, float] | None, what: str) -> tuple[float, float] | None:
+    if band is None:
+        return None
+    lo, hi = (float(b) for b in band)
+    if not (0 <= lo < hi) or not math.isfinite(hi):
+        raise ConfigError(f"{what} band must be (low, high) Hz with 0 <= low < high, got {band!r}")
+    return (lo, hi)
+
+
+@dataclass(frozen=True)
+class GroundMotion:
+    """Ground acceleration in facility x, y, z: random (one-sided ASD, m/s²/√Hz, white or band-limited to
+    `band_hz`) plus an optional sine of `sine_hz` with amplitudes `sine_amplitude` (m/s²)."""
+
+    asd: tuple[float, float, float] = (1.0e-6, 1.0e-6, 1.0e-6)
+    band_hz: tuple[float, float] | None = (0.2, 20.0)
+    sine_hz: float = 0.0
+    sine_amplitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "asd", _vec3(self.asd, "ground asd"))
+        object.__setattr__(self, "sine_amplitude", _vec3(self.sine_amplitude, "ground sine_amplitude", nonnegative=False))
+        object.__setattr__(self, "band_hz", _band(self.band_hz, "ground"))
+        if not (math.isfinite(self.sine_hz) and self.sine_hz >= 0):
+            raise ConfigError(f"ground sine_hz must be >= 0, got {self.sine_hz!r}")
+
+
+@dataclass(frozen=True)
+class AmbientLoad:
+    """Random forces (N/√Hz along x, y, z) and torques (N·m/√Hz about x, y, z) on the block at its CG, from
+    machinery, people and air; band-limited to `band_hz` (None = white). The torques are what excite yaw."""
+
+    force_asd: tuple[float, float, float] = (8.0, 8.0, 8.0)
+    torque_asd: tuple[float, float, float] = (15.0, 20.0, 30.0)
+    band_hz: tuple[float, float] | None = (0.2, 20.0)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "force_asd", _vec3(self.force_asd, "ambient force_asd"))
+        object.__setattr__(self, "torque_asd", _vec3(self.torque_asd, "ambient torque_asd"))
+        object.__setattr__(self, "band_hz", _band(self.band_hz, "ambient"))
+
+
+SHAKER_KINDS = ("off", "random", "sweep", "sine")
+
+
+@dataclass(frozen=True)
+class Shaker:
+    """Reaction force of the shaker on the block at `position` (default: the body named 'shaker', else the CG)
+    along `direction` (unit vector, facility axes).
+
+    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz`;
+    'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
+    `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
+    `start_s` (sweep phase 0 there); None = running all along, also through the settling time (steady state).
+    """
+
+    kind: str = "off"
+    position: tuple[float, float, float] | None = None
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    force_asd: float = 100.0
+    band_hz: tuple[float, float] | None = (5.0, 2000.0)
+    amplitude_n: float = 1000.0
+    frequency_hz: float = 10.0
+    sweep_hz: tuple[float, float] = (5.0, 2000.0)
+    sweep_oct_per_min: float = 2.0
+    start_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in SHAKER_KINDS:
+            raise ConfigError(f"shaker kind must be one of {', '.join(SHAKER_KINDS)}, got {self.kind!r}")
+        d = np.asarray(_vec3(self.direction, "shaker direction", nonnegative=False))
+        if np.linalg.norm(d) == 0:
+            raise ConfigError("shaker direction must not be the zero vector")
+        object.__setattr__(self, "direction", tuple(float(x) for x in d / np.linalg.norm(d)))
+        if self.position is not None:
+            object.__setattr__(self, "position", _vec3(self.position, "shaker position", nonnegative=False))
+        object.__setattr__(self, "band_hz", _band(self.band_hz, "shaker"))
+        lo, hi = self.sweep_hz
+        if not (0 < lo < hi) or self.sweep_oct_per_min <= 0:
+            raise ConfigError(f"shaker sweep needs 0 < start < stop Hz and a positive rate, got {self.sweep_hz!r}, "
+                              f"{self.sweep_oct_per_min!r} oct/min")
+        if self.force_asd < 0 or self.amplitude_n < 0 or self.frequency_hz <= 0:
+            raise ConfigError("shaker force_asd and amplitude_n must be >= 0 and frequency_hz > 0")
+
+    def highest_frequency_hz(self) -> float:
+        """The highest frequency this excitation puts in (0 when off)."""
+        if self.kind == "sine":
+            return self.frequency_hz
+        if self.kind == "sweep":
+            return self.sweep_hz[1]
+        if self.kind == "random":
+            return self.band_hz[1] if self.band_hz else 0.0
+        return 0.0
+
+    def force(self, t: np.ndarray) -> np.ndarray:
+        """Deterministic force (N) at times t for 'sweep' and 'sine' (zeros otherwise and before start_s)."""
+        tau = np.asarray(t, float) - (self.start_s or 0.0)
+        if self.kind == "sine":
+            out = self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * tau)
+        elif self.kind == "sweep":
+            lo, hi = self.sweep_hz
+            rate = self.sweep_oct_per_min / 60.0 * math.log(2.0)  # d ln f / dt
+            period = math.log(hi / lo) / rate
+            phase = 2 * np.pi * lo / rate * np.expm1(rate * np.mod(tau, period))
+            out = self.amplitude_n * np.sin(phase)
+        else:
+            return np.zeros_like(tau)
+        return out if self.start_s is None else np.where(tau >= 0, out, 0.0)
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Everything that drives the block: ground motion, ambient loads and the shaker."""
+
+    ground: GroundMotion = field(default_factory=GroundMotion)
+    ambient: AmbientLoad = field(default_factory=AmbientLoad)
+    shaker: Shaker = field(default_factory=Shaker)
+
+    @classmethod
+    def none(cls) -> Excitation:
+        """No excitation at all (free response from an initial state, gravity checks)."""
+        return cls(ground=GroundMotion(asd=(0, 0, 0)), ambient=AmbientLoad(force_asd=(0, 0, 0), torque_asd=(0, 0, 0)))
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Accelerometer output model: white noise of `asd` (m/s²/√Hz; default 1 µg/√Hz, a seismic-grade piezo or
+    force-balance sensor), optional linear-phase anti-alias filter, ADC `resolution` (m/s², 0 = none), and the
+    gravity-tilt coupling (a tilted sensor sees g·θ on x/y; off by default because the model leaves it out)."""
+
+    asd: float = 1.0 * MICRO_G
+    anti_alias: bool = True
+    resolution: float = 0.0
+    tilt_coupling: bool = False
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.asd) and self.asd >= 0):
+            raise ConfigError(f"sensor noise asd must be >= 0 m/s²/√Hz, got {self.asd!r}")
+        if not (math.isfinite(self.resolution) and self.resolution >= 0):
+            raise ConfigError(f"sensor resolution must be >= 0 m/s², got {self.resolution!r}")
+
+
+@dataclass(frozen=True)
+class SimChunk:
+    """A block of consecutive output samples: times t (n,), specific force data (n, 3·n_sensors) in each
+    sensor's axes, sensor-major columns. NaN marks a sample whose message is missing."""
+
+    t: np.ndarray
+    data: np.ndarray
+    stamps: np.ndarray | None = None  # (n, n_sensors) header stamps; None = t for every sensor
+    present: np.ndarray | None = None  # (n, n_sensors) bool, False = message not published
+    order: np.ndarray | None = None  # (n, n_sensors) publication order of each sensor's rows; None = in order
+
+    @property
+    def n_sensors(self) -> int:
+        return self.data.shape[1] // 3
+
+    def messages(self, sensor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What sensor `sensor` publishes in this chunk, in publication order: (send time, header stamp, xyz).
+
+        Send time is the nominal sample time of the slot the message goes out in (monotonic); the stamp is what
+        the message header says (jittered or out of order under timing faults)."""
+        n = self.t.shape[0]
+        order = np.arange(n) if self.order is None else self.order[:, sensor]
+        keep = np.ones(n, bool) if self.present is None else self.present[order, sensor]
+        stamps = self.t if self.stamps is None else self.stamps[:, sensor]
+        rows = order[keep]
+        return self.t[keep], stamps[rows], self.data[rows, 3 * sensor:3 * sensor + 3]
+
+
+@dataclass(frozen=True)
+class SimRecord:
+    """A whole simulated record (for tests and short runs): t (n,), data (n, 3·n_sensors), ground truth modes."""
+
+    t: np.ndarray
+    data: np.ndarray
+    truth: list[Mode]
+    fs: float
+
+
+def _design_anti_alias(fs: float, oversample: int) -> np.ndarray:
+    """Linear-phase low-pass at the internal rate: flat (±0.1 %) to 0.4·fs, ≥ 60 dB down from 0.5·fs."""
+    if oversample == 1:
+        return np.ones(1)
+    n = int(math.ceil(36 * oversample)) | 1
+    return scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65))
+
+
+def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int):
+    """Second-order Butterworth band-pass (or low-pass when band[0] == 0) at the internal rate, as SOS, with
+    zero initial state per channel; None for white input or a band reaching beyond the internal Nyquist."""
+    if band is None:
+        return None
+    lo, hi = band
+    nyq = 0.5 * fs_int
+    hi = min(hi, 0.9 * nyq)
+    if lo <= 0:
+        sos = scipy.signal.butter(2, hi, btype="lowpass", fs=fs_int, output="sos")
+    elif lo >= hi:
+        raise ConfigError(f"excitation band {band} lies above the internal Nyquist frequency {nyq:g} Hz")
+    else:
+        sos = scipy.signal.butter(2, (lo, hi), btype="bandpass", fs=fs_int, output="sos")
+    return sos, np.zeros((sos.shape[0], 2, n_channels))
+
+
+def auto_settle_s(model: RigidBodyModel, decay: float = 3.0, cap_s: float = 300.0) -> float:
+    """Time for the slowest-decaying mode to lose `decay` time constants (start-up transient gone)."""
+    rates = [2 * np.pi * m.frequency_hz * m.damping_ratio for m in model.damped_modes()]
+    rates = [r for r in rates if r > 0]
+    return min(cap_s, decay / min(rates)) if rates else 0.0
+
+
+class Simulator:
+    """Streams accelerometer data of a facility model chunk by chunk (constant memory, chunking-invariant).
+
+    `chunks(duration_s, chunk_s)` for whole runs; `step(n)` returns the next n output samples (for a timer-driven
+    node). `oversample` is the internal-rate multiple (auto: ≥ 4 and ≥ 4× the highest deterministic excitation
+    frequency / fs); `settle_s` simulates that long before t = 0 (auto: 3 time constants of the slowest mode);
+    `initial_state` (12,) = (q, q̇) at the start of the internal simulation.
+    """
+
+    def __init__(self, model: RigidBodyModel, fs: float = 200.0, excitation: Excitation | None = None,
+                 noise: SensorNoise | None = None, seed: int | np.random.SeedSequence = 0, *,
+                 oversample: int | None = None, settle_s: float | None = None,
+                 initial_state: np.ndarray | None = None) -> None:
+        if not (math.isfinite(fs) and fs > 0):
+            raise ConfigError(f"sample rate must be a positive number of Hz, got {fs!r}")
+        self.model = model
+        self.fs = float(fs)
+        self.excitation = Excitation() if excitation is None else excitation
+        self.noise = SensorNoise() if noise is None else noise
+        n_s = len(model.facility.sensors)
+        if n_s == 0:
+            raise ConfigError("the facility has no sensors to simulate")
+        if oversample is None:
+            f_hi = max(self.excitation.shaker.highest_frequency_hz() if self.excitation.shaker.kind != "random"
+                       else 0.0, self.excitation.ground.sine_hz)
+            oversample = max(4, int(math.ceil(4 * f_hi / self.fs)))
+        if int(oversample) != oversample or oversample < 1:
+            raise ConfigError(f"oversample must be a positive integer, got {oversample!r}")
+        self.oversample = int(oversample)
+        self.fs_internal = self.fs * self.oversample
+        self.settle_s = auto_settle_s(model) if settle_s is None else float(settle_s)
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            raise ConfigError(f"settle time must be >= 0 s, got {settle_s!r}")
+
+        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
+        self._seed_seq = seq
+        g_seq, a_seq, s_seq, n_seq, self.fault_seed = seq.spawn(5)
+        self._rng_ground = np.random.default_rng(g_seq)
+        self._rng_ambient = np.random.default_rng(a_seq)
+        self._rng_shaker = np.random.default_rng(s_seq)
+        self._rng_noise = np.random.default_rng(n_seq)
+
+        self._setup_dynamics(initial_state)
+        self._setup_inputs()
+        self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
+        self._delay = (self._taps.size - 1) // 2
+        self._gravity = self._gravity_vector()
+        # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
+        self._next_i = -int(round(self.settle_s * self.fs_internal)) - self._delay
+        self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
+        self._buf_start = self._next_i
+        self._next_j = 0  # next output sample index
+
+    # ---------------------------------------------------------------------------------------------------
+    @property
+    def truth(self) -> list[Mode]:
+        """The damped modes of the simulated system."""
+        return self.model.damped_modes()
+
+    @property
+    def time(self) -> float:
+        """Time (s) of the next output sample."""
+        return self._next_j / self.fs
+
+    @property
+    def n_channels(self) -> int:
+        return 3 * len(self.model.facility.sensors)
+
+    def _shaker_point(self) -> np.ndarray:
+        sh = self.excitation.shaker
+        if sh.position is not None:
+            return np.asarray(sh.position)
+        for b in self.model.facility.bodies:
+            if b.name == "shaker":
+                return b.center
+        return self.model.mass_properties.cg
+
+    def _setup_dynamics(self, initial_state: np.ndarray | None) -> None:
+        """ZOH discretisation via the matrix exponential, then the eigenbasis for per-mode recursions."""
+        m = self.model
+        a, b_force = m.state_matrices()
+        g = np.vstack([np.eye(3), np.zeros((3, 3))])
+        b = np.hstack([np.vstack([np.zeros((6, 3)), -g]), b_force])  # inputs (a_g xyz, F generalised 6)
+        h = 1.0 / self.fs_internal
+        aug = np.zeros((21, 21))
+        aug[:12, :12] = a * h
+        aug[:12, 12:] = b * h
+        phi = scipy.linalg.expm(aug)
+        ad, bd = phi[:12, :12], phi[:12, 12:]
+        minv = np.linalg.inv(m.M)
+        s = m.sensor_map()
+        cy = s @ minv @ np.hstack([-m.K, -m.C])  # absolute acceleration from the state
+        if self.noise.tilt_coupling:
+            cy = cy + self._tilt_rows()
+        dy = np.hstack([np.zeros((s.shape[0], 3)), s @ minv])
+        lam, vec = np.linalg.eig(a)
+        if np.linalg.cond(vec) > 1e8:
+            raise ConfigError("the model's state matrix is (nearly) defective (critically damped modes); "
+                              "change the damping slightly")
+        vinv = np.linalg.inv(vec)
+        mu = np.diag(vinv @ ad @ vec)  # = exp(λh)
+        tol = 1e-9 * np.abs(lam).max()
+        keep = lam.imag >= -tol  # one of each conjugate pair plus real eigenvalues
+        weight = np.where(lam.imag > tol, 2.0, 1.0)[keep]
+        self._mu = mu[keep]
+        self._beta = (vinv @ bd)[keep]  # (modes, 9)
+        self._out = (cy @ vec)[:, keep] * weight  # y = Re(out z) + dy u
+        self._dy = dy
+        x0 = np.zeros(12) if initial_state is None else np.asarray(initial_state, float)
+        if x0.shape != (12,):
+            raise ConfigError(f"initial_state must be 12 numbers (q, q̇), got shape {x0.shape}")
+        self._z = (vinv @ x0)[keep].astype(complex)
+
+    def _tilt_rows(self) -> np.ndarray:
+        """Rows adding −g (θ × e_z) in each sensor's axes: a block tilted by θ shows gravity on x and y."""
+        gz = self.model.facility.gravity
+        rows = []
+        for sen in self.model.facility.sensors:
+            t = np.zeros((3, 12))
+            t[0, 4] = -gz  # −g θy on facility x
+            t[1, 3] = gz  # +g θx on facility y
+            rows.append(sen.rotation.T @ t)
+        return np.vstack(rows)
+
+    def _gravity_vector(self) -> np.ndarray:
+        gz = self.model.facility.gravity
+        return np.concatenate([s.rotation.T @ np.array([0.0, 0.0, gz]) for s in self.model.facility.sensors])
+
+    def _setup_inputs(self) -> None:
+        ex = self.excitation
+        fs_int = self.fs_internal
+        scale = math.sqrt(fs_int / 2.0)  # white ZOH sequence of one-sided PSD S has variance S fs/2
+        self._ground_sigma = np.asarray(ex.ground.asd) * scale
+        self._ambient_sigma = np.concatenate([ex.ambient.force_asd, ex.ambient.torque_asd]) * scale
+        self._ground_filter = _band_filter(ex.ground.band_hz, fs_int, 3) if any(ex.ground.asd) else None
+        self._ambient_filter = (_band_filter(ex.ambient.band_hz, fs_int, 6)
+                                if any(self._ambient_sigma) else None)
+        sh = ex.shaker
+        self._shaker_gen = rigid_map(self._shaker_point() - self.model.mass_properties.cg).T @ np.asarray(sh.direction)
+        self._shaker_sigma = sh.force_asd * scale if sh.kind == "random" else 0.0
+        self._shaker_filter = _band_filter(sh.band_hz, fs_int, 1) if sh.kind == "random" else None
+
+    # ---------------------------------------------------------------------------------------------------
+    @staticmethod
+    def _filtered(rng: np.random.Generator, sigma: np.ndarray, filt, n: int) -> tuple[np.ndarray, object]:
+        x = rng.standard_normal((n, sigma.size)) * sigma
+        if filt is None:
+            return x, None
+        sos, zi = filt
+        y, zf = scipy.signal.sosfilt(sos, x, axis=0, zi=zi)
+        return y, (sos, zf)
+
+    def _inputs(self, i0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Inputs (n, 9) = (ground xyz m/s², generalised force 6) for internal steps i0 … i0+n−1: the values held
+        over each step (deterministic parts sampled mid-step, so the hold adds no half-step delay) and the values
+        at the step's start (for the direct force-to-acceleration path)."""
+        held = np.zeros((n, 9))
+        ex = self.excitation
+        h = 1.0 / self.fs_internal
+        t0 = (i0 + np.arange(n)) * h
+        tmid = t0 + 0.5 * h
+        if self._ground_filter is not None or any(self._ground_sigma):
+            g, self._ground_filter = self._filtered(self._rng_ground, self._ground_sigma, self._ground_filter, n)
+            held[:, :3] += g
+        if any(self._ambient_sigma):
+            f, self._ambient_filter = self._filtered(self._rng_ambient, self._ambient_sigma, self._ambient_filter, n)
+            held[:, 3:] += f
+        sh = ex.shaker
+        if sh.kind == "random" and self._shaker_sigma > 0:
+            f, self._shaker_filter = self._filtered(self._rng_shaker, np.array([self._shaker_sigma]),
+                                                    self._shaker_filter, n)
+            f = f[:, 0] if sh.start_s is None else np.where(tmid >= sh.start_s, f[:, 0], 0.0)
+            held[:, 3:] += f[:, None] * self._shaker_gen
+        start = held.copy()
+        for u, tt in ((held, tmid), (start, t0)):
+            if ex.ground.sine_hz > 0 and any(ex.ground.sine_amplitude):
+                u[:, :3] += np.sin(2 * np.pi * ex.ground.sine_hz * tt)[:, None] * np.asarray(ex.ground.sine_amplitude)
+            if sh.kind in ("sweep", "sine"):
+                u[:, 3:] += sh.force(tt)[:, None] * self._shaker_gen
+        return held, start
+
+    def _advance_internal(self, n: int) -> np.ndarray:
+        """Simulate n internal steps; returns the block accelerations at the sensors (n, 3·n_sensors)."""
+        u, u_now = self._inputs(self._next_i, n)
+        w = u @ self._beta.T  # (n, modes) complex drive of each modal recursion
+        z = np.empty_like(w)
+        for k, mu in enumerate(self._mu):
+            # s[i] = z[i+1] = mu z[i] + w[i]; the state seen by output i is z[i].
+            s, _ = scipy.signal.lfilter([1.0], [1.0, -mu], w[:, k], zi=[mu * self._z[k]])
+            z[0, k] = self._z[k]
+            z[1:, k] = s[:-1]
+            self._z[k] = s[-1]
+        self._next_i += n
+        return (z @ self._out.T).real + u_now @ self._dy.T
+
+    def step(self, n: int) -> SimChunk:
+        """The next n output samples (n ≥ 0)."""
+        if n < 0:
+            raise ConfigError(f"number of samples must be >= 0, got {n}")
+        j = self._next_j + np.arange(n)
+        if n:
+            need_last = (j[-1]) * self.oversample + self._delay  # last internal index the FIR needs
+            m = need_last + 1 - self._next_i
+            if m > 0:
+                self._ybuf = np.concatenate([self._ybuf, self._advance_internal(m)])
+            start = j[0] * self.oversample - self._delay - self._buf_start
+            win = np.lib.stride_tricks.sliding_window_view(self._ybuf[start:], self._taps.size, axis=0)
+            dyn = np.einsum("jcl,l->jc", win[::self.oversample][:n], self._taps[::-1])
+            drop = (j[-1] + 1) * self.oversample - self._delay - self._buf_start
+            self._ybuf = self._ybuf[drop:]
+            self._buf_start += drop
+        else:
+            dyn = np.zeros((0, self.n_channels))
+        self._next_j += n
+        data = dyn + self._gravity
+        if self.noise.asd > 0:
+            data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
+        if self.noise.resolution > 0:
+            data = np.round(data / self.noise.resolution) * self.noise.resolution
+        return SimChunk(t=j / self.fs, data=data)
+
+    def chunks(self, duration_s: float, chunk_s: float = 10.0) -> Iterator[SimChunk]:
+        """Yield chunks of `chunk_s` (the last one shorter) until `duration_s` of output has been produced."""
+        if not (math.isfinite(duration_s) and duration_s >= 0):
+            raise ConfigError(f"duration must be >= 0 s, got {duration_s!r}")
+        per = int(round(chunk_s * self.fs))
+        if per < 1:
+            raise ConfigError(f"chunk of {chunk_s!r} s holds no sample at {self.fs:g} Hz")
+        total = int(round(duration_s * self.fs))
+        done = 0
+        while done < total:
+            n = min(per, total - done)
+            yield self.step(n)
+            done += n
+
+    def output_psd(self, frequency_hz: np.ndarray) -> np.ndarray:
+        """Predicted one-sided cross-spectral matrix (n_f, 3n, 3n) of the output, (m/s²)²/Hz, from the model's
+        FRFs, the input spectra (band filters, ZOH) and the sensor noise; deterministic inputs and aliasing are
+        left out."""
+        f = np.asarray(frequency_hz, float)
+        m = self.model
+        s = m.sensor_map()
+        minv = np.linalg.inv(m.M)
+        ex = self.excitation
+        h = 1.0 / self.fs_internal
+        zoh = np.sinc(f * h) ** 2
+        g = np.vstack([np.eye(3), np.zeros((3, 3))])
+        out = np.zeros((f.size, self.n_channels, self.n_channels), complex)
+
+        def band_gain(filt) -> np.ndarray:
+            if filt is None:
+                return np.ones(f.size)
+            _, resp = scipy.signal.sosfreqz(filt[0], worN=f, fs=self.fs_internal)
+            return np.abs(resp) ** 2
+
+        ground_bg = band_gain(_band_filter(ex.ground.band_hz, self.fs_internal, 3))
+        amb_bg = band_gain(_band_filter(ex.ambient.band_hz, self.fs_internal, 6))
+        sh_bg = band_gain(_band_filter(ex.shaker.band_hz, self.fs_internal, 1)) if ex.shaker.kind == "random" else 0
+        _, aa = scipy.signal.freqz(self._taps, worN=f, fs=self.fs_internal)
+        aa = aa * np.exp(2j * np.pi * f * self._delay * h)  # delay compensated
+        for k, fk in enumerate(f):
+            w = 2 * np.pi * fk
+            hq = np.linalg.inv(m.K - w * w * m.M + 1j * w * m.C)
+            # absolute acceleration q̈ + G a_g = M⁻¹(F − (K + iωC) q) with q = H (F − M G a_g)
+            kc = minv @ (m.K + 1j * w * m.C) @ hq
+            a_f = s @ (minv - kc)
+            a_g = s @ (kc @ m.M @ g)
+            sg = np.diag(np.square(ex.ground.asd)) * ground_bg[k]
+            sf = np.diag(np.square(np.concatenate([ex.ambient.force_asd, ex.ambient.torque_asd]))) * amb_bg[k]
+            if ex.shaker.kind == "random":
+                sf = sf + np.outer(self._shaker_gen, self._shaker_gen) * ex.shaker.force_asd ** 2 * sh_bg[k]
+            spec = a_g @ sg @ a_g.conj().T + a_f @ sf @ a_f.conj().T
+            out[k] = spec * zoh[k] * np.abs(aa[k]) ** 2
+        out += np.eye(self.n_channels) * self.noise.asd ** 2
+        return out
+
+
+def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excitation: Excitation | None = None,
+             noise: SensorNoise | None = None, seed: int = 0, **kwargs) -> SimRecord:
+    """Simulate a whole record in memory (tests, short runs); keyword arguments go to `Simulator`."""
+    sim = Simulator(model, fs, excitation=excitation, noise=noise, seed=seed, **kwargs)
+    parts = list(sim.chunks(duration_s, chunk_s=max(1.0, min(60.0, duration_s))))
+    t = np.concatenate([p.t for p in parts]) if parts else np.zeros(0)
+    data = np.concatenate([p.data for p in parts]) if parts else np.zeros((0, sim.n_channels))
+    return SimRecord(t=t, data=data, truth=sim.truth, fs=sim.fs)
+
+
+__all__ = ["MICRO_G", "AmbientLoad", "Excitation", "GroundMotion", "SensorNoise", "Shaker", "SimChunk",
+           "SimRecord", "Simulator", "auto_settle_s", "simulate"]
