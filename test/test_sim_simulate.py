@@ -143,7 +143,7 @@ def test_gravity_on_z_only_for_level_sensor(model):
 def test_gravity_of_rotated_sensor(model):
     fac = model.facility
     rot = rotation_from_rpy(0.3, -0.2, 1.1)
-    sensors = (dataclasses.replace(fac.sensors[0], rotation=rot),) + fac.sensors[1:]
+    sensors = (dataclasses.replace(fac.sensors[0], rotation=rot), *fac.sensors[1:])
     m2 = RigidBodyModel.from_facility(dataclasses.replace(fac, sensors=sensors))
     rec = simulate(m2, 2.0, 50.0, excitation=Excitation.none(), noise=SensorNoise(asd=0.0))
     np.testing.assert_allclose(rec.data[0, :3], rot.T @ [0, 0, fac.gravity], atol=1e-12)

@@ -54,7 +54,8 @@ class GroundMotion:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "asd", _vec3(self.asd, "ground asd"))
-        object.__setattr__(self, "sine_amplitude", _vec3(self.sine_amplitude, "ground sine_amplitude", nonnegative=False))
+        amp = _vec3(self.sine_amplitude, "ground sine_amplitude", nonnegative=False)
+        object.__setattr__(self, "sine_amplitude", amp)
         object.__setattr__(self, "band_hz", _band(self.band_hz, "ground"))
         if not (math.isfinite(self.sine_hz) and self.sine_hz >= 0):
             raise ConfigError(f"ground sine_hz must be >= 0, got {self.sine_hz!r}")
@@ -217,7 +218,7 @@ def _design_anti_alias(fs: float, oversample: int) -> np.ndarray:
     """Linear-phase low-pass at the internal rate: flat (±0.1 %) to 0.4·fs, ≥ 60 dB down from 0.5·fs."""
     if oversample == 1:
         return np.ones(1)
-    n = int(math.ceil(36 * oversample)) | 1
+    n = math.ceil(36 * oversample) | 1
     return scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65))
 
 
@@ -270,7 +271,7 @@ class Simulator:
         if oversample is None:
             f_hi = max(self.excitation.shaker.highest_frequency_hz() if self.excitation.shaker.kind != "random"
                        else 0.0, self.excitation.ground.sine_hz)
-            oversample = max(4, int(math.ceil(4 * f_hi / self.fs)))
+            oversample = max(4, math.ceil(4 * f_hi / self.fs))
         if int(oversample) != oversample or oversample < 1:
             raise ConfigError(f"oversample must be a positive integer, got {oversample!r}")
         self.oversample = int(oversample)
@@ -293,7 +294,7 @@ class Simulator:
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
-        self._next_i = -int(round(self.settle_s * self.fs_internal)) - self._delay
+        self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
         self._buf_start = self._next_i
         self._next_j = 0  # next output sample index
@@ -470,10 +471,10 @@ class Simulator:
         """Yield chunks of `chunk_s` (the last one shorter) until `duration_s` of output has been produced."""
         if not (math.isfinite(duration_s) and duration_s >= 0):
             raise ConfigError(f"duration must be >= 0 s, got {duration_s!r}")
-        per = int(round(chunk_s * self.fs))
+        per = round(chunk_s * self.fs)
         if per < 1:
             raise ConfigError(f"chunk of {chunk_s!r} s holds no sample at {self.fs:g} Hz")
-        total = int(round(duration_s * self.fs))
+        total = round(duration_s * self.fs)
         done = 0
         while done < total:
             n = min(per, total - done)
