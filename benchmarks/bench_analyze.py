@@ -14,16 +14,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+from isolation_monitor.core.pipeline import PipelineConfig
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.commands.analyze import Analysis, analyze
 from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import PipelineConfig
 from isolation_monitor.core.simulate import Simulator
-from isolation_monitor.io.bagread import IMU_TYPE, bag_paths, encode_imu
+from isolation_monitor.io.bagread import IMU_TYPE, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.ros.imu_codec import ImuEncoder
 
 
 def write_bag(path: Path, model: RigidBodyModel, duration_s: float, fs: float, storage: str) -> None:
@@ -34,7 +35,7 @@ def write_bag(path: Path, model: RigidBodyModel, duration_s: float, fs: float, s
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         conns = [writer.add_connection(s.topic, IMU_TYPE, typestore=ts) for s in sensors]
         for chunk in Simulator(model, fs, seed=1).chunks(duration_s, 60.0):
-            raws = [encode_imu(ts, chunk.t + 1000.0, chunk.data[:, 3 * k:3 * k + 3], s.name.lower())
+            raws = [ImuEncoder(s.name.lower()).encode_many(chunk.t + 1000.0, chunk.data[:, 3 * k:3 * k + 3])
                     for k, s in enumerate(sensors)]
             log = np.round((chunk.t + 1000.0) * 1e9).astype(np.int64)
             for i, t in enumerate(log.tolist()):
@@ -47,9 +48,8 @@ def iterate_raw(path: Path, topics: set[str]) -> float:
     t0 = time.perf_counter()
     with AnyReader(bag_paths(path)) as reader:
         conns = [c for c in reader.connections if c.topic in topics]
-        n = 0
         for _ in reader.messages(connections=conns):
-            n += 1
+            pass
     return time.perf_counter() - t0
 
 

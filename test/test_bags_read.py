@@ -10,8 +10,9 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from isolation_monitor.io.bagread import BagError, ImuBag, bag_paths, encode_imu
+from isolation_monitor.io.bagread import BagError, ImuBag, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.ros.imu_codec import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
@@ -26,7 +27,7 @@ def write_imu_bag(path: Path, data: dict[str, tuple[np.ndarray, np.ndarray]], *,
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         for topic, (stamps, xyz) in data.items():
             conn = writer.add_connection(topic, "sensor_msgs/msg/Imu", typestore=TYPESTORE)
-            raws = encode_imu(TYPESTORE, stamps, xyz, (frame_ids or {}).get(topic, topic.split("/")[2]))
+            raws = ImuEncoder((frame_ids or {}).get(topic, topic.split("/")[2])).encode_many(stamps, xyz)
             log = np.round((np.asarray(stamps) + log_offset_s) * 1e9).astype(np.int64)
             events += [(int(t), k, conn, r) for k, (t, r) in enumerate(zip(log, raws, strict=True))]
         for topic, msgtype in (extra or {}).items():
@@ -107,7 +108,7 @@ def test_frame_ids_of_varying_length_fall_back_to_deserialisation(tmp_path):
         for topic, (stamps, xyz) in data.items():
             conn = writer.add_connection(topic, "sensor_msgs/msg/Imu", typestore=TYPESTORE)
             for k in range(len(stamps)):
-                raw = encode_imu(TYPESTORE, stamps[k:k + 1], xyz[k:k + 1], "f" * (k % 13))[0]
+                raw = ImuEncoder("f" * (k % 13)).encode_many(stamps[k:k + 1], xyz[k:k + 1])[0]
                 writer.write(conn, int(stamps[k] * 1e9), raw)
     got, _, _ = read_all(bag)
     for i, s in enumerate(FACILITY.sensors):

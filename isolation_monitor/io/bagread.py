@@ -338,33 +338,3 @@ def describe_error(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or "no detail"
     return f"{type(exc).__name__}: {text[:200]}"
 
-
-def encode_imu(typestore: object, stamps: np.ndarray, xyz: np.ndarray, frame_id: str = "") -> list[bytes]:
-    """Raw CDR Imu messages with these stamps (s) and accelerations, the rest zero: the inverse of the fast path.
-
-    Built from one message serialised by rosbags (so the layout is rosbags' own), then filled with numpy.
-    """
-    types = typestore.types  # type: ignore[attr-defined]
-    Vector3, Imu = types["geometry_msgs/msg/Vector3"], types[IMU_TYPE]
-    Header, Time = types["std_msgs/msg/Header"], types["builtin_interfaces/msg/Time"]
-    Quaternion = types["geometry_msgs/msg/Quaternion"]
-    zero3 = Vector3(x=0.0, y=0.0, z=0.0)
-    cov = np.zeros(9)
-    template = Imu(header=Header(stamp=Time(sec=0, nanosec=0), frame_id=frame_id),
-                   orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=cov,
-                   angular_velocity=zero3, angular_velocity_covariance=cov, linear_acceleration=zero3,
-                   linear_acceleration_covariance=cov)
-    raw = bytes(typestore.serialize_cdr(template, IMU_TYPE))  # type: ignore[attr-defined]
-    layout = ImuLayout.of(raw)
-    if layout is None:
-        raise DataError("rosbags produced an Imu layout this reader does not know")
-    n = len(stamps)
-    block = np.tile(np.frombuffer(raw, np.uint8), (n, 1))
-    ns_total = np.round(np.asarray(stamps, float) * 1e9).astype(np.int64)
-    block[:, 4:8] = (ns_total // 1_000_000_000).astype("<i4").view(np.uint8).reshape(n, 4)
-    block[:, 8:12] = (ns_total % 1_000_000_000).astype("<u4").view(np.uint8).reshape(n, 4)
-    o = layout.accel_offset
-    block[:, o:o + 24] = np.ascontiguousarray(xyz, "<f8").view(np.uint8).reshape(n, 24)
-    data = block.tobytes()
-    L = layout.length
-    return [data[i * L:(i + 1) * L] for i in range(n)]
