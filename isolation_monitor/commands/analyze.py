@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="RESULTS_BAG", help="write the results as ROS messages to this new bag "
                         "(MCAP): identified modes, /diagnostics, isolation_ok")
     parser.add_argument("--report", metavar="DIR", help="write an HTML report with figures to DIR/index.html")
+    parser.add_argument("--shaker-policy", choices=("tag", "skip_running", "only_running"), default="tag",
+                        help="windows and the shaker state recorded on /shaker/running: 'tag' assesses all (default), "
+                        "'skip_running' only ambient ones, 'only_running' only those with the shaker on")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
 
 
@@ -60,39 +63,58 @@ class Analysis:
     error: str | None = None
 
 
-def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float,
-                 on_progress: Callable[[int], None] | None = None) -> Iterator[tuple[WindowResult, Assessment]]:
-    """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects)."""
+SHAKER_RUNNING_TOPIC = "/shaker/running"
+SHAKER_PHASE_TOPIC = "/shaker/phase"
+
+
+def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, offset_ns: int = 0,
+                 shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
+                 ) -> Iterator[tuple[WindowResult, Assessment]]:
+    """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects); shaker state
+    recorded in the bag tags the windows as the identifier node does."""
+    from dataclasses import replace
+
     from ..core.align import StreamAligner
-    from ..core.assess import assess
+    from ..core.assess import ShakerLog, assess
     from ..core.pipeline import ModalPipeline
 
     pipeline = ModalPipeline(model, fs, config)
     aligner = StreamAligner(len(model.facility.sensors), fs)
+    shaker = ShakerLog(shaker_policy)
     thresholds = getattr(config, "thresholds", None)
+
+    def finished(t: Any, rows: Any) -> Iterator[tuple[WindowResult, Assessment]]:
+        for window in pipeline.push(t, rows) if len(t) else ():
+            tags = shaker.tags(window.start_s, window.end_s)
+            if shaker.keep(tags):
+                window = replace(window, tags=(*window.tags, *tags))
+                yield window, assess(model, window, thresholds)
+
     for chunk in bag.chunks():
         for c in chunk:
             aligner.add(c.sensor, c.stamps, c.xyz)
-        t, rows = aligner.pop()
+        for topic, ts, msg in bag.side_messages:
+            t = (ts - offset_ns) * 1e-9
+            if topic == SHAKER_RUNNING_TOPIC:
+                shaker.set_running(t, bool(msg.data))
+            else:
+                shaker.set_phase(t, str(msg.data))
+        bag.side_messages.clear()
         if on_progress is not None:
             on_progress(sum(len(c.stamps) for c in chunk))
-        if len(t):
-            for window in pipeline.push(t, rows):
-                yield window, assess(model, window, thresholds)
-    t, rows = aligner.flush()
-    if len(t):
-        for window in pipeline.push(t, rows):
-            yield window, assess(model, window, thresholds)
+        yield from finished(*aligner.pop())
+    yield from finished(*aligner.flush())
 
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: Analysis, *,
-            on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False) -> Analysis:
+            on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
+            shaker_policy: str = "tag") -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
     every finished window in `result`."""
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
-    with ImuBag(bag_path, model.facility) as bag:
+    with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
         result.storage, result.duration_s = bag.storage, bag.duration_s
         result.sample_rate_hz = fs = bag.sample_rate()
         if bag.duration_s < config.window_s:
@@ -105,7 +127,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
                 result.messages += n
                 bar.update(n)
 
-            for window, assessment in iter_windows(bag, model, config, fs, count):
+            for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
+                                                   shaker_policy=shaker_policy, on_progress=count):
                 result.records.append((window, assessment))
                 if on_window is not None:
                     on_window(window, assessment)
@@ -247,7 +270,8 @@ def run(args: argparse.Namespace) -> int:
 
     failure: BaseException | None = None
     try:
-        analyze(args.bag, model, config, result, on_window=on_window, progress=True)
+        analyze(args.bag, model, config, result, on_window=on_window, progress=True,
+                shaker_policy=args.shaker_policy)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:

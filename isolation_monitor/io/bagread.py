@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import sqlite3
 import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,8 +105,13 @@ class ImuBag:
     then raises `BagError`.
     """
 
-    def __init__(self, path: str | Path, facility: Facility, *, chunk_messages: int = 40_000) -> None:
+    def __init__(self, path: str | Path, facility: Facility, *, chunk_messages: int = 40_000,
+                 side_topics: Sequence[str] = ()) -> None:
         self.path = Path(path)
+        self.side_topics = tuple(side_topics)
+        self.side_connections: list[Connection] = []
+        # (topic, bag time ns, message) of the side topics read so far; the consumer drains it after each chunk.
+        self.side_messages: list[tuple[str, int, object]] = []
         self.facility = facility
         self.chunk_messages = int(chunk_messages)
         self.paths = bag_paths(path)
@@ -168,6 +173,7 @@ class ImuBag:
                 if c.msgtype != IMU_TYPE:
                     raise BagError(f"{self.path}: topic {topic} has type {c.msgtype}, expected {IMU_TYPE}")
             self.connections[i] = by_topic[topic]
+        self.side_connections = [c for t in self.side_topics for c in by_topic.get(t, [])]
         if self.message_count == 0:
             raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
 
@@ -228,7 +234,7 @@ class ImuBag:
     def _raw_messages(self) -> Iterator[tuple[Connection, int, bytes]]:
         """(connection, bag time ns, raw CDR) of the sensor topics, straight from each storage reader."""
         owners: dict[int, tuple[object, list[Connection]]] = {}
-        wanted = {id(c) for c in self._all_connections()}
+        wanted = {id(c) for c in [*self._all_connections(), *self.side_connections]}
         for c in self.reader.connections:  # in the order of the bag paths
             if id(c) in wanted:
                 owners.setdefault(id(c.owner), (c.owner, []))[1].append(c)
@@ -244,15 +250,17 @@ class ImuBag:
         sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
         conns = {id(c): c for c in self._all_connections()}
         raws: dict[int, list[bytes]] = {cid: [] for cid in conns}
-        append = {cid: lst.append for cid, lst in raws.items()}
+        append = {cid: _dropping_second(lst.append) for cid, lst in raws.items()}
+        for c in self.side_connections if limit is None else ():
+            append[id(c)] = self._side_appender(c)
         size = self.chunk_messages if limit is None else min(limit, self.chunk_messages)
         pending = 0
         total = 0
         failure: BaseException | None = None
         messages = self._raw_messages()
         try:
-            for conn, _, raw in messages:
-                append[id(conn)](raw)
+            for conn, ts, raw in messages:
+                append[id(conn)](raw, ts)
                 pending += 1
                 if pending >= size:
                     yield self._flush(conns, sensor_of, raws)
@@ -269,6 +277,15 @@ class ImuBag:
         if failure is not None:
             raise BagError(f"{self.path}: bag is damaged after {self.messages_read} good messages: "
                            f"{describe_error(failure)}") from None
+
+    def _side_appender(self, conn: Connection) -> Callable[[bytes, int], None]:
+        def add(raw: bytes, ts: int) -> None:
+            try:
+                msg = self.reader.deserialize(raw, conn.msgtype)
+            except (*DAMAGE_ERRORS, ValueError, TypeError):
+                return  # a damaged side message (shaker state) is not worth stopping the analysis for
+            self.side_messages.append((conn.topic, ts, msg))
+        return add
 
     def _flush(self, conns: dict[int, Connection], sensor_of: dict[int, int],
                raws: dict[int, list[bytes]]) -> list[SensorChunk]:
@@ -325,6 +342,13 @@ class ImuBag:
             raise BagError(f"{self.path}: Imu on {conn.topic} does not decode consistently at fixed offsets "
                            f"(stamp {stamp} vs {ref_t}); please report this bag")
         self.verified += 1
+
+
+def _dropping_second(append: Callable[[bytes], None]) -> Callable[[bytes, int], None]:
+    """list.append for raw bytes, called like the side appenders with (raw, bag time)."""
+    def add(raw: bytes, ts: int) -> None:
+        append(raw)
+    return add
 
 
 def _dir_storage(p: Path) -> str:
