@@ -3,6 +3,7 @@ every closed segment readable."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -125,3 +126,34 @@ def test_record_survives_a_killed_process_with_closed_segments_readable(tmp_path
         assert np.all(steps == 1), "closed segments hold a gap-free run of what was published"
         assert np.array_equal(xyz[:, 2], np.round((stamps - 1000.0) / 0.01))
         assert len(stamps) >= 150
+
+
+def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path, capsys):
+    from test_bags_analyze import FACILITY_PATH, write_sim_bag
+
+    from isolation_monitor.bringup import bringup
+    from isolation_monitor.cli import main
+
+    bag = write_sim_bag(tmp_path / "bag", FACILITY, duration_s=200.0)
+    out = tmp_path / "offline.json"
+    assert main(["analyze", str(bag), "--window", "100", "--overlap", "0.5", "--json", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    offline = json.loads(out.read_text())["windows"]
+    assert len(offline) == 3
+    params = {"facility_file": str(FACILITY_PATH), "rate_hz": 50.0, "window_s": 100.0, "overlap": 0.5,
+              "sensor_reliable": True, "qos_depth": 2000}
+    with bringup(["identifier"], parameters=params, name_suffix="_bags_test") as suite:
+        node = suite.node("identifier")
+        proc = subprocess.run([*CLI, "replay", str(bag), "--rate", "12", "--wait", "10"], capture_output=True,
+                              text=True, timeout=90)
+        assert proc.returncode == 0, proc.stderr
+        assert suite.wait_until(lambda: node.window_count >= 2, timeout_s=30)
+        time.sleep(1.0)
+        live = list(node.windows)
+    assert int(node.received.sum()) == 4 * 10000, "every replayed message reached the node"
+    assert len(live) >= 2
+    for w_live, w_off in zip(live, offline, strict=False):
+        assert w_live.start_s == pytest.approx(w_off["start_s"], abs=1e-6)
+        f_live = sorted(m.frequency_hz for m in w_live.modes)
+        f_off = sorted(m["frequency_hz"] for m in w_off["modes"])
+        assert f_live == pytest.approx(f_off, rel=1e-9, abs=1e-12)
