@@ -14,7 +14,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from test_bags_read import random_sensor_data, write_imu_bag
+from test_bags_read import corrupt_mcap, random_sensor_data, write_imu_bag
 
 from isolation_monitor.cli import main
 from isolation_monitor.core.model import RigidBodyModel
@@ -129,12 +129,7 @@ def test_degraded_bag_flags_the_right_modes_and_writes_a_report(bags, tmp_path, 
 
 def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys):
     (file,) = bags["mcap"].glob("*.mcap")
-    blob = bytearray(file.read_bytes())
-    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode(0, 0, 0, 0, 0))).to_bytes(8, "little")
-    cut = next(m.start() for m in re.finditer(re.escape(record), bytes(blob)) if m.start() > 0.8 * len(blob))
-    blob[cut + 1:cut + 9] = b"\xff" * 8  # a message record claiming an impossible length: OverflowError
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(blob))
+    bad = corrupt_mcap(file, tmp_path / "bad.mcap", 0.8)  # damage at ~530 s: after the windows ending 350, 500 s
     out, results = tmp_path / "partial.json", tmp_path / "partial_bag"
     code, _, err = run_cli([str(bad), *WINDOW, "--json", str(out), "--out", str(results)], capsys)
     assert code == 2

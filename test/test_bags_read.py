@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -163,20 +164,26 @@ def test_truncated_bag_is_one_clear_error(tmp_path, storage):
         read_all(cut)
 
 
-def test_garbage_inside_mcap_keeps_what_was_read(tmp_path):
-    file = _single_file(tmp_path, "mcap")
+def corrupt_mcap(file: Path, out: Path, fraction: float) -> Path:
+    """A copy of an MCAP file whose first message record after `fraction` of the file claims an impossible length
+    (rosbags then raises OverflowError part-way through, after yielding the messages before it)."""
     blob = bytearray(file.read_bytes())
-    mid = int(len(blob) * 0.7)  # lands on record headers: rosbags raises OverflowError part-way through
-    blob[mid:mid + 4096] = np.random.default_rng(5).integers(0, 256, 4096, dtype=np.uint8).tobytes()
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(blob))
+    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode(0, 0, 0, 0, 0))).to_bytes(8, "little")
+    cut = next(m.start() for m in re.finditer(re.escape(record), bytes(blob)) if m.start() > fraction * len(blob))
+    blob[cut + 1:cut + 9] = b"\xff" * 8
+    out.write_bytes(bytes(blob))
+    return out
+
+
+def test_corrupt_record_inside_mcap_keeps_what_was_read(tmp_path):
+    bad = corrupt_mcap(_single_file(tmp_path, "mcap"), tmp_path / "bad.mcap", 0.5)
     seen = 0
     damaged = r"bad\.mcap: bag is damaged after \d+ good messages: OverflowError"
     with pytest.raises(BagError, match=damaged) as info, ImuBag(bad, FACILITY, chunk_messages=2000) as bag:
         for chunk in bag.chunks():
             seen += sum(len(c.stamps) for c in chunk)
     assert "\n" not in str(info.value)
-    assert seen == int(str(info.value).split("after ")[1].split()[0]) > 0
+    assert 0.4 * 24000 < seen == int(str(info.value).split("after ")[1].split()[0]) < 0.6 * 24000
 
 
 def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
