@@ -25,13 +25,13 @@ from isolation_monitor.ros.imu_codec import ImuEncoder
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY_PATH = default_facility_path()
 FACILITY = load_facility(FACILITY_PATH)
-FS = 50.0
-DURATION_S = 600.0
-WINDOW = ["--window", "300", "--overlap", "0.5"]  # windows end at 300, 450, 600 s
+FS = 200.0  # the facility's rate (at 50 Hz the close surge/sway pair is resolved less reliably)
+DURATION_S = 900.0
+WINDOW = ["--window", "600", "--overlap", "0.5"]  # stamps start at 50 s: windows 50-650 s and 350-950 s
 
 
 def write_sim_bag(path: Path, facility, *, storage: str = "mcap", seed: int = 3, duration_s: float = DURATION_S,
-                  shaker_on_s: float | None = None) -> Path:
+                  shaker_on_s: float | None = None, fs: float = FS) -> Path:
     """Simulated response of `facility` as Imu messages on its topics (bag time = stamp + 0.5 ms)."""
     model = RigidBodyModel.from_facility(facility)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
@@ -44,13 +44,13 @@ def write_sim_bag(path: Path, facility, *, storage: str = "mcap", seed: int = 3,
             running = writer.add_connection("/shaker/running", "std_msgs/msg/Bool", typestore=TYPESTORE)
             writer.write(running, int(50e9), bytes(TYPESTORE.serialize_cdr(
                 TYPESTORE.types["std_msgs/msg/Bool"](data=False), "std_msgs/msg/Bool")))
-        for chunk in Simulator(model, FS, seed=seed).chunks(duration_s, 60.0):
+        for chunk in Simulator(model, fs, seed=seed).chunks(duration_s, 60.0):
             t = chunk.t + 50.0
             raws = [e.encode_many(t, chunk.data[:, 3 * k:3 * k + 3]) for k, e in enumerate(encoders)]
             for i, ns in enumerate(np.round(t * 1e9 + 5e5).astype(np.int64).tolist()):
                 for k, conn in enumerate(conns):
                     writer.write(conn, ns, raws[k][i])
-            if running is not None and t[0] <= 50.0 + shaker_on_s < t[-1] + 1 / FS:
+            if running is not None and t[0] <= 50.0 + shaker_on_s < t[-1] + 1 / fs:
                 writer.write(running, int((50.0 + shaker_on_s) * 1e9), bytes(TYPESTORE.serialize_cdr(
                     TYPESTORE.types["std_msgs/msg/Bool"](data=True), "std_msgs/msg/Bool")))
     return path
@@ -67,7 +67,7 @@ def bags(tmp_path_factory):
     root = tmp_path_factory.mktemp("analyze")
     return {"mcap": write_sim_bag(root / "healthy_mcap", FACILITY),
             "sqlite3": write_sim_bag(root / "healthy_sqlite3", FACILITY, storage="sqlite3"),
-            "degraded": write_sim_bag(root / "degraded", degraded_facility(), seed=4, shaker_on_s=400.0),
+            "degraded": write_sim_bag(root / "degraded", degraded_facility(), seed=4, shaker_on_s=700.0),
             "root": root}
 
 
@@ -88,25 +88,32 @@ def levels(window: dict) -> dict[str, str]:
     return {d["name"]: d["level"] for d in window["diagnostics"]}
 
 
-def test_healthy_bag_is_all_ok_and_results_bag_is_readable(bags, tmp_path, capsys):
-    out_bag = tmp_path / "results"
-    doc = analyze_json(bags["mcap"], tmp_path, capsys, "--out", str(out_bag))
-    assert [(w["start_s"], w["end_s"]) for w in doc["windows"]] == pytest.approx([(50, 350), (200, 500),
-                                                                                   (350, 650)], abs=0.05)
+@pytest.fixture(scope="module")
+def healthy(bags):
+    """The healthy MCAP bag analysed once with --json and --out (the module's tests share it)."""
+    out, out_bag = bags["root"] / "healthy.json", bags["root"] / "healthy_results"
+    assert main(["analyze", str(bags["mcap"]), *WINDOW, "--json", str(out), "--out", str(out_bag), "--quiet"]) == 0
+    return json.loads(out.read_text()), out_bag
+
+
+def test_healthy_bag_is_all_ok_and_results_bag_is_readable(healthy):
+    doc, out_bag = healthy
+    bounds = [x for w in doc["windows"] for x in (w["start_s"], w["end_s"])]
+    assert bounds == pytest.approx([50, 650, 350, 950], abs=0.05)
     for w in doc["windows"]:
-        assert set(levels(w).values()) == {"OK"}, levels(w)
+        assert set(levels(w).values()) == {"OK"}, {k: v for k, v in levels(w).items() if v != "OK"}
         assert sorted(m["predicted_index"] for m in w["modes"] if m["predicted_index"]) == [1, 2, 3, 4, 5, 6]
         assert all(abs(m["deviation_pct"]) < 2 for m in w["modes"] if m["predicted_index"])
     assert doc["summary"]["isolation_ok"] is True and doc["summary"]["complete"] is True
     with AnyReader([out_bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-        assert counts["/diagnostics"] == 3 and counts["/isolation_monitor/isolation_ok"] == 3
+        assert counts["/diagnostics"] == 2 and counts["/isolation_monitor/isolation_ok"] == 2
         times = [t for c, t, _ in reader.messages() if c.topic == "/isolation_monitor/isolation_ok"]
     assert times == [round((w["end_s"]) * 1e9) + 500_000 for w in doc["windows"]]
 
 
-def test_mcap_and_sqlite3_give_identical_results(bags, tmp_path, capsys):
-    a = analyze_json(bags["mcap"], tmp_path, capsys)
+def test_mcap_and_sqlite3_give_identical_results(bags, healthy, tmp_path, capsys):
+    a = healthy[0]
     b = analyze_json(bags["sqlite3"], tmp_path, capsys)
     assert a["windows"] == b["windows"]
     assert a["summary"]["storage"] == "mcap" and b["summary"]["storage"] == "sqlite3"
@@ -121,23 +128,23 @@ def test_degraded_bag_flags_the_right_modes_and_writes_a_report(bags, tmp_path, 
         assert s[i]["worst_level"] == "OK", s[i]
     assert s[6]["deviation_pct"] == pytest.approx(-3.2, abs=1.0)
     assert doc["summary"]["isolation_ok"] is False
-    last = doc["windows"][-1]
-    assert "shaker_running" in last["diagnostics"][-1]["values"]["tags"]
+    tags = [w["diagnostics"][-1]["values"]["tags"] for w in doc["windows"]]
+    assert tags == ["", "shaker_running"]  # the shaker went on at 750 s, inside the second window only
     assert (report / "index.html").stat().st_size > 10_000
     assert len(list(report.glob("*.png"))) == 6
 
 
 def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys):
     (file,) = bags["mcap"].glob("*.mcap")
-    bad = corrupt_mcap(file, tmp_path / "bad.mcap", 0.8)  # damage at ~530 s: after the windows ending 350, 500 s
+    bad = corrupt_mcap(file, tmp_path / "bad.mcap", 0.8)  # damage at ~770 s: after the window ending at 650 s
     out, results = tmp_path / "partial.json", tmp_path / "partial_bag"
     code, _, err = run_cli([str(bad), *WINDOW, "--json", str(out), "--out", str(results)], capsys)
     assert code == 2
     assert err.count("\n") == 1 and "bag is damaged after" in err and "OverflowError" in err
     doc = json.loads(out.read_text())
-    assert len(doc["windows"]) == 2 and doc["summary"]["complete"] is False
+    assert len(doc["windows"]) == 1 and doc["summary"]["complete"] is False
     with AnyReader([results]) as reader:
-        assert {c.topic: c.msgcount for c in reader.connections}["/diagnostics"] == 2
+        assert {c.topic: c.msgcount for c in reader.connections}["/diagnostics"] == 1
 
 
 @pytest.mark.parametrize("case", ["missing", "wrong_type", "other_facility", "empty", "truncated", "short"])
@@ -146,7 +153,7 @@ def test_bad_input_is_one_line_and_exit_2(case, tmp_path, capsys):
     bag = tmp_path / "bag"
     expect = {"missing": r"missing sensor topics .*a4/imu \(A4\)", "wrong_type": r"has type std_msgs/msg/Empty",
               "other_facility": r"does not match this bag", "empty": r"empty bag",
-              "truncated": r"cannot open bag", "short": r"shorter than one 300 s analysis window"}[case]
+              "truncated": r"cannot open bag", "short": r"shorter than one 600 s analysis window"}[case]
     if case == "missing":
         write_imu_bag(bag, random_sensor_data(1.0, 50.0, topics=topics[:3]))
     elif case == "wrong_type":
@@ -160,7 +167,7 @@ def test_bad_input_is_one_line_and_exit_2(case, tmp_path, capsys):
         (file,) = bag.glob("*.mcap")
         file.write_bytes(file.read_bytes()[:file.stat().st_size // 2])
     else:
-        write_imu_bag(bag, random_sensor_data(120.0, 50.0))
+        write_imu_bag(bag, random_sensor_data(300.0, 20.0))
     json_out = tmp_path / "r.json"
     code, _, err = run_cli([str(bag), *WINDOW, "--json", str(json_out)], capsys)
     assert code == 2

@@ -134,7 +134,7 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
     from isolation_monitor.bringup import bringup
     from isolation_monitor.cli import main
 
-    bag = write_sim_bag(tmp_path / "bag", FACILITY, duration_s=200.0)
+    bag = write_sim_bag(tmp_path / "bag", FACILITY, duration_s=200.0, fs=50.0)
     out = tmp_path / "offline.json"
     assert main(["analyze", str(bag), "--window", "100", "--overlap", "0.5", "--json", str(out), "--quiet"]) == 0
     capsys.readouterr()

@@ -79,7 +79,10 @@ def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, off
     from ..core.pipeline import ModalPipeline
 
     pipeline = ModalPipeline(model, fs, config)
-    aligner = StreamAligner(len(model.facility.sensors), fs)
+    n = len(model.facility.sensors)
+    # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
+    # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
+    aligner = StreamAligner(n, fs, max_delay_s=bag.chunk_messages / (n * fs) + 1.0)
     shaker = ShakerLog(shaker_policy)
     thresholds = getattr(config, "thresholds", None)
 

@@ -231,10 +231,10 @@ class ImuBag:
         """
         yield from self._decode_iter(limit=None)
 
-    def _raw_messages(self) -> Iterator[tuple[Connection, int, bytes]]:
-        """(connection, bag time ns, raw CDR) of the sensor topics, straight from each storage reader."""
+    def _raw_messages(self, side: bool = False) -> Iterator[tuple[Connection, int, bytes]]:
+        """(connection, bag time ns, raw CDR) of the sensor (and side) topics, straight from each storage reader."""
         owners: dict[int, tuple[object, list[Connection]]] = {}
-        wanted = {id(c) for c in [*self._all_connections(), *self.side_connections]}
+        wanted = {id(c) for c in [*self._all_connections(), *(self.side_connections if side else ())]}
         for c in self.reader.connections:  # in the order of the bag paths
             if id(c) in wanted:
                 owners.setdefault(id(c.owner), (c.owner, []))[1].append(c)
@@ -251,13 +251,14 @@ class ImuBag:
         conns = {id(c): c for c in self._all_connections()}
         raws: dict[int, list[bytes]] = {cid: [] for cid in conns}
         append = {cid: _dropping_second(lst.append) for cid, lst in raws.items()}
-        for c in self.side_connections if limit is None else ():
+        side = limit is None and bool(self.side_connections)
+        for c in self.side_connections if side else ():
             append[id(c)] = self._side_appender(c)
         size = self.chunk_messages if limit is None else min(limit, self.chunk_messages)
         pending = 0
         total = 0
         failure: BaseException | None = None
-        messages = self._raw_messages()
+        messages = self._raw_messages(side)
         try:
             for conn, ts, raw in messages:
                 append[id(conn)](raw, ts)
