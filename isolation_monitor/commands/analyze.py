@@ -65,48 +65,136 @@ class Analysis:
 
 SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
+_END = object()
+
+
+class IdentificationThread:
+    """Runs `pipeline.push` in a thread, so its LAPACK work overlaps the (GIL-bound) reading of the bag.
+
+    One FIFO of rows in, one of windows out: the pipeline sees exactly the rows, in exactly the order, it would
+    see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
+    """
+
+    def __init__(self, pipeline: Any, depth: int = 4) -> None:
+        import queue
+        import threading
+
+        self.pipeline = pipeline
+        self._in: queue.Queue = queue.Queue(maxsize=depth)
+        self._out: queue.Queue = queue.Queue()
+        self._empty = queue.Empty
+        self._full = queue.Full
+        self._thread = threading.Thread(target=self._run, name="isolation_monitor-analyze", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while (item := self._in.get()) is not None:
+                for window in self.pipeline.push(*item):
+                    self._out.put(window)
+        except BaseException as exc:  # handed to the caller's thread, which re-raises it
+            self._out.put(exc)
+        self._out.put(_END)
+
+    def submit(self, t: Any, rows: Any) -> None:
+        """Queue rows for the pipeline (waits while `depth` chunks are pending)."""
+        if len(t):
+            self._put((t, rows))
+
+    def _put(self, item: Any) -> None:
+        while self._thread.is_alive():
+            try:
+                self._in.put(item, timeout=0.1)
+                return
+            except self._full:
+                continue
+
+    def _take(self, block: bool) -> list[WindowResult]:
+        out = []
+        while True:
+            try:
+                item = self._out.get(block=block)
+            except self._empty:
+                return out
+            if item is _END:
+                return out
+            if isinstance(item, BaseException):
+                raise item
+            out.append(item)
+
+    def ready(self) -> list[WindowResult]:
+        """Windows finished so far (does not wait)."""
+        return self._take(block=False)
+
+    def finish(self) -> list[WindowResult]:
+        """Wait for every queued row to be processed; the remaining windows."""
+        self._put(None)
+        return self._take(block=True)
+
+    def abandon(self) -> None:
+        """Stop after the current push (Ctrl-C): nothing more is waited for."""
+        import contextlib
+
+        with contextlib.suppress(self._empty):
+            while True:
+                self._in.get_nowait()
+        with contextlib.suppress(self._full):
+            self._in.put_nowait(None)
 
 
 def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, offset_ns: int = 0,
                  shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
                  ) -> Iterator[tuple[WindowResult, Assessment]]:
     """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects); shaker state
-    recorded in the bag tags the windows as the identifier node does."""
+    recorded in the bag tags the windows as the identifier node does. On a damaged bag every window whose data
+    came before the damage is yielded, then the error is raised."""
     from dataclasses import replace
 
     from ..core.align import StreamAligner
     from ..core.assess import ShakerLog, assess
+    from ..core.errors import IsolationMonitorError
     from ..core.pipeline import ModalPipeline
 
-    pipeline = ModalPipeline(model, fs, config)
     n = len(model.facility.sensors)
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
     aligner = StreamAligner(n, fs, max_delay_s=bag.chunk_messages / (n * fs) + 1.0)
     shaker = ShakerLog(shaker_policy)
     thresholds = getattr(config, "thresholds", None)
+    worker = IdentificationThread(ModalPipeline(model, fs, config))
 
-    def finished(t: Any, rows: Any) -> Iterator[tuple[WindowResult, Assessment]]:
-        for window in pipeline.push(t, rows) if len(t) else ():
+    def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:
+        for window in windows:
             tags = shaker.tags(window.start_s, window.end_s)
             if shaker.keep(tags):
                 window = replace(window, tags=(*window.tags, *tags))
                 yield window, assess(model, window, thresholds)
 
-    for chunk in bag.chunks():
-        for c in chunk:
-            aligner.add(c.sensor, c.stamps, c.xyz)
-        for topic, ts, msg in bag.side_messages:
-            t = (ts - offset_ns) * 1e-9
-            if topic == SHAKER_RUNNING_TOPIC:
-                shaker.set_running(t, bool(msg.data))
-            else:
-                shaker.set_phase(t, str(msg.data))
-        bag.side_messages.clear()
-        if on_progress is not None:
-            on_progress(sum(len(c.stamps) for c in chunk))
-        yield from finished(*aligner.pop())
-    yield from finished(*aligner.flush())
+    damage: IsolationMonitorError | None = None
+    try:
+        for chunk in bag.chunks():
+            for c in chunk:
+                aligner.add(c.sensor, c.stamps, c.xyz)
+            for topic, ts, msg in bag.side_messages:
+                t = (ts - offset_ns) * 1e-9
+                if topic == SHAKER_RUNNING_TOPIC:
+                    shaker.set_running(t, bool(msg.data))
+                else:
+                    shaker.set_phase(t, str(msg.data))
+            bag.side_messages.clear()
+            if on_progress is not None:
+                on_progress(sum(len(c.stamps) for c in chunk))
+            worker.submit(*aligner.pop())
+            yield from graded(worker.ready())
+    except IsolationMonitorError as exc:  # a damaged bag: finish what was read before the damage
+        damage = exc
+    except BaseException:
+        worker.abandon()
+        raise
+    worker.submit(*aligner.flush())
+    yield from graded(worker.finish())
+    if damage is not None:
+        raise damage
 
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: Analysis, *,

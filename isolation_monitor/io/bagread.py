@@ -9,9 +9,12 @@ Memory stays bounded: data come out in chunks of at most `chunk_messages` messag
 from __future__ import annotations
 
 import contextlib
+import gc
+import itertools
+import operator
 import sqlite3
 import struct
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +28,7 @@ from ..core.errors import DataError
 from ..core.facility import Facility
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
+_FIRST, _THIRD = operator.itemgetter(0), operator.itemgetter(2)
 BAG_SUFFIXES = (".mcap", ".db3")
 # What rosbags and its storage back-ends raise on damaged files (OverflowError: garbage inside an MCAP chunk).
 DAMAGE_ERRORS = (ReaderError, AnyReaderError, OverflowError, struct.error, sqlite3.DatabaseError, EOFError,
@@ -174,6 +178,8 @@ class ImuBag:
                     raise BagError(f"{self.path}: topic {topic} has type {c.msgtype}, expected {IMU_TYPE}")
             self.connections[i] = by_topic[topic]
         self.side_connections = [c for t in self.side_topics for c in by_topic.get(t, [])]
+        # Keyed by object identity: connection ids repeat across the readers of a folder of segments.
+        self._sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
         if self.message_count == 0:
             raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
 
@@ -231,101 +237,104 @@ class ImuBag:
         """
         yield from self._decode_iter(limit=None)
 
-    def _raw_messages(self, side: bool = False) -> Iterator[tuple[Connection, int, bytes]]:
-        """(connection, bag time ns, raw CDR) of the sensor (and side) topics, straight from each storage reader."""
+    def _sources(self, side: bool = False) -> list[Iterator[tuple[Connection, int, bytes]]]:
+        """One raw-message iterator per storage reader (in bag path order) over the sensor (and side) topics."""
         owners: dict[int, tuple[object, list[Connection]]] = {}
         wanted = {id(c) for c in [*self._all_connections(), *(self.side_connections if side else ())]}
-        for c in self.reader.connections:  # in the order of the bag paths
+        for c in self.reader.connections:
             if id(c) in wanted:
                 owners.setdefault(id(c.owner), (c.owner, []))[1].append(c)
-        for owner, conns in owners.values():
-            messages = owner.messages(connections=conns)  # type: ignore[attr-defined]
-            try:
-                yield from messages
-            finally:
-                messages.close()
+        return [owner.messages(connections=conns) for owner, conns in owners.values()]  # type: ignore[attr-defined]
+
+    def _raw_messages(self, side: bool = False) -> Iterator[tuple[Connection, int, bytes]]:
+        """(connection, bag time ns, raw CDR) of the sensor (and side) topics, straight from each storage reader."""
+        sources = self._sources(side)
+        try:
+            yield from itertools.chain.from_iterable(sources)
+        finally:
+            for source in sources:
+                source.close()  # type: ignore[attr-defined]
 
     def _decode_iter(self, limit: int | None) -> Iterator[list[SensorChunk]]:
-        # Keyed by object identity: connection ids repeat across the readers of a folder of segments.
-        sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
-        conns = {id(c): c for c in self._all_connections()}
-        raws: dict[int, list[bytes]] = {cid: [] for cid in conns}
-        append = {cid: _dropping_second(lst.append) for cid, lst in raws.items()}
-        side = limit is None and bool(self.side_connections)
-        for c in self.side_connections if side else ():
-            append[id(c)] = self._side_appender(c)
         size = self.chunk_messages if limit is None else min(limit, self.chunk_messages)
-        pending = 0
+        side = bool(self.side_connections) and limit is None
         total = 0
         failure: BaseException | None = None
-        messages = self._raw_messages(side)
+        sources = self._sources(side)
+        messages = itertools.chain.from_iterable(sources)
         try:
-            for conn, ts, raw in messages:
-                append[id(conn)](raw, ts)
-                pending += 1
-                if pending >= size:
-                    yield self._flush(conns, sensor_of, raws)
-                    total += pending
-                    pending = 0
-                    if limit is not None and total >= limit:
-                        return
-        except DAMAGE_ERRORS as exc:
-            failure = exc
+            while limit is None or total < limit:
+                batch: list[tuple[Connection, int, bytes]] = []
+                # The batch's tuples hold no cycles; with the collector on, tens of thousands of live tuples
+                # trigger full collections that cost a third of rosbags' own iteration time.
+                collecting = gc.isenabled()
+                gc.disable()
+                try:
+                    batch.extend(itertools.islice(messages, size))  # C speed; keeps what came before damage
+                except DAMAGE_ERRORS as exc:
+                    failure = exc
+                finally:
+                    if collecting:
+                        gc.enable()
+                if batch:
+                    yield self._decode_batch(batch)
+                total += len(batch)
+                if failure is not None or len(batch) < size:
+                    break
         finally:
-            messages.close()
-        if pending:
-            yield self._flush(conns, sensor_of, raws)
+            for source in sources:
+                source.close()  # type: ignore[attr-defined]
         if failure is not None:
             raise BagError(f"{self.path}: bag is damaged after {self.messages_read} good messages: "
                            f"{describe_error(failure)}") from None
 
-    def _side_appender(self, conn: Connection) -> Callable[[bytes, int], None]:
-        def add(raw: bytes, ts: int) -> None:
-            try:
-                msg = self.reader.deserialize(raw, conn.msgtype)
-            except (*DAMAGE_ERRORS, ValueError, TypeError):
-                return  # a damaged side message (shaker state) is not worth stopping the analysis for
-            self.side_messages.append((conn.topic, ts, msg))
-        return add
-
-    def _flush(self, conns: dict[int, Connection], sensor_of: dict[int, int],
-               raws: dict[int, list[bytes]]) -> list[SensorChunk]:
-        out = []
-        for cid, lst in raws.items():
-            if not lst:
+    def _decode_batch(self, batch: list[tuple[Connection, int, bytes]]) -> list[SensorChunk]:
+        """Decode a batch of raw messages of any of the topics: whole blocks at fixed offsets, with no Python step
+        per message (grouping message by message cost as much as rosbags' own iteration)."""
+        n = len(batch)
+        cids = np.fromiter(map(id, map(_FIRST, batch)), np.int64, n)
+        raws = list(map(_THIRD, batch))
+        is_sensor = np.isin(cids, np.array(list(self._sensor_of), np.int64))
+        if not is_sensor.all():
+            side = {id(c): c for c in self.side_connections}
+            for i in np.flatnonzero(~is_sensor).tolist():
+                self._side_message(side[int(cids[i])], batch[i][1], raws[i])
+        lengths = np.fromiter(map(len, raws), np.int64, n)
+        stamps = np.full(n, np.nan)
+        xyz = np.full((n, 3), np.nan)
+        done = np.zeros(n, bool)
+        for length in np.unique(lengths[is_sensor]).tolist():
+            idx = np.flatnonzero((lengths == length) & is_sensor)
+            layout = ImuLayout.of(raws[int(idx[0])])
+            if layout is None:
                 continue
-            stamps, xyz = self._decode(conns[cid], lst)
-            out.append(SensorChunk(sensor_of[cid], stamps, xyz))
-            self.messages_read += len(lst)
-            lst.clear()
-        return out
-
-    def _decode(self, conn: Connection, raws: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
-        """Decode a list of raw Imu messages; fixed offsets where the layout allows, deserialisation elsewhere."""
-        n = len(raws)
-        layout = ImuLayout.of(raws[0])
-        stamps = np.empty(n)
-        xyz = np.empty((n, 3))
-        if layout is not None:
-            fast = np.fromiter(map(len, raws), np.int64, n) == layout.length
-            if fast.all():
-                block = np.frombuffer(b"".join(raws), np.uint8).reshape(n, layout.length)
-            else:
-                block = np.frombuffer(b"".join(r for r, f in zip(raws, fast, strict=True) if f),
-                                      np.uint8).reshape(-1, layout.length)
+            group = raws if idx.size == n else [raws[i] for i in idx.tolist()]
+            block = np.frombuffer(b"".join(group), np.uint8).reshape(idx.size, length)
             same = (np.ascontiguousarray(block[:, 12:16]).view("<u4")[:, 0] == layout.frame_len) \
                 & (block[:, 1] == 1)
             s, a = layout.decode(block)
-            idx = np.flatnonzero(fast)
-            stamps[idx[same]] = s[same]
-            xyz[idx[same]] = a[same]
-            fast[idx[~same]] = False
-            self._verify(conn, raws[int(idx[0])], s[0], a[0])
-        else:
-            fast = np.zeros(n, bool)
-        for k in np.flatnonzero(~fast):
-            stamps[k], xyz[k] = self._deserialise(conn, raws[int(k)])
-        return stamps, xyz
+            ok = idx[same]
+            stamps[ok], xyz[ok], done[ok] = s[same], a[same], True
+        for i in np.flatnonzero(is_sensor & ~done).tolist():
+            stamps[i], xyz[i] = self._deserialise(batch[i][0], raws[i])
+        out = []
+        for cid, sensor in self._sensor_of.items():
+            mask = cids == cid
+            if not mask.any():
+                continue
+            first = int(np.argmax(mask))
+            if done[first]:
+                self._verify(batch[first][0], raws[first], stamps[first], xyz[first])
+            out.append(SensorChunk(sensor, stamps[mask], xyz[mask]))
+        self.messages_read += int(is_sensor.sum())
+        return out
+
+    def _side_message(self, conn: Connection, ts: int, raw: bytes) -> None:
+        try:
+            msg = self.reader.deserialize(raw, conn.msgtype)
+        except (*DAMAGE_ERRORS, ValueError, TypeError):
+            return  # a damaged side message (shaker state) is not worth stopping the analysis for
+        self.side_messages.append((conn.topic, ts, msg))
 
     def _deserialise(self, conn: Connection, raw: bytes) -> tuple[float, np.ndarray]:
         try:
@@ -343,13 +352,6 @@ class ImuBag:
             raise BagError(f"{self.path}: Imu on {conn.topic} does not decode consistently at fixed offsets "
                            f"(stamp {stamp} vs {ref_t}); please report this bag")
         self.verified += 1
-
-
-def _dropping_second(append: Callable[[bytes], None]) -> Callable[[bytes, int], None]:
-    """list.append for raw bytes, called like the side appenders with (raw, bag time)."""
-    def add(raw: bytes, ts: int) -> None:
-        append(raw)
-    return add
 
 
 def _dir_storage(p: Path) -> str:
