@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -180,3 +182,25 @@ def test_command_line_user_sees_one_line(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "isolation_monitor.cli", "analyze", str(tmp_path / "nope")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and "no such bag" in proc.stderr
+
+
+def test_ctrl_c_keeps_the_finished_windows(bags, tmp_path):
+    out = tmp_path / "interrupted.json"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "isolation_monitor.cli", "analyze", str(bags["mcap"]),
+                             "--window", "300", "--overlap", "0", "--json", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        for line in proc.stdout:
+            if line.startswith("window"):  # the first of three windows is done; 600 s of data remain
+                proc.send_signal(signal.SIGINT)
+                break
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    doc = json.loads(out.read_text())
+    assert 1 <= len(doc["windows"]) < 3
+    assert doc["summary"]["complete"] is False and doc["summary"]["error"] == "interrupted"
