@@ -16,6 +16,7 @@ from .core.errors import IsolationMonitorError
 # Subcommand name -> module; the order is the order in --help.
 COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
+    "simulate": "isolation_monitor.commands.simulate",
     "demo": "isolation_monitor.commands.demo",
 }
 

@@ -21,6 +21,7 @@ import scipy.linalg
 import scipy.signal
 
 from .errors import ConfigError
+from .faults import STRUCTURAL, Fault, SensorFaultInjector, SensorMessages, apply_structural
 from .model import Mode, RigidBodyModel, rigid_map
 
 MICRO_G = 9.80665e-6  # m/s² per µg
@@ -179,29 +180,22 @@ class SensorNoise:
 @dataclass(frozen=True)
 class SimChunk:
     """A block of consecutive output samples: times t (n,), specific force data (n, 3·n_sensors) in each
-    sensor's axes, sensor-major columns. NaN marks a sample whose message is missing."""
+    sensor's axes, sensor-major columns, NaN where a message is missing; `published` holds each sensor's
+    messages (send time, header stamp, xyz) when message faults make them differ from the rows."""
 
     t: np.ndarray
     data: np.ndarray
-    stamps: np.ndarray | None = None  # (n, n_sensors) header stamps; None = t for every sensor
-    present: np.ndarray | None = None  # (n, n_sensors) bool, False = message not published
-    order: np.ndarray | None = None  # (n, n_sensors) publication order of each sensor's rows; None = in order
+    published: tuple[SensorMessages, ...] | None = None
 
     @property
     def n_sensors(self) -> int:
         return self.data.shape[1] // 3
 
-    def messages(self, sensor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """What sensor `sensor` publishes in this chunk, in publication order: (send time, header stamp, xyz).
-
-        Send time is the nominal sample time of the slot the message goes out in (monotonic); the stamp is what
-        the message header says (jittered or out of order under timing faults)."""
-        n = self.t.shape[0]
-        order = np.arange(n) if self.order is None else self.order[:, sensor]
-        keep = np.ones(n, bool) if self.present is None else self.present[order, sensor]
-        stamps = self.t if self.stamps is None else self.stamps[:, sensor]
-        rows = order[keep]
-        return self.t[keep], stamps[rows], self.data[rows, 3 * sensor:3 * sensor + 3]
+    def messages(self, sensor: int) -> SensorMessages:
+        """What sensor number `sensor` publishes in this chunk, in publication order."""
+        if self.published is not None:
+            return self.published[sensor]
+        return SensorMessages(self.t, self.t, self.data[:, 3 * sensor:3 * sensor + 3])
 
 
 @dataclass(frozen=True)
@@ -252,15 +246,20 @@ class Simulator:
     `chunks(duration_s, chunk_s)` for whole runs; `step(n)` returns the next n output samples (for a timer-driven
     node). `oversample` is the internal-rate multiple (auto: ≥ 4 and ≥ 4× the highest deterministic excitation
     frequency / fs); `settle_s` simulates that long before t = 0 (auto: 3 time constants of the slowest mode);
-    `initial_state` (12,) = (q, q̇) at the start of the internal simulation.
+    `initial_state` (12,) = (q, q̇) at the start of the internal simulation. `faults` (see core/faults.py):
+    structural ones change the simulated model (`model`, `truth`), the others act on the outputs.
     """
 
     def __init__(self, model: RigidBodyModel, fs: float = 200.0, excitation: Excitation | None = None,
                  noise: SensorNoise | None = None, seed: int | np.random.SeedSequence = 0, *,
                  oversample: int | None = None, settle_s: float | None = None,
-                 initial_state: np.ndarray | None = None) -> None:
+                 initial_state: np.ndarray | None = None, faults: Sequence[Fault] = ()) -> None:
         if not (math.isfinite(fs) and fs > 0):
             raise ConfigError(f"sample rate must be a positive number of Hz, got {fs!r}")
+        self.nominal_model = model
+        self.faults = tuple(faults)
+        if any(isinstance(f, STRUCTURAL) for f in self.faults):
+            model = RigidBodyModel.from_facility(apply_structural(model.facility, self.faults))
         self.model = model
         self.fs = float(fs)
         self.excitation = Excitation() if excitation is None else excitation
@@ -281,7 +280,7 @@ class Simulator:
             raise ConfigError(f"settle time must be >= 0 s, got {settle_s!r}")
 
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
-        self._seed_seq = seq
+        self.seed = seq.entropy
         g_seq, a_seq, s_seq, n_seq, self.fault_seed = seq.spawn(5)
         self._rng_ground = np.random.default_rng(g_seq)
         self._rng_ambient = np.random.default_rng(a_seq)
@@ -293,6 +292,7 @@ class Simulator:
         self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
+        self._injector = SensorFaultInjector(self.faults, model.facility, self.fs, self._gravity, self.fault_seed)
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
         self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
@@ -463,9 +463,13 @@ class Simulator:
         data = dyn + self._gravity
         if self.noise.asd > 0:
             data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
+        t = j / self.fs
+        if self._injector.active:
+            data, published = self._injector.apply(t, data, self.noise.resolution)
+            return SimChunk(t=t, data=data, published=published)
         if self.noise.resolution > 0:
             data = np.round(data / self.noise.resolution) * self.noise.resolution
-        return SimChunk(t=j / self.fs, data=data)
+        return SimChunk(t=t, data=data)
 
     def chunks(self, duration_s: float, chunk_s: float = 10.0) -> Iterator[SimChunk]:
         """Yield chunks of `chunk_s` (the last one shorter) until `duration_s` of output has been produced."""
