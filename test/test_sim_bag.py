@@ -177,3 +177,21 @@ def test_cli_refuses_overwrite(tmp_path, capsys):
     assert main(["simulate", "--duration", "2", "--rate", "20", "--out", str(out), "--quiet"]) == 2
     assert "--force" in capsys.readouterr().err
     assert main(["simulate", "--duration", "2", "--rate", "20", "--out", str(out), "--quiet", "--force"]) == 0
+
+
+@pytest.mark.parametrize("name", ["rec.mcap", "rec.db3"])
+def test_single_file_output(tmp_path, model, name):
+    path = tmp_path / name
+    storage = "mcap" if name.endswith(".mcap") else "sqlite3"
+    doc = write_simulation(Simulator(model, 20.0, seed=2), path, 10.0, storage=storage)
+    assert path.is_file() and sorted(p.name for p in tmp_path.iterdir()) == sorted([name, "rec.truth.json"])
+    topics, truth, _ = _read(path)
+    assert truth == doc and len(topics["/isolation_block/a2/imu"][0]) == 200
+    with pytest.raises(ConfigError, match="needs --storage"):
+        write_simulation(Simulator(model, 20.0), tmp_path / "x.db3", 1.0, storage="mcap")
+
+
+def test_cli_infers_storage_from_suffix(tmp_path):
+    out = tmp_path / "r.db3"
+    assert main(["simulate", "--duration", "2", "--rate", "20", "--out", str(out), "--quiet"]) == 0
+    assert out.is_file() and out.read_bytes()[:15] == b"SQLite format 3"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from ..core import faults as faults_module
 
@@ -27,14 +28,15 @@ Examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("facility", nargs="?", help="facility YAML file (default: the bundled 350 t reference)")
     parser.add_argument("--duration", type=float, required=True, metavar="S", help="simulated time, seconds")
-    parser.add_argument("--out", required=True, metavar="BAG", help="output bag directory (must not exist)")
+    parser.add_argument("--out", required=True, metavar="BAG",
+                        help="output: a rosbag2 directory, or a single NAME.mcap / NAME.db3 file (must not exist)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ",
                         help="sample rate of the sensors, Hz (default 200; decimated via the anti-alias filter)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="inject a fault, e.g. S07:kz=0.6 or A3:dead (see above); repeatable")
-    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap",
-                        help="bag storage (default mcap, zstd-compressed)")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default=None,
+                        help="bag storage (default: from the --out suffix, else mcap; mcap is zstd-compressed)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing bag at --out")
     parser.add_argument("--noise", type=float, default=1.0, metavar="UG",
                         help="sensor noise density, µg/√Hz (default 1)")
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.faults import parse_faults
     from ..core.model import RigidBodyModel
     from ..core.simulate import MICRO_G, AmbientLoad, Excitation, GroundMotion, SensorNoise, Shaker, Simulator
-    from ..io.bagwrite import DEFAULT_START_NS, write_simulation
+    from ..io.bagwrite import DEFAULT_START_NS, FILE_SUFFIXES, write_simulation
     from ..io.config import default_facility_path, load_facility
 
     _positive(args.duration, "--duration")
@@ -96,15 +98,16 @@ def run(args: argparse.Namespace) -> int:
         shaker=shaker)
     noise = SensorNoise(asd=args.noise * MICRO_G, resolution=args.resolution)
     sim = Simulator(model, args.rate, excitation=excitation, noise=noise, seed=args.seed, faults=faults)
+    storage = args.storage or FILE_SUFFIXES.get(Path(args.out).suffix, "mcap")
     start_ns = DEFAULT_START_NS if args.start_time is None else round(args.start_time * 1e9)
     if start_ns < 0:
         raise ConfigError(f"--start-time must not be before 1970, got {args.start_time!r}")
     with tqdm(total=args.duration, unit="s", desc="simulating", disable=args.quiet,
               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]") as bar:
-        doc = write_simulation(sim, args.out, args.duration, storage=args.storage, chunk_s=args.chunk,
+        doc = write_simulation(sim, args.out, args.duration, storage=storage, chunk_s=args.chunk,
                                start_ns=start_ns, force=args.force, progress=bar.update)
     print(f"wrote {args.out}: {len(facility.sensors)} sensors x {round(args.duration * args.rate)} samples "
-          f"at {args.rate:g} Hz ({args.storage})")
+          f"at {args.rate:g} Hz ({storage})")
     for m in doc["truth_modes"]:
         print(f"  mode {m['index']}: {m['frequency_hz']:.4f} Hz  zeta {100 * m['damping_ratio']:.2f} %  "
               f"{m['label']}")

@@ -41,10 +41,14 @@ def _qos(latched: bool) -> list[Qos]:
                 liveliness_lease_duration=_NEVER, avoid_ros_namespace_conventions=False)]
 
 
+FILE_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
+
+
 def sidecar_path(bag: str | Path) -> Path:
-    """Where the JSON sidecar of a bag goes: `<bag>.truth.json` beside the bag directory."""
+    """Where the JSON sidecar of a bag goes, beside it: `x.truth.json` for `x.mcap`/`x.db3` or a directory `x`."""
     p = Path(bag)
-    return p.with_name(p.name + ".truth.json")
+    stem = p.stem if p.suffix in FILE_SUFFIXES else p.name
+    return p.with_name(stem + ".truth.json")
 
 
 class ImuEncoder:
@@ -223,17 +227,30 @@ def write_simulation(sim: Simulator, path: str | Path, duration_s: float, *, sto
                      chunk_s: float = 10.0, start_ns: int = DEFAULT_START_NS, force: bool = False,
                      extra: dict | None = None, progress: Callable[[float], None] | None = None) -> dict:
     """Simulate `duration_s` into a bag at `path` (one pass, bounded memory) plus its JSON sidecar; returns the
-    truth document. `progress(seconds)` is called after each chunk with the simulated seconds it added."""
+    truth document. `progress(seconds)` is called after each chunk with the simulated seconds it added.
+
+    A path ending in .mcap or .db3 gives a single storage file (no metadata.yaml; rosbags opens it directly),
+    anything else a rosbag2 directory."""
     if not (math.isfinite(duration_s) and duration_s > 0):
         raise ConfigError(f"duration must be a positive number of seconds, got {duration_s!r}")
     p = prepare_output(path, force)
+    single = p.suffix in FILE_SUFFIXES
+    if single and FILE_SUFFIXES[p.suffix] != storage:
+        raise ConfigError(f"{p.name}: a {p.suffix} file needs --storage {FILE_SUFFIXES[p.suffix]}, not {storage}")
+    bag_dir = p.with_name(p.stem + ".partial") if single else p
+    if single and bag_dir.exists():
+        raise ConfigError(f"{bag_dir} is in the way (left by an interrupted run?); remove it")
     doc = truth_document(sim, duration_s, start_ns, extra)
     variance = sim.noise.asd ** 2 * sim.fs / 2
-    with ImuBagWriter(p, sim.model.facility, storage=storage, start_ns=start_ns, accel_variance=variance) as bag:
+    with ImuBagWriter(bag_dir, sim.model.facility, storage=storage, start_ns=start_ns,
+                      accel_variance=variance) as bag:
         bag.write_truth(doc)
         for chunk in sim.chunks(duration_s, chunk_s):
             bag.write_chunk(chunk)
             if progress is not None:
                 progress(chunk.t.size / sim.fs)
+    if single:
+        (bag_dir / f"{bag_dir.name}{p.suffix}").replace(p)
+        shutil.rmtree(bag_dir)
     sidecar_path(p).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
     return doc
