@@ -233,6 +233,11 @@ def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: in
     return sos, np.zeros((sos.shape[0], 2, n_channels))
 
 
+def _tall(x: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """x @ m.T for a tall x (n, k) and a small m (j, k), single-threaded."""
+    return np.einsum("nk,jk->nj", x, m)
+
+
 def auto_settle_s(model: RigidBodyModel, decay: float = 3.0, cap_s: float = 300.0) -> float:
     """Time for the slowest-decaying mode to lose `decay` time constants (start-up transient gone)."""
     rates = [2 * np.pi * m.frequency_hz * m.damping_ratio for m in model.damped_modes()]
@@ -430,7 +435,11 @@ class Simulator:
     def _advance_internal(self, n: int) -> np.ndarray:
         """Simulate n internal steps; returns the block accelerations at the sensors (n, 3·n_sensors)."""
         u, u_now = self._inputs(self._next_i, n)
-        w = u @ self._beta.T  # (n, modes) complex drive of each modal recursion
+        # Complex drive of each modal recursion. Products of tall, thin matrices go through einsum, not BLAS:
+        # multithreaded BLAS on such shapes is up to 10x slower on a busy machine.
+        w = np.empty((n, self._mu.size), complex)
+        w.real = _tall(u, self._beta.real)
+        w.imag = _tall(u, self._beta.imag)
         z = np.empty_like(w)
         for k, mu in enumerate(self._mu):
             # s[i] = z[i+1] = mu z[i] + w[i]; the state seen by output i is z[i].
@@ -439,7 +448,7 @@ class Simulator:
             z[1:, k] = s[:-1]
             self._z[k] = s[-1]
         self._next_i += n
-        return (z @ self._out.T).real + u_now @ self._dy.T
+        return _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
 
     def step(self, n: int) -> SimChunk:
         """The next n output samples (n ≥ 0)."""

@@ -1,0 +1,81 @@
+"""Simulation speed: simulated seconds per wall-clock second for the reference facility (4 triaxial sensors).
+
+Cases: 200 Hz ambient (data only), 200 Hz ambient with faults, 200 Hz shaker sweep to 2000 Hz (internal rate
+8 kHz), 200 Hz written to an MCAP bag and to sqlite3, and the 25 Hz bundled-bag setting. Medians of several
+runs; target ≥ 200x real time for the 200 Hz simulation.
+
+    .venv/bin/python benchmarks/bench_simulate.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from isolation_monitor.core.faults import parse_faults
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.simulate import Excitation, SensorNoise, Shaker, Simulator
+from isolation_monitor.io.bagwrite import write_simulation
+from isolation_monitor.io.config import default_facility_path, load_facility
+
+TARGET = 200.0
+
+
+def _data_only(make, duration: float) -> float:
+    sim = make()
+    t0 = time.perf_counter()
+    for _ in sim.chunks(duration, 10.0):
+        pass
+    return duration / (time.perf_counter() - t0)
+
+
+def _to_bag(make, duration: float, storage: str) -> float:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
+    try:
+        sim = make()
+        t0 = time.perf_counter()
+        write_simulation(sim, tmp / "bag", duration, storage=storage)
+        return duration / (time.perf_counter() - t0)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="short runs (< 60 s in all)")
+    args = parser.parse_args()
+    runs = 3 if args.quick else 5
+    dur = 120.0 if args.quick else 600.0
+    bag_dur = 60.0 if args.quick else 300.0
+
+    facility = load_facility(default_facility_path())
+    model = RigidBodyModel.from_facility(facility)
+    faults = parse_faults(["S07:kz=0.6", "A1:nan=0.01,burst=0.5", "A2:jitter=0.002", "A3:dropout=0.05",
+                           "A4:gain=0.9"], facility)
+    sweep = Excitation(shaker=Shaker(kind="sweep", amplitude_n=2000.0))
+    cases = [
+        ("ambient 200 Hz, data only", lambda: _data_only(lambda: Simulator(model, 200.0), dur)),
+        ("ambient 200 Hz + 5 faults", lambda: _data_only(lambda: Simulator(model, 200.0, faults=faults), dur)),
+        ("sweep 5-2000 Hz, 200 Hz out (8 kHz)",
+         lambda: _data_only(lambda: Simulator(model, 200.0, excitation=sweep), dur / 4)),
+        ("ambient 25 Hz, data only", lambda: _data_only(lambda: Simulator(model, 25.0), dur)),
+        ("ambient 200 Hz -> MCAP bag", lambda: _to_bag(lambda: Simulator(model, 200.0), bag_dur, "mcap")),
+        ("ambient 200 Hz -> sqlite3 bag", lambda: _to_bag(lambda: Simulator(model, 200.0), bag_dur, "sqlite3")),
+        ("ambient 25 Hz, quantised -> MCAP (bundled bags)",
+         lambda: _to_bag(lambda: Simulator(model, 25.0, noise=SensorNoise(resolution=2.0**-19)), 4 * bag_dur,
+                         "mcap")),
+    ]
+    print(f"reference facility, {len(facility.sensors)} triaxial sensors; median of {runs} runs; "
+          f"x = simulated s per wall s (target >= {TARGET:.0f}x at 200 Hz)")
+    for name, fn in cases:
+        ratios = [fn() for _ in range(runs)]
+        med = statistics.median(ratios)
+        print(f"  {name:48s} {med:8.0f}x   (min {min(ratios):.0f}x, max {max(ratios):.0f}x)")
+
+
+if __name__ == "__main__":
+    main()
