@@ -74,7 +74,7 @@ def test_parse_examples(facility):
     ("move:body=shaker", "exactly one of"),
     ("A3:gain=2,flip", "exactly one sensor fault kind"),
     ("A3:dead=1", "takes no value"),
-    ("A3:dropout=1.5", "below 1"),
+    ("A3:dropout=1.5", "0 to 1"),
     ("A3:gain=0.9,axis=w", "axis must be"),
     ("A3:dead,from=20,to=10", "must be after"),
     ("A3:jitter=0.01,axis=z", "unknown item 'axis'"),
@@ -315,3 +315,10 @@ def test_faults_are_chunking_invariant(model, facility):
     np.testing.assert_array_equal(out[0][0], out[1][0])
     for a, b in zip(out[0][1], out[1][1], strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_full_dropout_publishes_nothing(model, facility):
+    sim = Simulator(model, FS, faults=parse_faults(["A2:dropout=1,from=2", "A3:nan=1,burst=1"], facility))
+    chunk = sim.step(200)
+    assert chunk.messages(1).stamp.size == 100 and np.isnan(chunk.data[100:, 3:6]).all()
+    assert np.isnan(chunk.data[:, 6:9]).all() and chunk.messages(2).stamp.size == 200

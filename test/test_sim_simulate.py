@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+import scipy.integrate
 import scipy.signal
 
 from isolation_monitor.core.errors import ConfigError
@@ -101,7 +102,7 @@ def test_sine_force_steady_state_matches_receptance(model, f, direction):
 
 def _band_power(f: np.ndarray, p: np.ndarray, lo: float, hi: float) -> np.ndarray:
     sel = (f >= lo) & (f < hi)
-    return np.trapezoid(p[sel], f[sel], axis=0)
+    return scipy.integrate.trapezoid(p[sel], f[sel], axis=0)
 
 
 @pytest.mark.parametrize("white", [False, True])
@@ -217,3 +218,14 @@ def test_bad_excitation_raises_config_error():
         Shaker(kind="hammer")
     with pytest.raises(ConfigError):
         AmbientLoad(band_hz=(5.0, 1.0))
+
+
+def test_tilt_coupling_adds_gravity_projection(model):
+    """A block tilted by θ shows −g θy on x and +g θx on y of a level sensor, when tilt coupling is on."""
+    x0 = np.zeros(12)
+    x0[3], x0[4] = 2e-6, -3e-6
+    runs = [simulate(model, 1.0, 100.0, excitation=Excitation.none(), settle_s=0.0, initial_state=x0,
+                     noise=SensorNoise(asd=0.0, anti_alias=False, tilt_coupling=tilt)).data for tilt in (False, True)]
+    diff = runs[1][0] - runs[0][0]
+    g = model.facility.gravity
+    np.testing.assert_allclose(diff, np.tile([g * 3e-6, g * 2e-6, 0.0], 4), rtol=1e-12, atol=1e-18)

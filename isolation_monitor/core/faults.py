@@ -18,7 +18,8 @@ limit them:
     A3:clip=5e-4          clips at ± m/s² about the rest reading (a saturating high-gain channel)
     A3:nan=0.01[,burst=2] NaN values for that fraction of samples (in bursts of mean length S if burst given)
 Message faults act on the published messages (all three axes):
-    A3:dropout=0.05[,burst=1]  messages missing (fraction of samples, optionally in bursts of mean length S)
+    A3:dropout=0.05[,burst=1]  messages missing (fraction of samples, optionally in bursts of mean length S;
+                          dropout=1: the sensor publishes nothing)
     A3:jitter=0.002       header stamps jittered (Gaussian, σ in s)
     A3:offset=0.05        header stamps offset by S (a sensor clock error)
     A3:reorder=0.02       that fraction of messages go out after the next one (stamps out of order)
@@ -256,8 +257,8 @@ def _sensor_fault(p: _Spec) -> SensorFault:
         value = 0.0
     elif kind in ("nan", "dropout", "reorder"):
         value = p.number(kind, nonnegative=True)
-        if value >= 1:
-            raise p.fail(f"{kind} is a fraction of samples and must be below 1, got {value:g}")
+        if value > 1:
+            raise p.fail(f"{kind} is a fraction of samples (0 to 1), got {value:g}")
     elif kind in ("noise", "clip", "jitter"):
         value = p.number(kind, positive=True)
     else:
@@ -352,12 +353,13 @@ class _Bursts:
         self.rng = rng
         self.mean_on = mean_s
         self.mean_off = mean_s * (1 - fraction) / fraction if fraction > 0 else math.inf
+        self.always = fraction >= 1
         self.intervals: list[tuple[float, float]] = []
         self.cursor = 0.0
 
     def mask(self, t: np.ndarray) -> np.ndarray:
-        out = np.zeros(t.shape, bool)
-        if not t.size or math.isinf(self.mean_off):
+        out = np.full(t.shape, self.always)
+        if not t.size or self.always or math.isinf(self.mean_off):
             return out
         while self.cursor <= t[-1]:
             start = self.cursor + self.rng.exponential(self.mean_off)
