@@ -157,11 +157,11 @@ def test_chunk_size_does_not_change_results(model):
     for chunk in (0.37, 7.0, 30.0):
         sim = Simulator(model, 100.0, excitation=ex, seed=11)
         runs.append(np.concatenate([c.data for c in sim.chunks(30.0, chunk)]))
-    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-15)
-    np.testing.assert_allclose(runs[0], runs[2], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
     sim = Simulator(model, 100.0, excitation=ex, seed=11)
     steps = np.concatenate([sim.step(n).data for n in (1, 0, 250, 3, 2746)])
-    np.testing.assert_allclose(steps, runs[0], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(steps, runs[0])
 
 
 def test_default_ambient_excites_all_six_modes(model):
