@@ -30,13 +30,13 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
 @pytest.fixture(scope="module")
-def facility():
-    return load_facility(default_facility_path())
+def model():
+    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 @pytest.fixture(scope="module")
-def model(facility):
-    return RigidBodyModel.from_facility(facility)
+def facility(model):
+    return model.facility
 
 
 def _read(path):

@@ -320,5 +320,6 @@ def test_faults_are_chunking_invariant(model, facility):
 def test_full_dropout_publishes_nothing(model, facility):
     sim = Simulator(model, FS, faults=parse_faults(["A2:dropout=1,from=2", "A3:nan=1,burst=1"], facility))
     chunk = sim.step(200)
-    assert chunk.messages(1).stamp.size == 100 and np.isnan(chunk.data[100:, 3:6]).all()
+    send_t, stamp, _ = chunk.messages(1)
+    assert stamp.size == send_t.size == 100 and np.isnan(chunk.data[100:, 3:6]).all()
     assert np.isnan(chunk.data[:, 6:9]).all() and chunk.messages(2).stamp.size == 200

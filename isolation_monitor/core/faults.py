@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -335,10 +336,9 @@ def apply_structural(facility: Facility, faults: Sequence[Fault]) -> Facility:
 # --------------------------------------------------------------------------------------------------------
 # Sensor and message faults
 
-@dataclass(frozen=True)
-class SensorMessages:
+class SensorMessages(NamedTuple):
     """One sensor's published messages in publication order: send times (s, non-decreasing), header stamps (s)
-    and readings (m, 3)."""
+    and readings (m, 3). A named tuple, so `send_t, stamp, xyz = chunk.messages(i)` works."""
 
     send_t: np.ndarray
     stamp: np.ndarray
