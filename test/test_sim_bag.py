@@ -13,9 +13,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.cli import main
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.faults import parse_faults
+from isolation_monitor.core.faults import apply_structural, parse_faults
 from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.simulate import SensorNoise, Simulator
+from isolation_monitor.core.simulate import Excitation, SensorNoise, Shaker, Simulator
 from isolation_monitor.io.bagwrite import (
     DEFAULT_START_NS,
     TRUTH_TOPIC,
@@ -90,6 +90,29 @@ def test_bag_reads_back_identical(tmp_path, model, facility, storage):
     assert truth["fault_specs"] == ["S07:kz=0.6"]
     assert truth["nominal_modes"][2]["frequency_hz"] == pytest.approx(model.damped_modes()[2].frequency_hz)
     assert qos[0].durability == QosDurability.TRANSIENT_LOCAL
+
+
+@pytest.mark.parametrize("spec", ["bridge:at=S20,kz=3e7", "payload:mass=20000,at=3/1/4.2",
+                                  "move:body=shaker,by=1.5/0.5/0", "S01:k=0.3,c=0"])
+def test_structural_fault_truth_in_bag(tmp_path, model, facility, spec):
+    """The bag's truth is the faulted model's modes, and its data are that model's response."""
+    faults = parse_faults([spec], facility)
+    path = tmp_path / "bag.mcap"
+    write_simulation(Simulator(model, 20.0, seed=3, faults=faults), path, 10.0)
+    topics, truth, _ = _read(path)
+    expected = RigidBodyModel.from_facility(apply_structural(facility, faults)).damped_modes()
+    got = [m["frequency_hz"] for m in truth["truth_modes"]]
+    assert got == pytest.approx([m.frequency_hz for m in expected], rel=1e-12)
+    assert got != pytest.approx([m.frequency_hz for m in model.damped_modes()], rel=1e-3)
+    ref = np.concatenate([c.data for c in Simulator(model, 20.0, seed=3, faults=faults).chunks(10.0, 10.0)])
+    clean = np.concatenate([c.data for c in Simulator(model, 20.0, seed=3).chunks(10.0, 10.0)])
+    np.testing.assert_array_equal(np.array(topics["/isolation_block/a1/imu"][3]), ref[:, :3])
+    assert np.abs(ref - clean).max() > 1e-6
+
+
+def test_too_fast_excitation_is_refused(model):
+    with pytest.raises(ConfigError, match="internal rate"):
+        Simulator(model, 200.0, excitation=Excitation(shaker=Shaker(kind="sine", frequency_hz=1e5)))
 
 
 def test_messages_interleaved_in_time_order(tmp_path, model):

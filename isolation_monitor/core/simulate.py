@@ -25,6 +25,7 @@ from .faults import STRUCTURAL, Fault, SensorFaultInjector, SensorMessages, appl
 from .model import Mode, RigidBodyModel, rigid_map
 
 MICRO_G = 9.80665e-6  # m/s² per µg
+MAX_INTERNAL_HZ = 100_000.0  # beyond this a chunk's internal arrays and the anti-alias filter get unwieldy
 
 
 def _vec3(value: Sequence[float], what: str, *, nonnegative: bool = True) -> tuple[float, float, float]:
@@ -85,7 +86,8 @@ class Shaker:
     """Reaction force of the shaker on the block at `position` (default: the body named 'shaker', else the CG)
     along `direction` (unit vector, facility axes).
 
-    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz`;
+    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz` (its top clipped to
+    0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway);
     'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
     `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
     `start_s` (sweep phase 0 there); None = running all along, also through the settling time (steady state).
@@ -280,6 +282,9 @@ class Simulator:
             raise ConfigError(f"oversample must be a positive integer, got {oversample!r}")
         self.oversample = int(oversample)
         self.fs_internal = self.fs * self.oversample
+        if self.fs_internal > MAX_INTERNAL_HZ:
+            raise ConfigError(f"internal rate {self.fs_internal:g} Hz (output {self.fs:g} Hz x {self.oversample}) "
+                              f"exceeds {MAX_INTERNAL_HZ:g} Hz; lower the excitation frequency or the output rate")
         self.settle_s = auto_settle_s(model) if settle_s is None else float(settle_s)
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
             raise ConfigError(f"settle time must be >= 0 s, got {settle_s!r}")

@@ -130,7 +130,7 @@ def truth_document(sim: Simulator, duration_s: float, start_ns: int, extra: dict
     doc = {
         "format": "isolation_monitor sim_truth 1",
         "facility": fac.name,
-        "facility_source": fac.source,
+        "facility_file": Path(fac.source).name,  # the name only: no local paths in a shared bag
         "sensors": [{"name": s.name, "topic": s.topic, "position": s.position.tolist()} for s in fac.sensors],
         "fs_hz": sim.fs,
         "duration_s": duration_s,
