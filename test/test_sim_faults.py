@@ -10,6 +10,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.faults import (
     BridgeFault,
     FaultSpecError,
@@ -323,3 +324,8 @@ def test_full_dropout_publishes_nothing(model, facility):
     send_t, stamp, _ = chunk.messages(1)
     assert stamp.size == send_t.size == 100 and np.isnan(chunk.data[100:, 3:6]).all()
     assert np.isnan(chunk.data[:, 6:9]).all() and chunk.messages(2).stamp.size == 200
+
+
+def test_fault_for_another_facility_is_refused(model):
+    with pytest.raises(ConfigError, match="Z9"):
+        Simulator(model, FS, faults=[SensorFault("Z9:dead", "Z9", "dead")])

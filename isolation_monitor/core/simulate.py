@@ -21,7 +21,7 @@ import scipy.linalg
 import scipy.signal
 
 from .errors import ConfigError
-from .faults import STRUCTURAL, Fault, SensorFaultInjector, SensorMessages, apply_structural
+from .faults import STRUCTURAL, Fault, SensorFault, SensorFaultInjector, SensorMessages, apply_structural
 from .model import Mode, RigidBodyModel, rigid_map
 
 MICRO_G = 9.80665e-6  # m/s² per µg
@@ -265,6 +265,10 @@ class Simulator:
             raise ConfigError(f"sample rate must be a positive number of Hz, got {fs!r}")
         self.nominal_model = model
         self.faults = tuple(faults)
+        unknown = sorted({f.sensor for f in self.faults if isinstance(f, SensorFault)}
+                         - set(model.facility.sensor_names))
+        if unknown:
+            raise ConfigError(f"faults name sensors the facility does not have: {', '.join(unknown)}")
         if any(isinstance(f, STRUCTURAL) for f in self.faults):
             model = RigidBodyModel.from_facility(apply_structural(model.facility, self.faults))
         self.model = model
@@ -291,7 +295,7 @@ class Simulator:
 
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
         self.seed = seq.entropy
-        g_seq, a_seq, s_seq, n_seq, self.fault_seed = seq.spawn(5)
+        g_seq, a_seq, s_seq, n_seq, fault_seq = seq.spawn(5)
         self._rng_ground = np.random.default_rng(g_seq)
         self._rng_ambient = np.random.default_rng(a_seq)
         self._rng_shaker = np.random.default_rng(s_seq)
@@ -302,7 +306,7 @@ class Simulator:
         self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
-        self._injector = SensorFaultInjector(self.faults, model.facility, self.fs, self._gravity, self.fault_seed)
+        self._injector = SensorFaultInjector(self.faults, model.facility, self.fs, self._gravity, fault_seq)
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
         self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
