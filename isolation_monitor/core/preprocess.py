@@ -150,9 +150,9 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
     keep every q-th sample, exactly in the frequency domain. Returns (channels, samples // q)."""
     n = x.shape[1]
     tt = np.linspace(-1.0, 1.0, n)
-    basis = np.vstack([np.ones(n), tt])
-    coef = np.linalg.lstsq(basis.T, x.T, rcond=None)[0]
-    y = x - coef.T @ basis
+    mean = x.mean(axis=1)
+    slope = (x @ tt) / max(float(tt @ tt), 1e-300)
+    y = x - mean[:, None] - slope[:, None] * tt[None, :]
     n_out = n // q
     if q == 1:
         return y[:, :n_out]

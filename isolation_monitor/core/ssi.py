@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
@@ -25,14 +24,15 @@ class SsiConfig:
     """Model orders, stability tolerances and clustering thresholds; the defaults need no per-window tuning."""
 
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
-    periods: float = 1.5
+    periods: float = 1.0
+    column_factor: float = 1.5  # block columns per block row of the Hankel matrix
     max_order: int = 40
     order_step: int = 2
     n_blocks: int = 20  # time blocks for the jackknife uncertainty
     freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders
     damping_tol: float = 0.25  # relative damping change allowed (plus 0.002 absolute)
     mac_tol: float = 0.95
-    min_mpc: float = 0.5
+    min_mpc: float = 0.0  # close modes get complex estimated shapes, so MPC rejects nothing by default
     max_damping: float = 0.2
     cluster_distance: float = 0.03  # |Δf|/f + (1 − MAC) below which poles belong together
     min_cluster_fraction: float = 0.4  # share of the orders at which a cluster must appear
@@ -139,17 +139,36 @@ def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u[:, order], np.sqrt(np.clip(w[order], 0, None))
 
 
-def poles_at_order(u: np.ndarray, s: np.ndarray, order: int, l: int, fs: float) -> _Poles:
-    """Continuous-time poles and shapes of the order-n realisation from the Hankel SVD (u, s)."""
-    obs = u[:, :order] * np.sqrt(s[:order])
-    a = np.linalg.lstsq(obs[:-l], obs[l:], rcond=None)[0]
+@dataclass(frozen=True)
+class _Realisation:
+    """Projections of the Hankel left singular vectors that give A at every order by a small solve."""
+
+    gram: np.ndarray  # U_upᵀ U_up, (m, m)
+    shift: np.ndarray  # U_upᵀ U_down, (m, m)
+    out: np.ndarray  # first block row of U, (l, m)
+
+
+def realisation(u: np.ndarray, max_order: int, l: int) -> _Realisation:
+    """Precompute what `poles_at_order` needs from the left singular vectors u for orders up to max_order."""
+    um = u[:, :max_order]
+    up, down = um[:-l], um[l:]
+    return _Realisation(gram=up.T @ up, shift=up.T @ down, out=um[:l])
+
+
+def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
+    """Continuous-time poles and shapes of the order-n realisation.
+
+    In the basis of the first n singular vectors, A = (U_upᵀ U_up)⁻¹ U_upᵀ U_down (the least-squares shift
+    solution) and the shapes are U_1 ψ; scaling by the singular values changes neither.
+    """
+    a = np.linalg.solve(r.gram[:order, :order], r.shift[:order, :order])
     mu, psi = np.linalg.eig(a)
     with np.errstate(divide="ignore", invalid="ignore"):
         lam = np.log(mu.astype(complex)) * fs
     keep = np.isfinite(lam) & (lam.imag > 0)
     lam = lam[keep]
     w = np.abs(lam)
-    shapes = (obs[:l] @ psi[:, keep]).T
+    shapes = (r.out[:, :order] @ psi[:, keep]).T
     return _Poles(order=order, frequency=w / (2 * np.pi), damping=-lam.real / w, shapes=shapes)
 
 
@@ -188,15 +207,16 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
     max_order = min(cfg.max_order, (rows - 1) * l)
     orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
-    sums, counts = block_sums(segments, 2 * rows, cfg.n_blocks)
+    cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
+    sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    h = hankel(tot_s / tot_c[:, None, None], rows)
-    u, s, _ = scipy.linalg.svd(h, lapack_driver="gesdd")
+    u, s = left_svd(hankel(tot_s / tot_c[:, None, None], rows, cols))
+    real = realisation(u, max_order, l)
     all_poles: list[_Poles] = []
     stable_flags = []
     prev = None
     for n in orders:
-        p = poles_at_order(u, s, n, l, fs)
+        p = poles_at_order(real, n, fs)
         stable_flags.append(_stable(p, prev, cfg))
         all_poles.append(p)
         prev = p
@@ -221,7 +241,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
         modes_raw.append((rep, len(members)))
     modes_raw = _merge_duplicates(modes_raw, freq, shapes)
-    std = _jackknife(modes_raw, sums, counts, rows, l, fs, order_arr, freq, shapes)
+    std = _jackknife(modes_raw, sums, counts, (rows, cols), l, fs, order_arr, freq, shapes)
     modes = []
     for (rep, n_members), (sf, sz) in zip(modes_raw, std):
         modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[rep],
@@ -268,7 +288,8 @@ def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, shapes: np
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, rows: int, l: int, fs: float,
+def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], l: int,
+               fs: float,
                orders: np.ndarray, freq: np.ndarray, shapes: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order."""
     if not modes:
@@ -280,9 +301,9 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        u, s, _ = scipy.linalg.svd(hankel(cov, rows), lapack_driver="gesdd")
+        real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], l)
         for n in needed:
-            p = poles_at_order(u, s, n, l, fs)
+            p = poles_at_order(real, n, fs)
             for j, (rep, _) in enumerate(modes):
                 if int(orders[rep]) != n:
                     continue

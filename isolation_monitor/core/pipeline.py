@@ -1,0 +1,199 @@
+"""`ModalPipeline`: sliding windows of accelerometer rows -> identified rigid-body modes (`WindowResult`).
+
+Per window: preprocessing and the rigid-body projection (core/preprocess.py), SSI-cov with automatic pole
+selection and jackknife uncertainties (core/ssi.py), and an EFDD cross-check (core/efdd.py). `push` takes rows
+in any chunking and returns exactly the windows a single call with the whole record would return; it keeps at
+most one window of rows in memory. The live node and the offline bag analysis both drive this object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .efdd import efdd
+from .errors import ConfigError, DataError
+from .model import RigidBodyModel, complex_to_real
+from .preprocess import PreprocessConfig, preprocess
+from .results import DataQuality, IdentifiedMode, WindowResult
+from .ssi import SsiConfig, SsiResult, ssi_cov
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Window length and overlap, analysis band (from the model unless given) and the stage settings."""
+
+    window_s: float = 600.0
+    overlap: float = 0.5
+    band_factor: float = 2.0  # analysis band edge = band_factor x the model's highest rigid-body mode
+    band_hz: float | None = None  # explicit band edge (Hz) instead
+    low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
+    cross_check: bool = True  # run EFDD next to SSI and note disagreements
+    cross_check_tolerance: float = 0.02  # relative frequency difference that is noted
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    ssi: SsiConfig = field(default_factory=SsiConfig)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.window_s) and self.window_s > 0):
+            raise ConfigError(f"window_s must be > 0 s, got {self.window_s}")
+        if not 0 <= self.overlap < 1:
+            raise ConfigError(f"overlap must be in [0, 1), got {self.overlap}")
+        if not self.band_factor > 1:
+            raise ConfigError(f"band_factor must be > 1, got {self.band_factor}")
+        if self.band_hz is not None and not self.band_hz > 0:
+            raise ConfigError(f"band_hz must be > 0 Hz, got {self.band_hz}")
+        if not 0 < self.low_factor < 1:
+            raise ConfigError(f"low_factor must be in (0, 1), got {self.low_factor}")
+        self.preprocess.validate()
+        self.ssi.validate()
+
+
+class ModalPipeline:
+    """Identify the rigid-body modes of `model` from rows sampled at `fs` (see module docstring)."""
+
+    def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig = PipelineConfig()) -> None:
+        if not (np.isfinite(fs) and fs > 0):
+            raise ConfigError(f"fs must be a positive rate in Hz, got {fs}")
+        self.model = model
+        self.fs = float(fs)
+        self.config = config
+        modes = model.damped_modes()
+        if not modes:
+            raise ConfigError("the model has no oscillating rigid-body mode to identify")
+        self.lowest_hz = min(m.frequency_hz for m in modes)
+        self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
+        self.low_hz = config.low_factor * self.lowest_hz
+        self.sensor_map = model.sensor_map()
+        self.sensor_names = tuple(s.name for s in model.facility.sensors)
+        self.n_channels = self.sensor_map.shape[0]
+        self.window_n = int(round(config.window_s * self.fs))
+        self.hop_n = max(1, int(round(self.window_n * (1.0 - config.overlap))))
+        if self.window_n < 8:
+            raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
+        self._buf = np.empty((self.window_n, self.n_channels))
+        self._tbuf = np.empty(self.window_n)
+        self._fill = 0
+        self._next_t: float | None = None
+
+    # ------------------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget buffered rows (e.g. after a long outage): the next row starts a new window."""
+        self._fill = 0
+        self._next_t = None
+
+    def push(self, t: np.ndarray, data: np.ndarray) -> list[WindowResult]:
+        """Append rows (t (n,), data (n, channels), NaN where missing); return the windows they complete.
+
+        A forward jump in t is filled with NaN rows (a gap); rows at or before the last one taken are dropped.
+        """
+        t = np.asarray(t, float).reshape(-1)
+        data = np.asarray(data, float)
+        if data.ndim != 2 or data.shape != (t.size, self.n_channels):
+            raise DataError(f"expected data of shape ({t.size}, {self.n_channels}), got {data.shape}")
+        out: list[WindowResult] = []
+        if t.size == 0:
+            return out
+        step = np.diff(t) * self.fs
+        breaks = np.nonzero(np.abs(step - 1.0) > 0.5)[0] + 1
+        for a, b in zip(np.r_[0, breaks], np.r_[breaks, t.size]):
+            out.extend(self._push_uniform(t[a:b], data[a:b]))
+        return out
+
+    def _push_uniform(self, t: np.ndarray, data: np.ndarray) -> list[WindowResult]:
+        out: list[WindowResult] = []
+        if self._next_t is not None:
+            k = int(round((t[0] - self._next_t) * self.fs))
+            if k < 0:
+                t, data = t[-k:], data[-k:]
+                if t.size == 0:
+                    return out
+            elif k >= self.window_n:
+                self.reset()
+            elif k > 0:
+                gap_t = self._next_t + np.arange(k) / self.fs
+                out.extend(self._append(gap_t, np.full((k, self.n_channels), np.nan)))
+        out.extend(self._append(t, data))
+        self._next_t = float(t[-1]) + 1.0 / self.fs
+        return out
+
+    def _append(self, t: np.ndarray, data: np.ndarray) -> list[WindowResult]:
+        out: list[WindowResult] = []
+        i = 0
+        while i < t.size:
+            take = min(self.window_n - self._fill, t.size - i)
+            self._buf[self._fill:self._fill + take] = data[i:i + take]
+            self._tbuf[self._fill:self._fill + take] = t[i:i + take]
+            self._fill += take
+            i += take
+            if self._fill == self.window_n:
+                out.append(self.identify(self._tbuf, self._buf))
+                keep = self.window_n - self.hop_n
+                self._buf[:keep] = self._buf[self.hop_n:].copy()
+                self._tbuf[:keep] = self._tbuf[self.hop_n:].copy()
+                self._fill = keep
+        return out
+
+    # ------------------------------------------------------------------------------------------------
+    def identify(self, t: np.ndarray, data: np.ndarray) -> WindowResult:
+        """Identify one window in one shot (what `push` calls for each completed window)."""
+        t = np.asarray(t, float).reshape(-1)
+        data = np.asarray(data, float)
+        if data.ndim != 2 or data.shape != (t.size, self.n_channels):
+            raise DataError(f"expected data of shape ({t.size}, {self.n_channels}), got {data.shape}")
+        if t.size < 8:
+            raise DataError(f"a window needs more than {t.size} samples")
+        start, end = float(t[0]), float(t[-1]) + 1.0 / self.fs
+        prep = preprocess(data, self.fs, self.sensor_map, self.sensor_names, self.band_hz, self.config.preprocess)
+        if prep.rejected:
+            return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality)
+        try:
+            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.band_hz), self.lowest_hz, self.config.ssi)
+        except DataError as exc:
+            quality = _with_notes(prep.quality, f"rejected: {exc}")
+            return WindowResult(start_s=start, end_s=end, modes=(), quality=quality)
+        modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
+                                 m.frequency_std_hz, m.damping_std) for m in ssi.modes)
+        quality = prep.quality
+        if self.config.cross_check and ssi.modes:
+            quality = _with_notes(quality, *self._cross_check(prep.segments, prep.fs, ssi))
+        return WindowResult(start_s=start, end_s=end, modes=modes, quality=quality,
+                            stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz)
+
+    def _mode(self, f: float, zeta: float, shape_scaled: np.ndarray, scale: float, mpc: float, f_std: float,
+              z_std: float) -> IdentifiedMode:
+        """Back to q units (m, rad), real-normalised; unit norm of the sensor-point translations, and the
+        largest q component positive (the model's sign convention)."""
+        cshape = np.array(shape_scaled, complex)
+        cshape[3:] /= scale
+        real = complex_to_real(cshape)
+        real /= max(float(np.linalg.norm(self.sensor_map @ real)), 1e-300)
+        i = int(np.argmax(np.abs(real)))
+        if real[i] < 0:
+            real = -real
+        cshape = cshape / cshape[int(np.argmax(np.abs(cshape)))]
+        return IdentifiedMode(frequency_hz=f, damping_ratio=zeta, shape=real, frequency_std_hz=f_std,
+                              damping_std=z_std, mpc=mpc, complex_shape=cshape)
+
+    def _cross_check(self, segments: tuple[np.ndarray, ...], fs: float, ssi: SsiResult) -> list[str]:
+        """EFDD next to SSI: one note with the largest differences, one per mode that disagrees."""
+        refs = [(m.frequency_hz, m.shape) for m in ssi.modes]
+        est = efdd(segments, fs, refs)
+        notes = []
+        diffs = []
+        for m, e in zip(ssi.modes, est):
+            if e is None:
+                notes.append(f"efdd: no bell traced at {m.frequency_hz:.3f} Hz")
+                continue
+            df = e.frequency_hz / m.frequency_hz - 1
+            diffs.append(abs(df))
+            if abs(df) > self.config.cross_check_tolerance:
+                notes.append(f"efdd disagrees at {m.frequency_hz:.3f} Hz: {e.frequency_hz:.3f} Hz")
+        if diffs:
+            notes.insert(0, f"efdd cross-check: max |df| {100 * max(diffs):.2f} %")
+        return notes
+
+
+def _with_notes(quality: DataQuality, *notes: str) -> DataQuality:
+    """A copy of a DataQuality with notes appended."""
+    return replace(quality, notes=quality.notes + tuple(notes))
