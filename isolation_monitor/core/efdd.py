@@ -21,16 +21,16 @@ class EfddMode:
 
     frequency_hz: float
     damping_ratio: float
-    shape: np.ndarray  # (l,) complex singular vector at the peak
+    shape: np.ndarray  # (nch,) complex singular vector at the peak
 
 
 def spectral_matrix(segments: tuple[np.ndarray, ...], fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
-    """Welch estimate (Hann, 50 % overlap) of the one-sided output spectral matrix: f (nf,), G (nf, l, l)."""
+    """Welch estimate (Hann, 50 % overlap) of the one-sided output spectral matrix: f (nf,), G (nf, nch, nch)."""
     win = np.hanning(nperseg)
     step = nperseg // 2
     nf = nperseg // 2 + 1
-    l = segments[0].shape[1]
-    g = np.zeros((nf, l, l), complex)
+    nch = segments[0].shape[1]
+    g = np.zeros((nf, nch, nch), complex)
     frames = 0
     for y in segments:
         if y.shape[0] < nperseg:

@@ -67,8 +67,8 @@ class ModalPipeline:
         self.sensor_map = model.sensor_map()
         self.sensor_names = tuple(s.name for s in model.facility.sensors)
         self.n_channels = self.sensor_map.shape[0]
-        self.window_n = int(round(config.window_s * self.fs))
-        self.hop_n = max(1, int(round(self.window_n * (1.0 - config.overlap))))
+        self.window_n = round(config.window_s * self.fs)
+        self.hop_n = max(1, round(self.window_n * (1.0 - config.overlap)))
         if self.window_n < 8:
             raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
         self._buf = np.empty((self.window_n, self.n_channels))
@@ -96,14 +96,14 @@ class ModalPipeline:
             return out
         step = np.diff(t) * self.fs
         breaks = np.nonzero(np.abs(step - 1.0) > 0.5)[0] + 1
-        for a, b in zip(np.r_[0, breaks], np.r_[breaks, t.size]):
+        for a, b in zip(np.r_[0, breaks], np.r_[breaks, t.size], strict=True):
             out.extend(self._push_uniform(t[a:b], data[a:b]))
         return out
 
     def _push_uniform(self, t: np.ndarray, data: np.ndarray) -> list[WindowResult]:
         out: list[WindowResult] = []
         if self._next_t is not None:
-            k = int(round((t[0] - self._next_t) * self.fs))
+            k = round((t[0] - self._next_t) * self.fs)
             if k < 0:
                 t, data = t[-k:], data[-k:]
                 if t.size == 0:
@@ -181,7 +181,7 @@ class ModalPipeline:
         est = efdd(segments, fs, refs)
         notes = []
         diffs = []
-        for m, e in zip(ssi.modes, est):
+        for m, e in zip(ssi.modes, est, strict=True):
             if e is None:
                 notes.append(f"efdd: no bell traced at {m.frequency_hz:.3f} Hz")
                 continue

@@ -220,7 +220,7 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     notes: list[str] = []
     cols = [c for s in used for c in range(3 * s, 3 * s + 3)]
     xs = x[cols]
-    segments_idx, n_gaps, n_filled = fill_and_split(xs, int(round(cfg.max_fill_s * fs)),
+    segments_idx, n_gaps, n_filled = fill_and_split(xs, round(cfg.max_fill_s * fs),
                                                     max(int(np.ceil(cfg.min_segment_s * fs)), 4 * q))
     if n_filled:
         notes.append(f"filled {n_filled} samples ({n_filled / fs:.2f} s) in short gaps")

@@ -82,14 +82,14 @@ class _Poles:
 
 
 def mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion between the rows of a (m, l) and b (k, l): (m, k) in [0, 1]."""
+    """Modal assurance criterion between the rows of a (m, nch) and b (k, nch): (m, k) in [0, 1]."""
     num = np.abs(np.conj(a) @ b.T) ** 2
     den = np.outer(np.sum(np.abs(a) ** 2, axis=1), np.sum(np.abs(b) ** 2, axis=1))
     return num / np.maximum(den, 1e-300)
 
 
 def mpc(shapes: np.ndarray) -> np.ndarray:
-    """Modal phase collinearity of each row of a complex (m, l) array: 1 for a real (mono-phase) shape."""
+    """Modal phase collinearity of each row of a complex (m, nch) array: 1 for a real (mono-phase) shape."""
     re, im = shapes.real, shapes.imag
     sxx = np.sum(re * re, axis=1)
     syy = np.sum(im * im, axis=1)
@@ -101,13 +101,13 @@ def mpc(shapes: np.ndarray) -> np.ndarray:
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
     """Lag-product sums Σ y[t+k] y[t]ᵀ per time block of the start index t, k = 0..max_lag.
 
-    Returns sums (n_blocks, max_lag + 1, l, l) and pair counts (n_blocks, max_lag + 1); products never span
+    Returns sums (n_blocks, max_lag + 1, nch, nch) and pair counts (n_blocks, max_lag + 1); products never span
     two segments (gaps), so each replicate and the whole are unbiased covariance estimates.
     """
-    l = segments[0].shape[1]
+    nch = segments[0].shape[1]
     total = sum(s.shape[0] for s in segments)
     edges = np.linspace(0, total, n_blocks + 1).round().astype(int)
-    sums = np.zeros((n_blocks, max_lag + 1, l, l))
+    sums = np.zeros((n_blocks, max_lag + 1, nch, nch))
     counts = np.zeros((n_blocks, max_lag + 1))
     offset = 0
     for y in segments:
@@ -126,10 +126,10 @@ def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) ->
 
 
 def hankel(cov: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """Block Hankel matrix [R_{i+j+1}] (`rows` x `cols` blocks) from covariances (lags, l, l)."""
-    l = cov.shape[1]
+    """Block Hankel matrix [R_{i+j+1}] (`rows` x `cols` blocks) from covariances (lags, nch, nch)."""
+    nch = cov.shape[1]
     idx = np.add.outer(np.arange(rows), np.arange(cols)) + 1
-    return cov[idx].transpose(0, 2, 1, 3).reshape(rows * l, cols * l)
+    return cov[idx].transpose(0, 2, 1, 3).reshape(rows * nch, cols * nch)
 
 
 def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,14 +145,14 @@ class _Realisation:
 
     gram: np.ndarray  # U_upᵀ U_up, (m, m)
     shift: np.ndarray  # U_upᵀ U_down, (m, m)
-    out: np.ndarray  # first block row of U, (l, m)
+    out: np.ndarray  # first block row of U, (nch, m)
 
 
-def realisation(u: np.ndarray, max_order: int, l: int) -> _Realisation:
+def realisation(u: np.ndarray, max_order: int, nch: int) -> _Realisation:
     """Precompute what `poles_at_order` needs from the left singular vectors u for orders up to max_order."""
     um = u[:, :max_order]
-    up, down = um[:-l], um[l:]
-    return _Realisation(gram=up.T @ up, shift=up.T @ down, out=um[:l])
+    up, down = um[:-nch], um[nch:]
+    return _Realisation(gram=up.T @ up, shift=up.T @ down, out=um[:nch])
 
 
 def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
@@ -194,24 +194,24 @@ def _match(ref_f: float, ref_shape: np.ndarray, poles: _Poles) -> int:
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
             cfg: SsiConfig = SsiConfig()) -> SsiResult:
-    """Identify the modes in `band_hz` from gap-free segments (each (n_k, l)) sampled at `fs`.
+    """Identify the modes in `band_hz` from gap-free segments (each (n_k, nch)) sampled at `fs`.
 
     `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0.
     """
     if not segments:
         raise DataError("no data segments to identify from")
-    l = segments[0].shape[1]
-    rows = cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / l)) + 1)
+    nch = segments[0].shape[1]
+    rows = cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
     total = sum(s.shape[0] for s in segments)
     if total < 10 * rows * cfg.n_blocks // 2 or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
-    max_order = min(cfg.max_order, (rows - 1) * l)
+    max_order = min(cfg.max_order, (rows - 1) * nch)
     orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
     u, s = left_svd(hankel(tot_s / tot_c[:, None, None], rows, cols))
-    real = realisation(u, max_order, l)
+    real = realisation(u, max_order, nch)
     all_poles: list[_Poles] = []
     stable_flags = []
     prev = None
@@ -241,9 +241,9 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
         modes_raw.append((rep, len(members)))
     modes_raw = _merge_duplicates(modes_raw, freq, shapes)
-    std = _jackknife(modes_raw, sums, counts, (rows, cols), l, fs, order_arr, freq, shapes)
+    std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
     modes = []
-    for (rep, n_members), (sf, sz) in zip(modes_raw, std):
+    for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
         modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[rep],
                              mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
                              order=int(order_arr[rep]), n_orders=n_members))
@@ -288,7 +288,7 @@ def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, shapes: np
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], l: int,
+def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], nch: int,
                fs: float,
                orders: np.ndarray, freq: np.ndarray, shapes: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order."""
@@ -301,7 +301,7 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], l)
+        real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
             for j, (rep, _) in enumerate(modes):
