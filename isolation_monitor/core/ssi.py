@@ -239,13 +239,14 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
             harmonics.append(float(np.median(freq[members])))
             continue
         rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
-        modes_raw.append((rep, len(members)))
+        best_shape = rep
+        modes_raw.append((rep, len(members), best_shape))
     modes_raw = _merge_duplicates(modes_raw, freq, shapes)
     std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
     modes = []
-    for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
-        modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[rep],
-                             mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
+    for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
+        modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[best],
+                             mpc=float(mpc(shapes[best][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
                              order=int(order_arr[rep]), n_orders=n_members))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab)
@@ -277,18 +278,20 @@ def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) ->
     return np.array(sorted(best.values()))
 
 
-def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, shapes: np.ndarray) -> list[tuple[int, int]]:
+def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray,
+                      shapes: np.ndarray) -> list[tuple[int, int, int]]:
     """Drop a cluster that repeats a bigger one (within 2 % in frequency and MAC > 0.9)."""
-    keep: list[tuple[int, int]] = []
-    for rep, n in sorted(modes, key=lambda m: -m[1]):
+    keep: list[tuple[int, int, int]] = []
+    for mode in sorted(modes, key=lambda m: -m[1]):
+        rep = mode[0]
         dup = any(abs(freq[rep] - freq[r]) < 0.02 * freq[r] and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9
-                  for r, _ in keep)
+                  for r, _, _ in keep)
         if not dup:
-            keep.append((rep, n))
+            keep.append(mode)
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], nch: int,
+def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], nch: int,
                fs: float,
                orders: np.ndarray, freq: np.ndarray, shapes: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order."""
@@ -296,7 +299,7 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
         return []
     nb = sums.shape[0]
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    needed = sorted({int(orders[rep]) for rep, _ in modes})
+    needed = sorted({int(orders[rep]) for rep, _, _ in modes})
     f_rep = np.full((len(modes), nb), np.nan)
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
@@ -304,7 +307,7 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
         real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
-            for j, (rep, _) in enumerate(modes):
+            for j, (rep, _, _) in enumerate(modes):
                 if int(orders[rep]) != n:
                     continue
                 i = _match(freq[rep], shapes[rep], p)
