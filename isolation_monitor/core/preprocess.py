@@ -165,8 +165,12 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
     return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, :n_out] * (k / m)
 
 
-def _loo_residuals(y: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, np.ndarray]]:
-    """Leave-one-sensor-out check: predict each sensor from the others; (residual ratio, per-axis gain)."""
+def _loo_residuals(y: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
+    """Leave-one-sensor-out check: fit q̈ to the other sensors and predict this one.
+
+    Per sensor: (residual ratio of its prediction, residual ratio of the others' own fit, per-axis gain of
+    the measurement on the prediction). A faulty sensor is the one whose removal leaves the rest consistent.
+    """
     out = {}
     for s in sensors:
         others = [c for o in sensors if o != s for c in range(3 * o, 3 * o + 3)]
@@ -176,9 +180,11 @@ def _loo_residuals(y: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int
         qhat = np.linalg.lstsq(h[others], y[others], rcond=None)[0]
         pred = h[own] @ qhat
         meas = y[own]
+        fit = h[others] @ qhat
         ratio = float(np.sqrt(np.sum((meas - pred) ** 2) / max(np.sum(pred * pred), 1e-300)))
+        rest = float(np.sqrt(np.sum((y[others] - fit) ** 2) / max(np.sum(fit * fit), 1e-300)))
         gain = np.sum(meas * pred, axis=1) / np.maximum(np.sum(pred * pred, axis=1), 1e-300)
-        out[s] = (ratio, gain)
+        out[s] = (ratio, rest, gain)
     return out
 
 
@@ -207,11 +213,13 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     nan = np.isnan(x)
     sensor_nan = nan.reshape(n_s, 3, n).any(axis=1)
     gap_frac = sensor_nan.mean(axis=1)
+    # Rows where every sensor is missing are window gaps; only what a sensor misses alone counts against it.
+    alone = (sensor_nan & ~sensor_nan.all(axis=0)).mean(axis=1)
     faults = channel_faults(x, cfg)
     reasons: dict[int, str] = {}
     for s in range(n_s):
         bad_axes = [(a, faults[3 * s + a]) for a in range(3) if faults[3 * s + a]]
-        if gap_frac[s] > cfg.max_gap_fraction:
+        if alone[s] > cfg.max_gap_fraction:
             reasons[s] = f"gaps {100 * gap_frac[s]:.0f} %"
         elif bad_axes:
             kinds = sorted({k for _, k in bad_axes})
@@ -235,18 +243,16 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
             res = _loo_residuals(y, h_all, used)
             if not res:
                 break
-            ratios = {s: r for s, (r, _) in res.items()}
-            worst = max(ratios, key=ratios.get)
-            rest = [r for s, r in ratios.items() if s != worst]
-            outlier = ratios[worst] > cfg.residual_outlier_factor * float(np.median(rest)) if rest else True
-            residual.update(ratios)
-            if ratios[worst] > cfg.residual_drop and outlier:
-                reasons[worst] = _describe(*res[worst])
-                used.remove(worst)
-                continue
-            for s, (r, g) in res.items():
-                if r > cfg.residual_warn and (r > cfg.residual_outlier_factor * float(np.median(rest)) or not rest):
-                    warn[s] = _describe(r, g)
+            residual.update({s: r for s, (r, _, _) in res.items()})
+            culprit = min(res, key=lambda s: res[s][1])  # the sensor whose removal leaves the rest consistent
+            ratio, rest, gain = res[culprit]
+            if ratio > cfg.residual_outlier_factor * rest:
+                if ratio > cfg.residual_drop:
+                    reasons[culprit] = _describe(ratio, gain)
+                    used.remove(culprit)
+                    continue
+                if ratio > cfg.residual_warn:
+                    warn[culprit] = _describe(ratio, gain)
             break
     cols_used = [c for s in used for c in range(3 * s, 3 * s + 3)]
     rank, cond = observability(h_all[cols_used])
