@@ -45,24 +45,28 @@ def spectral_matrix(segments: tuple[np.ndarray, ...], fs: float, nperseg: int) -
 
 
 def _decay(r: np.ndarray, fs: float) -> tuple[float, float]:
-    """Damped frequency (Hz) and damping ratio from a normalised correlation function r (zero crossings and
-    the logarithmic decrement of the peaks between 0.95 and 0.2 of r[0])."""
+    """Natural frequency (Hz) and damping ratio from an SDOF correlation function r: zero crossings give the
+    damped frequency and the logarithmic decrement of the extrema (from 0.9 down to 0.1 of r[0]) the damping."""
     r = r / r[0]
-    below = np.nonzero(np.abs(r) < 0.2)[0]
-    end = int(below[0]) if below.size else r.size
-    end = max(end, int(np.argmax(r < 0)) * 4)  # keep at least a few cycles
-    seg = r[: min(end, r.size)]
+    ext = np.nonzero((np.abs(r[1:-1]) >= np.abs(r[:-2])) & (np.abs(r[1:-1]) > np.abs(r[2:])))[0] + 1
+    amp = np.abs(r[ext])
+    if ext.size == 0:
+        return float("nan"), float("nan")
+    below = np.nonzero(amp < 0.1)[0]
+    stop = int(below[0]) if below.size else ext.size
+    sel = np.arange(stop)[amp[:stop] < 0.9]
+    if sel.size < 3:
+        return float("nan"), float("nan")
+    end = ext[sel[-1]]
+    seg = r[: end + 1]
     cross = np.nonzero(np.sign(seg[:-1]) != np.sign(seg[1:]))[0]
-    if cross.size < 3:
+    if cross.size < 2:
         return float("nan"), float("nan")
     tc = (cross + seg[cross] / (seg[cross] - seg[cross + 1])) / fs
     half = np.polyfit(np.arange(tc.size), tc, 1)[0]
     fd = 1.0 / (2 * half)
-    peaks = np.nonzero((seg[1:-1] > seg[:-2]) & (seg[1:-1] >= seg[2:]) & (seg[1:-1] > 0))[0] + 1
-    peaks = peaks[(seg[peaks] < 0.95) & (seg[peaks] > 0.2)]
-    if peaks.size < 2:
-        return fd, float("nan")
-    delta = -np.polyfit(np.arange(peaks.size), np.log(seg[peaks]), 1)[0]
+    # Each extremum is half a period after the previous one: ln|r| falls by δ/2 per extremum.
+    delta = -2.0 * np.polyfit(np.arange(sel.size), np.log(amp[sel]), 1)[0]
     zeta = delta / np.sqrt(4 * np.pi**2 + delta**2)
     return fd / np.sqrt(max(1 - zeta * zeta, 1e-12)), float(zeta)
 

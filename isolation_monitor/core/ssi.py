@@ -241,7 +241,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
         best_shape = rep
         modes_raw.append((rep, len(members), best_shape))
-    modes_raw = _merge_duplicates(modes_raw, freq, shapes)
+    modes_raw = _merge_duplicates(modes_raw, freq, damp, shapes)
     std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
     modes = []
     for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
@@ -278,14 +278,15 @@ def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) ->
     return np.array(sorted(best.values()))
 
 
-def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray,
+def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray, damp: np.ndarray,
                       shapes: np.ndarray) -> list[tuple[int, int, int]]:
-    """Drop a cluster that repeats a bigger one (within 2 % in frequency and MAC > 0.9)."""
+    """Drop a cluster that repeats a bigger one: MAC > 0.9 and closer in frequency than 2 % or than the
+    half-power bandwidth (a noisy mode split over two poles at high orders)."""
     keep: list[tuple[int, int, int]] = []
     for mode in sorted(modes, key=lambda m: -m[1]):
         rep = mode[0]
-        dup = any(abs(freq[rep] - freq[r]) < 0.02 * freq[r] and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9
-                  for r, _, _ in keep)
+        dup = any(abs(freq[rep] - freq[r]) < max(0.02, 2 * damp[r]) * freq[r]
+                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _, _ in keep)
         if not dup:
             keep.append(mode)
     return keep
