@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from .errors import ConfigError
 from .facility import Facility, Sensor
@@ -78,6 +79,11 @@ class Mode:
     energy: np.ndarray  # modal kinetic-energy fraction per generalised coordinate (sums to 1)
     complex_shape: np.ndarray | None = None
 
+    @property
+    def damped_frequency_hz(self) -> float:
+        """Frequency of the decaying oscillation, f·√(1 − ζ²) (= Im λ / 2π for a damped mode)."""
+        return self.frequency_hz * float(np.sqrt(max(1.0 - self.damping_ratio**2, 0.0)))
+
     def to_dict(self) -> dict:
         return {"index": self.index, "frequency_hz": self.frequency_hz, "damping_ratio": self.damping_ratio,
                 "label": self.label, "shape": [float(x) for x in self.shape],
@@ -85,10 +91,20 @@ class Mode:
 
 
 def energy_fractions(shape: np.ndarray, mass: np.ndarray) -> np.ndarray:
-    """Kinetic-energy share of each generalised coordinate in a mode: φᵢ (Mφ)ᵢ / φᵀMφ."""
-    s = np.real(shape)
-    e = s * (mass @ s)
-    return e / e.sum()
+    """Kinetic-energy share of each generalised coordinate in a mode; non-negative, sums to 1.
+
+    Translations get m·uᵢ² exactly. The rotational energy θᵀJθ is exact as a total; with a full inertia tensor
+    its cross terms belong to no single axis, so it is shared over θx, θy, θz in proportion to Jᵢᵢθᵢ².
+    """
+    s = np.real(np.asarray(shape))
+    m = np.asarray(mass, float)
+    e = np.empty(6)
+    e[:3] = np.diag(m)[:3] * s[:3] ** 2
+    rot = s[3:] @ m[3:, 3:] @ s[3:]
+    diag = np.diag(m)[3:] * s[3:] ** 2
+    e[3:] = rot * diag / diag.sum() if diag.sum() > 0 else 0.0
+    total = e.sum()
+    return e / total if total > 0 else np.full(6, 1.0 / 6.0)
 
 
 def mode_label(energy: np.ndarray, threshold: float = 0.2) -> str:
@@ -99,17 +115,37 @@ def mode_label(energy: np.ndarray, threshold: float = 0.2) -> str:
     return "+".join(names)
 
 
+def null_motions(a: np.ndarray, rtol: float = 1e-9) -> list[str]:
+    """Names of the motions q with a·q ≈ 0 (a: any matrix over the 6 generalised coordinates).
+
+    The null space is put in reduced form (pivoted QR), so e.g. vertical-only supports give exactly
+    'surge', 'sway', 'yaw' rather than an arbitrary mix of them.
+    """
+    _, sv, vt = np.linalg.svd(np.asarray(a, float))
+    sv = np.concatenate([sv, np.zeros(6 - sv.size)])
+    null = vt.T[:, sv <= rtol * max(float(sv.max()), 1e-300)]
+    if null.shape[1] == 0:
+        return []
+    _, _, piv = scipy.linalg.qr(null.T, pivoting=True)
+    basis = null @ np.linalg.inv(null[piv[: null.shape[1]], :])
+    return [mode_label(b**2 / np.sum(b**2), threshold=0.2) for b in basis.T]
+
+
 def _normalise_sign(shape: np.ndarray) -> np.ndarray:
     """Make the largest-magnitude component positive (a mode shape's sign is arbitrary)."""
     i = int(np.argmax(np.abs(shape)))
     return shape if np.real(shape[i]) >= 0 else -shape
 
 
-def complex_to_real(shape: np.ndarray) -> np.ndarray:
-    """Real-normalise a complex shape: rotate to the phase that maximises the real part, keep that part."""
+def complex_to_real(shape: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
+    """Real-normalise a complex shape: turn it to the phase that maximises its real part and keep that part.
+
+    The phase is that of the principal axis of the components in the complex plane, so the result is
+    independent of the shape's arbitrary complex scale; `weight` (e.g. the mass matrix) weights the components.
+    """
     s = np.asarray(shape, complex)
-    # Phase of the principal axis of the points in the complex plane (least-squares straight line).
-    angle = 0.5 * np.angle(np.sum(s * s))
+    w = np.eye(s.size) if weight is None else np.asarray(weight, float)
+    angle = 0.5 * np.angle(s @ w @ s)  # maximises Re(e^{-iα}s)ᵀ W Re(e^{-iα}s) over α
     return np.real(s * np.exp(-1j * angle))
 
 
@@ -150,19 +186,14 @@ class RigidBodyModel:
         if check:
             free = model.unrestrained_motions()
             if free:
-                raise ConfigError(f"supports leave rigid-body motion unrestrained: {'; '.join(free)}")
+                raise ConfigError(f"{facility.source}: the supports leave {', '.join(free)} unrestrained "
+                                  f"(singular stiffness matrix)")
         return model
 
     # ---------------------------------------------------------------------------------------------------
     def unrestrained_motions(self) -> list[str]:
-        """Descriptions of the motions the supports do not resist (empty when K is positive definite)."""
-        w, v = np.linalg.eigh(self.K)
-        tol = 1e-9 * max(float(np.max(np.abs(w))), 1e-300)
-        out = []
-        for j in np.nonzero(w <= tol)[0]:
-            e = np.abs(v[:, j]) ** 2
-            out.append(mode_label(e / e.sum(), threshold=0.2))
-        return out
+        """Names of the motions the supports do not resist (empty when K is positive definite)."""
+        return null_motions(self.K)
 
     def point_map(self, point: np.ndarray) -> np.ndarray:
         """3x6 map from q to the motion of a facility-frame point on the block."""
@@ -204,7 +235,7 @@ class RigidBodyModel:
         for i in keep:
             cshape = vec[:6, i]
             cshape = cshape / cshape[np.argmax(np.abs(cshape))]
-            shape = complex_to_real(cshape)
+            shape = complex_to_real(cshape, self.M)
             shape = _normalise_sign(shape / np.sqrt(shape @ self.M @ shape))
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.abs(lam[i]) / (2 * np.pi)),
@@ -215,6 +246,21 @@ class RigidBodyModel:
     # ---------------------------------------------------------------------------------------------------
     def _receptance(self, omega: float) -> np.ndarray:
         return np.linalg.inv(self.K - omega * omega * self.M + 1j * omega * self.C)
+
+    def accelerance(self, frequency_hz: np.ndarray, force_point: np.ndarray,
+                    response_point: np.ndarray) -> FrequencyResponse:
+        """Acceleration of `response_point` per unit force at `force_point` (m/s² per N), 3 outputs x 3 inputs.
+
+        Eq. 11 with F_e = T(force point)ᵀ f and a still ground: q̈ = −ω² H F_e.
+        """
+        f = np.asarray(frequency_hz, float)
+        tf = self.point_map(force_point)
+        tr = self.point_map(response_point)
+        out = np.empty((f.size, 3, 3), complex)
+        for k, fk in enumerate(f):
+            w = 2 * np.pi * fk
+            out[k] = -w * w * tr @ self._receptance(w) @ tf.T
+        return FrequencyResponse(f, out, ("force_x", "force_y", "force_z"), ("x", "y", "z"))
 
     def ground_transmissibility(self, frequency_hz: np.ndarray, point: np.ndarray) -> FrequencyResponse:
         """Absolute acceleration of a block point per unit ground acceleration, 3 outputs x 3 inputs.
@@ -274,3 +320,26 @@ class RigidBodyModel:
         """(highest rigid-body frequency below requirements.max_frequency_hz, that frequency in Hz)."""
         top = max(m.frequency_hz for m in self.undamped_modes())
         return top < self.facility.requirements.max_frequency_hz, top
+
+
+def mac_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray], weight: np.ndarray | None = None) -> np.ndarray:
+    """Modal assurance criterion |aᵢᴴ W bⱼ|² / ((aᵢᴴ W aᵢ)(bⱼᴴ W bⱼ)) for every pair; W = I by default."""
+    am = np.atleast_2d(np.asarray(a, complex))
+    bm = np.atleast_2d(np.asarray(b, complex))
+    w = np.eye(am.shape[1]) if weight is None else np.asarray(weight, float)
+    cross = np.abs(am.conj() @ w @ bm.T) ** 2
+    na = np.real(np.einsum("ij,jk,ik->i", am.conj(), w, am))
+    nb = np.real(np.einsum("ij,jk,ik->i", bm.conj(), w, bm))
+    return cross / np.outer(na, nb)
+
+
+def pair_modes(a: Sequence[Mode], b: Sequence[Mode], weight: np.ndarray | None = None) -> list[int | None]:
+    """For each mode in `a`, the index of its partner in `b` (best total MAC, one-to-one; None if b is short)."""
+    if not a or not b:
+        return [None] * len(a)
+    mac = mac_matrix([m.shape for m in a], [m.shape for m in b], weight)
+    rows, cols = scipy.optimize.linear_sum_assignment(-mac)
+    out: list[int | None] = [None] * len(a)
+    for r, c in zip(rows, cols, strict=True):
+        out[r] = int(c)
+    return out
