@@ -103,6 +103,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
@@ -112,7 +113,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             raise ConfigError(f"{params_file}: parameter file not found")
         args += ["--ros-args", "--params-file", str(params_file)]
     context = Context()
-    rclpy.init(args=args, context=context, domain_id=domain_id)
+    # No rclpy signal handlers: Ctrl-C stays a KeyboardInterrupt in the caller's thread, which tears down in order.
+    rclpy.init(args=args, context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     created: dict[str, Any] = {}
     executor = None
     thread = None

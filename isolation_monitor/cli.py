@@ -17,6 +17,7 @@ from .core.errors import IsolationMonitorError
 COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
     "demo": "isolation_monitor.commands.demo",
+    "up": "isolation_monitor.commands.up",
 }
 
 

@@ -1,0 +1,120 @@
+# Parameters of the isolation_monitor nodes: every parameter, its default and its meaning (SI units).
+# Use with `isolation-monitor up --params FILE`, `ros2 run isolation_monitor NODE --ros-args --params-file FILE`,
+# or bringup(params_file=FILE). Keys are node names; `/**` applies to every node.
+# Doubles must be written with a decimal point (3.0, not 3): ROS refuses an integer for a double parameter.
+# Parameters marked (read-only) are fixed once the node runs; the others can be changed at run time
+# (`ros2 param set`, or set_parameters), and are validated first: a bad value is refused with its reason.
+
+/**:
+  ros__parameters:
+    # facility YAML file; empty: the bundled 350 t reference facility
+    facility_file: ""
+    # follow /clock instead of the system clock (every node; the simulator paces on the wall clock regardless
+    # and is the clock source when its publish_clock is true)
+    use_sim_time: false
+
+rigid_body_model:
+  ros__parameters:
+    # added payload mass on the block, kg (0: none)
+    payload_mass_kg: 0.0
+    # payload centre of gravity [x, y, z], m, facility frame
+    payload_position_m: [0.0, 0.0, 0.0]
+    # payload principal inertia about its own CG [Ixx, Iyy, Izz], kg·m² (0: point mass)
+    payload_inertia_kgm2: [0.0, 0.0, 0.0]
+    # topic of the predicted modes (Float64MultiArray, latched) (read-only)
+    predicted_topic: "/isolation_monitor/predicted_modes"
+
+modal_identifier:
+  ros__parameters:
+    # nominal accelerometer rate, Hz (stamps are aligned onto this grid) (read-only)
+    rate_hz: 200.0
+    # identification window length, s of data (read-only)
+    window_s: 600.0
+    # overlap of consecutive windows, fraction in [0, 1) (read-only)
+    overlap: 0.5
+    # subscribe to sensors RELIABLE instead of sensor-data (best effort) (read-only)
+    sensor_reliable: false
+    # history depth of the sensor subscriptions (0: the profile's default, 5; use >= 1000 at 1 kHz) (read-only)
+    qos_depth: 0
+    # where identification runs: 'process' (own CPU, no GIL sharing) or 'thread' (read-only)
+    worker: "process"
+    # how often received samples are decoded, aligned and handed on, s
+    pump_period_s: 0.1
+    # data waiting for the worker beyond this is dropped (oldest first), s
+    max_backlog_s: 120.0
+    # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s
+    silence_timeout_s: 2.0
+    # windows and the shaker: 'tag' (assess all, tagged), 'skip_running' (ambient only) or 'only_running'
+    shaker_policy: "tag"
+    # shaker running state (std_msgs/Bool) (read-only)
+    shaker_running_topic: "/shaker/running"
+    # shaker test phase (std_msgs/String) (read-only)
+    shaker_phase_topic: "/shaker/phase"
+    # identified modes (Float64MultiArray, latched) (read-only)
+    identified_topic: "/isolation_monitor/identified_modes"
+    # identified windows with data quality (String JSON, latched) (read-only)
+    window_topic: "/isolation_monitor/window"
+
+deviation_monitor:
+  ros__parameters:
+    # frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %
+    frequency_warn_pct: 2.0
+    # ... above which a mode is ERROR, %
+    frequency_error_pct: 5.0
+    # MAC (on sensor-point shapes) below which a mode is WARN
+    mac_warn: 0.8
+    # MAC below which a mode is ERROR
+    mac_error: 0.5
+    # damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)
+    damping_warn_pct: 100.0
+    # damping change above which a mode is ERROR, % (0: off)
+    damping_error_pct: 0.0
+    # level of a predicted mode not identified in a window: OK, WARN or ERROR
+    missing_level: "WARN"
+    # identified and predicted modes further apart than this are never paired, %
+    pair_max_deviation_pct: 25.0
+    # ... nor modes whose MAC is below this
+    pair_min_mac: 0.3
+    # share of a sensor's samples missing above which the sensor is WARN, %
+    gap_warn_pct: 5.0
+    # ... and ERROR, % (a sensor rejected by identification is always ERROR)
+    gap_error_pct: 50.0
+    # an identified mode above this means a bridged isolation, Hz (0: the facility's limit)
+    max_frequency_hz: 0.0
+    # no window for this long (node clock) turns every status STALE, s
+    stale_timeout_s: 900.0
+    # period of /diagnostics publication (node clock), s
+    diagnostics_period_s: 1.0
+    # hardware_id of the statuses; empty: the facility name
+    hardware_id: ""
+    # identified windows (std_msgs/String JSON) (read-only)
+    window_topic: "/isolation_monitor/window"
+    # predicted modes (Float64MultiArray) (read-only)
+    predicted_topic: "/isolation_monitor/predicted_modes"
+    # interlock output (std_msgs/Bool, latched) (read-only)
+    isolation_ok_topic: "/isolation_monitor/isolation_ok"
+    # diagnostics output (read-only)
+    diagnostics_topic: "/diagnostics"
+
+simulator:
+  ros__parameters:
+    # accelerometer output rate, Hz
+    rate_hz: 200.0
+    # speed-up over real time (10.0 = ten simulated seconds per wall second)
+    speed: 1.0
+    # publish /clock (the simulated time line) for use_sim_time nodes (read-only)
+    publish_clock: false
+    # simulated time of the first sample when publish_clock is on, s
+    clock_start_s: 1000.0
+    # random seed of the excitation and sensor noise
+    seed: 0
+    # stop publishing after this much simulated time, s (0: run until stopped)
+    duration_s: 0.0
+    # fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']
+    # faults: ["S07:kz=0.6", "A3:dead"]
+    # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
+    sensor_reliable: false
+    # history depth of the sensor publishers (0: the profile's default) (read-only)
+    qos_depth: 0
+    # simulated seconds computed ahead per step of the core simulator, s
+    chunk_s: 0.5

@@ -1,0 +1,121 @@
+"""isolation-monitor up: the whole node suite in one process, with a live one-screen diagnostics summary."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+HELP = "run model, identifier and monitor nodes (optionally a simulator) in one process, showing diagnostics"
+DESCRIPTION = """\
+Start the rigid_body_model, modal_identifier and deviation_monitor nodes in this process (no ros2 launch needed)
+and show the latest /diagnostics on one screen. Ctrl-C stops everything cleanly.
+
+  isolation-monitor up                              # the bundled facility, real sensors on its topics
+  isolation-monitor up --simulate --speed 20        # a simulated facility, 20x faster than real time
+  isolation-monitor up --simulate --fault S07:kz=0.5 --window 120
+  isolation-monitor up --use-sim-time               # follow /clock, e.g. from `isolation-monitor replay --clock`
+
+Parameters of every node can be set with --params (a ROS parameter YAML such as
+config/isolation_monitor.params.yaml). Units are SI: Hz, s.
+"""
+
+_LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("facility", nargs="?", help="facility YAML file (default: the bundled 350 t reference)")
+    parser.add_argument("--simulate", action="store_true", help="also run the simulator node (bench-top demo)")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="X",
+                        help="with --simulate: simulated seconds per wall second (default 1)")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="sensor rate, Hz (default: the identifier's parameter, 200 Hz)")
+    parser.add_argument("--window", type=float, default=None, metavar="S",
+                        help="identification window, s of data (default: the identifier's parameter, 600 s)")
+    parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                        help="with --simulate: inject a fault, e.g. S07:kz=0.6 (repeatable)")
+    parser.add_argument("--params", metavar="FILE", help="ROS parameter YAML for the nodes")
+    parser.add_argument("--use-sim-time", action="store_true",
+                        help="follow /clock (with --simulate the simulator publishes it)")
+    parser.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS domain id (default: env)")
+    parser.add_argument("--duration", type=float, default=0.0, metavar="S",
+                        help="stop after this many wall seconds (default: run until Ctrl-C)")
+
+
+def _check(args: argparse.Namespace) -> None:
+    from ..core.errors import ConfigError
+
+    for name in ("speed", "rate", "window"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise ConfigError(f"--{name} must be a positive number, got {v!r}")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        raise ConfigError(f"--duration must be >= 0 s, got {args.duration!r}")
+    if (args.fault or args.speed != 1.0) and not args.simulate:
+        raise ConfigError("--speed and --fault need --simulate")
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise ConfigError(f"--domain-id must lie in 0..232, got {args.domain_id}")
+
+
+def node_specs(args: argparse.Namespace) -> list:
+    """The NodeSpecs `up` starts for these options."""
+    from ..bringup import NodeSpec
+
+    ident: dict = {}
+    if args.rate:
+        ident["rate_hz"] = args.rate
+    if args.window:
+        ident["window_s"] = args.window
+    specs = []
+    if args.simulate:
+        sim = {"speed": args.speed, "publish_clock": bool(args.use_sim_time), "sensor_reliable": True,
+               "qos_depth": 1000}
+        if args.rate:
+            sim["rate_hz"] = args.rate
+        if args.fault:
+            sim["faults"] = list(args.fault)
+        specs.append(NodeSpec("simulator", parameters=sim))
+        ident.update(sensor_reliable=True, qos_depth=1000)  # one process: best effort loses bursts
+    specs += [NodeSpec("model"), NodeSpec("identifier", parameters=ident), NodeSpec("monitor"), NodeSpec("probe")]
+    return specs
+
+
+def render(suite, started: float) -> list[str]:
+    """The summary screen as lines."""
+    probe = suite.node("probe")
+    ok = probe.isolation_ok
+    ident = suite.node("identifier")
+    head = (f"isolation_monitor up  {time.monotonic() - started:6.0f} s  windows {ident.window_count}  "
+            f"isolation_ok {'-' if ok is None else str(ok).lower()}")
+    if "simulator" in suite.nodes:
+        head += f"  simulated {suite.node('simulator').sim_time_s:.0f} s"
+    lines = [head, ""]
+    for name, st in sorted(probe.statuses.items(), key=lambda kv: (not kv[0].endswith("isolation"), kv[0])):
+        lines.append(f"{_LEVELS.get(int(st.level), '?'):5s}  {name:42s}  {st.message}"[:160])
+    return lines
+
+
+def run(args: argparse.Namespace) -> int:
+    _check(args)
+    from ..bringup import bringup
+
+    params = {"facility_file": str(args.facility)} if args.facility else {}
+    tty = sys.stdout.isatty()
+    with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
+                 params_file=args.params, parameters=params) as suite:
+        started = time.monotonic()
+        last: list[str] = []
+        try:
+            while not args.duration or time.monotonic() - started < args.duration:
+                lines = render(suite, started)
+                if tty:
+                    sys.stdout.write("\x1b[H\x1b[2J" + "\n".join(lines) + "\n")
+                    sys.stdout.flush()
+                elif lines[2:] != last[2:]:
+                    print("\n".join(lines), flush=True)
+                last = lines
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            print("\nisolation-monitor up: stopping", file=sys.stderr)
+    return 0
