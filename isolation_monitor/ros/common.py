@@ -8,6 +8,7 @@ and refuses it with the `ConfigError` text as the reason, and a post-set callbac
 from __future__ import annotations
 
 import math
+import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 
 from ..core.errors import ConfigError, IsolationMonitorError
 
@@ -130,14 +132,22 @@ class ShellNode(Node):
             self.apply(self.param_values(), changed)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Console-script body: init an explicit Context, build the node, spin until Ctrl-C, shut down cleanly.
 
     A ConfigError while building (bad parameters, a facility file with a mistake) is one line and exit status 2.
     """
     argv = list(sys.argv if args is None else args)
+    # Ctrl-C and SIGTERM become KeyboardInterrupt in this (the spinning) thread, even when the parent started us
+    # with SIGINT ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     context = Context()
-    rclpy.init(args=argv, context=context)
+    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         try:
@@ -148,7 +158,8 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
-            executor.spin()
+            while context.ok():  # short waits, so a signal's KeyboardInterrupt is raised promptly
+                executor.spin_once(timeout_sec=0.2)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         finally:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -326,3 +327,7 @@ class ModalIdentifierNode(ShellNode):
 def main(args: list[str] | None = None) -> int:
     return run_node(ModalIdentifierNode, args)
 
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -86,3 +87,7 @@ class RigidBodyModelNode(ShellNode):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(RigidBodyModelNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

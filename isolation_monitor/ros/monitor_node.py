@@ -7,6 +7,7 @@ false on ERROR, on a mode above the frequency limit (bridged isolation), when st
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from dataclasses import fields, replace
 from typing import Any
@@ -182,3 +183,7 @@ class DeviationMonitorNode(ShellNode):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(DeviationMonitorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -10,6 +10,7 @@ the clock: it then publishes /clock at the time of the newest sample and stamps 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -178,3 +179,7 @@ class SimulatorNode(ShellNode):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(SimulatorNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
