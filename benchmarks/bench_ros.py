@@ -1,0 +1,164 @@
+"""Identifier load: N sensors x R Hz sensor_msgs/Imu from another process, while identifying.
+
+Three processes on a private domain: a paced publisher (serialized Imu, RELIABLE), the modal_identifier node
+(its console-script main, identification worker in its own child process) and this script, which reads the
+identifier's own status on /diagnostics (messages per sensor, dropped samples, windows). Reported per rate:
+messages lost, identifier CPU (node + worker, % of one core), resident memory at start and end.
+
+    .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3 kHz per sensor, 30 s each
+    .venv/bin/python benchmarks/bench_ros.py --quick   # 1 and 2 kHz, 12 s each (< 60 s)
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+DEPTH = 4000
+
+
+def publisher_main(rate: float, duration: float) -> None:
+    """Publish every facility sensor at `rate` Hz for `duration` s, paced on the monotonic clock."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from sensor_msgs.msg import Imu
+
+    from isolation_monitor.io.config import default_facility_path, load_facility
+    from isolation_monitor.ros.common import sensor_qos
+    from isolation_monitor.ros.imu_codec import ImuEncoder
+
+    sensors = load_facility(default_facility_path()).sensors
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = Node("bench_publisher", context=ctx)
+    pubs = [node.create_publisher(Imu, s.topic, sensor_qos(True, DEPTH)) for s in sensors]
+    enc = [ImuEncoder(s.name) for s in sensors]
+    deadline = time.monotonic() + 20
+    while any(p.get_subscription_count() == 0 for p in pubs) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    rng = np.random.default_rng(0)
+    n = int(rate * duration)
+    data = rng.normal(0, 1e-3, (n, 3 * len(sensors))) + np.tile([0, 0, 9.80665], len(sensors))
+    t0 = time.monotonic()
+    for k in range(n):
+        wait = t0 + k / rate - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        stamp = 1000.0 + k / rate
+        sec = int(stamp)
+        nsec = round((stamp - sec) * 1e9)
+        for i, p in enumerate(pubs):
+            p.publish(enc[i].encode(sec, nsec, *data[k, 3 * i:3 * i + 3]))
+    print(f"published {n} per sensor in {time.monotonic() - t0:.2f} s", flush=True)
+    time.sleep(2.0)
+    node.destroy_node()
+    ctx.try_shutdown()
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process and its children (worker)."""
+    total = 0.0
+    pids = [pid]
+    with contextlib.suppress(OSError):
+        pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    for p in pids:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError):
+            pass
+    return total
+
+
+def _rss_mb(pid: int) -> float:
+    total = 0.0
+    pids = [pid]
+    with contextlib.suppress(OSError):
+        pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    for p in pids:
+        try:
+            for line in Path(f"/proc/{p}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    total += int(line.split()[1]) / 1024
+        except OSError:
+            pass
+    return total
+
+
+def run_rate(rate: float, duration: float, window_s: float) -> dict:
+    from isolation_monitor.bringup import bringup
+
+    ident = subprocess.Popen(
+        [sys.executable, "-m", "isolation_monitor.ros.identifier_node", "--ros-args", "-r",
+         "__node:=bench_identifier", "-p", f"rate_hz:={rate:.1f}", "-p", "sensor_reliable:=true",
+         "-p", f"qos_depth:={DEPTH}", "-p", f"window_s:={window_s:.1f}", "-p", "worker:=process"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with bringup(["probe"], name_suffix="_bench") as suite:
+            probe = suite.node("probe")
+
+            def status():
+                return probe.statuses.get("isolation_monitor: identifier")
+
+            suite.wait_until(lambda: status() is not None, 30)
+            time.sleep(2.0)
+            rss0 = _rss_mb(ident.pid)
+            pub = subprocess.Popen([sys.executable, __file__, "--publisher", str(rate), str(duration)],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            cpu0, wall0 = _cpu_s(ident.pid), time.monotonic()
+            pub_out, _ = pub.communicate(timeout=duration + 60)
+            cpu1, wall1 = _cpu_s(ident.pid), time.monotonic()
+            rss1 = _rss_mb(ident.pid)
+            expected = int(rate * duration)
+            suite.wait_until(lambda: all(int(status().values.get(f"A{i} messages", 0)) >= expected
+                                         for i in range(1, 5)), 10)
+            st = status()
+            got = [int(st.values.get(f"A{i} messages", 0)) for i in range(1, 5)]
+            return {"rate": rate, "msgs_per_s": 4 * rate, "expected": expected, "received": got,
+                    "lost_pct": 100.0 * (1 - sum(got) / (4 * expected)), "dropped": int(st.values["dropped samples"]),
+                    "windows": int(st.values["windows"]), "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
+                    "rss_start_mb": rss0, "rss_end_mb": rss1, "publisher": pub_out.strip().splitlines()[-1:]}
+    finally:
+        ident.send_signal(2)
+        try:
+            ident.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            ident.kill()
+            ident.communicate()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="1 and 2 kHz for 12 s each (< 60 s)")
+    parser.add_argument("--publisher", nargs=2, type=float, metavar=("RATE", "DURATION"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.publisher:
+        publisher_main(*args.publisher)
+        return 0
+    rates, duration, window = ([1000.0, 2000.0], 12.0, 5.0) if args.quick else ([1000.0, 2000.0, 3000.0], 30.0, 10.0)
+    print(f"identifier load: 4 sensors, RELIABLE depth {DEPTH}, identification window {window:g} s "
+          f"(so windows are identified during the run), {duration:g} s per rate")
+    for rate in rates:
+        r = run_rate(rate, duration, window)
+        print(f"  {r['msgs_per_s']:6.0f} msg/s: lost {r['lost_pct']:6.3f} % "
+              f"({sum(r['received'])}/{4 * r['expected']}), "
+              f"dropped rows {r['dropped']}, windows {r['windows']}, identifier CPU {r['cpu_pct']:5.1f} % of a core, "
+              f"RSS {r['rss_start_mb']:.0f} -> {r['rss_end_mb']:.0f} MB  {r['publisher']}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
