@@ -126,7 +126,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             declared = {p.name for p in cls.PARAMS}
             values = {k: v for k, v in (parameters or {}).items() if k in declared}
             values.update(spec.parameters)
-            overrides = [Parameter(k, value=v) for k, v in values.items()]
+            # an empty list has no element type for ROS to infer; the typed default is empty anyway
+            overrides = [Parameter(k, value=v) for k, v in values.items() if not (isinstance(v, list) and not v)]
             if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
             name = (spec.name or cls.DEFAULT_NAME) + name_suffix

@@ -257,7 +257,8 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
     ref = model if isinstance(model, Reference) else Reference.from_model(model)
     modes = tuple(window.modes)
     if identified_sensor_shapes is None:
-        id_shapes = np.array([ref.sensor_map @ np.real(m.shape) for m in modes]).reshape(len(modes), -1)
+        id_shapes = np.array([ref.sensor_map @ np.real(m.shape) for m in modes])
+        id_shapes = id_shapes.reshape(len(modes), ref.sensor_map.shape[0])
     else:
         id_shapes = np.asarray(identified_sensor_shapes, float).reshape(len(modes), -1)
     if len(modes) and id_shapes.shape[1] != ref.sensor_shapes.shape[1]:

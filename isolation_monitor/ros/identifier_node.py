@@ -98,6 +98,14 @@ class IdentificationWorker:
         self._runner.start()
         self.pending_rows = 0  # rows handed over and not yet processed
 
+    @property
+    def alive(self) -> bool:
+        return self._runner.is_alive()
+
+    @property
+    def exitcode(self) -> int | None:
+        return getattr(self._runner, "exitcode", None)
+
     def submit(self, t: np.ndarray, data: np.ndarray) -> None:
         self.pending_rows += len(t)
         self._inbox.put((t, data))
@@ -139,6 +147,8 @@ class ModalIdentifierNode(ShellNode):
                   read_only=True),
         ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True),
         ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 1)", read_only=True),
+        ParamSpec("max_delay_s", 1.0, "data time to wait for a late or silent sensor before its samples count as "
+                  "missing (NaN), s", read_only=True),
         ParamSpec("sensor_reliable", False, "subscribe to sensors RELIABLE instead of sensor-data (best effort)",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor subscriptions (0: the profile's default, 5; "
@@ -182,8 +192,9 @@ class ModalIdentifierNode(ShellNode):
 
         from ..core.align import StreamAligner
 
-        self._aligner = StreamAligner(n, self.fs)
-        self._worker = IdentificationWorker(values["worker"], self.model, self.fs, pipeline_config(values))
+        self._aligner = StreamAligner(n, self.fs, max_delay_s=float(values["max_delay_s"]))
+        self._config = pipeline_config(values)
+        self._worker = IdentificationWorker(values["worker"], self.model, self.fs, self._config)
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
@@ -200,7 +211,7 @@ class ModalIdentifierNode(ShellNode):
 
     # -- parameters ----------------------------------------------------------------------------------------
     def validate(self, values: Mapping[str, Any]) -> None:
-        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s")
+        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s", "max_delay_s")
         require(0 <= values["overlap"] < 1, f"overlap must lie in [0, 1), got {values['overlap']}")
         require(values["worker"] in WORKERS, f"worker must be one of {', '.join(WORKERS)}, got {values['worker']!r}")
         require(values["shaker_policy"] in SHAKER_POLICIES,
@@ -262,6 +273,12 @@ class ModalIdentifierNode(ShellNode):
                 self._latest_stamp) else float(stamps.max())
             self._aligner.add(i, stamps, xyz)
         t, data = self._aligner.pop()
+        if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread
+            self.errors.append(f"identification worker stopped (exit code {self._worker.exitcode}); "
+                               f"{self._worker.pending_rows} rows lost; continuing in a thread")
+            self.get_logger().error(self.errors[-1])
+            self.dropped_rows += self._worker.pending_rows
+            self._worker = IdentificationWorker("thread", self.model, self.fs, self._config)
         if len(t):
             if self._worker.pending_rows + len(t) > self.max_backlog_rows:
                 self.dropped_rows += len(t)  # the worker cannot keep up: drop, count, report

@@ -20,7 +20,6 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
-from ..core.errors import ConfigError
 from ..core.model import RigidBodyModel
 from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
 from .imu_codec import ImuEncoder
@@ -30,21 +29,14 @@ _MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead in
 
 
 def build_simulation(values: Mapping[str, Any]):
-    """The core Simulator for these parameter values (faults applied); ConfigError on bad values."""
+    """The core Simulator for these parameter values, faults included; ConfigError on bad values."""
+    from ..core.faults import parse_faults
     from ..core.simulate import Simulator
 
     facility = facility_from_param(values["facility_file"])
-    faults = [f for f in values["faults"] if f.strip()]
-    model = RigidBodyModel.from_facility(facility)
-    sensor_faults = None
-    if faults:
-        try:
-            from ..core import faults as fault_mod
-        except ImportError:
-            raise ConfigError("faults are not available in this build (core/faults.py missing)") from None
-        model, sensor_faults = fault_mod.apply_faults(model, [fault_mod.parse_fault(f) for f in faults])
-    sim = Simulator(model, values["rate_hz"], seed=int(values["seed"]))
-    return sim, sensor_faults
+    faults = parse_faults([f for f in values["faults"] if f.strip()], facility)
+    return Simulator(RigidBodyModel.from_facility(facility), values["rate_hz"], seed=int(values["seed"]),
+                     faults=faults)
 
 
 class SimulatorNode(ShellNode):
@@ -62,6 +54,8 @@ class SimulatorNode(ShellNode):
         ParamSpec("duration_s", 0.0, "stop publishing after this much simulated time, s (0: run until stopped)"),
         ParamSpec("faults", Parameter.Type.STRING_ARRAY,
                   "fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']"),
+        ParamSpec("mute", Parameter.Type.STRING_ARRAY,
+                  "sensors that publish nothing at all (an unplugged cable), e.g. ['A3']"),
         ParamSpec("sensor_reliable", False, "publish sensors RELIABLE instead of the sensor-data (best effort) QoS",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor publishers (0: the profile's default)",
@@ -95,14 +89,18 @@ class SimulatorNode(ShellNode):
             require(facility.sensor_names == self._facility.sensor_names
                     and [s.topic for s in facility.sensors] == [s.topic for s in self._facility.sensors],
                     "a new facility_file must have the same sensors and topics (restart the node otherwise)")
+        names = facility_from_param(values["facility_file"]).sensor_names
+        unknown = [m for m in values["mute"] if m not in names]
+        require(not unknown, f"mute names unknown sensors {unknown}; sensors are {', '.join(names)}")
         build_simulation(values)  # the facility loads, the faults parse, the rate suits the simulator
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.speed = float(values["speed"])
         self.duration_s = float(values["duration_s"])
-        restart = changed - {"speed", "duration_s"}
+        self._muted = {self._facility.sensor_names.index(m) for m in values["mute"]}
+        restart = changed - {"speed", "duration_s", "mute"}
         if restart or self._sim is None:
-            self._sim, self._sensor_faults = build_simulation(values)
+            self._sim = build_simulation(values)
             self._chunk_n = max(1, round(values["chunk_s"] * values["rate_hz"]))
             if self._clock_pub is not None:
                 self._epoch = float(values["clock_start_s"])
@@ -125,9 +123,8 @@ class SimulatorNode(ShellNode):
     # -- publishing ----------------------------------------------------------------------------------------
     def _refill(self) -> None:
         chunk = self._sim.step(self._chunk_n)
-        if self._sensor_faults is not None:
-            chunk = self._sensor_faults.apply(chunk)
-        self._pending = [chunk.messages(i) for i in range(len(self._pubs))]
+        msgs = [chunk.messages(i) for i in range(len(self._pubs))]
+        self._pending = [(m.send_t, m.stamp, m.xyz) for m in msgs]
         self._next_idx = [0] * len(self._pubs)
         self._chunk_end = float(chunk.t[-1]) + 1.0 / self._sim.fs
 
@@ -148,11 +145,11 @@ class SimulatorNode(ShellNode):
             for k, (send_t, stamps, xyz) in enumerate(self._pending):
                 i0 = self._next_idx[k]
                 i1 = int(np.searchsorted(send_t, target, side="right"))
-                if i1 > i0:
+                if i1 > i0 and k not in self._muted:
                     for buf in self._encoders[k].encode_many(stamps[i0:i1] + self._epoch, xyz[i0:i1]):
                         self._pubs[k].publish(buf)
                     self.published += i1 - i0
-                    self._next_idx[k] = i1
+                self._next_idx[k] = max(i0, i1)
                 exhausted = exhausted and i1 >= len(send_t)
             if not (exhausted and self._chunk_end <= target):
                 break
