@@ -18,6 +18,7 @@ COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
     "simulate": "isolation_monitor.commands.simulate",
     "demo": "isolation_monitor.commands.demo",
+    "up": "isolation_monitor.commands.up",
 }
 
 
