@@ -1,0 +1,668 @@
+"""Where did the isolation change? One-parameter nonlinear model updates ranked by likelihood.
+
+Each hypothesis changes the model along one direction that is linear in its parameter θ:
+K(θ) = K₀ + θ ΔK, M(θ) = M₀ + θ ΔM (a support's stiffness on one axis, a bridge spring at a point, added mass).
+For each, the full eigenproblem is solved over θ (no linearisation), the predicted changes of the mode
+frequencies and sensor-point mode shapes are compared with the observed changes against the reference, and the
+best θ, its χ² profile interval and a posterior probability are reported. Hypotheses whose ΔK are identical
+(e.g. the x-stiffness of supports on the same side, whose x position does not enter K) form one group: the data
+cannot tell them apart, and the report lists them together.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from .errors import ConfigError
+from .model import RigidBodyModel, rigid_map
+from .results import DataQuality, Level, WindowResult
+from .trend import Baseline, BaselineConfig, TrendConfig, TrendMonitor, TrendStatus
+
+AXES = ("x", "y", "z")
+FAMILIES = ("support", "bridge", "payload")
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One direction of change: K(θ) = K₀ + θ ΔK, M(θ) = M₀ + θ ΔM, θ within `bounds`.
+
+    For a support θ is the fractional stiffness change; for a bridge the bridge stiffness as a fraction of the
+    total support stiffness along that axis; for a payload the added mass as a fraction of the total mass.
+    """
+
+    family: str
+    name: str
+    axis: str
+    d_k: np.ndarray
+    d_m: np.ndarray
+    bounds: tuple[float, float]
+    location: np.ndarray
+
+
+@dataclass(frozen=True)
+class ModalObservation:
+    """Observed modes paired to the reference modes: NaN where a reference mode was not seen.
+
+    `shape` rows are unit sensor-point translation vectors, sign-aligned with the reference shapes.
+    """
+
+    frequency_hz: np.ndarray  # (n_modes,)
+    frequency_std_hz: np.ndarray  # (n_modes,)
+    shape: np.ndarray  # (n_modes, 3·n_sensors)
+    shape_std: np.ndarray  # (n_modes,) per component
+    n_windows: int = 1
+
+
+@dataclass(frozen=True)
+class Reference:
+    """What 'unchanged' looks like: reference frequencies and unit sensor-point shapes, with their 1-σ."""
+
+    frequency_hz: np.ndarray
+    frequency_std_hz: np.ndarray
+    shape: np.ndarray
+    shape_std: np.ndarray
+    source: str = "model"
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The best 1-parameter (or few-parameter) fit of one hypothesis group."""
+
+    family: str
+    names: tuple[str, ...]  # the group: members the data cannot tell apart, first = representative
+    axis: str
+    theta: np.ndarray  # (n_params,)
+    interval: np.ndarray  # (n_params, 2) 95 % profile interval
+    chi2: float
+    dof: int
+    probability: float = float("nan")
+    location: np.ndarray | None = None
+
+
+def unit_shapes(model_shapes: np.ndarray, sensor_map: np.ndarray) -> np.ndarray:
+    """Sensor-point translation vectors (rows) of q-shapes (columns), unit norm, largest component positive."""
+    s = (sensor_map @ model_shapes).T
+    s = s / np.linalg.norm(s, axis=1, keepdims=True)
+    idx = np.argmax(np.abs(s), axis=1)
+    return s * np.sign(s[np.arange(len(s)), idx])[:, None]
+
+
+def align(shapes: np.ndarray, to: np.ndarray) -> np.ndarray:
+    """Flip each row of `shapes` so it has a non-negative dot product with the same row of `to`."""
+    sgn = np.sign(np.sum(shapes * to, axis=1))
+    sgn[sgn == 0] = 1.0
+    return shapes * sgn[:, None]
+
+
+def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """MAC between every row of `a` and every row of `b` (real vectors)."""
+    num = (a @ b.T) ** 2
+    den = np.outer(np.sum(a * a, axis=1), np.sum(b * b, axis=1))
+    return num / np.maximum(den, 1e-300)
+
+
+class ModelFamily:
+    """The reference model and the modal predictions of any K₀ + θ ΔK, M₀ + θ ΔM, tracked to its modes."""
+
+    def __init__(self, model: RigidBodyModel) -> None:
+        self.model = model
+        self.H = model.sensor_map()
+        self.K0 = model.K
+        self.M0 = model.M
+        w2, phi = scipy.linalg.eigh(self.K0, self.M0)
+        self.f0 = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
+        self.s0 = unit_shapes(phi, self.H)
+
+    def predict(self, d_k: np.ndarray, d_m: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
+        """Relative frequency changes (n,) and shape changes (n, 3·ns) of the reference modes at θ."""
+        w2, phi = scipy.linalg.eigh(self.K0 + theta * d_k, self.M0 + theta * d_m)
+        f = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
+        s = unit_shapes(phi, self.H)
+        # Track modes by shape (and frequency as a tie-breaker): close modes may swap order as θ grows.
+        cost = (1.0 - mac_matrix(self.s0, s)) + 0.1 * np.abs(np.log(f[None, :] / self.f0[:, None]))
+        _, col = scipy.optimize.linear_sum_assignment(cost)
+        s = align(s[col], self.s0)
+        return f[col] / self.f0 - 1.0, s - self.s0
+
+
+def support_hypotheses(model: RigidBodyModel, bounds: tuple[float, float] = (-0.95, 0.1)) -> list[Hypothesis]:
+    """A stiffness change of one support on one of its own axes (θ = Δk/k)."""
+    cg = model.mass_properties.cg
+    out = []
+    for s in model.facility.supports:
+        t = rigid_map(s.position - cg)
+        for a in range(3):
+            if s.stiffness[a] <= 0:
+                continue
+            e = t.T @ s.rotation[:, a]
+            out.append(Hypothesis("support", s.name, AXES[a], s.stiffness[a] * np.outer(e, e), np.zeros((6, 6)),
+                                  bounds, s.position.copy()))
+    return out
+
+
+def bridge_points(model: RigidBodyModel) -> list[tuple[str, np.ndarray]]:
+    """Candidate contact points of a bridge: every support and the middles and corners of the block's faces at
+    the supports' height and at the top (the bounding box of the supports and sensors)."""
+    f = model.facility
+    pts = np.array([s.position for s in f.supports] + [s.position for s in f.sensors])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    mid = 0.5 * (lo + hi)
+    zs = sorted({float(np.mean([s.position[2] for s in f.supports])), float(hi[2])})
+    out = [(f"at {s.name}", s.position.copy()) for s in f.supports]
+    for z in zs:
+        level = "top" if z == hi[2] and len(zs) > 1 else "spring level"
+        for label, x, y in (("+x end", hi[0], mid[1]), ("-x end", lo[0], mid[1]), ("+y side", mid[0], hi[1]),
+                            ("-y side", mid[0], lo[1]), ("+x+y corner", hi[0], hi[1]), ("+x-y corner", hi[0], lo[1]),
+                            ("-x+y corner", lo[0], hi[1]), ("-x-y corner", lo[0], lo[1])):
+            out.append((f"{label}, {level}", np.array([x, y, z])))
+    return out
+
+
+def bridge_hypotheses(model: RigidBodyModel, bounds: tuple[float, float] = (0.0, 3.0)) -> list[Hypothesis]:
+    """A spring between a block point and the ground along a facility axis (θ = k_bridge / Σ k along it)."""
+    cg = model.mass_properties.cg
+    total = np.sum([np.diag(s.stiffness_matrix()) for s in model.facility.supports], axis=0)
+    out = []
+    for name, p in bridge_points(model):
+        t = rigid_map(p - cg)
+        for a in range(3):
+            e = t[a]
+            out.append(Hypothesis("bridge", name, AXES[a], total[a] * np.outer(e, e), np.zeros((6, 6)), bounds, p))
+    return out
+
+
+def payload_hypotheses(model: RigidBodyModel, bounds: tuple[float, float] = (-0.3, 0.5),
+                       point_bounds: tuple[float, float] = (-0.1, 0.3)) -> list[Hypothesis]:
+    """Mass scaled uniformly (all frequencies shift together) or a point mass added on the block top."""
+    mp = model.mass_properties
+    f = model.facility
+    top = max(s.position[2] for s in f.sensors) if f.sensors else mp.cg[2]
+    xs = [s.position[0] for s in f.sensors] or [mp.cg[0]]
+    # Uniform scaling M(θ) = M₀ (1 + θ): indistinguishable from all springs softening together.
+    out = [Hypothesis("payload", "uniform", "mass", np.zeros((6, 6)), model.M.copy(), bounds, mp.cg.copy())]
+    for label, x in (("top centre", mp.cg[0]), ("top +x end", max(xs)), ("top -x end", min(xs))):
+        p = np.array([x, mp.cg[1], top])
+        t = rigid_map(p - mp.cg)
+        out.append(Hypothesis("payload", label, "mass", np.zeros((6, 6)), mp.mass * t.T @ t, point_bounds, p))
+    return out
+
+
+def group_hypotheses(hyps: Sequence[Hypothesis]) -> list[list[Hypothesis]]:
+    """Group hypotheses of a family whose ΔK, ΔM and bounds coincide: no modal data can separate them."""
+    groups: list[list[Hypothesis]] = []
+    for h in hyps:
+        for g in groups:
+            r = g[0]
+            scale = max(np.abs(r.d_k).max(), np.abs(r.d_m).max(), 1e-300)
+            if (r.family == h.family and r.axis == h.axis and r.bounds == h.bounds
+                    and np.allclose(r.d_k, h.d_k, rtol=0, atol=1e-9 * scale)
+                    and np.allclose(r.d_m, h.d_m, rtol=0, atol=1e-9 * scale)):
+                g.append(h)
+                break
+        else:
+            groups.append([h])
+    return groups
+
+
+class Localiser:
+    """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first."""
+
+    def __init__(self, model: RigidBodyModel, *, families: Sequence[str] = FAMILIES,
+                 family_prior: dict[str, float] | None = None, grid: int = 17) -> None:
+        unknown = set(families) - set(FAMILIES)
+        if unknown:
+            raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
+        self.family = ModelFamily(model)
+        makers = {"support": support_hypotheses, "bridge": bridge_hypotheses, "payload": payload_hypotheses}
+        self.groups = [g for fam in families for g in group_hypotheses(makers[fam](model))]
+        prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
+        counts = {fam: sum(len(g) for g in self.groups if g[0].family == fam) for fam in families}
+        # Each member hypothesis has an equal share of its family's prior; a group carries the sum of its members'.
+        self.log_prior = np.log(np.array([prior.get(g[0].family, 0.0) * len(g) / counts[g[0].family]
+                                          for g in self.groups]) + 1e-300)
+        self.grid = grid
+
+    # -----------------------------------------------------------------------------------------------------
+    @staticmethod
+    def residuals(obs: ModalObservation, ref: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Observed relative frequency changes, their σ, observed shape changes and their σ (NaN rows = unseen)."""
+        r = obs.frequency_hz / ref.frequency_hz - 1.0
+        sr = np.hypot(obs.frequency_std_hz, ref.frequency_std_hz) / ref.frequency_hz
+        d = align(np.nan_to_num(obs.shape), ref.shape) - ref.shape
+        sd = np.hypot(obs.shape_std, ref.shape_std)
+        return r, sr, d, sd
+
+    def chi2(self, d_k: np.ndarray, d_m: np.ndarray, theta: float, data: tuple) -> float:
+        """χ² of the observed changes against those the model predicts at θ."""
+        r, sr, d, sd, seen = data
+        pr, pd = self.family.predict(d_k, d_m, theta)
+        c = np.sum(((r - pr)[seen] / sr[seen]) ** 2)
+        c += np.sum(np.sum((d - pd)[seen] ** 2, axis=1) / sd[seen] ** 2)
+        return float(c)
+
+    def _data(self, obs: ModalObservation, ref: Reference) -> tuple:
+        r, sr, d, sd = self.residuals(obs, ref)
+        seen = np.isfinite(r) & np.isfinite(sr) & (sr > 0) & np.all(np.isfinite(obs.shape), axis=1)
+        return r, sr, d, sd, seen
+
+    def dof(self, obs: ModalObservation) -> int:
+        """Independent observations: one frequency and (n_components − 1) shape components per seen mode."""
+        seen = np.isfinite(obs.frequency_hz)
+        return int(np.sum(seen) * obs.shape.shape[1])
+
+    def null_chi2(self, obs: ModalObservation, ref: Reference) -> float:
+        """χ² of 'nothing changed'."""
+        return self.chi2(np.zeros((6, 6)), np.zeros((6, 6)), 0.0, self._data(obs, ref))
+
+    def fit_one(self, h: Hypothesis, data: tuple) -> tuple[float, float, np.ndarray]:
+        """Best θ, its χ² and the 95 % profile interval for one hypothesis (grid, then bounded refinement)."""
+        lo, hi = h.bounds
+        grid = np.unique(np.concatenate([np.linspace(lo, hi, self.grid), [0.0]]))
+        grid = grid[(grid >= lo) & (grid <= hi)]
+        vals = np.array([self.chi2(h.d_k, h.d_m, t, data) for t in grid])
+        k = int(np.argmin(vals))
+        a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+        res = scipy.optimize.minimize_scalar(lambda t: self.chi2(h.d_k, h.d_m, t, data), bounds=(a, b),
+                                             method="bounded", options={"xatol": 1e-4 * (hi - lo)})
+        theta, best = (float(res.x), float(res.fun)) if res.fun < vals[k] else (float(grid[k]), float(vals[k]))
+        return theta, best, self._interval(h, data, theta, best, grid, vals)
+
+    def _interval(self, h: Hypothesis, data: tuple, theta: float, best: float, grid: np.ndarray,
+                  vals: np.ndarray) -> np.ndarray:
+        """Where the χ² profile rises by 3.84 (95 %, one parameter), scaled by the fit's Birge ratio when poor."""
+        dof = max(int(np.sum(data[4])) * data[2].shape[1] - 1, 1)
+        level = best + 3.84 * max(1.0, best / dof)
+
+        def f(t: float) -> float:
+            return self.chi2(h.d_k, h.d_m, t, data) - level
+
+        lo, hi = h.bounds
+        out = np.array([lo, hi], float)
+        left = grid[(grid < theta) & (vals > level)]
+        if left.size:
+            out[0] = scipy.optimize.brentq(f, left.max(), theta, xtol=1e-5)
+        right = grid[(grid > theta) & (vals > level)]
+        if right.size:
+            out[1] = scipy.optimize.brentq(f, theta, right.min(), xtol=1e-5)
+        return out
+
+    def fit_all(self, obs: ModalObservation, ref: Reference) -> list[Fit]:
+        """Every hypothesis group fitted, with posterior probabilities over the groups; most probable first."""
+        data = self._data(obs, ref)
+        if not np.any(data[4]):
+            return []
+        dof = self.dof(obs)
+        fits = []
+        for g in self.groups:
+            h = g[0]
+            theta, chi2, interval = self.fit_one(h, data)
+            fits.append(Fit(h.family, tuple(m.name for m in g), h.axis, np.array([theta]), interval[None, :], chi2,
+                            dof - 1, location=h.location))
+        logp = self.log_prior - 0.5 * np.array([f.chi2 for f in fits])
+        p = np.exp(logp - logp.max())
+        p /= p.sum()
+        fits = [Fit(f.family, f.names, f.axis, f.theta, f.interval, f.chi2, f.dof, float(pi), f.location)
+                for f, pi in zip(fits, p, strict=True)]
+        return sorted(fits, key=lambda f: -f.probability)
+
+    def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit]) -> Fit | None:
+        """Sparse fallback: the best two-support change among pairs of the leading support candidates."""
+        data = self._data(obs, ref)
+        by_name = {(g[0].name, g[0].axis): g[0] for g in self.groups if g[0].family == "support"}
+        cands = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:6]
+        best: Fit | None = None
+        for i in range(len(cands)):
+            for j in range(i + 1, len(cands)):
+                a, b = cands[i], cands[j]
+
+                def c2(x: np.ndarray, a: Hypothesis = a, b: Hypothesis = b) -> float:
+                    return self.chi2(x[0] * a.d_k + x[1] * b.d_k, np.zeros((6, 6)), 1.0, data)
+
+                bounds = [a.bounds, b.bounds]
+                res = scipy.optimize.minimize(c2, np.array([-0.2, -0.2]), method="L-BFGS-B", bounds=bounds)
+                if best is None or res.fun < best.chi2:
+                    # Interval from the local curvature (Gauss-Newton Hessian via finite differences).
+                    interval = self._pair_interval(c2, res.x, bounds, float(res.fun))
+                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, interval,
+                               float(res.fun), self.dof(obs) - 2)
+        return best
+
+    @staticmethod
+    def _pair_interval(c2, x: np.ndarray, bounds: list, best: float) -> np.ndarray:
+        h = 1e-3
+        hess = np.zeros((2, 2))
+        for i in range(2):
+            for j in range(2):
+                ei, ej = np.eye(2)[i] * h, np.eye(2)[j] * h
+                hess[i, j] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej) + c2(x - ei - ej)) / (4 * h * h)
+        try:
+            cov = 2.0 * np.linalg.inv(hess)
+            sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            sd = np.full(2, np.inf)
+        lo = np.maximum(x - 1.96 * sd, [b[0] for b in bounds])
+        hi = np.minimum(x + 1.96 * sd, [b[1] for b in bounds])
+        return np.column_stack([lo, hi])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The diagnoser: pairing, baseline, trend charts, localisation and the report
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Settings of `Diagnoser`; every default suits 600 s windows with 50 % overlap."""
+
+    trend: TrendConfig = field(default_factory=TrendConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    use_model_reference: bool = False  # compare with the model itself (validated model, simulation) not a baseline
+    model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference
+    model_tolerance_pct: float = 5.0  # a deviation from the model this large is a change even without a baseline
+    default_frequency_std_pct: float = 0.3  # used when a mode comes without frequency_std_hz
+    shape_std: float = 0.05  # 1-σ per component of a window's unit sensor-point shape
+    gross_z: float = 8.0  # one window this far from the baseline is a change at once (bridges)
+    min_mac: float = 0.5  # pairing gates between identified and reference modes
+    max_shift: float = 0.3
+    sensor_residual_limit: float = 0.25  # a sensor whose non-rigid residual ratio exceeds this is faulty
+    error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
+    min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
+    max_windows: int = 48  # windows combined for one localisation (4 h)
+    families: tuple[str, ...] = FAMILIES
+
+    def __post_init__(self) -> None:
+        positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "gross_z", "max_shift",
+                    "sensor_residual_limit", "error_change_pct")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"diagnosis {name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.min_mac < 1:
+            raise ConfigError(f"diagnosis min_mac must be in [0, 1), got {self.min_mac}")
+        if self.max_windows < 1:
+            raise ConfigError(f"diagnosis max_windows must be >= 1, got {self.max_windows}")
+
+
+@dataclass(frozen=True)
+class SupportChange:
+    """One localised change: a support's stiffness (%), a bridge's stiffness (% of the total along the axis) or
+    a payload's mass (% of the total); `equivalent` lists places the data cannot tell apart from `name`."""
+
+    name: str
+    axis: str
+    change_pct: float
+    interval_pct: tuple[float, float]
+    probability: float
+    family: str = "support"
+    equivalent: tuple[str, ...] = ()
+    location: tuple[float, float, float] | None = None
+
+    def to_dict(self) -> dict:
+        out = {"name": self.name, "axis": self.axis, "change_pct": round(self.change_pct, 3),
+               "interval_pct": [round(self.interval_pct[0], 3), round(self.interval_pct[1], 3)],
+               "probability": round(self.probability, 4), "equivalent": list(self.equivalent)}
+        if self.location is not None:
+            out["location_m"] = [round(x, 3) for x in self.location]
+        return out
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """A sensor the data-quality facts accuse."""
+
+    name: str
+    reason: str
+    excluded: bool
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "reason": self.reason, "excluded": self.excluded}
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """What changed, where, how sure; `to_dict()` is the `"diagnosis"` object of `analyze --json`."""
+
+    kind: str  # "none" | "support" | "bridge" | "payload" | "sensor"
+    level: Level
+    message: str
+    time_s: float
+    supports: tuple[SupportChange, ...] = ()
+    residual: float = float("nan")  # χ²/dof of the best updated model
+    null_residual: float = float("nan")  # χ²/dof of the unchanged model
+    sensors: tuple[SensorFault, ...] = ()
+    payload: SupportChange | None = None
+    isolation_ok: bool = True
+    frequency_limit_ok: bool = True
+    max_frequency_hz: float = float("nan")
+    reference: str = "model"
+    n_windows: int = 0
+    deviation_pct: tuple[float, ...] = ()  # per reference mode, this window against the reference (NaN unseen)
+    z: tuple[float, ...] = ()
+    alarm: tuple[bool, ...] = ()
+
+    def to_dict(self) -> dict:
+        def num(x: float) -> float | None:
+            return round(float(x), 4) if np.isfinite(x) else None
+
+        return {
+            "kind": self.kind, "level": self.level.name, "message": self.message, "time_s": self.time_s,
+            "supports": [s.to_dict() for s in self.supports],
+            "residual": num(self.residual), "null_residual": num(self.null_residual),
+            "sensors": [s.to_dict() for s in self.sensors],
+            "payload": self.payload.to_dict() if self.payload else None,
+            "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
+            "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
+            "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
+                      for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
+        }
+
+
+def sensor_faults(quality: DataQuality, residual_limit: float) -> tuple[SensorFault, ...]:
+    """Sensors that preprocessing excluded or warned about, or whose rigid-body residual is too large."""
+    out = []
+    for ch in quality.channels:
+        if not ch.used:
+            out.append(SensorFault(ch.sensor, ch.reason or "excluded", True))
+        elif ch.reason:
+            out.append(SensorFault(ch.sensor, ch.reason, False))
+        elif np.isfinite(ch.residual_ratio) and ch.residual_ratio > residual_limit:
+            out.append(SensorFault(ch.sensor, f"rigid-body residual {ch.residual_ratio:.2f}", False))
+    return tuple(out)
+
+
+class Diagnoser:
+    """Feed it every window; it keeps the baseline and charts and says what changed.
+
+    `update(window)` → `Diagnosis`; `observe(window)` does the same bookkeeping without localising (used to
+    replay stored history after a restart).
+    """
+
+    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None) -> None:
+        self.model = model
+        self.config = config or DiagnosisConfig()
+        self.localiser = Localiser(model, families=self.config.families)
+        fam = self.localiser.family
+        self.n_modes = len(fam.f0)
+        self.model_reference = Reference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
+                                         np.zeros(self.n_modes), "model")
+        corr = self.config.trend.window_correlation
+        self.baseline = Baseline(self.n_modes, self.config.baseline, corr)
+        self.trend = TrendMonitor(self.n_modes, self.config.trend)
+        self.recent: deque[tuple[float, ModalObservation]] = deque(maxlen=self.config.max_windows)
+        self.status: TrendStatus | None = None
+
+    # -----------------------------------------------------------------------------------------------------
+    def reference(self) -> tuple[Reference, np.ndarray]:
+        """The current reference and the per-mode calibration of reported σ (1 for the model)."""
+        if self.config.use_model_reference or not self.baseline.ready:
+            return self.model_reference, np.ones(self.n_modes)
+        mean, sd_mean, shape, shape_sd, calib = self.baseline.statistics()
+        # A mode never seen in the baseline falls back to the model.
+        m = self.model_reference
+        ok = np.isfinite(mean)
+        ref = Reference(np.where(ok, mean, m.frequency_hz), np.where(ok, sd_mean, m.frequency_std_hz),
+                        np.where(ok[:, None], shape, m.shape), np.where(ok, shape_sd, 0.0), "baseline")
+        return ref, calib
+
+    def pair(self, window: WindowResult, ref: Reference) -> ModalObservation:
+        """Assign identified modes to reference modes (shape first, frequency second, one to one)."""
+        n, c = self.n_modes, self.localiser.family.H.shape[0]
+        f = np.full(n, np.nan)
+        sd = np.full(n, np.nan)
+        shapes = np.full((n, c), np.nan)
+        modes = [m for m in window.modes if np.isfinite(m.frequency_hz) and m.frequency_hz > 0]
+        if modes:
+            s = unit_shapes(np.array([np.real(m.shape) for m in modes]).T, self.localiser.family.H)
+            fid = np.array([m.frequency_hz for m in modes])
+            mac = mac_matrix(ref.shape, s)
+            shift = np.abs(np.log(fid[None, :] / ref.frequency_hz[:, None]))
+            cost = (1.0 - mac) + shift
+            cost = np.where((mac >= self.config.min_mac) & (shift <= self.config.max_shift), cost, 1e6)
+            rows, cols = scipy.optimize.linear_sum_assignment(cost)
+            for i, j in zip(rows, cols, strict=True):
+                if cost[i, j] >= 1e6:
+                    continue
+                f[i] = fid[j]
+                std = modes[j].frequency_std_hz
+                sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * self.config.default_frequency_std_pct / 100
+                shapes[i] = s[j] * np.sign(s[j] @ ref.shape[i] or 1.0)
+        return ModalObservation(f, sd, shapes, np.full(n, self.config.shape_std), 1)
+
+    def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
+        """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
+        f = np.array([o.frequency_hz for o in observations])
+        sd = np.array([o.frequency_std_hz for o in observations])
+        s = np.array([o.shape for o in observations])
+        seen = np.isfinite(f)
+        n = seen.sum(axis=0)
+        infl = 1.0 + 2.0 * self.config.trend.window_correlation if len(observations) > 1 else 1.0
+        w = np.where(seen, 1.0 / np.where(seen, sd, 1.0) ** 2, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fm = np.sum(np.where(seen, f, 0.0) * w, axis=0) / w.sum(axis=0)
+            fsd = np.sqrt(infl / w.sum(axis=0))
+            sm = np.nansum(s, axis=0)
+            sm /= np.linalg.norm(sm, axis=1, keepdims=True)
+            ssd = self.config.shape_std * np.sqrt(infl / np.maximum(n, 1))
+        fm = np.where(n > 0, fm, np.nan)
+        return ModalObservation(fm, np.where(n > 0, fsd, np.nan), np.where((n > 0)[:, None], sm, np.nan), ssd,
+                                len(observations))
+
+    # -----------------------------------------------------------------------------------------------------
+    def observe(self, window: WindowResult) -> tuple[ModalObservation, TrendStatus | None, bool,
+                                                     tuple[SensorFault, ...]]:
+        """Bookkeeping for one window: pairing, sensor check, charts and baseline.
+
+        Returns the paired observation, the charts (None before a baseline exists), whether the window alone is
+        a gross change, and the accused sensors. A window with an accused sensor still in use is not charted.
+        """
+        faults = sensor_faults(window.quality, self.config.sensor_residual_limit)
+        ref, calib = self.reference()
+        obs = self.pair(window, ref)
+        t = float(window.end_s)
+        if any(not f.excluded for f in faults) or not window.quality.observable:
+            return obs, self.status, False, faults
+        rel = obs.frequency_hz / ref.frequency_hz - 1.0
+        charted = ref.source == "baseline" or self.config.use_model_reference
+        if charted:
+            z = (obs.frequency_hz - ref.frequency_hz) / np.hypot(calib * obs.frequency_std_hz, ref.frequency_std_hz)
+            self.status = self.trend.update(t, z)
+            gross = bool(np.nanmax(np.abs(z), initial=0.0) > self.config.gross_z)
+        else:
+            gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
+        self.recent.append((t, obs))
+        alarmed = gross or (self.status is not None and self.status.any_alarm)
+        if alarmed:
+            self.baseline.discard_pending()
+        elif not self.config.use_model_reference:
+            was_ready = self.baseline.ready
+            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape)
+            if self.baseline.ready and not was_ready:
+                self.trend.reset()
+        return obs, self.status if charted else None, gross, faults
+
+    def update(self, window: WindowResult) -> Diagnosis:
+        """Process one window and diagnose: none, a support, a bridge, a payload change, or a sensor fault."""
+        obs, status, gross, faults = self.observe(window)
+        ref, _ = self.reference()
+        t = float(window.end_s)
+        fmax = max((m.frequency_hz for m in window.modes if np.isfinite(m.frequency_hz)), default=float("nan"))
+        limit = self.model.facility.requirements.max_frequency_hz
+        limit_ok = not (np.isfinite(fmax) and fmax >= limit)
+        common = {"time_s": t, "reference": ref.source, "max_frequency_hz": fmax, "frequency_limit_ok": limit_ok,
+                  "deviation_pct": tuple(100 * (obs.frequency_hz / ref.frequency_hz - 1.0)),
+                  "z": tuple(status.z) if status is not None else tuple(np.full(self.n_modes, np.nan)),
+                  "alarm": tuple(bool(a) for a in status.alarm) if status is not None else (False,) * self.n_modes}
+        if faults:
+            names = ", ".join(f"{f.name} ({f.reason})" for f in faults)
+            level = Level.WARN if window.quality.observable else Level.ERROR
+            return Diagnosis("sensor", level, f"sensor fault, not a structural change: {names}", sensors=faults,
+                             isolation_ok=limit_ok, n_windows=1, **common)
+        if not (gross or (status is not None and status.any_alarm) or not limit_ok):
+            return Diagnosis("none", Level.OK, "no change against the " + ref.source, n_windows=1, **common)
+        observations = [obs] if gross else self._since_onset(status)
+        return self._localise(self.combine(observations), ref, common, len(observations))
+
+    def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:
+        if status is None or not status.any_alarm:
+            return [self.recent[-1][1]]
+        onset = np.nanmin(np.where(status.alarm, status.onset_s, np.nan), initial=np.inf)
+        picked = [o for t, o in self.recent if t >= onset]
+        return picked or [self.recent[-1][1]]
+
+    def _localise(self, obs: ModalObservation, ref: Reference, common: dict, n_windows: int) -> Diagnosis:
+        cfg = self.config
+        fits = self.localiser.fit_all(obs, ref)
+        dof = max(self.localiser.dof(obs), 1)
+        null = self.localiser.null_chi2(obs, ref)
+        if not fits:
+            return Diagnosis("none", Level.WARN, "change suspected but no mode could be paired", n_windows=n_windows,
+                             **common)
+        best = fits[0]
+        kind = best.family
+        same = [f for f in fits if f.family == kind]
+        changes = [self._change(f) for f in same[:5] if f.probability >= 0.01 or f is best]
+        residual = best.chi2 / dof
+        if kind == "support" and best.chi2 > dof + 4 * np.sqrt(2 * dof):
+            pair = self.localiser.fit_pair(obs, ref, same)
+            if pair is not None and best.chi2 - pair.chi2 > cfg.min_delta_chi2:
+                p = float(1.0 / (1.0 + np.exp(-(best.chi2 - pair.chi2 - cfg.min_delta_chi2) / 2)))
+                changes = [SupportChange(n, a, 100 * th, (100 * iv[0], 100 * iv[1]), p, "support")
+                           for n, a, th, iv in zip(pair.names, pair.axis.split(","), pair.theta, pair.interval,
+                                                   strict=True)]
+                residual = pair.chi2 / dof
+        top = changes[0]
+        conclusive = null - best.chi2 >= cfg.min_delta_chi2
+        where = f"{top.name} {top.axis}" + (f" (or {', '.join(top.equivalent)})" if top.equivalent else "")
+        text = f"{top.change_pct:+.1f} % (95 %: {top.interval_pct[0]:+.1f} … {top.interval_pct[1]:+.1f} %)"
+        payload = None
+        if kind == "bridge":
+            level = Level.ERROR
+            message = f"bridge {where}: adds {text} of the total {top.axis} stiffness; isolation short-circuited"
+        elif kind == "payload":
+            level = Level.WARN
+            payload, changes = top, []
+            message = f"payload change ({top.name}): mass {text}; update the model's payload"
+        else:
+            big = abs(top.change_pct) >= cfg.error_change_pct and top.probability >= 0.5
+            level = Level.ERROR if big else Level.WARN
+            others = "" if len(changes) < 2 or changes[1].probability < 0.05 else f"; next {changes[1].name}"
+            message = f"support {where} stiffness {text}, p={top.probability:.2f}{others}"
+        if not conclusive:
+            message = "change detected, location uncertain; best guess: " + message
+        if not common["frequency_limit_ok"]:
+            level = Level.ERROR
+            message += f"; a mode at {common['max_frequency_hz']:.2f} Hz is above the limit"
+        isolation_ok = kind != "bridge" and common["frequency_limit_ok"] and level != Level.ERROR
+        return Diagnosis(kind, level, message, supports=tuple(changes), residual=residual, null_residual=null / dof,
+                         payload=payload, isolation_ok=isolation_ok, n_windows=n_windows, **common)
+
+    @staticmethod
+    def _change(f: Fit) -> SupportChange:
+        loc = None if f.location is None else tuple(float(x) for x in f.location)
+        return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
+                             (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
+                             f.names[1:], loc)

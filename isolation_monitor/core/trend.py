@@ -1,0 +1,216 @@
+"""Statistical control of modal frequencies over days: a rolling baseline per mode and EWMA/CUSUM charts.
+
+Deviations are normalised by their uncertainty (z = (f − f_baseline) / σ), so one chart setting suits every mode
+and excitation level. Alarm limits are not free constants: they follow from a false-alarm rate ("one false alarm
+per N days over all modes") through the charts' in-control average run length (ARL₀): Siegmund's approximation
+for the CUSUM, the Brook-Evans Markov chain for the EWMA. Overlapping windows give correlated estimates; the
+z values are scaled by the long-run standard deviation of a lag-1 correlated sequence, √(1 + 2ρ).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+import scipy.stats
+
+from .errors import ConfigError
+
+
+def cusum_arl(h: float, k: float) -> float:
+    """In-control ARL of a one-sided CUSUM on N(0, 1) data (Siegmund 1985), in samples."""
+    b = h + 1.166
+    return float((np.exp(2 * k * b) - 2 * k * b - 1) / (2 * k * k))
+
+
+def cusum_threshold(arl0: float, k: float) -> float:
+    """Decision interval h giving a two-sided CUSUM (two one-sided charts) the in-control ARL `arl0`."""
+    if arl0 <= 1 or k <= 0:
+        raise ConfigError(f"CUSUM needs arl0 > 1 and k > 0, got arl0={arl0}, k={k}")
+    return float(scipy.optimize.brentq(lambda h: np.log(cusum_arl(h, k) / 2) - np.log(arl0), 1e-3, 100.0))
+
+
+def ewma_arl(L: float, lam: float, states: int = 151) -> float:
+    """In-control ARL of a two-sided EWMA chart with limits ±L·σ_EWMA on N(0, 1) data (Markov chain)."""
+    c = L * np.sqrt(lam / (2 - lam))
+    w = 2 * c / states
+    u = -c + w * (np.arange(states) + 0.5)
+    shift = (1 - lam) * u[:, None]
+    p = (scipy.stats.norm.cdf((u[None, :] + w / 2 - shift) / lam)
+         - scipy.stats.norm.cdf((u[None, :] - w / 2 - shift) / lam))
+    arl = np.linalg.solve(np.eye(states) - p, np.ones(states))
+    return float(arl[states // 2])
+
+
+def ewma_threshold(arl0: float, lam: float) -> float:
+    """Limit L (in units of the EWMA's stationary σ) giving the in-control ARL `arl0`."""
+    if arl0 <= 1 or not 0 < lam <= 1:
+        raise ConfigError(f"EWMA needs arl0 > 1 and 0 < lambda <= 1, got arl0={arl0}, lambda={lam}")
+    return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0))
+
+
+@dataclass(frozen=True)
+class TrendConfig:
+    """Chart settings; `false_alarm_days` is the mean time between false alarms over all charts together."""
+
+    false_alarm_days: float = 365.0
+    window_step_s: float = 300.0  # time between window results (600 s windows with 50 % overlap)
+    window_correlation: float = 0.5  # lag-1 correlation of successive estimates (≈ the windows' overlap)
+    cusum_k: float = 0.5  # reference value in σ: tuned to shifts of about 2k = 1 σ per window
+    ewma_lambda: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.false_alarm_days <= 0 or self.window_step_s <= 0:
+            raise ConfigError("false_alarm_days and window_step_s must be positive")
+        if not 0 <= self.window_correlation < 1:
+            raise ConfigError(f"window_correlation must be in [0, 1), got {self.window_correlation}")
+
+    def arl0(self, n_charts: int) -> float:
+        """Per-chart in-control ARL (windows) so that n_charts charts together meet the false-alarm rate."""
+        return self.false_alarm_days * 86400.0 / self.window_step_s * max(n_charts, 1)
+
+
+@dataclass(frozen=True)
+class TrendStatus:
+    """The charts after one update: statistics per mode (NaN before the first value) and which alarm."""
+
+    time_s: float
+    z: np.ndarray
+    ewma: np.ndarray
+    cusum_high: np.ndarray
+    cusum_low: np.ndarray
+    alarm: np.ndarray  # bool per mode
+    onset_s: np.ndarray  # start of the current excursion per mode (the CUSUM's last zero), NaN if none
+    ewma_limit: float
+    cusum_limit: float
+
+    @property
+    def any_alarm(self) -> bool:
+        return bool(np.any(self.alarm))
+
+
+class TrendMonitor:
+    """Two-sided CUSUM and EWMA per mode on uncertainty-normalised deviations."""
+
+    def __init__(self, n_modes: int, config: TrendConfig | None = None) -> None:
+        self.config = config or TrendConfig()
+        self.n = n_modes
+        arl = self.config.arl0(2 * n_modes)  # a CUSUM and an EWMA per mode
+        self.cusum_limit = cusum_threshold(arl, self.config.cusum_k)
+        self.ewma_limit = ewma_threshold(arl, self.config.ewma_lambda)
+        self._scale = 1.0 / np.sqrt(1.0 + 2.0 * self.config.window_correlation)
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart all charts (after an acknowledged change or a new baseline)."""
+        self.ewma = np.zeros(self.n)
+        self.hi = np.zeros(self.n)
+        self.lo = np.zeros(self.n)
+        self.onset = np.full(self.n, np.nan)
+        self.count = np.zeros(self.n, int)
+
+    def update(self, time_s: float, z: np.ndarray) -> TrendStatus:
+        """Add one window's normalised deviations (NaN where a mode was not identified)."""
+        z = np.asarray(z, float)
+        seen = np.isfinite(z)
+        zs = np.where(seen, z * self._scale, 0.0)
+        lam, k = self.config.ewma_lambda, self.config.cusum_k
+        self.ewma = np.where(seen, (1 - lam) * self.ewma + lam * zs, self.ewma)
+        was_zero = (self.hi == 0) & (self.lo == 0)
+        self.hi = np.where(seen, np.maximum(0.0, self.hi + zs - k), self.hi)
+        self.lo = np.where(seen, np.maximum(0.0, self.lo - zs - k), self.lo)
+        starting = seen & was_zero & ((self.hi > 0) | (self.lo > 0))
+        self.onset = np.where(starting, time_s, self.onset)
+        self.onset = np.where((self.hi == 0) & (self.lo == 0), np.nan, self.onset)
+        self.count += seen
+        # The EWMA's exact variance for the samples so far (it starts at zero), so early values are not muted.
+        var = lam / (2 - lam) * (1 - (1 - lam) ** (2 * np.maximum(self.count, 1)))
+        alarm = (np.abs(self.ewma) > self.ewma_limit * np.sqrt(var)) | (np.maximum(self.hi, self.lo) > self.cusum_limit)
+        return TrendStatus(time_s, z, self.ewma.copy(), self.hi.copy(), self.lo.copy(), alarm, self.onset.copy(),
+                           self.ewma_limit, self.cusum_limit)
+
+
+@dataclass
+class _Entry:
+    time_s: float
+    frequency_hz: np.ndarray
+    frequency_std_hz: np.ndarray
+    shape: np.ndarray
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """How the per-mode baseline is learnt: from `min_windows` on, held `lag_windows` behind the newest data
+    (so a fresh change is not absorbed), rolling over at most `max_windows`."""
+
+    min_windows: int = 72  # 6 h at one window per 5 min
+    lag_windows: int = 24
+    max_windows: int = 2016  # 7 days
+    min_calibration: float = 0.7  # bounds on (observed scatter / reported σ)
+    max_calibration: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.min_windows < 3 or self.lag_windows < 0 or self.max_windows < self.min_windows:
+            raise ConfigError("baseline needs min_windows >= 3, lag_windows >= 0, max_windows >= min_windows")
+
+
+@dataclass
+class Baseline:
+    """Rolling per-mode baseline of paired frequencies and unit sensor-point shapes."""
+
+    n_modes: int
+    config: BaselineConfig = field(default_factory=BaselineConfig)
+    window_correlation: float = 0.5
+
+    def __post_init__(self) -> None:
+        self._pending: deque[_Entry] = deque()
+        self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
+
+    def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray) -> None:
+        """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived."""
+        self._pending.append(_Entry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
+                                    np.asarray(shape, float)))
+        lag = self.config.lag_windows if self.ready else 0
+        while len(self._pending) > lag:
+            self._kept.append(self._pending.popleft())
+
+    def discard_pending(self) -> None:
+        """Forget windows not yet absorbed (they may hold the start of a change that was just detected)."""
+        self._pending.clear()
+
+    def clear(self) -> None:
+        self._pending.clear()
+        self._kept.clear()
+
+    @property
+    def n_windows(self) -> int:
+        return len(self._kept)
+
+    @property
+    def ready(self) -> bool:
+        return len(self._kept) >= self.config.min_windows
+
+    def statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Mean frequency, σ of that mean, mean unit shape, per-component σ of that mean shape, and the
+        calibration factor (observed scatter / median reported σ) per mode."""
+        f = np.array([e.frequency_hz for e in self._kept])
+        sd = np.array([e.frequency_std_hz for e in self._kept])
+        s = np.array([e.shape for e in self._kept])
+        n = np.sum(np.isfinite(f), axis=0)
+        n_eff = np.maximum(n / (1.0 + 2.0 * self.window_correlation), 1.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.nanmean(f, axis=0)
+            scatter = np.nanstd(f, axis=0, ddof=1)
+            reported = np.nanmedian(sd, axis=0)
+            calib = np.clip(scatter / reported, self.config.min_calibration, self.config.max_calibration)
+            calib = np.where(np.isfinite(calib), calib, 1.0)
+            shape = np.nanmean(s, axis=0)
+            shape /= np.linalg.norm(shape, axis=1, keepdims=True)
+            shape_scatter = np.sqrt(np.nanmean(np.nanvar(s, axis=0, ddof=1), axis=1))
+        return mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff), calib
+
+    def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+        """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
+        return [(e.time_s, e.frequency_hz, e.frequency_std_hz, e.shape) for e in self._kept]
