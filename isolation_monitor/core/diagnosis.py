@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.linalg
@@ -21,7 +21,7 @@ import scipy.optimize
 
 from .errors import ConfigError
 from .model import RigidBodyModel, rigid_map
-from .results import DataQuality, Level, WindowResult
+from .results import DataQuality, IdentifiedMode, Level, WindowResult
 from .trend import Baseline, BaselineConfig, TrendConfig, TrendMonitor, TrendStatus
 
 AXES = ("x", "y", "z")
@@ -214,11 +214,12 @@ class Localiser:
     """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first."""
 
     def __init__(self, model: RigidBodyModel, *, families: Sequence[str] = FAMILIES,
-                 family_prior: dict[str, float] | None = None, grid: int = 17) -> None:
+                 family_prior: dict[str, float] | None = None, grid: int = 29) -> None:
         unknown = set(families) - set(FAMILIES)
         if unknown:
             raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
         self.family = ModelFamily(model)
+        self.rank = int(np.linalg.matrix_rank(self.family.H))
         makers = {"support": support_hypotheses, "bridge": bridge_hypotheses, "payload": payload_hypotheses}
         self.groups = [g for fam in families for g in group_hypotheses(makers[fam](model))]
         prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
@@ -226,7 +227,12 @@ class Localiser:
         # Each member hypothesis has an equal share of its family's prior; a group carries the sum of its members'.
         self.log_prior = np.log(np.array([prior.get(g[0].family, 0.0) * len(g) / counts[g[0].family]
                                           for g in self.groups]) + 1e-300)
-        self.grid = grid
+        # Predictions on a fixed θ grid per group do not depend on the data: computed once.
+        self._grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in self.groups]
+        self._pred = []
+        for g, thetas in zip(self.groups, self._grids, strict=True):
+            preds = [self.family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
+            self._pred.append((np.array([p[0] for p in preds]), np.array([p[1] for p in preds])))
 
     # -----------------------------------------------------------------------------------------------------
     @staticmethod
@@ -252,31 +258,38 @@ class Localiser:
         return r, sr, d, sd, seen
 
     def dof(self, obs: ModalObservation) -> int:
-        """Independent observations: one frequency and (n_components − 1) shape components per seen mode."""
+        """Independent observations: per seen mode one frequency and rank(H) − 1 shape components (shapes from
+        a rigid-body projection live in the rank(H) = 6 dimensional range of the sensor map, at unit norm)."""
         seen = np.isfinite(obs.frequency_hz)
-        return int(np.sum(seen) * obs.shape.shape[1])
+        return int(np.sum(seen) * self.rank)
 
     def null_chi2(self, obs: ModalObservation, ref: Reference) -> float:
         """χ² of 'nothing changed'."""
         return self.chi2(np.zeros((6, 6)), np.zeros((6, 6)), 0.0, self._data(obs, ref))
 
-    def fit_one(self, h: Hypothesis, data: tuple) -> tuple[float, float, np.ndarray]:
-        """Best θ, its χ² and the 95 % profile interval for one hypothesis (grid, then bounded refinement)."""
+    def _grid_chi2(self, k: int, data: tuple) -> np.ndarray:
+        """χ² at every precomputed grid point of group k (vectorised over the grid)."""
+        r, sr, d, sd, seen = data
+        pr, pd = self._pred[k]
+        c = np.sum(((r - pr)[:, seen] / sr[seen]) ** 2, axis=1)
+        return c + np.sum(np.sum((d - pd)[:, seen] ** 2, axis=2) / sd[seen] ** 2, axis=1)
+
+    def fit_one(self, k: int, data: tuple) -> tuple[float, float, np.ndarray]:
+        """Best θ, its χ² and the 95 % profile interval for group k (grid, then bounded refinement)."""
+        h = self.groups[k][0]
+        grid, vals = self._grids[k], self._grid_chi2(k, data)
+        i = int(np.argmin(vals))
+        a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
         lo, hi = h.bounds
-        grid = np.unique(np.concatenate([np.linspace(lo, hi, self.grid), [0.0]]))
-        grid = grid[(grid >= lo) & (grid <= hi)]
-        vals = np.array([self.chi2(h.d_k, h.d_m, t, data) for t in grid])
-        k = int(np.argmin(vals))
-        a, b = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
         res = scipy.optimize.minimize_scalar(lambda t: self.chi2(h.d_k, h.d_m, t, data), bounds=(a, b),
                                              method="bounded", options={"xatol": 1e-4 * (hi - lo)})
-        theta, best = (float(res.x), float(res.fun)) if res.fun < vals[k] else (float(grid[k]), float(vals[k]))
+        theta, best = (float(res.x), float(res.fun)) if res.fun < vals[i] else (float(grid[i]), float(vals[i]))
         return theta, best, self._interval(h, data, theta, best, grid, vals)
 
     def _interval(self, h: Hypothesis, data: tuple, theta: float, best: float, grid: np.ndarray,
                   vals: np.ndarray) -> np.ndarray:
         """Where the χ² profile rises by 3.84 (95 %, one parameter), scaled by the fit's Birge ratio when poor."""
-        dof = max(int(np.sum(data[4])) * data[2].shape[1] - 1, 1)
+        dof = max(int(np.sum(data[4])) * self.rank - 1, 1)
         level = best + 3.84 * max(1.0, best / dof)
 
         def f(t: float) -> float:
@@ -292,16 +305,24 @@ class Localiser:
             out[1] = scipy.optimize.brentq(f, theta, right.min(), xtol=1e-5)
         return out
 
-    def fit_all(self, obs: ModalObservation, ref: Reference) -> list[Fit]:
-        """Every hypothesis group fitted, with posterior probabilities over the groups; most probable first."""
+    def fit_all(self, obs: ModalObservation, ref: Reference, refine: int = 8) -> list[Fit]:
+        """Every hypothesis group fitted on its grid, the `refine` best refined with intervals; posterior
+        probabilities over the groups; most probable first."""
         data = self._data(obs, ref)
         if not np.any(data[4]):
             return []
         dof = self.dof(obs)
+        coarse = [self._grid_chi2(k, data) for k in range(len(self.groups))]
+        order = np.argsort([c.min() for c in coarse])
         fits = []
-        for g in self.groups:
+        for rank, k in enumerate(order):
+            g = self.groups[k]
             h = g[0]
-            theta, chi2, interval = self.fit_one(h, data)
+            if rank < refine:
+                theta, chi2, interval = self.fit_one(int(k), data)
+            else:
+                i = int(np.argmin(coarse[k]))
+                theta, chi2, interval = float(self._grids[k][i]), float(coarse[k][i]), np.array(h.bounds, float)
             fits.append(Fit(h.family, tuple(m.name for m in g), h.axis, np.array([theta]), interval[None, :], chi2,
                             dof - 1, location=h.location))
         logp = self.log_prior - 0.5 * np.array([f.chi2 for f in fits])
@@ -362,17 +383,17 @@ class DiagnosisConfig:
     trend: TrendConfig = field(default_factory=TrendConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     use_model_reference: bool = False  # compare with the model itself (validated model, simulation) not a baseline
-    model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference
+    model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference (0 in simulation)
     model_tolerance_pct: float = 5.0  # a deviation from the model this large is a change even without a baseline
     default_frequency_std_pct: float = 0.3  # used when a mode comes without frequency_std_hz
-    shape_std: float = 0.05  # 1-σ per component of a window's unit sensor-point shape
+    shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H
     gross_z: float = 8.0  # one window this far from the baseline is a change at once (bridges)
     min_mac: float = 0.5  # pairing gates between identified and reference modes
     max_shift: float = 0.3
     sensor_residual_limit: float = 0.25  # a sensor whose non-rigid residual ratio exceeds this is faulty
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
-    max_windows: int = 48  # windows combined for one localisation (4 h)
+    max_windows: int = 144  # windows combined at most for one localisation (12 h)
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
@@ -490,7 +511,7 @@ class Diagnoser:
         self.model_reference = Reference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
                                          np.zeros(self.n_modes), "model")
         corr = self.config.trend.window_correlation
-        self.baseline = Baseline(self.n_modes, self.config.baseline, corr)
+        self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
         self.recent: deque[tuple[float, ModalObservation]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
@@ -568,8 +589,9 @@ class Diagnoser:
         rel = obs.frequency_hz / ref.frequency_hz - 1.0
         charted = ref.source == "baseline" or self.config.use_model_reference
         if charted:
-            z = (obs.frequency_hz - ref.frequency_hz) / np.hypot(calib * obs.frequency_std_hz, ref.frequency_std_hz)
-            self.status = self.trend.update(t, z)
+            sd = calib * obs.frequency_std_hz
+            z = (obs.frequency_hz - ref.frequency_hz) / sd
+            self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
             gross = bool(np.nanmax(np.abs(z), initial=0.0) > self.config.gross_z)
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
@@ -666,3 +688,64 @@ class Diagnoser:
         return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
                              (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
                              f.names[1:], loc)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Synthetic identified modes (for tests and benchmarks that need known truth without running identification)
+
+
+def scaled_support(model: RigidBodyModel, name: str, axis: str, factor: float) -> RigidBodyModel:
+    """The model with one support's stiffness on one axis multiplied by `factor`."""
+    fac = model.facility
+    fac.support(name)
+    a = AXES.index(axis)
+    supports = []
+    for s in fac.supports:
+        if s.name == name:
+            k = s.stiffness.copy()
+            k[a] *= factor
+            s = replace(s, stiffness=k)
+        supports.append(s)
+    return RigidBodyModel.from_facility(fac.with_supports(supports))
+
+
+def synthetic_windows(model: RigidBodyModel, times_s: np.ndarray, rng: np.random.Generator, *,
+                      frequency_std_pct: float | np.ndarray = 0.3, shape_std: float = 0.05, correlation: float = 0.5,
+                      p_missing: float = 0.03, level: np.ndarray | None = None, window_s: float = 600.0,
+                      quality: DataQuality | None = None) -> list[WindowResult]:
+    """Windows of identified modes of `model` (its damped modes) as identification would report them.
+
+    Frequencies scatter with 1-σ `frequency_std_pct` (a scalar or one per mode, scaled per window by `level`,
+    e.g. a varying excitation), unit sensor-point shapes with `shape_std` per direction in the range of the sensor
+    map, both with lag-1 correlation `correlation` (≤ 0.5) between successive windows (overlap); a mode is missing
+    with probability `p_missing`; the reported σ is the true one.
+    """
+    modes = model.damped_modes()
+    h = model.sensor_map()
+    hp = np.linalg.pinv(h)
+    # Shape noise lives where a rigid-body projection puts it: in the range of H, `shape_std` per direction.
+    proj = h @ hp
+    n, c = len(modes), h.shape[0]
+    f0 = np.array([m.frequency_hz for m in modes])
+    s0 = unit_shapes(np.array([m.shape for m in modes]).T, h)
+    scale = np.ones(len(times_s)) if level is None else np.asarray(level, float)
+    # MA(1) noise: successive windows share data (lag-1 correlation), windows two steps apart do not.
+    b = 1.0 if correlation >= 0.5 else (1 - np.sqrt(max(1 - 4 * correlation**2, 0.0))) / (2 * correlation or 1.0)
+    norm = np.sqrt(1 + b * b)
+    uf, us = rng.standard_normal(n), rng.standard_normal((n, c))
+    out = []
+    for k, t in enumerate(times_s):
+        vf, vs = rng.standard_normal(n), rng.standard_normal((n, c))
+        ef, es = (vf + b * uf) / norm, (vs + b * us) / norm
+        uf, us = vf, vs
+        sig = np.broadcast_to(np.asarray(frequency_std_pct, float), (n,)) / 100 * scale[k]
+        ids = []
+        for i in range(n):
+            if rng.random() < p_missing:
+                continue
+            s = s0[i] + shape_std * scale[k] * (proj @ es[i])
+            f = f0[i] * (1 + sig[i] * ef[i])
+            ids.append(IdentifiedMode(frequency_hz=float(f), damping_ratio=modes[i].damping_ratio, shape=hp @ s,
+                                      frequency_std_hz=float(f * sig[i])))
+        out.append(WindowResult(float(t) - window_s, float(t), tuple(ids), quality or DataQuality()))
+    return out

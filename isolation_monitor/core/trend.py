@@ -60,6 +60,7 @@ class TrendConfig:
     window_correlation: float = 0.5  # lag-1 correlation of successive estimates (≈ the windows' overlap)
     cusum_k: float = 0.5  # reference value in σ: tuned to shifts of about 2k = 1 σ per window
     ewma_lambda: float = 0.1
+    bias_guard: float = 2.0  # guard band, in σ of the reference, against a baseline that is itself off
 
     def __post_init__(self) -> None:
         if self.false_alarm_days <= 0 or self.window_step_s <= 0:
@@ -111,12 +112,19 @@ class TrendMonitor:
         self.onset = np.full(self.n, np.nan)
         self.count = np.zeros(self.n, int)
 
-    def update(self, time_s: float, z: np.ndarray) -> TrendStatus:
-        """Add one window's normalised deviations (NaN where a mode was not identified)."""
+    def update(self, time_s: float, z: np.ndarray, reference_sd: np.ndarray | None = None) -> TrendStatus:
+        """Add one window's normalised deviations (NaN where a mode was not identified).
+
+        `reference_sd` is the 1-σ of the reference itself in the same units: a baseline learnt from few windows
+        is off by a fixed amount that no averaging removes, so both charts get a guard band of
+        `bias_guard` · reference_sd (the CUSUM on its reference value, the EWMA on its limit).
+        """
         z = np.asarray(z, float)
         seen = np.isfinite(z)
         zs = np.where(seen, z * self._scale, 0.0)
-        lam, k = self.config.ewma_lambda, self.config.cusum_k
+        guard = np.zeros(self.n) if reference_sd is None else self.config.bias_guard * np.nan_to_num(
+            np.asarray(reference_sd, float) * self._scale)
+        lam, k = self.config.ewma_lambda, self.config.cusum_k + guard
         self.ewma = np.where(seen, (1 - lam) * self.ewma + lam * zs, self.ewma)
         was_zero = (self.hi == 0) & (self.lo == 0)
         self.hi = np.where(seen, np.maximum(0.0, self.hi + zs - k), self.hi)
@@ -127,7 +135,8 @@ class TrendMonitor:
         self.count += seen
         # The EWMA's exact variance for the samples so far (it starts at zero), so early values are not muted.
         var = lam / (2 - lam) * (1 - (1 - lam) ** (2 * np.maximum(self.count, 1)))
-        alarm = (np.abs(self.ewma) > self.ewma_limit * np.sqrt(var)) | (np.maximum(self.hi, self.lo) > self.cusum_limit)
+        alarm = ((np.abs(self.ewma) > self.ewma_limit * np.sqrt(var) + guard)
+                 | (np.maximum(self.hi, self.lo) > self.cusum_limit))
         return TrendStatus(time_s, z, self.ewma.copy(), self.hi.copy(), self.lo.copy(), alarm, self.onset.copy(),
                            self.ewma_limit, self.cusum_limit)
 
@@ -148,7 +157,7 @@ class BaselineConfig:
     min_windows: int = 72  # 6 h at one window per 5 min
     lag_windows: int = 24
     max_windows: int = 2016  # 7 days
-    min_calibration: float = 0.7  # bounds on (observed scatter / reported σ)
+    min_calibration: float = 1.0  # bounds on (observed scatter / reported σ): never trust σ smaller than reported
     max_calibration: float = 3.0
 
     def __post_init__(self) -> None:
@@ -163,6 +172,7 @@ class Baseline:
     n_modes: int
     config: BaselineConfig = field(default_factory=BaselineConfig)
     window_correlation: float = 0.5
+    shape_rank: int = 6  # dimension of the space the shapes vary in (rank of the sensor map)
 
     def __post_init__(self) -> None:
         self._pending: deque[_Entry] = deque()
@@ -208,7 +218,8 @@ class Baseline:
             calib = np.where(np.isfinite(calib), calib, 1.0)
             shape = np.nanmean(s, axis=0)
             shape /= np.linalg.norm(shape, axis=1, keepdims=True)
-            shape_scatter = np.sqrt(np.nanmean(np.nanvar(s, axis=0, ddof=1), axis=1))
+            # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
+            shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
         return mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff), calib
 
     def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
