@@ -1,4 +1,5 @@
-"""isolation-monitor analyze end to end on simulated bags: healthy, degraded, both storages, every bad input."""
+"""isolation-monitor analyze end to end: the bundled healthy bag (MCAP, and the same messages in sqlite3), a
+simulated degraded bag, damage, Ctrl-C and every bad input."""
 
 from __future__ import annotations
 
@@ -21,15 +22,16 @@ from test_bags_read import corrupt_mcap, random_sensor_data, write_imu_bag
 from isolation_monitor.cli import main
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.simulate import Simulator
-from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.ros.imu_codec import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY_PATH = default_facility_path()
 FACILITY = load_facility(FACILITY_PATH)
-FS = 200.0  # the facility's rate (at 50 Hz the close surge/sway pair is resolved less reliably)
+FS = 25.0  # the bundled bags' rate
 DURATION_S = 900.0
-WINDOW = ["--window", "600", "--overlap", "0.5"]  # stamps start at 50 s: windows 50-650 s and 350-950 s
+WINDOW = ["--window", "600", "--overlap", "0.5"]  # simulated stamps start at 50 s: windows 50-650 s, 350-950 s
+BUNDLED = share_dir() / "bags" / "healthy_baseline.mcap"
 
 
 def write_sim_bag(path: Path, facility, *, storage: str = "mcap", seed: int = 3, duration_s: float = DURATION_S,
@@ -64,11 +66,19 @@ def degraded_facility():
     return FACILITY.with_supports(supports)
 
 
+def copy_to_sqlite3(src: Path, dst: Path) -> Path:
+    """The same raw messages, bag times and types in a sqlite3 bag."""
+    with AnyReader([src]) as reader, Writer(dst, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE) for c in reader.connections}
+        for c, t, raw in reader.messages():
+            writer.write(conns[c.id], t, raw)
+    return dst
+
+
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
     root = tmp_path_factory.mktemp("analyze")
-    return {"mcap": write_sim_bag(root / "healthy_mcap", FACILITY),
-            "sqlite3": write_sim_bag(root / "healthy_sqlite3", FACILITY, storage="sqlite3"),
+    return {"mcap": BUNDLED, "sqlite3": copy_to_sqlite3(BUNDLED, root / "healthy_sqlite3"),
             "degraded": write_sim_bag(root / "degraded", degraded_facility(), seed=4, shaker_on_s=700.0),
             "root": root}
 
@@ -100,8 +110,9 @@ def healthy(bags):
 
 def test_healthy_bag_is_all_ok_and_results_bag_is_readable(healthy):
     doc, out_bag = healthy
-    bounds = [x for w in doc["windows"] for x in (w["start_s"], w["end_s"])]
-    assert bounds == pytest.approx([50, 650, 350, 950], abs=0.05)
+    t0 = doc["windows"][0]["start_s"]
+    bounds = [x - t0 for w in doc["windows"] for x in (w["start_s"], w["end_s"])]
+    assert bounds == pytest.approx([0, 600, 300, 900, 600, 1200], abs=0.05)
     for w in doc["windows"]:
         assert set(levels(w).values()) == {"OK"}, {k: v for k, v in levels(w).items() if v != "OK"}
         assert sorted(m["predicted_index"] for m in w["modes"] if m["predicted_index"]) == [1, 2, 3, 4, 5, 6]
@@ -109,9 +120,15 @@ def test_healthy_bag_is_all_ok_and_results_bag_is_readable(healthy):
     assert doc["summary"]["isolation_ok"] is True and doc["summary"]["complete"] is True
     with AnyReader([out_bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-        assert counts["/diagnostics"] == 2 and counts["/isolation_monitor/isolation_ok"] == 2
+        assert counts["/diagnostics"] == 3 and counts["/isolation_monitor/isolation_ok"] == 3
         times = [t for c, t, _ in reader.messages() if c.topic == "/isolation_monitor/isolation_ok"]
-    assert times == [round((w["end_s"]) * 1e9) + 500_000 for w in doc["windows"]]
+    with AnyReader([BUNDLED]) as reader:
+        first = next(reader.messages(connections=[c for c in reader.connections if c.msgtype.endswith("Imu")]))
+        stamp = reader.deserialize(first[2], first[0].msgtype).header.stamp
+        offset = first[1] - (stamp.sec * 1_000_000_000 + stamp.nanosec)
+        end = reader.end_time
+    assert times == [round(w["end_s"] * 1e9) + offset for w in doc["windows"]]  # on the input's timeline
+    assert times[-1] <= end + 1e9
 
 
 def test_mcap_and_sqlite3_give_identical_results(bags, healthy, tmp_path, capsys):
@@ -137,7 +154,7 @@ def test_degraded_bag_flags_the_right_modes_and_writes_a_report(bags, tmp_path, 
 
 
 def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys):
-    (file,) = bags["mcap"].glob("*.mcap")
+    (file,) = bags["degraded"].glob("*.mcap")
     bad = corrupt_mcap(file, tmp_path / "bad.mcap", 0.8)  # damage at ~770 s: after the window ending at 650 s
     out, results = tmp_path / "partial.json", tmp_path / "partial_bag"
     code, _, err = run_cli([str(bad), *WINDOW, "--json", str(out), "--out", str(results)], capsys)
@@ -188,11 +205,11 @@ def test_ctrl_c_keeps_the_finished_windows(bags, tmp_path):
     out = tmp_path / "interrupted.json"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "isolation_monitor.cli", "analyze", str(bags["mcap"]),
-                             "--window", "300", "--overlap", "0", "--json", str(out)],
+                             "--window", "100", "--overlap", "0", "--json", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         for line in proc.stdout:
-            if line.startswith("window"):  # the first of three windows is done; 600 s of data remain
+            if line.startswith("window"):  # the first of twelve windows is done
                 proc.send_signal(signal.SIGINT)
                 break
         _, err = proc.communicate(timeout=60)
@@ -202,5 +219,5 @@ def test_ctrl_c_keeps_the_finished_windows(bags, tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     doc = json.loads(out.read_text())
-    assert 1 <= len(doc["windows"]) < 3
+    assert 1 <= len(doc["windows"]) < 12
     assert doc["summary"]["complete"] is False and doc["summary"]["error"] == "interrupted"

@@ -109,27 +109,26 @@ class IdentificationThread:
             except self._full:
                 continue
 
-    def _take(self, block: bool) -> list[WindowResult]:
-        out = []
+    def _take(self, block: bool) -> Iterator[WindowResult]:
         while True:
             try:
                 item = self._out.get(block=block)
             except self._empty:
-                return out
+                return
             if item is _END:
-                return out
+                return
             if isinstance(item, BaseException):
                 raise item
-            out.append(item)
+            yield item
 
     def ready(self) -> list[WindowResult]:
         """Windows finished so far (does not wait)."""
-        return self._take(block=False)
+        return list(self._take(block=False))
 
-    def finish(self) -> list[WindowResult]:
-        """Wait for every queued row to be processed; the remaining windows."""
+    def finish(self) -> Iterator[WindowResult]:
+        """Each remaining window as soon as it is done, until every queued row has been processed."""
         self._put(None)
-        return self._take(block=True)
+        yield from self._take(block=True)
 
     def abandon(self) -> None:
         """Stop after the current push (Ctrl-C): nothing more is waited for."""
@@ -186,13 +185,18 @@ def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, off
                 on_progress(sum(len(c.stamps) for c in chunk))
             worker.submit(*aligner.pop())
             yield from graded(worker.ready())
+        worker.submit(*aligner.flush())
     except IsolationMonitorError as exc:  # a damaged bag: finish what was read before the damage
         damage = exc
+        worker.submit(*aligner.flush())
     except BaseException:
         worker.abandon()
         raise
-    worker.submit(*aligner.flush())
-    yield from graded(worker.finish())
+    try:
+        yield from graded(worker.finish())
+    except BaseException:
+        worker.abandon()
+        raise
     if damage is not None:
         raise damage
 
