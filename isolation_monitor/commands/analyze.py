@@ -60,6 +60,7 @@ class Analysis:
     storage: str = ""
     messages: int = 0
     offset_ns: int = 0
+    first_stamp_s: float = 0.0
     error: str | None = None
 
 
@@ -215,7 +216,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
         if bag.duration_s < config.window_s:
             raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
-        result.offset_ns = bag.timeline_offset_ns()
+        log_ns, result.first_stamp_s = bag.first_message()
+        result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         bar = _progress_bar(bag.message_count, progress)
         try:
             def count(n: int) -> None:
@@ -299,10 +301,11 @@ def _mode_level(assessment: Assessment, index: int) -> Any:
     return next((s.level for s in assessment.statuses if s.name.startswith(prefix)), Level.OK)
 
 
-def format_window(window: WindowResult, assessment: Assessment) -> str:
-    """The per-window table: one row per predicted mode."""
-    head = (f"window {window.start_s:9.1f} - {window.end_s:9.1f} s   isolation "
-            f"{'OK' if assessment.isolation_ok else 'NOT OK'}")
+def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0) -> str:
+    """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
+    tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
+    head = (f"window {window.start_s - t0:8.1f} - {window.end_s - t0:8.1f} s   isolation "
+            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{tags}")
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:
         idm = m.identified
@@ -361,7 +364,7 @@ def run(args: argparse.Namespace) -> int:
                 out_bag = ResultsBag(args.out, model, offset_ns=result.offset_ns)
             out_bag.write_window(window, assessment)
         if not args.quiet and args.json != "-":
-            tqdm_write(format_window(window, assessment))
+            tqdm_write(format_window(window, assessment, result.first_stamp_s))
 
     failure: BaseException | None = None
     try:
@@ -400,6 +403,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         from ..io.report import write_report
 
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
-        page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes)
+        page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes,
+                            t0=result.first_stamp_s)
         if args.json != "-":
             print(f"report: {page}")

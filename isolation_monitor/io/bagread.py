@@ -221,12 +221,13 @@ class ImuBag:
             raise BagError(f"{self.path}: too few sensor messages to tell the sample rate")
         return float(1.0 / np.median(steps))
 
-    def timeline_offset_ns(self) -> int:
-        """Bag time minus header stamp of the first sensor message: places results on the input's timeline."""
+    def first_message(self) -> tuple[int, float]:
+        """(bag time ns, header stamp s) of the first sensor message: the offset between them places results
+        on the input's timeline."""
         for conn, ts, raw in self._raw_messages():
             stamp, _ = self._deserialise(conn, raw)
-            return int(ts - round(stamp * 1e9))
-        return 0
+            return int(ts), stamp
+        raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
 
     # --- streaming ------------------------------------------------------------------------------------------------
     def chunks(self) -> Iterator[list[SensorChunk]]:

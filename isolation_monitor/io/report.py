@@ -21,6 +21,9 @@ from ..core.results import Level, WindowResult
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
 Record = tuple[WindowResult, Assessment]
+# Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
+VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azim": -70},
+         {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
 
 
 def _pyplot():
@@ -48,7 +51,7 @@ def representative(records: Sequence[Record]) -> int:
 
 
 # --- figures --------------------------------------------------------------------------------------------------
-def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path) -> bytes:
+def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path, t0: float = 0.0) -> bytes:
     """Poles against model order (stable ones filled), predicted frequencies as dashed lines."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -64,7 +67,7 @@ def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path
     ax.set_xlim(0, top)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("model order")
-    ax.set_title(f"Stabilisation diagram, window {window.start_s:.0f}-{window.end_s:.0f} s")
+    ax.set_title(f"Stabilisation diagram, window {window.start_s - t0:.0f}-{window.end_s - t0:.0f} s")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -78,6 +81,8 @@ def singular_value_figure(window: WindowResult, path: Path) -> bytes:
     if sv.size:
         ax.semilogy(np.arange(1, sv.size + 1), sv / sv[0], "o-", ms=3, color="#1565c0")
         ax.set_xlim(0.5, min(sv.size, 60) + 0.5)
+        ax.axvline(12.5, color="#c62828", ls="--", lw=1, label="2 × 6 rigid-body modes")
+        ax.legend(fontsize=8)
     else:
         ax.text(0.5, 0.5, "no singular values in this window", ha="center", transform=ax.transAxes)
     ax.set_xlabel("singular value number")
@@ -113,7 +118,7 @@ def mac_figure(window: WindowResult, assessment: Assessment, model: RigidBodyMod
     return _save(fig, path)
 
 
-def trend_figure(records: Sequence[Record], quantity: str, path: Path) -> bytes:
+def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float = 0.0) -> bytes:
     """Per predicted mode: identified frequency or damping per window with a 2-σ band, and the prediction."""
     plt = _pyplot()
     matches0 = records[0][1].matches
@@ -121,8 +126,7 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path) -> bytes:
     cols = 3
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(12, 2.8 * rows), squeeze=False, sharex=True)
-    t = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records])
-    t = t - records[0][0].start_s
+    t = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records]) - t0
     for k in range(n):
         ax = axes[k // cols][k % cols]
         m0 = matches0[k]
@@ -152,7 +156,7 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path) -> bytes:
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].set_visible(False)
     for ax in axes[-1]:
-        ax.set_xlabel("time in recording (s)")
+        ax.set_xlabel("window centre, time in recording (s)")
     fig.suptitle(f"Identified {quantity} per window (circles: WARN/ERROR)", y=1.0)
     fig.tight_layout()
     return _save(fig, path)
@@ -215,7 +219,10 @@ def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path)
         ax.set_ylabel("y (m)", fontsize=7)
         ax.set_zlabel("z (m)", fontsize=7)
         ax.tick_params(labelsize=6)
-        ax.view_init(elev=22, azim=-60)
+        view = VIEWS[int(np.argmax(pm.energy))]
+        ax.view_init(**view)
+        if view["elev"] > 60:
+            ax.set_zticks([])
         if k == 0:
             ax.legend(fontsize=7, loc="upper left")
     fig.suptitle("Rigid-body mode shapes on the block (displacements exaggerated)")
@@ -237,22 +244,26 @@ def _mode_level(a: Assessment, index: int) -> Level:
 
 
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
-                 summary: dict, notes: Sequence[str] = ()) -> Path:
+                 summary: dict, notes: Sequence[str] = (), t0: float | None = None) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, bytes]] = []
+    t0 = records[0][0].start_s if t0 is None and records else (t0 or 0.0)
     if records:
         k = representative(records)
         w, a = records[k]
+        which = f"window {w.start_s - t0:.0f}-{w.end_s - t0:.0f} s (the one pairing most modes)"
         figures = [
-            ("stabilisation.png", "Stabilisation diagram of the window shown", stabilisation_figure(
-                w, model, out / "stabilisation.png")),
-            ("singular_values.png", "Singular-value spectrum", singular_value_figure(w, out / "singular_values.png")),
-            ("mac.png", "MAC matrix, predicted vs identified", mac_figure(w, a, model, out / "mac.png")),
-            ("frequency_trend.png", "Frequency trend", trend_figure(records, "frequency", out / "frequency_trend.png")),
-            ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png")),
-            ("mode_shapes.png", "Mode shapes", mode_shape_figure(a, model, out / "mode_shapes.png")),
+            ("stabilisation.png", f"Stabilisation diagram, {which}", stabilisation_figure(
+                w, model, out / "stabilisation.png", t0)),
+            ("singular_values.png", f"Singular-value spectrum, {which}",
+             singular_value_figure(w, out / "singular_values.png")),
+            ("mac.png", f"MAC matrix, predicted vs identified, {which}", mac_figure(w, a, model, out / "mac.png")),
+            ("frequency_trend.png", "Frequency trend", trend_figure(records, "frequency",
+                                                                    out / "frequency_trend.png", t0)),
+            ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png", t0)),
+            ("mode_shapes.png", f"Mode shapes, {which}", mode_shape_figure(a, model, out / "mode_shapes.png")),
         ]
     fac = model.facility
     e = html.escape
@@ -285,7 +296,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     for w, a in records:
         for m in a.matches:
             idm = m.identified
-            parts.append(f"<tr><td>{w.start_s:.1f}</td><td>{w.end_s:.1f}</td><td>{m.index} {e(m.label)}</td>"
+            parts.append(f"<tr><td>{w.start_s - t0:.1f}</td><td>{w.end_s - t0:.1f}</td><td>{m.index} {e(m.label)}</td>"
                          f"<td>{m.predicted_hz:.4f}</td><td>{_fmt(idm.frequency_hz if idm else None, '.4f')}</td>"
                          f"<td>{_fmt(m.deviation_pct, '+.2f')}</td><td>{_fmt(m.mac, '.3f')}</td>"
                          f"<td>{_fmt(100 * idm.damping_ratio if idm else None, '.2f')}</td>"
