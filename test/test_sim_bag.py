@@ -218,3 +218,31 @@ def test_cli_infers_storage_from_suffix(tmp_path):
     out = tmp_path / "r.db3"
     assert main(["simulate", "--duration", "2", "--rate", "20", "--out", str(out), "--quiet"]) == 0
     assert out.is_file() and out.read_bytes()[:15] == b"SQLite format 3"
+
+
+def test_shaker_state_topics_and_window(tmp_path, model):
+    """A shaker run from 5 s to 12 s: /shaker/running and /shaker/phase switch at those times, and the sine's
+    response is there only in between."""
+    sh = Shaker(kind="sine", frequency_hz=7.0, amplitude_n=5000.0, start_s=5.0, stop_s=12.0)
+    ex = Excitation(shaker=sh)
+    path = tmp_path / "bag.mcap"
+    write_simulation(Simulator(model, 50.0, excitation=ex, noise=SensorNoise(asd=0.0), seed=1), path, 20.0,
+                     chunk_s=3.0)
+    states, stamps = [], []
+    with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        for conn, ts, raw in reader.messages():
+            stamps.append(ts)
+            if conn.topic in ("/shaker/running", "/shaker/phase"):
+                states.append((conn.topic, (ts - DEFAULT_START_NS) / 1e9, reader.deserialize(raw, conn.msgtype).data))
+    assert stamps == sorted(stamps)
+    assert states == [("/shaker/running", 0.0, False), ("/shaker/phase", 0.0, "idle"),
+                      ("/shaker/running", 5.0, True), ("/shaker/phase", 5.0, "sine 7 Hz"),
+                      ("/shaker/running", 12.0, False), ("/shaker/phase", 12.0, "idle")]
+    rec = np.concatenate([c.data for c in Simulator(model, 50.0, excitation=ex, noise=SensorNoise(asd=0.0),
+                                                     seed=1).chunks(20.0, 3.0)])
+    ref = np.concatenate([c.data for c in Simulator(model, 50.0, noise=SensorNoise(asd=0.0),
+                                                     seed=1).chunks(20.0, 3.0)])
+    diff = np.abs(rec - ref).max(axis=1)
+    t = np.arange(diff.size) / 50.0
+    assert diff[t < 4.5].max() < 1e-12 and diff[(t > 5.5) & (t < 12)].min() > 0
+    assert diff[(t > 5.5) & (t < 12)].max() > 5 * diff[t > 16].max()  # the block rings down after the stop

@@ -50,6 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sine/sweep amplitude in N, or random ASD in N/√Hz (default 1000)")
     parser.add_argument("--shaker-frequency", type=float, default=10.0, metavar="HZ",
                         help="fixed-sine frequency, Hz (sweeps run 5 -> 2000 Hz at 2 oct/min)")
+    parser.add_argument("--shaker-start", type=float, default=None, metavar="S",
+                        help="switch the shaker on at this time, s (default: running all along)")
+    parser.add_argument("--shaker-stop", type=float, default=None, metavar="S",
+                        help="switch the shaker off at this time, s (default: never). The bag records "
+                             "/shaker/running and /shaker/phase when the shaker is used")
     parser.add_argument("--start-time", type=float, default=None, metavar="EPOCH_S",
                         help="header stamp of the first sample, Unix seconds (default 2026-01-01T00:00:00Z)")
     parser.add_argument("--chunk", type=float, default=10.0, metavar="S", help="simulation chunk, s (default 10)")
@@ -90,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         _positive(args.shaker_force, "--shaker-force")
         _positive(args.shaker_frequency, "--shaker-frequency")
         shaker = Shaker(kind=args.shaker, amplitude_n=args.shaker_force, force_asd=args.shaker_force,
-                        frequency_hz=args.shaker_frequency)
+                        frequency_hz=args.shaker_frequency, start_s=args.shaker_start, stop_s=args.shaker_stop)
     excitation = Excitation(
         ground=GroundMotion(asd=tuple(sc * x for x in g0.asd), band_hz=g0.band_hz),
         ambient=AmbientLoad(force_asd=tuple(sc * x for x in a0.force_asd),

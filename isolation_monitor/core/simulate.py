@@ -90,7 +90,8 @@ class Shaker:
     0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway);
     'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
     `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
-    `start_s` (sweep phase 0 there); None = running all along, also through the settling time (steady state).
+    `start_s` (sweep phase 0 there; None = running all along, also through the settling time, so the response
+    is in steady state at t = 0) and off at `stop_s` (None = never).
     """
 
     kind: str = "off"
@@ -103,6 +104,7 @@ class Shaker:
     sweep_hz: tuple[float, float] = (5.0, 2000.0)
     sweep_oct_per_min: float = 2.0
     start_s: float | None = None
+    stop_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SHAKER_KINDS:
@@ -120,6 +122,37 @@ class Shaker:
                               f"{self.sweep_oct_per_min!r} oct/min")
         if self.force_asd < 0 or self.amplitude_n < 0 or self.frequency_hz <= 0:
             raise ConfigError("shaker force_asd and amplitude_n must be >= 0 and frequency_hz > 0")
+        if self.start_s is not None and self.stop_s is not None and self.stop_s <= self.start_s:
+            raise ConfigError(f"shaker stop_s {self.stop_s:g} must be after start_s {self.start_s:g}")
+
+    def active(self, t: np.ndarray) -> np.ndarray:
+        """Whether the shaker runs at times t."""
+        t = np.asarray(t, float)
+        on = np.full(t.shape, self.kind != "off")
+        if self.start_s is not None:
+            on &= t >= self.start_s
+        if self.stop_s is not None:
+            on &= t < self.stop_s
+        return on
+
+    def phase(self) -> str:
+        """A short description of the test while running (what /shaker/phase says), e.g. 'sweep 5-2000 Hz'."""
+        if self.kind == "sweep":
+            return f"sweep {self.sweep_hz[0]:g}-{self.sweep_hz[1]:g} Hz at {self.sweep_oct_per_min:g} oct/min"
+        if self.kind == "sine":
+            return f"sine {self.frequency_hz:g} Hz"
+        if self.kind == "random":
+            band = f" {self.band_hz[0]:g}-{self.band_hz[1]:g} Hz" if self.band_hz else ""
+            return f"random{band}"
+        return "idle"
+
+    def switches(self, duration_s: float) -> list[tuple[float, bool]]:
+        """(time, running) at t = 0 and at every switch on or off within [0, duration_s)."""
+        out = [(0.0, bool(self.active(np.array([0.0]))[0]))]
+        for t in (self.start_s, self.stop_s):
+            if t is not None and 0 < t < duration_s:
+                out.append((float(t), bool(self.active(np.array([t]))[0])))
+        return out
 
     def highest_frequency_hz(self) -> float:
         """The highest frequency this excitation puts in (0 when off)."""
@@ -144,7 +177,7 @@ class Shaker:
             out = self.amplitude_n * np.sin(phase)
         else:
             return np.zeros_like(tau)
-        return out if self.start_s is None else np.where(tau >= 0, out, 0.0)
+        return np.where(self.active(t), out, 0.0)
 
 
 @dataclass(frozen=True)
@@ -431,7 +464,7 @@ class Simulator:
         if sh.kind == "random" and self._shaker_sigma > 0:
             f, self._shaker_filter = self._filtered(self._rng_shaker, np.array([self._shaker_sigma]),
                                                     self._shaker_filter, n)
-            f = f[:, 0] if sh.start_s is None else np.where(tmid >= sh.start_s, f[:, 0], 0.0)
+            f = np.where(sh.active(tmid), f[:, 0], 0.0)
             held[:, 3:] += f[:, None] * self._shaker_gen
         start = held.copy()
         for u, tt in ((held, tmid), (start, t0)):

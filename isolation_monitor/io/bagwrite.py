@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,10 @@ from ..core.simulate import SimChunk, Simulator
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 STRING_TYPE = "std_msgs/msg/String"
+BOOL_TYPE = "std_msgs/msg/Bool"
 TRUTH_TOPIC = "/isolation_monitor/sim_truth"
+SHAKER_RUNNING_TOPIC = "/shaker/running"
+SHAKER_PHASE_TOPIC = "/shaker/phase"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so a bag regenerates bit-identically
 _NEVER = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
@@ -178,6 +181,7 @@ class ImuBagWriter:
         self.encoders = [ImuEncoder(s.name, accel_variance) for s in facility.sensors]
         self.connections = []
         self.truth_connection = None
+        self.shaker_connections: tuple = ()
         self.messages = 0
 
     def __enter__(self) -> ImuBagWriter:
@@ -202,8 +206,23 @@ class ImuBagWriter:
         raw = self.typestore.serialize_cdr(msg, STRING_TYPE)
         self.writer.write(self.truth_connection, int(_to_ns(np.array([t]), self.start_ns)[0]), raw)
 
-    def write_chunk(self, chunk: SimChunk) -> None:
-        """All sensors' messages of a chunk, interleaved in send-time order as a recorder would store them."""
+    def add_shaker_topics(self) -> None:
+        """Connections for /shaker/running (Bool) and /shaker/phase (String), as the test system publishes."""
+        self.shaker_connections = tuple(self.writer.add_connection(topic, kind, typestore=self.typestore,
+                                                                   offered_qos_profiles=_qos(False))
+                                        for topic, kind in ((SHAKER_RUNNING_TOPIC, BOOL_TYPE),
+                                                            (SHAKER_PHASE_TOPIC, STRING_TYPE)))
+
+    def shaker_messages(self, t: float, running: bool, phase: str) -> list[tuple[float, object, bytes]]:
+        """The two state messages of a shaker switch at time t, ready for `write_chunk(extra=...)`."""
+        ts = self.typestore
+        run_conn, phase_conn = self.shaker_connections
+        return [(t, run_conn, bytes(ts.serialize_cdr(ts.types[BOOL_TYPE](data=running), BOOL_TYPE))),
+                (t, phase_conn, bytes(ts.serialize_cdr(ts.types[STRING_TYPE](data=phase), STRING_TYPE)))]
+
+    def write_chunk(self, chunk: SimChunk, extra: Sequence[tuple[float, object, bytes]] = ()) -> None:
+        """All sensors' messages of a chunk, interleaved in send-time order as a recorder would store them, with
+        `extra` (time s, connection, serialised message) merged in."""
         send, who, idx, bufs = [], [], [], []
         for s, enc in enumerate(self.encoders):
             m = chunk.messages(s)
@@ -211,6 +230,10 @@ class ImuBagWriter:
             send.append(_to_ns(m.send_t, self.start_ns))
             who.append(np.full(m.send_t.size, s))
             idx.append(np.arange(m.send_t.size))
+        n_sensors = len(self.encoders)
+        send.append(_to_ns([e[0] for e in extra], self.start_ns))
+        who.append(np.full(len(extra), n_sensors))
+        idx.append(np.arange(len(extra)))
         send_all = np.concatenate(send)
         order = np.argsort(send_all, kind="stable")
         who_all = np.concatenate(who)[order]
@@ -218,6 +241,9 @@ class ImuBagWriter:
         sizes = [e.size for e in self.encoders]
         write = self.writer.write
         for ts, s, i in zip(send_all[order].tolist(), who_all.tolist(), idx_all.tolist(), strict=True):
+            if s == n_sensors:
+                write(extra[i][1], ts, extra[i][2])
+                continue
             size = sizes[s]
             write(self.connections[s], ts, bufs[s][i * size:(i + 1) * size])
         self.messages += len(order)
@@ -245,8 +271,17 @@ def write_simulation(sim: Simulator, path: str | Path, duration_s: float, *, sto
     with ImuBagWriter(bag_dir, sim.model.facility, storage=storage, start_ns=start_ns,
                       accel_variance=variance) as bag:
         bag.write_truth(doc)
+        shaker = sim.excitation.shaker
+        events: list[tuple[float, object, bytes]] = []
+        if shaker.kind != "off":
+            bag.add_shaker_topics()
+            for t, running in shaker.switches(duration_s):
+                events += bag.shaker_messages(t, running, shaker.phase() if running else "idle")
         for chunk in sim.chunks(duration_s, chunk_s):
-            bag.write_chunk(chunk)
+            end = chunk.t[-1] + 0.5 / sim.fs
+            now = [e for e in events if e[0] < end]
+            events = events[len(now):]
+            bag.write_chunk(chunk, now)
             if progress is not None:
                 progress(chunk.t.size / sim.fs)
     if single:
