@@ -33,7 +33,7 @@ TRUTH_TOPIC = "/isolation_monitor/sim_truth"
 SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so a bag regenerates bit-identically
+DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so reruns give the same stamps
 _NEVER = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
 
 
