@@ -3,6 +3,7 @@ and the `simulate` command end to end."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -246,3 +247,30 @@ def test_shaker_state_topics_and_window(tmp_path, model):
     t = np.arange(diff.size) / 50.0
     assert diff[t < 4.5].max() < 1e-12 and diff[(t > 5.5) & (t < 12)].min() > 0
     assert diff[(t > 5.5) & (t < 12)].max() > 5 * diff[t > 16].max()  # the block rings down after the stop
+
+
+@pytest.mark.parametrize(("storage", "compress", "names"), [("mcap", True, False), ("mcap", False, False),
+                                                             ("mcap", True, True), ("sqlite3", False, True)])
+def test_batched_writing_is_byte_identical(tmp_path, model, facility, storage, compress, names):
+    """The batched paths write exactly the file rosbags' per-message writes give (several MCAP chunks, faults
+    that drop and reorder messages, extra messages in between, messages of different sizes)."""
+    if names:  # frame_ids of different lengths: messages of different sizes
+        sensors = tuple(dataclasses.replace(s, name=s.name * (k + 1)) for k, s in enumerate(facility.sensors))
+        facility = dataclasses.replace(facility, sensors=sensors)
+        model = RigidBodyModel.from_facility(facility)
+    faults = parse_faults([f"{s.name}:{spec}" for s, spec in zip(
+        facility.sensors[1:], ("dropout=0.1", "reorder=0.05", "jitter=0.003"), strict=True)], facility)
+    files = []
+    for fast in (True, False):
+        path = tmp_path / str(fast) / "bag"  # same name: the file embeds it in its metadata
+        path.parent.mkdir()
+        sim = Simulator(model, 100.0, seed=8, faults=faults)
+        with ImuBagWriter(path, facility, storage=storage, compress=compress, fast=fast) as bag:
+            assert (bag._batch is not None) == fast
+            bag.add_shaker_topics()
+            for k, chunk in enumerate(sim.chunks(60.0, 7.0)):
+                bag.write_chunk(chunk, bag.shaker_messages(float(chunk.t[3]), k % 2 == 0, f"phase {k}"))
+        files.append((path / f"{path.name}.{'mcap' if storage == 'mcap' else 'db3'}").read_bytes())
+        assert (path / "metadata.yaml").read_text().count("message_count") >= 7
+    assert len(files[0]) > 3 * 2**20 / (10 if compress else 1)  # several MCAP chunks
+    assert files[0] == files[1]

@@ -10,6 +10,7 @@ produces them, so memory stays bounded whatever the duration.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import shutil
@@ -161,11 +162,138 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+class _McapBatch:
+    """Writes a run of Imu messages into rosbags' MCAP storage in one go, producing exactly the bytes its
+    per-message `write` would (tested), at a tenth of the cost. It touches the storage's internals, so `attach`
+    checks they are what this code expects and otherwise returns None (the writer then goes message by message).
+    """
+
+    HEADER = np.dtype([("op", "u1"), ("len", "<u8"), ("cid", "<u2"), ("seq", "<u4"), ("log", "<u8"),
+                       ("pub", "<u8")])  # an MCAP Message record before its data, packed (31 bytes)
+    CHUNK_LIMIT = 2**20  # rosbags closes a chunk once it holds more than this
+
+    def __init__(self, writer: Writer, connections: Sequence, sizes: Sequence[int]) -> None:
+        self.writer = writer
+        self.storage = writer.storage
+        self.conn_ids = np.array([c.id for c in connections])
+        self.sizes = np.asarray(sizes)
+
+    @classmethod
+    def attach(cls, writer: Writer, connections: Sequence, sizes: Sequence[int]) -> _McapBatch | None:
+        try:
+            from rosbags.rosbag2.storage_mcap import McapWriter
+        except ImportError:
+            return None
+        st = writer.storage
+        expected = ("chunk", "close_chunk", "channel_stats", "message_start_time", "message_end_time")
+        if (type(st) is not McapWriter or writer.compression_mode == CompressionMode.MESSAGE
+                or not all(hasattr(st, a) for a in expected)
+                or not all(hasattr(st.chunk, a) for a in ("bio", "msgs", "message_start_time", "message_end_time"))
+                or not all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp"))
+                or cls.HEADER.itemsize != 31):
+            return None
+        return cls(writer, connections, sizes)
+
+    def _records(self, head: np.ndarray, who: np.ndarray, idx: np.ndarray, bufs: Sequence[memoryview]) -> bytes:
+        """Message records back to back: header, then that message's CDR bytes."""
+        sizes = self.sizes[who]
+        if sizes.min() == sizes.max():  # the usual case (sensor names of one length): one 2-D array
+            size = int(sizes[0])
+            rec = np.empty((head.size, 31 + size), np.uint8)
+            rec[:, :31] = head.view(np.uint8).reshape(-1, 31)
+            for s in np.unique(who).tolist():
+                sel = who == s
+                rec[sel, 31:] = np.frombuffer(bufs[s], np.uint8).reshape(-1, size)[idx[sel]]
+            return rec.tobytes()
+        hb = memoryview(head.tobytes())
+        pieces = []
+        for k, (s, m) in enumerate(zip(who.tolist(), idx.tolist(), strict=True)):
+            size = int(self.sizes[s])
+            pieces.append(hb[31 * k:31 * (k + 1)])
+            pieces.append(bufs[s][m * size:(m + 1) * size])
+        return b"".join(pieces)
+
+    def write(self, ts: np.ndarray, who: np.ndarray, idx: np.ndarray, bufs: Sequence[memoryview]) -> None:
+        """Messages ts[k] (ns) of sensor who[k], bytes idx[k] of bufs[who[k]], in this order."""
+        st, wr = self.storage, self.writer
+        n = ts.size
+        sizes = self.sizes[who]
+        cids = self.conn_ids[who]
+        head = np.zeros(n, self.HEADER)
+        head["op"] = 0x05
+        head["len"] = 22 + sizes
+        head["cid"] = cids
+        head["log"] = ts
+        head["pub"] = ts
+        rec = 31 + sizes
+        i = 0
+        while i < n:
+            base = st.chunk.bio.tell()
+            ends = base + np.cumsum(rec[i:])
+            over = np.flatnonzero(ends > self.CHUNK_LIMIT)
+            j = i + (int(over[0]) + 1 if over.size else n - i)
+            starts = (ends[:j - i] - rec[i:j]).tolist()
+            st.chunk.bio.write(self._records(head[i:j], who[i:j], idx[i:j], bufs))
+            seg_ts, seg_c = ts[i:j], cids[i:j]
+            uniq, first = np.unique(seg_c, return_index=True)
+            for cid in uniq[np.argsort(first)].tolist():  # the index keeps first-seen order, as rosbags does
+                sel = np.flatnonzero(seg_c == cid)
+                st.chunk.msgs[cid].extend(zip(seg_ts[sel].tolist(), [starts[q] for q in sel.tolist()],
+                                              strict=True))
+                st.channel_stats[cid] += sel.size
+                wr.counts[cid] += sel.size
+            lo, hi = int(seg_ts.min()), int(seg_ts.max())
+            st.chunk.message_start_time = min(st.chunk.message_start_time, lo)
+            st.chunk.message_end_time = max(st.chunk.message_end_time, hi)
+            st.message_start_time = min(st.message_start_time, lo)
+            st.message_end_time = max(st.message_end_time, hi)
+            wr.min_timestamp = min(wr.min_timestamp, lo)
+            wr.max_timestamp = max(wr.max_timestamp, hi)
+            if over.size:
+                st.close_chunk()
+            i = j
+
+
+class _SqliteBatch:
+    """Inserts a run of Imu messages with one `executemany`, the same rows rosbags' sqlite3 `write` inserts one
+    by one (tested byte-identical). `attach` returns None unless the storage looks as expected."""
+
+    SQL = "INSERT INTO messages (topic_id, timestamp, data) VALUES(?, ?, ?)"
+
+    def __init__(self, writer: Writer, connections: Sequence, sizes: Sequence[int]) -> None:
+        self.writer = writer
+        self.cursor = writer.storage.cursor
+        self.conn_ids = [c.id for c in connections]
+        self.sizes = [int(x) for x in sizes]
+
+    @classmethod
+    def attach(cls, writer: Writer, connections: Sequence, sizes: Sequence[int]) -> _SqliteBatch | None:
+        try:
+            from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+        except ImportError:
+            return None
+        if (type(writer.storage) is not Sqlite3Writer or writer.compression_mode == CompressionMode.MESSAGE
+                or not hasattr(writer.storage, "cursor")
+                or not all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp"))):
+            return None
+        return cls(writer, connections, sizes)
+
+    def write(self, ts: np.ndarray, who: np.ndarray, idx: np.ndarray, bufs: Sequence[memoryview]) -> None:
+        rows = [(self.conn_ids[s], t, bufs[s][m * self.sizes[s]:(m + 1) * self.sizes[s]])
+                for t, s, m in zip(ts.tolist(), who.tolist(), idx.tolist(), strict=True)]
+        self.cursor.executemany(self.SQL, rows)
+        wr = self.writer
+        for s, count in zip(*np.unique(who, return_counts=True), strict=True):
+            wr.counts[self.conn_ids[int(s)]] += int(count)
+        wr.min_timestamp = min(wr.min_timestamp, int(ts.min()))
+        wr.max_timestamp = max(wr.max_timestamp, int(ts.max()))
+
+
 class ImuBagWriter:
     """Streams SimChunks into a bag; use as a context manager. On an exception the partial bag is removed."""
 
     def __init__(self, path: str | Path, facility: Facility, *, storage: str = "mcap", compress: bool = True,
-                 start_ns: int = DEFAULT_START_NS, accel_variance: float = 0.0) -> None:
+                 start_ns: int = DEFAULT_START_NS, accel_variance: float = 0.0, fast: bool = True) -> None:
         if storage not in STORAGES:
             raise ConfigError(f"storage must be one of {', '.join(STORAGES)}, got {storage!r}")
         self.path = Path(path)
@@ -183,12 +311,18 @@ class ImuBagWriter:
         self.truth_connection = None
         self.shaker_connections: tuple = ()
         self.messages = 0
+        self.fast = fast
+        self._batch: _McapBatch | _SqliteBatch | None = None
 
     def __enter__(self) -> ImuBagWriter:
         self.writer.open()
         self.connections = [self.writer.add_connection(s.topic, IMU_TYPE, typestore=self.typestore,
                                                        offered_qos_profiles=_qos(False))
                             for s in self.facility.sensors]
+        if self.fast:
+            sizes = [e.size for e in self.encoders]
+            self._batch = (_McapBatch.attach(self.writer, self.connections, sizes)
+                           or _SqliteBatch.attach(self.writer, self.connections, sizes))
         self.truth_connection = self.writer.add_connection(TRUTH_TOPIC, STRING_TYPE, typestore=self.typestore,
                                                            offered_qos_profiles=_qos(True))
         return self
@@ -238,14 +372,24 @@ class ImuBagWriter:
         order = np.argsort(send_all, kind="stable")
         who_all = np.concatenate(who)[order]
         idx_all = np.concatenate(idx)[order]
+        ts_all = send_all[order]
         sizes = [e.size for e in self.encoders]
         write = self.writer.write
-        for ts, s, i in zip(send_all[order].tolist(), who_all.tolist(), idx_all.tolist(), strict=True):
-            if s == n_sensors:
-                write(extra[i][1], ts, extra[i][2])
-                continue
-            size = sizes[s]
-            write(self.connections[s], ts, bufs[s][i * size:(i + 1) * size])
+        if self._batch is None:
+            for ts, s, i in zip(ts_all.tolist(), who_all.tolist(), idx_all.tolist(), strict=True):
+                if s == n_sensors:
+                    write(extra[i][1], ts, extra[i][2])
+                    continue
+                size = sizes[s]
+                write(self.connections[s], ts, bufs[s][i * size:(i + 1) * size])
+        else:
+            # Runs of Imu messages go in one batch; the rare extra messages in between one by one.
+            cuts = [-1, *np.flatnonzero(who_all == n_sensors).tolist(), len(order)]
+            for a, b in itertools.pairwise(cuts):
+                if a >= 0:
+                    write(extra[idx_all[a]][1], int(ts_all[a]), extra[idx_all[a]][2])
+                if b > a + 1:
+                    self._batch.write(ts_all[a + 1:b], who_all[a + 1:b], idx_all[a + 1:b], bufs)
         self.messages += len(order)
 
 
