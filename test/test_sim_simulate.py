@@ -229,3 +229,20 @@ def test_tilt_coupling_adds_gravity_projection(model):
     diff = runs[1][0] - runs[0][0]
     g = model.facility.gravity
     np.testing.assert_allclose(diff, np.tile([g * 3e-6, g * 2e-6, 0.0], 4), rtol=1e-12, atol=1e-18)
+
+
+def test_an_hour_streams_in_bounded_memory(model):
+    """An hour of 4 sensors at 200 Hz (69 MB as one float array) needs no more memory than a minute."""
+    import tracemalloc
+
+    peaks = []
+    for duration in (60.0, 3600.0):
+        sim = Simulator(model, 200.0, seed=1)
+        tracemalloc.start()
+        try:
+            n = sum(chunk.t.size for chunk in sim.chunks(duration, 10.0))
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+        assert n == round(duration * 200)
+    assert peaks[1] < 1.1 * peaks[0] + 1e6 and peaks[1] < 30e6, f"peaks {peaks}"
