@@ -25,21 +25,28 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 TARGET = 200.0
 
 
-def _data_only(make, duration: float) -> float:
+def _timed(fn, duration: float) -> tuple[float, float]:
+    """(simulated s per wall s, per CPU s of this process): the CPU figure is steadier on a shared machine."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return duration / (time.perf_counter() - w0), duration / max(time.process_time() - c0, 1e-9)
+
+
+def _data_only(make, duration: float) -> tuple[float, float]:
     sim = make()
-    t0 = time.perf_counter()
-    for _ in sim.chunks(duration, 10.0):
-        pass
-    return duration / (time.perf_counter() - t0)
+
+    def run() -> None:
+        for _ in sim.chunks(duration, 10.0):
+            pass
+
+    return _timed(run, duration)
 
 
-def _to_bag(make, duration: float, storage: str) -> float:
+def _to_bag(make, duration: float, storage: str) -> tuple[float, float]:
     tmp = Path(tempfile.mkdtemp(prefix="bench_sim_"))
     try:
         sim = make()
-        t0 = time.perf_counter()
-        write_simulation(sim, tmp / "bag", duration, storage=storage)
-        return duration / (time.perf_counter() - t0)
+        return _timed(lambda: write_simulation(sim, tmp / "bag", duration, storage=storage), duration)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -70,11 +77,13 @@ def main() -> None:
                          "mcap")),
     ]
     print(f"reference facility, {len(facility.sensors)} triaxial sensors; median of {runs} runs; "
-          f"x = simulated s per wall s (target >= {TARGET:.0f}x at 200 Hz)")
+          f"x = simulated s per wall s and per CPU s (target >= {TARGET:.0f}x at 200 Hz)")
+    print(f"  {'case':48s} {'wall':>8s} {'(min-max)':>13s} {'CPU':>8s}")
     for name, fn in cases:
-        ratios = [fn() for _ in range(runs)]
-        med = statistics.median(ratios)
-        print(f"  {name:48s} {med:8.0f}x   (min {min(ratios):.0f}x, max {max(ratios):.0f}x)")
+        results = [fn() for _ in range(runs)]
+        wall = [r[0] for r in results]
+        cpu = statistics.median(r[1] for r in results)
+        print(f"  {name:48s} {statistics.median(wall):7.0f}x {min(wall):6.0f}-{max(wall):.0f}x {cpu:7.0f}x")
 
 
 if __name__ == "__main__":
