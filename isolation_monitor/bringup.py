@@ -103,6 +103,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
@@ -112,7 +113,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             raise ConfigError(f"{params_file}: parameter file not found")
         args += ["--ros-args", "--params-file", str(params_file)]
     context = Context()
-    rclpy.init(args=args, context=context, domain_id=domain_id)
+    # No rclpy signal handlers: Ctrl-C stays a KeyboardInterrupt in the caller's thread, which tears down in order.
+    rclpy.init(args=args, context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     created: dict[str, Any] = {}
     executor = None
     thread = None
@@ -124,7 +126,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             declared = {p.name for p in cls.PARAMS}
             values = {k: v for k, v in (parameters or {}).items() if k in declared}
             values.update(spec.parameters)
-            overrides = [Parameter(k, value=v) for k, v in values.items()]
+            # an empty list has no element type for ROS to infer; the typed default is empty anyway
+            overrides = [Parameter(k, value=v) for k, v in values.items() if not (isinstance(v, list) and not v)]
             if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
             name = (spec.name or cls.DEFAULT_NAME) + name_suffix

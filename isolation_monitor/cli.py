@@ -17,6 +17,10 @@ from .core.errors import IsolationMonitorError
 COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
     "simulate": "isolation_monitor.commands.simulate",
+    "analyze": "isolation_monitor.commands.analyze",
+    "up": "isolation_monitor.commands.up",
+    "replay": "isolation_monitor.commands.replay",
+    "record": "isolation_monitor.commands.record",
     "demo": "isolation_monitor.commands.demo",
 }
 

@@ -1,0 +1,104 @@
+"""Enhanced frequency-domain decomposition (EFDD): the cross-check estimator for SSI.
+
+The output spectral matrix is decomposed frequency by frequency; around each SSI mode the singular vector
+that best matches the SSI shape traces a single-degree-of-freedom bell, whose inverse transform is a decaying
+correlation function: its zero crossings give the frequency and its logarithmic decrement the damping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+
+from .ssi import mac
+
+
+@dataclass(frozen=True)
+class EfddMode:
+    """An EFDD estimate near a reference mode."""
+
+    frequency_hz: float
+    damping_ratio: float
+    shape: np.ndarray  # (nch,) complex singular vector at the peak
+
+
+def spectral_matrix(segments: tuple[np.ndarray, ...], fs: float, nperseg: int) -> tuple[np.ndarray, np.ndarray]:
+    """Welch estimate (Hann, 50 % overlap) of the one-sided output spectral matrix: f (nf,), G (nf, nch, nch)."""
+    win = np.hanning(nperseg)
+    step = nperseg // 2
+    nf = nperseg // 2 + 1
+    nch = segments[0].shape[1]
+    g = np.zeros((nf, nch, nch), complex)
+    frames = 0
+    for y in segments:
+        if y.shape[0] < nperseg:
+            continue
+        idx = np.arange(0, y.shape[0] - nperseg + 1, step)
+        x = np.stack([y[i:i + nperseg] for i in idx]) * win[None, :, None]
+        spec = scipy.fft.rfft(x, axis=1)
+        g += np.einsum("kfi,kfj->fij", spec, np.conj(spec))
+        frames += len(idx)
+    g *= 2.0 / (fs * np.sum(win * win) * max(frames, 1))
+    return np.arange(nf) * fs / nperseg, g
+
+
+def _decay(r: np.ndarray, fs: float) -> tuple[float, float]:
+    """Natural frequency (Hz) and damping ratio from an SDOF correlation function r: zero crossings give the
+    damped frequency and the logarithmic decrement of the extrema (from 0.9 down to 0.1 of r[0]) the damping."""
+    r = r / r[0]
+    ext = np.nonzero((np.abs(r[1:-1]) >= np.abs(r[:-2])) & (np.abs(r[1:-1]) > np.abs(r[2:])))[0] + 1
+    amp = np.abs(r[ext])
+    if ext.size == 0:
+        return float("nan"), float("nan")
+    below = np.nonzero(amp < 0.1)[0]
+    stop = int(below[0]) if below.size else ext.size
+    sel = np.arange(stop)[amp[:stop] < 0.9]
+    if sel.size < 3:
+        return float("nan"), float("nan")
+    end = ext[sel[-1]]
+    seg = r[: end + 1]
+    cross = np.nonzero(np.sign(seg[:-1]) != np.sign(seg[1:]))[0]
+    if cross.size < 2:
+        return float("nan"), float("nan")
+    tc = (cross + seg[cross] / (seg[cross] - seg[cross + 1])) / fs
+    half = np.polyfit(np.arange(tc.size), tc, 1)[0]
+    fd = 1.0 / (2 * half)
+    # Each extremum is half a period after the previous one: ln|r| falls by δ/2 per extremum.
+    delta = -2.0 * np.polyfit(np.arange(sel.size), np.log(amp[sel]), 1)[0]
+    zeta = delta / np.sqrt(4 * np.pi**2 + delta**2)
+    return fd / np.sqrt(max(1 - zeta * zeta, 1e-12)), float(zeta)
+
+
+def efdd(segments: tuple[np.ndarray, ...], fs: float, references: list[tuple[float, np.ndarray]],
+         resolution_hz: float = 0.01, mac_threshold: float = 0.8) -> list[EfddMode | None]:
+    """EFDD estimates near each reference (frequency Hz, shape); None where no bell could be traced."""
+    nperseg = int(2 ** np.ceil(np.log2(fs / resolution_hz)))
+    longest = max(s.shape[0] for s in segments)
+    nperseg = min(nperseg, int(2 ** np.floor(np.log2(max(longest // 4, 8)))))
+    f, g = spectral_matrix(segments, fs, nperseg)
+    sval, svec = np.linalg.eigh(g)  # ascending; Hermitian, so these are the singular values/vectors
+    out: list[EfddMode | None] = []
+    for f0, ref in references:
+        window = np.nonzero(np.abs(f - f0) <= 0.03 * f0)[0]
+        if window.size == 0:
+            out.append(None)
+            continue
+        macs = np.abs(np.einsum("i,kij->kj", np.conj(ref), svec)) ** 2
+        macs /= np.sum(np.abs(ref) ** 2)
+        pick = np.argmax(macs, axis=1)
+        val = sval[np.arange(f.size), pick]
+        vec = svec[np.arange(f.size), :, pick]
+        k0 = int(window[np.argmax(val[window] * (macs[window, pick[window]] >= mac_threshold))])
+        peak = vec[k0]
+        bell = np.zeros(f.size)
+        for step in (1, -1):
+            k = k0
+            while 0 <= k < f.size and mac(peak[None], vec[k][None])[0, 0] >= mac_threshold:
+                bell[k] = val[k]
+                k += step
+        r = scipy.fft.irfft(bell)[: nperseg // 2]
+        fn, zeta = _decay(r, fs)
+        out.append(EfddMode(fn, zeta, peak) if np.isfinite(fn) else None)
+    return out
