@@ -3,6 +3,7 @@ and the `simulate` command end to end."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -218,3 +219,58 @@ def test_cli_infers_storage_from_suffix(tmp_path):
     out = tmp_path / "r.db3"
     assert main(["simulate", "--duration", "2", "--rate", "20", "--out", str(out), "--quiet"]) == 0
     assert out.is_file() and out.read_bytes()[:15] == b"SQLite format 3"
+
+
+def test_shaker_state_topics_and_window(tmp_path, model):
+    """A shaker run from 5 s to 12 s: /shaker/running and /shaker/phase switch at those times, and the sine's
+    response is there only in between."""
+    sh = Shaker(kind="sine", frequency_hz=7.0, amplitude_n=5000.0, start_s=5.0, stop_s=12.0)
+    ex = Excitation(shaker=sh)
+    path = tmp_path / "bag.mcap"
+    write_simulation(Simulator(model, 50.0, excitation=ex, noise=SensorNoise(asd=0.0), seed=1), path, 20.0,
+                     chunk_s=3.0)
+    states, stamps = [], []
+    with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        for conn, ts, raw in reader.messages():
+            stamps.append(ts)
+            if conn.topic in ("/shaker/running", "/shaker/phase"):
+                states.append((conn.topic, (ts - DEFAULT_START_NS) / 1e9, reader.deserialize(raw, conn.msgtype).data))
+    assert stamps == sorted(stamps)
+    assert states == [("/shaker/running", 0.0, False), ("/shaker/phase", 0.0, "idle"),
+                      ("/shaker/running", 5.0, True), ("/shaker/phase", 5.0, "sine 7 Hz"),
+                      ("/shaker/running", 12.0, False), ("/shaker/phase", 12.0, "idle")]
+    rec = np.concatenate([c.data for c in Simulator(model, 50.0, excitation=ex, noise=SensorNoise(asd=0.0),
+                                                     seed=1).chunks(20.0, 3.0)])
+    ref = np.concatenate([c.data for c in Simulator(model, 50.0, noise=SensorNoise(asd=0.0),
+                                                     seed=1).chunks(20.0, 3.0)])
+    diff = np.abs(rec - ref).max(axis=1)
+    t = np.arange(diff.size) / 50.0
+    assert diff[t < 4.5].max() < 1e-12 and diff[(t > 5.5) & (t < 12)].min() > 0
+    assert diff[(t > 5.5) & (t < 12)].max() > 5 * diff[t > 16].max()  # the block rings down after the stop
+
+
+@pytest.mark.parametrize(("storage", "compress", "names"), [("mcap", True, False), ("mcap", False, False),
+                                                             ("mcap", True, True), ("sqlite3", False, True)])
+def test_batched_writing_is_byte_identical(tmp_path, model, facility, storage, compress, names):
+    """The batched paths write exactly the file rosbags' per-message writes give (several MCAP chunks, faults
+    that drop and reorder messages, extra messages in between, messages of different sizes)."""
+    if names:  # frame_ids of different lengths: messages of different sizes
+        sensors = tuple(dataclasses.replace(s, name=s.name * (k + 1)) for k, s in enumerate(facility.sensors))
+        facility = dataclasses.replace(facility, sensors=sensors)
+        model = RigidBodyModel.from_facility(facility)
+    faults = parse_faults([f"{s.name}:{spec}" for s, spec in zip(
+        facility.sensors[1:], ("dropout=0.1", "reorder=0.05", "jitter=0.003"), strict=True)], facility)
+    files = []
+    for fast in (True, False):
+        path = tmp_path / str(fast) / "bag"  # same name: the file embeds it in its metadata
+        path.parent.mkdir()
+        sim = Simulator(model, 100.0, seed=8, faults=faults)
+        with ImuBagWriter(path, facility, storage=storage, compress=compress, fast=fast) as bag:
+            assert (bag._batch is not None) == fast
+            bag.add_shaker_topics()
+            for k, chunk in enumerate(sim.chunks(60.0, 7.0)):
+                bag.write_chunk(chunk, bag.shaker_messages(float(chunk.t[3]), k % 2 == 0, f"phase {k}"))
+        files.append((path / f"{path.name}.{'mcap' if storage == 'mcap' else 'db3'}").read_bytes())
+        assert (path / "metadata.yaml").read_text().count("message_count") >= 7
+    assert len(files[0]) > 3 * 2**20 / (10 if compress else 1)  # several MCAP chunks
+    assert files[0] == files[1]
