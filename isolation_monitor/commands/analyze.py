@@ -38,6 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: the pipeline's, 600 s)")
     parser.add_argument("--overlap", type=float, metavar="F", help="overlap of consecutive windows, 0 <= F < 1 "
                         "(default 0.5)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="the sensors' sample rate (default: from the "
+                        "header stamps, snapped to a whole number of Hz)")
     parser.add_argument("--json", metavar="FILE", help="write the results as JSON to FILE ('-' for stdout)")
     parser.add_argument("--out", metavar="RESULTS_BAG", help="write the results as ROS messages to this new bag "
                         "(MCAP): identified modes, /diagnostics, isolation_ok")
@@ -204,7 +206,7 @@ def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, off
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: Analysis, *,
             on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag") -> Analysis:
+            shaker_policy: str = "tag", rate_hz: float | None = None) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
     every finished window in `result`."""
     from ..core.errors import DataError
@@ -212,7 +214,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
         result.storage, result.duration_s = bag.storage, bag.duration_s
-        result.sample_rate_hz = fs = bag.sample_rate()
+        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         if bag.duration_s < config.window_s:
             raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
@@ -349,6 +351,8 @@ def run(args: argparse.Namespace) -> int:
     model = RigidBodyModel.from_facility(facility)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     result = Analysis(facility=facility.name, bag=str(args.bag))
@@ -369,7 +373,7 @@ def run(args: argparse.Namespace) -> int:
     failure: BaseException | None = None
     try:
         analyze(args.bag, model, config, result, on_window=on_window, progress=True,
-                shaker_policy=args.shaker_policy)
+                shaker_policy=args.shaker_policy, rate_hz=args.rate)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:

@@ -219,7 +219,10 @@ class ImuBag:
                 steps.extend(d[d > 0].tolist())
         if not steps:
             raise BagError(f"{self.path}: too few sensor messages to tell the sample rate")
-        return float(1.0 / np.median(steps))
+        rate = float(1.0 / np.median(steps))
+        # Stamps as float seconds near 1.7e9 s carry ~0.2 µs of rounding: snap to the integer rate sensors use,
+        # or an hour at 200 Hz would drift by a sample on the aligner's grid.
+        return float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
 
     def first_message(self) -> tuple[int, float]:
         """(bag time ns, header stamp s) of the first sensor message: the offset between them places results
