@@ -12,6 +12,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -144,6 +145,45 @@ class IdentificationThread:
             self._in.put_nowait(None)
 
 
+_BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                        ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                        ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+                        ("openblas_get_num_threads", "openblas_set_num_threads"))
+
+
+@contextmanager
+def single_threaded_blas() -> Iterator[None]:
+    """Run OpenBLAS (numpy's and scipy's copies) on one thread meanwhile, then restore.
+
+    The identification's matrices are small: on a 2-core machine OpenBLAS threads mostly spin, and they halved
+    the analysis' speed (measured: 9.6 s -> 4.6 s wall, 6.3 s -> 3.0 s CPU for 20 min at 200 Hz). The cores are
+    better spent reading the bag and identifying in parallel. A no-op where OpenBLAS is not found.
+    """
+    import ctypes
+
+    restore = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
+    except OSError:
+        paths = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in _BLAS_THREAD_SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                restore.append((getattr(lib, set_), int(getattr(lib, get)())))
+                getattr(lib, set_)(1)
+                break
+    try:
+        yield
+    finally:
+        for set_, n in restore:
+            set_(n)
+
+
 def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, offset_ns: int = 0,
                  shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
                  ) -> Iterator[tuple[WindowResult, Assessment]]:
@@ -209,6 +249,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
             shaker_policy: str = "tag", rate_hz: float | None = None) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
     every finished window in `result`."""
+    import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
+
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
@@ -221,18 +263,20 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
         log_ns, result.first_stamp_s = bag.first_message()
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         bar = _progress_bar(bag.message_count, progress)
-        try:
-            def count(n: int) -> None:
-                result.messages += n
-                bar.update(n)
 
-            for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
-                                                   shaker_policy=shaker_policy, on_progress=count):
-                result.records.append((window, assessment))
-                if on_window is not None:
-                    on_window(window, assessment)
-        finally:
-            bar.close()
+        def count(n: int) -> None:
+            result.messages += n
+            bar.update(n)
+
+        with single_threaded_blas():
+            try:
+                for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
+                                                       shaker_policy=shaker_policy, on_progress=count):
+                    result.records.append((window, assessment))
+                    if on_window is not None:
+                        on_window(window, assessment)
+            finally:
+                bar.close()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
