@@ -8,6 +8,7 @@ The bag (simulated response of the bundled facility) is written once and cached 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -43,20 +44,20 @@ def write_bag(path: Path, model: RigidBodyModel, duration_s: float, fs: float, s
                     writer.write(conn, t, raws[k][i])
 
 
-def iterate_raw(path: Path, topics: set[str]) -> float:
-    """Seconds rosbags needs to hand out every raw sensor message, doing nothing with them."""
-    t0 = time.perf_counter()
+def iterate_raw(path: Path, topics: set[str]) -> tuple[float, float]:
+    """Wall and CPU seconds rosbags needs to hand out every raw sensor message, doing nothing with them."""
+    t0, c0 = time.perf_counter(), time.process_time()
     with AnyReader(bag_paths(path)) as reader:
         conns = [c for c in reader.connections if c.topic in topics]
         for _ in reader.messages(connections=conns):
             pass
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def run_analysis(path: Path, model: RigidBodyModel) -> tuple[float, Analysis]:
-    t0 = time.perf_counter()
+def run_analysis(path: Path, model: RigidBodyModel) -> tuple[float, float, Analysis]:
+    t0, c0 = time.perf_counter(), time.process_time()
     result = analyze(path, model, PipelineConfig(), Analysis(model.facility.name, str(path)))
-    return time.perf_counter() - t0, result
+    return time.perf_counter() - t0, time.process_time() - c0, result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,18 +80,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {path} in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     size_mb = sum(f.stat().st_size for f in path.iterdir()) / 1e6
     topics = {s.topic for s in model.facility.sensors}
-    raw_times, analysis_times = [], []
+    raw_times, analysis_times, raw_cpu, analysis_cpu = [], [], [], []
     result = None
     for _ in range(repeat):
-        raw_times.append(iterate_raw(path, topics))
-        dt, result = run_analysis(path, model)
-        analysis_times.append(dt)
+        wall, cpu = iterate_raw(path, topics)
+        raw_times.append(wall)
+        raw_cpu.append(cpu)
+        wall, cpu, result = run_analysis(path, model)
+        analysis_times.append(wall)
+        analysis_cpu.append(cpu)
     raw, ana = statistics.median(raw_times), statistics.median(analysis_times)
     n_msgs = result.messages if result else 0
     print(f"bag: {duration:.0f} s, 4 sensors at {fs:.0f} Hz, {n_msgs} messages, {size_mb:.0f} MB, {args.storage}")
     print(f"rosbags raw iteration: median {raw:.2f} s over {repeat} runs ({n_msgs / raw / 1e6:.2f} M msg/s)")
     print(f"analyze:               median {ana:.2f} s over {repeat} runs, {len(result.records)} windows")
-    print(f"ratio analyze / raw iteration: {ana / raw:.2f}  (target <= 2.0)")
+    print(f"ratio analyze / raw iteration: {ana / raw:.2f}  (target <= 2.0); CPU time "
+          f"{statistics.median(analysis_cpu):.2f} s vs {statistics.median(raw_cpu):.2f} s "
+          f"(ratio {statistics.median(analysis_cpu) / statistics.median(raw_cpu):.2f})")
+    print(f"machine load (1-min average) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"faster than real time: {duration / ana:.0f}x  (target >= 300x)")
     ok = ana / raw <= 2.0 and duration / ana >= 300
     print("targets met" if ok else "targets NOT met")
