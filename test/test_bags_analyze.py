@@ -221,3 +221,15 @@ def test_ctrl_c_keeps_the_finished_windows(bags, tmp_path):
     doc = json.loads(out.read_text())
     assert 1 <= len(doc["windows"]) < 12
     assert doc["summary"]["complete"] is False and doc["summary"]["error"] == "interrupted"
+
+
+def test_a_bag_describing_another_facility_is_refused(tmp_path, capsys):
+    text = FACILITY_PATH.read_text()
+    other = tmp_path / "other.yaml"
+    other.write_text(text.replace("name: spacecraft-shaker-350t", "name: other-block"))
+    moved = tmp_path / "moved.yaml"
+    moved.write_text(text.replace("position: [4.4, 2.2, 4.0]", "position: [4.0, 2.2, 4.0]"))
+    code, _, err = run_cli([str(BUNDLED), "--facility", str(other)], capsys)
+    assert code == 2 and "describes facility 'spacecraft-shaker-350t'" in err and err.count("\n") == 1
+    code, _, err = run_cli([str(BUNDLED), "--facility", str(moved)], capsys)
+    assert code == 2 and "describes sensors A1 at other positions" in err

@@ -67,6 +67,7 @@ class Analysis:
     error: str | None = None
 
 
+SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
 SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
 _END = object()
@@ -260,6 +261,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
         if bag.duration_s < config.window_s:
             raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
+        check_self_description(bag, model.facility)
         log_ns, result.first_stamp_s = bag.first_message()
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         bar = _progress_bar(bag.message_count, progress)
@@ -281,6 +283,30 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def check_self_description(bag: Any, facility: Any) -> None:
+    """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this one:
+    same name and sensor positions within 1 mm. Topic names alone are often generic."""
+    import numpy as np
+
+    from ..core.errors import DataError
+
+    msg = bag.first_on(SIM_TRUTH_TOPIC)
+    if msg is None:
+        return
+    try:
+        doc = json.loads(msg.data)
+        name = str(doc["facility"])
+        positions = {str(s["name"]): np.asarray(s["position"], float) for s in doc.get("sensors", [])}
+    except (ValueError, KeyError, TypeError):
+        return  # not a description this version understands: nothing to compare
+    moved = [s.name for s in facility.sensors
+             if s.name in positions and not np.allclose(positions[s.name], s.position, atol=1e-3)]
+    if name != facility.name or moved:
+        detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
+        raise DataError(f"{bag.path}: facility {facility.name!r} does not match this bag: its {SIM_TRUTH_TOPIC} "
+                        f"describes {detail} (wrong --facility?)")
 
 
 def _progress_bar(total: int, enabled: bool) -> Any:

@@ -232,6 +232,18 @@ class ImuBag:
             return int(ts), stamp
         raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
 
+    def first_on(self, topic: str) -> object | None:
+        """The first message on `topic` deserialised (e.g. a latched self-description), or None if absent."""
+        conns = [c for c in self.reader.connections if c.topic == topic]
+        if not conns:
+            return None
+        try:
+            for conn, _, raw in self.reader.messages(connections=conns):
+                return self.reader.deserialize(raw, conn.msgtype)
+        except (*DAMAGE_ERRORS, ValueError, TypeError):
+            return None
+        return None
+
     # --- streaming ------------------------------------------------------------------------------------------------
     def chunks(self) -> Iterator[list[SensorChunk]]:
         """Every sensor message, decoded, in bounded chunks; raises BagError after yielding what came before damage.
