@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import time
@@ -97,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ratio analyze / raw iteration: {ana / raw:.2f}  (target <= 2.0); CPU time "
           f"{statistics.median(analysis_cpu):.2f} s vs {statistics.median(raw_cpu):.2f} s "
           f"(ratio {statistics.median(analysis_cpu) / statistics.median(raw_cpu):.2f})")
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak resident memory of this process: {peak_mb:.0f} MB for a {size_mb:.0f} MB bag (streaming)")
     print(f"machine load (1-min average) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"faster than real time: {duration / ana:.0f}x  (target >= 300x)")
     ok = ana / raw <= 2.0 and duration / ana >= 300
