@@ -256,12 +256,12 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
     from ..io.bagread import ImuBag
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
+        check_self_description(bag, model.facility)
         result.storage, result.duration_s = bag.storage, bag.duration_s
-        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         if bag.duration_s < config.window_s:
             raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
-        check_self_description(bag, model.facility)
+        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         log_ns, result.first_stamp_s = bag.first_message()
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         bar = _progress_bar(bag.message_count, progress)
