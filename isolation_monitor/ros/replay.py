@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -10,6 +11,7 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
 from rosbags.typesys import Stores, get_typestore
+from tqdm import tqdm
 
 from ..core.errors import ConfigError
 from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
@@ -76,6 +78,8 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "
                   f"{span_ns * 1e-9:.1f} s at rate {rate:g}" + (" with /clock" if clock else ""))
         clock_step = int(1e9 / clock_hz)
+        bar = tqdm(total=sum(c.msgcount for c in conns), unit="msg", unit_scale=True, desc="replay", disable=None,
+                   leave=False, file=sys.stderr)
         try:
             while True:
                 offset = loops * (span_ns + clock_step)  # /clock keeps running forward across loops
@@ -94,6 +98,8 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
                         last_clock = ts
                     pubs[conn.topic].publish(raw)
                     published += 1
+                    if published % 1000 == 0:
+                        bar.update(1000)
                 loops += 1
                 if not loop or (max_loops is not None and loops >= max_loops):
                     break
@@ -102,6 +108,8 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
                            f"{describe_error(exc)}") from None
         except KeyboardInterrupt:
             on_status("replay interrupted")
+        finally:
+            bar.close()
         node.destroy_node()
     finally:
         reader.close()
