@@ -121,6 +121,7 @@ class ImuBag:
         self.paths = bag_paths(path)
         self._reader: AnyReader | None = None
         self.connections: dict[int, list[Connection]] = {}  # sensor index -> its connections
+        self._sensor_of: dict[int, int] = {}  # id(connection) -> sensor index
         self.messages_read = 0
         self.verified = 0  # messages checked against full deserialisation
 
@@ -178,7 +179,7 @@ class ImuBag:
                     raise BagError(f"{self.path}: topic {topic} has type {c.msgtype}, expected {IMU_TYPE}")
             self.connections[i] = by_topic[topic]
         self.side_connections = [c for t in self.side_topics for c in by_topic.get(t, [])]
-        # Keyed by object identity: connection ids repeat across the readers of a folder of segments.
+        # By object identity: connection ids repeat across the readers of a folder of segments.
         self._sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
         if self.message_count == 0:
             raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
