@@ -122,6 +122,7 @@ class ImuBag:
         self._reader: AnyReader | None = None
         self.connections: dict[int, list[Connection]] = {}  # sensor index -> its connections
         self._sensor_of: dict[int, int] = {}  # id(connection) -> sensor index
+        self._probed: tuple[float, int, float] | None = None
         self.messages_read = 0
         self.verified = 0  # messages checked against full deserialisation
 
@@ -210,28 +211,39 @@ class ImuBag:
     def _all_connections(self) -> list[Connection]:
         return [c for cs in self.connections.values() for c in cs]
 
-    def sample_rate(self, n_per_sensor: int = 400) -> float:
+    def _probe(self, n_per_sensor: int = 400) -> tuple[float, int, float]:
+        """(sample rate Hz, bag time ns and header stamp s of the first message) from one short pass (each pass
+        costs a query over the whole table in sqlite3), cached."""
+        if self._probed is None:
+            try:
+                batch = list(itertools.islice(self._raw_messages(), n_per_sensor * len(self.connections)))
+            except DAMAGE_ERRORS as exc:
+                raise BagError(f"{self.path}: bag is damaged at its start: {describe_error(exc)}") from None
+            if not batch:
+                raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
+            read, verified = self.messages_read, self.verified
+            chunks = self._decode_batch(batch)
+            self.messages_read, self.verified = read, verified
+            steps = np.concatenate([np.diff(np.sort(c.stamps)) for c in chunks])
+            steps = steps[steps > 0]
+            if not steps.size:
+                raise BagError(f"{self.path}: too few sensor messages to tell the sample rate")
+            rate = float(1.0 / np.median(steps))
+            # Stamps as float seconds near 1.7e9 s carry ~0.2 µs of rounding: snap to the integer rate sensors
+            # use, or an hour at 200 Hz would drift by a sample on the aligner's grid.
+            rate = float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
+            conn, ts, raw = batch[0]
+            self._probed = (rate, int(ts), self._deserialise(conn, raw)[0])
+        return self._probed
+
+    def sample_rate(self) -> float:
         """The sensors' sample rate (Hz) from the median step of the first header stamps of each sensor."""
-        steps: list[float] = []
-        for chunk in self._decode_iter(limit=n_per_sensor * len(self.connections)):
-            for c in chunk:
-                s = np.sort(c.stamps)
-                d = np.diff(s)
-                steps.extend(d[d > 0].tolist())
-        if not steps:
-            raise BagError(f"{self.path}: too few sensor messages to tell the sample rate")
-        rate = float(1.0 / np.median(steps))
-        # Stamps as float seconds near 1.7e9 s carry ~0.2 µs of rounding: snap to the integer rate sensors use,
-        # or an hour at 200 Hz would drift by a sample on the aligner's grid.
-        return float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
+        return self._probe()[0]
 
     def first_message(self) -> tuple[int, float]:
         """(bag time ns, header stamp s) of the first sensor message: the offset between them places results
         on the input's timeline."""
-        for conn, ts, raw in self._raw_messages():
-            stamp, _ = self._deserialise(conn, raw)
-            return int(ts), stamp
-        raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
+        return self._probe()[1:]
 
     def first_on(self, topic: str) -> object | None:
         """The first message on `topic` deserialised (e.g. a latched self-description), or None if absent."""
