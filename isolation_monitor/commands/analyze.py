@@ -376,7 +376,8 @@ def _mode_level(assessment: Assessment, index: int) -> Any:
 def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0) -> str:
     """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
     tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
-    head = (f"window {window.start_s - t0:8.1f} - {window.end_s - t0:8.1f} s   isolation "
+    start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
+    head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
             f"{'OK' if assessment.isolation_ok else 'NOT OK'}{tags}")
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:

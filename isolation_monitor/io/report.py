@@ -26,6 +26,11 @@ VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azi
          {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
 
 
+def _since(t: float, t0: float, digits: int) -> str:
+    """Seconds from the recording's start, without a '-0' for a grid point a hair before the first stamp."""
+    return f"{round(t - t0, digits) + 0.0:.{digits}f}"
+
+
 def _pyplot():
     import matplotlib
 
@@ -67,7 +72,7 @@ def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path
     ax.set_xlim(0, top)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("model order")
-    ax.set_title(f"Stabilisation diagram, window {window.start_s - t0:.0f}-{window.end_s - t0:.0f} s")
+    ax.set_title(f"Stabilisation diagram, window {_since(window.start_s, t0, 0)}-{_since(window.end_s, t0, 0)} s")
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -243,6 +248,27 @@ def _mode_level(a: Assessment, index: int) -> Level:
     return next((s.level for s in a.statuses if s.name.startswith(f"isolation_monitor: mode {index} ")), Level.OK)
 
 
+def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
+    """Sensors and the overall isolation status in every window (the message shows on hover)."""
+    e = html.escape
+    names = [s.name for s in records[0][1].statuses if ": mode " not in s.name] if records else []
+    if not names:
+        return []
+    rows = ["<h2>Sensors and isolation per window</h2><table><tr><th>status</th>"
+            + "".join(f"<th>{_since(w.start_s, t0, 0)} s</th>" for w, _ in records) + "</tr>"]
+    for name in names:
+        cells = []
+        for _, a in records:
+            st = next((s for s in a.statuses if s.name == name), None)
+            if st is None:
+                cells.append("<td>–</td>")
+            else:
+                cells.append(_level_cell(st.level).replace("<td ", f"<td title='{e(st.message)}' ", 1))
+        rows.append(f"<tr><td>{e(name.split(': ', 1)[-1])}</td>{''.join(cells)}</tr>")
+    rows.append("</table>")
+    return rows
+
+
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
                  summary: dict, notes: Sequence[str] = (), t0: float | None = None) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path."""
@@ -253,7 +279,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     if records:
         k = representative(records)
         w, a = records[k]
-        which = f"window {w.start_s - t0:.0f}-{w.end_s - t0:.0f} s (the one pairing most modes)"
+        which = f"window {_since(w.start_s, t0, 0)}-{_since(w.end_s, t0, 0)} s (the one pairing most modes)"
         figures = [
             ("stabilisation.png", f"Stabilisation diagram, {which}", stabilisation_figure(
                 w, model, out / "stabilisation.png", t0)),
@@ -296,12 +322,15 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     for w, a in records:
         for m in a.matches:
             idm = m.identified
-            parts.append(f"<tr><td>{w.start_s - t0:.1f}</td><td>{w.end_s - t0:.1f}</td><td>{m.index} {e(m.label)}</td>"
+            parts.append(f"<tr><td>{_since(w.start_s, t0, 1)}</td><td>{_since(w.end_s, t0, 1)}</td>"
+                         f"<td>{m.index} {e(m.label)}</td>"
                          f"<td>{m.predicted_hz:.4f}</td><td>{_fmt(idm.frequency_hz if idm else None, '.4f')}</td>"
                          f"<td>{_fmt(m.deviation_pct, '+.2f')}</td><td>{_fmt(m.mac, '.3f')}</td>"
                          f"<td>{_fmt(100 * idm.damping_ratio if idm else None, '.2f')}</td>"
                          f"{_level_cell(_mode_level(a, m.index))}</tr>")
-    parts.append("</table><h2>Diagnostics of the last window</h2><table><tr><th>name</th><th>level</th>"
+    parts.append("</table>")
+    parts += _status_matrix(records, t0)
+    parts.append("<h2>Diagnostics of the last window</h2><table><tr><th>name</th><th>level</th>"
                  "<th>message</th></tr>")
     for s in records[-1][1].statuses if records else ():
         parts.append(f"<tr><td>{e(s.name)}</td>{_level_cell(s.level)}<td>{e(s.message)}</td></tr>")
