@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory of this process: {peak_mb:.0f} MB for a {size_mb:.0f} MB bag (streaming)")
     print(f"machine load (1-min average) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    print(f"faster than real time: {duration / ana:.0f}x  (target >= 300x)")
+    print(f"faster than real time: {duration / ana:.0f}x wall  (target >= 300x); "
+          f"{duration / statistics.median(analysis_cpu):.0f}x per CPU second (steadier on a shared machine)")
     ok = ana / raw <= 2.0 and duration / ana >= 300
     print("targets met" if ok else "targets NOT met")
     return 0
