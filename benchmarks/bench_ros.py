@@ -5,7 +5,7 @@ Three processes on a private domain: a paced publisher (serialized Imu, RELIABLE
 identifier's own status on /diagnostics (messages per sensor, dropped samples, windows). Reported per rate:
 messages lost, identifier CPU (node + worker, % of one core), resident memory at start and end.
 
-    .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3 kHz per sensor, 30 s each
+    .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3, 4 kHz per sensor, 40 s each
     .venv/bin/python benchmarks/bench_ros.py --quick   # 1 and 2 kHz, 12 s each (< 60 s)
 """
 
@@ -148,7 +148,8 @@ def main() -> int:
     if args.publisher:
         publisher_main(*args.publisher)
         return 0
-    rates, duration, window = ([1000.0, 2000.0], 12.0, 5.0) if args.quick else ([1000.0, 2000.0, 3000.0], 30.0, 10.0)
+    rates, duration, window = (([1000.0, 2000.0], 12.0, 5.0) if args.quick
+                               else ([1000.0, 2000.0, 3000.0, 4000.0], 40.0, 20.0))
     print(f"identifier load: 4 sensors, RELIABLE depth {DEPTH}, identification window {window:g} s "
           f"(so windows are identified during the run), {duration:g} s per rate")
     for rate in rates:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 import time
 
@@ -96,11 +97,18 @@ def render(suite, started: float) -> list[str]:
     return lines
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
     _check(args)
     from ..bringup import bringup
 
     params = {"facility_file": str(args.facility)} if args.facility else {}
+    # Ctrl-C and SIGTERM stop the loop below, even if our parent started us with SIGINT ignored
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     tty = sys.stdout.isatty()
     with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
                  params_file=args.params, parameters=params) as suite:
