@@ -32,6 +32,8 @@ modal_identifier:
     window_s: 600.0
     # overlap of consecutive windows, fraction in [0, 1) (read-only)
     overlap: 0.5
+    # data time to wait for a late or silent sensor before its samples count as missing (NaN), s (read-only)
+    max_delay_s: 1.0
     # subscribe to sensors RELIABLE instead of sensor-data (best effort) (read-only)
     sensor_reliable: false
     # history depth of the sensor subscriptions (0: the profile's default, 5; use >= 1000 at 1 kHz) (read-only)
@@ -111,7 +113,9 @@ simulator:
     # stop publishing after this much simulated time, s (0: run until stopped)
     duration_s: 0.0
     # fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']
-    # faults: ["S07:kz=0.6", "A3:dead"]
+    # faults: ["S07:kz=0.6", "A3:dead"]   (empty by default)
+    # sensors that publish nothing at all (an unplugged cable), e.g. ['A3']
+    # mute: ["A3"]   (empty by default)
     # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
     sensor_reliable: false
     # history depth of the sensor publishers (0: the profile's default) (read-only)

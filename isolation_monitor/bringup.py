@@ -99,11 +99,11 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     `parameters` apply to every node that declares them (e.g. facility_file); a NodeSpec's own parameters win;
     `params_file` is a ROS parameter YAML (node names or /** as keys); `name_suffix` makes node names unique.
     """
-    import rclpy
-    from rclpy.context import Context
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.signals import SignalHandlerOptions
+
+    from .ros.common import init_context
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
@@ -112,9 +112,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
         if not Path(params_file).is_file():
             raise ConfigError(f"{params_file}: parameter file not found")
         args += ["--ros-args", "--params-file", str(params_file)]
-    context = Context()
     # No rclpy signal handlers: Ctrl-C stays a KeyboardInterrupt in the caller's thread, which tears down in order.
-    rclpy.init(args=args, context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    context = init_context(args, domain_id)
     created: dict[str, Any] = {}
     executor = None
     thread = None
@@ -131,7 +130,10 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
             name = (spec.name or cls.DEFAULT_NAME) + name_suffix
-            node = cls(name, context=context, parameter_overrides=overrides)
+            try:
+                node = cls(name, context=context, parameter_overrides=overrides)
+            except ParameterException as exc:  # e.g. an integer given for a double parameter
+                raise ConfigError(f"node {name}: {exc}") from None
             created[spec.kind if spec.kind not in created else name] = node
             executor.add_node(node)
         thread = threading.Thread(target=_spin, args=(executor, stop, errors), name="isolation_monitor-spin",

@@ -132,6 +132,23 @@ class ShellNode(Node):
             self.apply(self.param_values(), changed)
 
 
+def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
+    """A fresh, initialised rclpy Context without rclpy's signal handlers (callers handle Ctrl-C themselves).
+
+    A parameter file ROS cannot parse becomes a ConfigError naming it instead of an RCLError traceback.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    context = Context()
+    try:
+        rclpy.init(args=list(args), context=context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+    except rclpy_implementation.RCLError as exc:
+        detail = str(exc).split("Error:", 1)[-1].split(", at ")[0].strip()
+        raise ConfigError(f"ROS arguments {' '.join(args[1:])!r} refused: {detail}") from None
+    return context
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -146,14 +163,18 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
     # with SIGINT ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
-    context = Context()
-    rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    name = argv[0].rsplit("/", 1)[-1] if argv else "node"
+    try:
+        context = init_context(argv)
+    except ConfigError as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
     node = None
     try:
         try:
             node = factory(context=context)
         except (IsolationMonitorError, ParameterException) as exc:
-            print(f"{argv[0].rsplit('/', 1)[-1] if argv else 'node'}: error: {exc}", file=sys.stderr)
+            print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)

@@ -1,0 +1,73 @@
+"""The parameter file documents every parameter, loads as is, and bad files or values are one clear error."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+from rclpy.parameter import Parameter
+
+from isolation_monitor.bringup import NodeSpec, bringup
+from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.ros.model_node import RigidBodyModelNode
+from isolation_monitor.ros.monitor_node import DeviationMonitorNode
+
+PARAMS_FILE = Path(__file__).resolve().parents[1] / "config" / "isolation_monitor.params.yaml"
+
+
+def node_classes():
+    from isolation_monitor.ros.identifier_node import ModalIdentifierNode
+    from isolation_monitor.ros.simulator_node import SimulatorNode
+
+    return (RigidBodyModelNode, ModalIdentifierNode, DeviationMonitorNode, SimulatorNode)
+
+
+def test_every_parameter_is_in_the_file_with_its_meaning():
+    doc = yaml.safe_load(PARAMS_FILE.read_text())
+    text = PARAMS_FILE.read_text()
+    shared = set(doc["/**"]["ros__parameters"])
+    for cls in node_classes():
+        in_file = set(doc[cls.DEFAULT_NAME]["ros__parameters"]) | shared
+        for spec in cls.PARAMS:
+            listed = spec.name in in_file or f"# {spec.name}:" in text  # typed lists are shown commented out
+            assert listed, f"{cls.DEFAULT_NAME}.{spec.name} missing from {PARAMS_FILE.name}"
+            assert spec.description.split(",")[0][:40] in text.replace("\n    # ", " "), spec.name
+
+
+def test_parameter_file_loads_and_applies(tmp_path):
+    with bringup(["model", "monitor"], params_file=PARAMS_FILE) as suite:
+        assert suite.node("monitor").thresholds.frequency_warn_pct == 2.0
+    custom = tmp_path / "p.yaml"
+    custom.write_text("deviation_monitor:\n  ros__parameters:\n    frequency_warn_pct: 3.5\n"
+                      "rigid_body_model:\n  ros__parameters:\n    payload_mass_kg: 1000.0\n")
+    with bringup(["model", "monitor"], params_file=custom) as suite:
+        assert suite.node("monitor").thresholds.frequency_warn_pct == 3.5
+        assert suite.node("model").model.mass_properties.mass == pytest.approx(351000.0)
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("deviation_monitor:\n  ros__parameters:\n    mac_warn: 1\n", "expecting type 'DOUBLE'"),
+    ("deviation_monitor:\n  ros__parameters:\n    mac_warn: [1\n", "refused"),
+    ("deviation_monitor:\n  ros__parameters:\n    missing_level: LOUD\n", "missing_level"),
+])
+def test_bad_parameter_files_are_one_clear_error(tmp_path, text, match):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=match), bringup(["monitor"], params_file=bad):
+        pass
+
+
+def test_monitor_refuses_each_kind_of_bad_value_and_keeps_its_old_one():
+    with bringup([NodeSpec("monitor")], name_suffix="_refuse") as suite:
+        node = suite.node("monitor")
+        for name, value, why in (("mac_warn", 1.5, "[0, 1]"), ("missing_level", "LOUD", "OK, WARN or ERROR"),
+                                 ("stale_timeout_s", 0.0, "> 0"), ("gap_error_pct", 1.0, "gap_warn_pct"),
+                                 ("facility_file", "/nonexistent.yaml", "not found")):
+            res = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not res.successful and why in res.reason, (name, res.reason)
+        assert node.thresholds.mac_warn == 0.8 and node.get_parameter("mac_warn").value == 0.8
+        res = node.set_parameters([Parameter("window_topic", value="/elsewhere")])[0]
+        assert not res.successful  # read-only after start
+        assert node.set_parameters([Parameter("mac_warn", value=0.85)])[0].successful
+        assert node.thresholds.mac_warn == 0.85
