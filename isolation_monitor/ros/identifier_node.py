@@ -240,13 +240,17 @@ class ModalIdentifierNode(ShellNode):
 
         return on_imu
 
+    def _state_time(self) -> float:
+        """Data time of a shaker state change: the newest sample stamp seen (the state messages have none)."""
+        return self._latest_stamp if np.isfinite(self._latest_stamp) else -np.inf
+
     def _on_running(self, msg: Bool) -> None:
         with self._lock:
-            self._shaker.set_running(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+            self._shaker.set_running(self._state_time(), msg.data)
 
     def _on_phase(self, msg: String) -> None:
         with self._lock:
-            self._shaker.set_phase(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+            self._shaker.set_phase(self._state_time(), msg.data)
 
     # -- pump thread ---------------------------------------------------------------------------------------
     def _pump_loop(self) -> None:
@@ -269,8 +273,7 @@ class ModalIdentifierNode(ShellNode):
             stamps, xyz = decode_many(bufs)
             self.received[i] += len(bufs)
             self._last_wall[i] = now
-            self._latest_stamp = max(float(stamps.max()), self._latest_stamp) if np.isfinite(
-                self._latest_stamp) else float(stamps.max())
+            self._latest_stamp = float(np.fmax(self._latest_stamp, stamps.max()))
             self._aligner.add(i, stamps, xyz)
         t, data = self._aligner.pop()
         if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread

@@ -105,8 +105,7 @@ class DeviationMonitorNode(ShellNode):
         thresholds_from(values)
         positive(values, "stale_timeout_s", "diagnostics_period_s")
         topic_names(values, "window_topic", "predicted_topic", "isolation_ok_topic", "diagnostics_topic")
-        if "facility_file" in values:
-            facility_from_param(values["facility_file"])
+        facility_from_param(values["facility_file"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.thresholds = thresholds_from(values)
