@@ -30,6 +30,7 @@ class Outcome:
     received: list[int]
     dropped: int
     sim_time_s: float
+    diagnostics_stamp_s: float
 
 
 def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome:
@@ -55,7 +56,8 @@ def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome
         suite.wait_until(lambda: min(int(identifier.received[i]) for i in range(4)
                                      if f"A{i + 1}" not in mute) >= expected, 5.0)
         return Outcome(probe.statuses, list(probe.isolation_ok_history), simulator.published,
-                       identifier.received.tolist(), identifier.dropped_rows, simulator.sim_time_s)
+                       identifier.received.tolist(), identifier.dropped_rows, simulator.sim_time_s,
+                       probe.diagnostics_stamp_s)
 
 
 def levels(outcome: Outcome) -> dict[str, Level]:
@@ -75,6 +77,8 @@ def test_healthy_facility_all_ok_and_lossless():
     assert sum(out.received) == out.published and out.dropped == 0
     dev = float(out.statuses["isolation_monitor: mode 1 (pitch)"].values["frequency deviation (%)"])
     assert abs(dev) < 2.0
+    # use_sim_time: diagnostics are stamped on the simulator's /clock (which starts at 1000 s), not wall time
+    assert 1000.0 + WINDOW_S <= out.diagnostics_stamp_s <= 1000.0 + WINDOW_S + 10.0
 
 
 def test_degraded_supports_error_and_nan_sensor_does_not_stop_identification():

@@ -33,6 +33,7 @@ class Probe(Node):
         self._lock = threading.Lock()
         self._statuses: dict[str, Status] = {}
         self.diagnostics_count = 0
+        self.diagnostics_stamp_s = float("nan")  # header stamp of the latest DiagnosticArray (node clock of sender)
         self.isolation_ok_history: list[bool] = []
         self.predicted: ModeTable | None = None
         self.predicted_count = 0
@@ -48,6 +49,7 @@ class Probe(Node):
             for s in msg.status:
                 self._statuses[s.name] = msg_to_status(s)
             self.diagnostics_count += 1
+            self.diagnostics_stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
     def _on_ok(self, msg: Bool) -> None:
         with self._lock:
