@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -122,3 +123,9 @@ def test_bringup_leaves_no_threads_behind():
         with bringup(["model"], name_suffix=f"_cycle{i}") as suite:
             assert suite.node("model").model is not None
     assert threading.active_count() == before
+    # and no participant left in the graph: a fresh context on the same domain sees none of those nodes
+    with bringup(["probe"], name_suffix="_graph") as suite:
+        probe = suite.node("probe")
+        assert suite.wait_until(lambda: "isolation_monitor_probe_graph" in probe.get_node_names(), TIMEOUT)
+        time.sleep(1.0)
+        assert not [n for n in probe.get_node_names() if "_cycle" in n]
