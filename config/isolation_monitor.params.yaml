@@ -83,6 +83,8 @@ deviation_monitor:
     gap_error_pct: 50.0
     # an identified mode above this means a bridged isolation, Hz (0: the facility's limit)
     max_frequency_hz: 0.0
+    # ... when its frequency uncertainty (1-sigma) is at most this, % (a vaguer one: WARN; 0: always ERROR)
+    bridge_max_std_pct: 3.0
     # no window for this long (node clock) turns every status STALE, s
     stale_timeout_s: 900.0
     # period of /diagnostics publication (node clock), s

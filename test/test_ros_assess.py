@@ -183,3 +183,15 @@ def test_shaker_log_tags_and_policies():
     assert ShakerLog().keep(())
     with pytest.raises(ConfigError, match="shaker_policy"):
         ShakerLog("sometimes")
+
+
+def test_an_uncertain_mode_above_the_limit_warns_a_certain_one_errs(model):
+    modes = model.damped_modes()
+    vague = IdentifiedMode(frequency_hz=3.5, damping_ratio=0.02, shape=modes[5].shape, frequency_std_hz=0.14)
+    sharp = replace(vague, frequency_std_hz=0.03)
+    for extra, level in ((vague, Level.WARN), (sharp, Level.ERROR)):
+        a = assess(model, window_from_modes(model, modes, extra=(extra,)))
+        assert by_name(a)[ISOLATION_STATUS_NAME].level == level
+        assert a.isolation_ok is (level < Level.ERROR)
+    a = assess(model, window_from_modes(model, modes, extra=(vague,)), Thresholds(bridge_max_std_pct=0.0))
+    assert not a.isolation_ok

@@ -51,6 +51,7 @@ class Thresholds:
     gap_warn_pct: float = 5.0  # share of a sensor's samples missing above which the sensor is WARN
     gap_error_pct: float = 50.0  # ... and ERROR (a sensor not used by identification is always ERROR)
     max_frequency_hz: float = 0.0  # an identified mode above this means a bridged isolation; 0: the facility's
+    bridge_max_std_pct: float = 3.0  # ... if its frequency is known this well (1-σ, % of f); a vaguer one: WARN
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -200,6 +201,12 @@ def _fmt(x: float, digits: int = 4) -> str:
     return "nan" if not math.isfinite(x) else f"{x:.{digits}g}"
 
 
+def _is_certain(m: IdentifiedMode, max_std_pct: float) -> bool:
+    """Whether a mode's frequency is known well enough to act on (unknown uncertainty counts as known)."""
+    std = m.frequency_std_hz
+    return max_std_pct <= 0 or not math.isfinite(std) or 100.0 * std / m.frequency_hz <= max_std_pct
+
+
 def _mode_status(m: Match, ref: Reference, th: Thresholds) -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
@@ -281,11 +288,17 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
 
     mode_statuses = [_mode_status(m, ref, th) for m in matches]
     limit = th.max_frequency_hz or ref.max_frequency_hz
-    above = sorted(m.frequency_hz for m in modes if m.frequency_hz > limit)
+    above = sorted((m for m in modes if m.frequency_hz > limit), key=lambda m: m.frequency_hz)
+    certain = [m for m in above if _is_certain(m, th.bridge_max_std_pct)]
     level = max((s.level for s in mode_statuses), default=Level.OK)
-    if above:
+    if certain:
         level = Level.ERROR
-        message = f"mode at {above[-1]:.3g} Hz above the {limit:.3g} Hz limit: isolation bridged or blocked"
+        message = (f"mode at {certain[-1].frequency_hz:.3g} Hz above the {limit:.3g} Hz limit: "
+                   f"isolation bridged or blocked")
+    elif above:
+        level = max(level, Level.WARN)
+        message = (f"uncertain mode at {above[-1].frequency_hz:.3g} Hz (± {above[-1].frequency_std_hz:.2g} Hz) "
+                   f"above the {limit:.3g} Hz limit: watch the next windows")
     elif level == Level.ERROR:
         message = "a mode deviates beyond the error limit: " + ", ".join(
             s.name.split(": ", 1)[1] for s in mode_statuses if s.level == Level.ERROR)
