@@ -42,7 +42,8 @@ modal_identifier:
     worker: "process"
     # how often received samples are decoded, aligned and handed on, s
     pump_period_s: 0.1
-    # data waiting for the worker beyond this is dropped (oldest first), s
+    # rows arriving while this much data waits for identification are dropped and counted (the worker cannot keep up),
+    # s
     max_backlog_s: 120.0
     # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s
     silence_timeout_s: 2.0

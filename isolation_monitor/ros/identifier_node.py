@@ -6,8 +6,9 @@ Three stages, so that a window's identification never holds up the reception of 
      (core StreamAligner) into uniform rows and hands the rows to the worker;
   3. the worker (a child process by default, so even the GIL is not shared; or a thread) runs the core
      ModalPipeline and returns each finished window, which the pump publishes.
-Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (oldest dropped and
-counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows (`shaker_policy`).
+Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (rows beyond it are
+dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows
+(`shaker_policy`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
@@ -142,7 +142,7 @@ class ModalIdentifierNode(ShellNode):
 
     DEFAULT_NAME = "modal_identifier"
     PARAMS = (
-        FACILITY_PARAM,
+        replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
                   read_only=True),
         ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True),
@@ -156,7 +156,8 @@ class ModalIdentifierNode(ShellNode):
         ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
                   "'thread'", read_only=True),
         ParamSpec("pump_period_s", 0.1, "how often received samples are decoded, aligned and handed on, s"),
-        ParamSpec("max_backlog_s", 120.0, "data waiting for the worker beyond this is dropped (oldest first), s"),
+        ParamSpec("max_backlog_s", 120.0, "rows arriving while this much data waits for identification are dropped "
+                  "and counted (the worker cannot keep up), s"),
         ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
                   "silent in the identifier status, s"),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
@@ -199,9 +200,8 @@ class ModalIdentifierNode(ShellNode):
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
-        group = MutuallyExclusiveCallbackGroup()
         for i, s in enumerate(self.facility.sensors):
-            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True, callback_group=group)
+            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True)
         self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS)
         self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS)
         self.create_timer(1.0, self._publish_status)
