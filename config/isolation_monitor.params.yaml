@@ -86,6 +86,9 @@ deviation_monitor:
     max_frequency_hz: 0.0
     # ... when its frequency uncertainty (1-sigma) is at most this, % (a vaguer one: WARN; 0: always ERROR)
     bridge_max_std_pct: 3.0
+    # predicted modes closer than this are graded on the shape subspace they span (their identified shapes may mix), %
+    # (0: off)
+    close_modes_pct: 3.0
     # no window for this long (node clock) turns every status STALE, s
     stale_timeout_s: 900.0
     # period of /diagnostics publication (node clock), s

@@ -67,7 +67,7 @@ def test_close_modes_are_paired_by_shape_not_frequency(model):
     roll, heave = modes[1], modes[2]
     swapped = [*modes[:1], replace(roll, frequency_hz=heave.frequency_hz),
                replace(heave, frequency_hz=roll.frequency_hz), *modes[3:]]
-    a = assess(model, window_from_modes(model, swapped))
+    a = assess(model, window_from_modes(model, swapped), Thresholds(close_modes_pct=0.0))
     assert a.matches[1].mac == pytest.approx(1.0) and a.matches[2].mac == pytest.approx(1.0)
     assert a.matches[1].deviation_pct == pytest.approx(100 * (heave.frequency_hz / roll.frequency_hz - 1))
 
@@ -195,3 +195,31 @@ def test_an_uncertain_mode_above_the_limit_warns_a_certain_one_errs(model):
         assert a.isolation_ok is (level < Level.ERROR)
     a = assess(model, window_from_modes(model, modes, extra=(vague,)), Thresholds(bridge_max_std_pct=0.0))
     assert not a.isolation_ok
+
+
+def test_mixed_shapes_of_close_modes_are_not_a_shape_error(model):
+    """Surge (1.899 Hz) and sway (1.913 Hz) may be identified as any mix of their shapes: graded on their span."""
+    modes = model.damped_modes()
+    surge, sway = modes[3].shape, modes[4].shape
+    c = np.cos(np.pi / 5)
+    mixed = [replace(modes[3], shape=c * surge + np.sqrt(1 - c * c) * sway),
+             replace(modes[4], shape=-np.sqrt(1 - c * c) * surge + c * sway)]
+    w = window_from_modes(model, [*modes[:3], *mixed, modes[5]])
+    plain = assess(model, w, Thresholds(close_modes_pct=0.0))
+    assert by_name(plain)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+    a = assess(model, w)
+    st = by_name(a)["isolation_monitor: mode 4 (surge)"]
+    assert st.level == Level.OK and st.values["MAC on the shapes of modes"] == "4,5"
+    assert a.matches[3].mac == pytest.approx(1.0, abs=0.02)
+    # a shape outside the pair's span is still caught
+    odd = replace(modes[3], shape=modes[0].shape)
+    b = assess(model, window_from_modes(model, [*modes[:3], odd, modes[4], modes[5]]))
+    assert by_name(b)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+
+
+def test_close_groups_chain_neighbours():
+    from isolation_monitor.core.assess import close_groups
+
+    assert close_groups(np.array([1.0, 1.015, 1.5, 1.52, 1.54, 3.0]), 2.0) == [
+        (0, 1), (0, 1), (2, 3, 4), (2, 3, 4), (2, 3, 4), (5,)]
+    assert close_groups(np.array([1.0, 1.01]), 0.0) == [(0,), (1,)]

@@ -52,6 +52,7 @@ class Thresholds:
     gap_error_pct: float = 50.0  # ... and ERROR (a sensor not used by identification is always ERROR)
     max_frequency_hz: float = 0.0  # an identified mode above this means a bridged isolation; 0: the facility's
     bridge_max_std_pct: float = 3.0  # ... if its frequency is known this well (1-σ, % of f); a vaguer one: WARN
+    close_modes_pct: float = 3.0  # predicted modes closer than this share a shape subspace for the MAC; 0: off
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -162,15 +163,57 @@ def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def close_groups(frequency_hz: np.ndarray, close_pct: float) -> list[tuple[int, ...]]:
+    """For each mode, the modes (itself included) chained to it by neighbours less than `close_pct` apart.
+
+    Nearly repeated modes (surge/sway of a symmetric block) are identified as any mix of their shapes; only the
+    subspace they span is meaningful.
+    """
+    f = np.asarray(frequency_hz, float)
+    order = np.argsort(f)
+    groups: list[list[int]] = []
+    for i in order:
+        if groups and close_pct > 0 and 100.0 * (f[i] - f[groups[-1][-1]]) / f[groups[-1][-1]] < close_pct:
+            groups[-1].append(int(i))
+        else:
+            groups.append([int(i)])
+    out: list[tuple[int, ...]] = [()] * f.size
+    for g in groups:
+        for i in g:
+            out[i] = tuple(sorted(g))
+    return out
+
+
+def subspace_mac(pred_shapes: np.ndarray, groups: list[tuple[int, ...]], id_shapes: np.ndarray) -> np.ndarray:
+    """(n_pred, n_id) share of each identified shape lying in the span of predicted mode i's group.
+
+    For a mode alone in its group this is exactly the MAC.
+    """
+    pred = np.atleast_2d(np.asarray(pred_shapes, float))
+    ids = np.atleast_2d(np.asarray(id_shapes, float))
+    norm = np.sum(ids * ids, axis=1)
+    out = np.zeros((pred.shape[0], ids.shape[0]))
+    for i, g in enumerate(groups):
+        basis, _ = np.linalg.qr(pred[list(g)].T)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[i] = np.where(norm > 0, np.sum((ids @ basis) ** 2, axis=1) / norm, 0.0)
+    return out
+
+
 def pair_modes(pred_f: np.ndarray, pred_shapes: np.ndarray, id_f: np.ndarray, id_shapes: np.ndarray,
-               thresholds: Thresholds) -> list[tuple[int, int, float]]:
-    """One-to-one assignment (predicted i, identified j, MAC) minimising frequency distance and 1 − MAC."""
+               thresholds: Thresholds, groups: list[tuple[int, ...]] | None = None) -> list[tuple[int, int, float]]:
+    """One-to-one assignment (predicted i, identified j, MAC) minimising frequency distance and 1 − MAC.
+
+    With `groups` (see `close_groups`) the MAC that gates and is returned is taken on the group's shape subspace.
+    """
     if len(pred_f) == 0 or len(id_f) == 0:
         return []
-    mac = mac_matrix(pred_shapes, id_shapes)
+    plain = mac_matrix(pred_shapes, id_shapes)
+    mac = plain if groups is None else subspace_mac(pred_shapes, groups, id_shapes)
     rel = np.abs(np.asarray(id_f)[None, :] - np.asarray(pred_f)[:, None]) / np.asarray(pred_f)[:, None]
     gate_f = max(thresholds.pair_max_deviation_pct / 100.0, 1e-12)
-    cost = rel / gate_f + (1.0 - mac) / max(1.0 - thresholds.pair_min_mac, 1e-12)
+    # the plain MAC still orders partners inside a group when the shapes are clean; the group's MAC gates
+    cost = rel / gate_f + (1.0 - plain) / max(1.0 - thresholds.pair_min_mac, 1e-12)
     forbidden = (rel > gate_f) | (mac < thresholds.pair_min_mac) | ~np.isfinite(cost)
     cost = np.where(forbidden, _FORBIDDEN, cost)
     rows, cols = linear_sum_assignment(cost)
@@ -207,10 +250,12 @@ def _is_certain(m: IdentifiedMode, max_std_pct: float) -> bool:
     return max_std_pct <= 0 or not math.isfinite(std) or 100.0 * std / m.frequency_hz <= max_std_pct
 
 
-def _mode_status(m: Match, ref: Reference, th: Thresholds) -> Status:
+def _mode_status(m: Match, ref: Reference, th: Thresholds, group: tuple[int, ...]) -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
               "predicted damping ratio": _fmt(m.predicted_damping, 3)}
+    if len(group) > 1:
+        values["MAC on the shapes of modes"] = ",".join(str(i + 1) for i in group)
     if m.identified is None:
         return Status(name, th.missing_level, f"not identified (predicted {m.predicted_hz:.4g} Hz)",
                       ref.hardware_id, values)
@@ -272,7 +317,9 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
         raise DataError(f"identified shapes have {id_shapes.shape[1]} sensor columns, predicted "
                         f"{ref.sensor_shapes.shape[1]}")
     id_f = np.array([m.frequency_hz for m in modes])
-    pairs = {i: (j, mac) for i, j, mac in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th)}
+    groups = close_groups(ref.frequency_hz, th.close_modes_pct)
+    pairs = {i: (j, mac) for i, j, mac in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th,
+                                                      groups)}
     matches = []
     for i, label in enumerate(ref.labels):
         fp, zp = float(ref.frequency_hz[i]), float(ref.damping_ratio[i])
@@ -286,7 +333,7 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
     paired = {j for j, _ in pairs.values()}
     unpaired = tuple(m for j, m in enumerate(modes) if j not in paired)
 
-    mode_statuses = [_mode_status(m, ref, th) for m in matches]
+    mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1]) for m in matches]
     limit = th.max_frequency_hz or ref.max_frequency_hz
     above = sorted((m for m in modes if m.frequency_hz > limit), key=lambda m: m.frequency_hz)
     certain = [m for m in above if _is_certain(m, th.bridge_max_std_pct)]

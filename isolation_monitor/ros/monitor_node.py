@@ -41,6 +41,8 @@ _THRESHOLD_HELP = {
     "gap_warn_pct": "share of a sensor's samples missing above which the sensor is WARN, %",
     "gap_error_pct": "... and ERROR, % (a sensor rejected by identification is always ERROR)",
     "max_frequency_hz": "an identified mode above this means a bridged isolation, Hz (0: the facility's limit)",
+    "close_modes_pct": "predicted modes closer than this are graded on the shape subspace they span (their "
+                       "identified shapes may mix), % (0: off)",
     "bridge_max_std_pct": "... when its frequency uncertainty (1-sigma) is at most this, % (a vaguer one: WARN; "
                           "0: always ERROR)",
 }
