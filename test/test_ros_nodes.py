@@ -52,6 +52,21 @@ def test_imu_codec_matches_rclpy_serialization(frame_id):
     np.testing.assert_array_equal(xyz, [[1, 2, 3], [4, 5, 6]])
 
 
+def test_vectorised_decode_equals_message_by_message():
+    rng = np.random.default_rng(1)
+    stamps = 1.7e9 + np.sort(rng.uniform(0, 10, 50))
+    xyz = rng.normal(size=(50, 3))
+    for frame_id in ("A1", "A12", "x" * 13):
+        bufs = ImuEncoder(frame_id).encode_many(stamps, xyz)
+        t, a = decode_many(bufs)
+        one = np.array([decode(b) for b in bufs])
+        np.testing.assert_array_equal(t, one[:, 0])
+        np.testing.assert_array_equal(a, xyz)
+    mixed = ImuEncoder("A1").encode_many(stamps[:2], xyz[:2]) + ImuEncoder("sensor_long").encode_many(
+        stamps[2:4], xyz[2:4])
+    np.testing.assert_array_equal(decode_many(mixed)[1], xyz[:4])
+
+
 def test_model_node_latches_and_follows_payload(model):
     with bringup(["model", "probe"], name_suffix="_payload") as suite:
         probe, node = suite.node("probe"), suite.node("model")

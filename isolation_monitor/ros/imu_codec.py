@@ -65,8 +65,23 @@ def decode(buf: bytes) -> tuple[float, float, float, float]:
     return sec + nsec * 1e-9, x, y, z
 
 
+_TAIL = 96  # linear_acceleration (24 bytes) + its covariance (72) end every Imu message
+
+
 def decode_many(bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """Stamps (n,) and accelerations (n, 3) of a list of serialized Imu messages."""
-    rows = [decode(b) for b in bufs]
-    arr = np.array(rows, float).reshape(len(rows), 4)
-    return arr[:, 0], arr[:, 1:]
+    """Stamps (n,) and accelerations (n, 3) of a list of serialized Imu messages.
+
+    Messages of one length (one sensor: one frame id) are decoded in one numpy pass: the stamp sits at byte 4 and
+    linear_acceleration at `_TAIL` bytes before the end, whatever the frame id; mixed lengths go one by one.
+    """
+    if not bufs:
+        return np.zeros(0), np.zeros((0, 3))
+    n = len(bufs[0])
+    if n < _TAIL + 16 or any(len(b) != n for b in bufs):
+        arr = np.array([decode(b) for b in bufs], float).reshape(len(bufs), 4)
+        return arr[:, 0], arr[:, 1:]
+    raw = np.frombuffer(b"".join(bufs), np.uint8).reshape(len(bufs), n)
+    sec = raw[:, 4:8].copy().view("<i4")[:, 0]
+    nsec = raw[:, 8:12].copy().view("<u4")[:, 0]
+    xyz = raw[:, n - _TAIL:n - _TAIL + 24].copy().view("<f8")
+    return sec + nsec * 1e-9, xyz
