@@ -62,7 +62,7 @@ deviation_monitor:
   ros__parameters:
     # frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %
     frequency_warn_pct: 2.0
-    # ... above which a mode is ERROR, %
+    # frequency deviation above which a mode is ERROR, %
     frequency_error_pct: 5.0
     # MAC (on sensor-point shapes) below which a mode is WARN
     mac_warn: 0.8
@@ -76,15 +76,17 @@ deviation_monitor:
     missing_level: "WARN"
     # identified and predicted modes further apart than this are never paired, %
     pair_max_deviation_pct: 25.0
-    # ... nor modes whose MAC is below this
+    # identified and predicted modes whose MAC is below this are never paired
     pair_min_mac: 0.3
     # share of a sensor's samples missing above which the sensor is WARN, %
     gap_warn_pct: 5.0
-    # ... and ERROR, % (a sensor rejected by identification is always ERROR)
+    # share of a sensor's samples missing above which the sensor is ERROR, % (a sensor rejected by identification is
+    # always ERROR)
     gap_error_pct: 50.0
     # an identified mode above this means a bridged isolation, Hz (0: the facility's limit)
     max_frequency_hz: 0.0
-    # ... when its frequency uncertainty (1-sigma) is at most this, % (a vaguer one: WARN; 0: always ERROR)
+    # a mode above max_frequency_hz is ERROR only if its frequency uncertainty (1-sigma) is at most this, % (a vaguer
+    # one: WARN; 0: always ERROR)
     bridge_max_std_pct: 3.0
     # predicted modes closer than this are graded on the shape subspace they span (their identified shapes may mix), %
     # (0: off)

@@ -30,21 +30,22 @@ ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
 
 _THRESHOLD_HELP = {
     "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
-    "frequency_error_pct": "... above which a mode is ERROR, %",
+    "frequency_error_pct": "frequency deviation above which a mode is ERROR, %",
     "mac_warn": "MAC (on sensor-point shapes) below which a mode is WARN",
     "mac_error": "MAC below which a mode is ERROR",
     "damping_warn_pct": "damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)",
     "damping_error_pct": "damping change above which a mode is ERROR, % (0: off)",
     "missing_level": "level of a predicted mode not identified in a window: OK, WARN or ERROR",
     "pair_max_deviation_pct": "identified and predicted modes further apart than this are never paired, %",
-    "pair_min_mac": "... nor modes whose MAC is below this",
+    "pair_min_mac": "identified and predicted modes whose MAC is below this are never paired",
     "gap_warn_pct": "share of a sensor's samples missing above which the sensor is WARN, %",
-    "gap_error_pct": "... and ERROR, % (a sensor rejected by identification is always ERROR)",
+    "gap_error_pct": "share of a sensor's samples missing above which the sensor is ERROR, % (a sensor "
+                     "rejected by identification is always ERROR)",
     "max_frequency_hz": "an identified mode above this means a bridged isolation, Hz (0: the facility's limit)",
     "close_modes_pct": "predicted modes closer than this are graded on the shape subspace they span (their "
                        "identified shapes may mix), % (0: off)",
-    "bridge_max_std_pct": "... when its frequency uncertainty (1-sigma) is at most this, % (a vaguer one: WARN; "
-                          "0: always ERROR)",
+    "bridge_max_std_pct": "a mode above max_frequency_hz is ERROR only if its frequency uncertainty (1-sigma) "
+                          "is at most this, % (a vaguer one: WARN; 0: always ERROR)",
 }
 
 
