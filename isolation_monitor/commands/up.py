@@ -14,8 +14,8 @@ Start the rigid_body_model, modal_identifier and deviation_monitor nodes in this
 and show the latest /diagnostics on one screen. Ctrl-C stops everything cleanly.
 
   isolation-monitor up                              # the bundled facility, real sensors on its topics
-  isolation-monitor up --simulate --speed 20        # a simulated facility, 20x faster than real time
-  isolation-monitor up --simulate --fault S07:kz=0.5 --window 120
+  isolation-monitor up --simulate --speed 20 --rate 20 --window 240   # simulated, 20x faster than real time
+  isolation-monitor up --simulate --speed 20 --rate 20 --window 240 --fault S01:k=0.2 --fault S02:k=0.2
   isolation-monitor up --use-sim-time               # follow /clock, e.g. from `isolation-monitor replay --clock`
 
 Parameters of every node can be set with --params (a ROS parameter YAML such as
@@ -57,6 +57,9 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError("--speed and --fault need --simulate")
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise ConfigError(f"--domain-id must lie in 0..232, got {args.domain_id}")
+
+
+IN_PROCESS_MSG_RATE = 2000.0  # Imu msg/s one process carries from simulator to identifier without loss here
 
 
 def node_specs(args: argparse.Namespace) -> list:
@@ -110,6 +113,14 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _interrupt)
     tty = sys.stdout.isatty()
+    if args.simulate:
+        from ..io.config import default_facility_path, load_facility
+
+        n = len(load_facility(args.facility or default_facility_path()).sensors)
+        load = n * (args.rate or 200.0) * args.speed
+        if load > IN_PROCESS_MSG_RATE:
+            print(f"isolation-monitor up: warning: {load:.0f} Imu msg/s in one process is more than it carries "
+                  f"without loss (about {IN_PROCESS_MSG_RATE:.0f}); lower --speed or --rate", file=sys.stderr)
     with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
                  params_file=args.params, parameters=params) as suite:
         started = time.monotonic()
