@@ -82,3 +82,32 @@ def test_phase_topic_tags():
         pub.publish(String(data="sine sweep 5-2000 Hz"))
         assert suite.wait_until(lambda: len(node._shaker.phase) == 1, 5.0)
         assert node._shaker.tags(-1.0, 1.0) == ("phase:sine sweep 5-2000 Hz",)
+
+
+@pytest.mark.parametrize(("stamp_rate", "warned"), [(RATE, False), (1.25 * RATE, True)])
+def test_identifier_status_checks_the_stamp_rate(stamp_rate, warned):
+    """Stamps advancing at another rate than rate_hz (a misconfiguration) are reported."""
+    import time
+
+    sensors = load_facility(default_facility_path()).sensors
+    params = {"rate_hz": RATE, "window_s": 600.0, "worker": "thread", "sensor_reliable": True, "qos_depth": 1000}
+    with bringup([NodeSpec("identifier", parameters=params), "probe"], name_suffix="_rate") as suite:
+        node, probe = suite.node("identifier"), suite.node("probe")
+        pubs = [node.create_publisher(Imu, s.topic, sensor_qos(True, 1000)) for s in sensors]
+        encoders = [ImuEncoder(s.name) for s in sensors]
+        name = "isolation_monitor: identifier"
+        k = 0
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            for pub, enc in zip(pubs, encoders, strict=True):
+                for buf in enc.encode_many(10.0 + (k + np.arange(10)) / stamp_rate, np.zeros((10, 3))):
+                    pub.publish(buf)
+            k += 10
+            time.sleep(0.05)
+            st = probe.statuses.get(name)
+            if st is not None and "A4 stamp rate (Hz)" in st.values:
+                break
+        st = probe.statuses[name]
+        assert float(st.values["A1 stamp rate (Hz)"]) == pytest.approx(stamp_rate, rel=1e-3)
+        assert ("stamps say" in st.message) is warned
+        assert (st.level == 1) is warned

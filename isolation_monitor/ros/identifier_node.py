@@ -52,6 +52,7 @@ from .probe import IDENTIFIED_TOPIC
 
 IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
 WORKERS = ("process", "thread")
+RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
 def pipeline_config(values: Mapping[str, Any]):
@@ -187,6 +188,8 @@ class ModalIdentifierNode(ShellNode):
         self.window_count = 0
         self.errors: list[str] = []
         self._last_wall = np.full(n, np.nan)
+        # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
+        self._span = np.full((n, 3), np.nan)
         self._latest_stamp = float("nan")
         self.apply(values, set(values))
         self._shaker = ShakerLog(values["shaker_policy"])
@@ -274,6 +277,9 @@ class ModalIdentifierNode(ShellNode):
             self.received[i] += len(bufs)
             self._last_wall[i] = now
             self._latest_stamp = float(np.fmax(self._latest_stamp, stamps.max()))
+            count, first, last = self._span[i]
+            self._span[i] = (np.nan_to_num(count) + len(stamps), np.fmin(first, stamps.min()),
+                             np.fmax(last, stamps.max()))
             self._aligner.add(i, stamps, xyz)
         t, data = self._aligner.pop()
         if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread
@@ -315,15 +321,25 @@ class ModalIdentifierNode(ShellNode):
         now = time.monotonic()
         values = {"windows": str(self.window_count), "dropped samples": str(self.dropped_rows),
                   "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
-        silent = []
+        silent, off_rate = [], []
+        span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.sensors):
             values[f"{s.name} messages"] = str(int(self.received[i]))
             age = now - self._last_wall[i]
             if not np.isfinite(age) or age > self.silence_timeout_s:
                 silent.append(s.name)
+            count, first, last = span[i]
+            if count >= 10 and last > first:
+                rate = (count - 1) / (last - first)
+                values[f"{s.name} stamp rate (Hz)"] = f"{rate:.4g}"
+                if abs(rate / self.fs - 1) > RATE_TOLERANCE:
+                    off_rate.append(f"{s.name} at {rate:.4g} Hz")
         level, message = Level.OK, "receiving all sensors"
         if silent:
             level, message = Level.WARN, f"no messages from {', '.join(silent)}"
+        if off_rate:
+            level = Level.WARN
+            message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
         if self.dropped_rows:
             level, message = Level.WARN, f"{message}; {self.dropped_rows} samples dropped (identification too slow)"
         if self.errors:
