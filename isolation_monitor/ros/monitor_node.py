@@ -103,7 +103,6 @@ class DeviationMonitorNode(ShellNode):
         self.apply(values, set(values))
         self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS)
-        self._publish_ok(False)
 
     # -- parameters ----------------------------------------------------------------------------------------
     def validate(self, values: Mapping[str, Any]) -> None:
@@ -122,6 +121,8 @@ class DeviationMonitorNode(ShellNode):
                 ref = replace(ref, hardware_id=values["hardware_id"])
             self.reference = ref
             self._statuses = stale_statuses(ref, "waiting for the first identified window")
+            self._fresh = False
+            self._publish_ok(False)  # nothing graded against this facility yet
         if "diagnostics_period_s" in changed:
             if self._timer is not None:
                 self.destroy_timer(self._timer)

@@ -100,6 +100,7 @@ class SimulatorNode(ShellNode):
         self._muted = {self._facility.sensor_names.index(m) for m in values["mute"]}
         restart = changed - {"speed", "duration_s", "mute"}
         if restart or self._sim is None:
+            self._facility = facility_from_param(values["facility_file"])  # same sensors and topics (validated)
             self._sim = build_simulation(values)
             self._chunk_n = max(1, round(values["chunk_s"] * values["rate_hz"]))
             if self._clock_pub is not None:
