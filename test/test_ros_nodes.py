@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -49,6 +50,21 @@ def test_imu_codec_matches_rclpy_serialization(frame_id):
     t, xyz = decode_many(enc.encode_many(np.array([1.5, 2.25]), np.array([[1, 2, 3], [4, 5, 6.0]])))
     np.testing.assert_allclose(t, [1.5, 2.25])
     np.testing.assert_array_equal(xyz, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_vectorised_decode_equals_message_by_message():
+    rng = np.random.default_rng(1)
+    stamps = 1.7e9 + np.sort(rng.uniform(0, 10, 50))
+    xyz = rng.normal(size=(50, 3))
+    for frame_id in ("A1", "A12", "x" * 13):
+        bufs = ImuEncoder(frame_id).encode_many(stamps, xyz)
+        t, a = decode_many(bufs)
+        one = np.array([decode(b) for b in bufs])
+        np.testing.assert_array_equal(t, one[:, 0])
+        np.testing.assert_array_equal(a, xyz)
+    mixed = ImuEncoder("A1").encode_many(stamps[:2], xyz[:2]) + ImuEncoder("sensor_long").encode_many(
+        stamps[2:4], xyz[2:4])
+    np.testing.assert_array_equal(decode_many(mixed)[1], xyz[:4])
 
 
 def test_model_node_latches_and_follows_payload(model):
@@ -122,3 +138,9 @@ def test_bringup_leaves_no_threads_behind():
         with bringup(["model"], name_suffix=f"_cycle{i}") as suite:
             assert suite.node("model").model is not None
     assert threading.active_count() == before
+    # and no participant left in the graph: a fresh context on the same domain sees none of those nodes
+    with bringup(["probe"], name_suffix="_graph") as suite:
+        probe = suite.node("probe")
+        assert suite.wait_until(lambda: "isolation_monitor_probe_graph" in probe.get_node_names(), TIMEOUT)
+        time.sleep(1.0)
+        assert not [n for n in probe.get_node_names() if "_cycle" in n]
