@@ -19,8 +19,11 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ..core.assess import Assessment
+    from ..core.facility import Facility
     from ..core.model import RigidBodyModel
+    from ..core.pipeline import ModalPipeline, PipelineConfig
     from ..core.results import WindowResult
+    from ..io.bagread import ImuBag
 
 HELP = "identify the rigid-body modes in a bag and compare them with the model (the main offline job)"
 DESCRIPTION = """Identify the block's rigid-body modes in a rosbag2 recording (MCAP or sqlite3; a bag directory, a
@@ -80,7 +83,7 @@ class IdentificationThread:
     see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
     """
 
-    def __init__(self, pipeline: Any, depth: int = 4) -> None:
+    def __init__(self, pipeline: ModalPipeline, depth: int = 4) -> None:
         import queue
         import threading
 
@@ -185,7 +188,7 @@ def single_threaded_blas() -> Iterator[None]:
             set_(n)
 
 
-def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, offset_ns: int = 0,
+def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs: float, *, offset_ns: int = 0,
                  shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
                  ) -> Iterator[tuple[WindowResult, Assessment]]:
     """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects); shaker state
@@ -245,7 +248,7 @@ def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, off
         raise damage
 
 
-def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: Analysis, *,
+def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
             on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
             shaker_policy: str = "tag", rate_hz: float | None = None) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
@@ -285,7 +288,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: An
     return result
 
 
-def check_self_description(bag: Any, facility: Any) -> None:
+def check_self_description(bag: ImuBag, facility: Facility) -> None:
     """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this one:
     same name and sensor positions within 1 mm. Topic names alone are often generic."""
     import numpy as np
