@@ -233,3 +233,16 @@ def test_a_bag_describing_another_facility_is_refused(tmp_path, capsys):
     assert code == 2 and "describes facility 'spacecraft-shaker-350t'" in err and err.count("\n") == 1
     code, _, err = run_cli([str(BUNDLED), "--facility", str(moved)], capsys)
     assert code == 2 and "describes sensors A1 at other positions" in err
+
+
+def test_bundled_degraded_bag_flags_roll_with_a_tighter_frequency_threshold(tmp_path, capsys):
+    """S07 lost half its vertical stiffness: truth roll -1.57 %, pitch and heave -0.65 %, the rest unchanged."""
+    out = tmp_path / "s07.json"
+    bag = share_dir() / "bags" / "degraded_S07.mcap"
+    code, _, err = run_cli([str(bag), "--json", str(out), "--quiet", "--threshold", "frequency_warn_pct=1.0"], capsys)
+    assert code == 0, err
+    modes = {m["index"]: m for m in json.loads(out.read_text())["summary"]["modes"]}
+    assert modes[2]["worst_level"] == "WARN" and modes[2]["deviation_pct"] == pytest.approx(-1.57, abs=0.4)
+    assert all(modes[i]["worst_level"] == "OK" for i in (4, 5, 6))
+    code, _, err = run_cli([str(bag), "--threshold", "frequency_warn_pct"], capsys)
+    assert code == 2 and "expected NAME=VALUE" in err

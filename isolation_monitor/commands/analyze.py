@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ..core.assess import Assessment
+    from ..core.assess import Assessment, Thresholds
     from ..core.facility import Facility
     from ..core.model import RigidBodyModel
     from ..core.pipeline import ModalPipeline, PipelineConfig
@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shaker-policy", choices=("tag", "skip_running", "only_running"), default="tag",
                         help="windows and the shaker state recorded on /shaker/running: 'tag' assesses all (default), "
                         "'skip_running' only ambient ones, 'only_running' only those with the shaker on")
+    parser.add_argument("--threshold", action="append", default=[], metavar="NAME=VALUE",
+                        help="change an assessment threshold, as the deviation_monitor node's parameter of the same "
+                        "name, e.g. frequency_warn_pct=1.5 or missing_level=ERROR (repeatable)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
 
 
@@ -189,8 +192,8 @@ def single_threaded_blas() -> Iterator[None]:
 
 
 def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs: float, *, offset_ns: int = 0,
-                 shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
-                 ) -> Iterator[tuple[WindowResult, Assessment]]:
+                 shaker_policy: str = "tag", thresholds: Thresholds | None = None,
+                 on_progress: Callable[[int], None] | None = None) -> Iterator[tuple[WindowResult, Assessment]]:
     """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects); shaker state
     recorded in the bag tags the windows as the identifier node does. On a damaged bag every window whose data
     came before the damage is yielded, then the error is raised."""
@@ -206,7 +209,6 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
     aligner = StreamAligner(n, fs, max_delay_s=bag.chunk_messages / (n * fs) + 1.0)
     shaker = ShakerLog(shaker_policy)
-    thresholds = getattr(config, "thresholds", None)
     worker = IdentificationThread(ModalPipeline(model, fs, config))
 
     def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:
@@ -250,7 +252,8 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
             on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag", rate_hz: float | None = None) -> Analysis:
+            shaker_policy: str = "tag", rate_hz: float | None = None,
+            thresholds: Thresholds | None = None) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
     every finished window in `result`."""
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
@@ -276,7 +279,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
         with single_threaded_blas():
             try:
                 for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
-                                                       shaker_policy=shaker_policy, on_progress=count):
+                                                       shaker_policy=shaker_policy, thresholds=thresholds,
+                                                       on_progress=count):
                     result.records.append((window, assessment))
                     if on_window is not None:
                         on_window(window, assessment)
@@ -310,6 +314,28 @@ def check_self_description(bag: ImuBag, facility: Facility) -> None:
         detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
         raise DataError(f"{bag.path}: facility {facility.name!r} does not match this bag: its {SIM_TRUTH_TOPIC} "
                         f"describes {detail} (wrong --facility?)")
+
+
+def parse_thresholds(items: list[str]) -> Thresholds:
+    """Thresholds from NAME=VALUE strings (the deviation_monitor's parameter names); ConfigError on a bad one."""
+    from dataclasses import fields, replace
+
+    from ..core.assess import Thresholds
+    from ..core.errors import ConfigError
+    from ..core.results import Level
+
+    names = [f.name for f in fields(Thresholds)]
+    changes: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in names:
+            raise ConfigError(f"--threshold {item!r}: expected NAME=VALUE with NAME one of {', '.join(names)}")
+        try:
+            changes[name] = Level[text.strip().upper()] if name == "missing_level" else float(text)
+        except (KeyError, ValueError):
+            raise ConfigError(f"--threshold {item!r}: {text!r} is not a valid value for {name}") from None
+    return replace(Thresholds(), **changes)
 
 
 def _progress_bar(total: int, enabled: bool) -> Any:
@@ -427,6 +453,7 @@ def run(args: argparse.Namespace) -> int:
     config = PipelineConfig(**overrides)
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
+    thresholds = parse_thresholds(args.threshold)
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     result = Analysis(facility=facility.name, bag=str(args.bag))
@@ -447,7 +474,7 @@ def run(args: argparse.Namespace) -> int:
     failure: BaseException | None = None
     try:
         analyze(args.bag, model, config, result, on_window=on_window, progress=True,
-                shaker_policy=args.shaker_policy, rate_hz=args.rate)
+                shaker_policy=args.shaker_policy, rate_hz=args.rate, thresholds=thresholds)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:
