@@ -157,3 +157,34 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
         f_live = sorted(m.frequency_hz for m in w_live.modes)
         f_off = sorted(m["frequency_hz"] for m in w_off["modes"])
         assert f_live == pytest.approx(f_off, rel=1e-9, abs=1e-12)
+
+
+def test_replay_loop_keeps_the_clock_running_forward(tmp_path, ros_context):
+    from isolation_monitor.ros.replay import replay
+
+    bag = write_imu_bag(tmp_path / "bag", random_sensor_data(1.0, 50.0, seed=8))
+    node = rclpy.create_node("bags_test_loop_sink", context=ros_context)
+    got: list[float] = []
+    clock: list[float] = []
+    for s in FACILITY.sensors:  # replay waits for a subscriber on every topic
+        node.create_subscription(Imu, s.topic, lambda m, t=s.topic: got.append(t), RELIABLE)
+    node.create_subscription(Clock, "/clock", lambda m: clock.append(m.clock.sec + m.clock.nanosec * 1e-9), 100)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.01)
+
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        stats = replay(bag, rate=2.0, clock=True, loop=True, max_loops=2, wait_s=10.0, on_status=lambda _: None)
+        time.sleep(0.5)
+    finally:
+        stop.set()
+        spinner.join()
+    assert stats.loops == 2 and stats.messages == 2 * 4 * 50
+    assert len(got) == 400  # both loops, every topic
+    assert np.all(np.diff(clock) > 0) and clock[-1] - clock[0] > 1.9  # two spans of ~1 s, never backwards
