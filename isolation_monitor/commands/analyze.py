@@ -71,6 +71,7 @@ class Analysis:
     offset_ns: int = 0
     first_stamp_s: float = 0.0
     error: str | None = None
+    shown: tuple[WindowResult, Assessment] | None = None  # the window the report details, with stabilisation
 
 
 SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
@@ -281,7 +282,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                 for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
                                                        shaker_policy=shaker_policy, thresholds=thresholds,
                                                        on_progress=count):
-                    result.records.append((window, assessment))
+                    keep(result, window, assessment)
                     if on_window is not None:
                         on_window(window, assessment)
             finally:
@@ -290,6 +291,18 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def keep(result: Analysis, window: WindowResult, assessment: Assessment) -> None:
+    """Record a window without its stabilisation data (memory stays small however long the bag), except for the
+    one the report's single-window figures will show: the window pairing most modes, the latest on ties."""
+    from dataclasses import replace
+
+    from ..io.report import paired
+
+    if result.shown is None or paired((window, assessment)) >= paired(result.shown):
+        result.shown = (window, assessment)
+    result.records.append((replace(window, stabilisation=None), assessment))
 
 
 def check_self_description(bag: ImuBag, facility: Facility) -> None:
@@ -509,6 +522,6 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
 
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
         page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes,
-                            t0=result.first_stamp_s)
+                            t0=result.first_stamp_s, shown=result.shown)
         if args.json != "-":
             print(f"report: {page}")

@@ -49,10 +49,10 @@ def _save(fig, path: Path) -> bytes:
     return data
 
 
-def representative(records: Sequence[Record]) -> int:
-    """The window the single-window figures show: the one pairing most predicted modes, latest on ties."""
-    best = max(range(len(records)), key=lambda k: (sum(m.identified is not None for m in records[k][1].matches), k))
-    return int(best)
+def paired(record: Record) -> int:
+    """How many predicted modes a window paired: the single-window figures show the window pairing most (latest
+    on ties)."""
+    return sum(m.identified is not None for m in record[1].matches)
 
 
 # --- figures --------------------------------------------------------------------------------------------------
@@ -73,7 +73,7 @@ def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("model order")
     ax.set_title(f"Stabilisation diagram, window {_since(window.start_s, t0, 0)}-{_since(window.end_s, t0, 0)} s")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
@@ -270,15 +270,16 @@ def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
 
 
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
-                 summary: dict, notes: Sequence[str] = (), t0: float | None = None) -> Path:
-    """Write `out_dir/index.html` and its PNG figures; returns the page's path."""
+                 summary: dict, notes: Sequence[str] = (), t0: float | None = None,
+                 shown: Record | None = None) -> Path:
+    """Write `out_dir/index.html` and its PNG figures; returns the page's path. `shown` is the window of the
+    single-window figures with its stabilisation data (default: the record pairing most modes)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, bytes]] = []
     t0 = records[0][0].start_s if t0 is None and records else (t0 or 0.0)
     if records:
-        k = representative(records)
-        w, a = records[k]
+        w, a = shown or max(reversed(records), key=paired)
         which = f"window {_since(w.start_s, t0, 0)}-{_since(w.end_s, t0, 0)} s (the one pairing most modes)"
         figures = [
             ("stabilisation.png", f"Stabilisation diagram, {which}", stabilisation_figure(
