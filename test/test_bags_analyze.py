@@ -246,3 +246,17 @@ def test_bundled_degraded_bag_flags_roll_with_a_tighter_frequency_threshold(tmp_
     assert all(modes[i]["worst_level"] == "OK" for i in (4, 5, 6))
     code, _, err = run_cli([str(bag), "--threshold", "frequency_warn_pct"], capsys)
     assert code == 2 and "expected NAME=VALUE" in err
+
+
+def test_a_recording_with_a_two_day_gap_is_analysed_on_both_sides(tmp_path, capsys):
+    """Segments days apart in one folder: windows on both sides, and no two days of NaN rows in between."""
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    write_imu_bag(folder / "rec_0000", random_sensor_data(700.0, 10.0, seed=10))
+    after = {t: (s + 2 * 86400.0, x) for t, (s, x) in random_sensor_data(700.0, 10.0, seed=11).items()}
+    write_imu_bag(folder / "rec_0001", after)
+    out = tmp_path / "gap.json"
+    code, _, err = run_cli([str(folder), "--window", "600", "--overlap", "0", "--json", str(out), "--quiet"], capsys)
+    assert code == 0, err
+    starts = [w["start_s"] for w in json.loads(out.read_text())["windows"]]
+    assert len(starts) == 2 and starts[1] - starts[0] == pytest.approx(2 * 86400.0, abs=1.0)

@@ -192,3 +192,13 @@ def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
     got, _, _ = read_all(bag)
     assert len(got[0][0]) == 50
     shutil.rmtree(bag)
+
+
+def test_sensors_on_different_clocks_are_refused(tmp_path):
+    data = random_sensor_data(2.0, 50.0, seed=9)
+    t, xyz = data[FACILITY.sensors[2].topic]
+    data[FACILITY.sensors[2].topic] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
+    bag = write_imu_bag(tmp_path / "bag", data)
+    with ImuBag(bag, FACILITY) as b, pytest.raises(BagError, match=r"stamps of A3 start 1\.7e\+09 s after .*"
+                                                                   r"not synchronised"):
+        b.sample_rate()

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from ..core.model import RigidBodyModel
     from ..core.pipeline import ModalPipeline, PipelineConfig
     from ..core.results import WindowResult
-    from ..io.bagread import ImuBag
+    from ..io.bagread import ImuBag, SensorChunk
 
 HELP = "identify the rigid-body modes in a bag and compare them with the model (the main offline job)"
 DESCRIPTION = """Identify the block's rigid-body modes in a rosbag2 recording (MCAP or sqlite3; a bag directory, a
@@ -78,6 +78,7 @@ SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
 SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
 _END = object()
+_RESET = object()
 
 
 class IdentificationThread:
@@ -87,11 +88,12 @@ class IdentificationThread:
     see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
     """
 
-    def __init__(self, pipeline: ModalPipeline, depth: int = 4) -> None:
+    def __init__(self, make_pipeline: Callable[[], ModalPipeline], depth: int = 4) -> None:
         import queue
         import threading
 
-        self.pipeline = pipeline
+        self._make = make_pipeline
+        self.pipeline = make_pipeline()
         self._in: queue.Queue = queue.Queue(maxsize=depth)
         self._out: queue.Queue = queue.Queue()
         self._empty = queue.Empty
@@ -102,6 +104,9 @@ class IdentificationThread:
     def _run(self) -> None:
         try:
             while (item := self._in.get()) is not None:
+                if item is _RESET:
+                    self.pipeline = self._make()
+                    continue
                 for window in self.pipeline.push(*item):
                     self._out.put(window)
         except BaseException as exc:  # handed to the caller's thread, which re-raises it
@@ -112,6 +117,10 @@ class IdentificationThread:
         """Queue rows for the pipeline (waits while `depth` chunks are pending)."""
         if len(t):
             self._put((t, rows))
+
+    def reset(self) -> None:
+        """Start a fresh pipeline after the rows queued so far (across a gap in the recording)."""
+        self._put(_RESET)
 
     def _put(self, item: Any) -> None:
         while self._thread.is_alive():
@@ -208,9 +217,11 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     n = len(model.facility.sensors)
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
-    aligner = StreamAligner(n, fs, max_delay_s=bag.chunk_messages / (n * fs) + 1.0)
+    delay_s = bag.chunk_messages / (n * fs) + 1.0
+    aligner = StreamAligner(n, fs, max_delay_s=delay_s)
     shaker = ShakerLog(shaker_policy)
-    worker = IdentificationThread(ModalPipeline(model, fs, config))
+    worker = IdentificationThread(lambda: ModalPipeline(model, fs, config))
+    newest = -math.inf
 
     def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:
         for window in windows:
@@ -222,8 +233,14 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     damage: IsolationMonitorError | None = None
     try:
         for chunk in bag.chunks():
-            for c in chunk:
-                aligner.add(c.sensor, c.stamps, c.xyz)
+            for k, part in enumerate(split_at_gaps(chunk, newest, config.window_s)):
+                if k:  # a gap longer than a window: no window spans it, and the aligner would fill it with NaN
+                    worker.submit(*aligner.flush())
+                    worker.reset()
+                    aligner = StreamAligner(n, fs, max_delay_s=delay_s)
+                for c in part:
+                    aligner.add(c.sensor, c.stamps, c.xyz)
+                    newest = max(newest, float(c.stamps.max()))
             for topic, ts, msg in bag.side_messages:
                 t = (ts - offset_ns) * 1e-9
                 if topic == SHAKER_RUNNING_TOPIC:
@@ -249,6 +266,28 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
         raise
     if damage is not None:
         raise damage
+
+
+def split_at_gaps(chunk: list[SensorChunk], newest: float, gap_s: float) -> list[list[SensorChunk]]:
+    """The chunk's data in pieces separated by gaps in the stamps longer than `gap_s` (also after `newest`, the
+    latest stamp seen before); one piece when there is none. A piece may be empty (a gap right at the start)."""
+    import itertools
+
+    import numpy as np
+
+    from ..io.bagread import SensorChunk
+
+    stamps = np.unique(np.concatenate([c.stamps for c in chunk] + ([np.array([newest])] if math.isfinite(newest)
+                                                                   else [])))
+    jumps = np.flatnonzero(np.diff(stamps) > gap_s)
+    if not jumps.size:
+        return [chunk]
+    edges = [-math.inf, *(0.5 * (stamps[jumps] + stamps[jumps + 1])).tolist(), math.inf]
+    pieces = []
+    for lo, hi in itertools.pairwise(edges):
+        masks = [(c, (c.stamps >= lo) & (c.stamps < hi)) for c in chunk]
+        pieces.append([SensorChunk(c.sensor, c.stamps[m], c.xyz[m]) for c, m in masks if m.any()])
+    return pieces
 
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,

@@ -224,6 +224,7 @@ class ImuBag:
             read, verified = self.messages_read, self.verified
             chunks = self._decode_batch(batch)
             self.messages_read, self.verified = read, verified
+            self._check_clocks(chunks)
             steps = np.concatenate([np.diff(np.sort(c.stamps)) for c in chunks])
             steps = steps[steps > 0]
             if not steps.size:
@@ -235,6 +236,20 @@ class ImuBag:
             conn, ts, raw = batch[0]
             self._probed = (rate, int(ts), self._deserialise(conn, raw)[0])
         return self._probed
+
+    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> None:
+        """The sensors' first header stamps must agree (a sensor on another clock would put its samples hours or
+        years away on the common grid, and the aligner would fill the gap with NaN rows)."""
+        first = {}
+        for c in chunks:
+            if np.isfinite(c.stamps).any():
+                first[c.sensor] = min(first.get(c.sensor, np.inf), float(np.nanmin(c.stamps)))
+        if len(first) > 1:
+            lo, hi = min(first, key=first.get), max(first, key=first.get)
+            if first[hi] - first[lo] > tolerance_s:
+                names = self.facility.sensor_names
+                raise BagError(f"{self.path}: header stamps of {names[hi]} start {first[hi] - first[lo]:.6g} s after "
+                               f"those of {names[lo]}: the sensors' clocks are not synchronised")
 
     def sample_rate(self) -> float:
         """The sensors' sample rate (Hz) from the median step of the first header stamps of each sensor."""
