@@ -137,19 +137,21 @@ def test_too_few_sensors_is_unobservable(model, record):
 def test_decimation_keeps_the_band_and_removes_what_would_alias():
     fs, q, band = 200.0, 18, 4.4
     t = np.arange(36000) / fs
-    x = np.vstack([np.sin(2 * np.pi * 1.5 * t), np.sin(2 * np.pi * 9.0 * t) + 3.0 + 0.01 * t])
+    x = np.column_stack([np.sin(2 * np.pi * 1.5 * t), np.sin(2 * np.pi * 9.0 * t) + 3.0 + 0.01 * t,
+                         np.sin(2 * np.pi * 4.0 * t)])
     y = decimate(x, q, fs, band)
-    assert y.shape == (2, 2000)
-    ty = t[::q][:2000]
-    assert np.allclose(y[0, 100:-100], np.sin(2 * np.pi * 1.5 * ty[100:-100]), atol=5e-3)
-    assert np.max(np.abs(y[1, 100:-100])) < 5e-3  # 9 Hz (would alias to 2.1 Hz), mean and trend all gone
+    assert y.shape == (2000, 3)
+    ty = t[::q][:2000] + (6 - 1) / 2 / fs  # the block-mean stage (6 samples) delays by 2.5 samples
+    assert np.allclose(y[100:-100, 0], np.sin(2 * np.pi * 1.5 * ty[100:-100]), atol=5e-3)
+    assert np.allclose(y[100:-100, 2], np.sin(2 * np.pi * 4.0 * ty[100:-100]), atol=5e-3)  # droop undone
+    assert np.max(np.abs(y[100:-100, 1])) < 5e-3  # 9 Hz (would alias to 2.1 Hz), mean and trend all gone
 
 
 def test_fill_and_split_interpolates_short_runs_only():
-    x = np.arange(20.0)[None, :].repeat(2, axis=0)
-    x[:, 5:7] = np.nan
-    x[1, 12:16] = np.nan
+    x = np.arange(20.0)[:, None].repeat(2, axis=1)
+    x[5:7] = np.nan
+    x[12:16, 1] = np.nan
     segments, gaps, filled = fill_and_split(x, max_fill=2, min_len=3)
     assert gaps == 2 and filled == 2
-    assert np.allclose(x[:, 5:7], [[5, 6], [5, 6]])
+    assert np.allclose(x[5:7], [[5, 5], [6, 6]])
     assert segments == [(0, 12), (16, 20)]

@@ -87,26 +87,31 @@ def observability(h: np.ndarray) -> tuple[int, float]:
 
 
 def channel_faults(x: np.ndarray, cfg: PreprocessConfig) -> list[str]:
-    """Per channel of x (channels, samples, NaN where missing): '' or 'stuck' / 'clipped' / 'no signal'."""
+    """Per row of x (channels, samples; NaN where missing): '' or 'no data' / 'no signal' / 'stuck' /
+    'clipped'. Channel-major so that every reduction runs along contiguous memory."""
+    if np.isnan(x.sum()):
+        finite = np.isfinite(x)
+        count = finite.sum(axis=1)
+        lo = np.where(finite, x, np.inf).min(axis=1)
+        hi = np.where(finite, x, -np.inf).max(axis=1)
+        pairs = np.count_nonzero(finite[:, 1:] & finite[:, :-1], axis=1)
+    else:
+        count = np.full(x.shape[0], x.shape[1])
+        lo, hi = x.min(axis=1), x.max(axis=1)
+        pairs = count - 1
     out = []
-    for row in x:
-        v = row[np.isfinite(row)]
-        if v.size < 3:
+    for c, row in enumerate(x):
+        rail = max(3, int(cfg.clip_fraction * count[c]))
+        if count[c] < 3:
             out.append("no data")
-            continue
-        lo, hi = float(v.min()), float(v.max())
-        if hi - lo <= 1e-12 * max(abs(hi), 1.0):
+        elif hi[c] - lo[c] <= 1e-12 * max(abs(hi[c]), 1.0):
             out.append("no signal")
-            continue
-        d = np.diff(v)
-        if np.count_nonzero(d == 0) >= cfg.stuck_fraction * d.size:
+        elif np.count_nonzero(row[1:] == row[:-1]) >= cfg.stuck_fraction * max(pairs[c], 1):
             out.append("stuck")
-            continue
-        rail = max(3, int(cfg.clip_fraction * v.size))
-        if np.count_nonzero(v >= hi) >= rail or np.count_nonzero(v <= lo) >= rail:
+        elif np.count_nonzero(row == hi[c]) >= rail or np.count_nonzero(row == lo[c]) >= rail:
             out.append("clipped")
-            continue
-        out.append("")
+        else:
+            out.append("")
     return out
 
 
@@ -117,20 +122,21 @@ def _runs(mask: np.ndarray) -> np.ndarray:
 
 
 def fill_and_split(x: np.ndarray, max_fill: int, min_len: int) -> tuple[list[tuple[int, int]], int, int]:
-    """Bridge short NaN runs of x (channels, samples) in place by linear interpolation; split at long ones.
+    """Bridge short NaN runs of x (samples, channels; any memory layout) in place by linear interpolation;
+    split at long ones.
 
     Returns the kept (start, stop) segments (each at least `min_len` samples), the number of gaps and the
     number of samples filled.
     """
-    n = x.shape[1]
-    bad = np.isnan(x).any(axis=0)
+    n = x.shape[0]
+    bad = np.isnan(x).any(axis=1)
     runs = _runs(bad)
     filled = 0
     cuts = []
     for a, b in runs:
         if b - a <= max_fill and a > 0 and b < n:
             w = (np.arange(a, b) - (a - 1)) / (b - a + 1)
-            x[:, a:b] = x[:, a - 1, None] + w[None, :] * (x[:, b, None] - x[:, a - 1, None])
+            x[a:b] = x[a - 1] + w[:, None] * (x[b] - x[a - 1])
             filled += b - a
         else:
             cuts.append((a, b))
@@ -145,45 +151,73 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int) -> tuple[list[tup
     return segments, len(runs), filled
 
 
+def _pre_factor(q: int) -> int:
+    """Largest divisor p of q with p <= q/3: the block-mean stage leaves at least 3x for the exact stage."""
+    return max([p for p in range(1, q // 3 + 1) if q % p == 0] or [1])
+
+
 def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
-    """Detrend x (channels, samples), low-pass it (flat to `band_hz`, cosine roll-off to the new Nyquist) and
-    keep every q-th sample, exactly in the frequency domain. Returns (channels, samples // q)."""
-    n = x.shape[1]
-    tt = np.linspace(-1.0, 1.0, n)
-    mean = x.mean(axis=1)
-    slope = (x @ tt) / max(float(tt @ tt), 1e-300)
-    y = x - mean[:, None] - slope[:, None] * tt[None, :]
+    """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (samples // q, channels).
+
+    Two stages: a block mean over p samples (p | q, p <= q/3; a sinc pre-filter that aliases only what lies
+    near multiples of fs/p, far above the band), then an exact frequency-domain low-pass by q/p that undoes the
+    block mean's in-band droop, is flat to `band_hz` and rolls off (cosine²) to zero at the new Nyquist.
+    """
+    n = x.shape[0]
+    p = _pre_factor(q)
+    r = q // p
     n_out = n // q
-    if q == 1:
-        return y[:, :n_out]
+    xc = x.T  # channel-major work (a free view when x is the transpose of a channel-major array)
+    y = xc[:, : n_out * q].reshape(xc.shape[0], n_out * r, p).mean(axis=2) if p > 1 else xc
+    # The block mean of a straight line is a straight line: detrending after it is the same, and cheaper.
+    tt = np.linspace(-1.0, 1.0, y.shape[1])
+    y = y - y.mean(axis=1, keepdims=True) - np.outer((y @ tt) / max(float(tt @ tt), 1e-300), tt)
+    if r == 1:
+        return y[:, :n_out].T
     k = scipy.fft.next_fast_len(n_out, real=True)
-    m = k * q
+    m = k * r
     spec = scipy.fft.rfft(y, n=m, axis=1)[:, : k // 2 + 1]
-    f = np.arange(spec.shape[1]) * fs / m
+    f = np.arange(spec.shape[1]) * fs / (m * p)
     nyq = fs / q / 2.0
     gain = np.where(f <= band_hz, 1.0, np.cos(0.5 * np.pi * np.clip((f - band_hz) / (nyq - band_hz), 0, 1)) ** 2)
-    return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, :n_out] * (k / m)
+    if p > 1:
+        arg = np.pi * f / fs
+        droop = np.ones_like(f)
+        droop[1:] = np.sin(p * arg[1:]) / (p * np.sin(arg[1:]))
+        gain = gain / droop
+    return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, :n_out].T * (k / m)
 
 
-def _loo_residuals(y: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
-    """Leave-one-sensor-out check: fit q̈ to the other sensors and predict this one.
+def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
+    """Leave-one-sensor-out check from the in-band channel covariance `cov` (channels x channels).
 
-    Per sensor: (residual ratio of its prediction, residual ratio of the others' own fit, per-axis gain of
-    the measurement on the prediction). A faulty sensor is the one whose removal leaves the rest consistent.
+    Fit q̈ to the other sensors and predict this one; per sensor: (residual ratio of its prediction, residual
+    ratio of the others' own fit, per-axis gain of the measurement on the prediction). Every sum of squares is
+    trace(W cov Wᵀ) for a linear map W, so no pass over the samples is needed. A faulty sensor is the one
+    whose removal leaves the rest consistent.
     """
+    n_ch = cov.shape[0]
     out = {}
     for s in sensors:
         others = [c for o in sensors if o != s for c in range(3 * o, 3 * o + 3)]
         own = list(range(3 * s, 3 * s + 3))
         if observability(h[others])[0] < 6:
             continue
-        qhat = np.linalg.lstsq(h[others], y[others], rcond=None)[0]
-        pred = h[own] @ qhat
-        meas = y[own]
-        fit = h[others] @ qhat
-        ratio = float(np.sqrt(np.sum((meas - pred) ** 2) / max(np.sum(pred * pred), 1e-300)))
-        rest = float(np.sqrt(np.sum((y[others] - fit) ** 2) / max(np.sum(fit * fit), 1e-300)))
-        gain = np.sum(meas * pred, axis=1) / np.maximum(np.sum(pred * pred, axis=1), 1e-300)
+        fit_q = np.zeros((6, n_ch))
+        fit_q[:, others] = np.linalg.pinv(h[others])
+        sel_own = np.zeros((3, n_ch))
+        sel_own[:, own] = np.eye(3)
+        sel_oth = np.zeros((len(others), n_ch))
+        sel_oth[:, others] = np.eye(len(others))
+        pred = h[own] @ fit_q
+        fit = h[others] @ fit_q
+
+        def ss(w: np.ndarray) -> np.ndarray:
+            return np.einsum("ij,jk,ik->i", w, cov, w)
+
+        ratio = float(np.sqrt(ss(sel_own - pred).sum() / max(ss(pred).sum(), 1e-300)))
+        rest = float(np.sqrt(ss(sel_oth - fit).sum() / max(ss(fit).sum(), 1e-300)))
+        gain = np.einsum("ij,jk,ik->i", sel_own, cov, pred) / np.maximum(ss(pred), 1e-300)
         out[s] = (ratio, rest, gain)
     return out
 
@@ -209,13 +243,14 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     fs_a = fs / q
     scale = length_scale(sensor_map)
     h_all = scaled_map(sensor_map, scale)
-    x = np.array(data.T, dtype=float, order="C")
-    nan = np.isnan(x)
-    sensor_nan = nan.reshape(n_s, 3, n).any(axis=1)
+    xt = np.array(data.T, dtype=float, order="C")  # channel-major copy: fast reductions, safe to fill in place
+    x = xt.T
+    has_nan = bool(np.isnan(xt.sum()))
+    sensor_nan = np.isnan(xt).reshape(n_s, 3, n).any(axis=1) if has_nan else np.zeros((n_s, n), bool)
     gap_frac = sensor_nan.mean(axis=1)
     # Rows where every sensor is missing are window gaps; only what a sensor misses alone counts against it.
     alone = (sensor_nan & ~sensor_nan.all(axis=0)).mean(axis=1)
-    faults = channel_faults(x, cfg)
+    faults = channel_faults(xt, cfg)
     reasons: dict[int, str] = {}
     for s in range(n_s):
         bad_axes = [(a, faults[3 * s + a]) for a in range(3) if faults[3 * s + a]]
@@ -227,20 +262,19 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     used = [s for s in range(n_s) if s not in reasons]
     notes: list[str] = []
     cols = [c for s in used for c in range(3 * s, 3 * s + 3)]
-    xs = x[cols]
+    xs = x if len(cols) == n_ch else xt[cols].T
     segments_idx, n_gaps, n_filled = fill_and_split(xs, round(cfg.max_fill_s * fs),
                                                     max(int(np.ceil(cfg.min_segment_s * fs)), 4 * q))
     if n_filled:
         notes.append(f"filled {n_filled} samples ({n_filled / fs:.2f} s) in short gaps")
-    dec = [decimate(xs[:, a:b], q, fs, band_hz) for a, b in segments_idx] if cols else []
+    dec = [decimate(xs[a:b], q, fs, band_hz) for a, b in segments_idx] if cols else []
     residual: dict[int, float] = {}
     warn: dict[int, str] = {}
     if dec:
-        y_all = np.concatenate(dec, axis=1)
-        y = np.zeros((n_ch, y_all.shape[1]))
-        y[cols] = y_all
+        cov = np.zeros((n_ch, n_ch))
+        cov[np.ix_(cols, cols)] = sum(d.T @ d for d in dec)
         while True:
-            res = _loo_residuals(y, h_all, used)
+            res = _loo_residuals(cov, h_all, used)
             if not res:
                 break
             residual.update({s: r for s, (r, _, _) in res.items()})
@@ -275,7 +309,7 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
         pinv = np.linalg.pinv(h_all[cols_used])
         pos = {c: i for i, c in enumerate(cols)}
         rows = [pos[c] for c in cols_used]
-        segs = tuple(np.ascontiguousarray((pinv @ d[rows]).T) for d in dec)
+        segs = tuple(d[:, rows] @ pinv.T for d in dec)
         qq = np.concatenate(segs)
         exc = float(np.sqrt(np.mean(np.sum(qq[:, :3] ** 2, axis=1))))
     quality = DataQuality(channels=channels, n_samples=n, fs_hz=fs, analysis_fs_hz=fs_a, gaps=n_gaps,

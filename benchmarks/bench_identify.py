@@ -1,0 +1,218 @@
+"""Identification benchmark: ModalPipeline vs PyOMA2's automatic SSI-cov on simulated reference-facility data.
+
+Each seed is one 600 s window of the default simulation (ambient ground and force noise, 1 µg/√Hz sensors,
+4 triaxial sensors at 200 Hz). Prints detection, spurious modes, frequency/damping errors against their targets,
+MAC on sensor-point translations, 95 % interval coverage, time and peak memory per window, and the same figures
+for PyOMA2 (benchmarks/requirements.txt) on the same windows in the same run.
+
+    .venv/bin/python benchmarks/bench_identify.py            # 24 seeds, with PyOMA2
+    .venv/bin/python benchmarks/bench_identify.py --quick    # 5 seeds (< 60 s)
+
+BLAS is pinned to one thread for both tools: the machine is shared, and multi-threaded BLAS on small
+matrices only adds contention.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import argparse
+import logging
+import time
+import tracemalloc
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.pipeline import ModalPipeline
+from isolation_monitor.core.preprocess import decimation_factor
+from isolation_monitor.core.simulate import simulate
+from isolation_monitor.core.ssi import mac
+from isolation_monitor.io.config import default_facility_path, load_facility
+
+FS = 200.0
+WINDOW_S = 600.0
+
+
+@dataclass
+class Tally:
+    """Per-window outcomes of one method against the truth."""
+
+    n_modes: int
+    found_all: list[bool] = field(default_factory=list)
+    spurious_free: list[bool] = field(default_factory=list)
+    close_separated: list[bool] = field(default_factory=list)
+    f_err: list[np.ndarray] = field(default_factory=list)
+    z_err: list[np.ndarray] = field(default_factory=list)
+    macs: list[np.ndarray] = field(default_factory=list)
+    zscore: list[np.ndarray] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+
+    def add(self, truth, h, freqs, damps, sensor_shapes, f_std, band, seconds):
+        """Match identified modes to the true ones (±5 % in frequency, best MAC on sensor translations)."""
+        fe, ze, mc, zs = (np.full(self.n_modes, np.nan) for _ in range(4))
+        taken = set()
+        for i, m in enumerate(truth):
+            ref = h @ m.shape
+            best = None
+            for j, f in enumerate(freqs):
+                if j in taken or abs(f / m.frequency_hz - 1) > 0.05:
+                    continue
+                c = mac(np.real(sensor_shapes[j])[None], ref[None])[0, 0]
+                if c > 0.5 and (best is None or c > best[1]):
+                    best = (j, c)
+            if best is None:
+                continue
+            j, c = best
+            taken.add(j)
+            fe[i] = freqs[j] / m.frequency_hz - 1
+            ze[i] = damps[j] / m.damping_ratio - 1
+            mc[i] = c
+            if f_std is not None:
+                zs[i] = (freqs[j] - m.frequency_hz) / f_std[j]
+        in_band = [j for j, f in enumerate(freqs) if band[0] <= f <= band[1]]
+        self.found_all.append(bool(np.isfinite(fe).all()))
+        self.spurious_free.append(all(j in taken for j in in_band))
+        self.close_separated.append(bool(np.isfinite(fe[1]) and np.isfinite(fe[2])))
+        self.f_err.append(fe)
+        self.z_err.append(ze)
+        self.macs.append(mc)
+        self.zscore.append(zs)
+        self.seconds.append(seconds)
+
+    def rms(self, values):
+        a = np.array(values)
+        return np.sqrt(np.nanmean(a**2, axis=0))
+
+
+def run_ours(pipeline, rec):
+    t0 = time.perf_counter()
+    w = pipeline.identify(rec.t, rec.data)
+    dt = time.perf_counter() - t0
+    h = pipeline.sensor_map
+    return w, dt, ([m.frequency_hz for m in w.modes], [m.damping_ratio for m in w.modes],
+                   [h @ m.shape for m in w.modes], np.array([m.frequency_std_hz for m in w.modes]))
+
+
+def run_pyoma(rec, q, band):
+    """PyOMA2 1.x: detrend, decimate by q, SSI-cov (20 block rows, orders 2..40 step 2), hierarchical clustering."""
+    from pyoma2.algorithms import SSI
+    from pyoma2.algorithms.data.run_params import Clustering
+    from pyoma2.setup import SingleSetup
+
+    t0 = time.perf_counter()
+    setup = SingleSetup(rec.data.copy(), fs=FS)
+    setup.detrend_data()
+    setup.decimate_data(q=q)
+    alg = SSI(name="ssicov", method="cov", br=20, ordmin=2, ordmax=40, step=2)
+    setup.add_algorithms(alg)
+    setup.run_all()
+    alg.add_clustering(Clustering(name="auto", quick="hier_avg", freqlim=band))
+    alg.run_all_clustering()
+    dt = time.perf_counter() - t0
+    cr = alg.result.clustering_results["auto"]
+    fn = np.atleast_1d(cr.Fn) if cr.Fn is not None else np.zeros(0)
+    xi = np.atleast_1d(cr.Xi) if cr.Xi is not None else np.zeros(0)
+    phi = np.atleast_2d(cr.Phi) if cr.Phi is not None and fn.size else np.zeros((12, 0))
+    if phi.shape[0] != 12:
+        phi = phi.T
+    return dt, (list(fn), list(xi), [phi[:, j] for j in range(fn.size)], None)
+
+
+def peak_memory_mb(pipeline, rec):
+    """Peak Python/numpy allocation while identifying one window (the input rows excluded)."""
+    tracemalloc.start()
+    pipeline.identify(rec.t, rec.data)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 1e6
+
+
+def fmt(a, pct=False):
+    return " ".join(f"{100 * x:6.2f}" if pct else f"{x:6.3f}" for x in a)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="5 seeds instead of 24 (< 60 s)")
+    ap.add_argument("--seeds", type=int, default=None, help="number of seeds (windows)")
+    ap.add_argument("--no-pyoma", action="store_true", help="skip the PyOMA2 comparison")
+    args = ap.parse_args()
+    n_seeds = args.seeds or (5 if args.quick else 24)
+    warnings.filterwarnings("ignore")
+    logging.disable(logging.WARNING)
+
+    model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
+    truth = model.damped_modes()
+    pipeline = ModalPipeline(model, FS)
+    band = (pipeline.low_hz, pipeline.band_hz)
+    q = decimation_factor(FS, pipeline.band_hz)  # PyOMA2 gets the same analysis rate
+    h = pipeline.sensor_map
+    ours, theirs = Tally(len(truth)), Tally(len(truth))
+    pyoma_error = ""
+    if not args.no_pyoma:
+        try:
+            import pyoma2  # noqa: F401
+        except ImportError as exc:
+            pyoma_error = f"PyOMA2 not installed ({exc}); pip install -r benchmarks/requirements.txt"
+    rec = None
+    for seed in range(n_seeds):
+        rec = simulate(model, WINDOW_S, FS, seed=1000 + seed)
+        w, dt, est = run_ours(pipeline, rec)
+        ours.add(truth, h, *est, band, dt)
+        if not args.no_pyoma and not pyoma_error:
+            try:
+                dt_p, est_p = run_pyoma(rec, q, band)
+                theirs.add(truth, h, *est_p, band, dt_p)
+            except Exception as exc:  # a third-party failure is a finding to report, not a crash
+                pyoma_error = f"PyOMA2 failed: {type(exc).__name__}: {exc}"
+        print(f"seed {seed:3d}: ours {1e3 * dt:6.1f} ms, {len(w.modes)} modes"
+              + (f"; PyOMA2 {theirs.seconds[-1]:5.2f} s" if theirs.seconds and len(theirs.seconds) == seed + 1
+                 else ""), flush=True)
+    mem = peak_memory_mb(pipeline, rec)
+
+    f = np.array([m.frequency_hz for m in truth])
+    z = np.array([m.damping_ratio for m in truth])
+    au = np.sqrt(z / (2 * np.pi * f * WINDOW_S))
+    target = np.maximum(0.005, 2 * au)
+    print(f"\n{n_seeds} windows of {WINDOW_S:.0f} s, 4 triaxial sensors at {FS:.0f} Hz, default excitation and noise")
+    print("modes                 " + " ".join(f"{m.label[:6]:>6}" for m in truth))
+    print("true f (Hz)           " + fmt(f))
+    print("true zeta (%)         " + fmt(z, pct=True))
+    print("target f RMS (%)      " + fmt(target, pct=True) + "   max(0.5 %, 2x Au)")
+    for name, tal in (("ours", ours), ("PyOMA2", theirs)):
+        if not tal.seconds:
+            continue
+        zs = np.array(tal.zscore)
+        macs = np.array(tal.macs)
+        print(f"--- {name}")
+        print("f error RMS (%)       " + fmt(tal.rms(tal.f_err), pct=True))
+        print("zeta error RMS (rel.) " + fmt(tal.rms(tal.z_err)) + "   target <= 0.300")
+        print("MAC median            " + fmt(np.nanmedian(macs, axis=0)))
+        print("MAC 5th percentile    " + fmt(np.nanpercentile(macs, 5, axis=0)))
+        print("found per mode (%)    " + fmt(np.mean(np.isfinite(np.array(tal.f_err)), axis=0), pct=True))
+        if np.isfinite(zs).any():
+            cover = np.nanmean(np.where(np.isfinite(zs), np.abs(zs) <= 1.96, np.nan), axis=0)
+            print("95 % interval cover   " + fmt(cover, pct=True)
+                  + f"   pooled {100 * np.nanmean(np.abs(zs[np.isfinite(zs)]) <= 1.96):.1f} %")
+        print(f"all 6 found: {100 * np.mean(tal.found_all):.1f} % of windows; no spurious mode in "
+              f"{band[0]:.2f}-{band[1]:.2f} Hz: {100 * np.mean(tal.spurious_free):.1f} %; close pair "
+              f"1.37/1.40 Hz separated: {100 * np.mean(tal.close_separated):.1f} %")
+        print(f"time per window: median {1e3 * np.median(tal.seconds):.1f} ms, max {1e3 * np.max(tal.seconds):.1f} ms")
+    print(f"ours: peak memory per window {mem:.1f} MB (tracemalloc)")
+    if theirs.seconds:
+        ratio = np.median(theirs.seconds) / np.median(ours.seconds)
+        better = np.all(ours.rms(ours.f_err) <= theirs.rms(theirs.f_err) * 1.0 + 1e-12)
+        print(f"speed-up vs PyOMA2 (median/median): {ratio:.1f}x; our f RMS <= PyOMA2's for every mode: {better}")
+    if pyoma_error:
+        print(pyoma_error)
+
+
+if __name__ == "__main__":
+    main()
