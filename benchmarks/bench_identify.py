@@ -53,8 +53,9 @@ class Tally:
     macs: list[np.ndarray] = field(default_factory=list)
     zscore: list[np.ndarray] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)
+    cpu_seconds: list[float] = field(default_factory=list)
 
-    def add(self, truth, h, freqs, damps, sensor_shapes, f_std, band, seconds):
+    def add(self, truth, h, freqs, damps, sensor_shapes, f_std, band, seconds, cpu):
         """Match identified modes to the true ones (±5 % in frequency, best MAC on sensor translations)."""
         fe, ze, mc, zs = (np.full(self.n_modes, np.nan) for _ in range(4))
         taken = set()
@@ -85,6 +86,7 @@ class Tally:
         self.macs.append(mc)
         self.zscore.append(zs)
         self.seconds.append(seconds)
+        self.cpu_seconds.append(cpu)
 
     def rms(self, values):
         a = np.array(values)
@@ -92,11 +94,11 @@ class Tally:
 
 
 def run_ours(pipeline, rec):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     w = pipeline.identify(rec.t, rec.data)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     h = pipeline.sensor_map
-    return w, dt, ([m.frequency_hz for m in w.modes], [m.damping_ratio for m in w.modes],
+    return w, (dt, dc), ([m.frequency_hz for m in w.modes], [m.damping_ratio for m in w.modes],
                    [h @ m.shape for m in w.modes], np.array([m.frequency_std_hz for m in w.modes]))
 
 
@@ -106,7 +108,7 @@ def run_pyoma(rec, q, band):
     from pyoma2.algorithms.data.run_params import Clustering
     from pyoma2.setup import SingleSetup
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     setup = SingleSetup(rec.data.copy(), fs=FS)
     setup.detrend_data()
     setup.decimate_data(q=q)
@@ -115,14 +117,14 @@ def run_pyoma(rec, q, band):
     setup.run_all()
     alg.add_clustering(Clustering(name="auto", quick="hier_avg", freqlim=band))
     alg.run_all_clustering()
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     cr = alg.result.clustering_results["auto"]
     fn = np.atleast_1d(cr.Fn) if cr.Fn is not None else np.zeros(0)
     xi = np.atleast_1d(cr.Xi) if cr.Xi is not None else np.zeros(0)
     phi = np.atleast_2d(cr.Phi) if cr.Phi is not None and fn.size else np.zeros((12, 0))
     if phi.shape[0] != 12:
         phi = phi.T
-    return dt, (list(fn), list(xi), [phi[:, j] for j in range(fn.size)], None)
+    return (dt, dc), (list(fn), list(xi), [phi[:, j] for j in range(fn.size)], None)
 
 
 def peak_memory_mb(pipeline, rec):
@@ -165,14 +167,14 @@ def main() -> None:
     for seed in range(n_seeds):
         rec = simulate(model, WINDOW_S, FS, seed=1000 + seed)
         w, dt, est = run_ours(pipeline, rec)
-        ours.add(truth, h, *est, band, dt)
+        ours.add(truth, h, *est, band, *dt)
         if not args.no_pyoma and not pyoma_error:
             try:
                 dt_p, est_p = run_pyoma(rec, q, band)
-                theirs.add(truth, h, *est_p, band, dt_p)
+                theirs.add(truth, h, *est_p, band, *dt_p)
             except Exception as exc:  # a third-party failure is a finding to report, not a crash
                 pyoma_error = f"PyOMA2 failed: {type(exc).__name__}: {exc}"
-        print(f"seed {seed:3d}: ours {1e3 * dt:6.1f} ms, {len(w.modes)} modes"
+        print(f"seed {seed:3d}: ours {1e3 * dt[0]:6.1f} ms, {len(w.modes)} modes"
               + (f"; PyOMA2 {theirs.seconds[-1]:5.2f} s" if theirs.seconds and len(theirs.seconds) == seed + 1
                  else ""), flush=True)
     mem = peak_memory_mb(pipeline, rec)
@@ -204,12 +206,16 @@ def main() -> None:
         print(f"all 6 found: {100 * np.mean(tal.found_all):.1f} % of windows; no spurious mode in "
               f"{band[0]:.2f}-{band[1]:.2f} Hz: {100 * np.mean(tal.spurious_free):.1f} %; close pair "
               f"1.37/1.40 Hz separated: {100 * np.mean(tal.close_separated):.1f} %")
-        print(f"time per window: median {1e3 * np.median(tal.seconds):.1f} ms, max {1e3 * np.max(tal.seconds):.1f} ms")
+        print(f"time per window: median {1e3 * np.median(tal.seconds):.1f} ms wall (max "
+              f"{1e3 * np.max(tal.seconds):.1f}), median {1e3 * np.median(tal.cpu_seconds):.1f} ms CPU")
     print(f"ours: peak memory per window {mem:.1f} MB (tracemalloc)")
     if theirs.seconds:
         ratio = np.median(theirs.seconds) / np.median(ours.seconds)
-        better = np.all(ours.rms(ours.f_err) <= theirs.rms(theirs.f_err) * 1.0 + 1e-12)
-        print(f"speed-up vs PyOMA2 (median/median): {ratio:.1f}x; our f RMS <= PyOMA2's for every mode: {better}")
+        ratio_cpu = np.median(theirs.cpu_seconds) / np.median(ours.cpu_seconds)
+        worse = [m.label for m, a, b in zip(truth, ours.rms(ours.f_err), theirs.rms(theirs.f_err), strict=True)
+                 if a > b]
+        print(f"speed-up vs PyOMA2 (median/median): {ratio:.1f}x wall, {ratio_cpu:.1f}x CPU; modes where our f RMS "
+              f"exceeds PyOMA2's: {', '.join(worse) or 'none'}")
     if pyoma_error:
         print(pyoma_error)
 

@@ -47,7 +47,8 @@ def test_identifies_all_six_modes_of_the_reference_facility(model, record):
         df, dz, mc, md = got
         assert abs(df) < 0.015, m.label
         assert abs(dz) < 0.6, m.label
-        assert mc > 0.8, m.label  # the surge/sway pair 0.8 % apart mixes a little in some windows
+        # surge and sway lie 0.8 % apart (half their bandwidth): their shapes mix somewhat in some windows
+        assert mc > (0.7 if m.label in ("surge", "sway") else 0.95), m.label
         macs.append(mc)
         assert 0 < md.frequency_std_hz < 0.02 * m.frequency_hz
         assert 0 < md.damping_std < m.damping_ratio

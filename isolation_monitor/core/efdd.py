@@ -35,11 +35,10 @@ def spectral_matrix(segments: tuple[np.ndarray, ...], fs: float, nperseg: int) -
     for y in segments:
         if y.shape[0] < nperseg:
             continue
-        idx = np.arange(0, y.shape[0] - nperseg + 1, step)
-        x = np.stack([y[i:i + nperseg] for i in idx]) * win[None, :, None]
-        spec = scipy.fft.rfft(x, axis=1)
-        g += np.einsum("kfi,kfj->fij", spec, np.conj(spec))
-        frames += len(idx)
+        x = np.lib.stride_tricks.sliding_window_view(y, nperseg, axis=0)[::step] * win  # (frames, l, nperseg)
+        spec = scipy.fft.rfft(x, axis=2).transpose(2, 1, 0)  # (nf, l, frames)
+        g += spec @ np.conj(spec.transpose(0, 2, 1))
+        frames += (y.shape[0] - nperseg) // step + 1
     g *= 2.0 / (fs * np.sum(win * win) * max(frames, 1))
     return np.arange(nf) * fs / nperseg, g
 
@@ -78,6 +77,10 @@ def efdd(segments: tuple[np.ndarray, ...], fs: float, references: list[tuple[flo
     longest = max(s.shape[0] for s in segments)
     nperseg = min(nperseg, int(2 ** np.floor(np.log2(max(longest // 4, 8)))))
     f, g = spectral_matrix(segments, fs, nperseg)
+    lo = min(f0 for f0, _ in references) / 1.3
+    hi = max(f0 for f0, _ in references) * 1.3
+    keep = (f >= lo) & (f <= hi)  # the bells lie near the references: decompose only there
+    f, g = f[keep], g[keep]
     sval, svec = np.linalg.eigh(g)  # ascending; Hermitian, so these are the singular values/vectors
     out: list[EfddMode | None] = []
     for f0, ref in references:
@@ -92,12 +95,12 @@ def efdd(segments: tuple[np.ndarray, ...], fs: float, references: list[tuple[flo
         vec = svec[np.arange(f.size), :, pick]
         k0 = int(window[np.argmax(val[window] * (macs[window, pick[window]] >= mac_threshold))])
         peak = vec[k0]
-        bell = np.zeros(f.size)
-        for step in (1, -1):
-            k = k0
-            while 0 <= k < f.size and mac(peak[None], vec[k][None])[0, 0] >= mac_threshold:
-                bell[k] = val[k]
-                k += step
+        similar = mac(peak[None], vec)[0] >= mac_threshold
+        left = k0 - int(np.argmin(similar[k0::-1])) if not similar[: k0 + 1].all() else -1
+        right = k0 + int(np.argmin(similar[k0:])) if not similar[k0:].all() else f.size
+        bell = np.zeros(nperseg // 2 + 1)
+        first = int(np.argmax(keep))
+        bell[first + left + 1:first + right] = val[left + 1:right]
         r = scipy.fft.irfft(bell)[: nperseg // 2]
         fn, zeta = _decay(r, fs)
         out.append(EfddMode(fn, zeta, peak) if np.isfinite(fn) else None)

@@ -168,7 +168,13 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
     r = q // p
     n_out = n // q
     xc = x.T  # channel-major work (a free view when x is the transpose of a channel-major array)
-    y = xc[:, : n_out * q].reshape(xc.shape[0], n_out * r, p).mean(axis=2) if p > 1 else xc
+    if p > 1:  # block mean as a sum of p strided slices: much faster than a mean over a short inner axis
+        y = xc[:, 0:n_out * q:p].copy()
+        for j in range(1, p):
+            y += xc[:, j:n_out * q:p]
+        y /= p
+    else:
+        y = xc
     # The block mean of a straight line is a straight line: detrending after it is the same, and cheaper.
     tt = np.linspace(-1.0, 1.0, y.shape[1])
     y = y - y.mean(axis=1, keepdims=True) - np.outer((y @ tt) / max(float(tt @ tt), 1e-300), tt)

@@ -26,9 +26,9 @@ class SsiConfig:
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
     periods: float = 1.0
     column_factor: float = 1.5  # block columns per block row of the Hankel matrix
-    max_order: int = 40
+    max_order: int = 30
     order_step: int = 2
-    n_blocks: int = 20  # time blocks for the jackknife uncertainty
+    n_blocks: int = 12  # time blocks for the jackknife uncertainty
     freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders
     damping_tol: float = 0.25  # relative damping change allowed (plus 0.002 absolute)
     mac_tol: float = 0.95
@@ -229,7 +229,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq <= band_hz[1]) & (damp > -0.01)
                       & (damp < cfg.max_damping) & (mpc(shapes) >= cfg.min_mpc))[0]
     clusters = _clusters(cand, freq, shapes, cfg)
-    modes_raw = []
+    accepted = []
     harmonics = []
     for members in clusters:
         members = _one_per_order(members, order_arr, freq)
@@ -238,10 +238,8 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         if np.median(damp[members]) < cfg.harmonic_damping:
             harmonics.append(float(np.median(freq[members])))
             continue
-        rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
-        best_shape = rep
-        modes_raw.append((rep, len(members), best_shape))
-    modes_raw = _merge_duplicates(modes_raw, freq, damp, shapes)
+        accepted.append(members)
+    modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
     std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
     modes = []
     for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
@@ -265,6 +263,25 @@ def _clusters(cand: np.ndarray, freq: np.ndarray, shapes: np.ndarray, cfg: SsiCo
     labels = fcluster(linkage(squareform(d, checks=False), method="average"), cfg.cluster_distance,
                       criterion="distance")
     return [cand[labels == k] for k in np.unique(labels)]
+
+
+def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tuple[int, int, int]]:
+    """(pole, cluster size, pole) per cluster, all at one common model order where the cluster has a pole
+    there (the order shared by most clusters, nearest the median), else at the cluster's own median order.
+    One common order keeps the jackknife to one realisation per replicate."""
+    if not clusters:
+        return []
+    all_orders = np.concatenate([orders[c] for c in clusters])
+    candidates = np.unique(all_orders)
+    shared = np.array([sum(o in orders[c] for c in clusters) for o in candidates])
+    best = candidates[shared == shared.max()]
+    common = int(best[np.argmin(np.abs(best - np.median(all_orders)))])
+    out = []
+    for c in clusters:
+        at = c[orders[c] == common]
+        rep = int(at[0]) if at.size else int(c[np.argsort(orders[c], kind="stable")[len(c) // 2]])
+        out.append((rep, len(c), rep))
+    return out
 
 
 def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) -> np.ndarray:
