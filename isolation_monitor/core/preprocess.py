@@ -86,10 +86,19 @@ def observability(h: np.ndarray) -> tuple[int, float]:
     return rank, float(s[0] / s[-1]) if rank == h.shape[1] else float("inf")
 
 
-def channel_faults(x: np.ndarray, cfg: PreprocessConfig) -> list[str]:
+def channel_major(data: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Copy (samples, channels) into a C-ordered (channels, samples) array, transposing in cache-sized row
+    blocks (several times faster than one strided copy)."""
+    out = np.empty((data.shape[1], data.shape[0]))
+    for a in range(0, data.shape[0], chunk):
+        out[:, a:a + chunk] = data[a:a + chunk].T
+    return out
+
+
+def channel_faults(x: np.ndarray, cfg: PreprocessConfig, has_nan: bool | None = None) -> list[str]:
     """Per row of x (channels, samples; NaN where missing): '' or 'no data' / 'no signal' / 'stuck' /
     'clipped'. Channel-major so that every reduction runs along contiguous memory."""
-    if np.isnan(x.sum()):
+    if np.isnan(x.sum()) if has_nan is None else has_nan:
         finite = np.isfinite(x)
         count = finite.sum(axis=1)
         lo = np.where(finite, x, np.inf).min(axis=1)
@@ -121,7 +130,8 @@ def _runs(mask: np.ndarray) -> np.ndarray:
     return np.column_stack([np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]])
 
 
-def fill_and_split(x: np.ndarray, max_fill: int, min_len: int) -> tuple[list[tuple[int, int]], int, int]:
+def fill_and_split(x: np.ndarray, max_fill: int, min_len: int,
+                   has_nan: bool | None = None) -> tuple[list[tuple[int, int]], int, int]:
     """Bridge short NaN runs of x (samples, channels; any memory layout) in place by linear interpolation;
     split at long ones.
 
@@ -129,7 +139,9 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int) -> tuple[list[tup
     number of samples filled.
     """
     n = x.shape[0]
-    bad = np.isnan(x).any(axis=1)
+    if has_nan is None:
+        has_nan = bool(np.isnan(x.sum()))
+    bad = np.isnan(x.T).any(axis=0) if has_nan else np.zeros(n, bool)
     runs = _runs(bad)
     filled = 0
     cuts = []
@@ -168,11 +180,9 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
     r = q // p
     n_out = n // q
     xc = x.T  # channel-major work (a free view when x is the transpose of a channel-major array)
-    if p > 1:  # block mean as a sum of p strided slices: much faster than a mean over a short inner axis
-        y = xc[:, 0:n_out * q:p].copy()
-        for j in range(1, p):
-            y += xc[:, j:n_out * q:p]
-        y /= p
+    if p > 1:  # block mean as one matrix-vector product: a single pass over the samples
+        w = np.full(p, 1.0 / p)
+        y = np.stack([row[: n_out * q].reshape(-1, p) @ w for row in xc])  # rows are contiguous: no copy
     else:
         y = xc
     # The block mean of a straight line is a straight line: detrending after it is the same, and cheaper.
@@ -249,14 +259,14 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     fs_a = fs / q
     scale = length_scale(sensor_map)
     h_all = scaled_map(sensor_map, scale)
-    xt = np.array(data.T, dtype=float, order="C")  # channel-major copy: fast reductions, safe to fill in place
+    xt = channel_major(data)  # fast reductions along channels, and safe to fill in place
     x = xt.T
     has_nan = bool(np.isnan(xt.sum()))
     sensor_nan = np.isnan(xt).reshape(n_s, 3, n).any(axis=1) if has_nan else np.zeros((n_s, n), bool)
     gap_frac = sensor_nan.mean(axis=1)
     # Rows where every sensor is missing are window gaps; only what a sensor misses alone counts against it.
     alone = (sensor_nan & ~sensor_nan.all(axis=0)).mean(axis=1)
-    faults = channel_faults(xt, cfg)
+    faults = channel_faults(xt, cfg, has_nan)
     reasons: dict[int, str] = {}
     for s in range(n_s):
         bad_axes = [(a, faults[3 * s + a]) for a in range(3) if faults[3 * s + a]]
@@ -270,7 +280,7 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
     cols = [c for s in used for c in range(3 * s, 3 * s + 3)]
     xs = x if len(cols) == n_ch else xt[cols].T
     segments_idx, n_gaps, n_filled = fill_and_split(xs, round(cfg.max_fill_s * fs),
-                                                    max(int(np.ceil(cfg.min_segment_s * fs)), 4 * q))
+                                                    max(int(np.ceil(cfg.min_segment_s * fs)), 4 * q), has_nan)
     if n_filled:
         notes.append(f"filled {n_filled} samples ({n_filled / fs:.2f} s) in short gaps")
     dec = [decimate(xs[a:b], q, fs, band_hz) for a, b in segments_idx] if cols else []

@@ -210,7 +210,8 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    u, s = left_svd(hankel(tot_s / tot_c[:, None, None], rows, cols))
+    h_full = hankel(tot_s / tot_c[:, None, None], rows, cols)
+    u, s = left_svd(h_full)
     real = realisation(u, max_order, nch)
     all_poles: list[_Poles] = []
     stable_flags = []
@@ -240,7 +241,8 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
             continue
         accepted.append(members)
     modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
-    std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
+    right = h_full.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))  # V_n of the full Hankel
+    std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes)
     modes = []
     for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
         modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[best],
@@ -309,10 +311,13 @@ def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray, damp:
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], nch: int,
-               fs: float,
-               orders: np.ndarray, freq: np.ndarray, shapes: np.ndarray) -> list[tuple[float, float]]:
-    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order."""
+def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
+               right: np.ndarray, nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
+               shapes: np.ndarray) -> list[tuple[float, float]]:
+    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
+
+    A replicate's observability matrix is its Hankel matrix projected on the full estimate's right singular
+    vectors (O_b = H_b V_n): the replicate's own column space without a decomposition per replicate."""
     if not modes:
         return []
     nb = sums.shape[0]
@@ -322,7 +327,7 @@ def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.n
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], nch)
+        real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
             for j, (rep, _, _) in enumerate(modes):
