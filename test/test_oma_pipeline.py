@@ -113,3 +113,14 @@ def test_bad_input_and_config_raise_one_line_errors(model):
         ModalPipeline(model, -1.0)
     with pytest.raises(ConfigError, match="twice"):
         ModalPipeline(model, 5.0).identify(np.arange(3000) / 5.0, np.zeros((3000, 12)))
+
+
+def test_shaker_sine_dwell_is_reported_as_a_harmonic(model):
+    from isolation_monitor.core.simulate import Excitation, Shaker
+
+    exc = Excitation(shaker=Shaker(kind="sine", frequency_hz=3.0, amplitude_n=1000.0))
+    rec = simulate(model, 600.0, FS, excitation=exc, seed=8)
+    result = ModalPipeline(model, FS).identify(rec.t, rec.data)
+    assert any(abs(h - 3.0) < 0.01 for h in result.harmonics_hz)
+    assert all(abs(m.frequency_hz - 3.0) > 0.05 for m in result.modes)
+    assert len(result.modes) == 6

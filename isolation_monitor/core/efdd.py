@@ -43,6 +43,12 @@ def spectral_matrix(segments: tuple[np.ndarray, ...], fs: float, nperseg: int) -
     return np.arange(nf) * fs / nperseg, g
 
 
+def _slope(v: np.ndarray) -> float:
+    """Least-squares slope of v against 0, 1, 2, ..."""
+    i = np.arange(v.size) - 0.5 * (v.size - 1)
+    return float(i @ (v - v.mean()) / (i @ i))
+
+
 def _decay(r: np.ndarray, fs: float) -> tuple[float, float]:
     """Natural frequency (Hz) and damping ratio from an SDOF correlation function r: zero crossings give the
     damped frequency and the logarithmic decrement of the extrema (from 0.9 down to 0.1 of r[0]) the damping."""
@@ -62,10 +68,10 @@ def _decay(r: np.ndarray, fs: float) -> tuple[float, float]:
     if cross.size < 2:
         return float("nan"), float("nan")
     tc = (cross + seg[cross] / (seg[cross] - seg[cross + 1])) / fs
-    half = np.polyfit(np.arange(tc.size), tc, 1)[0]
+    half = _slope(tc)
     fd = 1.0 / (2 * half)
     # Each extremum is half a period after the previous one: ln|r| falls by δ/2 per extremum.
-    delta = -2.0 * np.polyfit(np.arange(sel.size), np.log(amp[sel]), 1)[0]
+    delta = -2.0 * _slope(np.log(amp[sel]))
     zeta = delta / np.sqrt(4 * np.pi**2 + delta**2)
     return fd / np.sqrt(max(1 - zeta * zeta, 1e-12)), float(zeta)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.stats
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
@@ -183,13 +184,13 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     return ok.any(axis=1)
 
 
-def _match(ref_f: float, ref_shape: np.ndarray, poles: _Poles) -> int:
-    """Index of the pole closest to a reference mode (frequency distance + 1 − MAC), or -1 if none is close."""
+def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles) -> np.ndarray:
+    """Per reference mode, the index of the closest pole (frequency distance + 1 − MAC), or -1 if none is."""
     if poles.frequency.size == 0:
-        return -1
-    d = np.abs(poles.frequency - ref_f) / ref_f + 1 - mac(ref_shape[None, :], poles.shapes)[0]
-    i = int(np.argmin(d))
-    return i if d[i] < 0.1 else -1
+        return np.full(ref_f.size, -1)
+    d = np.abs(poles.frequency[None, :] - ref_f[:, None]) / ref_f[:, None] + 1 - mac(ref_shapes, poles.shapes)
+    best = np.argmin(d, axis=1)
+    return np.where(d[np.arange(ref_f.size), best] < 0.1, best, -1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
@@ -330,10 +331,9 @@ def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.n
         real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
-            for j, (rep, _, _) in enumerate(modes):
-                if int(orders[rep]) != n:
-                    continue
-                i = _match(freq[rep], shapes[rep], p)
+            js = [j for j, (rep, _, _) in enumerate(modes) if int(orders[rep]) == n]
+            reps = [modes[j][0] for j in js]
+            for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
                 if i >= 0:
                     f_rep[j, b], z_rep[j, b] = p.frequency[i], p.damping[i]
     out = []
@@ -343,8 +343,10 @@ def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.n
 
 
 def _jk_std(values: np.ndarray) -> float:
-    """Jackknife standard deviation sqrt((n−1)/n Σ (θ_i − θ̄)²) over the replicates that matched."""
+    """Jackknife standard deviation sqrt((n−1)/n Σ (θ_i − θ̄)²) over the replicates that matched, times
+    t(0.975, n−1)/1.96: the estimate has only n−1 degrees of freedom, and users form 95 % intervals as ±1.96σ."""
     v = values[np.isfinite(values)]
     if v.size < 3:
         return float("nan")
-    return float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
+    widen = float(scipy.stats.t.ppf(0.975, v.size - 1)) / 1.959964
+    return widen * float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
