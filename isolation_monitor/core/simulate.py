@@ -21,9 +21,11 @@ import scipy.linalg
 import scipy.signal
 
 from .errors import ConfigError
+from .faults import STRUCTURAL, Fault, SensorFault, SensorFaultInjector, SensorMessages, apply_structural
 from .model import Mode, RigidBodyModel, rigid_map
 
 MICRO_G = 9.80665e-6  # m/s² per µg
+MAX_INTERNAL_HZ = 100_000.0  # beyond this a chunk's internal arrays and the anti-alias filter get unwieldy
 
 
 def _vec3(value: Sequence[float], what: str, *, nonnegative: bool = True) -> tuple[float, float, float]:
@@ -84,10 +86,12 @@ class Shaker:
     """Reaction force of the shaker on the block at `position` (default: the body named 'shaker', else the CG)
     along `direction` (unit vector, facility axes).
 
-    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz`;
+    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz` (its top clipped to
+    0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway);
     'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
     `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
-    `start_s` (sweep phase 0 there); None = running all along, also through the settling time (steady state).
+    `start_s` (sweep phase 0 there; None = running all along, also through the settling time, so the response
+    is in steady state at t = 0) and off at `stop_s` (None = never).
     """
 
     kind: str = "off"
@@ -100,6 +104,7 @@ class Shaker:
     sweep_hz: tuple[float, float] = (5.0, 2000.0)
     sweep_oct_per_min: float = 2.0
     start_s: float | None = None
+    stop_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in SHAKER_KINDS:
@@ -117,6 +122,37 @@ class Shaker:
                               f"{self.sweep_oct_per_min!r} oct/min")
         if self.force_asd < 0 or self.amplitude_n < 0 or self.frequency_hz <= 0:
             raise ConfigError("shaker force_asd and amplitude_n must be >= 0 and frequency_hz > 0")
+        if self.start_s is not None and self.stop_s is not None and self.stop_s <= self.start_s:
+            raise ConfigError(f"shaker stop_s {self.stop_s:g} must be after start_s {self.start_s:g}")
+
+    def active(self, t: np.ndarray) -> np.ndarray:
+        """Whether the shaker runs at times t."""
+        t = np.asarray(t, float)
+        on = np.full(t.shape, self.kind != "off")
+        if self.start_s is not None:
+            on &= t >= self.start_s
+        if self.stop_s is not None:
+            on &= t < self.stop_s
+        return on
+
+    def phase(self) -> str:
+        """A short description of the test while running (what /shaker/phase says), e.g. 'sweep 5-2000 Hz'."""
+        if self.kind == "sweep":
+            return f"sweep {self.sweep_hz[0]:g}-{self.sweep_hz[1]:g} Hz at {self.sweep_oct_per_min:g} oct/min"
+        if self.kind == "sine":
+            return f"sine {self.frequency_hz:g} Hz"
+        if self.kind == "random":
+            band = f" {self.band_hz[0]:g}-{self.band_hz[1]:g} Hz" if self.band_hz else ""
+            return f"random{band}"
+        return "idle"
+
+    def switches(self, duration_s: float) -> list[tuple[float, bool]]:
+        """(time, running) at t = 0 and at every switch on or off within [0, duration_s)."""
+        out = [(0.0, bool(self.active(np.array([0.0]))[0]))]
+        for t in (self.start_s, self.stop_s):
+            if t is not None and 0 < t < duration_s:
+                out.append((float(t), bool(self.active(np.array([t]))[0])))
+        return out
 
     def highest_frequency_hz(self) -> float:
         """The highest frequency this excitation puts in (0 when off)."""
@@ -141,7 +177,7 @@ class Shaker:
             out = self.amplitude_n * np.sin(phase)
         else:
             return np.zeros_like(tau)
-        return out if self.start_s is None else np.where(tau >= 0, out, 0.0)
+        return np.where(self.active(t), out, 0.0)
 
 
 @dataclass(frozen=True)
@@ -179,29 +215,22 @@ class SensorNoise:
 @dataclass(frozen=True)
 class SimChunk:
     """A block of consecutive output samples: times t (n,), specific force data (n, 3·n_sensors) in each
-    sensor's axes, sensor-major columns. NaN marks a sample whose message is missing."""
+    sensor's axes, sensor-major columns, NaN where a message is missing; `published` holds each sensor's
+    messages (send time, header stamp, xyz) when message faults make them differ from the rows."""
 
     t: np.ndarray
     data: np.ndarray
-    stamps: np.ndarray | None = None  # (n, n_sensors) header stamps; None = t for every sensor
-    present: np.ndarray | None = None  # (n, n_sensors) bool, False = message not published
-    order: np.ndarray | None = None  # (n, n_sensors) publication order of each sensor's rows; None = in order
+    published: tuple[SensorMessages, ...] | None = None
 
     @property
     def n_sensors(self) -> int:
         return self.data.shape[1] // 3
 
-    def messages(self, sensor: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """What sensor `sensor` publishes in this chunk, in publication order: (send time, header stamp, xyz).
-
-        Send time is the nominal sample time of the slot the message goes out in (monotonic); the stamp is what
-        the message header says (jittered or out of order under timing faults)."""
-        n = self.t.shape[0]
-        order = np.arange(n) if self.order is None else self.order[:, sensor]
-        keep = np.ones(n, bool) if self.present is None else self.present[order, sensor]
-        stamps = self.t if self.stamps is None else self.stamps[:, sensor]
-        rows = order[keep]
-        return self.t[keep], stamps[rows], self.data[rows, 3 * sensor:3 * sensor + 3]
+    def messages(self, sensor: int) -> SensorMessages:
+        """What sensor number `sensor` publishes in this chunk, in publication order."""
+        if self.published is not None:
+            return self.published[sensor]
+        return SensorMessages(self.t, self.t, self.data[:, 3 * sensor:3 * sensor + 3])
 
 
 @dataclass(frozen=True)
@@ -239,6 +268,11 @@ def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: in
     return sos, np.zeros((sos.shape[0], 2, n_channels))
 
 
+def _tall(x: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """x @ m.T for a tall x (n, k) and a small m (j, k), single-threaded."""
+    return np.einsum("nk,jk->nj", x, m)
+
+
 def auto_settle_s(model: RigidBodyModel, decay: float = 3.0, cap_s: float = 300.0) -> float:
     """Time for the slowest-decaying mode to lose `decay` time constants (start-up transient gone)."""
     rates = [2 * np.pi * m.frequency_hz * m.damping_ratio for m in model.damped_modes()]
@@ -252,15 +286,24 @@ class Simulator:
     `chunks(duration_s, chunk_s)` for whole runs; `step(n)` returns the next n output samples (for a timer-driven
     node). `oversample` is the internal-rate multiple (auto: ≥ 4 and ≥ 4× the highest deterministic excitation
     frequency / fs); `settle_s` simulates that long before t = 0 (auto: 3 time constants of the slowest mode);
-    `initial_state` (12,) = (q, q̇) at the start of the internal simulation.
+    `initial_state` (12,) = (q, q̇) at the start of the internal simulation. `faults` (see core/faults.py):
+    structural ones change the simulated model (`model`, `truth`), the others act on the outputs.
     """
 
     def __init__(self, model: RigidBodyModel, fs: float = 200.0, excitation: Excitation | None = None,
                  noise: SensorNoise | None = None, seed: int | np.random.SeedSequence = 0, *,
                  oversample: int | None = None, settle_s: float | None = None,
-                 initial_state: np.ndarray | None = None) -> None:
+                 initial_state: np.ndarray | None = None, faults: Sequence[Fault] = ()) -> None:
         if not (math.isfinite(fs) and fs > 0):
             raise ConfigError(f"sample rate must be a positive number of Hz, got {fs!r}")
+        self.nominal_model = model
+        self.faults = tuple(faults)
+        unknown = sorted({f.sensor for f in self.faults if isinstance(f, SensorFault)}
+                         - set(model.facility.sensor_names))
+        if unknown:
+            raise ConfigError(f"faults name sensors the facility does not have: {', '.join(unknown)}")
+        if any(isinstance(f, STRUCTURAL) for f in self.faults):
+            model = RigidBodyModel.from_facility(apply_structural(model.facility, self.faults))
         self.model = model
         self.fs = float(fs)
         self.excitation = Excitation() if excitation is None else excitation
@@ -276,13 +319,16 @@ class Simulator:
             raise ConfigError(f"oversample must be a positive integer, got {oversample!r}")
         self.oversample = int(oversample)
         self.fs_internal = self.fs * self.oversample
+        if self.fs_internal > MAX_INTERNAL_HZ:
+            raise ConfigError(f"internal rate {self.fs_internal:g} Hz (output {self.fs:g} Hz x {self.oversample}) "
+                              f"exceeds {MAX_INTERNAL_HZ:g} Hz; lower the excitation frequency or the output rate")
         self.settle_s = auto_settle_s(model) if settle_s is None else float(settle_s)
         if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
             raise ConfigError(f"settle time must be >= 0 s, got {settle_s!r}")
 
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(int(seed))
-        self._seed_seq = seq
-        g_seq, a_seq, s_seq, n_seq, self.fault_seed = seq.spawn(5)
+        self.seed = seq.entropy
+        g_seq, a_seq, s_seq, n_seq, fault_seq = seq.spawn(5)
         self._rng_ground = np.random.default_rng(g_seq)
         self._rng_ambient = np.random.default_rng(a_seq)
         self._rng_shaker = np.random.default_rng(s_seq)
@@ -293,6 +339,7 @@ class Simulator:
         self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
+        self._injector = SensorFaultInjector(self.faults, model.facility, self.fs, self._gravity, fault_seq)
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
         self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
@@ -417,7 +464,7 @@ class Simulator:
         if sh.kind == "random" and self._shaker_sigma > 0:
             f, self._shaker_filter = self._filtered(self._rng_shaker, np.array([self._shaker_sigma]),
                                                     self._shaker_filter, n)
-            f = f[:, 0] if sh.start_s is None else np.where(tmid >= sh.start_s, f[:, 0], 0.0)
+            f = np.where(sh.active(tmid), f[:, 0], 0.0)
             held[:, 3:] += f[:, None] * self._shaker_gen
         start = held.copy()
         for u, tt in ((held, tmid), (start, t0)):
@@ -430,7 +477,11 @@ class Simulator:
     def _advance_internal(self, n: int) -> np.ndarray:
         """Simulate n internal steps; returns the block accelerations at the sensors (n, 3·n_sensors)."""
         u, u_now = self._inputs(self._next_i, n)
-        w = u @ self._beta.T  # (n, modes) complex drive of each modal recursion
+        # Complex drive of each modal recursion. Products of tall, thin matrices go through einsum, not BLAS:
+        # multithreaded BLAS on such shapes is up to 10x slower on a busy machine.
+        w = np.empty((n, self._mu.size), complex)
+        w.real = _tall(u, self._beta.real)
+        w.imag = _tall(u, self._beta.imag)
         z = np.empty_like(w)
         for k, mu in enumerate(self._mu):
             # s[i] = z[i+1] = mu z[i] + w[i]; the state seen by output i is z[i].
@@ -439,7 +490,7 @@ class Simulator:
             z[1:, k] = s[:-1]
             self._z[k] = s[-1]
         self._next_i += n
-        return (z @ self._out.T).real + u_now @ self._dy.T
+        return _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
 
     def step(self, n: int) -> SimChunk:
         """The next n output samples (n ≥ 0)."""
@@ -463,9 +514,13 @@ class Simulator:
         data = dyn + self._gravity
         if self.noise.asd > 0:
             data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
+        t = j / self.fs
+        if self._injector.active:
+            data, published = self._injector.apply(t, data, self.noise.resolution)
+            return SimChunk(t=t, data=data, published=published)
         if self.noise.resolution > 0:
             data = np.round(data / self.noise.resolution) * self.noise.resolution
-        return SimChunk(t=j / self.fs, data=data)
+        return SimChunk(t=t, data=data)
 
     def chunks(self, duration_s: float, chunk_s: float = 10.0) -> Iterator[SimChunk]:
         """Yield chunks of `chunk_s` (the last one shorter) until `duration_s` of output has been produced."""
