@@ -141,7 +141,7 @@ def test_decimation_keeps_the_band_and_removes_what_would_alias():
                          np.sin(2 * np.pi * 4.0 * t)])
     y = decimate(x, q, fs, band)
     assert y.shape == (2000, 3)
-    ty = t[::q][:2000] + (6 - 1) / 2 / fs  # the block-mean stage (6 samples) delays by 2.5 samples
+    ty = t[::q][:2000] + (9 - 1) / 2 / fs  # the block-mean stage (9 samples) delays by 4 samples
     assert np.allclose(y[100:-100, 0], np.sin(2 * np.pi * 1.5 * ty[100:-100]), atol=5e-3)
     assert np.allclose(y[100:-100, 2], np.sin(2 * np.pi * 4.0 * ty[100:-100]), atol=5e-3)  # droop undone
     assert np.max(np.abs(y[100:-100, 1])) < 5e-3  # 9 Hz (would alias to 2.1 Hz), mean and trend all gone

@@ -164,14 +164,15 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int,
 
 
 def _pre_factor(q: int) -> int:
-    """Largest divisor p of q with p <= q/3: the block-mean stage leaves at least 3x for the exact stage."""
-    return max([p for p in range(1, q // 3 + 1) if q % p == 0] or [1])
+    """Largest divisor p of q with p <= q/2: the block-mean stage leaves at least 2x for the exact stage, so
+    what it aliases comes from above fs/p - band, at least 4x the band edge for the usual q >= 10."""
+    return max([p for p in range(1, q // 2 + 1) if q % p == 0] or [1])
 
 
 def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
     """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (samples // q, channels).
 
-    Two stages: a block mean over p samples (p | q, p <= q/3; a sinc pre-filter that aliases only what lies
+    Two stages: a block mean over p samples (p | q, p <= q/2; a sinc pre-filter that aliases only what lies
     near multiples of fs/p, far above the band), then an exact frequency-domain low-pass by q/p that undoes the
     block mean's in-band droop, is flat to `band_hz` and rolls off (cosine²) to zero at the new Nyquist.
     """
