@@ -242,12 +242,16 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
             continue
         accepted.append(members)
     modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
+    cluster_of = {int(i): c for c in accepted for i in c}
     right = h_full.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))  # V_n of the full Hankel
     std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes)
     modes = []
-    for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
-        modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[best],
-                             mpc=float(mpc(shapes[best][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
+    for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
+        members = cluster_of[rep]
+        # Frequency and damping: the cluster's median over the model orders; shape and σ: the common order.
+        modes.append(SsiMode(frequency_hz=float(np.median(freq[members])),
+                             damping_ratio=float(np.median(damp[members])), shape=shapes[rep],
+                             mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
                              order=int(order_arr[rep]), n_orders=n_members))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab)
@@ -268,8 +272,8 @@ def _clusters(cand: np.ndarray, freq: np.ndarray, shapes: np.ndarray, cfg: SsiCo
     return [cand[labels == k] for k in np.unique(labels)]
 
 
-def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tuple[int, int, int]]:
-    """(pole, cluster size, pole) per cluster, all at one common model order where the cluster has a pole
+def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tuple[int, int]]:
+    """(pole, cluster size) per cluster, all at one common model order where the cluster has a pole
     there (the order shared by most clusters, nearest the median), else at the cluster's own median order.
     One common order keeps the jackknife to one realisation per replicate."""
     if not clusters:
@@ -283,7 +287,7 @@ def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tup
     for c in clusters:
         at = c[orders[c] == common]
         rep = int(at[0]) if at.size else int(c[np.argsort(orders[c], kind="stable")[len(c) // 2]])
-        out.append((rep, len(c), rep))
+        out.append((rep, len(c)))
     return out
 
 
@@ -298,21 +302,21 @@ def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) ->
     return np.array(sorted(best.values()))
 
 
-def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray, damp: np.ndarray,
-                      shapes: np.ndarray) -> list[tuple[int, int, int]]:
+def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.ndarray,
+                      shapes: np.ndarray) -> list[tuple[int, int]]:
     """Drop a cluster that repeats a bigger one: MAC > 0.9 and closer in frequency than 2 % or than the
     half-power bandwidth (a noisy mode split over two poles at high orders)."""
-    keep: list[tuple[int, int, int]] = []
+    keep: list[tuple[int, int]] = []
     for mode in sorted(modes, key=lambda m: -m[1]):
         rep = mode[0]
         dup = any(abs(freq[rep] - freq[r]) < max(0.02, 2 * damp[r]) * freq[r]
-                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _, _ in keep)
+                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _ in keep)
         if not dup:
             keep.append(mode)
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
+def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
                right: np.ndarray, nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
                shapes: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
@@ -323,7 +327,7 @@ def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.n
         return []
     nb = sums.shape[0]
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    needed = sorted({int(orders[rep]) for rep, _, _ in modes})
+    needed = sorted({int(orders[rep]) for rep, _ in modes})
     f_rep = np.full((len(modes), nb), np.nan)
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
@@ -331,7 +335,7 @@ def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.n
         real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
-            js = [j for j, (rep, _, _) in enumerate(modes) if int(orders[rep]) == n]
+            js = [j for j, (rep, _) in enumerate(modes) if int(orders[rep]) == n]
             reps = [modes[j][0] for j in js]
             for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
                 if i >= 0:
