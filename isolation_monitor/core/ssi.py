@@ -117,6 +117,11 @@ def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) ->
             a0, b0 = max(edges[b] - offset, 0), min(edges[b + 1] - offset, n)
             if b0 <= a0:
                 continue
+            if b0 + max_lag <= n:  # all lags inside the segment: one batched product over a strided view
+                lagged = np.lib.stride_tricks.sliding_window_view(y[a0:b0 + max_lag], b0 - a0, axis=0)
+                sums[b] += lagged @ y[a0:b0]
+                counts[b] += b0 - a0
+                continue
             for k in range(max_lag + 1):
                 stop = min(b0, n - k)
                 if stop > a0:
@@ -340,17 +345,17 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
             for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
                 if i >= 0:
                     f_rep[j, b], z_rep[j, b] = p.frequency[i], p.damping[i]
-    out = []
-    for j in range(len(modes)):
-        out.append((_jk_std(f_rep[j]), _jk_std(z_rep[j])))
-    return out
+    widen: dict[int, float] = {}
+    return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(modes))]
 
 
-def _jk_std(values: np.ndarray) -> float:
+def _jk_std(values: np.ndarray, widen: dict[int, float]) -> float:
     """Jackknife standard deviation sqrt((n−1)/n Σ (θ_i − θ̄)²) over the replicates that matched, times
-    t(0.975, n−1)/1.96: the estimate has only n−1 degrees of freedom, and users form 95 % intervals as ±1.96σ."""
+    t(0.975, n−1)/1.96: the estimate has only n−1 degrees of freedom, and users form 95 % intervals as ±1.96σ.
+    `widen` memoises that factor per n for one call of `_jackknife`."""
     v = values[np.isfinite(values)]
     if v.size < 3:
         return float("nan")
-    widen = float(scipy.stats.t.ppf(0.975, v.size - 1)) / 1.959964
-    return widen * float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
+    if v.size not in widen:
+        widen[v.size] = float(scipy.stats.t.ppf(0.975, v.size - 1)) / 1.959964
+    return widen[v.size] * float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
