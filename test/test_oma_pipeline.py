@@ -124,3 +124,12 @@ def test_shaker_sine_dwell_is_reported_as_a_harmonic(model):
     assert any(abs(h - 3.0) < 0.01 for h in result.harmonics_hz)
     assert all(abs(m.frequency_hz - 3.0) > 0.05 for m in result.modes)
     assert len(result.modes) == 6
+
+
+def test_an_all_missing_window_is_rejected_not_raised(model):
+    pipe = ModalPipeline(model, FS, PipelineConfig(window_s=120.0, overlap=0.0))
+    n = int(120 * FS)
+    out = pipe.push(np.arange(n) / FS, np.full((n, 12), np.nan))
+    assert len(out) == 1 and out[0].modes == ()
+    assert not any(c.used for c in out[0].quality.channels)
+    assert out[0].quality.notes[-1].startswith("rejected:")

@@ -15,7 +15,7 @@ import numpy as np
 from .efdd import efdd
 from .errors import ConfigError, DataError
 from .model import RigidBodyModel, complex_to_real
-from .preprocess import PreprocessConfig, preprocess
+from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .results import DataQuality, IdentifiedMode, WindowResult
 from .ssi import SsiConfig, SsiResult, ssi_cov
 
@@ -64,6 +64,7 @@ class ModalPipeline:
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
+        decimation_factor(self.fs, self.band_hz)  # a rate too low for the band is a ConfigError now, not later
         self.sensor_map = model.sensor_map()
         self.sensor_names = tuple(s.name for s in model.facility.sensors)
         self.n_channels = self.sensor_map.shape[0]
