@@ -30,7 +30,7 @@ class PipelineConfig:
     band_hz: float | None = None  # explicit band edge (Hz) instead
     low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
     cross_check: bool = True  # run EFDD next to SSI and note disagreements
-    cross_check_tolerance: float = 0.02  # relative frequency difference that is noted
+    cross_check_tolerance: float = 0.05  # relative SSI-EFDD frequency difference that is noted (gross errors)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
