@@ -98,6 +98,15 @@ def test_flipped_sensor_is_found_by_its_rigid_body_residual(model, record, basel
     assert np.allclose(freqs(result), freqs(baseline), rtol=5e-3)
 
 
+def test_single_flipped_axis_is_named(model, record):
+    data = record.data.copy()
+    data[:, 8] = 2 * data[:, 8].mean() - data[:, 8]  # A3 z only
+    result = run(model, record, data)
+    a3 = channel(result, "A3")
+    assert not a3.used and a3.reason == "polarity (z)"
+    assert all(channel(result, n).used and channel(result, n).residual_ratio < 0.3 for n in ("A1", "A2", "A4"))
+
+
 def test_wrong_gain_and_dead_sensor_are_described(model, record):
     data = record.data.copy()
     mean = data[:, 9:12].mean(axis=0)

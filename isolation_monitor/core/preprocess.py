@@ -239,6 +239,21 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[i
     return out
 
 
+def _fit_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, float]:
+    """Per sensor, rms(measurement − rigid-body fit) / rms(fit), the fit using all `sensors` together."""
+    cols = [c for s in sensors for c in range(3 * s, 3 * s + 3)]
+    fit_q = np.zeros((6, cov.shape[0]))
+    fit_q[:, cols] = np.linalg.pinv(h[cols])
+    out = {}
+    for s in sensors:
+        own = np.zeros((3, cov.shape[0]))
+        own[:, 3 * s:3 * s + 3] = np.eye(3)
+        pred = h[3 * s:3 * s + 3] @ fit_q
+        err = np.einsum("ij,jk,ik->", own - pred, cov, own - pred)
+        out[s] = float(np.sqrt(err / max(np.einsum("ij,jk,ik->", pred, cov, pred), 1e-300)))
+    return out
+
+
 def _describe(ratio: float, gain: np.ndarray) -> str:
     """Name what a sensor's disagreement with rigid-body motion looks like."""
     axes = "".join("xyz"[i] for i in range(3) if gain[i] < -0.5)
@@ -295,7 +310,8 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
             if not res:
                 break
             residual.update({s: r for s, (r, _, _) in res.items()})
-            culprit = min(res, key=lambda s: res[s][1])  # the sensor whose removal leaves the rest consistent
+            # The culprit is predicted worst relative to how well the others then agree among themselves.
+            culprit = max(res, key=lambda s: res[s][0] / max(res[s][1], 1e-12))
             ratio, rest, gain = res[culprit]
             if ratio > cfg.residual_outlier_factor * rest:
                 if ratio > cfg.residual_drop:
@@ -307,6 +323,8 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
             break
     cols_used = [c for s in used for c in range(3 * s, 3 * s + 3)]
     rank, cond = observability(h_all[cols_used])
+    if dec and rank == 6:
+        residual.update(_fit_residuals(cov, h_all, used))  # the kept sensors against their own joint fit
     observable = rank == 6 and cond <= cfg.max_condition
     channels = tuple(ChannelQuality(sensor=sensor_names[s], used=s in used, reason=reasons.get(s, warn.get(s, "")),
                                     residual_ratio=residual.get(s, float("nan")), gap_fraction=float(gap_frac[s]))
