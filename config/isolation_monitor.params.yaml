@@ -32,6 +32,8 @@ modal_identifier:
     window_s: 600.0
     # overlap of consecutive windows, fraction in [0, 1) (read-only)
     overlap: 0.5
+    # data time to wait for a late or silent sensor before its samples count as missing (NaN), s (read-only)
+    max_delay_s: 1.0
     # subscribe to sensors RELIABLE instead of sensor-data (best effort) (read-only)
     sensor_reliable: false
     # history depth of the sensor subscriptions (0: the profile's default, 5; use >= 1000 at 1 kHz) (read-only)
@@ -40,7 +42,8 @@ modal_identifier:
     worker: "process"
     # how often received samples are decoded, aligned and handed on, s
     pump_period_s: 0.1
-    # data waiting for the worker beyond this is dropped (oldest first), s
+    # rows arriving while this much data waits for identification are dropped and counted (the worker cannot keep up),
+    # s
     max_backlog_s: 120.0
     # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s
     silence_timeout_s: 2.0
@@ -59,7 +62,7 @@ deviation_monitor:
   ros__parameters:
     # frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %
     frequency_warn_pct: 2.0
-    # ... above which a mode is ERROR, %
+    # frequency deviation above which a mode is ERROR, %
     frequency_error_pct: 5.0
     # MAC (on sensor-point shapes) below which a mode is WARN
     mac_warn: 0.8
@@ -73,14 +76,21 @@ deviation_monitor:
     missing_level: "WARN"
     # identified and predicted modes further apart than this are never paired, %
     pair_max_deviation_pct: 25.0
-    # ... nor modes whose MAC is below this
+    # identified and predicted modes whose MAC is below this are never paired
     pair_min_mac: 0.3
     # share of a sensor's samples missing above which the sensor is WARN, %
     gap_warn_pct: 5.0
-    # ... and ERROR, % (a sensor rejected by identification is always ERROR)
+    # share of a sensor's samples missing above which the sensor is ERROR, % (a sensor rejected by identification is
+    # always ERROR)
     gap_error_pct: 50.0
     # an identified mode above this means a bridged isolation, Hz (0: the facility's limit)
     max_frequency_hz: 0.0
+    # a mode above max_frequency_hz is ERROR only if its frequency uncertainty (1-sigma) is at most this, % (a vaguer
+    # one: WARN; 0: always ERROR)
+    bridge_max_std_pct: 3.0
+    # predicted modes closer than this are graded on the shape subspace they span (their identified shapes may mix), %
+    # (0: off)
+    close_modes_pct: 3.0
     # no window for this long (node clock) turns every status STALE, s
     stale_timeout_s: 900.0
     # period of /diagnostics publication (node clock), s
@@ -111,7 +121,9 @@ simulator:
     # stop publishing after this much simulated time, s (0: run until stopped)
     duration_s: 0.0
     # fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']
-    # faults: ["S07:kz=0.6", "A3:dead"]
+    # faults: ["S07:kz=0.6", "A3:dead"]   (empty by default)
+    # sensors that publish nothing at all (an unplugged cable), e.g. ['A3']
+    # mute: ["A3"]   (empty by default)
     # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
     sensor_reliable: false
     # history depth of the sensor publishers (0: the profile's default) (read-only)
