@@ -61,9 +61,11 @@ modal_identifier:
 deviation_monitor:
   ros__parameters:
     # frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %
-    frequency_warn_pct: 2.0
+    frequency_warn_pct: 1.0
     # frequency deviation above which a mode is ERROR, %
     frequency_error_pct: 5.0
+    # a frequency deviation counts only if it is also this many 1-sigma of the window's own estimate (0: off)
+    frequency_sigma: 4.0
     # MAC (on sensor-point shapes) below which a mode is WARN
     mac_warn: 0.8
     # MAC below which a mode is ERROR

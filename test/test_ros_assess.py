@@ -72,7 +72,19 @@ def test_close_modes_are_paired_by_shape_not_frequency(model):
     assert a.matches[1].deviation_pct == pytest.approx(100 * (heave.frequency_hz / roll.frequency_hz - 1))
 
 
-@pytest.mark.parametrize(("factor", "level", "ok"), [(1.01, Level.OK, True), (1.03, Level.WARN, True),
+@pytest.mark.parametrize(("std_hz", "level"), [(0.002, Level.WARN), (0.008, Level.OK), (float("nan"), Level.WARN)])
+def test_a_deviation_must_also_stand_out_from_its_own_uncertainty(model, std_hz, level):
+    """-1.7 % on roll (1.366 Hz): 0.023 Hz off. WARN when σ = 0.002 Hz (11σ); OK when σ = 0.008 Hz (< 4σ)."""
+    modes = model.damped_modes()
+    window = window_from_modes(model, modes, scale={2: 0.983})
+    idm = list(window.modes)
+    idm[1] = replace(idm[1], frequency_std_hz=std_hz)
+    a = assess(model, replace(window, modes=tuple(idm)))
+    assert by_name(a)["isolation_monitor: mode 2 (roll)"].level == level
+    assert a.isolation_ok
+
+
+@pytest.mark.parametrize(("factor", "level", "ok"), [(1.005, Level.OK, True), (1.03, Level.WARN, True),
                                                      (0.93, Level.ERROR, False)])
 def test_frequency_deviation_levels(model, factor, level, ok):
     a = assess(model, window_from_modes(model, model.damped_modes(), scale={1: factor}))
@@ -150,7 +162,7 @@ def test_mac_matrix_is_scale_and_sign_invariant():
     assert np.all((m >= 0) & (m <= 1 + 1e-12))
 
 
-@pytest.mark.parametrize("kwargs", [{"frequency_warn_pct": -1}, {"frequency_error_pct": 1.0},
+@pytest.mark.parametrize("kwargs", [{"frequency_warn_pct": -1}, {"frequency_error_pct": 0.5},
                                     {"mac_warn": 1.5}, {"mac_error": 0.95}, {"gap_warn_pct": float("nan")}])
 def test_bad_thresholds_are_refused(kwargs):
     with pytest.raises(ConfigError):

@@ -120,7 +120,7 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model):
             lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.WARN, TIMEOUT)
         assert probe.isolation_ok is True
         # refused at run time, with the reason; the node goes on grading
-        res = monitor.set_parameters([Parameter("frequency_error_pct", value=1.0)])[0]
+        res = monitor.set_parameters([Parameter("frequency_error_pct", value=0.5)])[0]
         assert not res.successful and "frequency_error_pct" in res.reason
         assert monitor.set_parameters([Parameter("frequency_warn_pct", value=5.0)])[0].successful
         pub.publish(String(data=window(model, scale=1.03)))

@@ -37,7 +37,7 @@ def test_every_parameter_is_in_the_file_with_its_meaning():
 
 def test_parameter_file_loads_and_applies(tmp_path):
     with bringup(["model", "monitor"], params_file=PARAMS_FILE) as suite:
-        assert suite.node("monitor").thresholds.frequency_warn_pct == 2.0
+        assert suite.node("monitor").thresholds.frequency_warn_pct == 1.0
     custom = tmp_path / "p.yaml"
     custom.write_text("deviation_monitor:\n  ros__parameters:\n    frequency_warn_pct: 3.5\n"
                       "rigid_body_model:\n  ros__parameters:\n    payload_mass_kg: 1000.0\n")

@@ -39,8 +39,9 @@ ISOLATION_STATUS_NAME = f"{PREFIX}: isolation"
 class Thresholds:
     """OK/WARN/ERROR limits. Percentages are of the predicted value; a limit of 0 disables that check."""
 
-    frequency_warn_pct: float = 2.0  # |f_id − f_pred| / f_pred above which a mode is WARN
+    frequency_warn_pct: float = 1.0  # |f_id − f_pred| / f_pred above which a mode is WARN
     frequency_error_pct: float = 5.0  # ... and ERROR
+    frequency_sigma: float = 4.0  # ... provided the deviation is also this many 1-σ of the window's estimate; 0: off
     mac_warn: float = 0.8  # MAC below which a mode is WARN
     mac_error: float = 0.5  # ... and ERROR
     damping_warn_pct: float = 100.0  # |ζ_id − ζ_pred| / ζ_pred above which a mode is WARN
@@ -250,6 +251,20 @@ def _is_certain(m: IdentifiedMode, max_std_pct: float) -> bool:
     return max_std_pct <= 0 or not math.isfinite(std) or 100.0 * std / m.frequency_hz <= max_std_pct
 
 
+def _frequency_level(m: Match, th: Thresholds) -> Level:
+    """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its own 1-σ.
+
+    The σ condition keeps one noisy window (a short one, a weakly excited mode) from alarming, while a
+    precisely identified mode is flagged as soon as it leaves the % band.
+    """
+    level = _level_above(abs(m.deviation_pct), th.frequency_warn_pct, th.frequency_error_pct)
+    std = m.identified.frequency_std_hz if m.identified is not None else float("nan")
+    buried = abs(m.deviation_pct) / 100.0 * m.predicted_hz < th.frequency_sigma * std
+    if level > Level.OK and th.frequency_sigma > 0 and math.isfinite(std) and std > 0 and buried:
+        return Level.OK
+    return level
+
+
 def _mode_status(m: Match, ref: Reference, th: Thresholds, group: tuple[int, ...]) -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
@@ -265,8 +280,7 @@ def _mode_status(m: Match, ref: Reference, th: Thresholds, group: tuple[int, ...
                    "frequency deviation (%)": _fmt(m.deviation_pct, 3), "MAC": _fmt(m.mac, 3),
                    "identified damping ratio": _fmt(idm.damping_ratio, 3),
                    "damping change (%)": _fmt(m.damping_change_pct, 3)})
-    checks = [(_level_above(abs(m.deviation_pct), th.frequency_warn_pct, th.frequency_error_pct),
-               f"frequency {m.deviation_pct:+.2f} % from predicted"),
+    checks = [(_frequency_level(m, th), f"frequency {m.deviation_pct:+.2f} % from predicted"),
               (_level_below(m.mac, th.mac_warn, th.mac_error), f"MAC {m.mac:.2f}"),
               (_level_above(abs(m.damping_change_pct), th.damping_warn_pct, th.damping_error_pct),
                f"damping {m.damping_change_pct:+.0f} % from predicted")]

@@ -31,6 +31,8 @@ ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
 _THRESHOLD_HELP = {
     "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
     "frequency_error_pct": "frequency deviation above which a mode is ERROR, %",
+    "frequency_sigma": "a frequency deviation counts only if it is also this many 1-sigma of the window's own "
+                       "estimate (0: off)",
     "mac_warn": "MAC (on sensor-point shapes) below which a mode is WARN",
     "mac_error": "MAC below which a mode is ERROR",
     "damping_warn_pct": "damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)",
