@@ -47,7 +47,8 @@ def test_identifies_all_six_modes_of_the_reference_facility(model, record):
         df, dz, mc, md = got
         assert abs(df) < 0.015, m.label
         assert abs(dz) < 0.6, m.label
-        assert mc > 0.8, m.label  # the surge/sway pair 0.8 % apart mixes a little in some windows
+        # surge and sway lie 0.8 % apart (half their bandwidth): their shapes mix somewhat in some windows
+        assert mc > (0.7 if m.label in ("surge", "sway") else 0.95), m.label
         macs.append(mc)
         assert 0 < md.frequency_std_hz < 0.02 * m.frequency_hz
         assert 0 < md.damping_std < m.damping_ratio
@@ -112,3 +113,23 @@ def test_bad_input_and_config_raise_one_line_errors(model):
         ModalPipeline(model, -1.0)
     with pytest.raises(ConfigError, match="twice"):
         ModalPipeline(model, 5.0).identify(np.arange(3000) / 5.0, np.zeros((3000, 12)))
+
+
+def test_shaker_sine_dwell_is_reported_as_a_harmonic(model):
+    from isolation_monitor.core.simulate import Excitation, Shaker
+
+    exc = Excitation(shaker=Shaker(kind="sine", frequency_hz=3.0, amplitude_n=1000.0))
+    rec = simulate(model, 600.0, FS, excitation=exc, seed=8)
+    result = ModalPipeline(model, FS).identify(rec.t, rec.data)
+    assert any(abs(h - 3.0) < 0.01 for h in result.harmonics_hz)
+    assert all(abs(m.frequency_hz - 3.0) > 0.05 for m in result.modes)
+    assert len(result.modes) == 6
+
+
+def test_an_all_missing_window_is_rejected_not_raised(model):
+    pipe = ModalPipeline(model, FS, PipelineConfig(window_s=120.0, overlap=0.0))
+    n = int(120 * FS)
+    out = pipe.push(np.arange(n) / FS, np.full((n, 12), np.nan))
+    assert len(out) == 1 and out[0].modes == ()
+    assert not any(c.used for c in out[0].quality.channels)
+    assert out[0].quality.notes[-1].startswith("rejected:")

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.stats
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
@@ -26,9 +27,9 @@ class SsiConfig:
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
     periods: float = 1.0
     column_factor: float = 1.5  # block columns per block row of the Hankel matrix
-    max_order: int = 40
+    max_order: int = 30
     order_step: int = 2
-    n_blocks: int = 20  # time blocks for the jackknife uncertainty
+    n_blocks: int = 12  # time blocks for the jackknife uncertainty
     freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders
     damping_tol: float = 0.25  # relative damping change allowed (plus 0.002 absolute)
     mac_tol: float = 0.95
@@ -116,6 +117,11 @@ def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) ->
             a0, b0 = max(edges[b] - offset, 0), min(edges[b + 1] - offset, n)
             if b0 <= a0:
                 continue
+            if b0 + max_lag <= n:  # all lags inside the segment: one batched product over a strided view
+                lagged = np.lib.stride_tricks.sliding_window_view(y[a0:b0 + max_lag], b0 - a0, axis=0)
+                sums[b] += lagged @ y[a0:b0]
+                counts[b] += b0 - a0
+                continue
             for k in range(max_lag + 1):
                 stop = min(b0, n - k)
                 if stop > a0:
@@ -183,13 +189,13 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     return ok.any(axis=1)
 
 
-def _match(ref_f: float, ref_shape: np.ndarray, poles: _Poles) -> int:
-    """Index of the pole closest to a reference mode (frequency distance + 1 − MAC), or -1 if none is close."""
+def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles) -> np.ndarray:
+    """Per reference mode, the index of the closest pole (frequency distance + 1 − MAC), or -1 if none is."""
     if poles.frequency.size == 0:
-        return -1
-    d = np.abs(poles.frequency - ref_f) / ref_f + 1 - mac(ref_shape[None, :], poles.shapes)[0]
-    i = int(np.argmin(d))
-    return i if d[i] < 0.1 else -1
+        return np.full(ref_f.size, -1)
+    d = np.abs(poles.frequency[None, :] - ref_f[:, None]) / ref_f[:, None] + 1 - mac(ref_shapes, poles.shapes)
+    best = np.argmin(d, axis=1)
+    return np.where(d[np.arange(ref_f.size), best] < 0.1, best, -1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
@@ -210,7 +216,8 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    u, s = left_svd(hankel(tot_s / tot_c[:, None, None], rows, cols))
+    h_full = hankel(tot_s / tot_c[:, None, None], rows, cols)
+    u, s = left_svd(h_full)
     real = realisation(u, max_order, nch)
     all_poles: list[_Poles] = []
     stable_flags = []
@@ -229,7 +236,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq <= band_hz[1]) & (damp > -0.01)
                       & (damp < cfg.max_damping) & (mpc(shapes) >= cfg.min_mpc))[0]
     clusters = _clusters(cand, freq, shapes, cfg)
-    modes_raw = []
+    accepted = []
     harmonics = []
     for members in clusters:
         members = _one_per_order(members, order_arr, freq)
@@ -238,15 +245,18 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         if np.median(damp[members]) < cfg.harmonic_damping:
             harmonics.append(float(np.median(freq[members])))
             continue
-        rep = members[np.argsort(order_arr[members], kind="stable")[len(members) // 2]]
-        best_shape = rep
-        modes_raw.append((rep, len(members), best_shape))
-    modes_raw = _merge_duplicates(modes_raw, freq, damp, shapes)
-    std = _jackknife(modes_raw, sums, counts, (rows, cols), nch, fs, order_arr, freq, shapes)
+        accepted.append(members)
+    modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
+    cluster_of = {int(i): c for c in accepted for i in c}
+    right = h_full.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))  # V_n of the full Hankel
+    std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes)
     modes = []
-    for (rep, n_members, best), (sf, sz) in zip(modes_raw, std, strict=True):
-        modes.append(SsiMode(frequency_hz=float(freq[rep]), damping_ratio=float(damp[rep]), shape=shapes[best],
-                             mpc=float(mpc(shapes[best][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
+    for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
+        members = cluster_of[rep]
+        # Frequency and damping: the cluster's median over the model orders; shape and σ: the common order.
+        modes.append(SsiMode(frequency_hz=float(np.median(freq[members])),
+                             damping_ratio=float(np.median(damp[members])), shape=shapes[rep],
+                             mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
                              order=int(order_arr[rep]), n_orders=n_members))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab)
@@ -267,6 +277,25 @@ def _clusters(cand: np.ndarray, freq: np.ndarray, shapes: np.ndarray, cfg: SsiCo
     return [cand[labels == k] for k in np.unique(labels)]
 
 
+def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tuple[int, int]]:
+    """(pole, cluster size) per cluster, all at one common model order where the cluster has a pole
+    there (the order shared by most clusters, nearest the median), else at the cluster's own median order.
+    One common order keeps the jackknife to one realisation per replicate."""
+    if not clusters:
+        return []
+    all_orders = np.concatenate([orders[c] for c in clusters])
+    candidates = np.unique(all_orders)
+    shared = np.array([sum(o in orders[c] for c in clusters) for o in candidates])
+    best = candidates[shared == shared.max()]
+    common = int(best[np.argmin(np.abs(best - np.median(all_orders)))])
+    out = []
+    for c in clusters:
+        at = c[orders[c] == common]
+        rep = int(at[0]) if at.size else int(c[np.argsort(orders[c], kind="stable")[len(c) // 2]])
+        out.append((rep, len(c)))
+    return out
+
+
 def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) -> np.ndarray:
     """Keep one pole per model order in a cluster: the one closest to the cluster's median frequency."""
     med = np.median(freq[members])
@@ -278,51 +307,55 @@ def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) ->
     return np.array(sorted(best.values()))
 
 
-def _merge_duplicates(modes: list[tuple[int, int, int]], freq: np.ndarray, damp: np.ndarray,
-                      shapes: np.ndarray) -> list[tuple[int, int, int]]:
+def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.ndarray,
+                      shapes: np.ndarray) -> list[tuple[int, int]]:
     """Drop a cluster that repeats a bigger one: MAC > 0.9 and closer in frequency than 2 % or than the
     half-power bandwidth (a noisy mode split over two poles at high orders)."""
-    keep: list[tuple[int, int, int]] = []
+    keep: list[tuple[int, int]] = []
     for mode in sorted(modes, key=lambda m: -m[1]):
         rep = mode[0]
         dup = any(abs(freq[rep] - freq[r]) < max(0.02, 2 * damp[r]) * freq[r]
-                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _, _ in keep)
+                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _ in keep)
         if not dup:
             keep.append(mode)
     return keep
 
 
-def _jackknife(modes: list[tuple[int, int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], nch: int,
-               fs: float,
-               orders: np.ndarray, freq: np.ndarray, shapes: np.ndarray) -> list[tuple[float, float]]:
-    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order."""
+def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
+               right: np.ndarray, nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
+               shapes: np.ndarray) -> list[tuple[float, float]]:
+    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
+
+    A replicate's observability matrix is its Hankel matrix projected on the full estimate's right singular
+    vectors (O_b = H_b V_n): the replicate's own column space without a decomposition per replicate."""
     if not modes:
         return []
     nb = sums.shape[0]
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    needed = sorted({int(orders[rep]) for rep, _, _ in modes})
+    needed = sorted({int(orders[rep]) for rep, _ in modes})
     f_rep = np.full((len(modes), nb), np.nan)
     z_rep = np.full((len(modes), nb), np.nan)
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        real = realisation(left_svd(hankel(cov, *size))[0], needed[-1], nch)
+        real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
-            for j, (rep, _, _) in enumerate(modes):
-                if int(orders[rep]) != n:
-                    continue
-                i = _match(freq[rep], shapes[rep], p)
+            js = [j for j, (rep, _) in enumerate(modes) if int(orders[rep]) == n]
+            reps = [modes[j][0] for j in js]
+            for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
                 if i >= 0:
                     f_rep[j, b], z_rep[j, b] = p.frequency[i], p.damping[i]
-    out = []
-    for j in range(len(modes)):
-        out.append((_jk_std(f_rep[j]), _jk_std(z_rep[j])))
-    return out
+    widen: dict[int, float] = {}
+    return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(modes))]
 
 
-def _jk_std(values: np.ndarray) -> float:
-    """Jackknife standard deviation sqrt((n−1)/n Σ (θ_i − θ̄)²) over the replicates that matched."""
+def _jk_std(values: np.ndarray, widen: dict[int, float]) -> float:
+    """Jackknife standard deviation sqrt((n−1)/n Σ (θ_i − θ̄)²) over the replicates that matched, times
+    t(0.975, n−1)/1.96: the estimate has only n−1 degrees of freedom, and users form 95 % intervals as ±1.96σ.
+    `widen` memoises that factor per n for one call of `_jackknife`."""
     v = values[np.isfinite(values)]
     if v.size < 3:
         return float("nan")
-    return float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
+    if v.size not in widen:
+        widen[v.size] = float(scipy.stats.t.ppf(0.975, v.size - 1)) / 1.959964
+    return widen[v.size] * float(np.sqrt((v.size - 1) / v.size * np.sum((v - v.mean()) ** 2)))
