@@ -70,9 +70,19 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         for c in conns:
             if c.topic in pubs:
                 continue
+            try:
+                cls = message_class(c.msgtype)
+            except ConfigError as exc:
+                if topics:  # asked for by name: a hard error
+                    raise
+                on_status(f"skipping {c.topic}: {exc}")
+                continue
             durability = DurabilityPolicy.TRANSIENT_LOCAL if _transient_local(c) else DurabilityPolicy.VOLATILE
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
-            pubs[c.topic] = node.create_publisher(message_class(c.msgtype), c.topic, qos)
+            pubs[c.topic] = node.create_publisher(cls, c.topic, qos)
+        conns = [c for c in conns if c.topic in pubs]
+        if not conns:
+            raise BagError(f"{path}: no topic of the bag has a message type available here")
         clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
         _wait_for_subscribers(list(pubs.values()), wait_s)
         on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "
