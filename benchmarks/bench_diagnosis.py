@@ -1,0 +1,131 @@
+"""Diagnosis benchmark: detection and localisation of support faults, bridges, healthy false alarms, sensor faults.
+
+Data: synthetic identified modes (`core.diagnosis.synthetic_windows`) of the reference facility, i.e. the
+faulted model's damped modes with identification noise: frequency 1-σ per mode from Au's law for a 600 s window
+times 1.5 (clipped to 0.2-0.4 %), unit shapes 0.05 per direction, lag-1 correlation 0.5 (50 % overlap), 3 % of
+modes missing, and an excitation level varying over the day that scales the scatter (0.7-1.4x).
+Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault. Usage:
+    python benchmarks/bench_diagnosis.py [--quick] [--seeds N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from isolation_monitor.core.diagnosis import Diagnoser, scaled_support, synthetic_windows
+from isolation_monitor.core.facility import Support
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
+from isolation_monitor.io.config import default_facility_path, load_facility
+
+STEP_S = 300.0
+
+
+def noise_pct(model: RigidBodyModel, window_s: float = 600.0) -> np.ndarray:
+    """Per-mode frequency 1-σ (%): 1.5 x Au's law √(ζ / (2π f T)), clipped to 0.2-0.4 %."""
+    modes = model.damped_modes()
+    au = np.array([np.sqrt(m.damping_ratio / (2 * np.pi * m.frequency_hz * window_s)) for m in modes])
+    return np.clip(150 * au, 0.2, 0.4)
+
+
+def level(times: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Scatter multiplier following a daily excitation cycle plus window-to-window variation."""
+    phase = rng.uniform(0, 2 * np.pi)
+    return np.exp(0.25 * np.sin(2 * np.pi * times / 86400 + phase) + 0.1 * rng.standard_normal(times.size))
+
+
+def bridged(model: RigidBodyModel, point: np.ndarray, axis: int, fraction: float) -> RigidBodyModel:
+    """A ground spring at `point` adding `fraction` of the total support stiffness along `axis`."""
+    fac = model.facility
+    total = sum(s.stiffness_matrix()[axis, axis] for s in fac.supports)
+    k = np.full(3, 1e-6)
+    k[axis] = fraction * total
+    bridge = Support("bridge", np.asarray(point, float), k, np.zeros(3))
+    return RigidBodyModel.from_facility(fac.with_supports([*fac.supports, bridge]))
+
+
+def run_seed(model: RigidBodyModel, faulty: RigidBodyModel, seed: int, fault_h: float, sigma: np.ndarray,
+             target: tuple[str, str] | None) -> dict:
+    rng = np.random.default_rng(seed)
+    d = Diagnoser(model)
+    n_learn, n_healthy, n_fault = int(6 * 3600 / STEP_S), int(24 * 3600 / STEP_S), int(fault_h * 3600 / STEP_S)
+    t_h = STEP_S * np.arange(1, n_learn + n_healthy + 1)
+    t_f = t_h[-1] + STEP_S * np.arange(1, n_fault + 1)
+    healthy_alarms = 0
+    for w in synthetic_windows(model, t_h, rng, frequency_std_pct=sigma, level=level(t_h, rng)):
+        healthy_alarms += d.update(w).level != Level.OK
+    out = {"healthy_alarms": healthy_alarms, "detect_s": None, "named_s": None, "last": None, "isolation_ok": True}
+    for w in synthetic_windows(faulty, t_f, rng, frequency_std_pct=sigma, level=level(t_f, rng)):
+        dg = d.update(w)
+        dt = w.end_s - t_h[-1]
+        if dg.level != Level.OK and out["detect_s"] is None:
+            out["detect_s"] = dt
+            out["isolation_ok"] = dg.isolation_ok
+            out["first_kind"] = dg.kind
+        hit = target is not None and dg.kind == "support" and (dg.supports[0].name, dg.supports[0].axis) == target
+        if hit and out["named_s"] is None:
+            out["named_s"] = dt
+        out["last"] = dg
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="5 seeds and short fault periods (< 60 s)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default 20, quick 4)")
+    args = ap.parse_args(argv)
+    seeds = args.seeds or (4 if args.quick else 20)
+    model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
+    sigma = noise_pct(model)
+    print(f"synthetic identified modes; frequency 1-σ per mode {np.round(sigma, 3).tolist()} %, {seeds} seeds")
+    t0 = time.perf_counter()
+    healthy_total = 0
+    for frac, hours in ((0.75, 2.0 if args.quick else 4.0), (0.90, 4.0 if args.quick else 12.0)):
+        res = [run_seed(model, scaled_support(model, "S07", "z", frac), s, hours, sigma, ("S07", "z"))
+               for s in range(seeds)]
+        healthy_total += sum(r["healthy_alarms"] for r in res)
+        det = np.array([r["detect_s"] if r["detect_s"] is not None else np.inf for r in res]) / 3600
+        named = np.array([r["named_s"] if r["named_s"] is not None else np.inf for r in res]) / 3600
+        last_top1 = np.mean([r["last"].kind == "support" and r["last"].supports[0].name == "S07" for r in res])
+        print(f"S07 kz x{frac:.2f}: detected in {np.mean(np.isfinite(det)) * 100:.0f} % of seeds within {hours} h, "
+              f"median {np.median(det):.2f} h (max {np.max(det):.2f} h); named top-1 within 2 h in "
+              f"{np.mean(named <= 2.0) * 100:.0f} % of seeds, median time {np.median(named):.2f} h; "
+              f"top-1 after {hours} h: {last_top1 * 100:.0f} %")
+        ch = [r["last"].supports[0].change_pct for r in res if r["last"].kind == "support"]
+        print(f"    estimated change after {hours} h: median {np.median(ch):+.1f} % (truth {100 * (frac - 1):+.0f} %)")
+    print(f"healthy: {healthy_total} windows at WARN/ERROR in {2 * seeds} x 30 h (6 h learning + 24 h monitored)")
+    # Bridges: 20 % of one direction's total stiffness at the block's +x end, spring level, and at -y side top.
+    for point, axis, label in (([4.4, 0.0, 2.5], 0, "x at +x end"), ([0.0, -2.2, 4.0], 1, "y at -y side")):
+        res = [run_seed(model, bridged(model, np.array(point), axis, 0.2), 1000 + s, 0.25, sigma, None)
+               for s in range(seeds)]
+        within = np.mean([r["detect_s"] is not None and r["detect_s"] <= STEP_S for r in res])
+        kinds = {r.get("first_kind") for r in res}
+        iso = np.mean([not r["isolation_ok"] for r in res])
+        print(f"bridge +20 % {label}: detected within one window in {within * 100:.0f} % of seeds, kinds {kinds}, "
+              f"isolation_ok false in {iso * 100:.0f} %; named: {res[0]['last'].supports[0].name}")
+    # Sensor faults: the identification flags a flipped (still used) or dead (excluded) sensor.
+    for used, reason in ((True, "polarity"), (False, "dead")):
+        q = DataQuality(channels=(ChannelQuality("A1", True), ChannelQuality("A2", True),
+                                  ChannelQuality("A3", used, reason), ChannelQuality("A4", True)))
+        kinds = []
+        for s in range(seeds):
+            rng = np.random.default_rng(2000 + s)
+            d = Diagnoser(model)
+            t = STEP_S * np.arange(1, 80)
+            for w in synthetic_windows(model, t, rng, frequency_std_pct=sigma):
+                d.update(w)
+            # The faulty sensor distorts the shapes too (still used): scatter 4x larger.
+            ws = synthetic_windows(model, t[-1] + STEP_S * np.arange(1, 13), rng, frequency_std_pct=sigma,
+                                   shape_std=0.2 if used else 0.05, quality=q)
+            kinds += [d.update(w).kind for w in ws]
+        print(f"sensor A3 {reason}: kinds reported {sorted(set(kinds))} over {len(kinds)} windows")
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
