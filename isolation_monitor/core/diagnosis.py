@@ -19,6 +19,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from .effectiveness import predicted_isolation
 from .errors import ConfigError
 from .model import RigidBodyModel, rigid_map
 from .results import DataQuality, IdentifiedMode, Level, WindowResult
@@ -464,6 +465,7 @@ class Diagnosis:
     deviation_pct: tuple[float, ...] = ()  # per reference mode, this window against the reference (NaN unseen)
     z: tuple[float, ...] = ()
     alarm: tuple[bool, ...] = ()
+    transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
 
     def to_dict(self) -> dict:
         def num(x: float) -> float | None:
@@ -477,6 +479,7 @@ class Diagnosis:
             "payload": self.payload.to_dict() if self.payload else None,
             "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
             "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
+            "transmissibility_worst_db": num(self.transmissibility_worst_db),
             "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
                       for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
         }
@@ -502,10 +505,12 @@ class Diagnoser:
     replay stored history after a restart).
     """
 
-    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None) -> None:
+    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None,
+                 localiser: Localiser | None = None) -> None:
         self.model = model
         self.config = config or DiagnosisConfig()
-        self.localiser = Localiser(model, families=self.config.families)
+        # The localiser depends only on the model: several diagnosers (or restarts) may share one.
+        self.localiser = localiser or Localiser(model, families=self.config.families)
         fam = self.localiser.family
         self.n_modes = len(fam.f0)
         self.model_reference = Reference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
@@ -515,6 +520,13 @@ class Diagnoser:
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
         self.recent: deque[tuple[float, ModalObservation]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
+
+    def rebaseline(self) -> None:
+        """Accept the present state as the new normal (after a repair or an intended change): learn anew."""
+        self.baseline.clear()
+        self.trend.reset()
+        self.recent.clear()
+        self.status = None
 
     # -----------------------------------------------------------------------------------------------------
     def reference(self) -> tuple[Reference, np.ndarray]:
@@ -679,8 +691,20 @@ class Diagnoser:
             level = Level.ERROR
             message += f"; a mode at {common['max_frequency_hz']:.2f} Hz is above the limit"
         isolation_ok = kind != "bridge" and common["frequency_limit_ok"] and level != Level.ERROR
+        updated = self._updated_model(best)
+        worst = predicted_isolation(updated).worst_db if updated is not None else float("nan")
         return Diagnosis(kind, level, message, supports=tuple(changes), residual=residual, null_residual=null / dof,
-                         payload=payload, isolation_ok=isolation_ok, n_windows=n_windows, **common)
+                         payload=payload, isolation_ok=isolation_ok, n_windows=n_windows,
+                         transmissibility_worst_db=worst, **common)
+
+    def _updated_model(self, fit: Fit) -> RigidBodyModel | None:
+        """The model with the best single change applied (for its predicted isolation)."""
+        for g in self.localiser.groups:
+            h = g[0]
+            if h.family == fit.family and h.name == fit.names[0] and h.axis == fit.axis:
+                theta = float(fit.theta[0])
+                return replace(self.model, K=self.model.K + theta * h.d_k, M=self.model.M + theta * h.d_m)
+        return None
 
     @staticmethod
     def _change(f: Fit) -> SupportChange:

@@ -32,7 +32,7 @@ def cusum_threshold(arl0: float, k: float) -> float:
     return float(scipy.optimize.brentq(lambda h: np.log(cusum_arl(h, k) / 2) - np.log(arl0), 1e-3, 100.0))
 
 
-def ewma_arl(L: float, lam: float, states: int = 151) -> float:
+def ewma_arl(L: float, lam: float, states: int = 101) -> float:
     """In-control ARL of a two-sided EWMA chart with limits ±L·σ_EWMA on N(0, 1) data (Markov chain)."""
     c = L * np.sqrt(lam / (2 - lam))
     w = 2 * c / states
@@ -48,7 +48,7 @@ def ewma_threshold(arl0: float, lam: float) -> float:
     """Limit L (in units of the EWMA's stationary σ) giving the in-control ARL `arl0`."""
     if arl0 <= 1 or not 0 < lam <= 1:
         raise ConfigError(f"EWMA needs arl0 > 1 and 0 < lambda <= 1, got arl0={arl0}, lambda={lam}")
-    return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0))
+    return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0, xtol=1e-3))
 
 
 @dataclass(frozen=True)
@@ -177,6 +177,7 @@ class Baseline:
     def __post_init__(self) -> None:
         self._pending: deque[_Entry] = deque()
         self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
+        self._stats: tuple | None = None
 
     def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray) -> None:
         """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived."""
@@ -185,14 +186,17 @@ class Baseline:
         lag = self.config.lag_windows if self.ready else 0
         while len(self._pending) > lag:
             self._kept.append(self._pending.popleft())
+            self._stats = None
 
     def discard_pending(self) -> None:
         """Forget windows not yet absorbed (they may hold the start of a change that was just detected)."""
         self._pending.clear()
 
     def clear(self) -> None:
+        """Forget everything (a new baseline after maintenance or an accepted change)."""
         self._pending.clear()
         self._kept.clear()
+        self._stats = None
 
     @property
     def n_windows(self) -> int:
@@ -205,6 +209,11 @@ class Baseline:
     def statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Mean frequency, σ of that mean, mean unit shape, per-component σ of that mean shape, and the
         calibration factor (observed scatter / median reported σ) per mode."""
+        if self._stats is None:
+            self._stats = self._statistics()
+        return self._stats
+
+    def _statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         f = np.array([e.frequency_hz for e in self._kept])
         sd = np.array([e.frequency_std_hz for e in self._kept])
         s = np.array([e.shape for e in self._kept])
