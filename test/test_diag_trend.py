@@ -90,6 +90,7 @@ def test_baseline_holds_back_recent_windows_and_learns_the_mean():
         b.add(n, np.array([1.0, 2.0]) + 0.01 * rng.standard_normal(2), np.full(2, 0.01), shape)
     assert b.ready and b.n_windows == 25
     mean, sd_mean, s, _, calib = b.statistics()
+    assert np.allclose(s, shape)
     assert np.allclose(mean, [1.0, 2.0], atol=0.01)
     assert np.allclose(sd_mean, 0.01 / 5, rtol=0.4)
     assert np.all(calib >= 1.0)

@@ -333,27 +333,37 @@ class Localiser:
                 for f, pi in zip(fits, p, strict=True)]
         return sorted(fits, key=lambda f: -f.probability)
 
-    def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit]) -> Fit | None:
-        """Sparse fallback: the best two-support change among pairs of the leading support candidates."""
+    def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit], leaders: int = 3,
+                 ) -> Fit | None:
+        """Sparse fallback: the best two-support change, pairing each of the `leaders` best single-support fits
+        with every other support group (a greedy, matching-pursuit style search on the nonlinear model)."""
         data = self._data(obs, ref)
-        by_name = {(g[0].name, g[0].axis): g[0] for g in self.groups if g[0].family == "support"}
-        cands = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:6]
+        supports = [g[0] for g in self.groups if g[0].family == "support"]
+        by_name = {(h.name, h.axis): h for h in supports}
+        lead = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:leaders]
         best: Fit | None = None
-        for i in range(len(cands)):
-            for j in range(i + 1, len(cands)):
-                a, b = cands[i], cands[j]
+        tried: set[frozenset] = set()
+        for a, fa in zip(lead, [f for f in candidates if f.family == "support"], strict=False):
+            for b in supports:
+                key = frozenset(((a.name, a.axis), (b.name, b.axis)))
+                if b is a or key in tried:
+                    continue
+                tried.add(key)
 
                 def c2(x: np.ndarray, a: Hypothesis = a, b: Hypothesis = b) -> float:
                     return self.chi2(x[0] * a.d_k + x[1] * b.d_k, np.zeros((6, 6)), 1.0, data)
 
                 bounds = [a.bounds, b.bounds]
-                res = scipy.optimize.minimize(c2, np.array([-0.2, -0.2]), method="L-BFGS-B", bounds=bounds)
+                x0 = np.array([float(fa.theta[0]), -0.05])
+                res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
                 if best is None or res.fun < best.chi2:
-                    # Interval from the local curvature (Gauss-Newton Hessian via finite differences).
-                    interval = self._pair_interval(c2, res.x, bounds, float(res.fun))
-                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, interval,
+                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, np.zeros((2, 2)),
                                float(res.fun), self.dof(obs) - 2)
-        return best
+                    best_c2, best_bounds = c2, bounds
+        if best is None:
+            return None
+        interval = self._pair_interval(best_c2, best.theta, best_bounds, best.chi2)
+        return replace(best, interval=interval)
 
     @staticmethod
     def _pair_interval(c2, x: np.ndarray, bounds: list, best: float) -> np.ndarray:
