@@ -95,8 +95,12 @@ def main(argv: list[str] | None = None) -> int:
               f"median {np.median(det):.2f} h (max {np.max(det):.2f} h); named top-1 within 2 h in "
               f"{np.mean(named <= 2.0) * 100:.0f} % of seeds, median time {np.median(named):.2f} h; "
               f"top-1 after {hours} h: {last_top1 * 100:.0f} %")
-        ch = [r["last"].supports[0].change_pct for r in res if r["last"].kind == "support"] or [np.nan]
-        print(f"    estimated change after {hours} h: median {np.median(ch):+.1f} % (truth {100 * (frac - 1):+.0f} %)")
+        tops = [r["last"].supports[0] for r in res if r["last"].kind == "support"]
+        ch = [t.change_pct for t in tops] or [np.nan]
+        truth = 100 * (frac - 1)
+        cover = np.mean([t.interval_pct[0] <= truth <= t.interval_pct[1] for t in tops]) if tops else np.nan
+        print(f"    estimated change after {hours} h: median {np.median(ch):+.1f} % (truth {truth:+.0f} %), "
+              f"95 % interval holds the truth in {cover * 100:.0f} % of seeds")
     print(f"healthy: {healthy_total} windows at WARN/ERROR in {2 * seeds} x 30 h (6 h learning + 24 h monitored)")
     # Bridges: 20 % of one direction's total stiffness at the block's +x end, spring level, and at -y side top.
     for point, axis, label in (([4.4, 0.0, 2.5], 0, "x at +x end"), ([0.0, -2.2, 4.0], 1, "y at -y side")):

@@ -417,6 +417,9 @@ class DiagnosisConfig:
             raise ConfigError(f"diagnosis min_mac must be in [0, 1), got {self.min_mac}")
         if self.max_windows < 1:
             raise ConfigError(f"diagnosis max_windows must be >= 1, got {self.max_windows}")
+        unknown = set(self.families) - set(FAMILIES)
+        if unknown or not self.families:
+            raise ConfigError(f"diagnosis families must be some of {', '.join(FAMILIES)}, got {list(self.families)}")
 
 
 @dataclass(frozen=True)
@@ -528,7 +531,7 @@ class Diagnoser:
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
-        self.recent: deque[tuple[float, ModalObservation]] = deque(maxlen=self.config.max_windows)
+        self.recent: deque[tuple[float, ModalObservation, np.ndarray]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
 
     def rebaseline(self) -> None:
@@ -617,13 +620,15 @@ class Diagnoser:
             gross = bool(np.nanmax(np.abs(z), initial=0.0) > self.config.gross_z)
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
-        self.recent.append((t, obs))
+        self.recent.append((t, obs, self.status.z if charted and self.status is not None else np.full(self.n_modes,
+                                                                                                      np.nan)))
         alarmed = gross or (self.status is not None and self.status.any_alarm)
         if alarmed:
             self.baseline.discard_pending()
         elif not self.config.use_model_reference:
             was_ready = self.baseline.ready
-            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape)
+            quiet = self.status is None or not charted or self.status.quiet
+            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape, absorb=quiet)
             if self.baseline.ready and not was_ready:
                 self.trend.reset()
         return obs, self.status if charted else None, gross, faults
@@ -651,10 +656,21 @@ class Diagnoser:
         return self._localise(self.combine(observations), ref, common, len(observations))
 
     def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:
+        """The windows since the change: the most likely change point (a shift in the mean of the normalised
+        deviations, all modes together) among the windows since the earliest alarmed chart's last zero."""
         if status is None or not status.any_alarm:
             return [self.recent[-1][1]]
         onset = np.nanmin(np.where(status.alarm, status.onset_s, np.nan), initial=np.inf)
-        picked = [o for t, o in self.recent if t >= onset]
+        times = np.array([t for t, _, _ in self.recent])
+        start = int(np.searchsorted(times, onset))
+        start = max(0, start - (len(times) - start) // 2)  # the CUSUM's last zero may be late or early
+        z = np.nan_to_num(np.array([zz for _, _, zz in list(self.recent)[start:]]))
+        if len(z) > 2:
+            tail = np.cumsum(z[::-1], axis=0)[::-1]  # Σ_{t ≥ τ} z_t per mode
+            n = np.arange(len(z), 0, -1)[:, None]
+            tau = int(np.argmax(np.sum(tail**2 / n, axis=1)))
+            start += tau
+        picked = [o for _, o, _ in list(self.recent)[start:]]
         return picked or [self.recent[-1][1]]
 
     def _localise(self, obs: ModalObservation, ref: Reference, common: dict, n_windows: int) -> Diagnosis:

@@ -91,6 +91,11 @@ class TrendStatus:
     def any_alarm(self) -> bool:
         return bool(np.any(self.alarm))
 
+    @property
+    def quiet(self) -> bool:
+        """All CUSUMs below half their limit: nothing is building up."""
+        return bool(np.all(np.maximum(self.cusum_high, self.cusum_low) < 0.5 * self.cusum_limit))
+
 
 class TrendMonitor:
     """Two-sided CUSUM and EWMA per mode on uncertainty-normalised deviations."""
@@ -179,12 +184,16 @@ class Baseline:
         self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
         self._stats: tuple | None = None
 
-    def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray) -> None:
-        """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived."""
+    def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray,
+            absorb: bool = True) -> None:
+        """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived and
+        `absorb` is true (the caller holds absorption while its charts are building up towards an alarm)."""
         self._pending.append(_Entry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
                                     np.asarray(shape, float)))
+        while len(self._pending) > self.config.max_windows:
+            self._pending.popleft()
         lag = self.config.lag_windows if self.ready else 0
-        while len(self._pending) > lag:
+        while absorb and len(self._pending) > lag:
             self._kept.append(self._pending.popleft())
             self._stats = None
 
