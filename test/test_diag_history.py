@@ -1,0 +1,77 @@
+"""SQLite history: round trip, restart equivalence, and refusal of foreign or broken files."""
+
+import numpy as np
+import pytest
+
+from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, Localiser, scaled_support, synthetic_windows
+from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.results import ChannelQuality, DataQuality
+from isolation_monitor.core.trend import BaselineConfig
+from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.history import History, HistoryError, restore
+
+CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=30, lag_windows=10))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+
+
+@pytest.fixture(scope="module")
+def localiser(model):
+    return Localiser(model)
+
+
+def test_windows_round_trip_exactly(tmp_path, model):
+    q = DataQuality(channels=(ChannelQuality("A1", True, residual_ratio=0.01), ChannelQuality("A2", False, "dead")),
+                    n_samples=120000, fs_hz=200.0, observable=True, notes=("gap filled",))
+    ws = synthetic_windows(model, 300.0 * np.arange(1, 6), np.random.default_rng(0), quality=q)
+    with History(tmp_path / "h.sqlite", model.facility.name) as h:
+        for w in ws:
+            h.add(w)
+    with History(tmp_path / "h.sqlite", model.facility.name) as h:
+        back = h.windows()
+        assert len(h) == 5
+        assert [w.end_s for w in h.windows(last=2)] == [ws[3].end_s, ws[4].end_s]
+    for a, b in zip(ws, back, strict=True):
+        assert (a.start_s, a.end_s) == (b.start_s, b.end_s)
+        assert repr(a.quality) == repr(b.quality)  # NaN fields compare unequal, their repr does not
+        for ma, mb in zip(a.modes, b.modes, strict=True):
+            assert ma.frequency_hz == mb.frequency_hz and ma.frequency_std_hz == mb.frequency_std_hz
+            np.testing.assert_array_equal(ma.shape, mb.shape)
+
+
+def test_restart_resumes_the_same_trend(tmp_path, model, localiser):
+    rng = np.random.default_rng(1)
+    healthy = synthetic_windows(model, 300.0 * np.arange(1, 41), rng)
+    faulty = synthetic_windows(scaled_support(model, "S04", "z", 0.7), 300.0 * np.arange(41, 56), rng)
+    path = tmp_path / "h.sqlite"
+    straight = Diagnoser(model, CONFIG, localiser)
+    first = Diagnoser(model, CONFIG, localiser)
+    with History(path, model.facility.name) as h:
+        for w in healthy + faulty[:5]:
+            h.add(w, first.update(w))
+            straight.update(w)
+    resumed = Diagnoser(model, CONFIG, localiser)
+    with History(path, model.facility.name) as h:
+        assert restore(resumed, h) == 45
+        stored = h.diagnoses()
+    assert len(stored) == 45 and stored[0]["kind"] == "none"
+    for w in faulty[5:]:
+        a, b = straight.update(w), resumed.update(w)
+        assert a.to_dict() == b.to_dict()
+    assert a.kind == "support" and a.supports[0].name == "S04"
+
+
+def test_another_facilitys_history_is_refused(tmp_path):
+    History(tmp_path / "h.sqlite", "alpha").close()
+    with pytest.raises(HistoryError, match="alpha"):
+        History(tmp_path / "h.sqlite", "beta")
+
+
+def test_a_file_that_is_not_a_database_is_refused(tmp_path):
+    p = tmp_path / "h.sqlite"
+    p.write_bytes(b"this is not sqlite" * 100)
+    with pytest.raises(HistoryError, match="cannot use"):
+        History(p, "alpha")
