@@ -4,8 +4,12 @@ Data: synthetic identified modes (`core.diagnosis.synthetic_windows`) of the ref
 faulted model's damped modes with identification noise: frequency 1-σ per mode from Au's law for a 600 s window
 times 1.5 (clipped to 0.2-0.4 %), unit shapes 0.05 per direction, lag-1 correlation 0.5 (50 % overlap), 3 % of
 modes missing, and an excitation level varying over the day that scales the scatter (0.7-1.4x).
-Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault. Usage:
-    python benchmarks/bench_diagnosis.py [--quick] [--seeds N]
+Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault.
+
+With --sim the same questions are asked of simulated data run through the real identification: Simulator
+(core/simulate.py, fault specs of core/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
+Diagnoser; the ambient excitation level is drawn per seed (0.5-2x the default). Usage:
+    python benchmarks/bench_diagnosis.py [--quick] [--seeds N] [--sim [--sim-seeds N] [--healthy-h H]]
 """
 
 from __future__ import annotations
@@ -16,10 +20,13 @@ import time
 
 import numpy as np
 
-from isolation_monitor.core.diagnosis import Diagnoser, scaled_support, synthetic_windows
+from isolation_monitor.core.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
 from isolation_monitor.core.facility import Support
+from isolation_monitor.core.faults import parse_faults
 from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
+from isolation_monitor.core.pipeline import ModalPipeline
+from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
+from isolation_monitor.core.simulate import AmbientLoad, Excitation, GroundMotion, Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 STEP_S = 300.0
@@ -73,13 +80,83 @@ def run_seed(model: RigidBodyModel, faulty: RigidBodyModel, seed: int, fault_h: 
     return out
 
 
+def sim_windows(model: RigidBodyModel, hours: float, seed: int, faults: tuple[str, ...] = (), t0: float = 0.0,
+                scale: float = 1.0, fs: float = 20.0) -> list[WindowResult]:
+    """Simulate `hours` of ambient data (optionally faulted) and identify it window by window."""
+    exc = Excitation(ground=GroundMotion(asd=(1e-6 * scale,) * 3),
+                     ambient=AmbientLoad(force_asd=(8.0 * scale,) * 3, torque_asd=(15 * scale, 20 * scale, 30 * scale)))
+    sim = Simulator(model, fs=fs, excitation=exc, seed=seed, faults=parse_faults(list(faults), model.facility))
+    pipe = ModalPipeline(model, fs)
+    out: list[WindowResult] = []
+    for ch in sim.chunks(hours * 3600.0, 300.0):
+        out += pipe.push(ch.t + t0, ch.data)
+    return out
+
+
+def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float) -> None:
+    """Benchmark on simulated data through the identification pipeline."""
+    t0 = time.perf_counter()
+    loc = Localiser(model)
+    learn_h = 6.0
+    rows = {"25": [], "10": [], "bridge": [], "flip": [], "dead": []}
+    healthy_bad = healthy_windows = 0
+    for seed in range(seeds):
+        scale = float(np.exp(np.random.default_rng(seed).uniform(np.log(0.5), np.log(2.0))))
+        base = sim_windows(model, learn_h + healthy_h, 10 * seed, scale=scale)
+        end = base[-1].end_s
+        d0 = Diagnoser(model, localiser=loc)
+        for w in base:
+            r = d0.update(w)
+            if w.end_s > learn_h * 3600:
+                healthy_windows += 1
+                healthy_bad += r.level != Level.OK
+        for key, faults, hours in (("25", ("S07:kz=0.75",), 2.0), ("10", ("S07:kz=0.9",), 4.0),
+                                   ("bridge", ("bridge:at=4.4/0/2.5,kx=9.88e6",), 0.5),
+                                   ("flip", ("A3:flip",), 1.0), ("dead", ("A3:dead",), 1.0)):
+            d = Diagnoser(model, localiser=loc)
+            for w in base:
+                d.observe(w)
+            after = sim_windows(model, hours, 10 * seed + 1, faults, t0=end, scale=scale)
+            res = [(w.end_s - end, d.update(w)) for w in after]
+            rows[key].append(res)
+        print(f"  seed {seed}: excitation x{scale:.2f}, {time.perf_counter() - t0:.0f} s", flush=True)
+
+    def first(res, pred):
+        return next((t for t, r in res if pred(r)), np.inf) / 3600
+
+    for key, label in (("25", "S07 kz x0.75"), ("10", "S07 kz x0.90")):
+        det = np.array([first(r, lambda d: d.level != Level.OK) for r in rows[key]])
+        named = np.array([first(r, lambda d: d.kind == "support" and (d.supports[0].name, d.supports[0].axis)
+                                == ("S07", "z")) for r in rows[key]])
+        last = [r[-1][1] for r in rows[key]]
+        est = [d.supports[0].change_pct for d in last if d.kind == "support"] or [np.nan]
+        print(f"SIM {label}: detected {np.mean(np.isfinite(det)) * 100:.0f} %, median {np.median(det):.2f} h "
+              f"(max {np.max(det):.2f} h); named top-1 within 2 h {np.mean(named <= 2) * 100:.0f} %, "
+              f"median {np.median(named):.2f} h; last estimate median {np.median(est):+.1f} %; "
+              f"last top-1 {[d.supports[0].name if d.supports else d.kind for d in last]}")
+    br = rows["bridge"]
+    one = np.mean([r[0][1].kind == "bridge" and not r[0][1].isolation_ok for r in br])
+    print(f"SIM bridge +20 % kx at +x end: bridge and isolation_ok false in the first window in {one * 100:.0f} % "
+          f"of seeds; first messages: {br[0][0][1].message}")
+    for key in ("flip", "dead"):
+        kinds = sorted({d.kind for r in rows[key] for _, d in r})
+        print(f"SIM sensor A3 {key}: kinds reported {kinds} over {sum(len(r) for r in rows[key])} windows")
+    print(f"SIM healthy: {healthy_bad} of {healthy_windows} monitored windows at WARN/ERROR "
+          f"({seeds} seeds x {healthy_h} h after {learn_h} h learning); {time.perf_counter() - t0:.0f} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="5 seeds and short fault periods (< 60 s)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default 20, quick 4)")
+    ap.add_argument("--sim", action="store_true", help="also run on simulated data through the pipeline (slow)")
+    ap.add_argument("--sim-seeds", type=int, default=4, help="seeds for --sim (default 4)")
+    ap.add_argument("--healthy-h", type=float, default=4.0, help="monitored healthy hours per --sim seed")
     args = ap.parse_args(argv)
     seeds = args.seeds or (4 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
+    if args.sim:
+        run_sim(model, args.sim_seeds, args.healthy_h)
     sigma = noise_pct(model)
     print(f"synthetic identified modes; frequency 1-σ per mode {np.round(sigma, 3).tolist()} %, {seeds} seeds")
     t0 = time.perf_counter()

@@ -499,15 +499,24 @@ class Diagnosis:
 
 
 def sensor_faults(quality: DataQuality, residual_limit: float) -> tuple[SensorFault, ...]:
-    """Sensors that preprocessing excluded or warned about, or whose rigid-body residual is too large."""
+    """Sensors that preprocessing excluded or warned about, or (when none was excluded) whose rigid-body residual
+    ratio stands out: above `residual_limit` and above 3x the median of the others (a low excitation raises every
+    sensor's ratio together; one bad sensor raises its own)."""
     out = []
     for ch in quality.channels:
         if not ch.used:
             out.append(SensorFault(ch.sensor, ch.reason or "excluded", True))
         elif ch.reason:
             out.append(SensorFault(ch.sensor, ch.reason, False))
-        elif np.isfinite(ch.residual_ratio) and ch.residual_ratio > residual_limit:
-            out.append(SensorFault(ch.sensor, f"rigid-body residual {ch.residual_ratio:.2f}", False))
+    if out:
+        return tuple(out)
+    ratios = np.array([ch.residual_ratio for ch in quality.channels], float)
+    for i, ch in enumerate(quality.channels):
+        others = np.delete(ratios, i)
+        others = others[np.isfinite(others)]
+        r = ch.residual_ratio
+        if np.isfinite(r) and r > residual_limit and (others.size == 0 or r > 3 * np.median(others)):
+            out.append(SensorFault(ch.sensor, f"rigid-body residual {r:.2f}", False))
     return tuple(out)
 
 
