@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
+from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import (
     Diagnoser,
     DiagnosisConfig,
-    Localiser,
     scaled_support,
     synthetic_windows,
 )
@@ -16,20 +16,19 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
 from isolation_monitor.core.trend import BaselineConfig
-from isolation_monitor.io.config import default_facility_path, load_facility
+
+
+@pytest.fixture
+def model():
+    return reference_model()
+
+
+@pytest.fixture
+def localiser():
+    return reference_localiser()
 
 STEP = 300.0
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48, lag_windows=24))
-
-
-@pytest.fixture(scope="module")
-def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
-
-
-@pytest.fixture(scope="module")
-def localiser(model):
-    return Localiser(model)
 
 
 def learnt(model, localiser, rng, n=60):

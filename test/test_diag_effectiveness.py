@@ -2,17 +2,17 @@
 
 import numpy as np
 import pytest
+from test_diag_common import reference_model
 
 from isolation_monitor.core.diagnosis import Localiser
 from isolation_monitor.core.effectiveness import measured_isolation, predicted_isolation, shaker_point
 from isolation_monitor.core.errors import DataError
 from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.io.config import default_facility_path, load_facility
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+    return reference_model()
 
 
 def test_vertical_transmissibility_follows_the_single_dof_law_far_above_resonance(model):

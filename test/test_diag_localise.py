@@ -2,25 +2,24 @@
 
 import numpy as np
 import pytest
+from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import (
-    Localiser,
     ModalObservation,
     Reference,
     scaled_support,
 )
 from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.io.config import default_facility_path, load_facility
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+    return reference_model()
 
 
-@pytest.fixture(scope="module")
-def loc(model):
-    return Localiser(model)
+@pytest.fixture
+def loc():
+    return reference_localiser()
 
 
 def observe(loc, changed, freq_sd=0.001, shape_sd=0.01, rng=None):
