@@ -28,7 +28,7 @@ def localiser():
     return reference_localiser()
 
 STEP = 300.0
-CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48, lag_windows=24))
+CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48))
 
 
 def learnt(model, localiser, rng, n=60):
@@ -146,3 +146,16 @@ def test_bad_configuration_is_refused():
         DiagnosisConfig(shape_std=0.0)
     with pytest.raises(ConfigError):
         DiagnosisConfig(families=("support", "ghost"))
+
+
+def test_slow_drift_is_seen_by_the_rolling_baseline(model, localiser):
+    # S05 loses 30 % of its vertical stiffness linearly over 24 h: no single window stands out.
+    rng = np.random.default_rng(13)
+    d, _ = learnt(model, localiser, rng)
+    results = []
+    for k in range(288):
+        drifted = scaled_support(model, "S05", "z", 1.0 - 0.3 * k / 287)
+        results += [d.update(w) for w in synthetic_windows(drifted, later(1, after=60 + k), rng)]
+    first = next(i for i, r in enumerate(results) if r.level != Level.OK)
+    assert 288 * 0.1 < first < 288 * 0.75  # seen once the loss reaches 3-22 %
+    assert results[-1].kind == "support" and results[-1].supports[0].name == "S05"

@@ -160,7 +160,7 @@ class BaselineConfig:
     (so a fresh change is not absorbed), rolling over at most `max_windows`."""
 
     min_windows: int = 72  # 6 h at one window per 5 min
-    lag_windows: int = 24
+    lag_windows: int = 288  # 1 day: drifts slower than a day are tracked, faster ones are charted
     max_windows: int = 2016  # 7 days
     min_calibration: float = 1.0  # bounds on (observed scatter / reported σ): never trust σ smaller than reported
     max_calibration: float = 3.0
