@@ -89,11 +89,11 @@ def test_baseline_holds_back_recent_windows_and_learns_the_mean():
     for n in range(30):
         b.add(n, np.array([1.0, 2.0]) + 0.01 * rng.standard_normal(2), np.full(2, 0.01), shape)
     assert b.ready and b.n_windows == 25
-    mean, sd_mean, s, _, calib = b.statistics()
-    assert np.allclose(s, shape)
-    assert np.allclose(mean, [1.0, 2.0], atol=0.01)
-    assert np.allclose(sd_mean, 0.01 / 5, rtol=0.4)
-    assert np.all(calib >= 1.0)
+    st = b.statistics()
+    assert np.allclose(st.shape, shape) and np.allclose(st.window_shape_std, 0.0)
+    assert np.allclose(st.frequency_hz, [1.0, 2.0], atol=0.01)
+    assert np.allclose(st.frequency_std_hz, 0.01 / 5, rtol=0.4)
+    assert np.all(st.calibration >= 1.0)
     b.discard_pending()
     b.add(31, np.array([5.0, 5.0]), np.full(2, 0.01), shape)
     assert b.n_windows == 25  # the new window waits behind the lag

@@ -56,7 +56,7 @@ class ModalObservation:
     frequency_hz: np.ndarray  # (n_modes,)
     frequency_std_hz: np.ndarray  # (n_modes,)
     shape: np.ndarray  # (n_modes, 3·n_sensors)
-    shape_std: np.ndarray  # (n_modes,) per component
+    shape_std: np.ndarray  # (n_modes,) per direction within the range of the sensor map
     n_windows: int = 1
 
 
@@ -555,13 +555,21 @@ class Diagnoser:
         """The current reference and the per-mode calibration of reported σ (1 for the model)."""
         if self.config.use_model_reference or not self.baseline.ready:
             return self.model_reference, np.ones(self.n_modes)
-        mean, sd_mean, shape, shape_sd, calib = self.baseline.statistics()
+        st = self.baseline.statistics()
         # A mode never seen in the baseline falls back to the model.
         m = self.model_reference
-        ok = np.isfinite(mean)
-        ref = Reference(np.where(ok, mean, m.frequency_hz), np.where(ok, sd_mean, m.frequency_std_hz),
-                        np.where(ok[:, None], shape, m.shape), np.where(ok, shape_sd, 0.0), "baseline")
-        return ref, calib
+        ok = np.isfinite(st.frequency_hz)
+        ref = Reference(np.where(ok, st.frequency_hz, m.frequency_hz), np.where(ok, st.frequency_std_hz,
+                                                                                  m.frequency_std_hz),
+                        np.where(ok[:, None], st.shape, m.shape), np.where(ok, st.shape_std, 0.0), "baseline")
+        return ref, st.calibration
+
+    def shape_std(self) -> np.ndarray:
+        """Per-mode σ of one window's unit shape: the baseline's observed scatter, else the configured value."""
+        if self.config.use_model_reference or not self.baseline.ready:
+            return np.full(self.n_modes, self.config.shape_std)
+        sd = self.baseline.statistics().window_shape_std
+        return np.where(np.isfinite(sd), np.maximum(sd, 0.1 * self.config.shape_std), self.config.shape_std)
 
     def pair(self, window: WindowResult, ref: Reference) -> ModalObservation:
         """Assign identified modes to reference modes (shape first, frequency second, one to one)."""
@@ -585,7 +593,7 @@ class Diagnoser:
                 std = modes[j].frequency_std_hz
                 sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * self.config.default_frequency_std_pct / 100
                 shapes[i] = s[j] * np.sign(s[j] @ ref.shape[i] or 1.0)
-        return ModalObservation(f, sd, shapes, np.full(n, self.config.shape_std), 1)
+        return ModalObservation(f, sd, shapes, self.shape_std(), 1)
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
         """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
@@ -601,7 +609,7 @@ class Diagnoser:
             fsd = np.sqrt(infl / w.sum(axis=0))
             sm = np.nansum(s, axis=0)
             sm /= np.linalg.norm(sm, axis=1, keepdims=True)
-            ssd = self.config.shape_std * np.sqrt(infl / np.maximum(n, 1))
+            ssd = observations[-1].shape_std * np.sqrt(infl / np.maximum(n, 1))
         fm = np.where(n > 0, fm, np.nan)
         return ModalObservation(fm, np.where(n > 0, fsd, np.nan), np.where((n > 0)[:, None], sm, np.nan), ssd,
                                 len(observations))

@@ -146,6 +146,20 @@ class TrendMonitor:
                            self.ewma_limit, self.cusum_limit)
 
 
+@dataclass(frozen=True)
+class BaselineStatistics:
+    """Per-mode baseline: mean frequency and the σ of that mean, mean unit shape and the σ of that mean (per
+    direction), one window's shape scatter, and the calibration of reported σ (observed scatter / median reported,
+    within the configured bounds)."""
+
+    frequency_hz: np.ndarray
+    frequency_std_hz: np.ndarray
+    shape: np.ndarray
+    shape_std: np.ndarray
+    window_shape_std: np.ndarray
+    calibration: np.ndarray
+
+
 @dataclass
 class _Entry:
     time_s: float
@@ -182,7 +196,7 @@ class Baseline:
     def __post_init__(self) -> None:
         self._pending: deque[_Entry] = deque()
         self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
-        self._stats: tuple | None = None
+        self._stats: BaselineStatistics | None = None
 
     def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray,
             absorb: bool = True) -> None:
@@ -215,14 +229,13 @@ class Baseline:
     def ready(self) -> bool:
         return len(self._kept) >= self.config.min_windows
 
-    def statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Mean frequency, σ of that mean, mean unit shape, per-component σ of that mean shape, and the
-        calibration factor (observed scatter / median reported σ) per mode."""
+    def statistics(self) -> BaselineStatistics:
+        """Per-mode statistics of the absorbed windows (cached until the baseline changes)."""
         if self._stats is None:
             self._stats = self._statistics()
         return self._stats
 
-    def _statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _statistics(self) -> BaselineStatistics:
         f = np.array([e.frequency_hz for e in self._kept])
         sd = np.array([e.frequency_std_hz for e in self._kept])
         s = np.array([e.shape for e in self._kept])
@@ -238,7 +251,8 @@ class Baseline:
             shape /= np.linalg.norm(shape, axis=1, keepdims=True)
             # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
             shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
-        return mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff), calib
+        return BaselineStatistics(mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff),
+                                  shape_scatter, calib)
 
     def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
