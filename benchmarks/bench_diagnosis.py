@@ -9,7 +9,7 @@ Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault.
 With --sim the same questions are asked of simulated data run through the real identification: Simulator
 (core/simulate.py, fault specs of core/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
 Diagnoser; the ambient excitation level is drawn per seed (0.5-2x the default). Usage:
-    python benchmarks/bench_diagnosis.py [--quick] [--seeds N] [--sim [--sim-seeds N] [--healthy-h H]]
+    python benchmarks/bench_diagnosis.py [--quick] [--seeds N] [--sim [--sim-seeds N] [--healthy-h H] [--small-h H]]
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def sim_windows(model: RigidBodyModel, hours: float, seed: int, faults: tuple[st
     return out
 
 
-def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float) -> None:
+def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float, small_h: float) -> None:
     """Benchmark on simulated data through the identification pipeline."""
     t0 = time.perf_counter()
     loc = Localiser(model)
@@ -110,9 +110,11 @@ def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float) -> None:
             if w.end_s > learn_h * 3600:
                 healthy_windows += 1
                 healthy_bad += r.level != Level.OK
-        for key, faults, hours in (("25", ("S07:kz=0.75",), 2.0), ("10", ("S07:kz=0.9",), 4.0),
+        for key, faults, hours in (("25", ("S07:kz=0.75",), 2.0), ("10", ("S07:kz=0.9",), small_h),
                                    ("bridge", ("bridge:at=4.4/0/2.5,kx=9.88e6",), 0.5),
                                    ("flip", ("A3:flip",), 1.0), ("dead", ("A3:dead",), 1.0)):
+            if hours <= 0:
+                continue
             d = Diagnoser(model, localiser=loc)
             for w in base:
                 d.observe(w)
@@ -125,6 +127,8 @@ def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float) -> None:
         return next((t for t, r in res if pred(r)), np.inf) / 3600
 
     for key, label in (("25", "S07 kz x0.75"), ("10", "S07 kz x0.90")):
+        if not rows[key]:
+            continue
         det = np.array([first(r, lambda d: d.level != Level.OK) for r in rows[key]])
         named = np.array([first(r, lambda d: d.kind == "support" and (d.supports[0].name, d.supports[0].axis)
                                 == ("S07", "z")) for r in rows[key]])
@@ -152,16 +156,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim", action="store_true", help="also run on simulated data through the pipeline (slow)")
     ap.add_argument("--sim-seeds", type=int, default=4, help="seeds for --sim (default 4)")
     ap.add_argument("--healthy-h", type=float, default=4.0, help="monitored healthy hours per --sim seed")
+    ap.add_argument("--small-h", type=float, default=4.0, help="hours of the 10 %% fault per --sim seed (0: skip)")
     args = ap.parse_args(argv)
     seeds = args.seeds or (4 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     if args.sim:
-        run_sim(model, args.sim_seeds, args.healthy_h)
+        run_sim(model, args.sim_seeds, args.healthy_h, args.small_h)
     sigma = noise_pct(model)
     print(f"synthetic identified modes; frequency 1-σ per mode {np.round(sigma, 3).tolist()} %, {seeds} seeds")
     t0 = time.perf_counter()
     healthy_total = 0
-    for frac, hours in ((0.75, 2.0 if args.quick else 4.0), (0.90, 4.0 if args.quick else 12.0)):
+    for frac, hours in ((0.75, 2.0 if args.quick else 4.0), (0.90, 4.0 if args.quick else 24.0)):
         res = [run_seed(model, scaled_support(model, "S07", "z", frac), s, hours, sigma, ("S07", "z"))
                for s in range(seeds)]
         healthy_total += sum(r["healthy_alarms"] for r in res)

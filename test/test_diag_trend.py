@@ -31,7 +31,7 @@ def test_ewma_arl_matches_lucas_saccucci():
 def test_thresholds_grow_with_the_required_quiet_time():
     short = TrendMonitor(6, TrendConfig(false_alarm_days=1))
     long = TrendMonitor(6, TrendConfig(false_alarm_days=365))
-    assert long.cusum_limit > short.cusum_limit
+    assert np.all(long.cusum_limit > short.cusum_limit)
     assert long.ewma_limit > short.ewma_limit
 
 
@@ -47,7 +47,7 @@ def test_false_alarm_rate_holds_on_white_noise():
             if tm.update(n * 300.0, rng.standard_normal(1)).any_alarm:
                 runs.append(n)
                 break
-    expected = cfg.arl0(2) / 2  # two charts (CUSUM and EWMA) for the one mode
+    expected = cfg.arl0(3) / 3  # three charts (two CUSUMs and an EWMA) for the one mode
     assert 0.5 * expected < np.mean(runs) < 2.0 * expected
 
 

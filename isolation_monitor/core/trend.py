@@ -58,7 +58,7 @@ class TrendConfig:
     false_alarm_days: float = 365.0
     window_step_s: float = 300.0  # time between window results (600 s windows with 50 % overlap)
     window_correlation: float = 0.5  # lag-1 correlation of successive estimates (≈ the windows' overlap)
-    cusum_k: float = 0.5  # reference value in σ: tuned to shifts of about 2k = 1 σ per window
+    cusum_k: tuple[float, ...] = (0.5, 0.25)  # reference values in σ, one CUSUM each: tuned to shifts of ≈ 2k
     ewma_lambda: float = 0.1
     bias_guard: float = 2.0  # guard band, in σ of the reference, against a baseline that is itself off
 
@@ -67,6 +67,8 @@ class TrendConfig:
             raise ConfigError("false_alarm_days and window_step_s must be positive")
         if not 0 <= self.window_correlation < 1:
             raise ConfigError(f"window_correlation must be in [0, 1), got {self.window_correlation}")
+        if not self.cusum_k or any(not k > 0 for k in self.cusum_k):
+            raise ConfigError(f"cusum_k must be one or more positive reference values, got {self.cusum_k}")
 
     def arl0(self, n_charts: int) -> float:
         """Per-chart in-control ARL (windows) so that n_charts charts together meet the false-alarm rate."""
@@ -75,7 +77,8 @@ class TrendConfig:
 
 @dataclass(frozen=True)
 class TrendStatus:
-    """The charts after one update: statistics per mode (NaN before the first value) and which alarm."""
+    """The charts after one update, per mode (NaN before the first value): the EWMA, the CUSUMs as fractions of
+    their limits (the largest over the reference values; ≥ 1 alarms), which alarm, and the excursion's start."""
 
     time_s: float
     z: np.ndarray
@@ -83,9 +86,8 @@ class TrendStatus:
     cusum_high: np.ndarray
     cusum_low: np.ndarray
     alarm: np.ndarray  # bool per mode
-    onset_s: np.ndarray  # start of the current excursion per mode (the CUSUM's last zero), NaN if none
+    onset_s: np.ndarray  # start of the current excursion per mode (the CUSUMs' last zero), NaN if none
     ewma_limit: float
-    cusum_limit: float
 
     @property
     def any_alarm(self) -> bool:
@@ -94,17 +96,18 @@ class TrendStatus:
     @property
     def quiet(self) -> bool:
         """All CUSUMs below half their limit: nothing is building up."""
-        return bool(np.all(np.maximum(self.cusum_high, self.cusum_low) < 0.5 * self.cusum_limit))
+        return bool(np.all(np.maximum(self.cusum_high, self.cusum_low) < 0.5))
 
 
 class TrendMonitor:
-    """Two-sided CUSUM and EWMA per mode on uncertainty-normalised deviations."""
+    """Two-sided CUSUMs (one per reference value k) and an EWMA per mode on uncertainty-normalised deviations."""
 
     def __init__(self, n_modes: int, config: TrendConfig | None = None) -> None:
         self.config = config or TrendConfig()
         self.n = n_modes
-        arl = self.config.arl0(2 * n_modes)  # a CUSUM and an EWMA per mode
-        self.cusum_limit = cusum_threshold(arl, self.config.cusum_k)
+        self.k = np.array(self.config.cusum_k, float)[:, None]
+        arl = self.config.arl0((len(self.k) + 1) * n_modes)  # the CUSUMs and an EWMA per mode
+        self.cusum_limit = np.array([cusum_threshold(arl, float(k)) for k in self.k[:, 0]])
         self.ewma_limit = ewma_threshold(arl, self.config.ewma_lambda)
         self._scale = 1.0 / np.sqrt(1.0 + 2.0 * self.config.window_correlation)
         self.reset()
@@ -112,9 +115,9 @@ class TrendMonitor:
     def reset(self) -> None:
         """Restart all charts (after an acknowledged change or a new baseline)."""
         self.ewma = np.zeros(self.n)
-        self.hi = np.zeros(self.n)
-        self.lo = np.zeros(self.n)
-        self.onset = np.full(self.n, np.nan)
+        self.hi = np.zeros((len(self.k), self.n))
+        self.lo = np.zeros((len(self.k), self.n))
+        self.onset = np.full((len(self.k), self.n), np.nan)
         self.count = np.zeros(self.n, int)
 
     def update(self, time_s: float, z: np.ndarray, reference_sd: np.ndarray | None = None) -> TrendStatus:
@@ -122,28 +125,33 @@ class TrendMonitor:
 
         `reference_sd` is the 1-σ of the reference itself in the same units: a baseline learnt from few windows
         is off by a fixed amount that no averaging removes, so both charts get a guard band of
-        `bias_guard` · reference_sd (the CUSUM on its reference value, the EWMA on its limit).
+        `bias_guard` · reference_sd (the CUSUMs on their reference values, the EWMA on its limit).
         """
         z = np.asarray(z, float)
         seen = np.isfinite(z)
         zs = np.where(seen, z * self._scale, 0.0)
         guard = np.zeros(self.n) if reference_sd is None else self.config.bias_guard * np.nan_to_num(
             np.asarray(reference_sd, float) * self._scale)
-        lam, k = self.config.ewma_lambda, self.config.cusum_k + guard
+        lam, k = self.config.ewma_lambda, self.k + guard[None, :]
         self.ewma = np.where(seen, (1 - lam) * self.ewma + lam * zs, self.ewma)
         was_zero = (self.hi == 0) & (self.lo == 0)
         self.hi = np.where(seen, np.maximum(0.0, self.hi + zs - k), self.hi)
         self.lo = np.where(seen, np.maximum(0.0, self.lo - zs - k), self.lo)
-        starting = seen & was_zero & ((self.hi > 0) | (self.lo > 0))
-        self.onset = np.where(starting, time_s, self.onset)
-        self.onset = np.where((self.hi == 0) & (self.lo == 0), np.nan, self.onset)
+        zero = (self.hi == 0) & (self.lo == 0)
+        self.onset = np.where(seen & was_zero & ~zero, time_s, self.onset)
+        self.onset = np.where(zero, np.nan, self.onset)
         self.count += seen
         # The EWMA's exact variance for the samples so far (it starts at zero), so early values are not muted.
         var = lam / (2 - lam) * (1 - (1 - lam) ** (2 * np.maximum(self.count, 1)))
-        alarm = ((np.abs(self.ewma) > self.ewma_limit * np.sqrt(var) + guard)
-                 | (np.maximum(self.hi, self.lo) > self.cusum_limit))
-        return TrendStatus(time_s, z, self.ewma.copy(), self.hi.copy(), self.lo.copy(), alarm, self.onset.copy(),
-                           self.ewma_limit, self.cusum_limit)
+        hi, lo = self.hi / self.cusum_limit[:, None], self.lo / self.cusum_limit[:, None]
+        fired = np.maximum(hi, lo) > 1.0
+        alarm = (np.abs(self.ewma) > self.ewma_limit * np.sqrt(var) + guard) | np.any(fired, axis=0)
+        # The excursion start: of the charts that fired, else of all running ones, the earliest.
+        onset = np.where(np.any(fired, axis=0), np.nanmin(np.where(fired, self.onset, np.inf), axis=0),
+                         np.nanmin(np.where(np.isnan(self.onset), np.inf, self.onset), axis=0))
+        onset = np.where(np.isinf(onset), np.nan, onset)
+        return TrendStatus(time_s, z, self.ewma.copy(), hi.max(axis=0), lo.max(axis=0), alarm, onset,
+                           self.ewma_limit)
 
 
 @dataclass(frozen=True)
