@@ -634,7 +634,8 @@ class Diagnoser:
             sd = calib * obs.frequency_std_hz
             z = (obs.frequency_hz - ref.frequency_hz) / sd
             self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
-            gross = bool(np.nanmax(np.abs(z), initial=0.0) > self.config.gross_z)
+            z_all = (obs.frequency_hz - ref.frequency_hz) / np.hypot(sd, ref.frequency_std_hz)
+            gross = bool(np.nanmax(np.abs(z_all), initial=0.0) > self.config.gross_z)
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
         self.recent.append((t, obs, self.status.z if charted and self.status is not None else np.full(self.n_modes,
