@@ -151,14 +151,14 @@ def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float, small_h: float)
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="5 seeds and short fault periods (< 60 s)")
-    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default 20, quick 4)")
+    ap.add_argument("--quick", action="store_true", help="3 seeds and short fault periods (< 60 s)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default 20, quick 3)")
     ap.add_argument("--sim", action="store_true", help="also run on simulated data through the pipeline (slow)")
     ap.add_argument("--sim-seeds", type=int, default=4, help="seeds for --sim (default 4)")
     ap.add_argument("--healthy-h", type=float, default=4.0, help="monitored healthy hours per --sim seed")
     ap.add_argument("--small-h", type=float, default=4.0, help="hours of the 10 %% fault per --sim seed (0: skip)")
     args = ap.parse_args(argv)
-    seeds = args.seeds or (4 if args.quick else 20)
+    seeds = args.seeds or (3 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     if args.sim:
         run_sim(model, args.sim_seeds, args.healthy_h, args.small_h)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.stats
 
 from .effectiveness import predicted_isolation
 from .errors import ConfigError
@@ -234,6 +235,10 @@ class Localiser:
         for g, thetas in zip(self.groups, self._grids, strict=True):
             preds = [self.family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
             self._pred.append((np.array([p[0] for p in preds]), np.array([p[1] for p in preds])))
+        # All groups stacked (grids padded by repeating their last point) for one vectorised evaluation.
+        width = max(len(t) for t in self._grids)
+        self._all_r = np.array([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r, _ in self._pred])
+        self._all_d = np.array([np.concatenate([d, np.repeat(d[-1:], width - len(d), axis=0)]) for _, d in self._pred])
 
     # -----------------------------------------------------------------------------------------------------
     @staticmethod
@@ -333,6 +338,17 @@ class Localiser:
                 for f, pi in zip(fits, p, strict=True)]
         return sorted(fits, key=lambda f: -f.probability)
 
+    def likelihood_ratio(self, obs: ModalObservation, ref: Reference) -> float:
+        """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
+        one-parameter change (grid only, vectorised: a few ms)."""
+        r, sr, d, sd, seen = self._data(obs, ref)
+        if not np.any(seen):
+            return 0.0
+        c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
+        c += np.sum(np.sum((d - self._all_d)[:, :, seen] ** 2, axis=3) / sd[seen] ** 2, axis=2)
+        null = np.sum((r[seen] / sr[seen]) ** 2) + np.sum(np.sum(d[seen] ** 2, axis=1) / sd[seen] ** 2)
+        return max(float(null - c.min()), 0.0)
+
     def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit], leaders: int = 3,
                  ) -> Fit | None:
         """Sparse fallback: the best two-support change, pairing each of the `leaders` best single-support fits
@@ -405,6 +421,8 @@ class DiagnosisConfig:
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
+    # Windows back to test for a change with the likelihood ratio of frequencies and shapes (() = charts only).
+    glr_spans: tuple[int, ...] = (1, 2, 4, 8, 16, 24, 48, 96, 144)
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
@@ -540,8 +558,15 @@ class Diagnoser:
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
+        # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
+        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail.
+        tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
+        p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
+        self.glr_limit = float(scipy.stats.chi2.isf(p, 1))
+        self.glr_span = 0
         self.recent: deque[tuple[float, ModalObservation, np.ndarray]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
+        self.glr = 0.0
 
     def rebaseline(self) -> None:
         """Accept the present state as the new normal (after a repair or an intended change): learn anew."""
@@ -549,6 +574,7 @@ class Diagnoser:
         self.trend.reset()
         self.recent.clear()
         self.status = None
+        self.glr, self.glr_span = 0.0, 0
 
     # -----------------------------------------------------------------------------------------------------
     def reference(self) -> tuple[Reference, np.ndarray]:
@@ -564,11 +590,16 @@ class Diagnoser:
                         np.where(ok[:, None], st.shape, m.shape), np.where(ok, st.shape_std, 0.0), "baseline")
         return ref, st.calibration
 
-    def shape_std(self) -> np.ndarray:
-        """Per-mode σ of one window's unit shape: the baseline's observed scatter, else the configured value."""
+    def shape_std(self, frequency_std_hz: np.ndarray) -> np.ndarray:
+        """Per-mode σ of one window's unit shape: the baseline's observed scatter, scaled by how this window's
+        reported frequency σ compares with the baseline's typical one (both follow the excitation); else the
+        configured value."""
         if self.config.use_model_reference or not self.baseline.ready:
             return np.full(self.n_modes, self.config.shape_std)
-        sd = self.baseline.statistics().window_shape_std
+        st = self.baseline.statistics()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            quality = np.clip(frequency_std_hz / st.reported_std_hz, 0.5, 3.0)
+        sd = st.window_shape_std * np.where(np.isfinite(quality), quality, 1.0)
         return np.where(np.isfinite(sd), np.maximum(sd, 0.1 * self.config.shape_std), self.config.shape_std)
 
     def pair(self, window: WindowResult, ref: Reference) -> ModalObservation:
@@ -593,7 +624,7 @@ class Diagnoser:
                 std = modes[j].frequency_std_hz
                 sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * self.config.default_frequency_std_pct / 100
                 shapes[i] = s[j] * np.sign(s[j] @ ref.shape[i] or 1.0)
-        return ModalObservation(f, sd, shapes, self.shape_std(), 1)
+        return ModalObservation(f, sd, shapes, self.shape_std(sd), 1)
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
         """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
@@ -609,7 +640,8 @@ class Diagnoser:
             fsd = np.sqrt(infl / w.sum(axis=0))
             sm = np.nansum(s, axis=0)
             sm /= np.linalg.norm(sm, axis=1, keepdims=True)
-            ssd = observations[-1].shape_std * np.sqrt(infl / np.maximum(n, 1))
+            ssd = np.sqrt(np.nanmean(np.array([o.shape_std for o in observations]) ** 2, axis=0) * infl
+                          / np.maximum(n, 1))
         fm = np.where(n > 0, fm, np.nan)
         return ModalObservation(fm, np.where(n > 0, fsd, np.nan), np.where((n > 0)[:, None], sm, np.nan), ssd,
                                 len(observations))
@@ -640,16 +672,30 @@ class Diagnoser:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
         self.recent.append((t, obs, self.status.z if charted and self.status is not None else np.full(self.n_modes,
                                                                                                       np.nan)))
-        alarmed = gross or (self.status is not None and self.status.any_alarm)
+        glr = self._likelihood_ratio(ref) if charted else 0.0
+        alarmed = gross or glr > self.glr_limit or (self.status is not None and self.status.any_alarm)
         if alarmed:
             self.baseline.discard_pending()
         elif not self.config.use_model_reference:
             was_ready = self.baseline.ready
-            quiet = self.status is None or not charted or self.status.quiet
+            quiet = self.status is None or not charted or (self.status.quiet and glr < 0.5 * self.glr_limit)
             self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape, absorb=quiet)
             if self.baseline.ready and not was_ready:
                 self.trend.reset()
         return obs, self.status if charted else None, gross, faults
+
+    def _likelihood_ratio(self, ref: Reference) -> float:
+        """Largest likelihood ratio of a change over the recent spans; remembers the span that gave it."""
+        best, self.glr_span = 0.0, 0
+        recent = [o for _, o, _ in self.recent]
+        for n in self.config.glr_spans:
+            if n > len(recent):
+                break
+            lr = self.localiser.likelihood_ratio(self.combine(recent[-n:]), ref)
+            if lr > best:
+                best, self.glr_span = lr, n
+        self.glr = best
+        return best
 
     def update(self, window: WindowResult) -> Diagnosis:
         """Process one window and diagnose: none, a support, a bridge, a payload change, or a sensor fault."""
@@ -668,9 +714,17 @@ class Diagnoser:
             level = Level.WARN if window.quality.observable else Level.ERROR
             return Diagnosis("sensor", level, f"sensor fault, not a structural change: {names}", sensors=faults,
                              isolation_ok=limit_ok, n_windows=1, **common)
-        if not (gross or (status is not None and status.any_alarm) or not limit_ok):
+        charts = status is not None and status.any_alarm
+        glr = self.glr_span > 0 and self.glr > self.glr_limit
+        if not (gross or charts or glr or not limit_ok):
             return Diagnosis("none", Level.OK, "no change against the " + ref.source, n_windows=1, **common)
-        observations = [obs] if gross else self._since_onset(status)
+        if gross:
+            observations = [obs]
+        else:
+            # The longer of the charts' change-point set and the likelihood ratio's best span.
+            since = self._since_onset(status) if charts else []
+            span = [o for _, o, _ in list(self.recent)[-self.glr_span:]] if glr else []
+            observations = max(since, span, key=len) or [obs]
         return self._localise(self.combine(observations), ref, common, len(observations))
 
     def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:

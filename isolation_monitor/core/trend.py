@@ -157,8 +157,8 @@ class TrendMonitor:
 @dataclass(frozen=True)
 class BaselineStatistics:
     """Per-mode baseline: mean frequency and the σ of that mean, mean unit shape and the σ of that mean (per
-    direction), one window's shape scatter, and the calibration of reported σ (observed scatter / median reported,
-    within the configured bounds)."""
+    direction), one window's shape scatter, the calibration of reported σ (observed scatter / median reported,
+    within the configured bounds) and that median."""
 
     frequency_hz: np.ndarray
     frequency_std_hz: np.ndarray
@@ -166,6 +166,7 @@ class BaselineStatistics:
     shape_std: np.ndarray
     window_shape_std: np.ndarray
     calibration: np.ndarray
+    reported_std_hz: np.ndarray  # median reported frequency σ of one window
 
 
 @dataclass
@@ -260,7 +261,7 @@ class Baseline:
             # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
             shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
         return BaselineStatistics(mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff),
-                                  shape_scatter, calib)
+                                  shape_scatter, calib, reported)
 
     def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
