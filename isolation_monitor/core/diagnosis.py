@@ -18,7 +18,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.stats
 
+from .effectiveness import predicted_isolation
 from .errors import ConfigError
 from .model import RigidBodyModel, rigid_map
 from .results import DataQuality, IdentifiedMode, Level, WindowResult
@@ -55,7 +57,7 @@ class ModalObservation:
     frequency_hz: np.ndarray  # (n_modes,)
     frequency_std_hz: np.ndarray  # (n_modes,)
     shape: np.ndarray  # (n_modes, 3·n_sensors)
-    shape_std: np.ndarray  # (n_modes,) per component
+    shape_std: np.ndarray  # (n_modes,) per direction within the range of the sensor map
     n_windows: int = 1
 
 
@@ -233,6 +235,10 @@ class Localiser:
         for g, thetas in zip(self.groups, self._grids, strict=True):
             preds = [self.family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
             self._pred.append((np.array([p[0] for p in preds]), np.array([p[1] for p in preds])))
+        # All groups stacked (grids padded by repeating their last point) for one vectorised evaluation.
+        width = max(len(t) for t in self._grids)
+        self._all_r = np.array([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r, _ in self._pred])
+        self._all_d = np.array([np.concatenate([d, np.repeat(d[-1:], width - len(d), axis=0)]) for _, d in self._pred])
 
     # -----------------------------------------------------------------------------------------------------
     @staticmethod
@@ -332,27 +338,48 @@ class Localiser:
                 for f, pi in zip(fits, p, strict=True)]
         return sorted(fits, key=lambda f: -f.probability)
 
-    def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit]) -> Fit | None:
-        """Sparse fallback: the best two-support change among pairs of the leading support candidates."""
+    def likelihood_ratio(self, obs: ModalObservation, ref: Reference) -> float:
+        """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
+        one-parameter change (grid only, vectorised: a few ms)."""
+        r, sr, d, sd, seen = self._data(obs, ref)
+        if not np.any(seen):
+            return 0.0
+        c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
+        c += np.sum(np.sum((d - self._all_d)[:, :, seen] ** 2, axis=3) / sd[seen] ** 2, axis=2)
+        null = np.sum((r[seen] / sr[seen]) ** 2) + np.sum(np.sum(d[seen] ** 2, axis=1) / sd[seen] ** 2)
+        return max(float(null - c.min()), 0.0)
+
+    def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit], leaders: int = 3,
+                 ) -> Fit | None:
+        """Sparse fallback: the best two-support change, pairing each of the `leaders` best single-support fits
+        with every other support group (a greedy, matching-pursuit style search on the nonlinear model)."""
         data = self._data(obs, ref)
-        by_name = {(g[0].name, g[0].axis): g[0] for g in self.groups if g[0].family == "support"}
-        cands = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:6]
+        supports = [g[0] for g in self.groups if g[0].family == "support"]
+        by_name = {(h.name, h.axis): h for h in supports}
+        lead = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:leaders]
         best: Fit | None = None
-        for i in range(len(cands)):
-            for j in range(i + 1, len(cands)):
-                a, b = cands[i], cands[j]
+        tried: set[frozenset] = set()
+        for a, fa in zip(lead, [f for f in candidates if f.family == "support"], strict=False):
+            for b in supports:
+                key = frozenset(((a.name, a.axis), (b.name, b.axis)))
+                if b is a or key in tried:
+                    continue
+                tried.add(key)
 
                 def c2(x: np.ndarray, a: Hypothesis = a, b: Hypothesis = b) -> float:
                     return self.chi2(x[0] * a.d_k + x[1] * b.d_k, np.zeros((6, 6)), 1.0, data)
 
                 bounds = [a.bounds, b.bounds]
-                res = scipy.optimize.minimize(c2, np.array([-0.2, -0.2]), method="L-BFGS-B", bounds=bounds)
+                x0 = np.array([float(fa.theta[0]), -0.05])
+                res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
                 if best is None or res.fun < best.chi2:
-                    # Interval from the local curvature (Gauss-Newton Hessian via finite differences).
-                    interval = self._pair_interval(c2, res.x, bounds, float(res.fun))
-                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, interval,
+                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, np.zeros((2, 2)),
                                float(res.fun), self.dof(obs) - 2)
-        return best
+                    best_c2, best_bounds = c2, bounds
+        if best is None:
+            return None
+        interval = self._pair_interval(best_c2, best.theta, best_bounds, best.chi2)
+        return replace(best, interval=interval)
 
     @staticmethod
     def _pair_interval(c2, x: np.ndarray, bounds: list, best: float) -> np.ndarray:
@@ -394,6 +421,8 @@ class DiagnosisConfig:
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
+    # Windows back to test for a change with the likelihood ratio of frequencies and shapes (() = charts only).
+    glr_spans: tuple[int, ...] = (1, 2, 4, 8, 16, 24, 48, 96, 144)
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
@@ -406,6 +435,9 @@ class DiagnosisConfig:
             raise ConfigError(f"diagnosis min_mac must be in [0, 1), got {self.min_mac}")
         if self.max_windows < 1:
             raise ConfigError(f"diagnosis max_windows must be >= 1, got {self.max_windows}")
+        unknown = set(self.families) - set(FAMILIES)
+        if unknown or not self.families:
+            raise ConfigError(f"diagnosis families must be some of {', '.join(FAMILIES)}, got {list(self.families)}")
 
 
 @dataclass(frozen=True)
@@ -464,6 +496,7 @@ class Diagnosis:
     deviation_pct: tuple[float, ...] = ()  # per reference mode, this window against the reference (NaN unseen)
     z: tuple[float, ...] = ()
     alarm: tuple[bool, ...] = ()
+    transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
 
     def to_dict(self) -> dict:
         def num(x: float) -> float | None:
@@ -477,21 +510,31 @@ class Diagnosis:
             "payload": self.payload.to_dict() if self.payload else None,
             "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
             "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
+            "transmissibility_worst_db": num(self.transmissibility_worst_db),
             "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
                       for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
         }
 
 
 def sensor_faults(quality: DataQuality, residual_limit: float) -> tuple[SensorFault, ...]:
-    """Sensors that preprocessing excluded or warned about, or whose rigid-body residual is too large."""
+    """Sensors that preprocessing excluded or warned about, or (when none was excluded) whose rigid-body residual
+    ratio stands out: above `residual_limit` and above 3x the median of the others (a low excitation raises every
+    sensor's ratio together; one bad sensor raises its own)."""
     out = []
     for ch in quality.channels:
         if not ch.used:
             out.append(SensorFault(ch.sensor, ch.reason or "excluded", True))
         elif ch.reason:
             out.append(SensorFault(ch.sensor, ch.reason, False))
-        elif np.isfinite(ch.residual_ratio) and ch.residual_ratio > residual_limit:
-            out.append(SensorFault(ch.sensor, f"rigid-body residual {ch.residual_ratio:.2f}", False))
+    if out:
+        return tuple(out)
+    ratios = np.array([ch.residual_ratio for ch in quality.channels], float)
+    for i, ch in enumerate(quality.channels):
+        others = np.delete(ratios, i)
+        others = others[np.isfinite(others)]
+        r = ch.residual_ratio
+        if np.isfinite(r) and r > residual_limit and (others.size == 0 or r > 3 * np.median(others)):
+            out.append(SensorFault(ch.sensor, f"rigid-body residual {r:.2f}", False))
     return tuple(out)
 
 
@@ -502,10 +545,12 @@ class Diagnoser:
     replay stored history after a restart).
     """
 
-    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None) -> None:
+    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None,
+                 localiser: Localiser | None = None) -> None:
         self.model = model
         self.config = config or DiagnosisConfig()
-        self.localiser = Localiser(model, families=self.config.families)
+        # The localiser depends only on the model: several diagnosers (or restarts) may share one.
+        self.localiser = localiser or Localiser(model, families=self.config.families)
         fam = self.localiser.family
         self.n_modes = len(fam.f0)
         self.model_reference = Reference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
@@ -513,21 +558,49 @@ class Diagnoser:
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
-        self.recent: deque[tuple[float, ModalObservation]] = deque(maxlen=self.config.max_windows)
+        # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
+        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail.
+        tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
+        p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
+        self.glr_limit = float(scipy.stats.chi2.isf(p, 1))
+        self.glr_span = 0
+        self.recent: deque[tuple[float, ModalObservation, np.ndarray]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
+        self.glr = 0.0
+
+    def rebaseline(self) -> None:
+        """Accept the present state as the new normal (after a repair or an intended change): learn anew."""
+        self.baseline.clear()
+        self.trend.reset()
+        self.recent.clear()
+        self.status = None
+        self.glr, self.glr_span = 0.0, 0
 
     # -----------------------------------------------------------------------------------------------------
     def reference(self) -> tuple[Reference, np.ndarray]:
         """The current reference and the per-mode calibration of reported σ (1 for the model)."""
         if self.config.use_model_reference or not self.baseline.ready:
             return self.model_reference, np.ones(self.n_modes)
-        mean, sd_mean, shape, shape_sd, calib = self.baseline.statistics()
+        st = self.baseline.statistics()
         # A mode never seen in the baseline falls back to the model.
         m = self.model_reference
-        ok = np.isfinite(mean)
-        ref = Reference(np.where(ok, mean, m.frequency_hz), np.where(ok, sd_mean, m.frequency_std_hz),
-                        np.where(ok[:, None], shape, m.shape), np.where(ok, shape_sd, 0.0), "baseline")
-        return ref, calib
+        ok = np.isfinite(st.frequency_hz)
+        ref = Reference(np.where(ok, st.frequency_hz, m.frequency_hz), np.where(ok, st.frequency_std_hz,
+                                                                                  m.frequency_std_hz),
+                        np.where(ok[:, None], st.shape, m.shape), np.where(ok, st.shape_std, 0.0), "baseline")
+        return ref, st.calibration
+
+    def shape_std(self, frequency_std_hz: np.ndarray) -> np.ndarray:
+        """Per-mode σ of one window's unit shape: the baseline's observed scatter, scaled by how this window's
+        reported frequency σ compares with the baseline's typical one (both follow the excitation); else the
+        configured value."""
+        if self.config.use_model_reference or not self.baseline.ready:
+            return np.full(self.n_modes, self.config.shape_std)
+        st = self.baseline.statistics()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            quality = np.clip(frequency_std_hz / st.reported_std_hz, 0.5, 3.0)
+        sd = st.window_shape_std * np.where(np.isfinite(quality), quality, 1.0)
+        return np.where(np.isfinite(sd), np.maximum(sd, 0.1 * self.config.shape_std), self.config.shape_std)
 
     def pair(self, window: WindowResult, ref: Reference) -> ModalObservation:
         """Assign identified modes to reference modes (shape first, frequency second, one to one)."""
@@ -551,7 +624,7 @@ class Diagnoser:
                 std = modes[j].frequency_std_hz
                 sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * self.config.default_frequency_std_pct / 100
                 shapes[i] = s[j] * np.sign(s[j] @ ref.shape[i] or 1.0)
-        return ModalObservation(f, sd, shapes, np.full(n, self.config.shape_std), 1)
+        return ModalObservation(f, sd, shapes, self.shape_std(sd), 1)
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
         """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
@@ -567,7 +640,8 @@ class Diagnoser:
             fsd = np.sqrt(infl / w.sum(axis=0))
             sm = np.nansum(s, axis=0)
             sm /= np.linalg.norm(sm, axis=1, keepdims=True)
-            ssd = self.config.shape_std * np.sqrt(infl / np.maximum(n, 1))
+            ssd = np.sqrt(np.nanmean(np.array([o.shape_std for o in observations]) ** 2, axis=0) * infl
+                          / np.maximum(n, 1))
         fm = np.where(n > 0, fm, np.nan)
         return ModalObservation(fm, np.where(n > 0, fsd, np.nan), np.where((n > 0)[:, None], sm, np.nan), ssd,
                                 len(observations))
@@ -592,19 +666,36 @@ class Diagnoser:
             sd = calib * obs.frequency_std_hz
             z = (obs.frequency_hz - ref.frequency_hz) / sd
             self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
-            gross = bool(np.nanmax(np.abs(z), initial=0.0) > self.config.gross_z)
+            z_all = (obs.frequency_hz - ref.frequency_hz) / np.hypot(sd, ref.frequency_std_hz)
+            gross = bool(np.nanmax(np.abs(z_all), initial=0.0) > self.config.gross_z)
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > self.config.model_tolerance_pct)
-        self.recent.append((t, obs))
-        alarmed = gross or (self.status is not None and self.status.any_alarm)
+        self.recent.append((t, obs, self.status.z if charted and self.status is not None else np.full(self.n_modes,
+                                                                                                      np.nan)))
+        glr = self._likelihood_ratio(ref) if charted else 0.0
+        alarmed = gross or glr > self.glr_limit or (self.status is not None and self.status.any_alarm)
         if alarmed:
             self.baseline.discard_pending()
         elif not self.config.use_model_reference:
             was_ready = self.baseline.ready
-            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape)
+            quiet = self.status is None or not charted or (self.status.quiet and glr < 0.5 * self.glr_limit)
+            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape, absorb=quiet)
             if self.baseline.ready and not was_ready:
                 self.trend.reset()
         return obs, self.status if charted else None, gross, faults
+
+    def _likelihood_ratio(self, ref: Reference) -> float:
+        """Largest likelihood ratio of a change over the recent spans; remembers the span that gave it."""
+        best, self.glr_span = 0.0, 0
+        recent = [o for _, o, _ in self.recent]
+        for n in self.config.glr_spans:
+            if n > len(recent):
+                break
+            lr = self.localiser.likelihood_ratio(self.combine(recent[-n:]), ref)
+            if lr > best:
+                best, self.glr_span = lr, n
+        self.glr = best
+        return best
 
     def update(self, window: WindowResult) -> Diagnosis:
         """Process one window and diagnose: none, a support, a bridge, a payload change, or a sensor fault."""
@@ -623,16 +714,35 @@ class Diagnoser:
             level = Level.WARN if window.quality.observable else Level.ERROR
             return Diagnosis("sensor", level, f"sensor fault, not a structural change: {names}", sensors=faults,
                              isolation_ok=limit_ok, n_windows=1, **common)
-        if not (gross or (status is not None and status.any_alarm) or not limit_ok):
+        charts = status is not None and status.any_alarm
+        glr = self.glr_span > 0 and self.glr > self.glr_limit
+        if not (gross or charts or glr or not limit_ok):
             return Diagnosis("none", Level.OK, "no change against the " + ref.source, n_windows=1, **common)
-        observations = [obs] if gross else self._since_onset(status)
+        if gross:
+            observations = [obs]
+        else:
+            # The longer of the charts' change-point set and the likelihood ratio's best span.
+            since = self._since_onset(status) if charts else []
+            span = [o for _, o, _ in list(self.recent)[-self.glr_span:]] if glr else []
+            observations = max(since, span, key=len) or [obs]
         return self._localise(self.combine(observations), ref, common, len(observations))
 
     def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:
+        """The windows since the change: the most likely change point (a shift in the mean of the normalised
+        deviations, all modes together) among the windows since the earliest alarmed chart's last zero."""
         if status is None or not status.any_alarm:
             return [self.recent[-1][1]]
         onset = np.nanmin(np.where(status.alarm, status.onset_s, np.nan), initial=np.inf)
-        picked = [o for t, o in self.recent if t >= onset]
+        times = np.array([t for t, _, _ in self.recent])
+        start = int(np.searchsorted(times, onset))
+        start = max(0, start - (len(times) - start) // 2)  # the CUSUM's last zero may be late or early
+        z = np.nan_to_num(np.array([zz for _, _, zz in list(self.recent)[start:]]))
+        if len(z) > 2:
+            tail = np.cumsum(z[::-1], axis=0)[::-1]  # Σ_{t ≥ τ} z_t per mode
+            n = np.arange(len(z), 0, -1)[:, None]
+            tau = int(np.argmax(np.sum(tail**2 / n, axis=1)))
+            start += tau
+        picked = [o for _, o, _ in list(self.recent)[start:]]
         return picked or [self.recent[-1][1]]
 
     def _localise(self, obs: ModalObservation, ref: Reference, common: dict, n_windows: int) -> Diagnosis:
@@ -679,8 +789,20 @@ class Diagnoser:
             level = Level.ERROR
             message += f"; a mode at {common['max_frequency_hz']:.2f} Hz is above the limit"
         isolation_ok = kind != "bridge" and common["frequency_limit_ok"] and level != Level.ERROR
+        updated = self._updated_model(best)
+        worst = predicted_isolation(updated).worst_db if updated is not None else float("nan")
         return Diagnosis(kind, level, message, supports=tuple(changes), residual=residual, null_residual=null / dof,
-                         payload=payload, isolation_ok=isolation_ok, n_windows=n_windows, **common)
+                         payload=payload, isolation_ok=isolation_ok, n_windows=n_windows,
+                         transmissibility_worst_db=worst, **common)
+
+    def _updated_model(self, fit: Fit) -> RigidBodyModel | None:
+        """The model with the best single change applied (for its predicted isolation)."""
+        for g in self.localiser.groups:
+            h = g[0]
+            if h.family == fit.family and h.name == fit.names[0] and h.axis == fit.axis:
+                theta = float(fit.theta[0])
+                return replace(self.model, K=self.model.K + theta * h.d_k, M=self.model.M + theta * h.d_m)
+        return None
 
     @staticmethod
     def _change(f: Fit) -> SupportChange:

@@ -32,7 +32,7 @@ def cusum_threshold(arl0: float, k: float) -> float:
     return float(scipy.optimize.brentq(lambda h: np.log(cusum_arl(h, k) / 2) - np.log(arl0), 1e-3, 100.0))
 
 
-def ewma_arl(L: float, lam: float, states: int = 151) -> float:
+def ewma_arl(L: float, lam: float, states: int = 101) -> float:
     """In-control ARL of a two-sided EWMA chart with limits ±L·σ_EWMA on N(0, 1) data (Markov chain)."""
     c = L * np.sqrt(lam / (2 - lam))
     w = 2 * c / states
@@ -48,7 +48,7 @@ def ewma_threshold(arl0: float, lam: float) -> float:
     """Limit L (in units of the EWMA's stationary σ) giving the in-control ARL `arl0`."""
     if arl0 <= 1 or not 0 < lam <= 1:
         raise ConfigError(f"EWMA needs arl0 > 1 and 0 < lambda <= 1, got arl0={arl0}, lambda={lam}")
-    return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0))
+    return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0, xtol=1e-3))
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,7 @@ class TrendConfig:
     false_alarm_days: float = 365.0
     window_step_s: float = 300.0  # time between window results (600 s windows with 50 % overlap)
     window_correlation: float = 0.5  # lag-1 correlation of successive estimates (≈ the windows' overlap)
-    cusum_k: float = 0.5  # reference value in σ: tuned to shifts of about 2k = 1 σ per window
+    cusum_k: tuple[float, ...] = (0.5, 0.25)  # reference values in σ, one CUSUM each: tuned to shifts of ≈ 2k
     ewma_lambda: float = 0.1
     bias_guard: float = 2.0  # guard band, in σ of the reference, against a baseline that is itself off
 
@@ -67,6 +67,8 @@ class TrendConfig:
             raise ConfigError("false_alarm_days and window_step_s must be positive")
         if not 0 <= self.window_correlation < 1:
             raise ConfigError(f"window_correlation must be in [0, 1), got {self.window_correlation}")
+        if not self.cusum_k or any(not k > 0 for k in self.cusum_k):
+            raise ConfigError(f"cusum_k must be one or more positive reference values, got {self.cusum_k}")
 
     def arl0(self, n_charts: int) -> float:
         """Per-chart in-control ARL (windows) so that n_charts charts together meet the false-alarm rate."""
@@ -75,7 +77,8 @@ class TrendConfig:
 
 @dataclass(frozen=True)
 class TrendStatus:
-    """The charts after one update: statistics per mode (NaN before the first value) and which alarm."""
+    """The charts after one update, per mode (NaN before the first value): the EWMA, the CUSUMs as fractions of
+    their limits (the largest over the reference values; ≥ 1 alarms), which alarm, and the excursion's start."""
 
     time_s: float
     z: np.ndarray
@@ -83,23 +86,28 @@ class TrendStatus:
     cusum_high: np.ndarray
     cusum_low: np.ndarray
     alarm: np.ndarray  # bool per mode
-    onset_s: np.ndarray  # start of the current excursion per mode (the CUSUM's last zero), NaN if none
+    onset_s: np.ndarray  # start of the current excursion per mode (the CUSUMs' last zero), NaN if none
     ewma_limit: float
-    cusum_limit: float
 
     @property
     def any_alarm(self) -> bool:
         return bool(np.any(self.alarm))
 
+    @property
+    def quiet(self) -> bool:
+        """All CUSUMs below half their limit: nothing is building up."""
+        return bool(np.all(np.maximum(self.cusum_high, self.cusum_low) < 0.5))
+
 
 class TrendMonitor:
-    """Two-sided CUSUM and EWMA per mode on uncertainty-normalised deviations."""
+    """Two-sided CUSUMs (one per reference value k) and an EWMA per mode on uncertainty-normalised deviations."""
 
     def __init__(self, n_modes: int, config: TrendConfig | None = None) -> None:
         self.config = config or TrendConfig()
         self.n = n_modes
-        arl = self.config.arl0(2 * n_modes)  # a CUSUM and an EWMA per mode
-        self.cusum_limit = cusum_threshold(arl, self.config.cusum_k)
+        self.k = np.array(self.config.cusum_k, float)[:, None]
+        arl = self.config.arl0((len(self.k) + 1) * n_modes)  # the CUSUMs and an EWMA per mode
+        self.cusum_limit = np.array([cusum_threshold(arl, float(k)) for k in self.k[:, 0]])
         self.ewma_limit = ewma_threshold(arl, self.config.ewma_lambda)
         self._scale = 1.0 / np.sqrt(1.0 + 2.0 * self.config.window_correlation)
         self.reset()
@@ -107,9 +115,9 @@ class TrendMonitor:
     def reset(self) -> None:
         """Restart all charts (after an acknowledged change or a new baseline)."""
         self.ewma = np.zeros(self.n)
-        self.hi = np.zeros(self.n)
-        self.lo = np.zeros(self.n)
-        self.onset = np.full(self.n, np.nan)
+        self.hi = np.zeros((len(self.k), self.n))
+        self.lo = np.zeros((len(self.k), self.n))
+        self.onset = np.full((len(self.k), self.n), np.nan)
         self.count = np.zeros(self.n, int)
 
     def update(self, time_s: float, z: np.ndarray, reference_sd: np.ndarray | None = None) -> TrendStatus:
@@ -117,28 +125,48 @@ class TrendMonitor:
 
         `reference_sd` is the 1-σ of the reference itself in the same units: a baseline learnt from few windows
         is off by a fixed amount that no averaging removes, so both charts get a guard band of
-        `bias_guard` · reference_sd (the CUSUM on its reference value, the EWMA on its limit).
+        `bias_guard` · reference_sd (the CUSUMs on their reference values, the EWMA on its limit).
         """
         z = np.asarray(z, float)
         seen = np.isfinite(z)
         zs = np.where(seen, z * self._scale, 0.0)
         guard = np.zeros(self.n) if reference_sd is None else self.config.bias_guard * np.nan_to_num(
             np.asarray(reference_sd, float) * self._scale)
-        lam, k = self.config.ewma_lambda, self.config.cusum_k + guard
+        lam, k = self.config.ewma_lambda, self.k + guard[None, :]
         self.ewma = np.where(seen, (1 - lam) * self.ewma + lam * zs, self.ewma)
         was_zero = (self.hi == 0) & (self.lo == 0)
         self.hi = np.where(seen, np.maximum(0.0, self.hi + zs - k), self.hi)
         self.lo = np.where(seen, np.maximum(0.0, self.lo - zs - k), self.lo)
-        starting = seen & was_zero & ((self.hi > 0) | (self.lo > 0))
-        self.onset = np.where(starting, time_s, self.onset)
-        self.onset = np.where((self.hi == 0) & (self.lo == 0), np.nan, self.onset)
+        zero = (self.hi == 0) & (self.lo == 0)
+        self.onset = np.where(seen & was_zero & ~zero, time_s, self.onset)
+        self.onset = np.where(zero, np.nan, self.onset)
         self.count += seen
         # The EWMA's exact variance for the samples so far (it starts at zero), so early values are not muted.
         var = lam / (2 - lam) * (1 - (1 - lam) ** (2 * np.maximum(self.count, 1)))
-        alarm = ((np.abs(self.ewma) > self.ewma_limit * np.sqrt(var) + guard)
-                 | (np.maximum(self.hi, self.lo) > self.cusum_limit))
-        return TrendStatus(time_s, z, self.ewma.copy(), self.hi.copy(), self.lo.copy(), alarm, self.onset.copy(),
-                           self.ewma_limit, self.cusum_limit)
+        hi, lo = self.hi / self.cusum_limit[:, None], self.lo / self.cusum_limit[:, None]
+        fired = np.maximum(hi, lo) > 1.0
+        alarm = (np.abs(self.ewma) > self.ewma_limit * np.sqrt(var) + guard) | np.any(fired, axis=0)
+        # The excursion start: of the charts that fired, else of all running ones, the earliest.
+        onset = np.where(np.any(fired, axis=0), np.nanmin(np.where(fired, self.onset, np.inf), axis=0),
+                         np.nanmin(np.where(np.isnan(self.onset), np.inf, self.onset), axis=0))
+        onset = np.where(np.isinf(onset), np.nan, onset)
+        return TrendStatus(time_s, z, self.ewma.copy(), hi.max(axis=0), lo.max(axis=0), alarm, onset,
+                           self.ewma_limit)
+
+
+@dataclass(frozen=True)
+class BaselineStatistics:
+    """Per-mode baseline: mean frequency and the σ of that mean, mean unit shape and the σ of that mean (per
+    direction), one window's shape scatter, the calibration of reported σ (observed scatter / median reported,
+    within the configured bounds) and that median."""
+
+    frequency_hz: np.ndarray
+    frequency_std_hz: np.ndarray
+    shape: np.ndarray
+    shape_std: np.ndarray
+    window_shape_std: np.ndarray
+    calibration: np.ndarray
+    reported_std_hz: np.ndarray  # median reported frequency σ of one window
 
 
 @dataclass
@@ -155,7 +183,7 @@ class BaselineConfig:
     (so a fresh change is not absorbed), rolling over at most `max_windows`."""
 
     min_windows: int = 72  # 6 h at one window per 5 min
-    lag_windows: int = 24
+    lag_windows: int = 288  # 1 day: drifts slower than a day are tracked, faster ones are charted
     max_windows: int = 2016  # 7 days
     min_calibration: float = 1.0  # bounds on (observed scatter / reported σ): never trust σ smaller than reported
     max_calibration: float = 3.0
@@ -177,22 +205,30 @@ class Baseline:
     def __post_init__(self) -> None:
         self._pending: deque[_Entry] = deque()
         self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
+        self._stats: BaselineStatistics | None = None
 
-    def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray) -> None:
-        """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived."""
+    def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray,
+            absorb: bool = True) -> None:
+        """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived and
+        `absorb` is true (the caller holds absorption while its charts are building up towards an alarm)."""
         self._pending.append(_Entry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
                                     np.asarray(shape, float)))
+        while len(self._pending) > self.config.max_windows:
+            self._pending.popleft()
         lag = self.config.lag_windows if self.ready else 0
-        while len(self._pending) > lag:
+        while absorb and len(self._pending) > lag:
             self._kept.append(self._pending.popleft())
+            self._stats = None
 
     def discard_pending(self) -> None:
         """Forget windows not yet absorbed (they may hold the start of a change that was just detected)."""
         self._pending.clear()
 
     def clear(self) -> None:
+        """Forget everything (a new baseline after maintenance or an accepted change)."""
         self._pending.clear()
         self._kept.clear()
+        self._stats = None
 
     @property
     def n_windows(self) -> int:
@@ -202,9 +238,13 @@ class Baseline:
     def ready(self) -> bool:
         return len(self._kept) >= self.config.min_windows
 
-    def statistics(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Mean frequency, σ of that mean, mean unit shape, per-component σ of that mean shape, and the
-        calibration factor (observed scatter / median reported σ) per mode."""
+    def statistics(self) -> BaselineStatistics:
+        """Per-mode statistics of the absorbed windows (cached until the baseline changes)."""
+        if self._stats is None:
+            self._stats = self._statistics()
+        return self._stats
+
+    def _statistics(self) -> BaselineStatistics:
         f = np.array([e.frequency_hz for e in self._kept])
         sd = np.array([e.frequency_std_hz for e in self._kept])
         s = np.array([e.shape for e in self._kept])
@@ -220,7 +260,8 @@ class Baseline:
             shape /= np.linalg.norm(shape, axis=1, keepdims=True)
             # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
             shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
-        return mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff), calib
+        return BaselineStatistics(mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff),
+                                  shape_scatter, calib, reported)
 
     def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
