@@ -1,8 +1,8 @@
 """isolation-monitor analyze: identify the rigid-body modes in a recording, window by window, and grade them.
 
 The bag is streamed (memory bounded whatever its length) through the very objects the live nodes use:
-`StreamAligner` -> `ModalPipeline` -> `assess`. Whatever was finished is written even when the bag turns out to
-be damaged part-way or the user presses Ctrl-C.
+`StreamAligner` -> `ModalPipeline` -> `assess` -> `Diagnoser`. Whatever was finished is written even when the bag
+turns out to be damaged part-way or the user presses Ctrl-C.
 """
 
 from __future__ import annotations
@@ -19,17 +19,26 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from ..core.assess import Assessment, Thresholds
+    from ..core.diagnosis import Diagnoser
     from ..core.facility import Facility
     from ..core.model import RigidBodyModel
     from ..core.pipeline import ModalPipeline, PipelineConfig
     from ..core.results import WindowResult
     from ..io.bagread import ImuBag, SensorChunk
+    from ..io.history import History
 
 HELP = "identify the rigid-body modes in a bag and compare them with the model (the main offline job)"
 DESCRIPTION = """Identify the block's rigid-body modes in a rosbag2 recording (MCAP or sqlite3; a bag directory, a
 single .mcap/.db3 file, or a folder of segments from 'isolation-monitor record') of the facility's accelerometer
 topics (sensor_msgs/Imu), window by window, with the same pipeline the live nodes run, and compare them with the
 model's predicted modes: frequency deviation (%), MAC on the sensor points, damping, and a status per mode.
+Then the diagnosis (the deviation_monitor node's): which support changed and by how much (%, 95 % interval,
+probability), or a bridge, a payload change, a sensor fault, or none.
+
+Reference of the diagnosis (--reference): a baseline learnt from the data needs 6 h of windows (72), which a
+short recording does not have, so 'auto' (default) compares with the model itself when the recording (plus any
+--history) holds fewer windows than that, and with the learnt baseline otherwise. 'model' suits a validated model
+or simulated data; 'baseline' continuous monitoring (with --history, the baseline builds up over runs).
 
 Prints a table per window and a summary; --json, --out and --report write the same results as JSON, as ROS
 messages in a results bag on the input's timeline, and as an HTML page with figures. Units: s, Hz, ratio."""
@@ -54,6 +63,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", action="append", default=[], metavar="NAME=VALUE",
                         help="change an assessment threshold, as the deviation_monitor node's parameter of the same "
                         "name, e.g. frequency_warn_pct=1.5 or missing_level=ERROR (repeatable)")
+    parser.add_argument("--reference", choices=("auto", "model", "baseline"), default="auto",
+                        help="what the diagnosis compares with: the model, a baseline learnt from the data (needs "
+                        "72 windows, 6 h), or 'auto' (default): the model unless the recording plus --history holds "
+                        "enough windows for the baseline")
+    parser.add_argument("--history", metavar="FILE", help="SQLite file of past windows and diagnoses (created if "
+                        "missing; one per facility): the diagnosis resumes its baseline and trend charts from it and "
+                        "adds this run's windows (default: none, each run starts afresh)")
+    parser.add_argument("--false-alarm-days", type=float, default=365.0, metavar="D", help="the diagnosis' alarm "
+                        "limits allow one false alarm per D days of continuous windows (default 365)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
 
 
@@ -72,6 +90,8 @@ class Analysis:
     first_stamp_s: float = 0.0
     error: str | None = None
     shown: tuple[WindowResult, Assessment] | None = None  # the window the report details, with stabilisation
+    diagnoses: list[dict] = field(default_factory=list)  # `Diagnosis.to_dict()` per record (empty: not diagnosed)
+    restored_windows: int = 0  # windows replayed from --history before this recording
 
 
 SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
@@ -291,13 +311,16 @@ def split_at_gaps(chunk: list[SensorChunk], newest: float, gap_s: float) -> list
 
 
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
-            on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag", rate_hz: float | None = None,
-            thresholds: Thresholds | None = None) -> Analysis:
+            on_window: Callable[[WindowResult, Assessment, dict | None], None] | None = None, progress: bool = False,
+            shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
+            reference: str | None = None, history: History | None = None,
+            false_alarm_days: float = 365.0) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
-    every finished window in `result`."""
+    every finished window in `result`. With a `reference` ('auto', 'model', 'baseline') each window is also
+    diagnosed (resuming from and adding to `history` if given); None: assessment only."""
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
 
+    from ..core.diagnose import with_diagnosis
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
@@ -310,6 +333,10 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
         result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         log_ns, result.first_stamp_s = bag.first_message()
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
+        diagnoser = None
+        if reference is not None:
+            diagnoser, result.restored_windows = make_diagnoser(model, config, reference, bag.duration_s, history,
+                                                                false_alarm_days)
         bar = _progress_bar(bag.message_count, progress)
 
         def count(n: int) -> None:
@@ -321,9 +348,15 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                 for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
                                                        shaker_policy=shaker_policy, thresholds=thresholds,
                                                        on_progress=count):
-                    keep(result, window, assessment)
+                    diagnosis = None
+                    if diagnoser is not None:
+                        found = diagnoser.update(window)
+                        if history is not None:
+                            history.add(window, found)
+                        assessment, diagnosis = with_diagnosis(assessment, found), found.to_dict()
+                    keep(result, window, assessment, diagnosis)
                     if on_window is not None:
-                        on_window(window, assessment)
+                        on_window(window, assessment, diagnosis)
             finally:
                 bar.close()
     if not result.records:
@@ -332,7 +365,23 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     return result
 
 
-def keep(result: Analysis, window: WindowResult, assessment: Assessment) -> None:
+def make_diagnoser(model: RigidBodyModel, config: PipelineConfig, reference: str, duration_s: float,
+                   history: History | None, false_alarm_days: float) -> tuple[Diagnoser, int]:
+    """The Diagnoser the deviation_monitor node runs, set up for this recording ('auto' picks the model as reference
+    when the recording plus the history hold too few windows to learn a baseline), resumed from `history`; and how
+    many stored windows were replayed."""
+    from ..core.diagnose import diagnosis_config
+    from ..core.diagnosis import Diagnoser
+    from ..io.history import restore
+
+    step = config.window_s * (1.0 - config.overlap)
+    expected = max(int((duration_s - config.window_s) // step) + 1, 0) + (len(history) if history else 0)
+    diagnoser = Diagnoser(model, diagnosis_config(reference, false_alarm_days=false_alarm_days, window_step_s=step,
+                                                  expected_windows=expected))
+    return diagnoser, restore(diagnoser, history) if history is not None else 0
+
+
+def keep(result: Analysis, window: WindowResult, assessment: Assessment, diagnosis: dict | None = None) -> None:
     """Record a window without its stabilisation data (memory stays small however long the bag), except for the
     one the report's single-window figures will show: the window pairing most modes, the latest on ties."""
     from dataclasses import replace
@@ -342,6 +391,8 @@ def keep(result: Analysis, window: WindowResult, assessment: Assessment) -> None
     if result.shown is None or paired((window, assessment)) >= paired(result.shown):
         result.shown = (window, assessment)
     result.records.append((replace(window, stabilisation=None), assessment))
+    if diagnosis is not None:
+        result.diagnoses.append(diagnosis)
 
 
 def check_self_description(bag: ImuBag, facility: Facility) -> None:
@@ -439,12 +490,18 @@ def summary(result: Analysis, model: RigidBodyModel) -> dict:
                       "damping_ratio": med([m.identified.damping_ratio for m in found]),
                       "windows_found": len(found), "worst_level": max(levels, default=Level.OK).name})
     iso = [next(s.level for s in a.statuses if s.name == "isolation_monitor: isolation") for _, a in result.records]
+    extra = {}
+    if result.diagnoses:
+        kinds = [d["kind"] for d in result.diagnoses]
+        extra = {"diagnosis_kinds": {k: kinds.count(k) for k in dict.fromkeys(kinds)},
+                 "diagnosis_reference": result.diagnoses[-1]["reference"],
+                 "history_windows_restored": result.restored_windows}
     return {"windows": len(result.records), "status": max(iso, default=Level.STALE).name,
             "isolation_ok_windows": sum(a.isolation_ok for _, a in result.records),
             "isolation_ok": bool(result.records) and all(a.isolation_ok for _, a in result.records),
             "modes": modes, "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
             "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
-            "error": result.error}
+            "error": result.error, **extra}
 
 
 def _mode_level(assessment: Assessment, index: int) -> Any:
@@ -472,7 +529,12 @@ def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0)
     return "\n".join(lines)
 
 
-def format_summary(s: dict, facility: str, bag: str) -> str:
+def format_diagnosis(d: dict) -> str:
+    """One line: the diagnosis' level, message and what it compared with."""
+    return f"diagnosis: {d['level']} {d['message']} [against the {d['reference']}, {d['windows']} window(s)]"
+
+
+def format_summary(s: dict, facility: str, bag: str, diagnosis: dict | None = None) -> str:
     lines = [f"summary: {facility}, {bag}: {s['windows']} windows, status {s['status']}, isolation OK in "
              f"{s['isolation_ok_windows']}/{s['windows']}",
              f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7} {'found':>6}  worst"]
@@ -484,13 +546,21 @@ def format_summary(s: dict, facility: str, bag: str) -> str:
         lines.append(f"  {m['index']} {m['label']:<16} {m['predicted_hz']:8.4f} {fmt(m['identified_hz'], '9.4f', 9)} "
                      f"{fmt(m['deviation_pct'], '+7.2f', 7)} {fmt(m['mac'], '6.3f', 6)} {fmt(z, '7.2f', 7)} "
                      f"{m['windows_found']:>6}  {m['worst_level']}")
+    if diagnosis is not None:
+        kinds = ", ".join(f"{k} {n}" for k, n in s.get("diagnosis_kinds", {}).items())
+        lines.append(format_diagnosis(diagnosis) + (f"; windows: {kinds}" if kinds else ""))
     return "\n".join(lines)
 
 
 def document(result: Analysis, model: RigidBodyModel) -> dict:
-    """The --json document."""
-    return {"facility": result.facility, "bag": result.bag,
-            "windows": [window_json(w, a) for w, a in result.records], "summary": summary(result, model)}
+    """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed."""
+    windows = [window_json(w, a) for w, a in result.records]
+    doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model)}
+    if result.diagnoses:
+        for w, d in zip(windows, result.diagnoses, strict=True):
+            w["diagnosis"] = d
+        doc["diagnosis"] = result.diagnoses[-1]
+    return doc
 
 
 def run(args: argparse.Namespace) -> int:
@@ -512,7 +582,7 @@ def run(args: argparse.Namespace) -> int:
     out_bag = None
     tqdm_write = _tqdm_write()
 
-    def on_window(window: WindowResult, assessment: Assessment) -> None:
+    def on_window(window: WindowResult, assessment: Assessment, diagnosis: dict | None) -> None:
         nonlocal out_bag
         if args.out:
             if out_bag is None:
@@ -521,12 +591,19 @@ def run(args: argparse.Namespace) -> int:
                 out_bag = ResultsBag(args.out, model, offset_ns=result.offset_ns)
             out_bag.write_window(window, assessment)
         if not args.quiet and args.json != "-":
-            tqdm_write(format_window(window, assessment, result.first_stamp_s))
+            tqdm_write(format_window(window, assessment, result.first_stamp_s)
+                       + (f"\n  {format_diagnosis(diagnosis)}" if diagnosis else ""))
 
     failure: BaseException | None = None
+    history = None
     try:
+        if args.history:
+            from ..io.history import History
+
+            history = History(args.history, facility.name)
         analyze(args.bag, model, config, result, on_window=on_window, progress=True,
-                shaker_policy=args.shaker_policy, rate_hz=args.rate, thresholds=thresholds)
+                shaker_policy=args.shaker_policy, rate_hz=args.rate, thresholds=thresholds,
+                reference=args.reference, history=history, false_alarm_days=args.false_alarm_days)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:
@@ -534,6 +611,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if out_bag is not None:
             out_bag.close()
+        if history is not None:
+            history.close()
     if result.records or failure is None:
         _write_outputs(args, result, model)
     if failure is not None:
@@ -553,7 +632,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         json.dump(doc, sys.stdout, indent=1)
         print()
     else:
-        print(format_summary(doc["summary"], result.facility, result.bag))
+        print(format_summary(doc["summary"], result.facility, result.bag, doc.get("diagnosis")))
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:
@@ -561,6 +640,6 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
 
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
         page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes,
-                            t0=result.first_stamp_s, shown=result.shown)
+                            t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses)
         if args.json != "-":
             print(f"report: {page}")

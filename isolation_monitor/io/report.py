@@ -1,7 +1,8 @@
 """A self-contained HTML report of an analysis: tables plus PNG figures (also embedded, so one file is enough).
 
 Figures: stabilisation diagram, singular-value spectrum, predicted-vs-identified MAC matrix, frequency and
-damping trends with 2-σ bands, and a 3-D sketch of the block on its supports with each mode shape.
+damping trends with 2-σ bands, a 3-D sketch of the block on its supports with each mode shape, and (when the
+windows were diagnosed) the diagnosis with the most likely supports and the per-mode normalised deviation z.
 """
 
 from __future__ import annotations
@@ -167,6 +168,54 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
     return _save(fig, path)
 
 
+def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0) -> bytes:
+    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(10, 3.8))
+    t = np.array([d["time_s"] for d in diagnoses]) - t0
+    n = len(diagnoses[0]["modes"])
+    for k in range(n):
+        z = np.array([np.nan if d["modes"][k]["z"] is None else d["modes"][k]["z"] for d in diagnoses], float)
+        line, = ax.plot(t, z, "o-", ms=3, lw=1, label=f"mode {k + 1}")
+        alarm = np.array([d["modes"][k]["alarm"] for d in diagnoses], bool)
+        if alarm.any():
+            ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
+    ax.axhline(0, color="#757575", lw=0.8)
+    ax.set_xlabel("window end, time in recording (s)")
+    ax.set_ylabel("z (σ)")
+    ax.set_title(f"Normalised frequency deviation against the {diagnoses[-1]['reference']} (rings: chart alarm)")
+    ax.legend(fontsize=7, ncol=n, loc="best")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _diagnosis_section(diagnoses: Sequence[dict]) -> list[str]:
+    """The last diagnosis in words, its most likely places of change, and how the windows were diagnosed."""
+    e = html.escape
+    d = diagnoses[-1]
+    kinds = [x["kind"] for x in diagnoses]
+    counts = ", ".join(f"{k}: {kinds.count(k)}" for k in dict.fromkeys(kinds))
+    parts = ["<h2>Diagnosis</h2><table><tr><th>level</th><th>diagnosis (last window)</th></tr>",
+             f"<tr>{_level_cell(Level[d['level']])}<td>{e(d['message'])}</td></tr></table>",
+             f"<p>Compared with the {e(d['reference'])}; {d['windows']} window(s) combined; residual "
+             f"(χ²/dof) {_fmt(d['residual'], '.2f')} against {_fmt(d['null_residual'], '.2f')} for no change; "
+             f"isolation OK: {'yes' if d['isolation_ok'] else '<b>no</b>'}. Windows by diagnosis: {e(counts)}.</p>"]
+    changes = d["supports"] or ([d["payload"]] if d.get("payload") else [])
+    if changes:
+        parts.append("<table><tr><th>where</th><th>axis</th><th>change (%)</th><th>95 % interval (%)</th>"
+                     "<th>probability</th><th>indistinguishable from</th></tr>")
+        for c in changes:
+            lo, hi = c["interval_pct"]
+            parts.append(f"<tr><td>{e(c['name'])}</td><td>{e(c['axis'])}</td><td>{_fmt(c['change_pct'], '+.1f')}"
+                         f"</td><td>{_fmt(lo, '+.1f')} … {_fmt(hi, '+.1f')}</td><td>{_fmt(c['probability'], '.2f')}"
+                         f"</td><td>{e(', '.join(c.get('equivalent', [])))}</td></tr>")
+        parts.append("</table>")
+    if d["sensors"]:
+        parts.append("<p>Faulty sensors: " + e(", ".join(f"{s['name']} ({s['reason']})" for s in d["sensors"]))
+                     + "</p>")
+    return parts
+
+
 def _block_box(model: RigidBodyModel) -> tuple[np.ndarray, np.ndarray]:
     """Corner ranges of a box sketching the block: spans supports and sensors, from the floor to the sensors."""
     f = model.facility
@@ -271,9 +320,10 @@ def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
 
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
                  summary: dict, notes: Sequence[str] = (), t0: float | None = None,
-                 shown: Record | None = None) -> Path:
+                 shown: Record | None = None, diagnoses: Sequence[dict] = ()) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path. `shown` is the window of the
-    single-window figures with its stabilisation data (default: the record pairing most modes)."""
+    single-window figures with its stabilisation data (default: the record pairing most modes); `diagnoses` the
+    windows' `Diagnosis.to_dict()` (a diagnosis section and z-trend figure when given)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, bytes]] = []
@@ -292,6 +342,9 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
             ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png", t0)),
             ("mode_shapes.png", f"Mode shapes, {which}", mode_shape_figure(a, model, out / "mode_shapes.png")),
         ]
+    if diagnoses:
+        figures.append(("z_trend.png", "Diagnosis: normalised frequency deviation per window",
+                        z_trend_figure(diagnoses, out / "z_trend.png", t0)))
     fac = model.facility
     e = html.escape
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>isolation_monitor: {e(fac.name)}</title>",
@@ -303,6 +356,8 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              f"Overall: <b>{e(str(summary.get('status', '')))}</b>; isolation OK in "
              f"{summary.get('isolation_ok_windows', 0)} of {len(records)} windows.</p>"]
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
+    if diagnoses:
+        parts += _diagnosis_section(diagnoses)
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "
                  "(Hz)</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping predicted (%)</th>"
                  "<th>damping identified (%)</th><th>found in windows</th><th>worst status</th></tr>")
