@@ -99,6 +99,14 @@ deviation_monitor:
     diagnostics_period_s: 1.0
     # hardware_id of the statuses; empty: the facility name
     hardware_id: ""
+    # what the diagnosis compares with: 'baseline' (learnt from the first 6 h of windows, for continuous monitoring)
+    # or 'model' (the model itself: a validated model, simulation)
+    diagnosis_reference: "baseline"
+    # the diagnosis' alarm limits allow one false alarm per this many days of windows, days
+    false_alarm_days: 365.0
+    # SQLite file of windows and diagnoses (created if missing, one per facility): the diagnosis resumes its baseline
+    # and charts from it after a restart; empty: none (read-only)
+    history_file: ""
     # identified windows (std_msgs/String JSON) (read-only)
     window_topic: "/isolation_monitor/window"
     # predicted modes (Float64MultiArray) (read-only)

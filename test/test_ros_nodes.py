@@ -14,9 +14,11 @@ from std_msgs.msg import String
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.core.faults import apply_structural, parse_fault
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.history import History
 from isolation_monitor.io.layout import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.imu_codec import ImuEncoder, decode, decode_many
@@ -30,10 +32,10 @@ def model() -> RigidBodyModel:
     return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
-def window(model, scale=1.0, extra=()) -> str:
+def window(model, scale=1.0, extra=(), end_s=60.0) -> str:
     modes = tuple(IdentifiedMode(m.frequency_hz * scale, m.damping_ratio, m.shape) for m in model.damped_modes())
     chans = tuple(ChannelQuality(s, True) for s in model.facility.sensor_names)
-    w = WindowResult(0.0, 60.0, modes + tuple(extra), DataQuality(channels=chans, n_samples=1200))
+    w = WindowResult(end_s - 60.0, end_s, modes + tuple(extra), DataQuality(channels=chans, n_samples=1200))
     return window_to_json(w, model.sensor_map())
 
 
@@ -93,8 +95,9 @@ def test_bad_start_up_parameters_raise_one_clear_error():
         pass
 
 
-def test_monitor_grades_windows_interlocks_and_goes_stale(model):
-    params = {"stale_timeout_s": 1.0, "diagnostics_period_s": 0.2}
+def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
+    history = tmp_path / "history.sqlite"
+    params = {"stale_timeout_s": 1.0, "diagnostics_period_s": 0.2, "history_file": str(history)}
     with bringup([NodeSpec("monitor", parameters=params), "probe"], name_suffix="_mon") as suite:
         probe, monitor = suite.node("probe"), suite.node("monitor")
         pub = monitor.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS)
@@ -109,11 +112,16 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model):
         assert st["isolation_monitor: mode 1 (pitch)"].hardware_id == model.facility.name
         assert "frequency deviation (%)" in st["isolation_monitor: mode 1 (pitch)"].values
         assert st["isolation_monitor: sensor A3"].level == Level.OK
+        diag = st["isolation_monitor: diagnosis"]
+        assert (diag.level, diag.values["kind"], diag.values["reference"]) == (Level.OK, "none", "model")
+        assert diag.hardware_id == model.facility.name and "max frequency (Hz)" in diag.values
 
         bridged = IdentifiedMode(4.2, 0.02, model.damped_modes()[0].shape)
         pub.publish(String(data=window(model, extra=(bridged,))))
         assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
         assert probe.statuses["isolation_monitor: isolation"].level == Level.ERROR
+        assert probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR
+        assert "above the limit" in probe.statuses["isolation_monitor: diagnosis"].message
 
         pub.publish(String(data=window(model, scale=1.03)))
         assert suite.wait_until(
@@ -130,6 +138,24 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model):
         assert suite.wait_until(lambda: probe.statuses["isolation_monitor: isolation"].level == Level.STALE, TIMEOUT)
         assert probe.isolation_ok is False
         assert probe.statuses["isolation_monitor: mode 1 (pitch)"].values  # last values kept
+        assert probe.statuses["isolation_monitor: diagnosis"].level == Level.STALE
+        assert probe.statuses["isolation_monitor: diagnosis"].values["kind"] == "none"
+
+        # against the model, a bridge that crosses no frequency limit opens the interlock through the diagnosis
+        res = monitor.set_parameters([Parameter("diagnosis_reference", value="modal")])[0]
+        assert not res.successful and "diagnosis_reference" in res.reason
+        assert monitor.set_parameters([Parameter("diagnosis_reference", value="model")])[0].successful
+        bridge = parse_fault("bridge:at=S20,kx=1e7", model.facility)  # +20 % of the total x stiffness
+        pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])),
+                                       end_s=600.0)))
+        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR, TIMEOUT)
+        diag = probe.statuses["isolation_monitor: diagnosis"]
+        assert diag.values["kind"] == "bridge" and diag.values["axis"] == "x", diag.message
+        assert float(diag.values["change (%)"]) > 0  # added stiffness (its size mixes in the healthy windows before)
+        assert probe.statuses["isolation_monitor: isolation"].level == Level.ERROR
+        assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
+    with History(history, model.facility.name) as stored:  # every graded window, with its diagnosis
+        assert len(stored) == 5 and [d["kind"] for d in stored.diagnoses()][-1] == "bridge"
 
 
 def test_bringup_leaves_no_threads_behind():

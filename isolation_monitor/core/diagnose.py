@@ -74,3 +74,12 @@ def with_diagnosis(assessment: Assessment, diagnosis: Diagnosis) -> Assessment:
     if not diagnosis.isolation_ok and iso.level < Level.ERROR:
         iso = replace(iso, level=Level.ERROR, message=f"{iso.message}; diagnosis: {diagnosis.message}")
     return replace(assessment, statuses=(*rest, status, iso), isolation_ok=ok)
+
+
+def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
+                         previous: tuple[Status, ...] = ()) -> tuple[Status, ...]:
+    """`statuses` (from `assess.stale_statuses`) with the diagnosis status at STALE before the isolation status,
+    keeping its last values so a display still shows them."""
+    old = next((s for s in previous if s.name == STATUS_NAME), None)
+    *rest, iso = statuses
+    return (*rest, Status(STATUS_NAME, Level.STALE, reason, iso.hardware_id, dict(old.values) if old else {}), iso)

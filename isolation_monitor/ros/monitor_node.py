@@ -1,8 +1,10 @@
-"""deviation_monitor: grades each identified window against the predicted modes; /diagnostics and isolation_ok.
+"""deviation_monitor: grades and diagnoses each identified window; /diagnostics and isolation_ok.
 
-Subscribes to the identifier's window documents and the model's predicted modes, publishes a DiagnosticArray
-every `diagnostics_period_s` (node clock, so sim time works) and the latched `isolation_ok` interlock, which is
-false on ERROR, on a mode above the frequency limit (bridged isolation), when stale, and before the first window.
+Subscribes to the identifier's window documents and the model's predicted modes, grades each window
+(core.assess) and diagnoses it (core.diagnosis.Diagnoser, the object `analyze` runs: which support changed, a
+bridge, a payload change, a sensor fault), publishes a DiagnosticArray every `diagnostics_period_s` (node clock,
+so sim time works) and the latched `isolation_ok` interlock, which is false on ERROR, on a mode above the frequency
+limit (bridged isolation), when the diagnosis says so, when stale, and before the first window.
 """
 
 from __future__ import annotations
@@ -17,11 +19,14 @@ from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.assess import Reference, Status, Thresholds, assess, stale_statuses
+from ..core.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
+from ..core.diagnosis import Diagnoser, Localiser
 from ..core.errors import ConfigError, IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level
+from ..io.history import History, restore
 from ..io.layout import window_from_json
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, run_node, topic_names
+from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, require, run_node, topic_names
 from .convert import diagnostic_array, msg_to_table
 from .model_node import FACILITY_PARAM, PREDICTED_TOPIC, facility_from_param
 
@@ -84,6 +89,14 @@ class DeviationMonitorNode(ShellNode):
         ParamSpec("stale_timeout_s", 900.0, "no window for this long (node clock) turns every status STALE, s"),
         ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s"),
         ParamSpec("hardware_id", "", "hardware_id of the statuses; empty: the facility name"),
+        ParamSpec("diagnosis_reference", "baseline", "what the diagnosis compares with: 'baseline' (learnt from "
+                  "the first 6 h of windows, for continuous monitoring) or 'model' (the model itself: a validated "
+                  "model, simulation)"),
+        ParamSpec("false_alarm_days", 365.0, "the diagnosis' alarm limits allow one false alarm per this many "
+                  "days of windows, days"),
+        ParamSpec("history_file", "", "SQLite file of windows and diagnoses (created if missing, one per "
+                  "facility): the diagnosis resumes its baseline and charts from it after a restart; empty: none",
+                  read_only=True),
         ParamSpec("window_topic", WINDOW_TOPIC, "identified windows (std_msgs/String JSON)", read_only=True),
         ParamSpec("predicted_topic", PREDICTED_TOPIC, "predicted modes (Float64MultiArray)", read_only=True),
         ParamSpec("isolation_ok_topic", ISOLATION_OK_TOPIC, "interlock output (std_msgs/Bool, latched)",
@@ -99,6 +112,9 @@ class DeviationMonitorNode(ShellNode):
         self._last_window = None  # node-clock time of the last window
         self._fresh = False
         self.windows = 0
+        self.diagnoser: Diagnoser | None = None
+        self.diagnosis = None  # the latest Diagnosis
+        self._history_path = values["history_file"]
         self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
         self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], LATCHED_QOS)
         self._timer = None
@@ -112,6 +128,9 @@ class DeviationMonitorNode(ShellNode):
         positive(values, "stale_timeout_s", "diagnostics_period_s")
         topic_names(values, "window_topic", "predicted_topic", "isolation_ok_topic", "diagnostics_topic")
         facility_from_param(values["facility_file"])
+        require(values["diagnosis_reference"] in ("baseline", "model"),
+                f"diagnosis_reference must be 'baseline' or 'model', got {values['diagnosis_reference']!r}")
+        diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.thresholds = thresholds_from(values)
@@ -122,13 +141,35 @@ class DeviationMonitorNode(ShellNode):
             if values["hardware_id"]:
                 ref = replace(ref, hardware_id=values["hardware_id"])
             self.reference = ref
-            self._statuses = stale_statuses(ref, "waiting for the first identified window")
+            self._statuses = with_stale_diagnosis(stale_statuses(ref, "waiting for the first identified window"),
+                                                  "waiting for the first identified window")
             self._fresh = False
             self._publish_ok(False)  # nothing graded against this facility yet
+            if "facility_file" in changed:
+                self.diagnoser = self._new_diagnoser(model, values, Localiser(model))
+        if changed & {"diagnosis_reference", "false_alarm_days"} and "facility_file" not in changed:
+            self.diagnoser = self._new_diagnoser(self.diagnoser.model, values, self.diagnoser.localiser)
         if "diagnostics_period_s" in changed:
             if self._timer is not None:
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(values["diagnostics_period_s"], self._tick)
+
+    def _new_diagnoser(self, model: RigidBodyModel, values: Mapping[str, Any], localiser: Localiser) -> Diagnoser:
+        """A Diagnoser of the facility's model (a localiser depends only on the model), resumed from the history."""
+        config = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
+        diagnoser = Diagnoser(model, config, localiser)
+        if self._history_path:
+            # Opened per use: the executor's thread adds, this one restores (sqlite connections are per thread).
+            try:
+                with History(self._history_path, model.facility.name) as history:
+                    n = restore(diagnoser, history)
+            except IsolationMonitorError as exc:
+                if self.diagnoser is None:  # at start-up: the node is not created
+                    raise
+                self.get_logger().error(f"diagnosis starts afresh: {exc}")
+            else:
+                self.get_logger().info(f"diagnosis resumed from {n} windows in {self._history_path}")
+        return diagnoser
 
     # -- inputs --------------------------------------------------------------------------------------------
     def _on_predicted(self, msg: Float64MultiArray) -> None:
@@ -146,9 +187,17 @@ class DeviationMonitorNode(ShellNode):
         try:
             window, shapes = window_from_json(msg.data)
             result = assess(self.reference, window, self.thresholds, identified_sensor_shapes=shapes)
+            self.diagnosis = self.diagnoser.update(window)
+            result = with_diagnosis(result, self.diagnosis)
         except IsolationMonitorError as exc:
             self.get_logger().error(f"ignoring window: {exc}")
             return
+        if self._history_path:
+            try:
+                with History(self._history_path, self.diagnoser.model.facility.name) as history:
+                    history.add(window, self.diagnosis)
+            except IsolationMonitorError as exc:
+                self.get_logger().error(f"window not stored in the history: {exc}")
         self.windows += 1
         self._statuses = result.statuses
         self._last_window = self.get_clock().now()
@@ -162,8 +211,9 @@ class DeviationMonitorNode(ShellNode):
         if self._fresh and self._last_window is not None and now - self._last_window > self.stale_timeout:
             self._fresh = False
             age = (now - self._last_window).nanoseconds * 1e-9
-            self._statuses = stale_statuses(self.reference, f"no identified window for {age:.0f} s",
-                                            self._statuses)
+            reason = f"no identified window for {age:.0f} s"
+            self._statuses = with_stale_diagnosis(stale_statuses(self.reference, reason, self._statuses), reason,
+                                                  self._statuses)
             self._publish_ok(False)
         self._publish_diagnostics()
 
