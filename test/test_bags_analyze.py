@@ -20,9 +20,11 @@ from rosbags.typesys import Stores, get_typestore
 from test_bags_read import corrupt_mcap, random_sensor_data, write_imu_bag
 
 from isolation_monitor.cli import main
+from isolation_monitor.core.faults import apply_structural, parse_fault
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
+from isolation_monitor.io.history import History
 from isolation_monitor.ros.imu_codec import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -118,6 +120,12 @@ def test_healthy_bag_is_all_ok_and_results_bag_is_readable(healthy):
         assert sorted(m["predicted_index"] for m in w["modes"] if m["predicted_index"]) == [1, 2, 3, 4, 5, 6]
         assert all(abs(m["deviation_pct"]) < 2 for m in w["modes"] if m["predicted_index"])
     assert doc["summary"]["isolation_ok"] is True and doc["summary"]["complete"] is True
+    # 3 windows are far too few for a learnt baseline: the diagnosis compares with the model, and finds nothing
+    assert [w["diagnosis"]["kind"] for w in doc["windows"]] == ["none"] * 3
+    assert doc["diagnosis"] == doc["windows"][-1]["diagnosis"] and doc["diagnosis"]["reference"] == "model"
+    assert doc["diagnosis"]["isolation_ok"] is True and doc["diagnosis"]["supports"] == []
+    assert [d["level"] for d in doc["windows"][-1]["diagnostics"] if d["name"] == "isolation_monitor: diagnosis"] \
+        == ["OK"]
     with AnyReader([out_bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         assert counts["/diagnostics"] == 3 and counts["/isolation_monitor/isolation_ok"] == 3
@@ -150,7 +158,8 @@ def test_degraded_bag_flags_the_right_modes_and_writes_a_report(bags, tmp_path, 
     tags = [w["diagnostics"][-1]["values"]["tags"] for w in doc["windows"]]
     assert tags == ["", "shaker_running"]  # the shaker went on at 750 s, inside the second window only
     assert (report / "index.html").stat().st_size > 10_000
-    assert len(list(report.glob("*.png"))) == 6
+    assert len(list(report.glob("*.png"))) == 7  # with the diagnosis' z trend
+    assert "<h2>Diagnosis</h2>" in (report / "index.html").read_text()
 
 
 def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys):
@@ -244,8 +253,45 @@ def test_bundled_degraded_bag_flags_roll_with_a_tighter_frequency_threshold(tmp_
     modes = {m["index"]: m for m in json.loads(out.read_text())["summary"]["modes"]}
     assert modes[2]["worst_level"] == "WARN" and modes[2]["deviation_pct"] == pytest.approx(-1.57, abs=0.4)
     assert all(modes[i]["worst_level"] == "OK" for i in (4, 5, 6))
+    diagnosis = json.loads(out.read_text())["diagnosis"]  # the truth: S07 z stiffness -50 %
+    assert diagnosis["kind"] == "support" and diagnosis["level"] == "ERROR" and diagnosis["isolation_ok"] is False
+    top = diagnosis["supports"][0]
+    assert (top["name"], top["axis"]) == ("S07", "z") and top["change_pct"] == pytest.approx(-50, abs=15)
+    assert top["interval_pct"][0] < -50 < top["interval_pct"][1]
     code, _, err = run_cli([str(bag), "--threshold", "frequency_warn_pct"], capsys)
     assert code == 2 and "expected NAME=VALUE" in err
+
+
+def test_bundled_sensor_fault_bag_is_never_a_structural_change(tmp_path, capsys):
+    doc = analyze_json(share_dir() / "bags" / "sensor_faults.mcap", tmp_path, capsys)
+    kinds = {w["diagnosis"]["kind"] for w in doc["windows"]}
+    assert kinds <= {"sensor", "none"} and "sensor" in kinds, kinds
+    assert all(w["diagnosis"]["supports"] == [] for w in doc["windows"])
+    assert {s["name"] for s in doc["diagnosis"]["sensors"]} == {"A4"}  # its x axis is flipped
+
+
+def test_a_bridge_is_diagnosed_within_one_window_and_opens_the_interlock(tmp_path, capsys):
+    bridge = parse_fault("bridge:at=S20,kx=1e7", FACILITY)  # +20 % of the total x stiffness
+    bag = write_sim_bag(tmp_path / "bridge", apply_structural(FACILITY, [bridge]), seed=5, duration_s=660.0)
+    doc = analyze_json(bag, tmp_path, capsys)
+    assert len(doc["windows"]) == 1
+    d = doc["diagnosis"]
+    assert d["kind"] == "bridge" and d["level"] == "ERROR" and d["isolation_ok"] is False, d["message"]
+    assert d["supports"][0]["axis"] == "x" and d["supports"][0]["change_pct"] == pytest.approx(20, abs=5)
+    assert d["frequency_limit_ok"] is True  # no mode crossed the limit: only the diagnosis sees the bridge
+    assert doc["summary"]["isolation_ok"] is False and doc["summary"]["status"] == "ERROR"
+
+
+def test_history_carries_the_diagnosis_across_runs(tmp_path, capsys):
+    history = tmp_path / "history.sqlite"
+    first = analyze_json(BUNDLED, tmp_path, capsys, "--history", str(history))
+    second = analyze_json(BUNDLED, tmp_path, capsys, "--history", str(history))
+    assert first["summary"]["history_windows_restored"] == 0
+    assert second["summary"]["history_windows_restored"] == 3
+    with History(history, FACILITY.name) as stored:
+        assert len(stored) == 6 and [d["kind"] for d in stored.diagnoses()] == ["none"] * 6
+    code, _, err = run_cli([str(BUNDLED), "--history", str(BUNDLED), "--quiet"], capsys)
+    assert code == 2 and "history" in err and "Traceback" not in err
 
 
 def test_a_recording_with_a_two_day_gap_is_analysed_on_both_sides(tmp_path, capsys):
