@@ -564,6 +564,7 @@ def document(result: Analysis, model: RigidBodyModel) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core.diagnose import diagnosis_config
     from ..core.errors import ConfigError, IsolationMonitorError
     from ..core.model import RigidBodyModel
     from ..core.pipeline import PipelineConfig
@@ -576,6 +577,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     thresholds = parse_thresholds(args.threshold)
+    diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     result = Analysis(facility=facility.name, bag=str(args.bag))

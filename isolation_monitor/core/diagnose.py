@@ -31,7 +31,8 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
     if reference not in REFERENCES:
         raise ConfigError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     if not (isinstance(false_alarm_days, int | float) and math.isfinite(false_alarm_days) and false_alarm_days > 0):
-        raise ConfigError(f"false alarm interval must be a finite number of days > 0, got {false_alarm_days!r}")
+        raise ConfigError(f"false_alarm_days (--false-alarm-days) must be a finite number of days > 0, got "
+                          f"{false_alarm_days!r}")
     base = DiagnosisConfig()
     if reference == "auto":
         short = expected_windows is not None and expected_windows < base.baseline.min_windows
