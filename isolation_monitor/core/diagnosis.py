@@ -421,8 +421,11 @@ class DiagnosisConfig:
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
-    # Windows back to test for a change with the likelihood ratio of frequencies and shapes (() = charts only).
-    glr_spans: tuple[int, ...] = (1, 2, 4, 8, 16, 24, 48, 96, 144)
+    # Windows back to test for a change with the likelihood ratio of frequencies and shapes; () = charts only.
+    # Off by default: on simulated data through the identification pipeline its null distribution is heavier
+    # than χ²₁ (shape errors of real SSI), e.g. (1, 2, 4, 8, 16, 24, 48, 96, 144) gave 14 of 216 healthy
+    # windows at WARN. With synthetic Gaussian errors it finds a 25 % support loss in one window.
+    glr_spans: tuple[int, ...] = ()
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
