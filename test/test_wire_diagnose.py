@@ -20,7 +20,9 @@ def test_auto_reference_is_the_model_only_while_too_few_windows_for_a_baseline()
     need = diagnose.diagnosis_config().baseline.min_windows
     short, long = (diagnose.diagnosis_config("auto", expected_windows=n) for n in (need - 1, need))
     assert short.use_model_reference and short.shape_std == diagnose.MODEL_REFERENCE_SHAPE_STD
+    assert short.glr_spans == diagnose.MODEL_REFERENCE_GLR_SPANS
     assert not long.use_model_reference and long.shape_std == diagnose.diagnosis_config("baseline").shape_std
+    assert long.glr_spans == diagnose.diagnosis_config("baseline").glr_spans  # the diagnosis' own default
     assert diagnose.diagnosis_config("model", false_alarm_days=30.0).trend.false_alarm_days == 30.0
     for bad in ({"reference": "modal"}, {"false_alarm_days": 0.0}, {"false_alarm_days": float("nan")}):
         with pytest.raises(ConfigError):

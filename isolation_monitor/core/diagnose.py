@@ -17,10 +17,14 @@ from .results import Level
 STATUS_NAME = "isolation_monitor: diagnosis"
 REFERENCES = ("auto", "model", "baseline")
 # Against the model (no learnt baseline, so no measured shape scatter) a window's unit sensor-point shape is
-# taken as this uncertain per direction. Measured on the bundled 20-min, 25 Hz bags: with the diagnosis' 0.05 the
-# healthy bag's likelihood ratio reached 37 (limit 32.5, a false WARN); with 0.07 at most 19 on the healthy and
-# sensor-fault bags, and still >= 76 on the S07 bag and 173 on a 20 % bridge.
+# taken as this uncertain per direction, and the likelihood-ratio detector (frequencies and shapes; off in the
+# diagnosis' defaults, whose shape σ of 0.05 gave pipeline data false alarms) runs over these spans. Measured with
+# Simulator -> ModalPipeline at 25 Hz, 600 s / 50 % windows: 73 healthy windows (two 3-h seeds and the bundled
+# bag) and the 3 sensor-fault windows gave no structural diagnosis; S07 kz x 0.75 was named (-26.6 %) in 8 of 11
+# windows of 1 h, the bundled S07 kz x 0.5 bag in all 3 windows (2 as S07), a 20 % x bridge in its only window.
+# With 0.05 the bundled healthy bag's ratio reached 37 (limit 32.5, a false WARN); with 0.07 at most 19.
 MODEL_REFERENCE_SHAPE_STD = 0.07
+MODEL_REFERENCE_GLR_SPANS = (1, 2, 4, 8, 16, 24, 48, 96, 144)
 
 
 def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 365.0,
@@ -39,7 +43,8 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
         reference = "model" if short else "baseline"
     trend = replace(base.trend, false_alarm_days=float(false_alarm_days), window_step_s=float(window_step_s))
     if reference == "model":
-        return replace(base, trend=trend, use_model_reference=True, shape_std=MODEL_REFERENCE_SHAPE_STD)
+        return replace(base, trend=trend, use_model_reference=True, shape_std=MODEL_REFERENCE_SHAPE_STD,
+                       glr_spans=MODEL_REFERENCE_GLR_SPANS)
     return replace(base, trend=trend)
 
 
