@@ -159,3 +159,14 @@ def test_slow_drift_is_seen_by_the_rolling_baseline(model, localiser):
     first = next(i for i, r in enumerate(results) if r.level != Level.OK)
     assert 288 * 0.1 < first < 288 * 0.75  # seen once the loss reaches 3-22 %
     assert results[-1].kind == "support" and results[-1].supports[0].name == "S05"
+
+
+def test_likelihood_ratio_detector_uses_the_shapes(model, localiser):
+    # Enabled, it sees a 30 % loss within two windows (the charts alone need about ten).
+    rng = np.random.default_rng(4)
+    cfg = DiagnosisConfig(baseline=BaselineConfig(min_windows=48), glr_spans=(1, 2, 4))
+    d = Diagnoser(model, cfg, localiser)
+    for w in synthetic_windows(model, STEP * np.arange(1, 61), rng):
+        assert d.update(w).level == Level.OK
+    results = [d.update(w) for w in synthetic_windows(scaled_support(model, "S13", "z", 0.7), later(3), rng)]
+    assert results[1].kind == "support" and results[1].supports[0].name == "S13"
