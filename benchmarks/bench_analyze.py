@@ -26,7 +26,7 @@ from isolation_monitor.core.pipeline import PipelineConfig
 from isolation_monitor.core.simulate import Simulator
 from isolation_monitor.io.bagread import IMU_TYPE, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.ros.imu_codec import ImuEncoder
+from isolation_monitor.io.imu_cdr import ImuEncoder
 
 
 def write_bag(path: Path, model: RigidBodyModel, duration_s: float, fs: float, storage: str) -> None:

@@ -36,8 +36,8 @@ def publisher_main(rate: float, duration: float) -> None:
     from sensor_msgs.msg import Imu
 
     from isolation_monitor.io.config import default_facility_path, load_facility
+    from isolation_monitor.io.imu_cdr import ImuEncoder
     from isolation_monitor.ros.common import sensor_qos
-    from isolation_monitor.ros.imu_codec import ImuEncoder
 
     sensors = load_facility(default_facility_path()).sensors
     ctx = Context()
@@ -61,7 +61,7 @@ def publisher_main(rate: float, duration: float) -> None:
         sec = int(stamp)
         nsec = round((stamp - sec) * 1e9)
         for i, p in enumerate(pubs):
-            p.publish(enc[i].encode(sec, nsec, *data[k, 3 * i:3 * i + 3]))
+            p.publish(enc[i].encode_one(sec, nsec, *data[k, 3 * i:3 * i + 3]))
     print(f"published {n} per sensor in {time.monotonic() - t0:.2f} s", flush=True)
     time.sleep(2.0)
     node.destroy_node()

@@ -23,7 +23,7 @@ from isolation_monitor.cli import main
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
-from isolation_monitor.ros.imu_codec import ImuEncoder
+from isolation_monitor.io.imu_cdr import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY_PATH = default_facility_path()

@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.io.bagread import BagError, ImuBag, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.ros.imu_codec import ImuEncoder
+from isolation_monitor.io.imu_cdr import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
@@ -168,7 +168,7 @@ def corrupt_mcap(file: Path, out: Path, fraction: float) -> Path:
     """A copy of an MCAP file whose first message record after `fraction` of the file claims an impossible length
     (rosbags then raises OverflowError part-way through, after yielding the messages before it)."""
     blob = bytearray(file.read_bytes())
-    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode(0, 0, 0, 0, 0))).to_bytes(8, "little")
+    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode_one(0, 0, 0, 0, 0))).to_bytes(8, "little")
     cut = next(m.start() for m in re.finditer(re.escape(record), bytes(blob)) if m.start() > fraction * len(blob))
     blob[cut + 1:cut + 9] = b"\xff" * 8
     out.write_bytes(bytes(blob))

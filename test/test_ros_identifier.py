@@ -13,8 +13,8 @@ from std_msgs.msg import Bool, String
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import STATE_QOS, sensor_qos
-from isolation_monitor.ros.imu_codec import ImuEncoder
 
 RATE = 20.0
 WINDOW = 20.0

@@ -17,9 +17,9 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
 from isolation_monitor.io.layout import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
-from isolation_monitor.ros.imu_codec import ImuEncoder, decode, decode_many
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
@@ -39,8 +39,8 @@ def window(model, scale=1.0, extra=()) -> str:
 
 @pytest.mark.parametrize("frame_id", ["", "A1", "sensor_with_a_long_name"])
 def test_imu_codec_matches_rclpy_serialization(frame_id):
-    enc = ImuEncoder(frame_id, variance=1e-10)
-    buf = enc.encode(12, 345_000_000, 0.1, -0.2, 9.81)
+    enc = ImuEncoder(frame_id, accel_variance=1e-10)
+    buf = enc.encode_one(12, 345_000_000, 0.1, -0.2, 9.81)
     msg = deserialize_message(buf, Imu)
     assert msg.header.frame_id == frame_id and msg.header.stamp.sec == 12
     assert (msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z) == (0.1, -0.2, 9.81)

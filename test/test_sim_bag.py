@@ -21,11 +21,11 @@ from isolation_monitor.io.bagwrite import (
     DEFAULT_START_NS,
     TRUTH_TOPIC,
     ImuBagWriter,
-    ImuEncoder,
     sidecar_path,
     write_simulation,
 )
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.imu_cdr import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 

@@ -26,6 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import DataError
 from ..core.facility import Facility
+from .imu_cdr import ImuLayout
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 _FIRST, _THIRD = operator.itemgetter(0), operator.itemgetter(2)
@@ -64,42 +65,6 @@ def bag_paths(path: str | Path) -> list[Path]:
     if not found:
         raise BagError(f"{p}: no metadata.yaml and no .mcap/.db3 files or bag directories inside: not a bag")
     return found
-
-
-def _payload_base(frame_len: int) -> int:
-    """Byte offset of Imu.orientation after the 4-byte CDR header, for a frame_id of `frame_len` bytes (with NUL)."""
-    end = 12 + frame_len  # sec(4) nanosec(4) strlen(4) chars
-    return (end + 7) // 8 * 8
-
-
-@dataclass(frozen=True)
-class ImuLayout:
-    """Fixed-offset layout of little-endian CDR Imu messages of one length: where stamps and accelerations are."""
-
-    length: int
-    frame_len: int
-
-    @property
-    def accel_offset(self) -> int:
-        # orientation(4) orientation_cov(9) angular_velocity(3) angular_velocity_cov(9) doubles, then accel.
-        return 4 + _payload_base(self.frame_len) + 8 * 25
-
-    @staticmethod
-    def of(raw: bytes) -> ImuLayout | None:
-        """The layout of one raw message, or None if it is not plain little-endian CDR of a full Imu."""
-        if len(raw) < 16 or raw[1] != 1:
-            return None
-        frame_len = int.from_bytes(raw[12:16], "little")
-        layout = ImuLayout(len(raw), frame_len)
-        return layout if layout.accel_offset + 24 + 72 == len(raw) else None
-
-    def decode(self, block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(stamps s, xyz) from an (n, length) uint8 block of messages sharing this layout."""
-        sec = np.ascontiguousarray(block[:, 4:8]).view("<i4")[:, 0]
-        nsec = np.ascontiguousarray(block[:, 8:12]).view("<u4")[:, 0]
-        o = self.accel_offset
-        xyz = np.ascontiguousarray(block[:, o:o + 24]).view("<f8")
-        return sec + nsec * 1e-9, xyz
 
 
 class ImuBag:

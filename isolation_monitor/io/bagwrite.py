@@ -26,6 +26,7 @@ from ..core.errors import ConfigError
 from ..core.facility import Facility
 from ..core.faults import fault_to_dict
 from ..core.simulate import SimChunk, Simulator
+from .imu_cdr import ImuEncoder
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 STRING_TYPE = "std_msgs/msg/String"
@@ -53,40 +54,6 @@ def sidecar_path(bag: str | Path) -> Path:
     p = Path(bag)
     stem = p.stem if p.suffix in FILE_SUFFIXES else p.name
     return p.with_name(stem + ".truth.json")
-
-
-class ImuEncoder:
-    """CDR bytes of sensor_msgs/Imu for one frame_id, many messages at once (numpy structured array)."""
-
-    def __init__(self, frame_id: str, accel_variance: float) -> None:
-        name = frame_id.encode() + b"\0"
-        body = 12 + len(name)  # stamp (8) + string length (4) + characters, after the 4-byte encapsulation
-        pad = -body % 8
-        self.frame = name + b"\0" * pad
-        f8 = "<f8"
-        self.dtype = np.dtype([("enc", "V4"), ("sec", "<i4"), ("nanosec", "<u4"), ("len", "<u4"),
-                               ("frame", f"V{len(self.frame)}"), ("orientation", f8, 4), ("orientation_cov", f8, 9),
-                               ("angular_velocity", f8, 3), ("angular_velocity_cov", f8, 9),
-                               ("linear_acceleration", f8, 3), ("linear_acceleration_cov", f8, 9)])
-        template = np.zeros(1, self.dtype)
-        template["enc"] = np.void(b"\x00\x01\x00\x00")
-        template["len"] = len(name)
-        template["frame"] = np.void(self.frame)
-        template["orientation"] = (0.0, 0.0, 0.0, 1.0)
-        template["orientation_cov"][0, 0] = -1.0
-        template["angular_velocity_cov"][0, 0] = -1.0
-        template["linear_acceleration_cov"][0] = np.diag([accel_variance] * 3).ravel()
-        self.template = template
-        self.size = self.dtype.itemsize
-
-    def encode(self, stamp_ns: np.ndarray, xyz: np.ndarray) -> memoryview:
-        """All messages back to back; message i is bytes [i·size, (i+1)·size)."""
-        arr = np.repeat(self.template, len(stamp_ns))
-        sec, nsec = np.divmod(np.asarray(stamp_ns, np.int64), 10**9)
-        arr["sec"] = sec
-        arr["nanosec"] = nsec
-        arr["linear_acceleration"] = xyz
-        return memoryview(arr.tobytes())
 
 
 def _to_ns(t: np.ndarray, start_ns: int) -> np.ndarray:

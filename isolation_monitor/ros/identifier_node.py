@@ -31,6 +31,7 @@ from ..core.assess import PREFIX, SHAKER_POLICIES, ShakerLog, Status
 from ..core.errors import IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level, WindowResult
+from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table, window_to_json
 from .common import (
     DIAGNOSTICS_QOS,
@@ -45,7 +46,6 @@ from .common import (
     topic_names,
 )
 from .convert import diagnostic_array, table_to_msg
-from .imu_codec import decode_many
 from .model_node import FACILITY_PARAM, facility_from_param
 from .monitor_node import WINDOW_TOPIC
 from .probe import IDENTIFIED_TOPIC

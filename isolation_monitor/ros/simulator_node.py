@@ -21,8 +21,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
 from ..core.model import RigidBodyModel
+from ..io.imu_cdr import ImuEncoder
 from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
-from .imu_codec import ImuEncoder
 from .model_node import FACILITY_PARAM, facility_from_param
 
 _MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead instead of bursting
