@@ -18,7 +18,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
@@ -26,6 +25,7 @@ from ..core.errors import ConfigError
 from ..core.facility import Facility
 from ..core.faults import fault_to_dict
 from ..core.simulate import SimChunk, Simulator
+from .bagqos import offered_qos
 from .imu_cdr import ImuEncoder
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -36,14 +36,6 @@ SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so reruns give the same stamps
-_NEVER = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
-
-
-def _qos(latched: bool) -> list[Qos]:
-    return [Qos(history=QosHistory.KEEP_LAST, depth=1 if latched else 100, reliability=QosReliability.RELIABLE,
-                durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-                deadline=_NEVER, lifespan=_NEVER, liveliness=QosLiveliness.AUTOMATIC,
-                liveliness_lease_duration=_NEVER, avoid_ros_namespace_conventions=False)]
 
 
 FILE_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
@@ -284,14 +276,14 @@ class ImuBagWriter:
     def __enter__(self) -> ImuBagWriter:
         self.writer.open()
         self.connections = [self.writer.add_connection(s.topic, IMU_TYPE, typestore=self.typestore,
-                                                       offered_qos_profiles=_qos(False))
+                                                       offered_qos_profiles=offered_qos(False, depth=100))
                             for s in self.facility.sensors]
         if self.fast:
             sizes = [e.size for e in self.encoders]
             self._batch = (_McapBatch.attach(self.writer, self.connections, sizes)
                            or _SqliteBatch.attach(self.writer, self.connections, sizes))
         self.truth_connection = self.writer.add_connection(TRUTH_TOPIC, STRING_TYPE, typestore=self.typestore,
-                                                           offered_qos_profiles=_qos(True))
+                                                           offered_qos_profiles=offered_qos(True))
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -310,7 +302,7 @@ class ImuBagWriter:
     def add_shaker_topics(self) -> None:
         """Connections for /shaker/running (Bool) and /shaker/phase (String), as the test system publishes."""
         self.shaker_connections = tuple(self.writer.add_connection(topic, kind, typestore=self.typestore,
-                                                                   offered_qos_profiles=_qos(False))
+                                                                   offered_qos_profiles=offered_qos(False, depth=100))
                                         for topic, kind in ((SHAKER_RUNNING_TOPIC, BOOL_TYPE),
                                                             (SHAKER_PHASE_TOPIC, STRING_TYPE)))
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -15,6 +14,7 @@ from ..core.assess import Assessment, Status
 from ..core.errors import ConfigError
 from ..core.model import RigidBodyModel
 from ..core.results import WindowResult
+from .bagqos import offered_qos
 from .layout import ModeTable, identified_table, predicted_table, window_to_json
 
 PREDICTED_TOPIC = "/isolation_monitor/predicted_modes"
@@ -23,15 +23,6 @@ WINDOW_TOPIC = "/isolation_monitor/window"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
 
-_NEVER = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
-
-
-def _qos(latched: bool) -> list[Qos]:
-    """The QoS the live node offers on a topic (latched: RELIABLE, TRANSIENT_LOCAL, depth 1)."""
-    return [Qos(history=QosHistory.KEEP_LAST, depth=1 if latched else 10, reliability=QosReliability.RELIABLE,
-                durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-                deadline=_NEVER, lifespan=_NEVER, liveliness=QosLiveliness.AUTOMATIC,
-                liveliness_lease_duration=_NEVER, avoid_ros_namespace_conventions=False)]
 
 
 class ResultsBag:
@@ -53,15 +44,15 @@ class ResultsBag:
         w = self._writer
         self._conns = {
             PREDICTED_TOPIC: w.add_connection(PREDICTED_TOPIC, "std_msgs/msg/Float64MultiArray", typestore=self.ts,
-                                              offered_qos_profiles=_qos(True)),
+                                              offered_qos_profiles=offered_qos(True)),
             IDENTIFIED_TOPIC: w.add_connection(IDENTIFIED_TOPIC, "std_msgs/msg/Float64MultiArray",
-                                               typestore=self.ts, offered_qos_profiles=_qos(True)),
+                                               typestore=self.ts, offered_qos_profiles=offered_qos(True)),
             WINDOW_TOPIC: w.add_connection(WINDOW_TOPIC, "std_msgs/msg/String", typestore=self.ts,
-                                           offered_qos_profiles=_qos(True)),
+                                           offered_qos_profiles=offered_qos(True)),
             DIAGNOSTICS_TOPIC: w.add_connection(DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray",
-                                                typestore=self.ts, offered_qos_profiles=_qos(False)),
+                                                typestore=self.ts, offered_qos_profiles=offered_qos(False)),
             ISOLATION_OK_TOPIC: w.add_connection(ISOLATION_OK_TOPIC, "std_msgs/msg/Bool", typestore=self.ts,
-                                                 offered_qos_profiles=_qos(True)),
+                                                 offered_qos_profiles=offered_qos(True)),
         }
         self._sensor_map = model.sensor_map()
         self._names = model.facility.sensor_names
