@@ -68,13 +68,18 @@ def publisher_main(rate: float, duration: float) -> None:
     ctx.try_shutdown()
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process and its children (worker)."""
-    total = 0.0
+def _family(pid: int) -> list[int]:
+    """The process and its direct children (the identification worker)."""
     pids = [pid]
     with contextlib.suppress(OSError):
         pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    for p in pids:
+    return pids
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process and its children (worker)."""
+    total = 0.0
+    for p in _family(pid):
         try:
             fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -85,10 +90,7 @@ def _cpu_s(pid: int) -> float:
 
 def _rss_mb(pid: int) -> float:
     total = 0.0
-    pids = [pid]
-    with contextlib.suppress(OSError):
-        pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    for p in pids:
+    for p in _family(pid):
         try:
             for line in Path(f"/proc/{p}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
