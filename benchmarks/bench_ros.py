@@ -5,7 +5,7 @@ Three processes on a private domain: a paced publisher (serialized Imu, RELIABLE
 identifier's own status on /diagnostics (messages per sensor, dropped samples, windows). Reported per rate:
 messages lost, identifier CPU (node + worker, % of one core), resident memory at start and end.
 
-    .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3 kHz per sensor, 30 s each
+    .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3, 4 kHz per sensor, 40 s each
     .venv/bin/python benchmarks/bench_ros.py --quick   # 1 and 2 kHz, 12 s each (< 60 s)
 """
 
@@ -36,8 +36,8 @@ def publisher_main(rate: float, duration: float) -> None:
     from sensor_msgs.msg import Imu
 
     from isolation_monitor.io.config import default_facility_path, load_facility
+    from isolation_monitor.io.imu_cdr import ImuEncoder
     from isolation_monitor.ros.common import sensor_qos
-    from isolation_monitor.ros.imu_codec import ImuEncoder
 
     sensors = load_facility(default_facility_path()).sensors
     ctx = Context()
@@ -61,20 +61,25 @@ def publisher_main(rate: float, duration: float) -> None:
         sec = int(stamp)
         nsec = round((stamp - sec) * 1e9)
         for i, p in enumerate(pubs):
-            p.publish(enc[i].encode(sec, nsec, *data[k, 3 * i:3 * i + 3]))
+            p.publish(enc[i].encode_one(sec, nsec, *data[k, 3 * i:3 * i + 3]))
     print(f"published {n} per sensor in {time.monotonic() - t0:.2f} s", flush=True)
     time.sleep(2.0)
     node.destroy_node()
     ctx.try_shutdown()
 
 
-def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process and its children (worker)."""
-    total = 0.0
+def _family(pid: int) -> list[int]:
+    """The process and its direct children (the identification worker)."""
     pids = [pid]
     with contextlib.suppress(OSError):
         pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    for p in pids:
+    return pids
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process and its children (worker)."""
+    total = 0.0
+    for p in _family(pid):
         try:
             fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -85,10 +90,7 @@ def _cpu_s(pid: int) -> float:
 
 def _rss_mb(pid: int) -> float:
     total = 0.0
-    pids = [pid]
-    with contextlib.suppress(OSError):
-        pids += [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    for p in pids:
+    for p in _family(pid):
         try:
             for line in Path(f"/proc/{p}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
@@ -148,7 +150,8 @@ def main() -> int:
     if args.publisher:
         publisher_main(*args.publisher)
         return 0
-    rates, duration, window = ([1000.0, 2000.0], 12.0, 5.0) if args.quick else ([1000.0, 2000.0, 3000.0], 30.0, 10.0)
+    rates, duration, window = (([1000.0, 2000.0], 12.0, 5.0) if args.quick
+                               else ([1000.0, 2000.0, 3000.0, 4000.0], 40.0, 20.0))
     print(f"identifier load: 4 sensors, RELIABLE depth {DEPTH}, identification window {window:g} s "
           f"(so windows are identified during the run), {duration:g} s per rate")
     for rate in rates:

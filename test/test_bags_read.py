@@ -13,7 +13,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.io.bagread import BagError, ImuBag, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.ros.imu_codec import ImuEncoder
+from isolation_monitor.io.imu_cdr import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
@@ -168,7 +168,7 @@ def corrupt_mcap(file: Path, out: Path, fraction: float) -> Path:
     """A copy of an MCAP file whose first message record after `fraction` of the file claims an impossible length
     (rosbags then raises OverflowError part-way through, after yielding the messages before it)."""
     blob = bytearray(file.read_bytes())
-    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode(0, 0, 0, 0, 0))).to_bytes(8, "little")
+    record = b"\x05" + (2 + 4 + 8 + 8 + len(ImuEncoder("a1").encode_one(0, 0, 0, 0, 0))).to_bytes(8, "little")
     cut = next(m.start() for m in re.finditer(re.escape(record), bytes(blob)) if m.start() > fraction * len(blob))
     blob[cut + 1:cut + 9] = b"\xff" * 8
     out.write_bytes(bytes(blob))
@@ -192,3 +192,13 @@ def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
     got, _, _ = read_all(bag)
     assert len(got[0][0]) == 50
     shutil.rmtree(bag)
+
+
+def test_sensors_on_different_clocks_are_refused(tmp_path):
+    data = random_sensor_data(2.0, 50.0, seed=9)
+    t, xyz = data[FACILITY.sensors[2].topic]
+    data[FACILITY.sensors[2].topic] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
+    bag = write_imu_bag(tmp_path / "bag", data)
+    with ImuBag(bag, FACILITY) as b, pytest.raises(BagError, match=r"stamps of A3 start 1\.7e\+09 s after .*"
+                                                                   r"not synchronised"):
+        b.sample_rate()

@@ -67,12 +67,24 @@ def test_close_modes_are_paired_by_shape_not_frequency(model):
     roll, heave = modes[1], modes[2]
     swapped = [*modes[:1], replace(roll, frequency_hz=heave.frequency_hz),
                replace(heave, frequency_hz=roll.frequency_hz), *modes[3:]]
-    a = assess(model, window_from_modes(model, swapped))
+    a = assess(model, window_from_modes(model, swapped), Thresholds(close_modes_pct=0.0))
     assert a.matches[1].mac == pytest.approx(1.0) and a.matches[2].mac == pytest.approx(1.0)
     assert a.matches[1].deviation_pct == pytest.approx(100 * (heave.frequency_hz / roll.frequency_hz - 1))
 
 
-@pytest.mark.parametrize(("factor", "level", "ok"), [(1.01, Level.OK, True), (1.03, Level.WARN, True),
+@pytest.mark.parametrize(("std_hz", "level"), [(0.002, Level.WARN), (0.008, Level.OK), (float("nan"), Level.WARN)])
+def test_a_deviation_must_also_stand_out_from_its_own_uncertainty(model, std_hz, level):
+    """-1.7 % on roll (1.366 Hz): 0.023 Hz off. WARN when σ = 0.002 Hz (11σ); OK when σ = 0.008 Hz (< 4σ)."""
+    modes = model.damped_modes()
+    window = window_from_modes(model, modes, scale={2: 0.983})
+    idm = list(window.modes)
+    idm[1] = replace(idm[1], frequency_std_hz=std_hz)
+    a = assess(model, replace(window, modes=tuple(idm)))
+    assert by_name(a)["isolation_monitor: mode 2 (roll)"].level == level
+    assert a.isolation_ok
+
+
+@pytest.mark.parametrize(("factor", "level", "ok"), [(1.005, Level.OK, True), (1.03, Level.WARN, True),
                                                      (0.93, Level.ERROR, False)])
 def test_frequency_deviation_levels(model, factor, level, ok):
     a = assess(model, window_from_modes(model, model.damped_modes(), scale={1: factor}))
@@ -150,7 +162,7 @@ def test_mac_matrix_is_scale_and_sign_invariant():
     assert np.all((m >= 0) & (m <= 1 + 1e-12))
 
 
-@pytest.mark.parametrize("kwargs", [{"frequency_warn_pct": -1}, {"frequency_error_pct": 1.0},
+@pytest.mark.parametrize("kwargs", [{"frequency_warn_pct": -1}, {"frequency_error_pct": 0.5},
                                     {"mac_warn": 1.5}, {"mac_error": 0.95}, {"gap_warn_pct": float("nan")}])
 def test_bad_thresholds_are_refused(kwargs):
     with pytest.raises(ConfigError):
@@ -183,3 +195,43 @@ def test_shaker_log_tags_and_policies():
     assert ShakerLog().keep(())
     with pytest.raises(ConfigError, match="shaker_policy"):
         ShakerLog("sometimes")
+
+
+def test_an_uncertain_mode_above_the_limit_warns_a_certain_one_errs(model):
+    modes = model.damped_modes()
+    vague = IdentifiedMode(frequency_hz=3.5, damping_ratio=0.02, shape=modes[5].shape, frequency_std_hz=0.14)
+    sharp = replace(vague, frequency_std_hz=0.03)
+    for extra, level in ((vague, Level.WARN), (sharp, Level.ERROR)):
+        a = assess(model, window_from_modes(model, modes, extra=(extra,)))
+        assert by_name(a)[ISOLATION_STATUS_NAME].level == level
+        assert a.isolation_ok is (level < Level.ERROR)
+    a = assess(model, window_from_modes(model, modes, extra=(vague,)), Thresholds(bridge_max_std_pct=0.0))
+    assert not a.isolation_ok
+
+
+def test_mixed_shapes_of_close_modes_are_not_a_shape_error(model):
+    """Surge (1.899 Hz) and sway (1.913 Hz) may be identified as any mix of their shapes: graded on their span."""
+    modes = model.damped_modes()
+    surge, sway = modes[3].shape, modes[4].shape
+    c = np.cos(np.pi / 5)
+    mixed = [replace(modes[3], shape=c * surge + np.sqrt(1 - c * c) * sway),
+             replace(modes[4], shape=-np.sqrt(1 - c * c) * surge + c * sway)]
+    w = window_from_modes(model, [*modes[:3], *mixed, modes[5]])
+    plain = assess(model, w, Thresholds(close_modes_pct=0.0))
+    assert by_name(plain)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+    a = assess(model, w)
+    st = by_name(a)["isolation_monitor: mode 4 (surge)"]
+    assert st.level == Level.OK and st.values["MAC on the shapes of modes"] == "4,5"
+    assert a.matches[3].mac == pytest.approx(1.0, abs=0.02)
+    # a shape outside the pair's span is still caught
+    odd = replace(modes[3], shape=modes[0].shape)
+    b = assess(model, window_from_modes(model, [*modes[:3], odd, modes[4], modes[5]]))
+    assert by_name(b)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+
+
+def test_close_groups_chain_neighbours():
+    from isolation_monitor.core.assess import close_groups
+
+    assert close_groups(np.array([1.0, 1.015, 1.5, 1.52, 1.54, 3.0]), 2.0) == [
+        (0, 1), (0, 1), (2, 3, 4), (2, 3, 4), (2, 3, 4), (5,)]
+    assert close_groups(np.array([1.0, 1.01]), 0.0) == [(0,), (1,)]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -16,9 +17,9 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
 from isolation_monitor.io.layout import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
-from isolation_monitor.ros.imu_codec import ImuEncoder, decode, decode_many
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
@@ -38,8 +39,8 @@ def window(model, scale=1.0, extra=()) -> str:
 
 @pytest.mark.parametrize("frame_id", ["", "A1", "sensor_with_a_long_name"])
 def test_imu_codec_matches_rclpy_serialization(frame_id):
-    enc = ImuEncoder(frame_id, variance=1e-10)
-    buf = enc.encode(12, 345_000_000, 0.1, -0.2, 9.81)
+    enc = ImuEncoder(frame_id, accel_variance=1e-10)
+    buf = enc.encode_one(12, 345_000_000, 0.1, -0.2, 9.81)
     msg = deserialize_message(buf, Imu)
     assert msg.header.frame_id == frame_id and msg.header.stamp.sec == 12
     assert (msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z) == (0.1, -0.2, 9.81)
@@ -49,6 +50,21 @@ def test_imu_codec_matches_rclpy_serialization(frame_id):
     t, xyz = decode_many(enc.encode_many(np.array([1.5, 2.25]), np.array([[1, 2, 3], [4, 5, 6.0]])))
     np.testing.assert_allclose(t, [1.5, 2.25])
     np.testing.assert_array_equal(xyz, [[1, 2, 3], [4, 5, 6]])
+
+
+def test_vectorised_decode_equals_message_by_message():
+    rng = np.random.default_rng(1)
+    stamps = 1.7e9 + np.sort(rng.uniform(0, 10, 50))
+    xyz = rng.normal(size=(50, 3))
+    for frame_id in ("A1", "A12", "x" * 13):
+        bufs = ImuEncoder(frame_id).encode_many(stamps, xyz)
+        t, a = decode_many(bufs)
+        one = np.array([decode(b) for b in bufs])
+        np.testing.assert_array_equal(t, one[:, 0])
+        np.testing.assert_array_equal(a, xyz)
+    mixed = ImuEncoder("A1").encode_many(stamps[:2], xyz[:2]) + ImuEncoder("sensor_long").encode_many(
+        stamps[2:4], xyz[2:4])
+    np.testing.assert_array_equal(decode_many(mixed)[1], xyz[:4])
 
 
 def test_model_node_latches_and_follows_payload(model):
@@ -104,7 +120,7 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model):
             lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.WARN, TIMEOUT)
         assert probe.isolation_ok is True
         # refused at run time, with the reason; the node goes on grading
-        res = monitor.set_parameters([Parameter("frequency_error_pct", value=1.0)])[0]
+        res = monitor.set_parameters([Parameter("frequency_error_pct", value=0.5)])[0]
         assert not res.successful and "frequency_error_pct" in res.reason
         assert monitor.set_parameters([Parameter("frequency_warn_pct", value=5.0)])[0].successful
         pub.publish(String(data=window(model, scale=1.03)))
@@ -122,3 +138,9 @@ def test_bringup_leaves_no_threads_behind():
         with bringup(["model"], name_suffix=f"_cycle{i}") as suite:
             assert suite.node("model").model is not None
     assert threading.active_count() == before
+    # and no participant left in the graph: a fresh context on the same domain sees none of those nodes
+    with bringup(["probe"], name_suffix="_graph") as suite:
+        probe = suite.node("probe")
+        assert suite.wait_until(lambda: "isolation_monitor_probe_graph" in probe.get_node_names(), TIMEOUT)
+        time.sleep(1.0)
+        assert not [n for n in probe.get_node_names() if "_cycle" in n]

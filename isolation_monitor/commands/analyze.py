@@ -12,14 +12,18 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ..core.assess import Assessment
+    from ..core.assess import Assessment, Thresholds
+    from ..core.facility import Facility
     from ..core.model import RigidBodyModel
+    from ..core.pipeline import ModalPipeline, PipelineConfig
     from ..core.results import WindowResult
+    from ..io.bagread import ImuBag, SensorChunk
 
 HELP = "identify the rigid-body modes in a bag and compare them with the model (the main offline job)"
 DESCRIPTION = """Identify the block's rigid-body modes in a rosbag2 recording (MCAP or sqlite3; a bag directory, a
@@ -38,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: the pipeline's, 600 s)")
     parser.add_argument("--overlap", type=float, metavar="F", help="overlap of consecutive windows, 0 <= F < 1 "
                         "(default 0.5)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="the sensors' sample rate (default: from the "
+                        "header stamps, snapped to a whole number of Hz)")
     parser.add_argument("--json", metavar="FILE", help="write the results as JSON to FILE ('-' for stdout)")
     parser.add_argument("--out", metavar="RESULTS_BAG", help="write the results as ROS messages to this new bag "
                         "(MCAP): identified modes, /diagnostics, isolation_ok")
@@ -45,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shaker-policy", choices=("tag", "skip_running", "only_running"), default="tag",
                         help="windows and the shaker state recorded on /shaker/running: 'tag' assesses all (default), "
                         "'skip_running' only ambient ones, 'only_running' only those with the shaker on")
+    parser.add_argument("--threshold", action="append", default=[], metavar="NAME=VALUE",
+                        help="change an assessment threshold, as the deviation_monitor node's parameter of the same "
+                        "name, e.g. frequency_warn_pct=1.5 or missing_level=ERROR (repeatable)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
 
 
@@ -60,87 +69,325 @@ class Analysis:
     storage: str = ""
     messages: int = 0
     offset_ns: int = 0
+    first_stamp_s: float = 0.0
     error: str | None = None
+    shown: tuple[WindowResult, Assessment] | None = None  # the window the report details, with stabilisation
 
 
+SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
 SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
+_END = object()
+_RESET = object()
 
 
-def iter_windows(bag: Any, model: RigidBodyModel, config: Any, fs: float, *, offset_ns: int = 0,
-                 shaker_policy: str = "tag", on_progress: Callable[[int], None] | None = None,
-                 ) -> Iterator[tuple[WindowResult, Assessment]]:
+class IdentificationThread:
+    """Runs `pipeline.push` in a thread, so its LAPACK work overlaps the (GIL-bound) reading of the bag.
+
+    One FIFO of rows in, one of windows out: the pipeline sees exactly the rows, in exactly the order, it would
+    see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
+    """
+
+    def __init__(self, make_pipeline: Callable[[], ModalPipeline], depth: int = 4) -> None:
+        import queue
+        import threading
+
+        self._make = make_pipeline
+        self.pipeline = make_pipeline()
+        self._in: queue.Queue = queue.Queue(maxsize=depth)
+        self._out: queue.Queue = queue.Queue()
+        self._empty = queue.Empty
+        self._full = queue.Full
+        self._thread = threading.Thread(target=self._run, name="isolation_monitor-analyze", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            while (item := self._in.get()) is not None:
+                if item is _RESET:
+                    self.pipeline = self._make()
+                    continue
+                for window in self.pipeline.push(*item):
+                    self._out.put(window)
+        except BaseException as exc:  # handed to the caller's thread, which re-raises it
+            self._out.put(exc)
+        self._out.put(_END)
+
+    def submit(self, t: Any, rows: Any) -> None:
+        """Queue rows for the pipeline (waits while `depth` chunks are pending)."""
+        if len(t):
+            self._put((t, rows))
+
+    def reset(self) -> None:
+        """Start a fresh pipeline after the rows queued so far (across a gap in the recording)."""
+        self._put(_RESET)
+
+    def _put(self, item: Any) -> None:
+        while self._thread.is_alive():
+            try:
+                self._in.put(item, timeout=0.1)
+                return
+            except self._full:
+                continue
+
+    def _take(self, block: bool) -> Iterator[WindowResult]:
+        while True:
+            try:
+                item = self._out.get(block=block)
+            except self._empty:
+                return
+            if item is _END:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+
+    def ready(self) -> list[WindowResult]:
+        """Windows finished so far (does not wait)."""
+        return list(self._take(block=False))
+
+    def finish(self) -> Iterator[WindowResult]:
+        """Each remaining window as soon as it is done, until every queued row has been processed."""
+        self._put(None)
+        yield from self._take(block=True)
+
+    def abandon(self) -> None:
+        """Stop after the current push (Ctrl-C): nothing more is waited for."""
+        import contextlib
+
+        with contextlib.suppress(self._empty):
+            while True:
+                self._in.get_nowait()
+        with contextlib.suppress(self._full):
+            self._in.put_nowait(None)
+
+
+_BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                        ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                        ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+                        ("openblas_get_num_threads", "openblas_set_num_threads"))
+
+
+@contextmanager
+def single_threaded_blas() -> Iterator[None]:
+    """Run OpenBLAS (numpy's and scipy's copies) on one thread meanwhile, then restore.
+
+    The identification's matrices are small: on a 2-core machine OpenBLAS threads mostly spin, and they halved
+    the analysis' speed (measured: 9.6 s -> 4.6 s wall, 6.3 s -> 3.0 s CPU for 20 min at 200 Hz). The cores are
+    better spent reading the bag and identifying in parallel. A no-op where OpenBLAS is not found.
+    """
+    import ctypes
+
+    restore = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
+    except OSError:
+        paths = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in _BLAS_THREAD_SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                restore.append((getattr(lib, set_), int(getattr(lib, get)())))
+                getattr(lib, set_)(1)
+                break
+    try:
+        yield
+    finally:
+        for set_, n in restore:
+            set_(n)
+
+
+def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs: float, *, offset_ns: int = 0,
+                 shaker_policy: str = "tag", thresholds: Thresholds | None = None,
+                 on_progress: Callable[[int], None] | None = None) -> Iterator[tuple[WindowResult, Assessment]]:
     """Stream the bag through StreamAligner -> ModalPipeline -> assess (the live nodes' objects); shaker state
-    recorded in the bag tags the windows as the identifier node does."""
+    recorded in the bag tags the windows as the identifier node does. On a damaged bag every window whose data
+    came before the damage is yielded, then the error is raised."""
     from dataclasses import replace
 
     from ..core.align import StreamAligner
     from ..core.assess import ShakerLog, assess
+    from ..core.errors import IsolationMonitorError
     from ..core.pipeline import ModalPipeline
 
-    pipeline = ModalPipeline(model, fs, config)
     n = len(model.facility.sensors)
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
-    aligner = StreamAligner(n, fs, max_delay_s=bag.chunk_messages / (n * fs) + 1.0)
+    delay_s = bag.chunk_messages / (n * fs) + 1.0
+    aligner = StreamAligner(n, fs, max_delay_s=delay_s)
     shaker = ShakerLog(shaker_policy)
-    thresholds = getattr(config, "thresholds", None)
+    worker = IdentificationThread(lambda: ModalPipeline(model, fs, config))
+    newest = -math.inf
 
-    def finished(t: Any, rows: Any) -> Iterator[tuple[WindowResult, Assessment]]:
-        for window in pipeline.push(t, rows) if len(t) else ():
+    def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:
+        for window in windows:
             tags = shaker.tags(window.start_s, window.end_s)
             if shaker.keep(tags):
                 window = replace(window, tags=(*window.tags, *tags))
                 yield window, assess(model, window, thresholds)
 
-    for chunk in bag.chunks():
-        for c in chunk:
-            aligner.add(c.sensor, c.stamps, c.xyz)
-        for topic, ts, msg in bag.side_messages:
-            t = (ts - offset_ns) * 1e-9
-            if topic == SHAKER_RUNNING_TOPIC:
-                shaker.set_running(t, bool(msg.data))
-            else:
-                shaker.set_phase(t, str(msg.data))
-        bag.side_messages.clear()
-        if on_progress is not None:
-            on_progress(sum(len(c.stamps) for c in chunk))
-        yield from finished(*aligner.pop())
-    yield from finished(*aligner.flush())
+    damage: IsolationMonitorError | None = None
+    try:
+        for chunk in bag.chunks():
+            for k, part in enumerate(split_at_gaps(chunk, newest, config.window_s)):
+                if k:  # a gap longer than a window: no window spans it, and the aligner would fill it with NaN
+                    worker.submit(*aligner.flush())
+                    worker.reset()
+                    aligner = StreamAligner(n, fs, max_delay_s=delay_s)
+                for c in part:
+                    aligner.add(c.sensor, c.stamps, c.xyz)
+                    newest = max(newest, float(c.stamps.max()))
+            for topic, ts, msg in bag.side_messages:
+                t = (ts - offset_ns) * 1e-9
+                if topic == SHAKER_RUNNING_TOPIC:
+                    shaker.set_running(t, bool(msg.data))
+                else:
+                    shaker.set_phase(t, str(msg.data))
+            bag.side_messages.clear()
+            if on_progress is not None:
+                on_progress(sum(len(c.stamps) for c in chunk))
+            worker.submit(*aligner.pop())
+            yield from graded(worker.ready())
+        worker.submit(*aligner.flush())
+    except IsolationMonitorError as exc:  # a damaged bag: finish what was read before the damage
+        damage = exc
+        worker.submit(*aligner.flush())
+    except BaseException:
+        worker.abandon()
+        raise
+    try:
+        yield from graded(worker.finish())
+    except BaseException:
+        worker.abandon()
+        raise
+    if damage is not None:
+        raise damage
 
 
-def analyze(bag_path: str | Path, model: RigidBodyModel, config: Any, result: Analysis, *,
+def split_at_gaps(chunk: list[SensorChunk], newest: float, gap_s: float) -> list[list[SensorChunk]]:
+    """The chunk's data in pieces separated by gaps in the stamps longer than `gap_s` (also after `newest`, the
+    latest stamp seen before); one piece when there is none. A piece may be empty (a gap right at the start)."""
+    import itertools
+
+    import numpy as np
+
+    from ..io.bagread import SensorChunk
+
+    stamps = np.unique(np.concatenate([c.stamps for c in chunk] + ([np.array([newest])] if math.isfinite(newest)
+                                                                   else [])))
+    jumps = np.flatnonzero(np.diff(stamps) > gap_s)
+    if not jumps.size:
+        return [chunk]
+    edges = [-math.inf, *(0.5 * (stamps[jumps] + stamps[jumps + 1])).tolist(), math.inf]
+    pieces = []
+    for lo, hi in itertools.pairwise(edges):
+        masks = [(c, (c.stamps >= lo) & (c.stamps < hi)) for c in chunk]
+        pieces.append([SensorChunk(c.sensor, c.stamps[m], c.xyz[m]) for c, m in masks if m.any()])
+    return pieces
+
+
+def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
             on_window: Callable[[WindowResult, Assessment], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag") -> Analysis:
+            shaker_policy: str = "tag", rate_hz: float | None = None,
+            thresholds: Thresholds | None = None) -> Analysis:
     """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
     every finished window in `result`."""
+    import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
+
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
+        check_self_description(bag, model.facility)
         result.storage, result.duration_s = bag.storage, bag.duration_s
-        result.sample_rate_hz = fs = bag.sample_rate()
         if bag.duration_s < config.window_s:
             raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
-        result.offset_ns = bag.timeline_offset_ns()
+        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
+        log_ns, result.first_stamp_s = bag.first_message()
+        result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         bar = _progress_bar(bag.message_count, progress)
-        try:
-            def count(n: int) -> None:
-                result.messages += n
-                bar.update(n)
 
-            for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
-                                                   shaker_policy=shaker_policy, on_progress=count):
-                result.records.append((window, assessment))
-                if on_window is not None:
-                    on_window(window, assessment)
-        finally:
-            bar.close()
+        def count(n: int) -> None:
+            result.messages += n
+            bar.update(n)
+
+        with single_threaded_blas():
+            try:
+                for window, assessment in iter_windows(bag, model, config, fs, offset_ns=result.offset_ns,
+                                                       shaker_policy=shaker_policy, thresholds=thresholds,
+                                                       on_progress=count):
+                    keep(result, window, assessment)
+                    if on_window is not None:
+                        on_window(window, assessment)
+            finally:
+                bar.close()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def keep(result: Analysis, window: WindowResult, assessment: Assessment) -> None:
+    """Record a window without its stabilisation data (memory stays small however long the bag), except for the
+    one the report's single-window figures will show: the window pairing most modes, the latest on ties."""
+    from dataclasses import replace
+
+    from ..io.report import paired
+
+    if result.shown is None or paired((window, assessment)) >= paired(result.shown):
+        result.shown = (window, assessment)
+    result.records.append((replace(window, stabilisation=None), assessment))
+
+
+def check_self_description(bag: ImuBag, facility: Facility) -> None:
+    """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this one:
+    same name and sensor positions within 1 mm. Topic names alone are often generic."""
+    import numpy as np
+
+    from ..core.errors import DataError
+
+    msg = bag.first_on(SIM_TRUTH_TOPIC)
+    if msg is None:
+        return
+    try:
+        doc = json.loads(msg.data)
+        name = str(doc["facility"])
+        positions = {str(s["name"]): np.asarray(s["position"], float) for s in doc.get("sensors", [])}
+    except (ValueError, KeyError, TypeError):
+        return  # not a description this version understands: nothing to compare
+    moved = [s.name for s in facility.sensors
+             if s.name in positions and not np.allclose(positions[s.name], s.position, atol=1e-3)]
+    if name != facility.name or moved:
+        detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
+        raise DataError(f"{bag.path}: facility {facility.name!r} does not match this bag: its {SIM_TRUTH_TOPIC} "
+                        f"describes {detail} (wrong --facility?)")
+
+
+def parse_thresholds(items: list[str]) -> Thresholds:
+    """Thresholds from NAME=VALUE strings (the deviation_monitor's parameter names); ConfigError on a bad one."""
+    from dataclasses import fields, replace
+
+    from ..core.assess import Thresholds
+    from ..core.errors import ConfigError
+    from ..core.results import Level
+
+    names = [f.name for f in fields(Thresholds)]
+    changes: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or name not in names:
+            raise ConfigError(f"--threshold {item!r}: expected NAME=VALUE with NAME one of {', '.join(names)}")
+        try:
+            changes[name] = Level[text.strip().upper()] if name == "missing_level" else float(text)
+        except (KeyError, ValueError):
+            raise ConfigError(f"--threshold {item!r}: {text!r} is not a valid value for {name}") from None
+    return replace(Thresholds(), **changes)
 
 
 def _progress_bar(total: int, enabled: bool) -> Any:
@@ -207,10 +454,12 @@ def _mode_level(assessment: Assessment, index: int) -> Any:
     return next((s.level for s in assessment.statuses if s.name.startswith(prefix)), Level.OK)
 
 
-def format_window(window: WindowResult, assessment: Assessment) -> str:
-    """The per-window table: one row per predicted mode."""
-    head = (f"window {window.start_s:9.1f} - {window.end_s:9.1f} s   isolation "
-            f"{'OK' if assessment.isolation_ok else 'NOT OK'}")
+def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0) -> str:
+    """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
+    tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
+    start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
+    head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
+            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{tags}")
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:
         idm = m.identified
@@ -254,6 +503,9 @@ def run(args: argparse.Namespace) -> int:
     model = RigidBodyModel.from_facility(facility)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
+    thresholds = parse_thresholds(args.threshold)
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     result = Analysis(facility=facility.name, bag=str(args.bag))
@@ -269,12 +521,12 @@ def run(args: argparse.Namespace) -> int:
                 out_bag = ResultsBag(args.out, model, offset_ns=result.offset_ns)
             out_bag.write_window(window, assessment)
         if not args.quiet and args.json != "-":
-            tqdm_write(format_window(window, assessment))
+            tqdm_write(format_window(window, assessment, result.first_stamp_s))
 
     failure: BaseException | None = None
     try:
         analyze(args.bag, model, config, result, on_window=on_window, progress=True,
-                shaker_policy=args.shaker_policy)
+                shaker_policy=args.shaker_policy, rate_hz=args.rate, thresholds=thresholds)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:
@@ -308,6 +560,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         from ..io.report import write_report
 
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
-        page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes)
+        page = write_report(args.report, result.records, model, bag=result.bag, summary=doc["summary"], notes=notes,
+                            t0=result.first_stamp_s, shown=result.shown)
         if args.json != "-":
             print(f"report: {page}")

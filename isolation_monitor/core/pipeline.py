@@ -15,7 +15,7 @@ import numpy as np
 from .efdd import efdd
 from .errors import ConfigError, DataError
 from .model import RigidBodyModel, complex_to_real
-from .preprocess import PreprocessConfig, preprocess
+from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .results import DataQuality, IdentifiedMode, WindowResult
 from .ssi import SsiConfig, SsiResult, ssi_cov
 
@@ -30,7 +30,7 @@ class PipelineConfig:
     band_hz: float | None = None  # explicit band edge (Hz) instead
     low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
     cross_check: bool = True  # run EFDD next to SSI and note disagreements
-    cross_check_tolerance: float = 0.02  # relative frequency difference that is noted
+    cross_check_tolerance: float = 0.05  # relative SSI-EFDD frequency difference that is noted (gross errors)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
@@ -64,6 +64,7 @@ class ModalPipeline:
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
+        decimation_factor(self.fs, self.band_hz)  # a rate too low for the band is a ConfigError now, not later
         self.sensor_map = model.sensor_map()
         self.sensor_names = tuple(s.name for s in model.facility.sensors)
         self.n_channels = self.sensor_map.shape[0]

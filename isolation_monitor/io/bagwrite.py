@@ -18,7 +18,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 
@@ -26,6 +25,8 @@ from ..core.errors import ConfigError
 from ..core.facility import Facility
 from ..core.faults import fault_to_dict
 from ..core.simulate import SimChunk, Simulator
+from .bagqos import offered_qos
+from .imu_cdr import ImuEncoder
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 STRING_TYPE = "std_msgs/msg/String"
@@ -35,14 +36,6 @@ SHAKER_RUNNING_TOPIC = "/shaker/running"
 SHAKER_PHASE_TOPIC = "/shaker/phase"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so reruns give the same stamps
-_NEVER = QosTime(sec=0x7FFFFFFF, nsec=0xFFFFFFFF)
-
-
-def _qos(latched: bool) -> list[Qos]:
-    return [Qos(history=QosHistory.KEEP_LAST, depth=1 if latched else 100, reliability=QosReliability.RELIABLE,
-                durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
-                deadline=_NEVER, lifespan=_NEVER, liveliness=QosLiveliness.AUTOMATIC,
-                liveliness_lease_duration=_NEVER, avoid_ros_namespace_conventions=False)]
 
 
 FILE_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3"}
@@ -53,40 +46,6 @@ def sidecar_path(bag: str | Path) -> Path:
     p = Path(bag)
     stem = p.stem if p.suffix in FILE_SUFFIXES else p.name
     return p.with_name(stem + ".truth.json")
-
-
-class ImuEncoder:
-    """CDR bytes of sensor_msgs/Imu for one frame_id, many messages at once (numpy structured array)."""
-
-    def __init__(self, frame_id: str, accel_variance: float) -> None:
-        name = frame_id.encode() + b"\0"
-        body = 12 + len(name)  # stamp (8) + string length (4) + characters, after the 4-byte encapsulation
-        pad = -body % 8
-        self.frame = name + b"\0" * pad
-        f8 = "<f8"
-        self.dtype = np.dtype([("enc", "V4"), ("sec", "<i4"), ("nanosec", "<u4"), ("len", "<u4"),
-                               ("frame", f"V{len(self.frame)}"), ("orientation", f8, 4), ("orientation_cov", f8, 9),
-                               ("angular_velocity", f8, 3), ("angular_velocity_cov", f8, 9),
-                               ("linear_acceleration", f8, 3), ("linear_acceleration_cov", f8, 9)])
-        template = np.zeros(1, self.dtype)
-        template["enc"] = np.void(b"\x00\x01\x00\x00")
-        template["len"] = len(name)
-        template["frame"] = np.void(self.frame)
-        template["orientation"] = (0.0, 0.0, 0.0, 1.0)
-        template["orientation_cov"][0, 0] = -1.0
-        template["angular_velocity_cov"][0, 0] = -1.0
-        template["linear_acceleration_cov"][0] = np.diag([accel_variance] * 3).ravel()
-        self.template = template
-        self.size = self.dtype.itemsize
-
-    def encode(self, stamp_ns: np.ndarray, xyz: np.ndarray) -> memoryview:
-        """All messages back to back; message i is bytes [i·size, (i+1)·size)."""
-        arr = np.repeat(self.template, len(stamp_ns))
-        sec, nsec = np.divmod(np.asarray(stamp_ns, np.int64), 10**9)
-        arr["sec"] = sec
-        arr["nanosec"] = nsec
-        arr["linear_acceleration"] = xyz
-        return memoryview(arr.tobytes())
 
 
 def _to_ns(t: np.ndarray, start_ns: int) -> np.ndarray:
@@ -317,14 +276,14 @@ class ImuBagWriter:
     def __enter__(self) -> ImuBagWriter:
         self.writer.open()
         self.connections = [self.writer.add_connection(s.topic, IMU_TYPE, typestore=self.typestore,
-                                                       offered_qos_profiles=_qos(False))
+                                                       offered_qos_profiles=offered_qos(False, depth=100))
                             for s in self.facility.sensors]
         if self.fast:
             sizes = [e.size for e in self.encoders]
             self._batch = (_McapBatch.attach(self.writer, self.connections, sizes)
                            or _SqliteBatch.attach(self.writer, self.connections, sizes))
         self.truth_connection = self.writer.add_connection(TRUTH_TOPIC, STRING_TYPE, typestore=self.typestore,
-                                                           offered_qos_profiles=_qos(True))
+                                                           offered_qos_profiles=offered_qos(True))
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -343,7 +302,7 @@ class ImuBagWriter:
     def add_shaker_topics(self) -> None:
         """Connections for /shaker/running (Bool) and /shaker/phase (String), as the test system publishes."""
         self.shaker_connections = tuple(self.writer.add_connection(topic, kind, typestore=self.typestore,
-                                                                   offered_qos_profiles=_qos(False))
+                                                                   offered_qos_profiles=offered_qos(False, depth=100))
                                         for topic, kind in ((SHAKER_RUNNING_TOPIC, BOOL_TYPE),
                                                             (SHAKER_PHASE_TOPIC, STRING_TYPE)))
 

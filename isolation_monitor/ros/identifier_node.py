@@ -6,8 +6,9 @@ Three stages, so that a window's identification never holds up the reception of 
      (core StreamAligner) into uniform rows and hands the rows to the worker;
   3. the worker (a child process by default, so even the GIL is not shared; or a thread) runs the core
      ModalPipeline and returns each finished window, which the pump publishes.
-Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (oldest dropped and
-counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows (`shaker_policy`).
+Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (rows beyond it are
+dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows
+(`shaker_policy`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
@@ -31,6 +31,7 @@ from ..core.assess import PREFIX, SHAKER_POLICIES, ShakerLog, Status
 from ..core.errors import IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level, WindowResult
+from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table, window_to_json
 from .common import (
     DIAGNOSTICS_QOS,
@@ -45,13 +46,13 @@ from .common import (
     topic_names,
 )
 from .convert import diagnostic_array, table_to_msg
-from .imu_codec import decode_many
 from .model_node import FACILITY_PARAM, facility_from_param
 from .monitor_node import WINDOW_TOPIC
 from .probe import IDENTIFIED_TOPIC
 
 IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
 WORKERS = ("process", "thread")
+RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
 def pipeline_config(values: Mapping[str, Any]):
@@ -142,7 +143,7 @@ class ModalIdentifierNode(ShellNode):
 
     DEFAULT_NAME = "modal_identifier"
     PARAMS = (
-        FACILITY_PARAM,
+        replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
                   read_only=True),
         ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True),
@@ -156,7 +157,8 @@ class ModalIdentifierNode(ShellNode):
         ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
                   "'thread'", read_only=True),
         ParamSpec("pump_period_s", 0.1, "how often received samples are decoded, aligned and handed on, s"),
-        ParamSpec("max_backlog_s", 120.0, "data waiting for the worker beyond this is dropped (oldest first), s"),
+        ParamSpec("max_backlog_s", 120.0, "rows arriving while this much data waits for identification are dropped "
+                  "and counted (the worker cannot keep up), s"),
         ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
                   "silent in the identifier status, s"),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
@@ -186,6 +188,8 @@ class ModalIdentifierNode(ShellNode):
         self.window_count = 0
         self.errors: list[str] = []
         self._last_wall = np.full(n, np.nan)
+        # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
+        self._span = np.full((n, 3), np.nan)
         self._latest_stamp = float("nan")
         self.apply(values, set(values))
         self._shaker = ShakerLog(values["shaker_policy"])
@@ -199,9 +203,8 @@ class ModalIdentifierNode(ShellNode):
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
-        group = MutuallyExclusiveCallbackGroup()
         for i, s in enumerate(self.facility.sensors):
-            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True, callback_group=group)
+            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True)
         self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS)
         self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS)
         self.create_timer(1.0, self._publish_status)
@@ -240,13 +243,17 @@ class ModalIdentifierNode(ShellNode):
 
         return on_imu
 
+    def _state_time(self) -> float:
+        """Data time of a shaker state change: the newest sample stamp seen (the state messages have none)."""
+        return self._latest_stamp if np.isfinite(self._latest_stamp) else -np.inf
+
     def _on_running(self, msg: Bool) -> None:
         with self._lock:
-            self._shaker.set_running(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+            self._shaker.set_running(self._state_time(), msg.data)
 
     def _on_phase(self, msg: String) -> None:
         with self._lock:
-            self._shaker.set_phase(self._latest_stamp if np.isfinite(self._latest_stamp) else 0.0, msg.data)
+            self._shaker.set_phase(self._state_time(), msg.data)
 
     # -- pump thread ---------------------------------------------------------------------------------------
     def _pump_loop(self) -> None:
@@ -269,8 +276,10 @@ class ModalIdentifierNode(ShellNode):
             stamps, xyz = decode_many(bufs)
             self.received[i] += len(bufs)
             self._last_wall[i] = now
-            self._latest_stamp = max(float(stamps.max()), self._latest_stamp) if np.isfinite(
-                self._latest_stamp) else float(stamps.max())
+            self._latest_stamp = float(np.fmax(self._latest_stamp, stamps.max()))
+            count, first, last = self._span[i]
+            self._span[i] = (np.nan_to_num(count) + len(stamps), np.fmin(first, stamps.min()),
+                             np.fmax(last, stamps.max()))
             self._aligner.add(i, stamps, xyz)
         t, data = self._aligner.pop()
         if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread
@@ -312,15 +321,25 @@ class ModalIdentifierNode(ShellNode):
         now = time.monotonic()
         values = {"windows": str(self.window_count), "dropped samples": str(self.dropped_rows),
                   "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
-        silent = []
+        silent, off_rate = [], []
+        span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.sensors):
             values[f"{s.name} messages"] = str(int(self.received[i]))
             age = now - self._last_wall[i]
             if not np.isfinite(age) or age > self.silence_timeout_s:
                 silent.append(s.name)
+            count, first, last = span[i]
+            if count >= 10 and last > first:
+                rate = (count - 1) / (last - first)
+                values[f"{s.name} stamp rate (Hz)"] = f"{rate:.4g}"
+                if abs(rate / self.fs - 1) > RATE_TOLERANCE:
+                    off_rate.append(f"{s.name} at {rate:.4g} Hz")
         level, message = Level.OK, "receiving all sensors"
         if silent:
             level, message = Level.WARN, f"no messages from {', '.join(silent)}"
+        if off_rate:
+            level = Level.WARN
+            message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
         if self.dropped_rows:
             level, message = Level.WARN, f"{message}; {self.dropped_rows} samples dropped (identification too slow)"
         if self.errors:

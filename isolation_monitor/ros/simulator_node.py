@@ -21,8 +21,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
 from ..core.model import RigidBodyModel
+from ..io.imu_cdr import ImuEncoder
 from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
-from .imu_codec import ImuEncoder
 from .model_node import FACILITY_PARAM, facility_from_param
 
 _MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead instead of bursting
@@ -100,6 +100,7 @@ class SimulatorNode(ShellNode):
         self._muted = {self._facility.sensor_names.index(m) for m in values["mute"]}
         restart = changed - {"speed", "duration_s", "mute"}
         if restart or self._sim is None:
+            self._facility = facility_from_param(values["facility_file"])  # same sensors and topics (validated)
             self._sim = build_simulation(values)
             self._chunk_n = max(1, round(values["chunk_s"] * values["rate_hz"]))
             if self._clock_pub is not None:
