@@ -87,8 +87,11 @@ def test_model_and_monitor_in_their_own_processes(processes):
                                                              for m in modes), DataQuality(channels=chans)),
                                heavy.sensor_map())
         pub.publish(String(data=worse))
-        assert suite.wait_until(lambda: probe.isolation_ok is False, DISCOVERY_S)
-        assert probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.ERROR
+        # isolation_ok and /diagnostics are separate topics: no order between them is guaranteed
+        def graded_error() -> bool:
+            st = probe.statuses.get("isolation_monitor: mode 1 (pitch)")
+            return probe.isolation_ok is False and st is not None and st.level == Level.ERROR
+        assert suite.wait_until(graded_error, DISCOVERY_S), probe.statuses
 
     for proc in (model_proc, monitor_proc):
         code, out = stop(proc)
