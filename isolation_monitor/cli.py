@@ -49,6 +49,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except IsolationMonitorError as exc:
         print(f"isolation-monitor {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a path the user gave cannot be read or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"isolation-monitor {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"isolation-monitor {args.command}: interrupted", file=sys.stderr)
         return 130

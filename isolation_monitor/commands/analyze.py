@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -563,6 +564,22 @@ def document(result: Analysis, model: RigidBodyModel) -> dict:
     return doc
 
 
+def _prepare_output_folders(args: argparse.Namespace) -> None:
+    """Create the folders the outputs go to before any reading, so a bad path fails at once, not after an hour."""
+    from ..core.errors import ConfigError
+
+    folders = [("--report", Path(args.report))] if args.report else []
+    folders += [(opt, Path(value).parent) for opt, value in (("--json", args.json), ("--out", args.out))
+                if value and value != "-"]
+    for opt, folder in folders:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{opt}: cannot create folder {folder}: {exc.strerror or exc}") from None
+        if not os.access(folder, os.W_OK):
+            raise ConfigError(f"{opt}: folder {folder} is not writable")
+
+
 def run(args: argparse.Namespace) -> int:
     from ..core.diagnose import diagnosis_config
     from ..core.errors import ConfigError, IsolationMonitorError
@@ -580,6 +597,7 @@ def run(args: argparse.Namespace) -> int:
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
+    _prepare_output_folders(args)
     result = Analysis(facility=facility.name, bag=str(args.bag))
     out_bag = None
     tqdm_write = _tqdm_write()
