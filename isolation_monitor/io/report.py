@@ -168,7 +168,8 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
     return _save(fig, path)
 
 
-def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0) -> bytes:
+def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0,
+                   labels: Sequence[str] = ()) -> bytes:
     """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
@@ -176,7 +177,8 @@ def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0) -> by
     n = len(diagnoses[0]["modes"])
     for k in range(n):
         z = np.array([np.nan if d["modes"][k]["z"] is None else d["modes"][k]["z"] for d in diagnoses], float)
-        line, = ax.plot(t, z, "o-", ms=3, lw=1, label=f"mode {k + 1}")
+        name = f"mode {k + 1} ({labels[k]})" if k < len(labels) else f"mode {k + 1}"
+        line, = ax.plot(t, z, "o-", ms=3, lw=1, label=name)
         alarm = np.array([d["modes"][k]["alarm"] for d in diagnoses], bool)
         if alarm.any():
             ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
@@ -184,7 +186,7 @@ def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0) -> by
     ax.set_xlabel("window end, time in recording (s)")
     ax.set_ylabel("z (σ)")
     ax.set_title(f"Normalised frequency deviation against the {diagnoses[-1]['reference']} (rings: chart alarm)")
-    ax.legend(fontsize=7, ncol=n, loc="best")
+    ax.legend(fontsize=7, ncol=3, loc="best")
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
@@ -344,7 +346,8 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
         ]
     if diagnoses:
         figures.append(("z_trend.png", "Diagnosis: normalised frequency deviation per window",
-                        z_trend_figure(diagnoses, out / "z_trend.png", t0)))
+                        z_trend_figure(diagnoses, out / "z_trend.png", t0,
+                                       [m.label for m in model.damped_modes()])))
     fac = model.facility
     e = html.escape
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>isolation_monitor: {e(fac.name)}</title>",
