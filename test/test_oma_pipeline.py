@@ -4,18 +4,11 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import ConfigError, DataError
-from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.simulate import simulate
 from isolation_monitor.core.ssi import mac
-from isolation_monitor.io.config import default_facility_path, load_facility
 
 FS = 200.0
-
-
-@pytest.fixture(scope="module")
-def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 @pytest.fixture(scope="module")

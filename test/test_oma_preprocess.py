@@ -3,18 +3,11 @@
 import numpy as np
 import pytest
 
-from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.pipeline import ModalPipeline
 from isolation_monitor.core.preprocess import decimate, fill_and_split
 from isolation_monitor.core.simulate import simulate
-from isolation_monitor.io.config import default_facility_path, load_facility
 
 FS = 200.0
-
-
-@pytest.fixture(scope="module")
-def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 @pytest.fixture(scope="module")

@@ -18,12 +18,6 @@ from isolation_monitor.core.assess import (
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
-from isolation_monitor.io.config import default_facility_path, load_facility
-
-
-@pytest.fixture(scope="module")
-def model() -> RigidBodyModel:
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 def window_from_modes(model: RigidBodyModel, modes, scale=None, extra=(), channels=None) -> WindowResult:

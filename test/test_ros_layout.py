@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import DataError
-from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
-from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.layout import (
     Dimension,
     ModeTable,
@@ -17,11 +15,6 @@ from isolation_monitor.io.layout import (
     window_from_json,
     window_to_json,
 )
-
-
-@pytest.fixture(scope="module")
-def model() -> RigidBodyModel:
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 def test_predicted_table_layout(model):

@@ -17,7 +17,6 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.faults import apply_structural, parse_fault
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
-from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
 from isolation_monitor.io.layout import window_to_json
@@ -25,11 +24,6 @@ from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
-
-
-@pytest.fixture(scope="module")
-def model() -> RigidBodyModel:
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 def window(model, scale=1.0, extra=(), end_s=60.0) -> str:

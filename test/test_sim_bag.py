@@ -24,15 +24,9 @@ from isolation_monitor.io.bagwrite import (
     sidecar_path,
     write_simulation,
 )
-from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 @pytest.fixture(scope="module")

@@ -21,14 +21,8 @@ from isolation_monitor.core.simulate import (
     Simulator,
     simulate,
 )
-from isolation_monitor.io.config import default_facility_path, load_facility
 
 QUIET = SensorNoise(asd=0.0, anti_alias=False)
-
-
-@pytest.fixture(scope="module")
-def model() -> RigidBodyModel:
-    return RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
 
 def _dynamic(model: RigidBodyModel, data: np.ndarray) -> np.ndarray:
