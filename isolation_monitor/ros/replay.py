@@ -120,12 +120,24 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
             on_status("replay interrupted")
         finally:
             bar.close()
+        _drain(list(pubs.values()))
         node.destroy_node()
     finally:
         reader.close()
         context.try_shutdown()
     on_status(f"published {published} messages")
     return ReplayStats(published, loops, span_ns * 1e-9)
+
+
+def _drain(pubs: list, timeout_s: float = 5.0) -> None:
+    """Wait until subscribers have acknowledged everything published (reliable topics), so the last messages
+    are not lost with the writer when the process ends right after publishing them."""
+    from rclpy.duration import Duration
+
+    end = time.monotonic() + timeout_s
+    for pub in pubs:
+        left = max(end - time.monotonic(), 0.0)
+        pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
 
 def _wait_for_subscribers(pubs: list, wait_s: float) -> None:
