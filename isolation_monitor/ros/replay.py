@@ -84,7 +84,8 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         if not conns:
             raise BagError(f"{path}: no topic of the bag has a message type available here")
         clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
-        _wait_for_subscribers(list(pubs.values()), wait_s)
+        everyone = [*pubs.values(), *([clock_pub] if clock_pub is not None else [])]
+        _wait_for_subscribers(everyone, wait_s)  # /clock too: use_sim_time nodes must not miss its start
         on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "
                   f"{span_ns * 1e-9:.1f} s at rate {rate:g}" + (" with /clock" if clock else ""))
         clock_step = int(1e9 / clock_hz)
@@ -120,7 +121,7 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
             on_status("replay interrupted")
         finally:
             bar.close()
-        _drain(list(pubs.values()))
+        _drain(everyone)
         node.destroy_node()
     finally:
         reader.close()
