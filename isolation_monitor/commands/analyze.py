@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC
+
 if TYPE_CHECKING:
     from ..core.assess import Assessment, Thresholds
     from ..core.diagnosis import Diagnoser
@@ -95,9 +97,6 @@ class Analysis:
     restored_windows: int = 0  # windows replayed from --history before this recording
 
 
-SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
-SHAKER_RUNNING_TOPIC = "/shaker/running"
-SHAKER_PHASE_TOPIC = "/shaker/phase"
 _END = object()
 _RESET = object()
 

@@ -25,15 +25,14 @@ from ..core.errors import ConfigError
 from ..core.facility import Facility
 from ..core.faults import fault_to_dict
 from ..core.simulate import SimChunk, Simulator
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+from ..topics import SIM_TRUTH_TOPIC as TRUTH_TOPIC
 from .bagqos import offered_qos
 from .imu_cdr import ImuEncoder
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 STRING_TYPE = "std_msgs/msg/String"
 BOOL_TYPE = "std_msgs/msg/Bool"
-TRUTH_TOPIC = "/isolation_monitor/sim_truth"
-SHAKER_RUNNING_TOPIC = "/shaker/running"
-SHAKER_PHASE_TOPIC = "/shaker/phase"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so reruns give the same stamps
 

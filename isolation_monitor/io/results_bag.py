@@ -14,15 +14,9 @@ from ..core.assess import Assessment, Status
 from ..core.errors import ConfigError
 from ..core.model import RigidBodyModel
 from ..core.results import WindowResult
+from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .bagqos import offered_qos
 from .layout import ModeTable, identified_table, predicted_table, window_to_json
-
-PREDICTED_TOPIC = "/isolation_monitor/predicted_modes"
-IDENTIFIED_TOPIC = "/isolation_monitor/identified_modes"
-WINDOW_TOPIC = "/isolation_monitor/window"
-DIAGNOSTICS_TOPIC = "/diagnostics"
-ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
-
 
 
 class ResultsBag:

@@ -33,6 +33,7 @@ from ..core.model import RigidBodyModel
 from ..core.results import Level, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table, window_to_json
+from ..topics import DIAGNOSTICS_TOPIC, SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
 from .common import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
@@ -163,9 +164,9 @@ class ModalIdentifierNode(ShellNode):
                   "silent in the identifier status, s"),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
                   "(ambient only) or 'only_running'"),
-        ParamSpec("shaker_running_topic", "/shaker/running", "shaker running state (std_msgs/Bool)",
+        ParamSpec("shaker_running_topic", SHAKER_RUNNING_TOPIC, "shaker running state (std_msgs/Bool)",
                   read_only=True),
-        ParamSpec("shaker_phase_topic", "/shaker/phase", "shaker test phase (std_msgs/String)", read_only=True),
+        ParamSpec("shaker_phase_topic", SHAKER_PHASE_TOPIC, "shaker test phase (std_msgs/String)", read_only=True),
         ParamSpec("identified_topic", IDENTIFIED_TOPIC, "identified modes (Float64MultiArray, latched)",
                   read_only=True),
         ParamSpec("window_topic", WINDOW_TOPIC, "identified windows with data quality (String JSON, latched)",
@@ -201,7 +202,7 @@ class ModalIdentifierNode(ShellNode):
         self._worker = IdentificationWorker(values["worker"], self.model, self.fs, self._config)
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
         for i, s in enumerate(self.facility.sensors):
             self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True)

@@ -18,10 +18,9 @@ from ..core.facility import Body, Facility
 from ..core.model import RigidBodyModel
 from ..io.config import default_facility_path, load_facility
 from ..io.layout import predicted_table
+from ..topics import PREDICTED_TOPIC
 from .common import LATCHED_QOS, ParamSpec, ShellNode, nonnegative, require, run_node, topic_names
 from .convert import table_to_msg
-
-PREDICTED_TOPIC = "/isolation_monitor/predicted_modes"
 
 FACILITY_PARAM = ParamSpec("facility_file", "", "facility YAML file; empty: the bundled 350 t reference facility")
 

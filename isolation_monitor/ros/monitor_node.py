@@ -26,12 +26,10 @@ from ..core.model import RigidBodyModel
 from ..core.results import Level
 from ..io.history import History, restore
 from ..io.layout import window_from_json
+from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, WINDOW_TOPIC
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, require, run_node, topic_names
 from .convert import diagnostic_array, msg_to_table
 from .model_node import FACILITY_PARAM, PREDICTED_TOPIC, facility_from_param
-
-WINDOW_TOPIC = "/isolation_monitor/window"
-ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
 
 _THRESHOLD_HELP = {
     "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
@@ -101,7 +99,7 @@ class DeviationMonitorNode(ShellNode):
         ParamSpec("predicted_topic", PREDICTED_TOPIC, "predicted modes (Float64MultiArray)", read_only=True),
         ParamSpec("isolation_ok_topic", ISOLATION_OK_TOPIC, "interlock output (std_msgs/Bool, latched)",
                   read_only=True),
-        ParamSpec("diagnostics_topic", "/diagnostics", "diagnostics output", read_only=True),
+        ParamSpec("diagnostics_topic", DIAGNOSTICS_TOPIC, "diagnostics output", read_only=True),
     )
 
     def __init__(self, name: str | None = None, **kwargs: Any) -> None:

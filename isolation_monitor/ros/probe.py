@@ -14,12 +14,11 @@ from std_msgs.msg import Bool, Float64MultiArray
 
 from ..core.assess import Status
 from ..io.layout import ModeTable
+from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS
 from .convert import msg_to_status, msg_to_table
 from .model_node import PREDICTED_TOPIC
 from .monitor_node import ISOLATION_OK_TOPIC
-
-IDENTIFIED_TOPIC = "/isolation_monitor/identified_modes"
 
 
 class Probe(Node):
@@ -39,7 +38,7 @@ class Probe(Node):
         self.predicted_count = 0
         self.identified: ModeTable | None = None
         self.identified_count = 0
-        self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, DIAGNOSTICS_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diag, DIAGNOSTICS_QOS)
         self.create_subscription(Bool, ISOLATION_OK_TOPIC, self._on_ok, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, PREDICTED_TOPIC, self._on_predicted, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, IDENTIFIED_TOPIC, self._on_identified, LATCHED_QOS)

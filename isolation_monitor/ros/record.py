@@ -16,12 +16,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import ConfigError
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC
 
 # Types of the non-sensor topics the package knows (DESIGN.md), recorded with --extra.
 KNOWN_TOPICS: dict[str, str] = {
-    "/shaker/running": "std_msgs/msg/Bool",
-    "/shaker/phase": "std_msgs/msg/String",
-    "/isolation_monitor/sim_truth": "std_msgs/msg/String",
+    SHAKER_RUNNING_TOPIC: "std_msgs/msg/Bool",
+    SHAKER_PHASE_TOPIC: "std_msgs/msg/String",
+    SIM_TRUTH_TOPIC: "std_msgs/msg/String",
 }
 
 

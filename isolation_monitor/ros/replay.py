@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from ..core.errors import ConfigError
 from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
+from ..topics import CLOCK_TOPIC
 from .record import message_class
 
 
@@ -83,7 +84,7 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         conns = [c for c in conns if c.topic in pubs]
         if not conns:
             raise BagError(f"{path}: no topic of the bag has a message type available here")
-        clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
+        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10) if clock else None
         everyone = [*pubs.values(), *([clock_pub] if clock_pub is not None else [])]
         _wait_for_subscribers(everyone, wait_s)  # /clock too: use_sim_time nodes must not miss its start
         on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "

@@ -22,6 +22,7 @@ from sensor_msgs.msg import Imu
 
 from ..core.model import RigidBodyModel
 from ..io.imu_cdr import ImuEncoder
+from ..topics import CLOCK_TOPIC
 from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
 from .model_node import FACILITY_PARAM, facility_from_param
 
@@ -71,7 +72,7 @@ class SimulatorNode(ShellNode):
         self.published = 0
         self.finished = False
         self._timer = None
-        self._clock_pub = self.create_publisher(ClockMsg, "/clock", 10) if values["publish_clock"] else None
+        self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, 10) if values["publish_clock"] else None
         self._sim = None
         self._facility = facility_from_param(values["facility_file"])
         self._pubs = [self.create_publisher(Imu, s.topic, qos) for s in self._facility.sensors]

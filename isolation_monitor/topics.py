@@ -1,0 +1,11 @@
+"""Topic names shared by the live nodes and the bag tools, defined once so recordings and nodes always agree."""
+
+PREDICTED_TOPIC = "/isolation_monitor/predicted_modes"
+IDENTIFIED_TOPIC = "/isolation_monitor/identified_modes"
+WINDOW_TOPIC = "/isolation_monitor/window"
+ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
+SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+CLOCK_TOPIC = "/clock"
+SHAKER_RUNNING_TOPIC = "/shaker/running"
+SHAKER_PHASE_TOPIC = "/shaker/phase"
