@@ -171,8 +171,9 @@ class IdentificationThread:
         self._put(None)
         yield from self._take(block=True)
 
-    def abandon(self) -> None:
-        """Stop after the current push (Ctrl-C): nothing more is waited for."""
+    def abandon(self, timeout_s: float = 30.0) -> None:
+        """Stop after the current push (Ctrl-C): queued rows are dropped, and the thread is joined so the process
+        never exits while it is inside native FFT/LAPACK code (that aborted the interpreter at shutdown)."""
         import contextlib
 
         with contextlib.suppress(self._empty):
@@ -180,6 +181,7 @@ class IdentificationThread:
                 self._in.get_nowait()
         with contextlib.suppress(self._full):
             self._in.put_nowait(None)
+        self._thread.join(timeout_s)
 
 
 _BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
