@@ -24,7 +24,15 @@ from .effectiveness import predicted_isolation
 from .errors import ConfigError
 from .model import RigidBodyModel, rigid_map
 from .results import DataQuality, IdentifiedMode, Level, WindowResult
-from .trend import Baseline, BaselineConfig, TrendConfig, TrendMonitor, TrendStatus
+from .trend import (
+    Baseline,
+    BaselineConfig,
+    BaselineStatistics,
+    TrendConfig,
+    TrendMonitor,
+    TrendStatus,
+    excitation_factor,
+)
 
 AXES = ("x", "y", "z")
 FAMILIES = ("support", "bridge", "payload")
@@ -63,13 +71,18 @@ class ModalObservation:
 
 @dataclass(frozen=True)
 class Reference:
-    """What 'unchanged' looks like: reference frequencies and unit sensor-point shapes, with their 1-σ."""
+    """What 'unchanged' looks like: reference frequencies and unit sensor-point shapes, with their 1-σ.
+
+    `shape_metric` (modes, channels, m), when given, whitens shape differences: a mode's shape χ² is
+    ‖d @ shape_metric[i]‖² / σ² instead of ‖d‖² / σ² (a learnt baseline's measured, anisotropic scatter).
+    """
 
     frequency_hz: np.ndarray
     frequency_std_hz: np.ndarray
     shape: np.ndarray
     shape_std: np.ndarray
     source: str = "model"
+    shape_metric: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -222,6 +235,8 @@ class Localiser:
             raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
         self.family = ModelFamily(model)
         self.rank = int(np.linalg.matrix_rank(self.family.H))
+        # Orthonormal basis of the sensor map's range: rigid-body shapes and their errors live there.
+        self.basis = np.linalg.svd(self.family.H, full_matrices=False)[0][:, :self.rank]
         makers = {"support": support_hypotheses, "bridge": bridge_hypotheses, "payload": payload_hypotheses}
         self.groups = [g for fam in families for g in group_hypotheses(makers[fam](model))]
         prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
@@ -250,18 +265,26 @@ class Localiser:
         sd = np.hypot(obs.shape_std, ref.shape_std)
         return r, sr, d, sd
 
+    @staticmethod
+    def _shape_chi2(diff: np.ndarray, sd: np.ndarray, metric: np.ndarray | None) -> np.ndarray:
+        """Σ over the (seen) modes of shape differences (..., modes, channels) over their σ, whitened by the
+        reference's metric when it has one."""
+        if metric is not None:
+            diff = np.einsum("...nc,ncm->...nm", diff, metric)
+        return np.sum(np.sum(diff**2, axis=-1) / sd**2, axis=-1)
+
     def chi2(self, d_k: np.ndarray, d_m: np.ndarray, theta: float, data: tuple) -> float:
         """χ² of the observed changes against those the model predicts at θ."""
-        r, sr, d, sd, seen = data
+        r, sr, d, sd, seen, metric = data
         pr, pd = self.family.predict(d_k, d_m, theta)
         c = np.sum(((r - pr)[seen] / sr[seen]) ** 2)
-        c += np.sum(np.sum((d - pd)[seen] ** 2, axis=1) / sd[seen] ** 2)
+        c += self._shape_chi2((d - pd)[seen], sd[seen], metric)
         return float(c)
 
     def _data(self, obs: ModalObservation, ref: Reference) -> tuple:
         r, sr, d, sd = self.residuals(obs, ref)
         seen = np.isfinite(r) & np.isfinite(sr) & (sr > 0) & np.all(np.isfinite(obs.shape), axis=1)
-        return r, sr, d, sd, seen
+        return r, sr, d, sd, seen, None if ref.shape_metric is None else ref.shape_metric[seen]
 
     def dof(self, obs: ModalObservation) -> int:
         """Independent observations: per seen mode one frequency and rank(H) − 1 shape components (shapes from
@@ -275,10 +298,10 @@ class Localiser:
 
     def _grid_chi2(self, k: int, data: tuple) -> np.ndarray:
         """χ² at every precomputed grid point of group k (vectorised over the grid)."""
-        r, sr, d, sd, seen = data
+        r, sr, d, sd, seen, metric = data
         pr, pd = self._pred[k]
         c = np.sum(((r - pr)[:, seen] / sr[seen]) ** 2, axis=1)
-        return c + np.sum(np.sum((d - pd)[:, seen] ** 2, axis=2) / sd[seen] ** 2, axis=1)
+        return c + self._shape_chi2((d - pd)[:, seen], sd[seen], metric)
 
     def fit_one(self, k: int, data: tuple) -> tuple[float, float, np.ndarray]:
         """Best θ, its χ² and the 95 % profile interval for group k (grid, then bounded refinement)."""
@@ -341,12 +364,12 @@ class Localiser:
     def likelihood_ratio(self, obs: ModalObservation, ref: Reference) -> float:
         """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
         one-parameter change (grid only, vectorised: a few ms)."""
-        r, sr, d, sd, seen = self._data(obs, ref)
+        r, sr, d, sd, seen, metric = self._data(obs, ref)
         if not np.any(seen):
             return 0.0
         c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
-        c += np.sum(np.sum((d - self._all_d)[:, :, seen] ** 2, axis=3) / sd[seen] ** 2, axis=2)
-        null = np.sum((r[seen] / sr[seen]) ** 2) + np.sum(np.sum(d[seen] ** 2, axis=1) / sd[seen] ** 2)
+        c += self._shape_chi2((d - self._all_d)[:, :, seen], sd[seen], metric)
+        null = np.sum((r[seen] / sr[seen]) ** 2) + self._shape_chi2(d[seen], sd[seen], metric)
         return max(float(null - c.min()), 0.0)
 
     def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit], leaders: int = 3,
@@ -422,15 +445,19 @@ class DiagnosisConfig:
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
     # Windows back to test for a change with the likelihood ratio of frequencies and shapes; () = charts only.
-    # Off by default: on simulated data through the identification pipeline its null distribution is heavier
-    # than χ²₁ (shape errors of real SSI), e.g. (1, 2, 4, 8, 16, 24, 48, 96, 144) gave 14 of 216 healthy
-    # windows at WARN. With synthetic Gaussian errors it finds a 25 % support loss in one window.
-    glr_spans: tuple[int, ...] = ()
+    glr_spans: tuple[int, ...] = (1, 2, 4, 8, 16, 24, 48, 96, 144)
+    # Against a learnt baseline its limit is the χ²₁ Bonferroni value times this. Measured (Simulator ->
+    # ModalPipeline at 20 Hz, 8 seeds x 24 h after 6 h learning, excitation 0.56-1.85x, 2304 windows; the
+    # baseline's whitened shape scatter, BaselineConfig.shape_floor 0.5): the ratio's median / 90 / 99 / 99.9 %
+    # / max were 5.8 / 10.0 / 16.3 / 22.6 / 27.5, against 6.2 / 10.9 / 16.1 / 20.3 / 22.7 for ideal Gaussian
+    # errors (synthetic_windows, 8 seeds); the tail is up to 1.21x heavier, hence 1.25 (limit 40.6 at one false
+    # alarm a year). With an isotropic shape σ the same healthy windows reached 115 (35 of 288 above 32.5).
+    glr_inflation: float = 1.25
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
         positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "gross_z", "max_shift",
-                    "sensor_residual_limit", "error_change_pct")
+                    "sensor_residual_limit", "error_change_pct", "glr_inflation")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"diagnosis {name} must be positive, got {getattr(self, name)}")
@@ -559,13 +586,14 @@ class Diagnoser:
         self.model_reference = Reference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
                                          np.zeros(self.n_modes), "model")
         corr = self.config.trend.window_correlation
-        self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank)
+        self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
         # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
-        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail.
+        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail; against a learnt
+        # baseline times the inflation measured on healthy identified data (`glr_inflation`).
         tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
         p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
-        self.glr_limit = float(scipy.stats.chi2.isf(p, 1))
+        self.glr_nominal = float(scipy.stats.chi2.isf(p, 1))
         self.glr_span = 0
         self.recent: deque[tuple[float, ModalObservation, np.ndarray]] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
@@ -579,6 +607,12 @@ class Diagnoser:
         self.status = None
         self.glr, self.glr_span = 0.0, 0
 
+    @property
+    def glr_limit(self) -> float:
+        """The likelihood-ratio detector's limit: nominal against the model, inflated against a learnt baseline."""
+        learnt = not self.config.use_model_reference and self.baseline.ready
+        return self.glr_nominal * (self.config.glr_inflation if learnt else 1.0)
+
     # -----------------------------------------------------------------------------------------------------
     def reference(self) -> tuple[Reference, np.ndarray]:
         """The current reference and the per-mode calibration of reported σ (1 for the model)."""
@@ -588,10 +622,21 @@ class Diagnoser:
         # A mode never seen in the baseline falls back to the model.
         m = self.model_reference
         ok = np.isfinite(st.frequency_hz)
+        shape = np.where(ok[:, None], st.shape, m.shape)
         ref = Reference(np.where(ok, st.frequency_hz, m.frequency_hz), np.where(ok, st.frequency_std_hz,
                                                                                   m.frequency_std_hz),
-                        np.where(ok[:, None], st.shape, m.shape), np.where(ok, st.shape_std, 0.0), "baseline")
+                        shape, np.where(ok, st.shape_std, 0.0), "baseline", self._shape_metric(st, shape))
         return ref, st.calibration
+
+    def _shape_metric(self, st: BaselineStatistics, shape: np.ndarray) -> np.ndarray:
+        """The baseline's shape whitening per mode; isotropic in the shape's tangent space where it has none."""
+        basis = self.localiser.basis
+        out = []
+        for i, metric in enumerate(st.shape_metric):
+            if metric is None:
+                metric = basis @ scipy.linalg.null_space((basis.T @ shape[i])[None, :])
+            out.append(metric)
+        return np.array(out)
 
     def shape_std(self, frequency_std_hz: np.ndarray) -> np.ndarray:
         """Per-mode σ of one window's unit shape: the baseline's observed scatter, scaled by how this window's
@@ -600,9 +645,7 @@ class Diagnoser:
         if self.config.use_model_reference or not self.baseline.ready:
             return np.full(self.n_modes, self.config.shape_std)
         st = self.baseline.statistics()
-        with np.errstate(invalid="ignore", divide="ignore"):
-            quality = np.clip(frequency_std_hz / st.reported_std_hz, 0.5, 3.0)
-        sd = st.window_shape_std * np.where(np.isfinite(quality), quality, 1.0)
+        sd = st.window_shape_std * excitation_factor(frequency_std_hz, st.reported_std_hz)
         return np.where(np.isfinite(sd), np.maximum(sd, 0.1 * self.config.shape_std), self.config.shape_std)
 
     def pair(self, window: WindowResult, ref: Reference) -> ModalObservation:

@@ -13,6 +13,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 import scipy.stats
 
@@ -154,11 +155,39 @@ class TrendMonitor:
                            self.ewma_limit)
 
 
+def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarray, scale: float,
+                 floor: float = 0.5, trim: float = 0.999) -> np.ndarray | None:
+    """Whitening of one mode's unit-shape deviations, (channels, rank − 1), from healthy windows.
+
+    `deviation` (windows, channels) are aligned unit shapes minus `mean_shape`, each already divided by its
+    window's excitation factor; `basis` (channels, rank) is an orthonormal basis of the sensor map's range, where
+    rigid-body shapes live. SSI shape errors are far from isotropic: close modes mix, so most of the scatter lies
+    along the partner's shape. Returned A gives a window's χ² as ‖d @ A‖² / σ² with σ = `scale` times the
+    window's factor: the tangent-space covariance (unit norm removes the `mean_shape` direction) in units of
+    `scale`², trimmed once of windows beyond its `trim` χ² quantile (mis-paired modes), eigenvalues floored at
+    `floor` × their mean (a direction seen barely varying in a few dozen windows is not trusted to be exact).
+    None when there are too few windows (fewer than 2 × rank)."""
+    rank = basis.shape[1]
+    if len(deviation) < 2 * rank or not scale > 0:
+        return None
+    u = basis.T @ mean_shape
+    tangent = scipy.linalg.null_space(u[None, :] / np.linalg.norm(u))  # (rank, rank − 1)
+    y = deviation @ basis @ tangent / scale
+    cov = y.T @ y / (len(y) - 1)
+    keep = np.einsum("ij,jk,ik->i", y, np.linalg.pinv(cov), y) <= scipy.stats.chi2.ppf(trim, rank - 1)
+    if np.sum(keep) >= 2 * rank:
+        cov = y[keep].T @ y[keep] / (np.sum(keep) - 1)
+    w, v = np.linalg.eigh(cov)
+    w = np.maximum(w, floor * max(float(np.mean(w)), 1e-300))
+    return basis @ tangent @ v / np.sqrt(w)
+
+
 @dataclass(frozen=True)
 class BaselineStatistics:
     """Per-mode baseline: mean frequency and the σ of that mean, mean unit shape and the σ of that mean (per
     direction), one window's shape scatter, the calibration of reported σ (observed scatter / median reported,
-    within the configured bounds) and that median."""
+    within the configured bounds) and that median, and the shapes' whitening (`shape_metric`; None per mode
+    without a sensor-map basis or enough windows)."""
 
     frequency_hz: np.ndarray
     frequency_std_hz: np.ndarray
@@ -167,6 +196,7 @@ class BaselineStatistics:
     window_shape_std: np.ndarray
     calibration: np.ndarray
     reported_std_hz: np.ndarray  # median reported frequency σ of one window
+    shape_metric: tuple[np.ndarray | None, ...] = ()
 
 
 @dataclass
@@ -187,10 +217,21 @@ class BaselineConfig:
     max_windows: int = 2016  # 7 days
     min_calibration: float = 1.0  # bounds on (observed scatter / reported σ): never trust σ smaller than reported
     max_calibration: float = 3.0
+    shape_floor: float = 0.5  # floor of the shape scatter's eigenvalues, as a fraction of their mean (shape_metric)
 
     def __post_init__(self) -> None:
         if self.min_windows < 3 or self.lag_windows < 0 or self.max_windows < self.min_windows:
             raise ConfigError("baseline needs min_windows >= 3, lag_windows >= 0, max_windows >= min_windows")
+        if not 0 < self.shape_floor <= 1:
+            raise ConfigError(f"baseline shape_floor must be in (0, 1], got {self.shape_floor}")
+
+
+def excitation_factor(frequency_std_hz: np.ndarray, reported_std_hz: np.ndarray) -> np.ndarray:
+    """How much noisier than typical one window is (its reported frequency σ over the baseline's median, within
+    0.5-3; 1 where unknown): shape scatter follows the excitation like the frequency scatter does."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = np.clip(np.asarray(frequency_std_hz, float) / reported_std_hz, 0.5, 3.0)
+    return np.where(np.isfinite(q), q, 1.0)
 
 
 @dataclass
@@ -201,6 +242,7 @@ class Baseline:
     config: BaselineConfig = field(default_factory=BaselineConfig)
     window_correlation: float = 0.5
     shape_rank: int = 6  # dimension of the space the shapes vary in (rank of the sensor map)
+    shape_basis: np.ndarray | None = None  # (channels, shape_rank) orthonormal basis of that space, for shape_metric
 
     def __post_init__(self) -> None:
         self._pending: deque[_Entry] = deque()
@@ -260,8 +302,24 @@ class Baseline:
             shape /= np.linalg.norm(shape, axis=1, keepdims=True)
             # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
             shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
+            metrics = self._shape_metrics(s, sd, shape, reported, shape_scatter)
         return BaselineStatistics(mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff),
-                                  shape_scatter, calib, reported)
+                                  shape_scatter, calib, reported, metrics)
+
+    def _shape_metrics(self, s: np.ndarray, sd: np.ndarray, shape: np.ndarray, reported: np.ndarray,
+                       scatter: np.ndarray) -> tuple[np.ndarray | None, ...]:
+        """Per mode, the whitening of a window's shape deviation (see `shape_metric`)."""
+        if self.shape_basis is None:
+            return (None,) * self.n_modes
+        factor = excitation_factor(sd, reported)
+        out = []
+        for i in range(self.n_modes):
+            ok = np.all(np.isfinite(s[:, i]), axis=1)
+            x = s[ok, i]
+            sgn = np.where(x @ shape[i] < 0, -1.0, 1.0)
+            dev = (x * sgn[:, None] - shape[i]) / factor[ok, i, None]
+            out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor))
+        return tuple(out)
 
     def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
