@@ -364,13 +364,26 @@ class Localiser:
     def likelihood_ratio(self, obs: ModalObservation, ref: Reference) -> float:
         """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
         one-parameter change (grid only, vectorised: a few ms)."""
-        r, sr, d, sd, seen, metric = self._data(obs, ref)
-        if not np.any(seen):
-            return 0.0
-        c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
-        c += self._shape_chi2((d - self._all_d)[:, :, seen], sd[seen], metric)
-        null = np.sum((r[seen] / sr[seen]) ** 2) + self._shape_chi2(d[seen], sd[seen], metric)
-        return max(float(null - c.min()), 0.0)
+        return self.likelihood_ratios([obs], ref)[0]
+
+    def likelihood_ratios(self, observations: Sequence[ModalObservation], ref: Reference) -> list[float]:
+        """`likelihood_ratio` of several observations against one reference (whitening the predictions once)."""
+        metric = ref.shape_metric
+        pred = self._all_d if metric is None else np.matmul(self._all_d.transpose(2, 0, 1, 3),
+                                                            metric[:, None]).transpose(1, 2, 0, 3)
+        out = []
+        for obs in observations:
+            r, sr, d, sd, seen, _ = self._data(obs, ref)
+            if not np.any(seen):
+                out.append(0.0)
+                continue
+            if metric is not None:
+                d = np.einsum("nc,ncm->nm", d, metric)
+            c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
+            c += np.sum(np.sum((d - pred)[:, :, seen] ** 2, axis=3) / sd[seen] ** 2, axis=2)
+            null = np.sum((r[seen] / sr[seen]) ** 2) + np.sum(np.sum(d[seen] ** 2, axis=1) / sd[seen] ** 2)
+            out.append(max(float(null - c.min()), 0.0))
+        return out
 
     def fit_pair(self, obs: ModalObservation, ref: Reference, candidates: Sequence[Fit], leaders: int = 3,
                  ) -> Fit | None:
@@ -734,10 +747,9 @@ class Diagnoser:
         """Largest likelihood ratio of a change over the recent spans; remembers the span that gave it."""
         best, self.glr_span = 0.0, 0
         recent = [o for _, o, _ in self.recent]
-        for n in self.config.glr_spans:
-            if n > len(recent):
-                break
-            lr = self.localiser.likelihood_ratio(self.combine(recent[-n:]), ref)
+        spans = [n for n in self.config.glr_spans if n <= len(recent)]
+        ratios = self.localiser.likelihood_ratios([self.combine(recent[-n:]) for n in spans], ref)
+        for n, lr in zip(spans, ratios, strict=True):
             if lr > best:
                 best, self.glr_span = lr, n
         self.glr = best
