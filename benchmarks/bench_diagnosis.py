@@ -8,8 +8,10 @@ Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault.
 
 With --sim the same questions are asked of simulated data run through the real identification: Simulator
 (core/simulate.py, fault specs of core/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
-Diagnoser; the ambient excitation level is drawn per seed (0.5-2x the default). Usage:
-    python benchmarks/bench_diagnosis.py [--quick] [--seeds N] [--sim [--sim-seeds N] [--healthy-h H] [--small-h H]]
+Diagnoser (as the drivers configure it, `diagnosis_config("baseline")`); the ambient excitation level is drawn
+per seed (0.5-2x the default); seeds are independent and run in --jobs processes. Usage:
+    python benchmarks/bench_diagnosis.py [--quick] [--seeds N]
+        [--sim [--sim-seeds N] [--full-seeds N] [--healthy-h H] [--small-h H] [--jobs N]]
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from isolation_monitor.core.diagnose import diagnosis_config
 from isolation_monitor.core.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
 from isolation_monitor.core.facility import Support
 from isolation_monitor.core.faults import parse_faults
@@ -93,60 +97,105 @@ def sim_windows(model: RigidBodyModel, hours: float, seed: int, faults: tuple[st
     return out
 
 
-def run_sim(model: RigidBodyModel, seeds: int, healthy_h: float, small_h: float) -> None:
-    """Benchmark on simulated data through the identification pipeline."""
-    t0 = time.perf_counter()
+SIM_SEED0 = 100  # simulation seeds used here start past those the GLR inflation was calibrated on (0-70)
+
+
+def sim_seed(seed: int, healthy_h: float, small_h: float, full: bool) -> dict:
+    """One seed of the --sim benchmark (independent of every other: safe to run in parallel): 6 h learning,
+    `healthy_h` monitored healthy hours, then each fault continued from the learnt state."""
+    model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     loc = Localiser(model)
+    cfg = diagnosis_config("baseline")
     learn_h = 6.0
-    rows = {"25": [], "10": [], "bridge": [], "flip": [], "dead": []}
-    healthy_bad = healthy_windows = 0
-    for seed in range(seeds):
-        scale = float(np.exp(np.random.default_rng(seed).uniform(np.log(0.5), np.log(2.0))))
-        base = sim_windows(model, learn_h + healthy_h, 10 * seed, scale=scale)
-        end = base[-1].end_s
-        d0 = Diagnoser(model, localiser=loc)
-        for w in base:
-            r = d0.update(w)
-            if w.end_s > learn_h * 3600:
-                healthy_windows += 1
-                healthy_bad += r.level != Level.OK
-        for key, faults, hours in (("25", ("S07:kz=0.75",), 2.0), ("10", ("S07:kz=0.9",), small_h),
-                                   ("bridge", ("bridge:at=4.4/0/2.5,kx=9.88e6",), 0.5),
-                                   ("flip", ("A3:flip",), 1.0), ("dead", ("A3:dead",), 1.0)):
-            if hours <= 0:
-                continue
-            d = Diagnoser(model, localiser=loc)
-            for w in base:
-                d.observe(w)
-            after = sim_windows(model, hours, 10 * seed + 1, faults, t0=end, scale=scale)
-            res = [(w.end_s - end, d.update(w)) for w in after]
-            rows[key].append(res)
-        print(f"  seed {seed}: excitation x{scale:.2f}, {time.perf_counter() - t0:.0f} s", flush=True)
-
-    def first(res, pred):
-        return next((t for t, r in res if pred(r)), np.inf) / 3600
-
-    for key, label in (("25", "S07 kz x0.75"), ("10", "S07 kz x0.90")):
-        if not rows[key]:
+    scale = float(np.exp(np.random.default_rng(seed).uniform(np.log(0.5), np.log(2.0))))
+    base = sim_windows(model, learn_h + (healthy_h if full else 0.0), 10 * seed, scale=scale)
+    end = base[-1].end_s
+    d0 = Diagnoser(model, cfg, loc)
+    healthy, glr = [], [0.0]
+    for w in base:
+        bad = d0.update(w).level != Level.OK
+        if w.end_s > learn_h * 3600:
+            healthy.append(bad)
+            glr.append(d0.glr)
+    faults = [("25", ("S07:kz=0.75",), 2.0)]
+    if full:
+        faults += [("10", ("S07:kz=0.9",), small_h), ("bridge", ("bridge:at=4.4/0/2.5,kx=9.88e6",), 0.5),
+                   ("flip", ("A3:flip",), 1.0), ("dead", ("A3:dead",), 1.0)]
+    out: dict = {"seed": seed, "scale": scale, "healthy_bad": int(sum(healthy)), "healthy_n": len(healthy),
+                 "glr_limit": d0.glr_limit}
+    for key, spec, hours in faults:
+        if hours <= 0:
             continue
-        det = np.array([first(r, lambda d: d.level != Level.OK) for r in rows[key]])
-        named = np.array([first(r, lambda d: d.kind == "support" and (d.supports[0].name, d.supports[0].axis)
-                                == ("S07", "z")) for r in rows[key]])
-        last = [r[-1][1] for r in rows[key]]
-        est = [d.supports[0].change_pct for d in last if d.kind == "support"] or [np.nan]
-        print(f"SIM {label}: detected {np.mean(np.isfinite(det)) * 100:.0f} %, median {np.median(det):.2f} h "
-              f"(max {np.max(det):.2f} h); named top-1 within 2 h {np.mean(named <= 2) * 100:.0f} %, "
-              f"median {np.median(named):.2f} h; last estimate median {np.median(est):+.1f} %; "
-              f"last top-1 {[d.supports[0].name if d.supports else d.kind for d in last]}")
-    br = rows["bridge"]
-    one = np.mean([r[0][1].kind == "bridge" and not r[0][1].isolation_ok for r in br])
-    print(f"SIM bridge +20 % kx at +x end: bridge and isolation_ok false in the first window in {one * 100:.0f} % "
-          f"of seeds; first messages: {br[0][0][1].message}")
+        d = Diagnoser(model, cfg, loc)
+        for w in base:
+            d.observe(w)
+        after = sim_windows(model, hours, 10 * seed + 1, spec, t0=end, scale=scale)
+        out[key] = [((w.end_s - end) / 3600, d.update(w)) for w in after]
+    out["healthy_glr_max"] = max(glr)
+    return out
+
+
+def run_sim(seeds: int, full_seeds: int, healthy_h: float, small_h: float, jobs: int) -> None:
+    """Benchmark on simulated data through the identification pipeline; seeds in `jobs` processes."""
+    t0 = time.perf_counter()
+    ids = [SIM_SEED0 + s for s in range(seeds)]
+    with ProcessPoolExecutor(max_workers=max(jobs, 1)) as pool:
+        futures = [pool.submit(sim_seed, s, healthy_h, small_h, i < full_seeds) for i, s in enumerate(ids)]
+        res = []
+        for f in futures:
+            res.append(f.result())
+            r = res[-1]
+            print(f"  seed {r['seed']}: excitation x{r['scale']:.2f}, healthy {r['healthy_bad']}/{r['healthy_n']} "
+                  f"windows WARN/ERROR, {time.perf_counter() - t0:.0f} s", flush=True)
+
+    def first(rows, pred) -> float:
+        return next((t for t, d in rows if pred(d)), np.inf)
+
+    def named(d) -> bool:
+        return d.kind == "support" and (d.supports[0].name, d.supports[0].axis) == ("S07", "z")
+
+    table = []
+    for key, label, hours in (("25", "S07 kz -25 %", 2.0), ("10", "S07 kz -10 %", small_h)):
+        rows = [r[key] for r in res if key in r]
+        if not rows:
+            continue
+        det = np.array([first(x, lambda d: d.level != Level.OK) for x in rows])
+        nam = np.array([first(x, named) for x in rows])
+        last = [x[-1][1] for x in rows]
+        est = [d.supports[0].change_pct for d in last if named(d)] or [np.nan]
+        ok = np.isfinite(det)
+        line = (f"detected {ok.sum()}/{len(rows)} within {hours:g} h (median {np.median(det):.2f} h, max "
+                f"{np.max(det):.2f} h); named top-1 within 2 h {np.sum(nam <= 2)}/{len(rows)} (median "
+                f"{np.median(nam):.2f} h), within {hours:g} h {np.sum(np.isfinite(nam))}/{len(rows)}; "
+                f"S07 z estimate after {hours:g} h median {np.median(est):+.1f} %")
+        print(f"SIM {label}: {line}; last top-1 {[d.supports[0].name if d.supports else d.kind for d in last]}")
+        table.append((label, line))
+    br = [r["bridge"] for r in res if "bridge" in r]
+    if br:
+        one = sum(x[0][1].kind == "bridge" and not x[0][1].isolation_ok for x in br)
+        line = f"bridge and isolation_ok false in the first window {one}/{len(br)}"
+        print(f"SIM bridge +20 % kx at +x end: {line}; first message: {br[0][0][1].message}")
+        table.append(("bridge +20 % kx at +x end", line))
     for key in ("flip", "dead"):
-        kinds = sorted({d.kind for r in rows[key] for _, d in r})
-        print(f"SIM sensor A3 {key}: kinds reported {kinds} over {sum(len(r) for r in rows[key])} windows")
-    print(f"SIM healthy: {healthy_bad} of {healthy_windows} monitored windows at WARN/ERROR "
-          f"({seeds} seeds x {healthy_h} h after {learn_h} h learning); {time.perf_counter() - t0:.0f} s")
+        rows = [r[key] for r in res if key in r]
+        if rows:
+            kinds = sorted({d.kind for x in rows for _, d in x})
+            line = f"kinds reported {kinds} over {sum(len(x) for x in rows)} windows"
+            print(f"SIM sensor A3 {key}: {line}")
+            table.append((f"sensor A3 {key}", line))
+    full = [r for r in res if r["healthy_n"]]
+    bad, n = sum(r["healthy_bad"] for r in full), sum(r["healthy_n"] for r in full)
+    scales = [r["scale"] for r in full]
+    line = (f"{bad} of {n} monitored windows WARN/ERROR ({len(full)} seeds x {healthy_h:g} h after 6 h learning, "
+            f"excitation x{min(scales, default=np.nan):.2f}-{max(scales, default=np.nan):.2f}); likelihood ratio "
+            f"max {max((r['healthy_glr_max'] for r in full), default=np.nan):.1f} (limit {res[0]['glr_limit']:.1f})")
+    print(f"SIM healthy: {line}; {time.perf_counter() - t0:.0f} s")
+    table.append(("healthy", line))
+    print(f"\n| bench_diagnosis --sim ({seeds} seeds, {full_seeds} with the long runs; 20 Hz, 600 s) | figure |")
+    print("| --- | --- |")
+    for label, text in table:
+        print(f"| {label} | {text} |")
+    print()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,14 +203,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="3 seeds and short fault periods (< 60 s)")
     ap.add_argument("--seeds", type=int, default=None, help="seeds per scenario (default 20, quick 3)")
     ap.add_argument("--sim", action="store_true", help="also run on simulated data through the pipeline (slow)")
-    ap.add_argument("--sim-seeds", type=int, default=4, help="seeds for --sim (default 4)")
-    ap.add_argument("--healthy-h", type=float, default=4.0, help="monitored healthy hours per --sim seed")
-    ap.add_argument("--small-h", type=float, default=4.0, help="hours of the 10 %% fault per --sim seed (0: skip)")
+    ap.add_argument("--sim-seeds", type=int, default=10, help="seeds for --sim's 25 %% case (default 10)")
+    ap.add_argument("--full-seeds", type=int, default=4,
+                    help="of those, seeds that also run healthy monitoring, the 10 %% case, bridge and sensor faults")
+    ap.add_argument("--healthy-h", type=float, default=24.0, help="monitored healthy hours per full --sim seed")
+    ap.add_argument("--small-h", type=float, default=12.0, help="hours of the 10 %% fault per full seed (0: skip)")
+    ap.add_argument("--jobs", type=int, default=2, help="processes for --sim (default 2; the seeds are independent)")
     args = ap.parse_args(argv)
     seeds = args.seeds or (3 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     if args.sim:
-        run_sim(model, args.sim_seeds, args.healthy_h, args.small_h)
+        run_sim(args.sim_seeds, min(args.full_seeds, args.sim_seeds), args.healthy_h, args.small_h, args.jobs)
     sigma = noise_pct(model)
     print(f"synthetic identified modes; frequency 1-σ per mode {np.round(sigma, 3).tolist()} %, {seeds} seeds")
     t0 = time.perf_counter()
