@@ -53,9 +53,14 @@ def test_restart_resumes_the_same_trend(tmp_path, model):
         assert restore(resumed, h) == 45
         stored = h.diagnoses()
     assert len(stored) == 45 and stored[0]["kind"] == "none"
+    # The learnt shape whitening (the likelihood-ratio detector's calibration) is rebuilt exactly too.
+    learnt, back = straight.baseline.statistics().shape_metric, resumed.baseline.statistics().shape_metric
+    assert all(m is not None for m in learnt) and resumed.glr_limit == straight.glr_limit
+    for m, n in zip(learnt, back, strict=True):
+        np.testing.assert_array_equal(m, n)
     for w in faulty[5:]:
         a, b = straight.update(w), resumed.update(w)
-        assert a.to_dict() == b.to_dict()
+        assert a.to_dict() == b.to_dict() and straight.glr == resumed.glr
     assert a.kind == "support" and a.supports[0].name == "S04"
 
 

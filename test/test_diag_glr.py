@@ -1,0 +1,97 @@
+"""The shape likelihood-ratio detector against a learnt baseline: calibrated shape scatter, known-truth data."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_diag_common import reference_localiser, reference_model
+
+from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.trend import BaselineConfig, shape_metric
+
+STEP = 300.0
+
+
+def implied_covariance(metric: np.ndarray, scale: float) -> np.ndarray:
+    """The channel-space covariance a whitening A stands for: scale² (A Aᵀ)⁺."""
+    return scale**2 * np.linalg.pinv(metric @ metric.T)
+
+
+def test_shape_metric_recovers_an_anisotropic_scatter():
+    # Deviations in a 4-dimensional range of 6 channels, tangent to the mean shape: σ 0.08 along one
+    # direction, 0.02 along the two others; 2000 seeded windows recover the covariance within 10 %.
+    rng = np.random.default_rng(3)
+    basis = np.linalg.qr(rng.standard_normal((6, 4)))[0]
+    mean = basis @ np.array([1.0, 0.0, 0.0, 0.0])
+    tangent = basis[:, 1:]
+    truth = tangent @ np.diag([0.08, 0.02, 0.02]) ** 2 @ tangent.T
+    dev = rng.multivariate_normal(np.zeros(6), truth, size=2000)
+    metric = shape_metric(dev, mean, basis, scale=0.05, floor=0.01)
+    assert metric.shape == (6, 3)
+    got = implied_covariance(metric, 0.05)
+    assert np.linalg.norm(got - truth) / np.linalg.norm(truth) < 0.1
+    assert np.allclose(got @ mean, 0.0, atol=1e-12)  # unit shapes do not vary along themselves
+    # The floor lifts the small eigenvalues to that fraction of the mean (the largest is kept).
+    raw = np.linalg.eigvalsh(got)[-3:]
+    floored = np.linalg.eigvalsh(implied_covariance(shape_metric(dev, mean, basis, 0.05, floor=0.5), 0.05))[-3:]
+    assert np.allclose(floored, np.maximum(raw, 0.5 * raw.mean()), rtol=1e-6)
+    assert shape_metric(dev[:5], mean, basis, 0.05) is None  # too few windows to say
+
+
+def test_baseline_learns_the_scatter_of_mixed_close_modes():
+    # Synthetic windows whose close modes (roll/heave 2.5 %, surge/sway 0.7 % apart) mix by 0.15 rad: the
+    # baseline's whitening puts heave's scatter along roll's shape, of the size put in (within 25 %).
+    model, loc = reference_model(), reference_localiser()
+    rng = np.random.default_rng(5)
+    ws = synthetic_windows(model, STEP * np.arange(1, 401), rng, shape_std=0.01, mixing_std=0.15, p_missing=0.0)
+    d = Diagnoser(model, DiagnosisConfig(baseline=BaselineConfig(min_windows=400, max_windows=400)), loc)
+    for w in ws:
+        d.observe(w)
+    st = d.baseline.statistics()
+    f0, s0 = loc.family.f0, loc.family.s0
+    i = int(np.argmin(np.abs(f0 - 1.40)))  # heave; its partner roll at 1.37 Hz
+    j = int(np.argmin(np.abs(f0 - 1.366)))
+    cov = implied_covariance(st.shape_metric[i], st.window_shape_std[i])
+    partner = s0[j] - (s0[j] @ st.shape[i]) * st.shape[i]
+    partner /= np.linalg.norm(partner)
+    along = partner @ cov @ partner
+    assert along == pytest.approx(0.15**2 * (1 - (s0[i] @ s0[j]) ** 2), rel=0.25)
+    top = np.linalg.eigh(cov)[1][:, -1]
+    assert abs(top @ partner) > 0.95  # the largest scatter lies along the partner
+
+
+@pytest.fixture(scope="module")
+def mixed_run():
+    """6 h learning + 24 h of healthy windows whose close modes mix (0.15 rad, other shape scatter 0.02): the
+    learnt diagnoser and its likelihood ratios, whitened and, for the same windows, with an isotropic shape σ."""
+    model, loc = reference_model(), reference_localiser()
+    rng = np.random.default_rng(11)
+    d = Diagnoser(model, DiagnosisConfig(), loc)
+    whitened, isotropic = [], []
+    for w in synthetic_windows(model, STEP * np.arange(1, 361), rng, shape_std=0.02, mixing_std=0.15):
+        d.observe(w)
+        if d.baseline.ready:
+            ref = replace(d.reference()[0], shape_metric=None)
+            recent = [o for _, o, _ in d.recent]
+            obs = [d.combine(recent[-n:]) for n in d.config.glr_spans if n <= len(recent)]
+            whitened.append(d.glr)
+            isotropic.append(max(loc.likelihood_ratios(obs, ref)))
+    return d, np.array(whitened), np.array(isotropic), rng
+
+
+def test_whitened_detector_keeps_quiet_where_an_isotropic_one_alarms(mixed_run):
+    d, whitened, isotropic, _ = mixed_run
+    assert d.glr_limit == pytest.approx(1.25 * d.glr_nominal)
+    assert whitened.size >= 288 and np.all(whitened < d.glr_nominal)  # 24 h: not even the nominal limit
+    assert np.sum(isotropic > d.glr_limit) > 5  # the same windows graded with an isotropic shape σ
+
+
+def test_whitened_detector_finds_and_names_a_support_loss(mixed_run):
+    d, _, _, rng = mixed_run
+    model = reference_model()
+    faulty = scaled_support(model, "S13", "z", 0.75)
+    t = STEP * np.arange(361, 373)
+    results = [d.update(w) for w in synthetic_windows(faulty, t, rng, shape_std=0.02, mixing_std=0.15)]
+    first = next(i for i, r in enumerate(results) if r.kind != "none")
+    assert first <= 3 and d.glr > d.glr_limit
+    assert results[-1].kind == "support" and results[-1].supports[0].name == "S13"
