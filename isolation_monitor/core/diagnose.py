@@ -16,9 +16,9 @@ from .results import Level
 
 STATUS_NAME = "isolation_monitor: diagnosis"
 REFERENCES = ("auto", "model", "baseline")
-# Against the model (no learnt baseline, so no measured shape scatter) a window's unit sensor-point shape is
-# taken as this uncertain per direction, and the likelihood-ratio detector (frequencies and shapes; off in the
-# diagnosis' defaults, whose shape σ of 0.05 gave pipeline data false alarms) runs over these spans. Measured with
+# Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/trend.py
+# shape_metric) a window's unit sensor-point shape is taken as this uncertain per direction, isotropically, and the
+# likelihood-ratio detector (frequencies and shapes) runs over these spans at its nominal limit. Measured with
 # Simulator -> ModalPipeline at 25 Hz, 600 s / 50 % windows: 73 healthy windows (two 3-h seeds and the bundled
 # bag) and the 3 sensor-fault windows gave no structural diagnosis; S07 kz x 0.75 was named (-26.6 %) in 8 of 11
 # windows of 1 h, the bundled S07 kz x 0.5 bag in all 3 windows (2 as S07), a 20 % x bridge in its only window.
