@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from ..core.diagnosis import Diagnoser
     from ..core.facility import Facility
     from ..core.model import RigidBodyModel
-    from ..core.pipeline import ModalPipeline, PipelineConfig
+    from ..core.pipeline import PipelineConfig
     from ..core.results import WindowResult
     from ..io.bagread import ImuBag, SensorChunk
     from ..io.history import History
@@ -97,93 +97,6 @@ class Analysis:
     restored_windows: int = 0  # windows replayed from --history before this recording
 
 
-_END = object()
-_RESET = object()
-
-
-class IdentificationThread:
-    """Runs `pipeline.push` in a thread, so its LAPACK work overlaps the (GIL-bound) reading of the bag.
-
-    One FIFO of rows in, one of windows out: the pipeline sees exactly the rows, in exactly the order, it would
-    see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
-    """
-
-    def __init__(self, make_pipeline: Callable[[], ModalPipeline], depth: int = 4) -> None:
-        import queue
-        import threading
-
-        self._make = make_pipeline
-        self.pipeline = make_pipeline()
-        self._in: queue.Queue = queue.Queue(maxsize=depth)
-        self._out: queue.Queue = queue.Queue()
-        self._empty = queue.Empty
-        self._full = queue.Full
-        self._thread = threading.Thread(target=self._run, name="isolation_monitor-analyze", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            while (item := self._in.get()) is not None:
-                if item is _RESET:
-                    self.pipeline = self._make()
-                    continue
-                for window in self.pipeline.push(*item):
-                    self._out.put(window)
-        except BaseException as exc:  # handed to the caller's thread, which re-raises it
-            self._out.put(exc)
-        self._out.put(_END)
-
-    def submit(self, t: Any, rows: Any) -> None:
-        """Queue rows for the pipeline (waits while `depth` chunks are pending)."""
-        if len(t):
-            self._put((t, rows))
-
-    def reset(self) -> None:
-        """Start a fresh pipeline after the rows queued so far (across a gap in the recording)."""
-        self._put(_RESET)
-
-    def _put(self, item: Any) -> None:
-        while self._thread.is_alive():
-            try:
-                self._in.put(item, timeout=0.1)
-                return
-            except self._full:
-                continue
-
-    def _take(self, block: bool) -> Iterator[WindowResult]:
-        while True:
-            try:
-                item = self._out.get(block=block)
-            except self._empty:
-                return
-            if item is _END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-
-    def ready(self) -> list[WindowResult]:
-        """Windows finished so far (does not wait)."""
-        return list(self._take(block=False))
-
-    def finish(self) -> Iterator[WindowResult]:
-        """Each remaining window as soon as it is done, until every queued row has been processed."""
-        self._put(None)
-        yield from self._take(block=True)
-
-    def abandon(self, timeout_s: float = 30.0) -> None:
-        """Stop after the current push (Ctrl-C): queued rows are dropped, and the thread is joined so the process
-        never exits while it is inside native FFT/LAPACK code (that aborted the interpreter at shutdown)."""
-        import contextlib
-
-        with contextlib.suppress(self._empty):
-            while True:
-                self._in.get_nowait()
-        with contextlib.suppress(self._full):
-            self._in.put_nowait(None)
-        self._thread.join(timeout_s)
-
-
 _BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
                         ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
                         ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
@@ -234,7 +147,7 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     from ..core.align import StreamAligner
     from ..core.assess import ShakerLog, assess
     from ..core.errors import IsolationMonitorError
-    from ..core.pipeline import ModalPipeline
+    from ..worker import PipelineWorker
 
     n = len(model.facility.sensors)
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
@@ -242,7 +155,7 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     delay_s = bag.chunk_messages / (n * fs) + 1.0
     aligner = StreamAligner(n, fs, max_delay_s=delay_s)
     shaker = ShakerLog(shaker_policy)
-    worker = IdentificationThread(lambda: ModalPipeline(model, fs, config))
+    worker = PipelineWorker(model, fs, config, kind="thread", max_pending=4)
     newest = -math.inf
 
     def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:

@@ -13,8 +13,6 @@ dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/Str
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import queue
 import sys
 import threading
 import time
@@ -28,12 +26,13 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.assess import PREFIX, SHAKER_POLICIES, ShakerLog, Status
-from ..core.errors import IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table, window_to_json
 from ..topics import DIAGNOSTICS_TOPIC, SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+from ..worker import KINDS as WORKERS
+from ..worker import PipelineWorker
 from .common import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
@@ -52,7 +51,6 @@ from .monitor_node import WINDOW_TOPIC
 from .probe import IDENTIFIED_TOPIC
 
 IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
-WORKERS = ("process", "thread")
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
@@ -61,82 +59,6 @@ def pipeline_config(values: Mapping[str, Any]):
     from ..core.pipeline import PipelineConfig
 
     return PipelineConfig(window_s=float(values["window_s"]), overlap=float(values["overlap"]))
-
-
-def _identify_loop(model: RigidBodyModel, fs: float, config: Any, inbox: Any, outbox: Any) -> None:
-    """Worker body (thread or child process): rows in, finished windows out, until a None arrives."""
-    from ..core.pipeline import ModalPipeline
-
-    pipeline = ModalPipeline(model, fs, config)
-    while True:
-        item = inbox.get()
-        if item is None:
-            break
-        t, data = item
-        try:
-            windows = pipeline.push(t, data)
-        except IsolationMonitorError as exc:
-            outbox.put(("error", str(exc)))
-            continue
-        for w in windows:
-            outbox.put(("window", w))
-        outbox.put(("done", len(t)))
-
-
-class IdentificationWorker:
-    """Runs `_identify_loop` in a child process ('process') or a thread ('thread'); rows in, windows out."""
-
-    def __init__(self, kind: str, model: RigidBodyModel, fs: float, config: Any) -> None:
-        if kind == "process":
-            ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
-            self._inbox, self._outbox = ctx.Queue(), ctx.Queue()
-            self._runner = ctx.Process(target=_identify_loop, args=(model, fs, config, self._inbox, self._outbox),
-                                       name="isolation_monitor-identify", daemon=True)
-        else:
-            self._inbox, self._outbox = queue.Queue(), queue.Queue()
-            self._runner = threading.Thread(target=_identify_loop, args=(model, fs, config, self._inbox,
-                                                                         self._outbox),
-                                            name="isolation_monitor-identify", daemon=True)
-        self._runner.start()
-        self.pending_rows = 0  # rows handed over and not yet processed
-
-    @property
-    def alive(self) -> bool:
-        return self._runner.is_alive()
-
-    @property
-    def exitcode(self) -> int | None:
-        return getattr(self._runner, "exitcode", None)
-
-    def submit(self, t: np.ndarray, data: np.ndarray) -> None:
-        self.pending_rows += len(t)
-        self._inbox.put((t, data))
-
-    def poll(self) -> tuple[list[WindowResult], list[str]]:
-        windows, errors = [], []
-        while True:
-            try:
-                kind, value = self._outbox.get_nowait()
-            except queue.Empty:
-                return windows, errors
-            if kind == "window":
-                windows.append(value)
-            elif kind == "done":
-                self.pending_rows -= value
-            else:
-                errors.append(value)
-
-    def close(self, timeout_s: float = 10.0) -> None:
-        self._inbox.put(None)
-        self._runner.join(timeout_s)
-        if isinstance(self._runner, mp.process.BaseProcess):
-            if self._runner.is_alive():
-                self._runner.terminate()
-                self._runner.join(2.0)
-            self._inbox.close()
-            self._outbox.close()
-            self._inbox.join_thread()
-            self._outbox.join_thread()
 
 
 class ModalIdentifierNode(ShellNode):
@@ -199,7 +121,7 @@ class ModalIdentifierNode(ShellNode):
 
         self._aligner = StreamAligner(n, self.fs, max_delay_s=float(values["max_delay_s"]))
         self._config = pipeline_config(values)
-        self._worker = IdentificationWorker(values["worker"], self.model, self.fs, self._config)
+        self._worker = PipelineWorker(self.model, self.fs, self._config, kind=values["worker"])
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -288,7 +210,7 @@ class ModalIdentifierNode(ShellNode):
                                f"{self._worker.pending_rows} rows lost; continuing in a thread")
             self.get_logger().error(self.errors[-1])
             self.dropped_rows += self._worker.pending_rows
-            self._worker = IdentificationWorker("thread", self.model, self.fs, self._config)
+            self._worker = PipelineWorker(self.model, self.fs, self._config, kind="thread")
         if len(t):
             if self._worker.pending_rows + len(t) > self.max_backlog_rows:
                 self.dropped_rows += len(t)  # the worker cannot keep up: drop, count, report

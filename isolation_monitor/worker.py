@@ -1,0 +1,169 @@
+"""One driver of the core `ModalPipeline` off the caller's thread, shared by `analyze` and the modal_identifier node.
+
+Rows go in, finished windows come out, in FIFO order, so the windows are exactly those `pipeline.push` gives on
+the same rows (and chunking never changes them). The pipeline runs in a thread (it overlaps the GIL-bound bag
+reading with its LAPACK work) or in a spawned child process (its own CPU and GIL, for the live node). No rclpy
+here: the child process imports only the numerical core.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import pickle
+import queue
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from .core.errors import IsolationMonitorError
+from .core.model import RigidBodyModel
+from .core.pipeline import ModalPipeline, PipelineConfig
+from .core.results import WindowResult
+
+KINDS = ("process", "thread")
+_RESET = "reset"
+
+
+def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:
+    """Worker body: push rows until None arrives. A user-data error is reported and the next rows are still
+    identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done')."""
+    pipeline = ModalPipeline(model, fs, config)
+    try:
+        while (item := inbox.get()) is not None:
+            if item == _RESET:
+                pipeline = ModalPipeline(model, fs, config)
+                outbox.put(("done", 0))
+                continue
+            t, data = item
+            try:
+                for window in pipeline.push(t, data):
+                    outbox.put(("window", window))
+            except IsolationMonitorError as exc:
+                outbox.put(("error", exc))
+            outbox.put(("done", len(t)))
+    except BaseException as exc:  # a bug: hand it to the caller, which raises or reports it
+        if spawned:
+            try:
+                pickle.dumps(exc)
+            except Exception:
+                exc = RuntimeError(repr(exc))
+        outbox.put(("fatal", exc))
+    outbox.put(("end", None))
+
+
+class PipelineWorker:
+    """A `ModalPipeline` in a thread or a spawned child process (`kind`), fed through a FIFO.
+
+    `max_pending` bounds the chunks waiting to be identified (`submit` waits while it is reached; 0: unbounded,
+    the caller keeps its own account in `pending_rows`).
+    """
+
+    def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig, kind: str = "thread",
+                 max_pending: int = 0) -> None:
+        if kind not in KINDS:
+            raise IsolationMonitorError(f"worker must be one of {', '.join(KINDS)}, got {kind!r}")
+        spawned = kind == "process"
+        if spawned:
+            ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
+            self._inbox, self._outbox = ctx.Queue(max_pending), ctx.Queue()
+            self._runner: Any = ctx.Process(target=_run, args=(model, fs, config, self._inbox, self._outbox, True),
+                                            name="isolation_monitor-identify", daemon=True)
+        else:
+            self._inbox, self._outbox = queue.Queue(max_pending), queue.Queue()
+            self._runner = threading.Thread(target=_run, args=(model, fs, config, self._inbox, self._outbox, False),
+                                            name="isolation_monitor-identify", daemon=True)
+        self._runner.start()
+        self.pending_rows = 0  # rows handed over and not yet identified
+        self._ended = False
+
+    @property
+    def alive(self) -> bool:
+        return self._runner.is_alive()
+
+    @property
+    def exitcode(self) -> int | None:
+        return getattr(self._runner, "exitcode", None)
+
+    def submit(self, t: np.ndarray, data: np.ndarray) -> None:
+        """Queue rows (samples, channels) with their times (samples,); nothing to do for no rows."""
+        if len(t):
+            self.pending_rows += len(t)
+            self._put((t, data))
+
+    def reset(self) -> None:
+        """Identify the rows queued after this with a fresh pipeline (across a gap in a recording)."""
+        self._put(_RESET)
+
+    def _put(self, item: Any) -> None:
+        while self.alive:
+            try:
+                self._inbox.put(item, timeout=0.1)
+                return
+            except queue.Full:
+                continue
+
+    def _take(self, block: bool) -> Iterator[tuple[str, Any]]:
+        """('window', WindowResult) / ('error', exc) / ('fatal', exc) as they arrive; with `block`, until the end."""
+        while not self._ended:
+            try:
+                kind, value = self._outbox.get(timeout=0.5) if block else self._outbox.get_nowait()
+            except queue.Empty:
+                if block and self.alive:
+                    continue
+                return
+            if kind == "done":
+                self.pending_rows -= value
+            elif kind == "end":
+                self._ended = True
+            else:
+                yield kind, value
+
+    def poll(self) -> tuple[list[WindowResult], list[str]]:
+        """Windows finished so far and the errors met meanwhile, as one-line messages (does not wait)."""
+        windows, errors = [], []
+        for kind, value in self._take(block=False):
+            if kind == "window":
+                windows.append(value)
+            else:
+                errors.append(str(value) if kind == "error" else f"identification failed: {value!r}")
+        return windows, errors
+
+    def ready(self) -> list[WindowResult]:
+        """Windows finished so far (does not wait); raises the first error met."""
+        return [value for kind, value in self._raising(block=False)]
+
+    def finish(self) -> Iterator[WindowResult]:
+        """End the input, then each remaining window as soon as it is done; raises the first error met."""
+        self._put(None)
+        for _, value in self._raising(block=True):
+            yield value
+
+    def _raising(self, block: bool) -> Iterator[tuple[str, Any]]:
+        for kind, value in self._take(block):
+            if kind != "window":
+                raise value
+            yield kind, value
+
+    def abandon(self, timeout_s: float = 30.0) -> None:
+        """Stop after the current push (Ctrl-C): queued rows are dropped and the worker joined, so the process
+        never exits while the worker is inside native FFT/LAPACK code (that aborted the interpreter at shutdown)."""
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._inbox.get_nowait()
+        self.close(timeout_s)
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """End the input and join the worker (a child that does not stop in time is terminated)."""
+        with contextlib.suppress(queue.Full, ValueError, OSError):
+            self._inbox.put(None, timeout=1.0)
+        self._runner.join(timeout_s)
+        if isinstance(self._runner, mp.process.BaseProcess):
+            if self._runner.is_alive():
+                self._runner.terminate()
+                self._runner.join(2.0)
+            for q in (self._inbox, self._outbox):
+                q.close()
+                q.join_thread()
