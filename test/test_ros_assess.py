@@ -184,6 +184,8 @@ def test_shaker_log_tags_and_policies():
     assert log.tags(10.0, 90.0) == ("phase:setup",)
     assert log.tags(50.0, 150.0) == (RUNNING_TAG, "phase:setup", "phase:sine sweep")
     assert log.tags(210.0, 300.0) == ("phase:sine sweep",)
+    assert log.tags(0.0, 100.0) == ("phase:setup",)  # ends as the test starts: [start, end) saw no shaker
+    assert log.tags(200.0, 300.0) == ("phase:sine sweep",)  # starts as it stops
     assert not log.keep(log.tags(150.0, 250.0)) and log.keep(log.tags(210.0, 300.0))
     assert ShakerLog("only_running").keep((RUNNING_TAG,)) and not ShakerLog("only_running").keep(())
     assert ShakerLog().keep(())

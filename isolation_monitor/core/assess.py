@@ -434,11 +434,12 @@ class ShakerLog:
 
     @staticmethod
     def _during(log: Sequence[tuple[float, object]], start: float, end: float) -> list[object]:
-        """States in force at some time within [start, end] (the one before start counts)."""
+        """States in force at some time within [start, end) (the one before start counts; a window's end is
+        exclusive, so a state that begins exactly at `end` belongs to the next window)."""
         out = []
         for i, (t, state) in enumerate(log):
             next_t = log[i + 1][0] if i + 1 < len(log) else math.inf
-            if t <= end and next_t > start and state not in out:
+            if t < end and next_t > start and state not in out:
                 out.append(state)
         return out
 
