@@ -120,3 +120,26 @@ def measured_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz:
         raise DataError(f"band {lo}-{hi} Hz holds no spectral line at this resolution; use longer records")
     band = 10 * np.log10(max(pf[sel].sum(), tiny) / max(pb[sel].sum(), tiny))
     return MeasuredIsolation(f, ratio, (float(lo), float(hi)), float(band))
+
+
+def predicted_floor_ratio(model: RigidBodyModel, frequency_hz: np.ndarray, direction: np.ndarray | None = None,
+                          point: np.ndarray | None = None) -> np.ndarray:
+    """Floor-to-block acceleration ratio (dB) the model predicts for a shaker force along `direction` (default
+    vertical) at `point` (default: shaker_point), what `measured_isolation(..., average=True)` measures with the
+    ground still: mean over sensors of |a|² on the floor over the same on the block sensors. The floor responds
+    through `facility.foundation` (its accelerance times the force the supports transmit); DataError without one.
+    """
+    fac = model.facility
+    if fac.foundation is None:
+        raise DataError(f"{fac.name}: no foundation in the facility, so the model predicts no floor motion "
+                        f"(the floor is rigid ground)")
+    if not fac.sensors:
+        raise DataError(f"{fac.name}: no block sensors")
+    f = np.atleast_1d(np.asarray(frequency_hz, float))
+    d = np.array([0.0, 0.0, 1.0]) if direction is None else np.asarray(direction, float)
+    d = d / np.linalg.norm(d)
+    at = shaker_point(model) if point is None else np.asarray(point, float)
+    floor = fac.foundation.accelerance(f) * (model.force_transmissibility(f, at).response @ d)
+    block = np.mean([np.sum(np.abs(model.accelerance(f, at, s.position).response @ d) ** 2, axis=1)
+                     for s in fac.sensors], axis=0)
+    return 10 * np.log10(np.sum(np.abs(floor) ** 2, axis=1) / np.maximum(block, 1e-300))

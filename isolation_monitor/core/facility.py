@@ -1,4 +1,4 @@
-"""Facility description: rigid parts, spring/damper supports, accelerometers and requirements.
+"""Facility description: rigid parts, spring/damper supports, accelerometers, the foundation and requirements.
 
 Coordinates are facility-frame (right-handed, z up), SI units throughout: m, kg, kg·m², N/m, N·s/m.
 `facility_from_mapping` turns a parsed file (plain dicts and lists) into validated, immutable objects and
@@ -66,12 +66,38 @@ class Support:
 
 @dataclass(frozen=True)
 class Sensor:
-    """A triaxial accelerometer on the block; `rotation` columns are its x, y, z axes in facility axes."""
+    """A triaxial accelerometer (on the block, or on the floor for `floor_sensors`); `rotation` columns are its
+    x, y, z axes in facility axes."""
 
     name: str
     topic: str
     position: np.ndarray
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+
+@dataclass(frozen=True)
+class Foundation:
+    """The seismic foundation the supports stand on, as a rigid mass on the soil: effective `mass` (kg), and
+    `stiffness` (N/m) and `damping_ratio` per facility axis x, y, z. It moves in translation only."""
+
+    mass: float
+    stiffness: np.ndarray
+    damping_ratio: np.ndarray
+
+    @property
+    def damping(self) -> np.ndarray:
+        """Viscous damping per axis, N·s/m: c = 2 ζ √(k m)."""
+        return 2.0 * self.damping_ratio * np.sqrt(self.stiffness * self.mass)
+
+    @property
+    def natural_frequency_hz(self) -> np.ndarray:
+        """Undamped natural frequency per axis, Hz."""
+        return np.sqrt(self.stiffness / self.mass) / (2 * np.pi)
+
+    def accelerance(self, frequency_hz: np.ndarray) -> np.ndarray:
+        """Floor acceleration per unit force on the foundation, (n_f, 3) complex, m/s² per N, per axis."""
+        w = 2 * np.pi * np.asarray(frequency_hz, float)[:, None]
+        return -w * w / (self.stiffness - w * w * self.mass + 1j * w * self.damping)
 
 
 @dataclass(frozen=True)
@@ -94,6 +120,8 @@ class Facility:
     requirements: Requirements = field(default_factory=Requirements)
     gravity: float = STANDARD_GRAVITY
     source: str = "<facility>"
+    floor_sensors: tuple[Sensor, ...] = ()  # accelerometers on the floor next to the block (not on the block)
+    foundation: Foundation | None = None  # None: a rigid ground (floor sensors read the ground motion only)
 
     def support(self, name: str) -> Support:
         """The support called `name` (FacilityError if there is none)."""
@@ -111,6 +139,15 @@ class Facility:
     def sensor_names(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.sensors)
 
+    @property
+    def floor_sensor_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.floor_sensors)
+
+    @property
+    def all_sensors(self) -> tuple[Sensor, ...]:
+        """Block sensors, then floor sensors: the order of the data columns when floor channels are carried."""
+        return self.sensors + self.floor_sensors
+
     def with_supports(self, supports: Sequence[Support]) -> Facility:
         """A copy with other supports (used for fault injection and model updating)."""
         return replace(self, supports=tuple(supports))
@@ -120,22 +157,26 @@ class Facility:
         return replace(self, bodies=tuple(bodies))
 
     def transformed(self, rotation: np.ndarray, offset: np.ndarray) -> Facility:
-        """The same facility with every point mapped x -> R x + offset and every axis rotated by R."""
+        """The same facility with every point mapped x -> R x + offset and every axis rotated by R (the
+        foundation's per-axis properties stay on the facility axes)."""
         r = np.asarray(rotation, float)
         t = np.asarray(offset, float)
         bodies = tuple(replace(b, center=r @ b.center + t, inertia=r @ b.inertia @ r.T) for b in self.bodies)
         supports = tuple(replace(s, position=r @ s.position + t, rotation=r @ s.rotation) for s in self.supports)
-        sensors = tuple(replace(s, position=r @ s.position + t, rotation=r @ s.rotation) for s in self.sensors)
-        return replace(self, bodies=bodies, supports=supports, sensors=sensors)
+        sensors, floor = (tuple(replace(s, position=r @ s.position + t, rotation=r @ s.rotation) for s in group)
+                          for group in (self.sensors, self.floor_sensors))
+        return replace(self, bodies=bodies, supports=supports, sensors=sensors, floor_sensors=floor)
 
 
 # --------------------------------------------------------------------------------------------------------
 # Parsing and validation of a plain mapping (from YAML or JSON)
 
-_TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "requirements", "gravity")
+_TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "floor_sensors", "foundation", "requirements",
+             "gravity")
 _BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "orientation_deg", "note")
 _SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
 _SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
+_FOUNDATION_KEYS = ("mass", "stiffness", "damping_ratio", "note")
 TOP_LEVEL = "top level"  # the key path reported for problems with the file as a whole
 
 
@@ -301,12 +342,34 @@ def _requirements(p: _Parser, item: Any) -> Requirements:
     return req
 
 
+def _foundation(p: _Parser, item: Any) -> Foundation:
+    item = p.mapping(item, "foundation", _FOUNDATION_KEYS, ("mass", "stiffness"))
+    mass = p.number(item["mass"], "foundation.mass", positive=True)
+    stiffness = p.vector(item["stiffness"], "foundation.stiffness", positive=True)
+    zeta = (p.vector(item["damping_ratio"], "foundation.damping_ratio", nonnegative=True)
+            if "damping_ratio" in item else np.zeros(3))
+    for a, z in enumerate(zeta):
+        if z >= 1:
+            raise p.fail(f"foundation.damping_ratio[{a}]", f"must be below 1 (an oscillating foundation), got {z:g}")
+    return Foundation(mass=mass, stiffness=stiffness, damping_ratio=zeta)
+
+
 def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> None:
     seen: dict[str, int] = {}
     for i, n in enumerate(names):
         if n in seen:
             raise p.fail(f"{key}[{i}].{what}", f"duplicate {what} {n!r} (also {key}[{seen[n]}])")
         seen[n] = i
+
+
+def _distinct(p: _Parser, sensors: Sequence[Sensor], floor: Sequence[Sensor]) -> None:
+    """A floor sensor shares neither name nor topic with a block sensor (data and topics are keyed by both)."""
+    for what in ("name", "topic"):
+        block = {getattr(s, what): i for i, s in enumerate(sensors)}
+        for i, s in enumerate(floor):
+            if getattr(s, what) in block:
+                raise p.fail(f"floor_sensors[{i}].{what}", f"{what} {getattr(s, what)!r} is also that of "
+                                                           f"sensors[{block[getattr(s, what)]}] (on the block)")
 
 
 def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
@@ -322,8 +385,9 @@ def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
 def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     """Validate a parsed facility file and build the `Facility`; raises `FacilityError` on the first problem.
 
-    Checks go in file order (name, bodies, supports, sensors, requirements, gravity), each list item by item,
-    then the checks that need the whole model (inertia, unrestrained motions, observability).
+    Checks go in file order (name, bodies, supports, sensors, floor_sensors, requirements, gravity, foundation),
+    each list item by item, then the checks that need the whole model (inertia, unrestrained motions,
+    observability).
     """
     p = _Parser(source)
     data = p.mapping(data, TOP_LEVEL, _TOP_KEYS, ("name", "bodies", "supports", "sensors"))
@@ -334,6 +398,13 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     supports = _items(p, data, "supports", _support)
     sensors = _items(p, data, "sensors", _sensor)
     _unique(p, [s.topic for s in sensors], "sensors", "topic")
+    floor: tuple[Sensor, ...] = ()
+    if "floor_sensors" in data:
+        raw = p.sequence(data["floor_sensors"], "floor_sensors")
+        floor = tuple(_sensor(p, item, f"floor_sensors[{i}]") for i, item in enumerate(raw))
+        _unique(p, [s.name for s in floor], "floor_sensors")
+        _unique(p, [s.topic for s in floor], "floor_sensors", "topic")
+        _distinct(p, sensors, floor)
     facility = Facility(
         name=name,
         bodies=bodies,
@@ -342,6 +413,8 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
         requirements=_requirements(p, data.get("requirements", {})),
         gravity=p.number(data["gravity"], "gravity", positive=True) if "gravity" in data else STANDARD_GRAVITY,
         source=source,
+        floor_sensors=floor,
+        foundation=_foundation(p, data["foundation"]) if "foundation" in data else None,
     )
     check_physics(facility)
     return facility

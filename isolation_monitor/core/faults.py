@@ -9,8 +9,8 @@ Structural faults change the model, so the ground truth is the modes after them:
                           ("short circuit"); at = x/y/z in facility coordinates or a support or sensor name
     payload:mass=2000,at=2/0/4.5[,box=1/1/1]   a body added (kg, m; box gives its inertia, else a point mass)
     move:body=slip_table,by=7/0/0              a body moved by a vector, or to=x/y/z
-Sensor faults change what a sensor reports; `axis=x|y|z|xy|...` (default all), `from=S`, `to=S` (seconds)
-limit them:
+Sensor faults (of a block or a floor sensor) change what a sensor reports; `axis=x|y|z|xy|...` (default
+all), `from=S`, `to=S` (seconds) limit them:
     A3:dead               reads exactly 0           A3:stuck        holds the reading at onset
     A3:gain=0.8           scales the reading        A3:flip         polarity reversed
     A3:bias=0.002         adds m/s²                 A3:drift=1e-5   adds m/s² per second since onset
@@ -288,15 +288,16 @@ def parse_fault(spec: str, facility: Facility) -> Fault:
     if p.target == "move":
         return _move(p, facility)
     is_support = p.target in facility.support_names
-    is_sensor = p.target in facility.sensor_names
+    is_sensor = p.target in facility.sensor_names or p.target in facility.floor_sensor_names
     if is_support and is_sensor:
         raise p.fail(f"{p.target!r} names both a support and a sensor")
     if is_support:
         return _support_fault(p)
     if is_sensor:
         return _sensor_fault(p)
+    sensors = ", ".join(facility.sensor_names + facility.floor_sensor_names)
     raise p.fail(f"unknown target {p.target!r}; expected a support ({facility.support_names[0]}...), a sensor "
-                 f"({', '.join(facility.sensor_names)}) or one of {', '.join(_RESERVED)}")
+                 f"({sensors}) or one of {', '.join(_RESERVED)}")
 
 
 def parse_faults(specs: Sequence[str], facility: Facility) -> tuple[Fault, ...]:
@@ -374,12 +375,13 @@ class _Bursts:
 
 class SensorFaultInjector:
     """Applies sensor and message faults to successive output chunks (stateful: stuck values, bursts, held-back
-    messages), deterministic for a seed whatever the chunking."""
+    messages), deterministic for a seed whatever the chunking. It serves the sensors `names` (the data columns,
+    in order: the block sensors, or the floor sensors) and ignores faults of other sensors."""
 
-    def __init__(self, faults: Sequence[Fault], facility: Facility, fs: float, rest: np.ndarray,
+    def __init__(self, faults: Sequence[Fault], names: Sequence[str], fs: float, rest: np.ndarray,
                  seed: np.random.SeedSequence) -> None:
-        self.faults = tuple(f for f in faults if isinstance(f, SensorFault))
-        self.names = facility.sensor_names
+        self.names = tuple(names)
+        self.faults = tuple(f for f in faults if isinstance(f, SensorFault) and f.sensor in self.names)
         self.fs = fs
         self.rest = np.asarray(rest, float)
         seqs = seed.spawn(len(self.faults))

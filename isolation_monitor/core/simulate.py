@@ -8,6 +8,14 @@ recursion per mode, which streams with constant memory. The block's absolute acc
 q̈ + G a_g = M⁻¹ (F − K q − C q̇); each sensor reads its specific force R_sᵀ (a_point + g e_z) (REP-145: +g on z
 at rest), plus white sensor noise. The internal rate is an integer multiple of the output rate; a linear-phase
 FIR anti-alias filter (group delay compensated, as in delta-sigma accelerometers) runs before decimation.
+
+Floor sensors (`facility.floor_sensors`) read the ground acceleration plus, with a `facility.foundation`, the
+foundation's response to the force the supports pass into it, F_t = (K q + C q̇)[:3]:
+    m_f d̈ + c_f ḋ + k_f d = F_t,   floor acceleration = a_g + d̈   (per facility axis).
+The coupling is one-way: the foundation's motion d is not fed back into the block (valid while the foundation is
+much heavier than the block). The foundation states join the same exact ZOH discretisation (its rows of the
+augmented matrix exponential), so the floor is exact too; the block's outputs are computed exactly as without
+floor sensors (bit-identical), and the floor noise and faults draw from their own random streams.
 """
 
 from __future__ import annotations
@@ -214,33 +222,47 @@ class SensorNoise:
 
 @dataclass(frozen=True)
 class SimChunk:
-    """A block of consecutive output samples: times t (n,), specific force data (n, 3·n_sensors) in each
-    sensor's axes, sensor-major columns, NaN where a message is missing; `published` holds each sensor's
-    messages (send time, header stamp, xyz) when message faults make them differ from the rows."""
+    """A block of consecutive output samples: times t (n,), specific force data (n, 3·n_sensors) of the block
+    sensors in each sensor's axes, sensor-major columns, NaN where a message is missing; `published` holds each
+    sensor's messages (send time, header stamp, xyz) when message faults make them differ from the rows.
+    `floor` (n, 3·n_floor_sensors) is the same for the facility's floor sensors (None when it has none), with
+    `floor_published` likewise; `data` never holds floor channels."""
 
     t: np.ndarray
     data: np.ndarray
     published: tuple[SensorMessages, ...] | None = None
+    floor: np.ndarray | None = None
+    floor_published: tuple[SensorMessages, ...] | None = None
 
     @property
     def n_sensors(self) -> int:
         return self.data.shape[1] // 3
 
+    @property
+    def n_floor_sensors(self) -> int:
+        return 0 if self.floor is None else self.floor.shape[1] // 3
+
     def messages(self, sensor: int) -> SensorMessages:
-        """What sensor number `sensor` publishes in this chunk, in publication order."""
-        if self.published is not None:
-            return self.published[sensor]
-        return SensorMessages(self.t, self.t, self.data[:, 3 * sensor:3 * sensor + 3])
+        """What sensor number `sensor` publishes in this chunk, in publication order; numbers from n_sensors on
+        are the floor sensors (the order of `facility.all_sensors`)."""
+        data, published, k = self.data, self.published, sensor
+        if sensor >= self.n_sensors:
+            data, published, k = self.floor, self.floor_published, sensor - self.n_sensors
+        if published is not None:
+            return published[k]
+        return SensorMessages(self.t, self.t, data[:, 3 * k:3 * k + 3])
 
 
 @dataclass(frozen=True)
 class SimRecord:
-    """A whole simulated record (for tests and short runs): t (n,), data (n, 3·n_sensors), ground truth modes."""
+    """A whole simulated record (for tests and short runs): t (n,), data (n, 3·n_sensors), ground truth modes,
+    and the floor sensors' data (n, 3·n_floor_sensors) if the facility has any."""
 
     t: np.ndarray
     data: np.ndarray
     truth: list[Mode]
     fs: float
+    floor: np.ndarray | None = None
 
 
 def _design_anti_alias(fs: float, oversample: int) -> np.ndarray:
@@ -299,7 +321,7 @@ class Simulator:
         self.nominal_model = model
         self.faults = tuple(faults)
         unknown = sorted({f.sensor for f in self.faults if isinstance(f, SensorFault)}
-                         - set(model.facility.sensor_names))
+                         - set(model.facility.sensor_names) - set(model.facility.floor_sensor_names))
         if unknown:
             raise ConfigError(f"faults name sensors the facility does not have: {', '.join(unknown)}")
         if any(isinstance(f, STRUCTURAL) for f in self.faults):
@@ -333,16 +355,20 @@ class Simulator:
         self._rng_ambient = np.random.default_rng(a_seq)
         self._rng_shaker = np.random.default_rng(s_seq)
         self._rng_noise = np.random.default_rng(n_seq)
+        floor_seq = seq.spawn(1)[0]  # spawned after the others, so block outputs do not depend on the floor
 
         self._setup_dynamics(initial_state)
         self._setup_inputs()
         self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
-        self._injector = SensorFaultInjector(self.faults, model.facility, self.fs, self._gravity, fault_seq)
+        self._injector = SensorFaultInjector(self.faults, model.facility.sensor_names, self.fs, self._gravity,
+                                             fault_seq)
+        self._floor = _FloorModel(self, floor_seq) if model.facility.floor_sensors else None
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
         self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
+        self._fbuf = np.zeros((0, 3 * len(model.facility.floor_sensors)))  # the same for the floor sensors
         self._buf_start = self._next_i
         self._next_j = 0  # next output sample index
 
@@ -405,6 +431,8 @@ class Simulator:
         if x0.shape != (12,):
             raise ConfigError(f"initial_state must be 12 numbers (q, q̇), got shape {x0.shape}")
         self._z = (vinv @ x0)[keep].astype(complex)
+        self._state_out = vec[:, keep] * weight  # x = Re(state_out z): the real state (q, q̇) for the floor model
+        self._aug_inputs = (a, b, h)
 
     def _tilt_rows(self) -> np.ndarray:
         """Rows adding −g (θ × e_z) in each sensor's axes: a block tilted by θ shows gravity on x and y."""
@@ -474,8 +502,9 @@ class Simulator:
                 u[:, 3:] += sh.force(tt)[:, None] * self._shaker_gen
         return held, start
 
-    def _advance_internal(self, n: int) -> np.ndarray:
-        """Simulate n internal steps; returns the block accelerations at the sensors (n, 3·n_sensors)."""
+    def _advance_internal(self, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Simulate n internal steps; returns the block accelerations at the sensors (n, 3·n_sensors) and the
+        floor accelerations at the floor sensors (n, 3·n_floor_sensors; None without floor sensors)."""
         u, u_now = self._inputs(self._next_i, n)
         # Complex drive of each modal recursion. Products of tall, thin matrices go through einsum, not BLAS:
         # multithreaded BLAS on such shapes is up to 10x slower on a busy machine.
@@ -490,37 +519,52 @@ class Simulator:
             z[1:, k] = s[:-1]
             self._z[k] = s[-1]
         self._next_i += n
-        return _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
+        block = _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
+        floor = None if self._floor is None else self._floor.advance(z, u, u_now)
+        return block, floor
+
+    def _fir(self, buf: np.ndarray, start: int, n: int) -> np.ndarray:
+        """Anti-alias filter and decimate: n output samples from internal-rate rows buf[start:]."""
+        win = np.lib.stride_tricks.sliding_window_view(buf[start:], self._taps.size, axis=0)
+        return np.einsum("jcl,l->jc", win[::self.oversample][:n], self._taps[::-1])
 
     def step(self, n: int) -> SimChunk:
         """The next n output samples (n ≥ 0)."""
         if n < 0:
             raise ConfigError(f"number of samples must be >= 0, got {n}")
         j = self._next_j + np.arange(n)
+        floor_dyn = np.zeros((0, self._fbuf.shape[1]))
         if n:
             need_last = (j[-1]) * self.oversample + self._delay  # last internal index the FIR needs
             m = need_last + 1 - self._next_i
             if m > 0:
-                self._ybuf = np.concatenate([self._ybuf, self._advance_internal(m)])
+                block, floor = self._advance_internal(m)
+                self._ybuf = np.concatenate([self._ybuf, block])
+                if floor is not None:
+                    self._fbuf = np.concatenate([self._fbuf, floor])
             start = j[0] * self.oversample - self._delay - self._buf_start
-            win = np.lib.stride_tricks.sliding_window_view(self._ybuf[start:], self._taps.size, axis=0)
-            dyn = np.einsum("jcl,l->jc", win[::self.oversample][:n], self._taps[::-1])
+            dyn = self._fir(self._ybuf, start, n)
+            if self._floor is not None:
+                floor_dyn = self._fir(self._fbuf, start, n)
             drop = (j[-1] + 1) * self.oversample - self._delay - self._buf_start
             self._ybuf = self._ybuf[drop:]
+            self._fbuf = self._fbuf[drop:]
             self._buf_start += drop
         else:
             dyn = np.zeros((0, self.n_channels))
         self._next_j += n
+        floor_data, floor_published = (self._floor.outputs(j / self.fs, floor_dyn) if self._floor is not None
+                                       else (None, None))
         data = dyn + self._gravity
         if self.noise.asd > 0:
             data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
         t = j / self.fs
         if self._injector.active:
             data, published = self._injector.apply(t, data, self.noise.resolution)
-            return SimChunk(t=t, data=data, published=published)
+            return SimChunk(t=t, data=data, published=published, floor=floor_data, floor_published=floor_published)
         if self.noise.resolution > 0:
             data = np.round(data / self.noise.resolution) * self.noise.resolution
-        return SimChunk(t=t, data=data)
+        return SimChunk(t=t, data=data, floor=floor_data, floor_published=floor_published)
 
     def chunks(self, duration_s: float, chunk_s: float = 10.0) -> Iterator[SimChunk]:
         """Yield chunks of `chunk_s` (the last one shorter) until `duration_s` of output has been produced."""
@@ -578,6 +622,86 @@ class Simulator:
         return out
 
 
+class _FloorModel:
+    """The floor sensors of a `Simulator`: foundation dynamics driven by the support forces (one-way coupled, see
+    the module docstring), the sensors' own axes, gravity, noise and faults. Streams with its own state."""
+
+    def __init__(self, sim: Simulator, seed: np.random.SeedSequence) -> None:
+        fac = sim.model.facility
+        self.fs = sim.fs
+        self.noise = sim.noise
+        self.rot = np.vstack([s.rotation.T for s in fac.floor_sensors])  # (3 n_f, 3) facility -> sensor axes
+        self.rest = self.rot @ np.array([0.0, 0.0, fac.gravity])
+        noise_seq, fault_seq = seed.spawn(2)
+        self._rng_noise = np.random.default_rng(noise_seq)
+        self._injector = SensorFaultInjector(sim.faults, fac.floor_sensor_names, sim.fs, self.rest, fault_seq)
+        self.foundation = fac.foundation
+        if self.foundation is not None:
+            self._setup(sim)
+
+    def _setup(self, sim: Simulator) -> None:
+        """Exact ZOH rows of the foundation in the augmented system (block x, foundation x_f, inputs u), and its
+        per-axis modal basis (eigenvectors [1, λ] of each axis' 2x2 system, so equal axes never mix)."""
+        fd, m = self.foundation, sim.model
+        a, b, h = sim._aug_inputs
+        kt = np.hstack([m.K[:3], m.C[:3]])  # (3, 12): force into the foundation from the block state
+        a_f = np.block([[np.zeros((3, 3)), np.eye(3)], [-np.diag(fd.stiffness), -np.diag(fd.damping)]]) / np.r_[
+            np.ones(3), np.full(3, fd.mass)][:, None]
+        b_f = np.vstack([np.zeros((3, 3)), np.eye(3) / fd.mass])
+        n_u = b.shape[1]
+        aug = np.zeros((18 + n_u, 18 + n_u))
+        aug[:12, :12] = a * h
+        aug[:12, 18:] = b * h
+        aug[12:18, :12] = b_f @ kt * h
+        aug[12:18, 12:18] = a_f * h
+        phi = scipy.linalg.expm(aug)
+        w = np.sqrt(fd.stiffness / fd.mass)
+        lam = -fd.damping_ratio * w + 1j * w * np.sqrt(1.0 - fd.damping_ratio ** 2)
+        vec = np.zeros((6, 6), complex)
+        for ax in range(3):
+            vec[ax, 2 * ax] = vec[ax, 2 * ax + 1] = 1.0
+            vec[3 + ax, 2 * ax], vec[3 + ax, 2 * ax + 1] = lam[ax], np.conj(lam[ax])
+        vinv = np.linalg.inv(vec)[0::2]  # rows of the kept (+iω) modes
+        self._mu = np.exp(lam * h)
+        self._from_state = vinv @ phi[12:18, :12]  # (3, 12) modal drive per real block state
+        self._from_input = vinv @ phi[12:18, 18:]  # (3, n_u) modal drive per held input
+        self._out = (np.hstack([np.diag(fd.stiffness), np.diag(fd.damping)]) / fd.mass) @ vec[:, 0::2] * 2.0
+        self._force = kt / fd.mass  # (3, 12)
+        self._state_out = sim._state_out
+        self._y = np.zeros(3, complex)
+
+    def advance(self, z: np.ndarray, u: np.ndarray, u_now: np.ndarray) -> np.ndarray:
+        """Floor accelerations at the floor sensors (n, 3 n_f), sensor axes, for internal steps whose block modal
+        states are z (n, modes), held inputs u and step-start inputs u_now (n, 9)."""
+        acc = u_now[:, :3].copy()  # the ground
+        if self.foundation is not None:
+            so = self._state_out
+            x = _tall(z.real, so.real) - _tall(z.imag, so.imag)  # (n, 12) real block state
+            drive = np.empty((x.shape[0], 3), complex)
+            drive.real = _tall(x, self._from_state.real) + _tall(u, self._from_input.real)
+            drive.imag = _tall(x, self._from_state.imag) + _tall(u, self._from_input.imag)
+            y = np.empty_like(drive)
+            for k, mu in enumerate(self._mu):
+                s, _ = scipy.signal.lfilter([1.0], [1.0, -mu], drive[:, k], zi=[mu * self._y[k]])
+                y[0, k] = self._y[k]
+                y[1:, k] = s[:-1]
+                self._y[k] = s[-1]
+            acc += _tall(x, self._force) - (_tall(y.real, self._out.real) - _tall(y.imag, self._out.imag))
+        return _tall(acc, self.rot)
+
+    def outputs(self, t: np.ndarray, dyn: np.ndarray) -> tuple[np.ndarray, tuple[SensorMessages, ...] | None]:
+        """Specific force of the floor sensors at output times t from the filtered accelerations `dyn`: gravity,
+        noise, faults and ADC resolution, as for the block sensors."""
+        data = dyn + self.rest
+        if self.noise.asd > 0:
+            data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
+        if self._injector.active:
+            return self._injector.apply(t, data, self.noise.resolution)
+        if self.noise.resolution > 0:
+            data = np.round(data / self.noise.resolution) * self.noise.resolution
+        return data, None
+
+
 def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excitation: Excitation | None = None,
              noise: SensorNoise | None = None, seed: int = 0, **kwargs) -> SimRecord:
     """Simulate a whole record in memory (tests, short runs); keyword arguments go to `Simulator`."""
@@ -585,7 +709,11 @@ def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excita
     parts = list(sim.chunks(duration_s, chunk_s=max(1.0, min(60.0, duration_s))))
     t = np.concatenate([p.t for p in parts]) if parts else np.zeros(0)
     data = np.concatenate([p.data for p in parts]) if parts else np.zeros((0, sim.n_channels))
-    return SimRecord(t=t, data=data, truth=sim.truth, fs=sim.fs)
+    floor = None
+    if model.facility.floor_sensors:
+        floor = (np.concatenate([p.floor for p in parts]) if parts
+                 else np.zeros((0, 3 * len(model.facility.floor_sensors))))
+    return SimRecord(t=t, data=data, truth=sim.truth, fs=sim.fs, floor=floor)
 
 
 __all__ = ["MICRO_G", "AmbientLoad", "Excitation", "GroundMotion", "SensorNoise", "Shaker", "SimChunk",
