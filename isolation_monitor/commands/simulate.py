@@ -13,7 +13,8 @@ HELP = "simulate the block's accelerometers into a rosbag2 bag (known modes, opt
 DESCRIPTION = f"""\
 Simulate the facility's accelerometers (exact integration of the 6-DOF model, paper Eq. 11) under ambient
 ground motion and loads (default mix excites all six modes, block rms ~5e-4 m/s²), optionally a shaker, and
-write a rosbag2 recording: sensor_msgs/Imu on each sensor's topic, plus the ground truth (modes after faults,
+write a rosbag2 recording: sensor_msgs/Imu on each sensor's topic (and on each floor sensor's, when the
+facility has floor_sensors), plus the ground truth (modes after faults,
 fault list, settings) as JSON on /isolation_monitor/sim_truth and in BAG.truth.json beside the bag.
 
 Faults (--fault, repeatable, combinable):
@@ -111,7 +112,8 @@ def run(args: argparse.Namespace) -> int:
               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]") as bar:
         doc = write_simulation(sim, args.out, args.duration, storage=storage, chunk_s=args.chunk,
                                start_ns=start_ns, force=args.force, progress=bar.update)
-    print(f"wrote {args.out}: {len(facility.sensors)} sensors x {round(args.duration * args.rate)} samples "
+    floor = f" + {len(facility.floor_sensors)} floor sensors" if facility.floor_sensors else ""
+    print(f"wrote {args.out}: {len(facility.sensors)} sensors{floor} x {round(args.duration * args.rate)} samples "
           f"at {args.rate:g} Hz ({storage})")
     for m in doc["truth_modes"]:
         print(f"  mode {m['index']}: {m['frequency_hz']:.4f} Hz  zeta {100 * m['damping_ratio']:.2f} %  "

@@ -3,18 +3,28 @@
 Predicted: the total force the supports pass into the foundation per unit shaker force (model.force_transmissibility,
 Eq. 11 in the frequency domain), per force direction, in dB, against `requirements.transmissibility_db` over
 `requirements.test_band_hz`. Measured: the floor's acceleration relative to the block's, from Welch spectra of
-the two records, in dB (negative = the floor moves less than the block = isolation).
+the two records, in dB (negative = the floor moves less than the block = isolation): the paper's second
+requirement, "isolation better than −20 dB at 1 m from the test system", read at floor sensors 1 m from the block.
+A measured ratio judges the isolation only while the shaker runs; without it the floor and the block move with the
+ambient ground and the ratio says nothing about the isolation of the test forces (reported, never graded).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
 
+from .assess import PREFIX, RUNNING_TAG, Status
 from .errors import DataError
+from .facility import Requirements
 from .model import RigidBodyModel
+from .results import Level, WindowResult
+
+EFFECTIVENESS_STATUS_NAME = f"{PREFIX}: isolation effectiveness"
+MAX_GAP_FRACTION = 0.05  # a channel missing more of a window than this is left out of the measured ratio
 
 
 @dataclass(frozen=True)
@@ -78,23 +88,46 @@ def predicted_isolation(model: RigidBodyModel, point: np.ndarray | None = None, 
 
 @dataclass(frozen=True)
 class MeasuredIsolation:
-    """Floor-to-block acceleration ratio from data, per frequency (dB) and its power average over a band."""
+    """Floor-to-block acceleration ratio from data, per frequency (dB) and its power average over a band;
+    `block_sensors` / `floor_sensors` name the sensors it was measured with (empty when not recorded)."""
 
     frequency_hz: np.ndarray
     ratio_db: np.ndarray  # (n_f,)
     band_hz: tuple[float, float]
     band_db: float
+    block_sensors: tuple[str, ...] = ()
+    floor_sensors: tuple[str, ...] = ()
 
-    def to_dict(self) -> dict:
-        return {"band_hz": list(self.band_hz), "band_db": round(self.band_db, 2)}
+    def in_band(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frequency Hz, ratio dB) of the spectral lines inside `band_hz`."""
+        sel = (self.frequency_hz >= self.band_hz[0]) & (self.frequency_hz <= self.band_hz[1])
+        return self.frequency_hz[sel], self.ratio_db[sel]
+
+    def to_dict(self, spectrum: bool = False) -> dict:
+        """JSON-ready; with `spectrum`, the in-band lines as `frequency_hz` and `ratio_db` lists."""
+        out = {"band_hz": list(self.band_hz), "band_db": round(self.band_db, 2),
+               "block_sensors": list(self.block_sensors), "floor_sensors": list(self.floor_sensors)}
+        if spectrum:
+            f, r = self.in_band()
+            out.update(frequency_hz=[round(float(x), 4) for x in f], ratio_db=[round(float(x), 2) for x in r])
+        return out
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> MeasuredIsolation:
+        """Inverse of `to_dict(spectrum=True)` (KeyError/TypeError/ValueError on a malformed document)."""
+        lo, hi = (float(x) for x in doc["band_hz"])
+        return cls(np.asarray(doc.get("frequency_hz", ()), float), np.asarray(doc.get("ratio_db", ()), float),
+                   (lo, hi), float(doc["band_db"]), tuple(doc.get("block_sensors", ())),
+                   tuple(doc.get("floor_sensors", ())))
 
 
 def measured_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz: tuple[float, float] | None = None,
-                       segment_s: float | None = None) -> MeasuredIsolation:
+                       segment_s: float | None = None, *, average: bool = False) -> MeasuredIsolation:
     """Ratio (dB) of floor to block acceleration from records (samples, channels) sampled at `fs`.
 
-    Spectra are Welch PSDs summed over channels (so any number of axes or sensors per side works); the band value
-    is 10 log10 of the ratio of the powers integrated over `band_hz` (default: 5 Hz to 0.4 fs).
+    Spectra are Welch PSDs summed over channels (so any number of axes or sensors per side works), or with
+    `average` the mean over channels (so 4 block and 2 floor sensors compare like for like); the band value is
+    10 log10 of the ratio of the powers integrated over `band_hz` (default: 5 Hz to 0.4 fs).
     """
     block = np.atleast_2d(np.asarray(block, float).T).T
     floor = np.atleast_2d(np.asarray(floor, float).T).T
@@ -110,9 +143,11 @@ def measured_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz:
     lo, hi = band_hz if band_hz is not None else (5.0, 0.4 * fs)
     if not 0 <= lo < hi <= fs / 2:
         raise DataError(f"band {lo}-{hi} Hz must lie within 0-{fs / 2} Hz (half the sampling rate)")
-    f, pb = scipy.signal.welch(block, fs=fs, nperseg=nper, axis=0, detrend="linear")
-    _, pf = scipy.signal.welch(floor, fs=fs, nperseg=nper, axis=0, detrend="linear")
-    pb, pf = pb.sum(axis=1), pf.sum(axis=1)
+    # Mean removed per segment: scipy's per-segment linear detrend costs 30x more (2.6 s vs 0.07 s for a 600 s
+    # window of 12 channels at 200 Hz), and a residual trend leaks only into the lowest lines, far below the band.
+    f, pb = scipy.signal.welch(block, fs=fs, nperseg=nper, axis=0, detrend="constant")
+    _, pf = scipy.signal.welch(floor, fs=fs, nperseg=nper, axis=0, detrend="constant")
+    pb, pf = (pb.mean(axis=1), pf.mean(axis=1)) if average else (pb.sum(axis=1), pf.sum(axis=1))
     tiny = 1e-300
     ratio = 10 * np.log10(np.maximum(pf, tiny) / np.maximum(pb, tiny))
     sel = (f >= lo) & (f <= hi)
@@ -143,3 +178,133 @@ def predicted_floor_ratio(model: RigidBodyModel, frequency_hz: np.ndarray, direc
     block = np.mean([np.sum(np.abs(model.accelerance(f, at, s.position).response @ d) ** 2, axis=1)
                      for s in fac.sensors], axis=0)
     return 10 * np.log10(np.sum(np.abs(floor) ** 2, axis=1) / np.maximum(block, 1e-300))
+
+
+def isolation_band(requirements: Requirements, fs: float) -> tuple[float, float] | None:
+    """The part of `requirements.test_band_hz` a record at `fs` can measure (up to 0.4 fs, below the sensors'
+    anti-alias roll-off); None when none of it can."""
+    lo, hi = requirements.test_band_hz
+    hi = min(hi, 0.4 * fs)
+    return (float(lo), float(hi)) if lo < hi else None
+
+
+def _usable(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Columns missing at most MAX_GAP_FRACTION of their samples, gaps filled by linear interpolation, and the
+    mask of the columns kept."""
+    finite = np.isfinite(x)
+    keep = finite.mean(axis=0) >= 1.0 - MAX_GAP_FRACTION
+    out = x[:, keep].copy()
+    idx = np.arange(x.shape[0])
+    for c, ok in enumerate(finite[:, keep].T):
+        if not ok.all():
+            out[:, c] = np.interp(idx, idx[ok], out[ok, c])
+    return out, keep
+
+
+def window_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz: tuple[float, float] | None,
+                     block_names: Sequence[str], floor_names: Sequence[str],
+                     block_used: Sequence[bool] | None = None) -> MeasuredIsolation | None:
+    """The measured ratio of one analysis window: block (n, 3·n_block) and floor (n, 3·n_floor) rows with NaN where
+    samples are missing; sensors with more than 5 % missing, and block sensors the identification did not use
+    (`block_used`, e.g. dead or flipped), are left out. Mean over channels per side. None when not measurable."""
+    if band_hz is None or block.shape[0] < 16:
+        return None
+    used = np.ones(len(block_names), bool) if block_used is None else np.asarray(block_used, bool)
+    if used.any():
+        block = block[:, np.repeat(used, 3)]
+        block_names = [n for n, u in zip(block_names, used, strict=True) if u]
+    b, kb = _usable(block)
+    f, kf = _usable(floor)
+    if not b.shape[1] or not f.shape[1]:
+        return None
+    names_b = tuple(n for i, n in enumerate(block_names) if kb[3 * i:3 * i + 3].any())
+    names_f = tuple(n for i, n in enumerate(floor_names) if kf[3 * i:3 * i + 3].any())
+    try:
+        m = measured_isolation(b, f, fs, band_hz, average=True)
+    except DataError:
+        return None
+    return MeasuredIsolation(m.frequency_hz, m.ratio_db, m.band_hz, m.band_db, names_b, names_f)
+
+
+def shaker_ran(window: WindowResult) -> bool:
+    """Whether the shaker ran during the window (the tag the drivers add from /shaker/running)."""
+    return RUNNING_TAG in window.tags
+
+
+def meets_requirement(window: WindowResult, requirement_db: float) -> bool | None:
+    """Measured band ratio at or below the requirement, judged only for a shaker-on window (None otherwise)."""
+    if window.isolation is None or not shaker_ran(window):
+        return None
+    return window.isolation.band_db <= requirement_db
+
+
+def effectiveness_status(model: RigidBodyModel, latest: WindowResult | None, tested: WindowResult | None,
+                         hardware_id: str, predicted: PredictedIsolation | None = None) -> Status:
+    """The `isolation_monitor: isolation effectiveness` status: WARN when the latest shaker-on window (`tested`)
+    measured a band ratio above the requirement, else OK, saying whether the ratio is from a test, ambient only
+    (`latest` without the shaker) or not measured; predicted worst transmissibility in the values."""
+    fac = model.facility
+    req = fac.requirements.transmissibility_db
+    pred = predicted_isolation(model) if predicted is None else predicted
+    values = {"requirement (dB)": f"{req:g}", "predicted worst (dB)": f"{pred.worst_db:.1f}",
+              "predicted worst at (Hz)": f"{pred.worst_frequency_hz:.3g}",
+              "floor sensors": ", ".join(fac.floor_sensor_names) or "none"}
+    if not fac.floor_sensors:
+        return Status(EFFECTIVENESS_STATUS_NAME, Level.OK, f"not measured (no floor sensors configured); predicted "
+                      f"worst {pred.worst_db:.1f} dB", hardware_id, values)
+    level, parts = Level.OK, []
+    if tested is not None and tested.isolation is not None:
+        iso = tested.isolation
+        ok = iso.band_db <= req
+        values.update({"measured (dB)": f"{iso.band_db:.1f}", "measured band (Hz)": _band_text(iso.band_hz),
+                       "measured window end (s)": f"{tested.end_s:.1f}"})
+        level = Level.OK if ok else Level.WARN
+        parts.append(f"shaker test: floor/block {iso.band_db:.1f} dB over {_band_text(iso.band_hz)} Hz, "
+                     f"{'meets' if ok else 'misses'} {req:g} dB")
+    if latest is not None and latest is not tested and latest.isolation is not None and not shaker_ran(latest):
+        values["ambient (dB)"] = f"{latest.isolation.band_db:.1f}"
+        parts.append(f"latest window ambient (shaker off): {latest.isolation.band_db:.1f} dB, not graded")
+    if not parts:
+        parts.append("not measured yet (no window with floor data)" if latest is None or latest.isolation is None
+                     else "ambient only so far (shaker off): not graded")
+    return Status(EFFECTIVENESS_STATUS_NAME, level, "; ".join(parts), hardware_id, values)
+
+
+def _band_text(band: tuple[float, float]) -> str:
+    return f"{band[0]:g}-{band[1]:g}"
+
+
+def effectiveness_summary(model: RigidBodyModel, windows: Sequence[WindowResult]) -> dict:
+    """The `analyze --json` "effectiveness" entry: predicted (from predicted_isolation), and measured per window
+    (tagged with the shaker state) with a summary; `meets_requirement` only from shaker-on windows (None
+    without any)."""
+    fac = model.facility
+    req = fac.requirements.transmissibility_db
+    out: dict = {"requirement_db": req, "predicted": predicted_isolation(model).to_dict(),
+                 "floor_sensors": list(fac.floor_sensor_names), "measured": None}
+    if not fac.floor_sensors:
+        return out
+    rows, tested, ambient = [], [], []
+    for w in windows:
+        if w.isolation is None:
+            rows.append({"start_s": w.start_s, "end_s": w.end_s, "shaker": _state(w), "band_db": None,
+                         "meets_requirement": None})
+            continue
+        (tested if shaker_ran(w) else ambient).append(w.isolation.band_db)
+        rows.append({"start_s": w.start_s, "end_s": w.end_s, "shaker": _state(w), **w.isolation.to_dict(),
+                     "meets_requirement": meets_requirement(w, req)})
+    summary = {"windows_measured": len(tested) + len(ambient), "shaker_windows": len(tested),
+               "ambient_windows": len(ambient),
+               "shaker_band_db_median": _median(tested), "shaker_band_db_worst": max(tested) if tested else None,
+               "ambient_band_db_median": _median(ambient),
+               "meets_requirement": (max(tested) <= req) if tested else None}
+    out["measured"] = {"windows": rows, "summary": summary}
+    return out
+
+
+def _state(w: WindowResult) -> str:
+    return "running" if shaker_ran(w) else "ambient"
+
+
+def _median(values: Sequence[float]) -> float | None:
+    return round(float(np.median(values)), 2) if values else None

@@ -4,6 +4,10 @@ Per window: preprocessing and the rigid-body projection (core/preprocess.py), SS
 selection and jackknife uncertainties (core/ssi.py), and an EFDD cross-check (core/efdd.py). `push` takes rows
 in any chunking and returns exactly the windows a single call with the whole record would return; it keeps at
 most one window of rows in memory. The live node and the offline bag analysis both drive this object.
+
+Rows may carry the facility's floor sensors after the block ones (the columns of `facility.all_sensors`): those
+never enter the identification (a window's modes are bit-identical with or without them); each window's
+floor-to-block ratio over the measurable part of the test band becomes `WindowResult.isolation`.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .efdd import efdd
+from .effectiveness import isolation_band, window_isolation
 from .errors import ConfigError, DataError
 from .model import RigidBodyModel, complex_to_real
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
@@ -68,12 +73,16 @@ class ModalPipeline:
         self.sensor_map = model.sensor_map()
         self.sensor_names = tuple(s.name for s in model.facility.sensors)
         self.n_channels = self.sensor_map.shape[0]
+        self.floor_names = model.facility.floor_sensor_names
+        self.n_floor_channels = 3 * len(self.floor_names)
+        self.isolation_band = isolation_band(model.facility.requirements, self.fs)
         self.window_n = round(config.window_s * self.fs)
         self.hop_n = max(1, round(self.window_n * (1.0 - config.overlap)))
         if self.window_n < 8:
             raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
         self._buf = np.empty((self.window_n, self.n_channels))
         self._tbuf = np.empty(self.window_n)
+        self._fbuf = np.empty((self.window_n, self.n_floor_channels))
         self._fill = 0
         self._next_t: float | None = None
 
@@ -86,12 +95,18 @@ class ModalPipeline:
     def push(self, t: np.ndarray, data: np.ndarray) -> list[WindowResult]:
         """Append rows (t (n,), data (n, channels), NaN where missing); return the windows they complete.
 
-        A forward jump in t is filled with NaN rows (a gap); rows at or before the last one taken are dropped.
+        `data` holds the block sensors' channels, optionally followed by the floor sensors' (n_channels +
+        n_floor_channels columns). A forward jump in t is filled with NaN rows (a gap); rows at or before the last
+        one taken are dropped.
         """
         t = np.asarray(t, float).reshape(-1)
         data = np.asarray(data, float)
-        if data.ndim != 2 or data.shape != (t.size, self.n_channels):
-            raise DataError(f"expected data of shape ({t.size}, {self.n_channels}), got {data.shape}")
+        widths = (self.n_channels, self.n_channels + self.n_floor_channels)
+        if data.ndim != 2 or data.shape[0] != t.size or data.shape[1] not in widths:
+            expected = " or ".join(f"({t.size}, {w})" for w in dict.fromkeys(widths))
+            raise DataError(f"expected data of shape {expected}, got {data.shape}")
+        if data.shape[1] != widths[1]:  # no floor columns given: the floor is missing
+            data = np.hstack([data, np.full((t.size, self.n_floor_channels), np.nan)])
         out: list[WindowResult] = []
         if t.size == 0:
             return out
@@ -113,7 +128,7 @@ class ModalPipeline:
                 self.reset()
             elif k > 0:
                 gap_t = self._next_t + np.arange(k) / self.fs
-                out.extend(self._append(gap_t, np.full((k, self.n_channels), np.nan)))
+                out.extend(self._append(gap_t, np.full((k, data.shape[1]), np.nan)))
         out.extend(self._append(t, data))
         self._next_t = float(t[-1]) + 1.0 / self.fs
         return out
@@ -123,21 +138,24 @@ class ModalPipeline:
         i = 0
         while i < t.size:
             take = min(self.window_n - self._fill, t.size - i)
-            self._buf[self._fill:self._fill + take] = data[i:i + take]
+            self._buf[self._fill:self._fill + take] = data[i:i + take, :self.n_channels]
+            self._fbuf[self._fill:self._fill + take] = data[i:i + take, self.n_channels:]
             self._tbuf[self._fill:self._fill + take] = t[i:i + take]
             self._fill += take
             i += take
             if self._fill == self.window_n:
-                out.append(self.identify(self._tbuf, self._buf))
+                out.append(self.identify(self._tbuf, self._buf, self._fbuf if self.n_floor_channels else None))
                 keep = self.window_n - self.hop_n
                 self._buf[:keep] = self._buf[self.hop_n:].copy()
+                self._fbuf[:keep] = self._fbuf[self.hop_n:].copy()
                 self._tbuf[:keep] = self._tbuf[self.hop_n:].copy()
                 self._fill = keep
         return out
 
     # ------------------------------------------------------------------------------------------------
-    def identify(self, t: np.ndarray, data: np.ndarray) -> WindowResult:
-        """Identify one window in one shot (what `push` calls for each completed window)."""
+    def identify(self, t: np.ndarray, data: np.ndarray, floor: np.ndarray | None = None) -> WindowResult:
+        """Identify one window in one shot (what `push` calls for each completed window); `floor` (n, 3·n_floor)
+        rows of the floor sensors, if any, give the window's measured isolation and nothing else."""
         t = np.asarray(t, float).reshape(-1)
         data = np.asarray(data, float)
         if data.ndim != 2 or data.shape != (t.size, self.n_channels):
@@ -146,20 +164,26 @@ class ModalPipeline:
             raise DataError(f"a window needs more than {t.size} samples")
         start, end = float(t[0]), float(t[-1]) + 1.0 / self.fs
         prep = preprocess(data, self.fs, self.sensor_map, self.sensor_names, self.band_hz, self.config.preprocess)
+        iso = None
+        if floor is not None and self.n_floor_channels:
+            used = [c.used for c in prep.quality.channels] if len(prep.quality.channels) == len(self.sensor_names) \
+                else None
+            iso = window_isolation(data, np.asarray(floor, float), self.fs, self.isolation_band, self.sensor_names,
+                                   self.floor_names, used)
         if prep.rejected:
-            return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality)
+            return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
             ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.band_hz), self.lowest_hz, self.config.ssi)
         except DataError as exc:
             quality = _with_notes(prep.quality, f"rejected: {exc}")
-            return WindowResult(start_s=start, end_s=end, modes=(), quality=quality)
+            return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
         modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
                                  m.frequency_std_hz, m.damping_std) for m in ssi.modes)
         quality = prep.quality
         if self.config.cross_check and ssi.modes:
             quality = _with_notes(quality, *self._cross_check(prep.segments, prep.fs, ssi))
         return WindowResult(start_s=start, end_s=end, modes=modes, quality=quality,
-                            stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz)
+                            stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz, isolation=iso)
 
     def _mode(self, f: float, zeta: float, shape_scaled: np.ndarray, scale: float, mpc: float, f_std: float,
               z_std: float) -> IdentifiedMode:

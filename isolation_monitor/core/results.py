@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .effectiveness import MeasuredIsolation
 
 
 class Level(IntEnum):
@@ -82,3 +86,4 @@ class WindowResult:
     stabilisation: Stabilisation | None = None
     harmonics_hz: tuple[float, ...] = ()  # harmonic components found and kept out of the mode list
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
+    isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded

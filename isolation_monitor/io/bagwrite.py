@@ -1,6 +1,7 @@
 """Writing simulated accelerometer data as a rosbag2 recording (MCAP by default, sqlite3 on request).
 
-One `sensor_msgs/msg/Imu` connection per sensor on the facility's topics, `header.frame_id` = sensor name,
+One `sensor_msgs/msg/Imu` connection per sensor on the facility's topics (block sensors, then floor sensors),
+`header.frame_id` = sensor name,
 `header.stamp` = sample time, covariances per REP-145 (no orientation or rate data: element 0 = −1; linear
 acceleration: the sensor noise variance on the diagonal). The ground truth (modes after faults), the fault list
 and the settings go as one JSON `std_msgs/msg/String` on /isolation_monitor/sim_truth (latched QoS) and into a
@@ -94,6 +95,9 @@ def truth_document(sim: Simulator, duration_s: float, start_ns: int, extra: dict
         "facility": fac.name,
         "facility_file": Path(fac.source).name,  # the name only: no local paths in a shared bag
         "sensors": [{"name": s.name, "topic": s.topic, "position": s.position.tolist()} for s in fac.sensors],
+        "floor_sensors": [{"name": s.name, "topic": s.topic, "position": s.position.tolist()}
+                          for s in fac.floor_sensors],
+        "foundation": None if fac.foundation is None else plain(fac.foundation),
         "fs_hz": sim.fs,
         "duration_s": duration_s,
         "start_time_ns": start_ns,
@@ -264,7 +268,7 @@ class ImuBagWriter:
             raise ConfigError(str(exc)) from None
         if compress and storage == "mcap":
             self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self.encoders = [ImuEncoder(s.name, accel_variance) for s in facility.sensors]
+        self.encoders = [ImuEncoder(s.name, accel_variance) for s in facility.all_sensors]
         self.connections = []
         self.truth_connection = None
         self.shaker_connections: tuple = ()
@@ -276,7 +280,7 @@ class ImuBagWriter:
         self.writer.open()
         self.connections = [self.writer.add_connection(s.topic, IMU_TYPE, typestore=self.typestore,
                                                        offered_qos_profiles=offered_qos(False, depth=100))
-                            for s in self.facility.sensors]
+                            for s in self.facility.all_sensors]
         if self.fast:
             sizes = [e.size for e in self.encoders]
             self._batch = (_McapBatch.attach(self.writer, self.connections, sizes)
@@ -313,8 +317,8 @@ class ImuBagWriter:
                 (t, phase_conn, bytes(ts.serialize_cdr(ts.types[STRING_TYPE](data=phase), STRING_TYPE)))]
 
     def write_chunk(self, chunk: SimChunk, extra: Sequence[tuple[float, object, bytes]] = ()) -> None:
-        """All sensors' messages of a chunk, interleaved in send-time order as a recorder would store them, with
-        `extra` (time s, connection, serialised message) merged in."""
+        """All sensors' messages of a chunk (block, then floor sensors), interleaved in send-time order as a
+        recorder would store them, with `extra` (time s, connection, serialised message) merged in."""
         send, who, idx, bufs = [], [], [], []
         for s, enc in enumerate(self.encoders):
             m = chunk.messages(s)
