@@ -236,7 +236,7 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     from ..core.errors import IsolationMonitorError
     from ..core.pipeline import ModalPipeline
 
-    n = len(model.facility.sensors)
+    n = bag.n_sensors  # the block sensors, and the floor sensors after them when the bag has any
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
     delay_s = bag.chunk_messages / (n * fs) + 1.0
@@ -467,7 +467,10 @@ def window_json(window: WindowResult, assessment: Assessment) -> dict:
                       "predicted_index": p.index if p else None, "deviation_pct": _num(p.deviation_pct) if p else None})
     diags = [{"name": s.name, "level": s.level.name, "message": s.message, "values": dict(s.values)}
              for s in assessment.statuses]
-    return {"start_s": window.start_s, "end_s": window.end_s, "modes": modes, "diagnostics": diags}
+    out = {"start_s": window.start_s, "end_s": window.end_s, "modes": modes, "diagnostics": diags}
+    if window.isolation is not None:
+        out["isolation"] = window.isolation.to_dict()
+    return out
 
 
 def summary(result: Analysis, model: RigidBodyModel) -> dict:
@@ -517,8 +520,9 @@ def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0)
     """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
     tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
     start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
+    floor = f"   floor/block {window.isolation.band_db:.1f} dB" if window.isolation is not None else ""
     head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
-            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{tags}")
+            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{floor}{tags}")
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:
         idm = m.identified
@@ -554,10 +558,33 @@ def format_summary(s: dict, facility: str, bag: str, diagnosis: dict | None = No
     return "\n".join(lines)
 
 
+def format_effectiveness(e: dict) -> str:
+    """One line: predicted worst transmissibility, and the measured floor/block ratio with its verdict."""
+    p = e["predicted"]
+    line = (f"effectiveness: predicted worst {p['worst_db']:.1f} dB at {p['worst_frequency_hz']:g} Hz "
+            f"(requirement {e['requirement_db']:g} dB)")
+    m = e["measured"]
+    if m is None:
+        return line + "; not measured (no floor sensors in the facility)"
+    s = m["summary"]
+    if s["shaker_windows"]:
+        verdict = "meets" if s["meets_requirement"] else "MISSES"
+        return (line + f"; measured floor/block with the shaker: median {s['shaker_band_db_median']:.1f} dB, worst "
+                f"{s['shaker_band_db_worst']:.1f} dB in {s['shaker_windows']} window(s): {verdict} the requirement")
+    if s["ambient_windows"]:
+        return line + (f"; measured floor/block {s['ambient_band_db_median']:.1f} dB (median of "
+                       f"{s['ambient_windows']} ambient windows, shaker off: not graded)")
+    return line + "; not measured (no floor data in the recording)"
+
+
 def document(result: Analysis, model: RigidBodyModel) -> dict:
-    """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed."""
+    """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed, and the
+    isolation effectiveness (predicted, and measured where the facility has floor sensors)."""
+    from ..core.effectiveness import effectiveness_summary
+
     windows = [window_json(w, a) for w, a in result.records]
-    doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model)}
+    doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model),
+           "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
     if result.diagnoses:
         for w, d in zip(windows, result.diagnoses, strict=True):
             w["diagnosis"] = d
@@ -654,6 +681,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         print()
     else:
         print(format_summary(doc["summary"], result.facility, result.bag, doc.get("diagnosis")))
+        print(format_effectiveness(doc["effectiveness"]))
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

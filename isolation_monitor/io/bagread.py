@@ -3,7 +3,9 @@
 A bag is a rosbag2 directory, a single `.mcap` / `.db3` file, or a directory of such (the closed segments that
 `isolation-monitor record` writes). Messages are read raw and `sensor_msgs/Imu` is decoded with numpy at fixed
 CDR offsets, checked against full deserialisation, so reading costs little more than rosbags' own iteration.
-Memory stays bounded: data come out in chunks of at most `chunk_messages` messages.
+Memory stays bounded: data come out in chunks of at most `chunk_messages` messages. The facility's floor sensors
+are read too when the bag has their topics (optional: the block sensors alone define the identification); their
+chunks are numbered after the block sensors', in the order of `facility.all_sensors`.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ class BagError(DataError):
 class SensorChunk:
     """Messages of one sensor: header stamps (s) and specific force (n, 3) in m/s², in the sensor's axes."""
 
-    sensor: int  # index into facility.sensors
+    sensor: int  # index into facility.all_sensors (block sensors, then floor sensors)
     stamps: np.ndarray
     xyz: np.ndarray
 
@@ -85,7 +87,8 @@ class ImuBag:
         self.chunk_messages = int(chunk_messages)
         self.paths = bag_paths(path)
         self._reader: AnyReader | None = None
-        self.connections: dict[int, list[Connection]] = {}  # sensor index -> its connections
+        self.connections: dict[int, list[Connection]] = {}  # sensor index (all_sensors) -> its connections
+        self.floor_present: tuple[bool, ...] = ()  # per floor sensor: whether the bag has its topic
         self._sensor_of: dict[int, int] = {}  # id(connection) -> sensor index
         self._probed: tuple[float, int, float] | None = None
         self.messages_read = 0
@@ -144,6 +147,14 @@ class ImuBag:
                 if c.msgtype != IMU_TYPE:
                     raise BagError(f"{self.path}: topic {topic} has type {c.msgtype}, expected {IMU_TYPE}")
             self.connections[i] = by_topic[topic]
+        n = len(fac.sensors)
+        for j, s in enumerate(fac.floor_sensors):
+            for c in by_topic.get(s.topic, []):
+                if c.msgtype != IMU_TYPE:
+                    raise BagError(f"{self.path}: floor topic {s.topic} has type {c.msgtype}, expected {IMU_TYPE}")
+            if s.topic in by_topic:
+                self.connections[n + j] = by_topic[s.topic]
+        self.floor_present = tuple(n + j in self.connections for j in range(len(fac.floor_sensors)))
         self.side_connections = [c for t in self.side_topics for c in by_topic.get(t, [])]
         # By object identity: connection ids repeat across the readers of a folder of segments.
         self._sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
@@ -151,6 +162,17 @@ class ImuBag:
             raise BagError(f"{self.path}: bag holds no messages on the facility's sensor topics (empty bag)")
 
     # --- facts about the recording ------------------------------------------------------------------------------
+    @property
+    def has_floor(self) -> bool:
+        """Whether any floor sensor of the facility was recorded (then chunks carry all_sensors indices)."""
+        return any(self.floor_present)
+
+    @property
+    def n_sensors(self) -> int:
+        """Sensors whose chunks come out: the block sensors, plus all floor sensors if any was recorded."""
+        fac = self.facility
+        return len(fac.all_sensors) if self.has_floor else len(fac.sensors)
+
     @property
     def message_count(self) -> int:
         return sum(c.msgcount for cs in self.connections.values() for c in cs)
@@ -212,7 +234,7 @@ class ImuBag:
         if len(first) > 1:
             lo, hi = min(first, key=first.get), max(first, key=first.get)
             if first[hi] - first[lo] > tolerance_s:
-                names = self.facility.sensor_names
+                names = [s.name for s in self.facility.all_sensors]
                 raise BagError(f"{self.path}: header stamps of {names[hi]} start {first[hi] - first[lo]:.6g} s after "
                                f"those of {names[lo]}: the sensors' clocks are not synchronised")
 
