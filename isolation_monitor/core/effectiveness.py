@@ -294,8 +294,8 @@ def effectiveness_summary(model: RigidBodyModel, windows: Sequence[WindowResult]
         rows.append({"start_s": w.start_s, "end_s": w.end_s, "shaker": _state(w), **w.isolation.to_dict(),
                      "meets_requirement": meets_requirement(w, req)})
     summary = {"windows_measured": len(tested) + len(ambient), "shaker_windows": len(tested),
-               "ambient_windows": len(ambient),
-               "shaker_band_db_median": _median(tested), "shaker_band_db_worst": round(max(tested), 2) if tested else None,
+               "ambient_windows": len(ambient), "shaker_band_db_median": _median(tested),
+               "shaker_band_db_worst": round(max(tested), 2) if tested else None,
                "ambient_band_db_median": _median(ambient),
                "meets_requirement": (max(tested) <= req) if tested else None}
     out["measured"] = {"windows": rows, "summary": summary}

@@ -320,6 +320,42 @@ def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
     return rows
 
 
+def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path: Path) -> bytes:
+    """Measured floor/block ratio vs frequency (median over the shaker-on windows, and over the ambient ones), the
+    predicted force transmissibility (worst direction), the model's floor/block ratio when the facility has a
+    foundation, and the requirement line."""
+    from ..core.effectiveness import predicted_floor_ratio, predicted_isolation, shaker_ran
+
+    plt = _pyplot()
+    fac = model.facility
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    measured = [w.isolation for w, _ in records if w.isolation is not None]
+    top = max((m.band_hz[1] for m in measured), default=fac.requirements.test_band_hz[1])
+    pred = predicted_isolation(model)
+    sel = pred.frequency_hz <= top
+    ax.semilogx(pred.frequency_hz[sel], pred.transmissibility_db.max(axis=1)[sel], color="#c62828", lw=1.5,
+                label="predicted force transmissibility (worst direction)")
+    if fac.foundation is not None:
+        ax.semilogx(pred.frequency_hz[sel], predicted_floor_ratio(model, pred.frequency_hz[sel]), color="#c62828",
+                    ls=":", lw=1.5, label="predicted floor/block acceleration (vertical shaker, foundation model)")
+    for on, colour, what in ((True, "#1565c0", "shaker running"), (False, "#9e9e9e", "ambient, not graded")):
+        group = [w.isolation for w, _ in records if w.isolation is not None and shaker_ran(w) == on]
+        if group:
+            f, _ = group[0].in_band()
+            curves = [g.in_band()[1] for g in group if g.in_band()[1].shape == f.shape]
+            ax.semilogx(f, np.median(curves, axis=0), color=colour, lw=1.2,
+                        label=f"measured floor/block, {what} (median of {len(curves)} windows)")
+    ax.axhline(fac.requirements.transmissibility_db, color="k", ls="--", lw=1,
+               label=f"requirement {fac.requirements.transmissibility_db:g} dB")
+    ax.set_xlabel("frequency (Hz)")
+    ax.set_ylabel("ratio (dB)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="best")
+    ax.set_title(f"Isolation effectiveness, floor sensors {', '.join(fac.floor_sensor_names)}", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
                  summary: dict, notes: Sequence[str] = (), t0: float | None = None,
                  shown: Record | None = None, diagnoses: Sequence[dict] = ()) -> Path:
@@ -344,6 +380,9 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
             ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png", t0)),
             ("mode_shapes.png", f"Mode shapes, {which}", mode_shape_figure(a, model, out / "mode_shapes.png")),
         ]
+    if records and model.facility.floor_sensors:
+        figures.append(("effectiveness.png", "Isolation effectiveness: measured floor/block ratio, prediction and "
+                        "requirement", effectiveness_figure(records, model, out / "effectiveness.png")))
     if diagnoses:
         figures.append(("z_trend.png", "Diagnosis: normalised frequency deviation per window",
                         z_trend_figure(diagnoses, out / "z_trend.png", t0,
