@@ -82,7 +82,7 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     records = known_records()
     result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
     doc = json.loads(json.dumps(document(result, MODEL)))
-    assert set(doc) == {"facility", "bag", "windows", "summary"}
+    assert set(doc) == {"facility", "bag", "windows", "summary", "effectiveness"}
     w = doc["windows"][0]
     assert set(w) == {"start_s", "end_s", "modes", "diagnostics"}
     assert set(w["modes"][0]) == {"frequency_hz", "frequency_std_hz", "damping_ratio", "damping_std", "shape", "mac",

@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     if args.segment_minutes <= 0:
         raise ConfigError(f"--segment-minutes must be positive, got {args.segment_minutes}")
     facility = load_facility(args.facility or default_facility_path())
-    topics = {s.topic: "sensor_msgs/msg/Imu" for s in facility.sensors}
+    topics = {s.topic: "sensor_msgs/msg/Imu" for s in facility.all_sensors}  # floor sensors too, if any
     if args.extra:
         topics.update(KNOWN_TOPICS)
     run_recorder(args.out, topics, segment_s=args.segment_minutes * 60.0, reliable=args.reliable,

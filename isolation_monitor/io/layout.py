@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.effectiveness import MeasuredIsolation
 from ..core.errors import DataError
 from ..core.model import DOF_NAMES
 from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
@@ -146,7 +147,8 @@ def _float(x: float | None) -> float:
 
 
 def window_to_json(window: WindowResult, sensor_map: np.ndarray) -> str:
-    """JSON of a window: times, tags, modes (with shapes at the sensors) and data quality. NaN becomes null."""
+    """JSON of a window: times, tags, modes (with shapes at the sensors), data quality and the measured isolation
+    (floor-to-block ratio with its in-band spectrum; null without floor data). NaN becomes null."""
     q = window.quality
     doc = {
         "start_s": window.start_s, "end_s": window.end_s, "tags": list(window.tags),
@@ -163,6 +165,7 @@ def window_to_json(window: WindowResult, sensor_map: np.ndarray) -> str:
             "gaps": q.gaps, "excitation_rms": _num(q.excitation_rms), "observable": q.observable,
             "condition_number": _num(q.condition_number), "notes": list(q.notes),
         },
+        "isolation": None if window.isolation is None else window.isolation.to_dict(spectrum=True),
     }
     return json.dumps(doc, separators=(",", ":"))
 
@@ -185,9 +188,11 @@ def window_from_json(text: str) -> tuple[WindowResult, np.ndarray]:
                                      damping_std=_float(m.get("damping_std")), mpc=_float(m.get("mpc")))
                       for m in doc["modes"])
         shapes = [m["sensor_shape"] for m in doc["modes"]]
+        iso = doc.get("isolation")  # absent in documents of older versions
         window = WindowResult(start_s=float(doc["start_s"]), end_s=float(doc["end_s"]), modes=modes,
                               quality=quality, harmonics_hz=tuple(doc.get("harmonics_hz", ())),
-                              tags=tuple(doc.get("tags", ())))
+                              tags=tuple(doc.get("tags", ())),
+                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso))
     except (ValueError, KeyError, TypeError) as exc:
         raise DataError(f"not a window document: {exc}") from None
     width = len(shapes[0]) if shapes else 0

@@ -8,7 +8,8 @@ Three stages, so that a window's identification never holds up the reception of 
      ModalPipeline and returns each finished window, which the pump publishes.
 Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (rows beyond it are
 dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows
-(`shaker_policy`).
+(`shaker_policy`). The facility's floor sensors, if any, are received and aligned like the block sensors; the
+pipeline keeps them out of the identification and measures each window's floor-to-block ratio from them.
 """
 
 from __future__ import annotations
@@ -102,7 +103,7 @@ class ModalIdentifierNode(ShellNode):
         self.facility = self.model.facility
         self.fs = float(values["rate_hz"])
         self._sensor_map = self.model.sensor_map()
-        n = len(self.facility.sensors)
+        n = len(self.facility.all_sensors)  # block sensors, then floor sensors: the aligner's and pipeline's columns
         self._lock = threading.Lock()
         self._raw: list[list[bytes]] = [[] for _ in range(n)]
         self.received = np.zeros(n, np.int64)
@@ -126,7 +127,7 @@ class ModalIdentifierNode(ShellNode):
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
         qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
-        for i, s in enumerate(self.facility.sensors):
+        for i, s in enumerate(self.facility.all_sensors):
             self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True)
         self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS)
         self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS)
@@ -246,7 +247,7 @@ class ModalIdentifierNode(ShellNode):
                   "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
-        for i, s in enumerate(self.facility.sensors):
+        for i, s in enumerate(self.facility.all_sensors):
             values[f"{s.name} messages"] = str(int(self.received[i]))
             age = now - self._last_wall[i]
             if not np.isfinite(age) or age > self.silence_timeout_s:

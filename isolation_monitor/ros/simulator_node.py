@@ -75,8 +75,9 @@ class SimulatorNode(ShellNode):
         self._clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, 10) if values["publish_clock"] else None
         self._sim = None
         self._facility = facility_from_param(values["facility_file"])
-        self._pubs = [self.create_publisher(Imu, s.topic, qos) for s in self._facility.sensors]
-        self._encoders = [ImuEncoder(s.name) for s in self._facility.sensors]
+        # block sensors, then floor sensors (the SimChunk.messages numbering)
+        self._pubs = [self.create_publisher(Imu, s.topic, qos) for s in self._facility.all_sensors]
+        self._encoders = [ImuEncoder(s.name) for s in self._facility.all_sensors]
         self.apply(values, set(values))
 
     # -- parameters ----------------------------------------------------------------------------------------
@@ -87,10 +88,10 @@ class SimulatorNode(ShellNode):
         require(values["rate_hz"] <= 5000.0, f"rate_hz above 5000 Hz is not supported, got {values['rate_hz']}")
         if values["facility_file"] != self.get_parameter("facility_file").value and hasattr(self, "_pubs"):
             facility = facility_from_param(values["facility_file"])
-            require(facility.sensor_names == self._facility.sensor_names
-                    and [s.topic for s in facility.sensors] == [s.topic for s in self._facility.sensors],
+            require([(s.name, s.topic) for s in facility.all_sensors]
+                    == [(s.name, s.topic) for s in self._facility.all_sensors],
                     "a new facility_file must have the same sensors and topics (restart the node otherwise)")
-        names = facility_from_param(values["facility_file"]).sensor_names
+        names = [s.name for s in facility_from_param(values["facility_file"]).all_sensors]
         unknown = [m for m in values["mute"] if m not in names]
         require(not unknown, f"mute names unknown sensors {unknown}; sensors are {', '.join(names)}")
         build_simulation(values)  # the facility loads, the faults parse, the rate suits the simulator
@@ -98,7 +99,8 @@ class SimulatorNode(ShellNode):
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.speed = float(values["speed"])
         self.duration_s = float(values["duration_s"])
-        self._muted = {self._facility.sensor_names.index(m) for m in values["mute"]}
+        names = [s.name for s in self._facility.all_sensors]
+        self._muted = {names.index(m) for m in values["mute"]}
         restart = changed - {"speed", "duration_s", "mute"}
         if restart or self._sim is None:
             self._facility = facility_from_param(values["facility_file"])  # same sensors and topics (validated)
