@@ -25,6 +25,7 @@ from .results import Level, WindowResult
 
 EFFECTIVENESS_STATUS_NAME = f"{PREFIX}: isolation effectiveness"
 MAX_GAP_FRACTION = 0.05  # a channel missing more of a window than this is left out of the measured ratio
+WINDOW_SEGMENT_S = 10.0  # Welch segments of a window's ratio: 0.1 Hz lines, and every part of the window counts
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,8 @@ def window_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz: t
                      block_used: Sequence[bool] | None = None) -> MeasuredIsolation | None:
     """The measured ratio of one analysis window: block (n, 3·n_block) and floor (n, 3·n_floor) rows with NaN where
     samples are missing; sensors with more than 5 % missing, and block sensors the identification did not use
-    (`block_used`, e.g. dead or flipped), are left out. Mean over channels per side. None when not measurable."""
+    (`block_used`, e.g. dead or flipped), are left out. Mean over channels per side, 10 s Welch segments (so a
+    shaker test in the last part of a window counts whatever fs). None when not measurable."""
     if band_hz is None or block.shape[0] < 16:
         return None
     used = np.ones(len(block_names), bool) if block_used is None else np.asarray(block_used, bool)
@@ -220,7 +222,7 @@ def window_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz: t
     names_b = tuple(n for i, n in enumerate(block_names) if kb[3 * i:3 * i + 3].any())
     names_f = tuple(n for i, n in enumerate(floor_names) if kf[3 * i:3 * i + 3].any())
     try:
-        m = measured_isolation(b, f, fs, band_hz, average=True)
+        m = measured_isolation(b, f, fs, band_hz, segment_s=min(WINDOW_SEGMENT_S, b.shape[0] / (2 * fs)), average=True)
     except DataError:
         return None
     return MeasuredIsolation(m.frequency_hz, m.ratio_db, m.band_hz, m.band_db, names_b, names_f)
