@@ -295,6 +295,18 @@ def _tall(x: np.ndarray, m: np.ndarray) -> np.ndarray:
     return np.einsum("nk,jk->nj", x, m)
 
 
+def _recursions(mu: np.ndarray, drive: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """Modal recursions z[i+1] = mu z[i] + drive[i] (one column per mode) from `state` (updated in place to the
+    state after the last step); returns the state seen by each step, z[0] = the state on entry."""
+    z = np.empty_like(drive)
+    for k, m in enumerate(mu):
+        s, _ = scipy.signal.lfilter([1.0], [1.0, -m], drive[:, k], zi=[m * state[k]])
+        z[0, k] = state[k]
+        z[1:, k] = s[:-1]
+        state[k] = s[-1]
+    return z
+
+
 def auto_settle_s(model: RigidBodyModel, decay: float = 3.0, cap_s: float = 300.0) -> float:
     """Time for the slowest-decaying mode to lose `decay` time constants (start-up transient gone)."""
     rates = [2 * np.pi * m.frequency_hz * m.damping_ratio for m in model.damped_modes()]
@@ -511,13 +523,7 @@ class Simulator:
         w = np.empty((n, self._mu.size), complex)
         w.real = _tall(u, self._beta.real)
         w.imag = _tall(u, self._beta.imag)
-        z = np.empty_like(w)
-        for k, mu in enumerate(self._mu):
-            # s[i] = z[i+1] = mu z[i] + w[i]; the state seen by output i is z[i].
-            s, _ = scipy.signal.lfilter([1.0], [1.0, -mu], w[:, k], zi=[mu * self._z[k]])
-            z[0, k] = self._z[k]
-            z[1:, k] = s[:-1]
-            self._z[k] = s[-1]
+        z = _recursions(self._mu, w, self._z)
         self._next_i += n
         block = _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
         floor = None if self._floor is None else self._floor.advance(z, u, u_now)
@@ -680,12 +686,7 @@ class _FloorModel:
             drive = np.empty((x.shape[0], 3), complex)
             drive.real = _tall(x, self._from_state.real) + _tall(u, self._from_input.real)
             drive.imag = _tall(x, self._from_state.imag) + _tall(u, self._from_input.imag)
-            y = np.empty_like(drive)
-            for k, mu in enumerate(self._mu):
-                s, _ = scipy.signal.lfilter([1.0], [1.0, -mu], drive[:, k], zi=[mu * self._y[k]])
-                y[0, k] = self._y[k]
-                y[1:, k] = s[:-1]
-                self._y[k] = s[-1]
+            y = _recursions(self._mu, drive, self._y)
             acc += _tall(x, self._force) - (_tall(y.real, self._out.real) - _tall(y.imag, self._out.imag))
         return _tall(acc, self.rot)
 
