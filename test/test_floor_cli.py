@@ -104,6 +104,12 @@ def test_analyze_json_reports_measured_and_predicted_effectiveness(shaker_bag, t
     summary = eff["measured"]["summary"]
     assert summary["meets_requirement"] is True and summary["shaker_windows"] == 4
     assert doc["windows"][-1]["isolation"]["floor_sensors"] == ["F1", "F2"]
+    # each window carries the status the deviation_monitor publishes, just before the isolation status
+    first, last = ([d for d in w["diagnostics"] if d["name"] == "isolation_monitor: isolation effectiveness"]
+                   for w in (doc["windows"][0], doc["windows"][-1]))
+    assert first[0]["level"] == "OK" and "not graded" in first[0]["message"]
+    assert last[0]["level"] == "OK" and "meets -20 dB" in last[0]["message"]
+    assert doc["windows"][-1]["diagnostics"][-1]["name"] == "isolation_monitor: isolation"
     page = (tmp_path / "rep" / "index.html").read_text()
     assert "Isolation effectiveness" in page and (tmp_path / "rep" / "effectiveness.png").is_file()
 

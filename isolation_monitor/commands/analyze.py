@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -236,6 +236,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
 
     from ..core.diagnose import with_diagnosis
+    from ..core.effectiveness import effectiveness_status, predicted_isolation, shaker_ran, with_effectiveness
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
@@ -253,6 +254,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             diagnoser, result.restored_windows = make_diagnoser(model, config, reference, bag.duration_s, history,
                                                                 false_alarm_days)
         bar = _progress_bar(bag.message_count, progress)
+        predicted, tested = predicted_isolation(model), None
 
         def count(n: int) -> None:
             result.messages += n
@@ -269,6 +271,11 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                         if history is not None:
                             history.add(window, found)
                         assessment, diagnosis = with_diagnosis(assessment, found), found.to_dict()
+                    if window.isolation is not None and shaker_ran(window):
+                        tested = window
+                    status = effectiveness_status(model, window, tested, assessment.statuses[-1].hardware_id,
+                                                  predicted)  # as the deviation_monitor publishes it
+                    assessment = replace(assessment, statuses=with_effectiveness(assessment.statuses, status))
                     keep(result, window, assessment, diagnosis)
                     if on_window is not None:
                         on_window(window, assessment, diagnosis)

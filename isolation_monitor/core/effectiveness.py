@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.signal
 
-from .assess import PREFIX, RUNNING_TAG, Status
+from .assess import ISOLATION_STATUS_NAME, PREFIX, RUNNING_TAG, Status
 from .errors import DataError
 from .facility import Requirements
 from .model import RigidBodyModel
@@ -270,6 +270,15 @@ def effectiveness_status(model: RigidBodyModel, latest: WindowResult | None, tes
         parts.append("not measured yet (no window with floor data)" if latest is None or latest.isolation is None
                      else "ambient only so far (shaker off): not graded")
     return Status(EFFECTIVENESS_STATUS_NAME, level, "; ".join(parts), hardware_id, values)
+
+
+def with_effectiveness(statuses: Sequence[Status], status: Status) -> tuple[Status, ...]:
+    """`statuses` with `status` as the effectiveness status (replacing an older one), just before the isolation
+    status, which stays last."""
+    rest = [s for s in statuses if s.name != EFFECTIVENESS_STATUS_NAME]
+    if rest and rest[-1].name == ISOLATION_STATUS_NAME:
+        return (*rest[:-1], status, rest[-1])
+    return (*rest, status)
 
 
 def _band_text(band: tuple[float, float]) -> str:

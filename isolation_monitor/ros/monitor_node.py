@@ -23,7 +23,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from ..core.assess import Reference, Status, Thresholds, assess, stale_statuses
 from ..core.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
 from ..core.diagnosis import Diagnoser, Localiser
-from ..core.effectiveness import EFFECTIVENESS_STATUS_NAME, effectiveness_status, predicted_isolation, shaker_ran
+from ..core.effectiveness import effectiveness_status, predicted_isolation, shaker_ran, with_effectiveness
 from ..core.errors import ConfigError, IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level
@@ -221,7 +221,7 @@ class DeviationMonitorNode(ShellNode):
                                   self._predicted)
         if stale is not None:
             st = replace(st, level=Level.STALE, message=f"{stale}; last: {st.message}")
-        return (*(s for s in statuses if s.name != EFFECTIVENESS_STATUS_NAME), st)
+        return with_effectiveness(statuses, st)
 
     def _tick(self) -> None:
         now = self.get_clock().now()
