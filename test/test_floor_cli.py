@@ -120,3 +120,13 @@ def test_same_bag_with_the_reference_facility_ignores_the_floor(shaker_bag, tmp_
     doc = json.loads(doc_path.read_text())
     assert doc["effectiveness"]["measured"] is None and "isolation" not in doc["windows"][0]
     assert "not measured (no floor sensors" in capsys.readouterr().out
+
+
+def test_moved_floor_sensor_does_not_match_the_bag(shaker_bag, tmp_path, capsys):
+    m = _floor_mapping()
+    m["floor_sensors"][0]["position"] = [6.5, 0.0, 4.0]
+    path = tmp_path / "moved.yaml"
+    path.write_text(yaml.safe_dump(m, sort_keys=False), encoding="utf-8")
+    assert main(["analyze", str(shaker_bag), "--facility", str(path), "--window", "120", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "sensors F1 at other positions" in err

@@ -319,7 +319,7 @@ def keep(result: Analysis, window: WindowResult, assessment: Assessment, diagnos
 
 def check_self_description(bag: ImuBag, facility: Facility) -> None:
     """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this one:
-    same name and sensor positions within 1 mm. Topic names alone are often generic."""
+    same name and sensor (and floor sensor) positions within 1 mm. Topic names alone are often generic."""
     import numpy as np
 
     from ..core.errors import DataError
@@ -330,10 +330,11 @@ def check_self_description(bag: ImuBag, facility: Facility) -> None:
     try:
         doc = json.loads(msg.data)
         name = str(doc["facility"])
-        positions = {str(s["name"]): np.asarray(s["position"], float) for s in doc.get("sensors", [])}
+        positions = {str(s["name"]): np.asarray(s["position"], float)
+                     for s in [*doc.get("sensors", []), *(doc.get("floor_sensors") or [])]}
     except (ValueError, KeyError, TypeError):
         return  # not a description this version understands: nothing to compare
-    moved = [s.name for s in facility.sensors
+    moved = [s.name for s in facility.all_sensors
              if s.name in positions and not np.allclose(positions[s.name], s.position, atol=1e-3)]
     if name != facility.name or moved:
         detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
