@@ -14,8 +14,9 @@ DESCRIPTION = f"""\
 Simulate the facility's accelerometers (exact integration of the 6-DOF model, paper Eq. 11) under ambient
 ground motion and loads (default mix excites all six modes, block rms ~5e-4 m/s²), optionally a shaker, and
 write a rosbag2 recording: sensor_msgs/Imu on each sensor's topic (and on each floor sensor's, when the
-facility has floor_sensors), plus the ground truth (modes after faults,
-fault list, settings) as JSON on /isolation_monitor/sim_truth and in BAG.truth.json beside the bag.
+facility has floor_sensors; with a foundation the floor responds to the forces the springs transmit), plus the
+ground truth (modes after faults, fault list, settings) as JSON on /isolation_monitor/sim_truth and in
+BAG.truth.json beside the bag.
 
 Faults (--fault, repeatable, combinable):
 {faults_module.__doc__.split(chr(10), 2)[2]}
@@ -23,6 +24,8 @@ Examples:
   isolation-monitor simulate --duration 1200 --out healthy
   isolation-monitor simulate --duration 1200 --rate 25 --fault S07:kz=0.6 --out degraded
   isolation-monitor simulate --duration 600 --fault A3:dropout=0.05,burst=1 --fault A2:gain=0.8,axis=z --out f
+  isolation-monitor simulate config/facilities/spacecraft_shaker_350t_floor.yaml --duration 600 --shaker random \
+      --shaker-force 5000 --shaker-start 330 --out shaker_test
 """
 
 
