@@ -24,7 +24,7 @@ Examples:
   isolation-monitor simulate --duration 1200 --out healthy
   isolation-monitor simulate --duration 1200 --rate 25 --fault S07:kz=0.6 --out degraded
   isolation-monitor simulate --duration 600 --fault A3:dropout=0.05,burst=1 --fault A2:gain=0.8,axis=z --out f
-  isolation-monitor simulate config/facilities/spacecraft_shaker_350t_floor.yaml --duration 600 --shaker random \
+  isolation-monitor simulate config/facilities/spacecraft_shaker_350t_floor.yaml --duration 600 --shaker random \\
       --shaker-force 5000 --shaker-start 330 --out shaker_test
 """
 
