@@ -16,6 +16,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/config/facilities", glob("config/facilities/*.yaml")),
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap") + glob("bags/*.json") + glob("bags/*.md")),
+        (f"share/{PACKAGE}/bags/shaker_run", glob("bags/shaker_run/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
