@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from ..core.diagnosis import Diagnoser
     from ..core.facility import Facility
     from ..core.model import RigidBodyModel
-    from ..core.pipeline import ModalPipeline, PipelineConfig
+    from ..core.pipeline import PipelineConfig
     from ..core.results import WindowResult
     from ..io.bagread import ImuBag, SensorChunk
     from ..io.history import History
@@ -97,93 +97,6 @@ class Analysis:
     restored_windows: int = 0  # windows replayed from --history before this recording
 
 
-_END = object()
-_RESET = object()
-
-
-class IdentificationThread:
-    """Runs `pipeline.push` in a thread, so its LAPACK work overlaps the (GIL-bound) reading of the bag.
-
-    One FIFO of rows in, one of windows out: the pipeline sees exactly the rows, in exactly the order, it would
-    see without the thread (and chunking never changes its results). At most `depth` chunks wait (memory bound).
-    """
-
-    def __init__(self, make_pipeline: Callable[[], ModalPipeline], depth: int = 4) -> None:
-        import queue
-        import threading
-
-        self._make = make_pipeline
-        self.pipeline = make_pipeline()
-        self._in: queue.Queue = queue.Queue(maxsize=depth)
-        self._out: queue.Queue = queue.Queue()
-        self._empty = queue.Empty
-        self._full = queue.Full
-        self._thread = threading.Thread(target=self._run, name="isolation_monitor-analyze", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        try:
-            while (item := self._in.get()) is not None:
-                if item is _RESET:
-                    self.pipeline = self._make()
-                    continue
-                for window in self.pipeline.push(*item):
-                    self._out.put(window)
-        except BaseException as exc:  # handed to the caller's thread, which re-raises it
-            self._out.put(exc)
-        self._out.put(_END)
-
-    def submit(self, t: Any, rows: Any) -> None:
-        """Queue rows for the pipeline (waits while `depth` chunks are pending)."""
-        if len(t):
-            self._put((t, rows))
-
-    def reset(self) -> None:
-        """Start a fresh pipeline after the rows queued so far (across a gap in the recording)."""
-        self._put(_RESET)
-
-    def _put(self, item: Any) -> None:
-        while self._thread.is_alive():
-            try:
-                self._in.put(item, timeout=0.1)
-                return
-            except self._full:
-                continue
-
-    def _take(self, block: bool) -> Iterator[WindowResult]:
-        while True:
-            try:
-                item = self._out.get(block=block)
-            except self._empty:
-                return
-            if item is _END:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-
-    def ready(self) -> list[WindowResult]:
-        """Windows finished so far (does not wait)."""
-        return list(self._take(block=False))
-
-    def finish(self) -> Iterator[WindowResult]:
-        """Each remaining window as soon as it is done, until every queued row has been processed."""
-        self._put(None)
-        yield from self._take(block=True)
-
-    def abandon(self, timeout_s: float = 30.0) -> None:
-        """Stop after the current push (Ctrl-C): queued rows are dropped, and the thread is joined so the process
-        never exits while it is inside native FFT/LAPACK code (that aborted the interpreter at shutdown)."""
-        import contextlib
-
-        with contextlib.suppress(self._empty):
-            while True:
-                self._in.get_nowait()
-        with contextlib.suppress(self._full):
-            self._in.put_nowait(None)
-        self._thread.join(timeout_s)
-
-
 _BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
                         ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
                         ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
@@ -234,15 +147,15 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     from ..core.align import StreamAligner
     from ..core.assess import ShakerLog, assess
     from ..core.errors import IsolationMonitorError
-    from ..core.pipeline import ModalPipeline
+    from ..worker import PipelineWorker
 
-    n = len(model.facility.sensors)
+    n = bag.n_sensors  # the block sensors, and the floor sensors after them when the bag has any
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
     delay_s = bag.chunk_messages / (n * fs) + 1.0
     aligner = StreamAligner(n, fs, max_delay_s=delay_s)
     shaker = ShakerLog(shaker_policy)
-    worker = IdentificationThread(lambda: ModalPipeline(model, fs, config))
+    worker = PipelineWorker(model, fs, config, kind="thread", max_pending=4)
     newest = -math.inf
 
     def graded(windows: list[WindowResult]) -> Iterator[tuple[WindowResult, Assessment]]:
@@ -323,6 +236,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
 
     from ..core.diagnose import with_diagnosis
+    from ..core.effectiveness import effectiveness_status, predicted_isolation, shaker_ran, with_effectiveness
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
@@ -340,6 +254,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             diagnoser, result.restored_windows = make_diagnoser(model, config, reference, bag.duration_s, history,
                                                                 false_alarm_days)
         bar = _progress_bar(bag.message_count, progress)
+        predicted, tested = predicted_isolation(model), None
 
         def count(n: int) -> None:
             result.messages += n
@@ -356,6 +271,11 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                         if history is not None:
                             history.add(window, found)
                         assessment, diagnosis = with_diagnosis(assessment, found), found.to_dict()
+                    if window.isolation is not None and shaker_ran(window):
+                        tested = window
+                    status = effectiveness_status(model, window, tested, assessment.statuses[-1].hardware_id,
+                                                  predicted)  # as the deviation_monitor publishes it
+                    assessment = replace(assessment, statuses=with_effectiveness(assessment.statuses, status))
                     keep(result, window, assessment, diagnosis)
                     if on_window is not None:
                         on_window(window, assessment, diagnosis)
@@ -399,7 +319,7 @@ def keep(result: Analysis, window: WindowResult, assessment: Assessment, diagnos
 
 def check_self_description(bag: ImuBag, facility: Facility) -> None:
     """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this one:
-    same name and sensor positions within 1 mm. Topic names alone are often generic."""
+    same name and sensor (and floor sensor) positions within 1 mm. Topic names alone are often generic."""
     import numpy as np
 
     from ..core.errors import DataError
@@ -410,10 +330,11 @@ def check_self_description(bag: ImuBag, facility: Facility) -> None:
     try:
         doc = json.loads(msg.data)
         name = str(doc["facility"])
-        positions = {str(s["name"]): np.asarray(s["position"], float) for s in doc.get("sensors", [])}
+        positions = {str(s["name"]): np.asarray(s["position"], float)
+                     for s in [*doc.get("sensors", []), *(doc.get("floor_sensors") or [])]}
     except (ValueError, KeyError, TypeError):
         return  # not a description this version understands: nothing to compare
-    moved = [s.name for s in facility.sensors
+    moved = [s.name for s in facility.all_sensors
              if s.name in positions and not np.allclose(positions[s.name], s.position, atol=1e-3)]
     if name != facility.name or moved:
         detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
@@ -467,7 +388,10 @@ def window_json(window: WindowResult, assessment: Assessment) -> dict:
                       "predicted_index": p.index if p else None, "deviation_pct": _num(p.deviation_pct) if p else None})
     diags = [{"name": s.name, "level": s.level.name, "message": s.message, "values": dict(s.values)}
              for s in assessment.statuses]
-    return {"start_s": window.start_s, "end_s": window.end_s, "modes": modes, "diagnostics": diags}
+    out = {"start_s": window.start_s, "end_s": window.end_s, "modes": modes, "diagnostics": diags}
+    if window.isolation is not None:
+        out["isolation"] = window.isolation.to_dict()
+    return out
 
 
 def summary(result: Analysis, model: RigidBodyModel) -> dict:
@@ -517,8 +441,9 @@ def format_window(window: WindowResult, assessment: Assessment, t0: float = 0.0)
     """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
     tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
     start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
+    floor = f"   floor/block {window.isolation.band_db:.1f} dB" if window.isolation is not None else ""
     head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
-            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{tags}")
+            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{floor}{tags}")
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:
         idm = m.identified
@@ -554,10 +479,33 @@ def format_summary(s: dict, facility: str, bag: str, diagnosis: dict | None = No
     return "\n".join(lines)
 
 
+def format_effectiveness(e: dict) -> str:
+    """One line: predicted worst transmissibility, and the measured floor/block ratio with its verdict."""
+    p = e["predicted"]
+    line = (f"effectiveness: predicted worst {p['worst_db']:.1f} dB at {p['worst_frequency_hz']:g} Hz "
+            f"(requirement {e['requirement_db']:g} dB)")
+    m = e["measured"]
+    if m is None:
+        return line + "; not measured (no floor sensors in the facility)"
+    s = m["summary"]
+    if s["shaker_windows"]:
+        verdict = "meets" if s["meets_requirement"] else "MISSES"
+        return (line + f"; measured floor/block with the shaker: median {s['shaker_band_db_median']:.1f} dB, worst "
+                f"{s['shaker_band_db_worst']:.1f} dB in {s['shaker_windows']} window(s): {verdict} the requirement")
+    if s["ambient_windows"]:
+        return line + (f"; measured floor/block {s['ambient_band_db_median']:.1f} dB (median of "
+                       f"{s['ambient_windows']} ambient windows, shaker off: not graded)")
+    return line + "; not measured (no floor data in the recording)"
+
+
 def document(result: Analysis, model: RigidBodyModel) -> dict:
-    """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed."""
+    """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed, and the
+    isolation effectiveness (predicted, and measured where the facility has floor sensors)."""
+    from ..core.effectiveness import effectiveness_summary
+
     windows = [window_json(w, a) for w, a in result.records]
-    doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model)}
+    doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model),
+           "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
     if result.diagnoses:
         for w, d in zip(windows, result.diagnoses, strict=True):
             w["diagnosis"] = d
@@ -654,6 +602,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         print()
     else:
         print(format_summary(doc["summary"], result.facility, result.bag, doc.get("diagnosis")))
+        print(format_effectiveness(doc["effectiveness"]))
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

@@ -13,8 +13,10 @@ HELP = "simulate the block's accelerometers into a rosbag2 bag (known modes, opt
 DESCRIPTION = f"""\
 Simulate the facility's accelerometers (exact integration of the 6-DOF model, paper Eq. 11) under ambient
 ground motion and loads (default mix excites all six modes, block rms ~5e-4 m/s²), optionally a shaker, and
-write a rosbag2 recording: sensor_msgs/Imu on each sensor's topic, plus the ground truth (modes after faults,
-fault list, settings) as JSON on /isolation_monitor/sim_truth and in BAG.truth.json beside the bag.
+write a rosbag2 recording: sensor_msgs/Imu on each sensor's topic (and on each floor sensor's, when the
+facility has floor_sensors; with a foundation the floor responds to the forces the springs transmit), plus the
+ground truth (modes after faults, fault list, settings) as JSON on /isolation_monitor/sim_truth and in
+BAG.truth.json beside the bag.
 
 Faults (--fault, repeatable, combinable):
 {faults_module.__doc__.split(chr(10), 2)[2]}
@@ -22,6 +24,8 @@ Examples:
   isolation-monitor simulate --duration 1200 --out healthy
   isolation-monitor simulate --duration 1200 --rate 25 --fault S07:kz=0.6 --out degraded
   isolation-monitor simulate --duration 600 --fault A3:dropout=0.05,burst=1 --fault A2:gain=0.8,axis=z --out f
+  isolation-monitor simulate config/facilities/spacecraft_shaker_350t_floor.yaml --duration 600 --shaker random \\
+      --shaker-force 5000 --shaker-start 330 --out shaker_test
 """
 
 
@@ -111,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]") as bar:
         doc = write_simulation(sim, args.out, args.duration, storage=storage, chunk_s=args.chunk,
                                start_ns=start_ns, force=args.force, progress=bar.update)
-    print(f"wrote {args.out}: {len(facility.sensors)} sensors x {round(args.duration * args.rate)} samples "
+    floor = f" + {len(facility.floor_sensors)} floor sensors" if facility.floor_sensors else ""
+    print(f"wrote {args.out}: {len(facility.sensors)} sensors{floor} x {round(args.duration * args.rate)} samples "
           f"at {args.rate:g} Hz ({storage})")
     for m in doc["truth_modes"]:
         print(f"  mode {m['index']}: {m['frequency_hz']:.4f} Hz  zeta {100 * m['damping_ratio']:.2f} %  "
