@@ -683,6 +683,12 @@ class Diagnoser:
                 std = modes[j].frequency_std_hz
                 sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * self.config.default_frequency_std_pct / 100
                 shapes[i] = s[j] * np.sign(s[j] @ ref.shape[i] or 1.0)
+        if not self.config.use_model_reference and self.baseline.ready:
+            # No window is trusted to be more than twice as precise as the baseline's typical one (the bound the
+            # shape scatter uses too): one simulated healthy window reported surge's σ 4x below the median and
+            # stood 6.5 σ off.
+            least = 0.5 * self.baseline.statistics().reported_std_hz
+            sd = np.where(np.isfinite(least), np.maximum(sd, least), sd)
         return ModalObservation(f, sd, shapes, self.shape_std(sd), 1)
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
