@@ -7,6 +7,7 @@ import pytest
 from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.results import Level
 from isolation_monitor.core.trend import BaselineConfig, shape_metric
 
 STEP = 300.0
@@ -95,3 +96,18 @@ def test_whitened_detector_finds_and_names_a_support_loss(mixed_run):
     first = next(i for i, r in enumerate(results) if r.kind != "none")
     assert first <= 3 and d.glr > d.glr_limit
     assert results[-1].kind == "support" and results[-1].supports[0].name == "S13"
+
+
+def test_a_window_claiming_too_small_a_sigma_is_not_a_change():
+    # Healthy scatter but every σ reported 10x too small: against the baseline no σ counts as less than half its
+    # median, so the window is not the 10 σ excursion it claims to be.
+    model, loc = reference_model(), reference_localiser()
+    rng = np.random.default_rng(21)
+    d = Diagnoser(model, DiagnosisConfig(), loc)
+    for w in synthetic_windows(model, STEP * np.arange(1, 81), rng, p_missing=0.0):
+        d.update(w)
+    w = synthetic_windows(model, STEP * np.arange(81, 82), rng, p_missing=0.0)[0]
+    overconfident = replace(w, modes=tuple(replace(m, frequency_std_hz=m.frequency_std_hz / 10) for m in w.modes))
+    median = d.baseline.statistics().reported_std_hz
+    assert np.all(d.pair(overconfident, d.reference()[0]).frequency_std_hz >= 0.5 * median)
+    assert d.update(overconfident).level == Level.OK
