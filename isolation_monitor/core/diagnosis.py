@@ -458,13 +458,17 @@ class DiagnosisConfig:
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
     # Windows back to test for a change with the likelihood ratio of frequencies and shapes; () = charts only.
-    glr_spans: tuple[int, ...] = (1, 2, 4, 8, 16, 24, 48, 96, 144)
+    # Not 1: with 50 % overlap two windows average to the σ of one, so a lasting change is as plain after two
+    # windows (5 min later), while a one-window identification glitch counts a quarter; the two largest healthy
+    # simulated values (37.2, 39.0 against 40.6) were such single windows (a close mode missed, a σ 4x too small).
+    glr_spans: tuple[int, ...] = (2, 4, 8, 16, 24, 48, 96, 144)
     # Against a learnt baseline its limit is the χ²₁ Bonferroni value times this. Measured (Simulator ->
-    # ModalPipeline at 20 Hz, 8 seeds x 24 h after 6 h learning, excitation 0.56-1.85x, 2304 windows; the
-    # baseline's whitened shape scatter, BaselineConfig.shape_floor 0.5): the ratio's median / 90 / 99 / 99.9 %
-    # / max were 5.8 / 10.0 / 16.3 / 22.6 / 27.5, against 6.2 / 10.9 / 16.1 / 20.3 / 22.7 for ideal Gaussian
-    # errors (synthetic_windows, 8 seeds); the tail is up to 1.21x heavier, hence 1.25 (limit 40.6 at one false
-    # alarm a year). With an isotropic shape σ the same healthy windows reached 115 (35 of 288 above 32.5).
+    # ModalPipeline at 20 Hz, 6 h learning then 24 h, BaselineConfig.shape_floor 0.5): with spans 1-144, sim seeds
+    # 0-70 (8 seeds, excitation 0.56-1.85x, 2304 windows) gave median / 90 / 99 / 99.9 % / max 5.8 / 10.0 / 16.3 /
+    # 22.6 / 27.5 against 6.2 / 10.9 / 16.1 / 20.3 / 22.7 for ideal Gaussian errors (synthetic_windows, 8 seeds),
+    # up to 1.21x heavier, hence 1.25; with spans 2-144, those seeds and sim seeds 1000-1050 (4032 windows) gave
+    # a maximum of 20.9 (ideal: 22.7), the limit being 40.3 at one false alarm a year. With an isotropic shape σ
+    # the same healthy windows reached 115 (225 of 2304 above the nominal 32.5).
     glr_inflation: float = 1.25
     families: tuple[str, ...] = FAMILIES
 
