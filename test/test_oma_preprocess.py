@@ -143,10 +143,28 @@ def test_decimation_keeps_the_band_and_removes_what_would_alias():
                          np.sin(2 * np.pi * 4.0 * t)])
     y = decimate(x, q, fs, band)
     assert y.shape == (2000, 3)
-    ty = t[::q][:2000] + (9 - 1) / 2 / fs  # the block-mean stage (9 samples) delays by 4 samples
+    ty = t[::q][:2000]  # zero phase: no delay
     assert np.allclose(y[100:-100, 0], np.sin(2 * np.pi * 1.5 * ty[100:-100]), atol=5e-3)
-    assert np.allclose(y[100:-100, 2], np.sin(2 * np.pi * 4.0 * ty[100:-100]), atol=5e-3)  # droop undone
+    assert np.allclose(y[100:-100, 2], np.sin(2 * np.pi * 4.0 * ty[100:-100]), atol=5e-3)  # flat to the band edge
     assert np.max(np.abs(y[100:-100, 1])) < 5e-3  # 9 Hz (would alias to 2.1 Hz), mean and trend all gone
+
+
+def test_decimation_leaves_no_trace_of_strong_content_above_the_band():
+    """A shaker test puts 40-60 dB more above the band than the modes have in it. Lines at 5.0 Hz (0.6 Hz above
+    the band edge) and at 20.2 Hz (which a block mean over 9 samples would fold to 2.0 Hz at 11.1 Hz, only
+    19 dB down) stay 60 dB down in what is kept; the dropped ends take the filter's edge ringing with them."""
+    fs, q, band, flat = 200.0, 18, 4.4, 3.3
+    t = np.arange(60000) / fs
+    weak = 1e-2 * np.sin(2 * np.pi * 1.5 * t)
+    strong = np.sin(2 * np.pi * 5.0 * t + 0.3) + np.sin(2 * np.pi * 20.2 * t + 1.1)
+    y = decimate(np.column_stack([weak + strong, weak]), q, fs, band, flat)
+    edge = int(np.ceil(4.0 / (band - flat) * fs / q))
+    assert y.shape == (60000 // q - 2 * edge, 2)
+    d = y[:, 0] - y[:, 1]
+    k = np.arange(d.size)
+    d -= np.polyval(np.polyfit(k, d, 1), k)  # the strong lines shift the fitted mean and trend a little
+    assert np.max(np.abs(d)) < 1e-3
+    assert np.max(np.abs(d[d.size // 4:-d.size // 4])) < 2e-4
 
 
 def test_fill_and_split_interpolates_short_runs_only():

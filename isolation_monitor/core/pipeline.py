@@ -69,6 +69,8 @@ class ModalPipeline:
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
+        # modes are looked for where the anti-alias low-pass is flat; it falls to zero at the band edge
+        self.flat_hz = config.preprocess.flat_fraction * self.band_hz
         decimation_factor(self.fs, self.band_hz)  # a rate too low for the band is a ConfigError now, not later
         self.sensor_map = model.sensor_map()
         self.sensor_names = tuple(s.name for s in model.facility.sensors)
@@ -173,7 +175,7 @@ class ModalPipeline:
         if prep.rejected:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
-            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.band_hz), self.lowest_hz, self.config.ssi)
+            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi)
         except DataError as exc:
             quality = _with_notes(prep.quality, f"rejected: {exc}")
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)

@@ -30,6 +30,7 @@ class PreprocessConfig:
     residual_warn: float = 0.1  # ... above which a used sensor gets a warning
     residual_outlier_factor: float = 3.0  # and only when it is this many times the median of the others
     max_condition: float = 1.0e3  # largest acceptable condition number of the (length-scaled) sensor map
+    flat_fraction: float = 0.75  # the anti-alias low-pass is flat to this share of the band edge, zero from it
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that cannot work."""
@@ -40,7 +41,7 @@ class PreprocessConfig:
                 raise ConfigError(f"preprocess.{name} must be > 0, got {getattr(self, name)}")
         if self.max_fill_s < 0:
             raise ConfigError(f"preprocess.max_fill_s must be >= 0, got {self.max_fill_s}")
-        for name in ("max_gap_fraction", "min_usable_fraction", "stuck_fraction"):
+        for name in ("max_gap_fraction", "min_usable_fraction", "stuck_fraction", "flat_fraction"):
             if not 0 < getattr(self, name) <= 1:
                 raise ConfigError(f"preprocess.{name} must be in (0, 1], got {getattr(self, name)}")
 
@@ -163,46 +164,39 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int,
     return segments, len(runs), filled
 
 
-def _pre_factor(q: int) -> int:
-    """Largest divisor p of q with p <= q/2: the block-mean stage leaves at least 2x for the exact stage, so
-    what it aliases comes from above fs/p - band, at least 4x the band edge for the usual q >= 10."""
-    return max([p for p in range(1, q // 2 + 1) if q % p == 0] or [1])
+# Edge transients of the exact low-pass decay within a few cycles of its transition width (the cosine² edge's
+# impulse response falls as 1/t³): 4 / width seconds leave less than 1e-4 of an out-of-band step in the band.
+EDGE_CYCLES = 4.0
 
 
-def decimate(x: np.ndarray, q: int, fs: float, band_hz: float) -> np.ndarray:
-    """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (samples // q, channels).
+def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | None = None) -> np.ndarray:
+    """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (n_out, channels).
 
-    Two stages: a block mean over p samples (p | q, p <= q/2; a sinc pre-filter that aliases only what lies
-    near multiples of fs/p, far above the band), then an exact frequency-domain low-pass by q/p that undoes the
-    block mean's in-band droop, is flat to `band_hz` and rolls off (cosine²) to zero at the new Nyquist.
+    One exact frequency-domain low-pass at the input rate: flat to `flat_hz` (default `band_hz`), cosine² to
+    zero at `band_hz` and zero above, so nothing from above the band edge is left to alias, however strong (a
+    shaker test's 5-2000 Hz response is 40-60 dB above the ambient modes). The filter is circular, so the
+    segment's ends ring with what lies out of band: EDGE_CYCLES / (band_hz − flat_hz) seconds are dropped at
+    each end. With q of `decimation_factor`, band_hz lies below the new Nyquist frequency.
     """
+    flat = band_hz if flat_hz is None else min(flat_hz, band_hz)
     n = x.shape[0]
-    p = _pre_factor(q)
-    r = q // p
     n_out = n // q
-    xc = x.T  # channel-major work (a free view when x is the transpose of a channel-major array)
-    if p > 1:  # block mean as one matrix-vector product: a single pass over the samples
-        w = np.full(p, 1.0 / p)
-        y = np.stack([row[: n_out * q].reshape(-1, p) @ w for row in xc])  # rows are contiguous: no copy
-    else:
-        y = xc
-    # The block mean of a straight line is a straight line: detrending after it is the same, and cheaper.
-    tt = np.linspace(-1.0, 1.0, y.shape[1])
-    y = y - y.mean(axis=1, keepdims=True) - np.outer((y @ tt) / max(float(tt @ tt), 1e-300), tt)
-    if r == 1:
-        return y[:, :n_out].T
     k = scipy.fft.next_fast_len(n_out, real=True)
-    m = k * r
-    spec = scipy.fft.rfft(y, n=m, axis=1)[:, : k // 2 + 1]
-    f = np.arange(spec.shape[1]) * fs / (m * p)
-    nyq = fs / q / 2.0
-    gain = np.where(f <= band_hz, 1.0, np.cos(0.5 * np.pi * np.clip((f - band_hz) / (nyq - band_hz), 0, 1)) ** 2)
-    if p > 1:
-        arg = np.pi * f / fs
-        droop = np.ones_like(f)
-        droop[1:] = np.sin(p * arg[1:]) / (p * np.sin(arg[1:]))
-        gain = gain / droop
-    return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, :n_out].T * (k / m)
+    m = k * q
+    f = np.arange(k // 2 + 1) * fs / m
+    width = max(band_hz - flat, 1e-12)
+    gain = np.where(f <= flat, 1.0, np.cos(0.5 * np.pi * np.clip((f - flat) / width, 0, 1)) ** 2) * (k / m)
+    gain[f >= band_hz] = 0.0
+    edge = min(int(np.ceil(EDGE_CYCLES / width * fs / q)), n_out // 4) if flat < band_hz else 0
+    tt = np.linspace(-1.0, 1.0, n)
+    tt2 = max(float(tt @ tt), 1e-300)
+    out = np.empty((n_out - 2 * edge, x.shape[1]))
+    for c in range(x.shape[1]):  # one channel at a time keeps the full-rate spectrum small
+        row = x[:, c]
+        row = row - row.mean() - ((row @ tt) / tt2) * tt
+        spec = scipy.fft.rfft(row, n=m)[: k // 2 + 1]
+        out[:, c] = scipy.fft.irfft(spec * gain, n=k)[edge:n_out - edge]
+    return out
 
 
 def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
@@ -299,7 +293,8 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
                                                     max(int(np.ceil(cfg.min_segment_s * fs)), 4 * q), has_nan)
     if n_filled:
         notes.append(f"filled {n_filled} samples ({n_filled / fs:.2f} s) in short gaps")
-    dec = [decimate(xs[a:b], q, fs, band_hz) for a, b in segments_idx] if cols else []
+    flat = cfg.flat_fraction * band_hz
+    dec = [decimate(xs[a:b], q, fs, band_hz, flat) for a, b in segments_idx] if cols else []
     residual: dict[int, float] = {}
     warn: dict[int, str] = {}
     if dec:

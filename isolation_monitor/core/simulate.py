@@ -95,7 +95,8 @@ class Shaker:
     along `direction` (unit vector, facility axes).
 
     kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz` (its top clipped to
-    0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway);
+    0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway; 48 dB/octave
+    below the lower edge, like a controller's drive, see SHAKER_EDGE_ORDER);
     'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
     `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
     `start_s` (sweep phase 0 there; None = running all along, also through the settling time, so the response
@@ -273,9 +274,18 @@ def _design_anti_alias(fs: float, oversample: int) -> np.ndarray:
     return scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65))
 
 
-def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int):
+# A random vibration controller synthesises its drive from spectral lines inside the test profile only, so
+# below the profile's lower edge the force is down by the line leakage, typically 60 dB or more within an
+# octave. A second-order band edge (12 dB/octave) would instead leave a 5 Hz test driving the rigid-body modes
+# at 1.2-2.2 Hz 20-30 dB harder than the ambient does; an 8th-order Butterworth high-pass (48 dB/octave,
+# -3 dB at the edge, -48 dB one octave below) is a conservative stand-in for the controller's edge.
+SHAKER_EDGE_ORDER = 8
+
+
+def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int, low_order: int = 0):
     """Second-order Butterworth band-pass (or low-pass when band[0] == 0) at the internal rate, as SOS, with
-    zero initial state per channel; None for white input or a band reaching beyond the internal Nyquist."""
+    zero initial state per channel; None for white input or a band reaching beyond the internal Nyquist.
+    `low_order` > 0: a high-pass of that order at band[0] followed by a second-order low-pass at band[1]."""
     if band is None:
         return None
     lo, hi = band
@@ -285,6 +295,9 @@ def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: in
         sos = scipy.signal.butter(2, hi, btype="lowpass", fs=fs_int, output="sos")
     elif lo >= hi:
         raise ConfigError(f"excitation band {band} lies above the internal Nyquist frequency {nyq:g} Hz")
+    elif low_order:
+        sos = np.vstack([scipy.signal.butter(low_order, lo, btype="highpass", fs=fs_int, output="sos"),
+                         scipy.signal.butter(2, hi, btype="lowpass", fs=fs_int, output="sos")])
     else:
         sos = scipy.signal.butter(2, (lo, hi), btype="bandpass", fs=fs_int, output="sos")
     return sos, np.zeros((sos.shape[0], 2, n_channels))
@@ -473,7 +486,8 @@ class Simulator:
         sh = ex.shaker
         self._shaker_gen = rigid_map(self._shaker_point() - self.model.mass_properties.cg).T @ np.asarray(sh.direction)
         self._shaker_sigma = sh.force_asd * scale if sh.kind == "random" else 0.0
-        self._shaker_filter = _band_filter(sh.band_hz, fs_int, 1) if sh.kind == "random" else None
+        self._shaker_filter = (_band_filter(sh.band_hz, fs_int, 1, SHAKER_EDGE_ORDER)
+                               if sh.kind == "random" else None)
 
     # ---------------------------------------------------------------------------------------------------
     @staticmethod
@@ -608,7 +622,8 @@ class Simulator:
 
         ground_bg = band_gain(_band_filter(ex.ground.band_hz, self.fs_internal, 3))
         amb_bg = band_gain(_band_filter(ex.ambient.band_hz, self.fs_internal, 6))
-        sh_bg = band_gain(_band_filter(ex.shaker.band_hz, self.fs_internal, 1)) if ex.shaker.kind == "random" else 0
+        sh_bg = (band_gain(_band_filter(ex.shaker.band_hz, self.fs_internal, 1, SHAKER_EDGE_ORDER))
+                 if ex.shaker.kind == "random" else 0)
         _, aa = scipy.signal.freqz(self._taps, worN=f, fs=self.fs_internal)
         aa = aa * np.exp(2j * np.pi * f * self._delay * h)  # delay compensated
         for k, fk in enumerate(f):
