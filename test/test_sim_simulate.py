@@ -199,6 +199,17 @@ def test_sweep_force_frequency_rises_log():
     np.testing.assert_allclose(crossings, expected, atol=1.0)
 
 
+def test_sweep_turns_back_down_without_a_jump():
+    """A repeated sweep runs back down (40 -> 5 Hz in 3 s here, then up again) with a continuous force: no step
+    at the turns."""
+    sh = Shaker(kind="sweep", sweep_hz=(5.0, 40.0), sweep_oct_per_min=60.0, amplitude_n=1.0)
+    t = np.arange(0, 12.0, 1e-4)
+    x = sh.force(t)
+    crossings = [np.sum(np.diff(np.sign(x[(t >= a) & (t < a + 1)])) != 0) / 2 for a in (3, 4, 5, 6)]
+    np.testing.assert_allclose(crossings, np.array([20, 10, 5, 5]) / np.log(2), atol=1.0)  # down, then up
+    assert np.max(np.abs(np.diff(x))) < 2 * np.pi * 40.0 * 1e-4 * 1.01  # never faster than the top frequency allows
+
+
 @pytest.mark.parametrize("kwargs", [dict(fs=0.0), dict(fs=100.0, oversample=0), dict(fs=100.0, settle_s=-1.0)])
 def test_bad_parameters_raise_config_error(model, kwargs):
     with pytest.raises(ConfigError):

@@ -97,8 +97,8 @@ class Shaker:
     kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz` (its top clipped to
     0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway; 48 dB/octave
     below the lower edge, like a controller's drive, see SHAKER_EDGE_ORDER);
-    'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` at
-    `sweep_oct_per_min`, repeating; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
+    'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` and back at
+    `sweep_oct_per_min`, repeating, phase-continuous; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
     `start_s` (sweep phase 0 there; None = running all along, also through the settling time, so the response
     is in steady state at t = 0) and off at `stop_s` (None = never).
     """
@@ -179,11 +179,18 @@ class Shaker:
         if self.kind == "sine":
             out = self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * tau)
         elif self.kind == "sweep":
+            # Up to the top and back down, with a continuous phase: a controller never jumps from the top
+            # frequency back to the bottom one, and such a jump (a force step and a switched-on 5 Hz sine every
+            # sweep) would kick the rigid-body modes far harder than the sweep itself does.
             lo, hi = self.sweep_hz
-            rate = self.sweep_oct_per_min / 60.0 * math.log(2.0)  # d ln f / dt
-            period = math.log(hi / lo) / rate
-            phase = 2 * np.pi * lo / rate * np.expm1(rate * np.mod(tau, period))
-            out = self.amplitude_n * np.sin(phase)
+            rate = self.sweep_oct_per_min / 60.0 * math.log(2.0)  # |d ln f / dt|
+            leg = math.log(hi / lo) / rate
+            up = 2 * np.pi * (hi - lo) / rate  # phase gained on one leg
+            cycles = np.floor(tau / (2 * leg))
+            r = tau - cycles * 2 * leg
+            phase = np.where(r < leg, 2 * np.pi * lo / rate * np.expm1(rate * np.minimum(r, leg)),
+                             up - 2 * np.pi * hi / rate * np.expm1(-rate * np.maximum(r - leg, 0.0)))
+            out = self.amplitude_n * np.sin(phase + cycles * 2 * up)
         else:
             return np.zeros_like(tau)
         return np.where(self.active(t), out, 0.0)
