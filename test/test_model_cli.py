@@ -38,6 +38,35 @@ def test_json_has_the_contract_keys_and_modes_sorted(capsys):
     np.testing.assert_allclose(sorted(m["undamped_frequency_hz"] for m in modes),
                                frequencies(model_of(reference_mapping())), rtol=1e-12)
     assert len(data["paper_table1"]) == 6
+    iso = data["predicted_isolation"]
+    assert iso["requirement_db"] == -20.0 and iso["band_hz"] == [5.0, 2000.0]
+    assert iso["worst_frequency_hz"] == pytest.approx(5.0) and not iso["meets_requirement"]
+    assert data["floor_sensors"] == [] and data["foundation"] is None
+
+
+def test_floor_sensors_and_the_foundation_are_listed(capsys):
+    from isolation_monitor.io.config import default_facility_path
+
+    path = default_facility_path().with_name("spacecraft_shaker_350t_floor.yaml")
+    assert main(["model", str(path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["floor_sensors"] == ["F1", "F2"]
+    assert data["foundation"]["mass_kg"] == pytest.approx(3.0e6)
+    np.testing.assert_allclose(data["foundation"]["natural_frequency_hz"], [8.0, 8.0, 10.0], rtol=0.01)
+    assert main(["model", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "floor sensors F1, F2" in out and "foundation 3000 t" in out
+    assert "force transmissibility into the foundation over 5-2000 Hz" in out
+
+
+def test_output_into_a_closed_pipe_is_not_an_error():
+    import subprocess
+    import sys
+
+    # `true` exits without reading, so by the time the tables are written the pipe has no reader (EPIPE)
+    cmd = f"{sys.executable} -m isolation_monitor.cli model | true"
+    done = subprocess.run(["bash", "-o", "pipefail", "-c", cmd], capture_output=True, text=True, timeout=60)
+    assert done.stderr == "" and done.returncode == 0
 
 
 def test_other_facility_gets_no_paper_table(tmp_path, capsys):

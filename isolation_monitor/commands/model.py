@@ -11,7 +11,9 @@ DESCRIPTION = """\
 Print the mass, centre of gravity and inertia tensor (about the CG) of a facility file, and its 6 rigid-body
 modes: undamped frequency (paper Eq. 14), natural frequency and damping ratio of the damped system (Eq. 11),
 a label from the dominant kinetic energy (e.g. 'pitch+surge') and that energy share. The highest mode is
-checked against requirements.max_frequency_hz. For the bundled reference facility (name:
+checked against requirements.max_frequency_hz, and the predicted force transmissibility into the foundation
+(dB, worst direction over requirements.test_band_hz) against requirements.transmissibility_db; floor sensors and
+a foundation, where the facility has them, are listed. For the bundled reference facility (name:
 spacecraft-shaker-350t) the paper's Table 1 (test and math-model columns) is printed beside ours.
 
 Units: kg, m, kg·m², Hz; damping ratios in % in the table and as ratios in --json.
@@ -29,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _summary(model: Any) -> dict[str, Any]:
     """Everything both outputs show, as plain Python values."""
+    from ..core.effectiveness import predicted_isolation
     from ..core.model import pair_modes
     from ..core.paper import REFERENCE_FACILITY_NAME, TABLE1, percent_difference
 
@@ -49,6 +52,12 @@ def _summary(model: Any) -> dict[str, Any]:
         "facility": facility.name, "source": facility.source,
         "frequency_limit": {"max_frequency_hz": facility.requirements.max_frequency_hz,
                             "highest_mode_hz": top, "ok": ok},
+        "predicted_isolation": predicted_isolation(model).to_dict(),
+        "floor_sensors": [f.name for f in facility.floor_sensors],
+        "foundation": None if facility.foundation is None else {
+            "mass_kg": facility.foundation.mass,
+            "natural_frequency_hz": facility.foundation.natural_frequency_hz.tolist(),
+            "damping_ratio": facility.foundation.damping_ratio.tolist()},
     }
     if facility.name == REFERENCE_FACILITY_NAME:
         out["paper_table1"] = [
@@ -63,7 +72,13 @@ def _summary(model: Any) -> dict[str, Any]:
 def _print_tables(s: dict[str, Any], n_parts: tuple[int, int, int]) -> None:
     bodies, supports, sensors = n_parts
     print(f"facility {s['facility']}  ({s['source']})")
-    print(f"  {bodies} bodies, {supports} supports, {sensors} sensors")
+    print(f"  {bodies} bodies, {supports} supports, {sensors} sensors"
+          + (f", floor sensors {', '.join(s['floor_sensors'])}" if s["floor_sensors"] else ""))
+    if s["foundation"] is not None:
+        fnd = s["foundation"]
+        print(f"  foundation {fnd['mass_kg'] / 1000:.0f} t, natural frequency x/y/z "
+              + "/".join(f"{f:.1f}" for f in fnd["natural_frequency_hz"]) + " Hz, damping ratio "
+              + "/".join(f"{z:.2f}" for z in fnd["damping_ratio"]))
     print(f"  mass     {s['mass_kg']:.1f} kg")
     print("  CG       [" + ", ".join(f"{x:.4f}" for x in s["cg_m"]) + "] m (facility frame)")
     print("  inertia about the CG, facility axes (kg·m²):")
@@ -84,6 +99,14 @@ def _print_tables(s: dict[str, Any], n_parts: tuple[int, int, int]) -> None:
     verdict = "OK" if lim["ok"] else "NOT MET"
     print(f"\nhighest mode {lim['highest_mode_hz']:.4f} Hz vs requirements.max_frequency_hz "
           f"{lim['max_frequency_hz']:g} Hz: {verdict}")
+    iso = s["predicted_isolation"]
+    above = "" if iso["meets_requirement"] or iso["met_above_hz"] is None else \
+        f" (met above {iso['met_above_hz']:g} Hz)"
+    print(f"force transmissibility into the foundation over {iso['band_hz'][0]:g}-{iso['band_hz'][1]:g} Hz: worst "
+          f"{iso['worst_db']:.1f} dB at {iso['worst_frequency_hz']:g} Hz vs requirements.transmissibility_db "
+          f"{iso['requirement_db']:g} dB: {'OK' if iso['meets_requirement'] else 'NOT MET'}{above}")
+    print("  (a force ratio from the model; the requirement is a level on the floor 1 m from the block, measured "
+          "by analyze where the facility has floor_sensors)")
     if "paper_table1" in s:
         print("\nseed paper, Table 1 (reference facility reconstructed from the paper's text):")
         print("mode  paper shape    test (Hz)   math (Hz)  ours (Hz)  ours-math  ours-test  our label")
