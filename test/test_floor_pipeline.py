@@ -125,6 +125,23 @@ def test_effectiveness_graded_only_on_shaker_windows(floor_model, model, windows
     assert effectiveness_summary(model, [ambient])["measured"] is None
 
 
+def test_tracker_keeps_the_last_shaker_window_graded_while_ambient_ones_follow(floor_model, windows):
+    from isolation_monitor.core.assess import ISOLATION_STATUS_NAME, Status
+    from isolation_monitor.core.effectiveness import EffectivenessTracker
+
+    tracker = EffectivenessTracker(floor_model)
+    iso = Status(ISOLATION_STATUS_NAME, Level.OK, "ok", "hw", {})
+    (first,) = [s for s in tracker.apply((iso,), "hw") if s.name == EFFECTIVENESS_STATUS_NAME]
+    assert "not measured yet" in first.message
+    tracker.update(_window(windows, -12.0, True))
+    tracker.update(_window(windows, -5.0, False))
+    st, last = tracker.apply((iso,), "hw")
+    assert last is iso and st.level == Level.WARN and st.values["measured (dB)"] == "-12.0"
+    assert st.values["ambient (dB)"] == "-5.0"
+    stale, _ = tracker.apply((iso,), "hw", stale="no identified window for 30 s")
+    assert stale.level == Level.STALE and stale.message.startswith("no identified window for 30 s; last: shaker")
+
+
 def test_prediction_needs_a_foundation(model):
     with pytest.raises(DataError, match="no foundation"):
         predicted_floor_ratio(model, [10.0])

@@ -236,7 +236,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
 
     from ..core.diagnose import with_diagnosis
-    from ..core.effectiveness import effectiveness_status, predicted_isolation, shaker_ran, with_effectiveness
+    from ..core.effectiveness import EffectivenessTracker
     from ..core.errors import DataError
     from ..io.bagread import ImuBag
 
@@ -254,7 +254,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             diagnoser, result.restored_windows = make_diagnoser(model, config, reference, bag.duration_s, history,
                                                                 false_alarm_days)
         bar = _progress_bar(bag.message_count, progress)
-        predicted, tested = predicted_isolation(model), None
+        effectiveness = EffectivenessTracker(model)  # the status the deviation_monitor publishes
 
         def count(n: int) -> None:
             result.messages += n
@@ -271,11 +271,9 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                         if history is not None:
                             history.add(window, found)
                         assessment, diagnosis = with_diagnosis(assessment, found), found.to_dict()
-                    if window.isolation is not None and shaker_ran(window):
-                        tested = window
-                    status = effectiveness_status(model, window, tested, assessment.statuses[-1].hardware_id,
-                                                  predicted)  # as the deviation_monitor publishes it
-                    assessment = replace(assessment, statuses=with_effectiveness(assessment.statuses, status))
+                    effectiveness.update(window)
+                    statuses = effectiveness.apply(assessment.statuses, assessment.statuses[-1].hardware_id)
+                    assessment = replace(assessment, statuses=statuses)
                     keep(result, window, assessment, diagnosis)
                     if on_window is not None:
                         on_window(window, assessment, diagnosis)

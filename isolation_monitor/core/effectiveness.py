@@ -12,7 +12,7 @@ ambient ground and the ratio says nothing about the isolation of the test forces
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.signal
@@ -279,6 +279,30 @@ def with_effectiveness(statuses: Sequence[Status], status: Status) -> tuple[Stat
     if rest and rest[-1].name == ISOLATION_STATUS_NAME:
         return (*rest[:-1], status, rest[-1])
     return (*rest, status)
+
+
+class EffectivenessTracker:
+    """The effectiveness status over a stream of windows, for both drivers (analyze and the deviation_monitor):
+    remembers the latest window and the latest shaker-on one with a measured isolation."""
+
+    def __init__(self, model: RigidBodyModel) -> None:
+        self.model = model
+        self.predicted = predicted_isolation(model)
+        self.latest: WindowResult | None = None
+        self.tested: WindowResult | None = None
+
+    def update(self, window: WindowResult) -> None:
+        self.latest = window
+        if window.isolation is not None and shaker_ran(window):
+            self.tested = window
+
+    def apply(self, statuses: Sequence[Status], hardware_id: str, stale: str | None = None) -> tuple[Status, ...]:
+        """`statuses` with the current effectiveness status before the isolation status (`stale`: STALE, with the
+        reason and the last message)."""
+        st = effectiveness_status(self.model, self.latest, self.tested, hardware_id, self.predicted)
+        if stale is not None:
+            st = replace(st, level=Level.STALE, message=f"{stale}; last: {st.message}")
+        return with_effectiveness(statuses, st)
 
 
 def _band_text(band: tuple[float, float]) -> str:

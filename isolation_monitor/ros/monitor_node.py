@@ -23,7 +23,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from ..core.assess import Reference, Status, Thresholds, assess, stale_statuses
 from ..core.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
 from ..core.diagnosis import Diagnoser, Localiser
-from ..core.effectiveness import effectiveness_status, predicted_isolation, shaker_ran, with_effectiveness
+from ..core.effectiveness import EffectivenessTracker
 from ..core.errors import ConfigError, IsolationMonitorError
 from ..core.model import RigidBodyModel
 from ..core.results import Level
@@ -109,8 +109,6 @@ class DeviationMonitorNode(ShellNode):
         super().__init__(name or self.DEFAULT_NAME, **kwargs)
         values = self.param_values()
         self._statuses: tuple[Status, ...] = ()
-        self._latest = None  # the latest window, and the latest shaker-on one with a measured isolation
-        self._tested = None
         self._isolation_ok: bool | None = None
         self._last_window = None  # node-clock time of the last window
         self._fresh = False
@@ -144,11 +142,10 @@ class DeviationMonitorNode(ShellNode):
             if values["hardware_id"]:
                 ref = replace(ref, hardware_id=values["hardware_id"])
             self.reference = ref
-            self._model, self._predicted = model, predicted_isolation(model)
-            self._latest = self._tested = None
-            self._statuses = self._with_effectiveness(with_stale_diagnosis(
+            self._effectiveness = EffectivenessTracker(model)
+            self._statuses = self._effectiveness.apply(with_stale_diagnosis(
                 stale_statuses(ref, "waiting for the first identified window"),
-                "waiting for the first identified window"))
+                "waiting for the first identified window"), ref.hardware_id)
             self._fresh = False
             self._publish_ok(False)  # nothing graded against this facility yet
             if "facility_file" in changed:
@@ -205,24 +202,14 @@ class DeviationMonitorNode(ShellNode):
             except IsolationMonitorError as exc:
                 self.get_logger().error(f"window not stored in the history: {exc}")
         self.windows += 1
-        self._latest = window
-        if window.isolation is not None and shaker_ran(window):
-            self._tested = window
-        self._statuses = self._with_effectiveness(result.statuses)
+        self._effectiveness.update(window)
+        self._statuses = self._effectiveness.apply(result.statuses, self.reference.hardware_id)
         self._last_window = self.get_clock().now()
         self._fresh = True
         self._publish_ok(result.isolation_ok)
         self._publish_diagnostics()
 
     # -- outputs -------------------------------------------------------------------------------------------
-    def _with_effectiveness(self, statuses: tuple[Status, ...], stale: str | None = None) -> tuple[Status, ...]:
-        """The statuses with the isolation effectiveness one (STALE with the last values when `stale`)."""
-        st = effectiveness_status(self._model, self._latest, self._tested, self.reference.hardware_id,
-                                  self._predicted)
-        if stale is not None:
-            st = replace(st, level=Level.STALE, message=f"{stale}; last: {st.message}")
-        return with_effectiveness(statuses, st)
-
     def _tick(self) -> None:
         now = self.get_clock().now()
         if self._fresh and self._last_window is not None and now - self._last_window > self.stale_timeout:
@@ -231,7 +218,7 @@ class DeviationMonitorNode(ShellNode):
             reason = f"no identified window for {age:.0f} s"
             statuses = with_stale_diagnosis(stale_statuses(self.reference, reason, self._statuses), reason,
                                             self._statuses)
-            self._statuses = self._with_effectiveness(statuses, stale=reason)
+            self._statuses = self._effectiveness.apply(statuses, self.reference.hardware_id, stale=reason)
             self._publish_ok(False)
         self._publish_diagnostics()
 
