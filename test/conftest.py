@@ -16,3 +16,11 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 def model() -> RigidBodyModel:
     """The bundled reference facility's model (the paper's 350 t block), built once for the whole run."""
     return RigidBodyModel.from_facility(load_facility(default_facility_path()))
+
+
+@pytest.fixture(scope="session")
+def localiser(model: RigidBodyModel):
+    """The diagnosis' Localiser of the reference model (its hypothesis family), built once for the whole run."""
+    from isolation_monitor.core.diagnosis import Localiser
+
+    return Localiser(model)

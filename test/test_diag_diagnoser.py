@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import (
     Diagnoser,
@@ -16,16 +15,6 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
 from isolation_monitor.core.trend import BaselineConfig
-
-
-@pytest.fixture
-def model():
-    return reference_model()
-
-
-@pytest.fixture
-def localiser():
-    return reference_localiser()
 
 STEP = 300.0
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48))

@@ -2,17 +2,11 @@
 
 import numpy as np
 import pytest
-from test_diag_common import reference_model
 
 from isolation_monitor.core.diagnosis import Localiser
 from isolation_monitor.core.effectiveness import measured_isolation, predicted_isolation, shaker_point
 from isolation_monitor.core.errors import DataError
 from isolation_monitor.core.model import RigidBodyModel
-
-
-@pytest.fixture
-def model():
-    return reference_model()
 
 
 def test_vertical_transmissibility_follows_the_single_dof_law_far_above_resonance(model):

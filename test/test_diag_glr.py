@@ -4,7 +4,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
 from isolation_monitor.core.results import Level
@@ -39,17 +38,16 @@ def test_shape_metric_recovers_an_anisotropic_scatter():
     assert shape_metric(dev[:5], mean, basis, 0.05) is None  # too few windows to say
 
 
-def test_baseline_learns_the_scatter_of_mixed_close_modes():
+def test_baseline_learns_the_scatter_of_mixed_close_modes(model, localiser):
     # Synthetic windows whose close modes (roll/heave 2.5 %, surge/sway 0.7 % apart) mix by 0.15 rad: the
     # baseline's whitening puts heave's scatter along roll's shape, of the size put in (within 25 %).
-    model, loc = reference_model(), reference_localiser()
     rng = np.random.default_rng(5)
     ws = synthetic_windows(model, STEP * np.arange(1, 401), rng, shape_std=0.01, mixing_std=0.15, p_missing=0.0)
-    d = Diagnoser(model, DiagnosisConfig(baseline=BaselineConfig(min_windows=400, max_windows=400)), loc)
+    d = Diagnoser(model, DiagnosisConfig(baseline=BaselineConfig(min_windows=400, max_windows=400)), localiser)
     for w in ws:
         d.observe(w)
     st = d.baseline.statistics()
-    f0, s0 = loc.family.f0, loc.family.s0
+    f0, s0 = localiser.family.f0, localiser.family.s0
     i = int(np.argmin(np.abs(f0 - 1.40)))  # heave; its partner roll at 1.37 Hz
     j = int(np.argmin(np.abs(f0 - 1.366)))
     cov = implied_covariance(st.shape_metric[i], st.window_shape_std[i])
@@ -62,12 +60,11 @@ def test_baseline_learns_the_scatter_of_mixed_close_modes():
 
 
 @pytest.fixture(scope="module")
-def mixed_run():
+def mixed_run(model, localiser):
     """6 h learning + 24 h of healthy windows whose close modes mix (0.15 rad, other shape scatter 0.02): the
     learnt diagnoser and its likelihood ratios, whitened and, for the same windows, with an isotropic shape σ."""
-    model, loc = reference_model(), reference_localiser()
     rng = np.random.default_rng(11)
-    d = Diagnoser(model, DiagnosisConfig(), loc)
+    d = Diagnoser(model, DiagnosisConfig(), localiser)
     whitened, isotropic = [], []
     for w in synthetic_windows(model, STEP * np.arange(1, 361), rng, shape_std=0.02, mixing_std=0.15):
         d.observe(w)
@@ -76,7 +73,7 @@ def mixed_run():
             recent = [o for _, o, _ in d.recent]
             obs = [d.combine(recent[-n:]) for n in d.config.glr_spans if n <= len(recent)]
             whitened.append(d.glr)
-            isotropic.append(max(loc.likelihood_ratios(obs, ref)))
+            isotropic.append(max(localiser.likelihood_ratios(obs, ref)))
     return d, np.array(whitened), np.array(isotropic), rng
 
 
@@ -88,9 +85,8 @@ def test_whitened_detector_keeps_quiet_where_an_isotropic_one_alarms(mixed_run):
     assert np.any(isotropic > d.glr_limit) and np.percentile(isotropic, 99) > 2 * np.percentile(whitened, 99)
 
 
-def test_whitened_detector_finds_and_names_a_support_loss(mixed_run):
+def test_whitened_detector_finds_and_names_a_support_loss(mixed_run, model):
     d, _, _, rng = mixed_run
-    model = reference_model()
     faulty = scaled_support(model, "S13", "z", 0.75)
     t = STEP * np.arange(361, 373)
     results = [d.update(w) for w in synthetic_windows(faulty, t, rng, shape_std=0.02, mixing_std=0.15)]
@@ -99,12 +95,11 @@ def test_whitened_detector_finds_and_names_a_support_loss(mixed_run):
     assert results[-1].kind == "support" and results[-1].supports[0].name == "S13"
 
 
-def test_a_window_claiming_too_small_a_sigma_is_not_a_change():
+def test_a_window_claiming_too_small_a_sigma_is_not_a_change(model, localiser):
     # Healthy scatter but every σ reported 10x too small: against the baseline no σ counts as less than half its
     # median, so the window is not the 10 σ excursion it claims to be.
-    model, loc = reference_model(), reference_localiser()
     rng = np.random.default_rng(21)
-    d = Diagnoser(model, DiagnosisConfig(), loc)
+    d = Diagnoser(model, DiagnosisConfig(), localiser)
     for w in synthetic_windows(model, STEP * np.arange(1, 81), rng, p_missing=0.0):
         d.update(w)
     w = synthetic_windows(model, STEP * np.arange(81, 82), rng, p_missing=0.0)[0]

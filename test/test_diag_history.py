@@ -2,17 +2,11 @@
 
 import numpy as np
 import pytest
-from test_diag_common import reference_localiser, reference_model
 
 from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
 from isolation_monitor.core.results import ChannelQuality, DataQuality
 from isolation_monitor.core.trend import BaselineConfig
 from isolation_monitor.io.history import History, HistoryError, restore
-
-
-@pytest.fixture
-def model():
-    return reference_model()
 
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=30, lag_windows=10))
 
@@ -36,8 +30,7 @@ def test_windows_round_trip_exactly(tmp_path, model):
             np.testing.assert_array_equal(ma.shape, mb.shape)
 
 
-def test_restart_resumes_the_same_trend(tmp_path, model):
-    localiser = reference_localiser()
+def test_restart_resumes_the_same_trend(tmp_path, model, localiser):
     rng = np.random.default_rng(1)
     healthy = synthetic_windows(model, 300.0 * np.arange(1, 41), rng)
     faulty = synthetic_windows(scaled_support(model, "S04", "z", 0.7), 300.0 * np.arange(41, 56), rng)
