@@ -7,7 +7,7 @@ modes missing, and an excitation level varying over the day that scales the scat
 Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault.
 
 With --sim the same questions are asked of simulated data run through the real identification: Simulator
-(core/simulate.py, fault specs of core/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
+(core/sim/simulate.py, fault specs of core/sim/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
 Diagnoser (as the drivers configure it, `diagnosis_config("baseline")`); the ambient excitation level is drawn
 per seed (0.5-2x the default); seeds are independent and run in --jobs processes. Usage:
     python benchmarks/bench_diagnosis.py [--quick] [--seeds N]
@@ -23,14 +23,14 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from isolation_monitor.core.diagnose import diagnosis_config
-from isolation_monitor.core.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
-from isolation_monitor.core.facility import Support
-from isolation_monitor.core.faults import parse_faults
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import ModalPipeline
+from isolation_monitor.core.model.facility import Support
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.diagnose import diagnosis_config
+from isolation_monitor.core.monitor.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
+from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
-from isolation_monitor.core.simulate import AmbientLoad, Excitation, GroundMotion, Simulator
+from isolation_monitor.core.sim.faults import parse_faults
+from isolation_monitor.core.sim.simulate import AmbientLoad, Excitation, GroundMotion, Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 STEP_S = 300.0

@@ -17,15 +17,15 @@ import time
 
 import numpy as np
 
-from isolation_monitor.core.effectiveness import (
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.effectiveness import (
     measured_isolation,
     predicted_floor_ratio,
     predicted_isolation,
     shaker_point,
 )
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.simulate import Excitation, Shaker, simulate
+from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
 from isolation_monitor.io.config import load_facility, share_dir
 
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"

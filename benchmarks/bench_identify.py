@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import ModalPipeline
-from isolation_monitor.core.preprocess import decimation_factor
-from isolation_monitor.core.simulate import simulate
-from isolation_monitor.core.ssi import mac
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.oma.pipeline import ModalPipeline
+from isolation_monitor.core.oma.preprocess import decimation_factor
+from isolation_monitor.core.oma.ssi import mac
+from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 FS = 200.0

@@ -13,8 +13,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.paper import TABLE1, percent_difference
+from isolation_monitor.core.model.paper import TABLE1, percent_difference
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 

@@ -25,10 +25,10 @@ import time
 
 import numpy as np
 
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import ModalPipeline
-from isolation_monitor.core.simulate import Excitation, Shaker, simulate
-from isolation_monitor.core.ssi import mac
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.oma.pipeline import ModalPipeline
+from isolation_monitor.core.oma.ssi import mac
+from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 WINDOW_S = 600.0

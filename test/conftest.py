@@ -8,7 +8,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest
 
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 
@@ -21,6 +21,6 @@ def model() -> RigidBodyModel:
 @pytest.fixture(scope="session")
 def localiser(model: RigidBodyModel):
     """The diagnosis' Localiser of the reference model (its hypothesis family), built once for the whole run."""
-    from isolation_monitor.core.diagnosis import Localiser
+    from isolation_monitor.core.monitor.diagnosis import Localiser
 
     return Localiser(model)

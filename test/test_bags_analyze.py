@@ -20,9 +20,9 @@ from rosbags.typesys import Stores, get_typestore
 from test_bags_read import corrupt_mcap, random_sensor_data, write_imu_bag
 
 from isolation_monitor.cli import main
-from isolation_monitor.core.faults import apply_structural, parse_fault
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.simulate import Simulator
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.faults import apply_structural, parse_fault
+from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder

@@ -9,8 +9,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from isolation_monitor.commands.analyze import Analysis, document, format_summary, format_window
-from isolation_monitor.core.assess import assess
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.assess import assess
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Stabilisation, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.layout import ModeTable, window_from_json

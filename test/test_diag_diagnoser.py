@@ -5,16 +5,16 @@ import json
 import numpy as np
 import pytest
 
-from isolation_monitor.core.diagnosis import (
+from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.diagnosis import (
     Diagnoser,
     DiagnosisConfig,
     scaled_support,
     synthetic_windows,
 )
-from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
-from isolation_monitor.core.trend import BaselineConfig
 
 STEP = 300.0
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48))

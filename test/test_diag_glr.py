@@ -5,9 +5,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from isolation_monitor.core.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.trend import BaselineConfig, shape_metric
 from isolation_monitor.core.results import Level
-from isolation_monitor.core.trend import BaselineConfig, shape_metric
 
 STEP = 300.0
 

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from isolation_monitor.core.diagnosis import (
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.diagnosis import (
     ModalObservation,
     Reference,
     scaled_support,
 )
-from isolation_monitor.core.model import RigidBodyModel
 
 
 def observe(localiser, changed, freq_sd=0.001, shape_sd=0.01, rng=None):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.trend import (
+from isolation_monitor.core.monitor.trend import (
     Baseline,
     BaselineConfig,
     TrendConfig,

@@ -6,22 +6,21 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from isolation_monitor.core.align import StreamAligner
-from isolation_monitor.core.assess import RUNNING_TAG
-from isolation_monitor.core.effectiveness import (
-    EFFECTIVENESS_STATUS_NAME,
-    MeasuredIsolation,
+from isolation_monitor.core.errors import DataError
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.effectiveness import (
     effectiveness_status,
     effectiveness_summary,
     predicted_floor_ratio,
 )
-from isolation_monitor.core.errors import DataError
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.results import Level
-from isolation_monitor.core.simulate import Excitation, Shaker, simulate
+from isolation_monitor.core.oma.align import StreamAligner
+from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.oma.shaker import RUNNING_TAG
+from isolation_monitor.core.results import Level, MeasuredIsolation
+from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
 from isolation_monitor.io.config import load_facility, share_dir
 from isolation_monitor.io.layout import window_from_json, window_to_json
+from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME
 
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"
 FS = 40.0
@@ -126,8 +125,9 @@ def test_effectiveness_graded_only_on_shaker_windows(floor_model, model, windows
 
 
 def test_tracker_keeps_the_last_shaker_window_graded_while_ambient_ones_follow(floor_model, windows):
-    from isolation_monitor.core.assess import ISOLATION_STATUS_NAME, Status
-    from isolation_monitor.core.effectiveness import EffectivenessTracker
+    from isolation_monitor.core.monitor.effectiveness import EffectivenessTracker
+    from isolation_monitor.core.results import Status
+    from isolation_monitor.status_names import ISOLATION_STATUS_NAME
 
     tracker = EffectivenessTracker(floor_model)
     iso = Status(ISOLATION_STATUS_NAME, Level.OK, "ok", "hw", {})

@@ -11,13 +11,13 @@ from dataclasses import replace
 import rclpy
 
 from isolation_monitor.bringup import NodeSpec, bringup
-from isolation_monitor.core.assess import RUNNING_TAG
-from isolation_monitor.core.effectiveness import EFFECTIVENESS_STATUS_NAME
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.oma.shaker import RUNNING_TAG
 from isolation_monitor.core.results import Level
 from isolation_monitor.io.config import load_facility, share_dir
 from isolation_monitor.io.layout import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
+from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC
 
 FLOOR_FILE = str(share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml")

@@ -7,7 +7,7 @@ import pytest
 from test_model_common import block_mapping, frequencies, model_of, reference_mapping, write_yaml
 
 from isolation_monitor.cli import main
-from isolation_monitor.core.paper import TABLE1
+from isolation_monitor.core.model.paper import TABLE1
 
 
 def test_default_is_the_reference_with_table1_beside_ours(capsys):

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 from test_model_common import TWO_PI, block_mapping, facility_of, frequencies, model_of
 
-from isolation_monitor.core.facility import Body
-from isolation_monitor.core.model import MassProperties, energy_fractions, mode_label, null_motions, rigid_map
+from isolation_monitor.core.model.facility import Body
+from isolation_monitor.core.model.rigid_body import (
+    MassProperties,
+    energy_fractions,
+    mode_label,
+    null_motions,
+    rigid_map,
+)
 
 M, BOX = 8000.0, (4.0, 2.0, 1.0)
 IXX, IYY, IZZ = (M / 12 * (BOX[1] ** 2 + BOX[2] ** 2), M / 12 * (BOX[0] ** 2 + BOX[2] ** 2),

@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from isolation_monitor.core.facility import Facility, facility_from_mapping
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.facility import Facility
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.model.validate import facility_from_mapping
 from isolation_monitor.io.config import default_facility_path, load_yaml
 
 TWO_PI = 2.0 * np.pi

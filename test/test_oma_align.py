@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from isolation_monitor.core.align import StreamAligner
 from isolation_monitor.core.errors import ConfigError, DataError
+from isolation_monitor.core.oma.align import StreamAligner
 
 FS = 200.0
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import ConfigError, DataError
-from isolation_monitor.core.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.simulate import simulate
-from isolation_monitor.core.ssi import mac
+from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.oma.ssi import mac
+from isolation_monitor.core.sim.simulate import simulate
 
 FS = 200.0
 
@@ -109,7 +109,7 @@ def test_bad_input_and_config_raise_one_line_errors(model):
 
 
 def test_shaker_sine_dwell_is_reported_as_a_harmonic(model):
-    from isolation_monitor.core.simulate import Excitation, Shaker
+    from isolation_monitor.core.sim.simulate import Excitation, Shaker
 
     exc = Excitation(shaker=Shaker(kind="sine", frequency_hz=3.0, amplitude_n=1000.0))
     rec = simulate(model, 600.0, FS, excitation=exc, seed=8)

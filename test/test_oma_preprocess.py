@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from isolation_monitor.core.pipeline import ModalPipeline
-from isolation_monitor.core.preprocess import decimate, fill_and_split
-from isolation_monitor.core.simulate import simulate
+from isolation_monitor.core.oma.pipeline import ModalPipeline
+from isolation_monitor.core.oma.preprocess import decimate, fill_and_split
+from isolation_monitor.core.sim.simulate import simulate
 
 FS = 200.0
 

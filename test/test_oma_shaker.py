@@ -4,9 +4,9 @@ with a random test and sine dwells above the rigid-body band, and a sine inside 
 import numpy as np
 import pytest
 
-from isolation_monitor.core.pipeline import ModalPipeline
-from isolation_monitor.core.simulate import Excitation, Shaker, Simulator, simulate
-from isolation_monitor.core.ssi import mac
+from isolation_monitor.core.oma.pipeline import ModalPipeline
+from isolation_monitor.core.oma.ssi import mac
+from isolation_monitor.core.sim.simulate import Excitation, Shaker, Simulator, simulate
 
 
 def assert_all_six(model, result, truth):

@@ -5,9 +5,9 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from isolation_monitor.core.efdd import efdd
 from isolation_monitor.core.errors import ConfigError, DataError
-from isolation_monitor.core.ssi import SsiConfig, mac, mpc, ssi_cov
+from isolation_monitor.core.oma.efdd import efdd
+from isolation_monitor.core.oma.ssi import SsiConfig, mac, mpc, ssi_cov
 
 FS = 10.0
 

@@ -1,4 +1,4 @@
-"""core/assess.py on windows built from the model's own modes with known perturbations."""
+"""core/monitor/assess.py on windows built from the model's own modes with known perturbations."""
 
 from __future__ import annotations
 
@@ -7,17 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from isolation_monitor.core.assess import (
-    ISOLATION_STATUS_NAME,
-    Reference,
-    Thresholds,
-    assess,
-    mac_matrix,
-    stale_statuses,
-)
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.assess import Reference, Thresholds, assess, mac_matrix, stale_statuses
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME
 
 
 def window_from_modes(model: RigidBodyModel, modes, scale=None, extra=(), channels=None) -> WindowResult:
@@ -173,7 +167,7 @@ def test_reference_update_keeps_names_on_the_same_motions(model):
 
 
 def test_shaker_log_tags_and_policies():
-    from isolation_monitor.core.assess import RUNNING_TAG, ShakerLog
+    from isolation_monitor.core.oma.shaker import RUNNING_TAG, ShakerLog
 
     log = ShakerLog("skip_running")
     log.set_running(0.0, False)
@@ -226,7 +220,7 @@ def test_mixed_shapes_of_close_modes_are_not_a_shape_error(model):
 
 
 def test_close_groups_chain_neighbours():
-    from isolation_monitor.core.assess import close_groups
+    from isolation_monitor.core.monitor.assess import close_groups
 
     assert close_groups(np.array([1.0, 1.015, 1.5, 1.52, 1.54, 3.0]), 2.0) == [
         (0, 1), (0, 1), (2, 3, 4), (2, 3, 4), (2, 3, 4), (5,)]

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import pytest
 
-pytest.importorskip("isolation_monitor.core.pipeline", reason="needs the identification core")
-pytest.importorskip("isolation_monitor.core.faults", reason="needs the simulator's faults")
+pytest.importorskip("isolation_monitor.core.oma.pipeline", reason="needs the identification core")
+pytest.importorskip("isolation_monitor.core.sim.faults", reason="needs the simulator's faults")
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.results import Level

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("isolation_monitor.core.pipeline", reason="needs the identification core")
+pytest.importorskip("isolation_monitor.core.oma.pipeline", reason="needs the identification core")
 
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu

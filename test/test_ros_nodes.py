@@ -14,9 +14,9 @@ from std_msgs.msg import String
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.faults import apply_structural, parse_fault
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
+from isolation_monitor.core.sim.faults import apply_structural, parse_fault
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
 from isolation_monitor.io.layout import window_to_json

@@ -13,8 +13,8 @@ import pytest
 from std_msgs.msg import String
 
 from isolation_monitor.bringup import bringup
-from isolation_monitor.core.facility import Body
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.facility import Body
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.layout import window_to_json

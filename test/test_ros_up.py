@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-pytest.importorskip("isolation_monitor.core.pipeline", reason="needs the identification core")
+pytest.importorskip("isolation_monitor.core.oma.pipeline", reason="needs the identification core")
 
 
 def test_up_simulated_shows_statuses_and_stops_on_sigint():

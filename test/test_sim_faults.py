@@ -11,7 +11,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.faults import (
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.faults import (
     BridgeFault,
     FaultSpecError,
     MoveFault,
@@ -22,8 +23,7 @@ from isolation_monitor.core.faults import (
     parse_fault,
     parse_faults,
 )
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.simulate import Excitation, SensorNoise, Simulator
+from isolation_monitor.core.sim.simulate import Excitation, SensorNoise, Simulator
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 

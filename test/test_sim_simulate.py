@@ -10,9 +10,9 @@ import scipy.integrate
 import scipy.signal
 
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.facility import rotation_from_rpy
-from isolation_monitor.core.model import RigidBodyModel
-from isolation_monitor.core.simulate import (
+from isolation_monitor.core.model.facility import rotation_from_rpy
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.simulate import (
     AmbientLoad,
     Excitation,
     GroundMotion,

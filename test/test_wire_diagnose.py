@@ -1,17 +1,18 @@
-"""core/diagnose.py: the reference choice both drivers share, and how a diagnosis joins a window's assessment."""
+"""core/monitor/diagnose.py: the reference choice both drivers share, and how a diagnosis joins an assessment."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from isolation_monitor.core import diagnose
-from isolation_monitor.core.assess import assess
-from isolation_monitor.core.diagnosis import Diagnosis, SupportChange
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.model import RigidBodyModel
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor import diagnose
+from isolation_monitor.core.monitor.assess import assess
+from isolation_monitor.core.monitor.diagnosis import Diagnosis, SupportChange
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME
 
 MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
@@ -40,7 +41,7 @@ def test_a_diagnosis_that_says_not_ok_opens_the_interlock_of_an_ok_window():
     assert not out.isolation_ok and out.statuses[-1].level == Level.ERROR
     assert "bridge at S20" in out.statuses[-1].message
     status = out.statuses[-2]
-    assert (status.name, status.level, status.hardware_id) == (diagnose.STATUS_NAME, Level.ERROR, MODEL.facility.name)
+    assert (status.name, status.level, status.hardware_id) == (DIAGNOSIS_STATUS_NAME, Level.ERROR, MODEL.facility.name)
     assert status.values["kind"] == "bridge" and float(status.values["change (%)"]) == 20.0
     assert [s.name for s in out.statuses[:-2]] == [s.name for s in graded.statuses[:-1]]
     calm = diagnose.with_diagnosis(graded, Diagnosis("none", Level.OK, "no change", 600.0))

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import DataError, IsolationMonitorError
-from isolation_monitor.core.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.simulate import simulate
-from isolation_monitor.worker import PipelineWorker
+from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.oma.worker import PipelineWorker
+from isolation_monitor.core.sim.simulate import simulate
 
 FS = 20.0
 CONFIG = PipelineConfig(window_s=300.0, overlap=0.5)

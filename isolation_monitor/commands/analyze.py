@@ -21,11 +21,11 @@ from typing import TYPE_CHECKING, Any
 from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC
 
 if TYPE_CHECKING:
-    from ..core.assess import Assessment, Thresholds
-    from ..core.diagnosis import Diagnoser
-    from ..core.facility import Facility
-    from ..core.model import RigidBodyModel
-    from ..core.pipeline import PipelineConfig
+    from ..core.model.facility import Facility
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..core.monitor.assess import Assessment, Thresholds
+    from ..core.monitor.diagnosis import Diagnoser
+    from ..core.oma.pipeline import PipelineConfig
     from ..core.results import WindowResult
     from ..io.bagread import ImuBag, SensorChunk
     from ..io.history import History
@@ -144,10 +144,11 @@ def iter_windows(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, fs:
     came before the damage is yielded, then the error is raised."""
     from dataclasses import replace
 
-    from ..core.align import StreamAligner
-    from ..core.assess import ShakerLog, assess
     from ..core.errors import IsolationMonitorError
-    from ..worker import PipelineWorker
+    from ..core.monitor.assess import assess
+    from ..core.oma.align import StreamAligner
+    from ..core.oma.shaker import ShakerLog
+    from ..core.oma.worker import PipelineWorker
 
     n = bag.n_sensors  # the block sensors, and the floor sensors after them when the bag has any
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
@@ -235,9 +236,9 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     diagnosed (resuming from and adding to `history` if given); None: assessment only."""
     import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS before single_threaded_blas looks for it
 
-    from ..core.diagnose import with_diagnosis
-    from ..core.effectiveness import EffectivenessTracker
     from ..core.errors import DataError
+    from ..core.monitor.diagnose import with_diagnosis
+    from ..core.monitor.effectiveness import EffectivenessTracker
     from ..io.bagread import ImuBag
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
@@ -290,8 +291,8 @@ def make_diagnoser(model: RigidBodyModel, config: PipelineConfig, reference: str
     """The Diagnoser the deviation_monitor node runs, set up for this recording ('auto' picks the model as reference
     when the recording plus the history hold too few windows to learn a baseline), resumed from `history`; and how
     many stored windows were replayed."""
-    from ..core.diagnose import diagnosis_config
-    from ..core.diagnosis import Diagnoser
+    from ..core.monitor.diagnose import diagnosis_config
+    from ..core.monitor.diagnosis import Diagnoser
     from ..io.history import restore
 
     step = config.window_s * (1.0 - config.overlap)
@@ -344,8 +345,8 @@ def parse_thresholds(items: list[str]) -> Thresholds:
     """Thresholds from NAME=VALUE strings (the deviation_monitor's parameter names); ConfigError on a bad one."""
     from dataclasses import fields, replace
 
-    from ..core.assess import Thresholds
     from ..core.errors import ConfigError
+    from ..core.monitor.assess import Thresholds
     from ..core.results import Level
 
     names = [f.name for f in fields(Thresholds)]
@@ -499,7 +500,7 @@ def format_effectiveness(e: dict) -> str:
 def document(result: Analysis, model: RigidBodyModel) -> dict:
     """The --json document; with a diagnosis per window (and the last one at the top) when diagnosed, and the
     isolation effectiveness (predicted, and measured where the facility has floor sensors)."""
-    from ..core.effectiveness import effectiveness_summary
+    from ..core.monitor.effectiveness import effectiveness_summary
 
     windows = [window_json(w, a) for w, a in result.records]
     doc = {"facility": result.facility, "bag": result.bag, "windows": windows, "summary": summary(result, model),
@@ -528,10 +529,10 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.diagnose import diagnosis_config
     from ..core.errors import ConfigError, IsolationMonitorError
-    from ..core.model import RigidBodyModel
-    from ..core.pipeline import PipelineConfig
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..core.monitor.diagnose import diagnosis_config
+    from ..core.oma.pipeline import PipelineConfig
     from ..io.config import default_facility_path, load_facility
 
     facility = load_facility(args.facility or default_facility_path())

@@ -31,9 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _summary(model: Any) -> dict[str, Any]:
     """Everything both outputs show, as plain Python values."""
-    from ..core.effectiveness import predicted_isolation
-    from ..core.model import pair_modes
-    from ..core.paper import REFERENCE_FACILITY_NAME, TABLE1, percent_difference
+    from ..core.model.paper import REFERENCE_FACILITY_NAME, TABLE1, percent_difference
+    from ..core.model.rigid_body import pair_modes
+    from ..core.monitor.effectiveness import predicted_isolation
 
     facility = model.facility
     mp = model.mass_properties
@@ -118,7 +118,7 @@ def _print_tables(s: dict[str, Any], n_parts: tuple[int, int, int]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core.model import RigidBodyModel
+    from ..core.model.rigid_body import RigidBodyModel
     from ..io.config import default_facility_path, load_facility
 
     facility = load_facility(args.facility or default_facility_path())

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from ..core import faults as faults_module
+from ..core.sim import faults as faults_module
 
 HELP = "simulate the block's accelerometers into a rosbag2 bag (known modes, optional faults)"
 
@@ -76,9 +76,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..core.errors import ConfigError
-    from ..core.faults import parse_faults
-    from ..core.model import RigidBodyModel
-    from ..core.simulate import MICRO_G, AmbientLoad, Excitation, GroundMotion, SensorNoise, Shaker, Simulator
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..core.sim.faults import parse_faults
+    from ..core.sim.simulate import MICRO_G, AmbientLoad, Excitation, GroundMotion, SensorNoise, Shaker, Simulator
     from ..io.bagwrite import DEFAULT_START_NS, FILE_SUFFIXES, write_simulation
     from ..io.config import default_facility_path, load_facility
 

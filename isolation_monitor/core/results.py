@@ -8,12 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import TYPE_CHECKING
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from .effectiveness import MeasuredIsolation
 
 
 class Level(IntEnum):
@@ -87,3 +83,49 @@ class WindowResult:
     harmonics_hz: tuple[float, ...] = ()  # harmonic components found and kept out of the mode list
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
     isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded
+
+
+@dataclass(frozen=True)
+class Status:
+    """One diagnostic status (maps onto diagnostic_msgs/DiagnosticStatus)."""
+
+    name: str
+    level: Level
+    message: str
+    hardware_id: str
+    values: dict[str, str]
+
+
+@dataclass(frozen=True)
+class MeasuredIsolation:
+    """Floor-to-block acceleration ratio from data, per frequency (dB) and its power average over a band;
+    `block_sensors` / `floor_sensors` name the sensors it was measured with (empty when not recorded)."""
+
+    frequency_hz: np.ndarray
+    ratio_db: np.ndarray  # (n_f,)
+    band_hz: tuple[float, float]
+    band_db: float
+    block_sensors: tuple[str, ...] = ()
+    floor_sensors: tuple[str, ...] = ()
+
+    def in_band(self) -> tuple[np.ndarray, np.ndarray]:
+        """(frequency Hz, ratio dB) of the spectral lines inside `band_hz`."""
+        sel = (self.frequency_hz >= self.band_hz[0]) & (self.frequency_hz <= self.band_hz[1])
+        return self.frequency_hz[sel], self.ratio_db[sel]
+
+    def to_dict(self, spectrum: bool = False) -> dict:
+        """JSON-ready; with `spectrum`, the in-band lines as `frequency_hz` and `ratio_db` lists."""
+        out = {"band_hz": list(self.band_hz), "band_db": round(self.band_db, 2),
+               "block_sensors": list(self.block_sensors), "floor_sensors": list(self.floor_sensors)}
+        if spectrum:
+            f, r = self.in_band()
+            out.update(frequency_hz=[round(float(x), 4) for x in f], ratio_db=[round(float(x), 2) for x in r])
+        return out
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> MeasuredIsolation:
+        """Inverse of `to_dict(spectrum=True)` (KeyError/TypeError/ValueError on a malformed document)."""
+        lo, hi = (float(x) for x in doc["band_hz"])
+        return cls(np.asarray(doc.get("frequency_hz", ()), float), np.asarray(doc.get("ratio_db", ()), float),
+                   (lo, hi), float(doc["band_db"]), tuple(doc.get("block_sensors", ())),
+                   tuple(doc.get("floor_sensors", ())))

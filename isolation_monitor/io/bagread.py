@@ -27,7 +27,7 @@ from rosbags.rosbag2 import ReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import DataError
-from ..core.facility import Facility
+from ..core.model.facility import Facility
 from .imu_cdr import ImuLayout
 
 IMU_TYPE = "sensor_msgs/msg/Imu"

@@ -23,9 +23,9 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import ConfigError
-from ..core.facility import Facility
-from ..core.faults import fault_to_dict
-from ..core.simulate import SimChunk, Simulator
+from ..core.model.facility import Facility
+from ..core.sim.faults import fault_to_dict
+from ..core.sim.simulate import SimChunk, Simulator
 from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
 from ..topics import SIM_TRUTH_TOPIC as TRUTH_TOPIC
 from .bagqos import offered_qos

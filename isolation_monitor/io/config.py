@@ -9,7 +9,8 @@ from pathlib import Path
 import yaml
 
 from ..core.errors import FacilityError
-from ..core.facility import Facility, facility_from_mapping
+from ..core.model.facility import Facility
+from ..core.model.validate import facility_from_mapping
 
 PACKAGE = "isolation_monitor"
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.diagnosis import Diagnoser, Diagnosis
 from ..core.errors import IsolationMonitorError
+from ..core.monitor.diagnosis import Diagnoser, Diagnosis
 from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
 
 SCHEMA_VERSION = "1"

@@ -35,10 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.effectiveness import MeasuredIsolation
 from ..core.errors import DataError
-from ..core.model import DOF_NAMES
-from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
+from ..core.model.rigid_body import DOF_NAMES
+from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, MeasuredIsolation, WindowResult
 
 MODE_DIM = "mode"
 BASE_FIELDS = ("index", "frequency_hz", "damping_ratio")

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.assess import Assessment, mac_matrix
-from ..core.model import RigidBodyModel, rigid_map
+from ..core.model.rigid_body import RigidBodyModel, rigid_map
+from ..core.monitor.assess import Assessment, mac_matrix
 from ..core.results import Level, WindowResult
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
@@ -324,7 +324,7 @@ def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path:
     """Measured floor/block ratio vs frequency (median over the shaker-on windows, and over the ambient ones), the
     predicted force transmissibility (worst direction), the model's floor/block ratio when the facility has a
     foundation, and the requirement line."""
-    from ..core.effectiveness import predicted_floor_ratio, predicted_isolation, shaker_ran
+    from ..core.monitor.effectiveness import predicted_floor_ratio, predicted_isolation, shaker_ran
 
     plt = _pyplot()
     fac = model.facility

@@ -10,10 +10,10 @@ import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from ..core.assess import Assessment, Status
 from ..core.errors import ConfigError
-from ..core.model import RigidBodyModel
-from ..core.results import WindowResult
+from ..core.model.rigid_body import RigidBodyModel
+from ..core.monitor.assess import Assessment
+from ..core.results import Status, WindowResult
 from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .bagqos import offered_qos
 from .layout import ModeTable, identified_table, predicted_table, window_to_json

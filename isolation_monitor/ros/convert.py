@@ -8,8 +8,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from ..core.assess import Status
-from ..core.results import Level
+from ..core.results import Level, Status
 from ..io.layout import Dimension, ModeTable
 
 

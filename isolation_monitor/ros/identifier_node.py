@@ -26,14 +26,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
-from ..core.assess import PREFIX, SHAKER_POLICIES, ShakerLog, Status
-from ..core.model import RigidBodyModel
-from ..core.results import Level, WindowResult
+from ..core.model.rigid_body import RigidBodyModel
+from ..core.oma.shaker import SHAKER_POLICIES, ShakerLog
+from ..core.oma.worker import KINDS as WORKERS
+from ..core.oma.worker import PipelineWorker
+from ..core.results import Level, Status, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table, window_to_json
+from ..status_names import IDENTIFIER_STATUS_NAME
 from ..topics import DIAGNOSTICS_TOPIC, SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
-from ..worker import KINDS as WORKERS
-from ..worker import PipelineWorker
 from .common import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
@@ -51,13 +52,12 @@ from .model_node import FACILITY_PARAM, facility_from_param
 from .monitor_node import WINDOW_TOPIC
 from .probe import IDENTIFIED_TOPIC
 
-IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
 def pipeline_config(values: Mapping[str, Any]):
     """The core PipelineConfig for these parameter values (ConfigError on bad ones)."""
-    from ..core.pipeline import PipelineConfig
+    from ..core.oma.pipeline import PipelineConfig
 
     return PipelineConfig(window_s=float(values["window_s"]), overlap=float(values["overlap"]))
 
@@ -118,7 +118,7 @@ class ModalIdentifierNode(ShellNode):
         self.apply(values, set(values))
         self._shaker = ShakerLog(values["shaker_policy"])
 
-        from ..core.align import StreamAligner
+        from ..core.oma.align import StreamAligner
 
         self._aligner = StreamAligner(n, self.fs, max_delay_s=float(values["max_delay_s"]))
         self._config = pipeline_config(values)

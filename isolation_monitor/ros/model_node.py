@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 from std_msgs.msg import Float64MultiArray
 
-from ..core.facility import Body, Facility
-from ..core.model import RigidBodyModel
+from ..core.model.facility import Body, Facility
+from ..core.model.rigid_body import RigidBodyModel
 from ..io.config import default_facility_path, load_facility
 from ..io.layout import predicted_table
 from ..topics import PREDICTED_TOPIC

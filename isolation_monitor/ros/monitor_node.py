@@ -20,13 +20,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, String
 
-from ..core.assess import Reference, Status, Thresholds, assess, stale_statuses
-from ..core.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
-from ..core.diagnosis import Diagnoser, Localiser
-from ..core.effectiveness import EffectivenessTracker
 from ..core.errors import ConfigError, IsolationMonitorError
-from ..core.model import RigidBodyModel
-from ..core.results import Level
+from ..core.model.rigid_body import RigidBodyModel
+from ..core.monitor.assess import Reference, Thresholds, assess, stale_statuses
+from ..core.monitor.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
+from ..core.monitor.diagnosis import Diagnoser, Localiser
+from ..core.monitor.effectiveness import EffectivenessTracker
+from ..core.results import Level, Status
 from ..io.history import History, restore
 from ..io.layout import window_from_json
 from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, WINDOW_TOPIC

@@ -12,7 +12,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64MultiArray
 
-from ..core.assess import Status
+from ..core.results import Status
 from ..io.layout import ModeTable
 from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS

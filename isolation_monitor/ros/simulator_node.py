@@ -20,7 +20,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
-from ..core.model import RigidBodyModel
+from ..core.model.rigid_body import RigidBodyModel
 from ..io.imu_cdr import ImuEncoder
 from ..topics import CLOCK_TOPIC
 from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
@@ -31,8 +31,8 @@ _MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead in
 
 def build_simulation(values: Mapping[str, Any]):
     """The core Simulator for these parameter values, faults included; ConfigError on bad values."""
-    from ..core.faults import parse_faults
-    from ..core.simulate import Simulator
+    from ..core.sim.faults import parse_faults
+    from ..core.sim.simulate import Simulator
 
     facility = facility_from_param(values["facility_file"])
     faults = parse_faults([f for f in values["faults"] if f.strip()], facility)

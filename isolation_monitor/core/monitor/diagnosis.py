@@ -20,10 +20,10 @@ import scipy.linalg
 import scipy.optimize
 import scipy.stats
 
+from ..errors import ConfigError
+from ..model.rigid_body import RigidBodyModel, rigid_map
+from ..results import DataQuality, IdentifiedMode, Level, WindowResult
 from .effectiveness import predicted_isolation
-from .errors import ConfigError
-from .model import RigidBodyModel, rigid_map
-from .results import DataQuality, IdentifiedMode, Level, WindowResult
 from .trend import (
     Baseline,
     BaselineConfig,

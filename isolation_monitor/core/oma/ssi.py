@@ -16,8 +16,8 @@ import scipy.stats
 from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
-from .errors import ConfigError, DataError
-from .results import Stabilisation
+from ..errors import ConfigError, DataError
+from ..results import Stabilisation
 
 
 @dataclass(frozen=True)

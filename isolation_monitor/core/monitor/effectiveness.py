@@ -17,13 +17,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 import scipy.signal
 
-from .assess import ISOLATION_STATUS_NAME, PREFIX, RUNNING_TAG, Status
-from .errors import DataError
-from .facility import Requirements
-from .model import RigidBodyModel
-from .results import Level, WindowResult
+from ...status_names import EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
+from ..errors import DataError
+from ..model.facility import Requirements
+from ..model.rigid_body import RigidBodyModel
+from ..oma.shaker import RUNNING_TAG
+from ..results import Level, MeasuredIsolation, Status, WindowResult
 
-EFFECTIVENESS_STATUS_NAME = f"{PREFIX}: isolation effectiveness"
 MAX_GAP_FRACTION = 0.05  # a channel missing more of a window than this is left out of the measured ratio
 WINDOW_SEGMENT_S = 10.0  # Welch segments of a window's ratio: 0.1 Hz lines, and every part of the window counts
 
@@ -85,41 +85,6 @@ def predicted_isolation(model: RigidBodyModel, point: np.ndarray | None = None, 
     mag = np.linalg.norm(np.abs(fr.response), axis=1)  # (n_f, 3 inputs): |foundation force| per unit input
     return PredictedIsolation(f, 20 * np.log10(np.maximum(mag, 1e-300)), req.transmissibility_db,
                               (float(lo), float(hi)))
-
-
-@dataclass(frozen=True)
-class MeasuredIsolation:
-    """Floor-to-block acceleration ratio from data, per frequency (dB) and its power average over a band;
-    `block_sensors` / `floor_sensors` name the sensors it was measured with (empty when not recorded)."""
-
-    frequency_hz: np.ndarray
-    ratio_db: np.ndarray  # (n_f,)
-    band_hz: tuple[float, float]
-    band_db: float
-    block_sensors: tuple[str, ...] = ()
-    floor_sensors: tuple[str, ...] = ()
-
-    def in_band(self) -> tuple[np.ndarray, np.ndarray]:
-        """(frequency Hz, ratio dB) of the spectral lines inside `band_hz`."""
-        sel = (self.frequency_hz >= self.band_hz[0]) & (self.frequency_hz <= self.band_hz[1])
-        return self.frequency_hz[sel], self.ratio_db[sel]
-
-    def to_dict(self, spectrum: bool = False) -> dict:
-        """JSON-ready; with `spectrum`, the in-band lines as `frequency_hz` and `ratio_db` lists."""
-        out = {"band_hz": list(self.band_hz), "band_db": round(self.band_db, 2),
-               "block_sensors": list(self.block_sensors), "floor_sensors": list(self.floor_sensors)}
-        if spectrum:
-            f, r = self.in_band()
-            out.update(frequency_hz=[round(float(x), 4) for x in f], ratio_db=[round(float(x), 2) for x in r])
-        return out
-
-    @classmethod
-    def from_dict(cls, doc: dict) -> MeasuredIsolation:
-        """Inverse of `to_dict(spectrum=True)` (KeyError/TypeError/ValueError on a malformed document)."""
-        lo, hi = (float(x) for x in doc["band_hz"])
-        return cls(np.asarray(doc.get("frequency_hz", ()), float), np.asarray(doc.get("ratio_db", ()), float),
-                   (lo, hi), float(doc["band_db"]), tuple(doc.get("block_sensors", ())),
-                   tuple(doc.get("floor_sensors", ())))
 
 
 def measured_isolation(block: np.ndarray, floor: np.ndarray, fs: float, band_hz: tuple[float, float] | None = None,

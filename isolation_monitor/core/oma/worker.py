@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from .core.errors import IsolationMonitorError
-from .core.model import RigidBodyModel
-from .core.pipeline import ModalPipeline, PipelineConfig
-from .core.results import WindowResult
+from ..errors import IsolationMonitorError
+from ..model.rigid_body import RigidBodyModel
+from ..results import WindowResult
+from .pipeline import ModalPipeline, PipelineConfig
 
 KINDS = ("process", "thread")
 _RESET = "reset"

@@ -17,7 +17,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.stats
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def cusum_arl(h: float, k: float) -> float:

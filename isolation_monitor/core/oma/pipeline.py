@@ -1,7 +1,7 @@
 """`ModalPipeline`: sliding windows of accelerometer rows -> identified rigid-body modes (`WindowResult`).
 
-Per window: preprocessing and the rigid-body projection (core/preprocess.py), SSI-cov with automatic pole
-selection and jackknife uncertainties (core/ssi.py), and an EFDD cross-check (core/efdd.py). `push` takes rows
+Per window: preprocessing and the rigid-body projection (core/oma/preprocess.py), SSI-cov with automatic pole
+selection and jackknife uncertainties (core/oma/ssi.py), and an EFDD cross-check (core/oma/efdd.py). `push` takes rows
 in any chunking and returns exactly the windows a single call with the whole record would return; it keeps at
 most one window of rows in memory. The live node and the offline bag analysis both drive this object.
 
@@ -16,12 +16,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..errors import ConfigError, DataError
+from ..model.rigid_body import RigidBodyModel, complex_to_real
+from ..monitor.effectiveness import isolation_band, window_isolation
+from ..results import DataQuality, IdentifiedMode, WindowResult
 from .efdd import efdd
-from .effectiveness import isolation_band, window_isolation
-from .errors import ConfigError, DataError
-from .model import RigidBodyModel, complex_to_real
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
-from .results import DataQuality, IdentifiedMode, WindowResult
 from .ssi import SsiConfig, SsiResult, ssi_cov
 
 

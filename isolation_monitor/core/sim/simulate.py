@@ -28,9 +28,9 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from .errors import ConfigError
+from ..errors import ConfigError
+from ..model.rigid_body import Mode, RigidBodyModel, rigid_map
 from .faults import STRUCTURAL, Fault, SensorFault, SensorFaultInjector, SensorMessages, apply_structural
-from .model import Mode, RigidBodyModel, rigid_map
 
 MICRO_G = 9.80665e-6  # m/s² per µg
 MAX_INTERNAL_HZ = 100_000.0  # beyond this a chunk's internal arrays and the anti-alias filter get unwieldy
@@ -340,7 +340,7 @@ class Simulator:
     `chunks(duration_s, chunk_s)` for whole runs; `step(n)` returns the next n output samples (for a timer-driven
     node). `oversample` is the internal-rate multiple (auto: ≥ 4 and ≥ 4× the highest deterministic excitation
     frequency / fs); `settle_s` simulates that long before t = 0 (auto: 3 time constants of the slowest mode);
-    `initial_state` (12,) = (q, q̇) at the start of the internal simulation. `faults` (see core/faults.py):
+    `initial_state` (12,) = (q, q̇) at the start of the internal simulation. `faults` (see core/sim/faults.py):
     structural ones change the simulated model (`model`, `truth`), the others act on the outputs.
     """
 

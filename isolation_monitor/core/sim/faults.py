@@ -34,8 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ConfigError
-from .facility import Body, Facility, Support
+from ..errors import ConfigError
+from ..model.facility import Body, Facility, Support
 
 SUPPORT_KEYS = ("kx", "ky", "kz", "k", "cx", "cy", "cz", "c")
 VALUE_KINDS = ("dead", "stuck", "gain", "flip", "bias", "drift", "noise", "clip", "nan")

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
-from .errors import ConfigError
-from .results import ChannelQuality, DataQuality
+from ..errors import ConfigError
+from ..results import ChannelQuality, DataQuality
 
 
 @dataclass(frozen=True)

@@ -9,14 +9,14 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from .assess import Assessment, Status
+from ...status_names import DIAGNOSIS_STATUS_NAME
+from ..errors import ConfigError
+from ..results import Level, Status
+from .assess import Assessment
 from .diagnosis import Diagnosis, DiagnosisConfig
-from .errors import ConfigError
-from .results import Level
 
-STATUS_NAME = "isolation_monitor: diagnosis"
 REFERENCES = ("auto", "model", "baseline")
-# Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/trend.py
+# Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/monitor/trend.py
 # shape_metric) a window's unit sensor-point shape is taken as this uncertain per direction, isotropically, and the
 # likelihood-ratio detector (frequencies and shapes) runs over these spans at its nominal limit. Measured with
 # Simulator -> ModalPipeline at 25 Hz, 600 s / 50 % windows: 73 healthy windows (two 3-h seeds and the bundled
@@ -67,7 +67,7 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "probability": _num(top.probability, ".2f") if top else "",
               "next most likely": ", ".join(s.name for s in d.supports[1:3]),
               "sensors": ", ".join(s.name for s in d.sensors)}
-    return Status(STATUS_NAME, d.level, d.message, hardware_id, values)
+    return Status(DIAGNOSIS_STATUS_NAME, d.level, d.message, hardware_id, values)
 
 
 def with_diagnosis(assessment: Assessment, diagnosis: Diagnosis) -> Assessment:
@@ -86,6 +86,7 @@ def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
                          previous: tuple[Status, ...] = ()) -> tuple[Status, ...]:
     """`statuses` (from `assess.stale_statuses`) with the diagnosis status at STALE before the isolation status,
     keeping its last values so a display still shows them."""
-    old = next((s for s in previous if s.name == STATUS_NAME), None)
+    old = next((s for s in previous if s.name == DIAGNOSIS_STATUS_NAME), None)
     *rest, iso = statuses
-    return (*rest, Status(STATUS_NAME, Level.STALE, reason, iso.hardware_id, dict(old.values) if old else {}), iso)
+    stale = Status(DIAGNOSIS_STATUS_NAME, Level.STALE, reason, iso.hardware_id, dict(old.values) if old else {})
+    return (*rest, stale, iso)

@@ -14,7 +14,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from .errors import ConfigError
+from ..errors import ConfigError
 from .facility import Facility, Sensor
 
 DOF_NAMES = ("u", "v", "w", "theta_x", "theta_y", "theta_z")
