@@ -25,8 +25,8 @@ import numpy as np
 
 from isolation_monitor.core.model.facility import Support
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.diagnose import diagnosis_config
 from isolation_monitor.core.monitor.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.service import diagnosis_config
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
 from isolation_monitor.core.sim.faults import parse_faults

@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from isolation_monitor.commands.analyze import Analysis, document, format_summary, format_window
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.assess import assess
+from isolation_monitor.core.monitor.summary import summarise
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Stabilisation, WindowResult
+from isolation_monitor.io.analysis import Analysis, document, format_summary, format_window
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.io.layout import ModeTable, window_from_json
+from isolation_monitor.io.layout import ModeTable
 from isolation_monitor.io.report import write_report
 from isolation_monitor.io.results_bag import ResultsBag
+from isolation_monitor.io.schema import window_from_json
 
 MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
@@ -84,10 +86,11 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     doc = json.loads(json.dumps(document(result, MODEL)))
     assert set(doc) == {"facility", "bag", "windows", "summary", "effectiveness"}
     w = doc["windows"][0]
-    assert set(w) == {"start_s", "end_s", "modes", "diagnostics"}
-    assert set(w["modes"][0]) == {"frequency_hz", "frequency_std_hz", "damping_ratio", "damping_std", "shape", "mac",
-                                  "predicted_index", "deviation_pct"}
-    assert set(w["diagnostics"][0]) == {"name", "level", "message", "values"}
+    # the keys of the first --json version are kept (window schema 2 adds some: docs/schema.md)
+    assert {"start_s", "end_s", "modes", "diagnostics"} <= set(w) and w["schema_version"] == 2
+    assert {"frequency_hz", "frequency_std_hz", "damping_ratio", "damping_std", "shape", "mac", "predicted_index",
+            "deviation_pct"} <= set(w["modes"][0])
+    assert {"name", "level", "message", "values"} <= set(w["diagnostics"][0])
     assert {d["level"] for win in doc["windows"] for d in win["diagnostics"]} <= {"OK", "WARN", "ERROR", "STALE"}
     first, last = doc["windows"][0], doc["windows"][-1]
     assert all(d["level"] == "OK" for d in first["diagnostics"])
@@ -99,14 +102,14 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     s = doc["summary"]
     assert s["windows"] == 6 and s["complete"] is True
     assert s["modes"][3]["worst_level"] == "ERROR" and s["modes"][0]["worst_level"] == "OK"
-    text = format_summary(s, "f", "b") + format_window(*records[-1])
+    text = format_summary(summarise(MODEL, records), "f", "b") + format_window(records[-1])
     assert "mode" in text and "ERROR" in text
 
 
 def test_report_page_is_self_contained_with_all_figures(tmp_path):
     records = known_records()
     result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
-    page = write_report(tmp_path / "report", records, MODEL, bag="b", summary=document(result, MODEL)["summary"])
+    page = write_report(tmp_path / "report", records, MODEL, bag="b", summary=summarise(MODEL, result.records))
     text = page.read_text()
     for name in ("stabilisation", "singular_values", "mac", "frequency_trend", "damping_trend", "mode_shapes"):
         png = tmp_path / "report" / f"{name}.png"

@@ -15,7 +15,7 @@ from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.shaker import RUNNING_TAG
 from isolation_monitor.core.results import Level
 from isolation_monitor.io.config import load_facility, share_dir
-from isolation_monitor.io.layout import window_to_json
+from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC

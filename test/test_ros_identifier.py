@@ -43,7 +43,7 @@ def test_windows_are_tagged_and_the_policy_applies():
         send(100.0, n + 10)  # first window [100, 120) s, shaker idle
         assert suite.wait_until(lambda: int(node.received.min()) >= n + 10, 10.0)
         running.publish(Bool(data=True))
-        assert suite.wait_until(lambda: len(node._shaker.running) == 1, 5.0)
+        assert suite.wait_until(lambda: len(node.stream.shaker.running) == 1, 5.0)
         send(100.0 + WINDOW + 10 / RATE, n + 30)  # second window (+ 2 s so the aligner releases it), running
         assert suite.wait_until(lambda: node.window_count >= 2, 20.0), node.errors
         first, second = node.windows[0], node.windows[1]
@@ -56,7 +56,7 @@ def test_windows_are_tagged_and_the_policy_applies():
             res = node.set_parameters([Parameter(name, value=value)])[0]
             assert not res.successful and name in res.reason
         assert node.set_parameters([Parameter("shaker_policy", value="tag")])[0].successful
-        assert node._shaker.policy == "tag"
+        assert node.stream.shaker.policy == "tag"
 
 
 def test_identifier_status_reports_silent_sensors():
@@ -80,8 +80,8 @@ def test_phase_topic_tags():
         node = suite.node("identifier")
         pub = node.create_publisher(String, "/shaker/phase", STATE_QOS)
         pub.publish(String(data="sine sweep 5-2000 Hz"))
-        assert suite.wait_until(lambda: len(node._shaker.phase) == 1, 5.0)
-        assert node._shaker.tags(-1.0, 1.0) == ("phase:sine sweep 5-2000 Hz",)
+        assert suite.wait_until(lambda: len(node.stream.shaker.phase) == 1, 5.0)
+        assert node.stream.shaker.tags(-1.0, 1.0) == ("phase:sine sweep 5-2000 Hz",)
 
 
 @pytest.mark.parametrize(("stamp_rate", "warned"), [(RATE, False), (1.25 * RATE, True)])

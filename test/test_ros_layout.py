@@ -1,4 +1,4 @@
-"""io/layout.py: the numeric mode table and the window JSON round-trip exactly."""
+"""io/layout.py: the numeric mode table round-trips exactly."""
 
 from __future__ import annotations
 
@@ -6,14 +6,12 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import DataError
-from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
+from isolation_monitor.core.results import IdentifiedMode
 from isolation_monitor.io.layout import (
     Dimension,
     ModeTable,
     identified_table,
     predicted_table,
-    window_from_json,
-    window_to_json,
 )
 
 
@@ -53,21 +51,3 @@ def test_inconsistent_layout_is_refused():
         ModeTable.from_layout([Dimension("x", 1, 1)], [1.0])
     with pytest.raises(DataError, match="no field"):
         ModeTable(("a",), np.zeros((1, 1))).column("b")
-
-
-def test_window_json_round_trip(model):
-    h = model.sensor_map()
-    w = WindowResult(10.0, 70.0, (IdentifiedMode(1.25, 0.04, np.arange(6.0), mpc=0.9),),
-                     DataQuality(channels=(ChannelQuality("A1", True, gap_fraction=0.1),
-                                           ChannelQuality("A2", False, reason="dead")), n_samples=1200,
-                                 fs_hz=20.0, notes=("x",)), tags=("running",))
-    back, shapes = window_from_json(window_to_json(w, h))
-    assert back.start_s == 10.0 and back.end_s == 70.0 and back.tags == ("running",)
-    assert back.modes[0].frequency_hz == 1.25 and np.isnan(back.modes[0].frequency_std_hz)
-    np.testing.assert_array_equal(back.modes[0].shape, np.arange(6.0))
-    np.testing.assert_allclose(shapes[0], h @ np.arange(6.0))
-    c = back.quality.channels[1]
-    assert (c.sensor, c.used, c.reason) == ("A2", False, "dead")
-    assert np.isnan(back.quality.channels[0].residual_ratio)
-    with pytest.raises(DataError):
-        window_from_json("{}")

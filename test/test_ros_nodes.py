@@ -19,7 +19,7 @@ from isolation_monitor.core.results import ChannelQuality, DataQuality, Identifi
 from isolation_monitor.core.sim.faults import apply_structural, parse_fault
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
-from isolation_monitor.io.layout import window_to_json
+from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 

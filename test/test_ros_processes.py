@@ -17,7 +17,7 @@ from isolation_monitor.core.model.facility import Body
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.io.layout import window_to_json
+from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 

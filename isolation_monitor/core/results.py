@@ -114,8 +114,9 @@ class MeasuredIsolation:
         return self.frequency_hz[sel], self.ratio_db[sel]
 
     def to_dict(self, spectrum: bool = False) -> dict:
-        """JSON-ready; with `spectrum`, the in-band lines as `frequency_hz` and `ratio_db` lists."""
-        out = {"band_hz": list(self.band_hz), "band_db": round(self.band_db, 2),
+        """JSON-ready, `band_db` exact (the effectiveness status grades it); with `spectrum`, the in-band lines as
+        `frequency_hz` and `ratio_db` lists (rounded: for display)."""
+        out = {"band_hz": list(self.band_hz), "band_db": float(self.band_db),
                "block_sensors": list(self.block_sensors), "floor_sensors": list(self.floor_sensors)}
         if spectrum:
             f, r = self.in_band()

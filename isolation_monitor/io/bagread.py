@@ -13,11 +13,11 @@ from __future__ import annotations
 import contextlib
 import gc
 import itertools
+import json
 import operator
 import sqlite3
 import struct
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import DataError
 from ..core.model.facility import Facility
+from ..core.oma.align import SensorChunk
+from ..topics import SIM_TRUTH_TOPIC
 from .imu_cdr import ImuLayout
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -40,15 +42,6 @@ DAMAGE_ERRORS = (ReaderError, AnyReaderError, OverflowError, struct.error, sqlit
 
 class BagError(DataError):
     """A bag cannot be read as a recording of the facility (missing, damaged, wrong topics or types)."""
-
-
-@dataclass(frozen=True)
-class SensorChunk:
-    """Messages of one sensor: header stamps (s) and specific force (n, 3) in m/s², in the sensor's axes."""
-
-    sensor: int  # index into facility.all_sensors (block sensors, then floor sensors)
-    stamps: np.ndarray
-    xyz: np.ndarray
 
 
 def bag_paths(path: str | Path) -> list[Path]:
@@ -258,6 +251,26 @@ class ImuBag:
         except (*DAMAGE_ERRORS, ValueError, TypeError):
             return None
         return None
+
+    def check_describes(self, facility: Facility) -> None:
+        """A bag that describes its facility (simulated bags carry /isolation_monitor/sim_truth) must describe this
+        one: same name and sensor (and floor sensor) positions within 1 mm. Topic names alone are often generic."""
+        msg = self.first_on(SIM_TRUTH_TOPIC)
+        if msg is None:
+            return
+        try:
+            doc = json.loads(msg.data)  # type: ignore[attr-defined]
+            name = str(doc["facility"])
+            positions = {str(s["name"]): np.asarray(s["position"], float)
+                         for s in [*doc.get("sensors", []), *(doc.get("floor_sensors") or [])]}
+        except (ValueError, KeyError, TypeError):
+            return  # not a description this version understands: nothing to compare
+        moved = [s.name for s in facility.all_sensors
+                 if s.name in positions and not np.allclose(positions[s.name], s.position, atol=1e-3)]
+        if name != facility.name or moved:
+            detail = f"sensors {', '.join(moved)} at other positions" if name == facility.name else f"facility {name!r}"
+            raise BagError(f"{self.path}: facility {facility.name!r} does not match this bag: its {SIM_TRUTH_TOPIC} "
+                           f"describes {detail} (wrong --facility?)")
 
     # --- streaming ------------------------------------------------------------------------------------------------
     def chunks(self) -> Iterator[list[SensorChunk]]:

@@ -1,4 +1,4 @@
-"""Flat numeric layout of mode messages (`std_msgs/Float64MultiArray`), and the JSON form of a whole window.
+"""Flat numeric layout of mode messages (`std_msgs/Float64MultiArray`); a whole window as JSON is io/schema.py.
 
 A mode table is a 2-D array, one row per mode, one column per field, sent row-major in `data` with two labelled
 dimensions so PlotJuggler/Foxglove (and `io/results_bag.py`) can find every number without this package:
@@ -28,8 +28,6 @@ bags written with rosbags use the same functions.
 
 from __future__ import annotations
 
-import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -37,7 +35,7 @@ import numpy as np
 
 from ..core.errors import DataError
 from ..core.model.rigid_body import DOF_NAMES
-from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, MeasuredIsolation, WindowResult
+from ..core.results import IdentifiedMode
 
 MODE_DIM = "mode"
 BASE_FIELDS = ("index", "frequency_hz", "damping_ratio")
@@ -132,67 +130,3 @@ def identified_table(modes: Sequence[IdentifiedMode], sensor_map: np.ndarray,
     rows = [[i + 1, m.frequency_hz, m.damping_ratio, m.frequency_std_hz, m.damping_std, m.mpc,
              *np.real(m.shape), *(sensor_map @ np.real(m.shape))] for i, m in enumerate(ordered)]
     return ModeTable(fields, np.array(rows, float).reshape(len(rows), len(fields)))
-
-
-# ------------------------------------------------------------------------------------------------------------
-# A whole window as JSON (std_msgs/String): what the deviation monitor needs beyond the numbers.
-
-def _num(x: float) -> float | None:
-    return float(x) if math.isfinite(float(x)) else None
-
-
-def _float(x: float | None) -> float:
-    return float("nan") if x is None else float(x)
-
-
-def window_to_json(window: WindowResult, sensor_map: np.ndarray) -> str:
-    """JSON of a window: times, tags, modes (with shapes at the sensors), data quality and the measured isolation
-    (floor-to-block ratio with its in-band spectrum; null without floor data). NaN becomes null."""
-    q = window.quality
-    doc = {
-        "start_s": window.start_s, "end_s": window.end_s, "tags": list(window.tags),
-        "harmonics_hz": [float(h) for h in window.harmonics_hz],
-        "modes": [{"frequency_hz": m.frequency_hz, "damping_ratio": m.damping_ratio,
-                   "frequency_std_hz": _num(m.frequency_std_hz), "damping_std": _num(m.damping_std),
-                   "mpc": _num(m.mpc), "shape": [float(x) for x in np.real(m.shape)],
-                   "sensor_shape": [float(x) for x in sensor_map @ np.real(m.shape)]} for m in window.modes],
-        "quality": {
-            "channels": [{"sensor": c.sensor, "used": c.used, "reason": c.reason,
-                          "residual_ratio": _num(c.residual_ratio), "gap_fraction": c.gap_fraction}
-                         for c in q.channels],
-            "n_samples": q.n_samples, "fs_hz": _num(q.fs_hz), "analysis_fs_hz": _num(q.analysis_fs_hz),
-            "gaps": q.gaps, "excitation_rms": _num(q.excitation_rms), "observable": q.observable,
-            "condition_number": _num(q.condition_number), "notes": list(q.notes),
-        },
-        "isolation": None if window.isolation is None else window.isolation.to_dict(spectrum=True),
-    }
-    return json.dumps(doc, separators=(",", ":"))
-
-
-def window_from_json(text: str) -> tuple[WindowResult, np.ndarray]:
-    """Parse `window_to_json` output: the window and the (n_modes, 3 * n_sensors) shapes at the sensors."""
-    try:
-        doc = json.loads(text)
-        q = doc["quality"]
-        channels = tuple(ChannelQuality(sensor=c["sensor"], used=bool(c["used"]), reason=c.get("reason", ""),
-                                        residual_ratio=_float(c.get("residual_ratio")),
-                                        gap_fraction=float(c.get("gap_fraction", 0.0))) for c in q["channels"])
-        quality = DataQuality(channels=channels, n_samples=int(q["n_samples"]), fs_hz=_float(q.get("fs_hz")),
-                              analysis_fs_hz=_float(q.get("analysis_fs_hz")), gaps=int(q.get("gaps", 0)),
-                              excitation_rms=_float(q.get("excitation_rms")), observable=bool(q["observable"]),
-                              condition_number=_float(q.get("condition_number")), notes=tuple(q.get("notes", ())))
-        modes = tuple(IdentifiedMode(frequency_hz=float(m["frequency_hz"]), damping_ratio=float(m["damping_ratio"]),
-                                     shape=np.asarray(m["shape"], float),
-                                     frequency_std_hz=_float(m.get("frequency_std_hz")),
-                                     damping_std=_float(m.get("damping_std")), mpc=_float(m.get("mpc")))
-                      for m in doc["modes"])
-        shapes = [m["sensor_shape"] for m in doc["modes"]]
-        iso = doc.get("isolation")  # absent in documents of older versions
-        window = WindowResult(start_s=float(doc["start_s"]), end_s=float(doc["end_s"]), modes=modes,
-                              quality=quality, harmonics_hz=tuple(doc.get("harmonics_hz", ())),
-                              tags=tuple(doc.get("tags", ())),
-                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso))
-    except (ValueError, KeyError, TypeError) as exc:
-        raise DataError(f"not a window document: {exc}") from None
-    width = len(shapes[0]) if shapes else 0
-    return window, np.asarray(shapes, float).reshape(len(shapes), width)

@@ -18,10 +18,12 @@ import numpy as np
 
 from ..core.model.rigid_body import RigidBodyModel, rigid_map
 from ..core.monitor.assess import Assessment, mac_matrix
+from ..core.monitor.diagnosis import Diagnosis
+from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult
+from ..status_names import MODE_STATUS_PREFIX, PREFIX
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
-Record = tuple[WindowResult, Assessment]
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
 VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azim": -70},
          {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
@@ -48,12 +50,6 @@ def _save(fig, path: Path) -> bytes:
     data = buf.getvalue()
     path.write_bytes(data)
     return data
-
-
-def paired(record: Record) -> int:
-    """How many predicted modes a window paired: the single-window figures show the window pairing most (latest
-    on ties)."""
-    return sum(m.identified is not None for m in record[1].matches)
 
 
 # --- figures --------------------------------------------------------------------------------------------------
@@ -148,8 +144,7 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
         ax.axhline(pred, color="#c62828", ls="--", lw=1, label="predicted")
         ax.fill_between(t, val - 2 * std, val + 2 * std, color="#1565c0", alpha=0.2, label="±2σ")
         ax.plot(t, val, "o-", color="#1565c0", ms=4, label="identified")
-        levels = [next((s.level for s in a.statuses if s.name.startswith(f"isolation_monitor: mode {k + 1} ")),
-                       Level.OK) for _, a in records]
+        levels = [mode_level(a, k + 1) for _, a in records]
         bad = [r for r, lv in enumerate(levels) if lv >= Level.WARN and np.isfinite(val[r])]
         if bad:
             ax.scatter(t[bad], val[bad], s=40, facecolors="none",
@@ -168,53 +163,51 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
     return _save(fig, path)
 
 
-def z_trend_figure(diagnoses: Sequence[dict], path: Path, t0: float = 0.0,
+def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, t0: float = 0.0,
                    labels: Sequence[str] = ()) -> bytes:
     """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
-    t = np.array([d["time_s"] for d in diagnoses]) - t0
-    n = len(diagnoses[0]["modes"])
-    for k in range(n):
-        z = np.array([np.nan if d["modes"][k]["z"] is None else d["modes"][k]["z"] for d in diagnoses], float)
+    t = np.array([d.time_s for d in diagnoses]) - t0
+    for k in range(len(diagnoses[0].z)):
+        z = np.array([d.z[k] for d in diagnoses], float)
         name = f"mode {k + 1} ({labels[k]})" if k < len(labels) else f"mode {k + 1}"
         line, = ax.plot(t, z, "o-", ms=3, lw=1, label=name)
-        alarm = np.array([d["modes"][k]["alarm"] for d in diagnoses], bool)
+        alarm = np.array([d.alarm[k] for d in diagnoses], bool)
         if alarm.any():
             ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
     ax.axhline(0, color="#757575", lw=0.8)
     ax.set_xlabel("window end, time in recording (s)")
     ax.set_ylabel("z (σ)")
-    ax.set_title(f"Normalised frequency deviation against the {diagnoses[-1]['reference']} (rings: chart alarm)")
+    ax.set_title(f"Normalised frequency deviation against the {diagnoses[-1].reference} (rings: chart alarm)")
     ax.legend(fontsize=7, ncol=3, loc="best")
     ax.grid(alpha=0.3)
     return _save(fig, path)
 
 
-def _diagnosis_section(diagnoses: Sequence[dict]) -> list[str]:
+def _diagnosis_section(diagnoses: Sequence[Diagnosis]) -> list[str]:
     """The last diagnosis in words, its most likely places of change, and how the windows were diagnosed."""
     e = html.escape
     d = diagnoses[-1]
-    kinds = [x["kind"] for x in diagnoses]
+    kinds = [x.kind for x in diagnoses]
     counts = ", ".join(f"{k}: {kinds.count(k)}" for k in dict.fromkeys(kinds))
     parts = ["<h2>Diagnosis</h2><table><tr><th>level</th><th>diagnosis (last window)</th></tr>",
-             f"<tr>{_level_cell(Level[d['level']])}<td>{e(d['message'])}</td></tr></table>",
-             f"<p>Compared with the {e(d['reference'])}; {d['windows']} window(s) combined; residual "
-             f"(χ²/dof) {_fmt(d['residual'], '.2f')} against {_fmt(d['null_residual'], '.2f')} for no change; "
-             f"isolation OK: {'yes' if d['isolation_ok'] else '<b>no</b>'}. Windows by diagnosis: {e(counts)}.</p>"]
-    changes = d["supports"] or ([d["payload"]] if d.get("payload") else [])
+             f"<tr>{_level_cell(d.level)}<td>{e(d.message)}</td></tr></table>",
+             f"<p>Compared with the {e(d.reference)}; {d.n_windows} window(s) combined; residual "
+             f"(χ²/dof) {_fmt(d.residual, '.2f')} against {_fmt(d.null_residual, '.2f')} for no change; "
+             f"isolation OK: {'yes' if d.isolation_ok else '<b>no</b>'}. Windows by diagnosis: {e(counts)}.</p>"]
+    changes = d.supports or ((d.payload,) if d.payload else ())
     if changes:
         parts.append("<table><tr><th>where</th><th>axis</th><th>change (%)</th><th>95 % interval (%)</th>"
                      "<th>probability</th><th>indistinguishable from</th></tr>")
         for c in changes:
-            lo, hi = c["interval_pct"]
-            parts.append(f"<tr><td>{e(c['name'])}</td><td>{e(c['axis'])}</td><td>{_fmt(c['change_pct'], '+.1f')}"
-                         f"</td><td>{_fmt(lo, '+.1f')} … {_fmt(hi, '+.1f')}</td><td>{_fmt(c['probability'], '.2f')}"
-                         f"</td><td>{e(', '.join(c.get('equivalent', [])))}</td></tr>")
+            lo, hi = c.interval_pct
+            parts.append(f"<tr><td>{e(c.name)}</td><td>{e(c.axis)}</td><td>{_fmt(c.change_pct, '+.1f')}"
+                         f"</td><td>{_fmt(lo, '+.1f')} … {_fmt(hi, '+.1f')}</td><td>{_fmt(c.probability, '.2f')}"
+                         f"</td><td>{e(', '.join(c.equivalent))}</td></tr>")
         parts.append("</table>")
-    if d["sensors"]:
-        parts.append("<p>Faulty sensors: " + e(", ".join(f"{s['name']} ({s['reason']})" for s in d["sensors"]))
-                     + "</p>")
+    if d.sensors:
+        parts.append("<p>Faulty sensors: " + e(", ".join(f"{s.name} ({s.reason})" for s in d.sensors)) + "</p>")
     return parts
 
 
@@ -295,14 +288,10 @@ def _level_cell(level: Level) -> str:
     return f'<td style="color:white;background:{LEVEL_COLOURS[level]};text-align:center">{level.name}</td>'
 
 
-def _mode_level(a: Assessment, index: int) -> Level:
-    return next((s.level for s in a.statuses if s.name.startswith(f"isolation_monitor: mode {index} ")), Level.OK)
-
-
 def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
     """Sensors and the overall isolation status in every window (the message shows on hover)."""
     e = html.escape
-    names = [s.name for s in records[0][1].statuses if ": mode " not in s.name] if records else []
+    names = [s.name for s in records[0][1].statuses if not s.name.startswith(MODE_STATUS_PREFIX)] if records else []
     if not names:
         return []
     rows = ["<h2>Sensors and isolation per window</h2><table><tr><th>status</th>"
@@ -315,7 +304,7 @@ def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
                 cells.append("<td>–</td>")
             else:
                 cells.append(_level_cell(st.level).replace("<td ", f"<td title='{e(st.message)}' ", 1))
-        rows.append(f"<tr><td>{e(name.split(': ', 1)[-1])}</td>{''.join(cells)}</tr>")
+        rows.append(f"<tr><td>{e(name.removeprefix(PREFIX + ': '))}</td>{''.join(cells)}</tr>")
     rows.append("</table>")
     return rows
 
@@ -357,11 +346,11 @@ def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path:
 
 
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
-                 summary: dict, notes: Sequence[str] = (), t0: float | None = None,
-                 shown: Record | None = None, diagnoses: Sequence[dict] = ()) -> Path:
+                 summary: GradingSummary, notes: Sequence[str] = (), t0: float | None = None,
+                 shown: Record | None = None, diagnoses: Sequence[Diagnosis] = ()) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path. `shown` is the window of the
     single-window figures with its stabilisation data (default: the record pairing most modes); `diagnoses` the
-    windows' `Diagnosis.to_dict()` (a diagnosis section and z-trend figure when given)."""
+    windows' diagnoses (a diagnosis section and z-trend figure when given)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, bytes]] = []
@@ -395,20 +384,20 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}</style></head><body>",
              f"<h1>Isolation monitor report: {e(fac.name)}</h1>",
              f"<p>Bag <code>{e(bag)}</code>; {len(records)} windows analysed. "
-             f"Overall: <b>{e(str(summary.get('status', '')))}</b>; isolation OK in "
-             f"{summary.get('isolation_ok_windows', 0)} of {len(records)} windows.</p>"]
+             f"Overall: <b>{e(summary.status.name)}</b>; isolation OK in "
+             f"{summary.isolation_ok_windows} of {len(records)} windows.</p>"]
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
     if diagnoses:
         parts += _diagnosis_section(diagnoses)
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "
                  "(Hz)</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping predicted (%)</th>"
                  "<th>damping identified (%)</th><th>found in windows</th><th>worst status</th></tr>")
-    for m in summary.get("modes", []):
-        parts.append(f"<tr><td>{m['index']} {e(m['label'])}</td><td>{_fmt(m['predicted_hz'], '.4f')}</td>"
-                     f"<td>{_fmt(m['identified_hz'], '.4f')}</td><td>{_fmt(m['deviation_pct'], '+.2f')}</td>"
-                     f"<td>{_fmt(m['mac'], '.3f')}</td><td>{_fmt(100 * m['predicted_damping'], '.2f')}</td>"
-                     f"<td>{_fmt(100 * m['damping_ratio'] if m['damping_ratio'] is not None else None, '.2f')}</td>"
-                     f"<td>{m['windows_found']}</td>{_level_cell(Level[m['worst_level']])}</tr>")
+    for m in summary.modes:
+        parts.append(f"<tr><td>{m.index} {e(m.label)}</td><td>{_fmt(m.predicted_hz, '.4f')}</td>"
+                     f"<td>{_fmt(m.identified_hz, '.4f')}</td><td>{_fmt(m.deviation_pct, '+.2f')}</td>"
+                     f"<td>{_fmt(m.mac, '.3f')}</td><td>{_fmt(100 * m.predicted_damping, '.2f')}</td>"
+                     f"<td>{_fmt(100 * m.damping_ratio if m.damping_ratio is not None else None, '.2f')}</td>"
+                     f"<td>{m.windows_found}</td>{_level_cell(m.worst_level)}</tr>")
     parts.append("</table>")
     for name, caption, data in figures:
         b64 = base64.b64encode(data).decode()
@@ -425,7 +414,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
                          f"<td>{m.predicted_hz:.4f}</td><td>{_fmt(idm.frequency_hz if idm else None, '.4f')}</td>"
                          f"<td>{_fmt(m.deviation_pct, '+.2f')}</td><td>{_fmt(m.mac, '.3f')}</td>"
                          f"<td>{_fmt(100 * idm.damping_ratio if idm else None, '.2f')}</td>"
-                         f"{_level_cell(_mode_level(a, m.index))}</tr>")
+                         f"{_level_cell(mode_level(a, m.index))}</tr>")
     parts.append("</table>")
     parts += _status_matrix(records, t0)
     parts.append("<h2>Diagnostics of the last window</h2><table><tr><th>name</th><th>level</th>"

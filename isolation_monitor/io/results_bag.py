@@ -16,7 +16,8 @@ from ..core.monitor.assess import Assessment
 from ..core.results import Status, WindowResult
 from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .bagqos import offered_qos
-from .layout import ModeTable, identified_table, predicted_table, window_to_json
+from .layout import ModeTable, identified_table, predicted_table
+from .schema import window_to_json
 
 
 class ResultsBag:

@@ -2,10 +2,11 @@
 
 Three stages, so that a window's identification never holds up the reception of samples:
   1. raw subscription callbacks (executor thread) only append the serialized message to a per-sensor list;
-  2. a pump thread decodes them with numpy at fixed CDR offsets, aligns the sensors by header stamp
-     (core StreamAligner) into uniform rows and hands the rows to the worker;
+  2. a pump thread decodes them with numpy at fixed CDR offsets and hands them to the core WindowStream (the
+     object `analyze` feeds), which aligns the sensors by header stamp into uniform rows, restarts the pipeline
+     after a gap longer than a window, and hands the rows to its worker;
   3. the worker (a child process by default, so even the GIL is not shared; or a thread) runs the core
-     ModalPipeline and returns each finished window, which the pump publishes.
+     ModalPipeline and returns each finished window, which the pump publishes (io/schema.py).
 Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (rows beyond it are
 dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows
 (`shaker_policy`). The facility's floor sensors, if any, are received and aligned like the block sensors; the
@@ -27,12 +28,15 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.model.rigid_body import RigidBodyModel
-from ..core.oma.shaker import SHAKER_POLICIES, ShakerLog
+from ..core.oma.align import SensorChunk
+from ..core.oma.pipeline import PipelineConfig
+from ..core.oma.shaker import SHAKER_POLICIES
+from ..core.oma.stream import WindowStream
 from ..core.oma.worker import KINDS as WORKERS
-from ..core.oma.worker import PipelineWorker
 from ..core.results import Level, Status, WindowResult
 from ..io.imu_cdr import decode_many
-from ..io.layout import identified_table, window_to_json
+from ..io.layout import identified_table
+from ..io.schema import window_to_json
 from ..status_names import IDENTIFIER_STATUS_NAME
 from ..topics import DIAGNOSTICS_TOPIC, SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
 from .common import (
@@ -55,15 +59,13 @@ from .probe import IDENTIFIED_TOPIC
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
-def pipeline_config(values: Mapping[str, Any]):
+def pipeline_config(values: Mapping[str, Any]) -> PipelineConfig:
     """The core PipelineConfig for these parameter values (ConfigError on bad ones)."""
-    from ..core.oma.pipeline import PipelineConfig
-
     return PipelineConfig(window_s=float(values["window_s"]), overlap=float(values["overlap"]))
 
 
 class ModalIdentifierNode(ShellNode):
-    """Thin shell around core StreamAligner + ModalPipeline with lossless, bounded-memory reception."""
+    """Thin shell around core WindowStream with lossless, bounded-memory reception."""
 
     DEFAULT_NAME = "modal_identifier"
     PARAMS = (
@@ -107,22 +109,15 @@ class ModalIdentifierNode(ShellNode):
         self._lock = threading.Lock()
         self._raw: list[list[bytes]] = [[] for _ in range(n)]
         self.received = np.zeros(n, np.int64)
-        self.dropped_rows = 0
-        self.windows: list[WindowResult] = []  # the most recent windows (bounded)
-        self.window_count = 0
+        self.windows: list[WindowResult] = []  # the most recent windows, assessed or not (bounded)
         self.errors: list[str] = []
         self._last_wall = np.full(n, np.nan)
         # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
         self._span = np.full((n, 3), np.nan)
-        self._latest_stamp = float("nan")
         self.apply(values, set(values))
-        self._shaker = ShakerLog(values["shaker_policy"])
-
-        from ..core.oma.align import StreamAligner
-
-        self._aligner = StreamAligner(n, self.fs, max_delay_s=float(values["max_delay_s"]))
-        self._config = pipeline_config(values)
-        self._worker = PipelineWorker(self.model, self.fs, self._config, kind=values["worker"])
+        self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
+                                   max_delay_s=float(values["max_delay_s"]), shaker_policy=values["shaker_policy"],
+                                   max_backlog_s=float(values["max_backlog_s"]), on_skipped=self._skipped)
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -152,10 +147,20 @@ class ModalIdentifierNode(ShellNode):
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.pump_period_s = float(values["pump_period_s"])
-        self.max_backlog_rows = int(values["max_backlog_s"] * values["rate_hz"])
         self.silence_timeout_s = float(values["silence_timeout_s"])
-        if "shaker_policy" in changed and hasattr(self, "_shaker"):
-            self._shaker = replace(self._shaker, policy=values["shaker_policy"])
+        if hasattr(self, "stream"):
+            if "max_backlog_s" in changed:
+                self.stream.max_backlog_rows = int(values["max_backlog_s"] * self.fs)
+            if "shaker_policy" in changed:
+                self.stream.set_policy(values["shaker_policy"])
+
+    @property
+    def window_count(self) -> int:
+        return self.stream.counts.windows
+
+    @property
+    def dropped_rows(self) -> int:
+        return self.stream.counts.dropped_rows
 
     # -- reception (executor thread): as little as possible --------------------------------------------------
     def _make_callback(self, i: int):
@@ -167,17 +172,12 @@ class ModalIdentifierNode(ShellNode):
 
         return on_imu
 
-    def _state_time(self) -> float:
-        """Data time of a shaker state change: the newest sample stamp seen (the state messages have none)."""
-        return self._latest_stamp if np.isfinite(self._latest_stamp) else -np.inf
-
     def _on_running(self, msg: Bool) -> None:
-        with self._lock:
-            self._shaker.set_running(self._state_time(), msg.data)
+        # the state messages have no stamp: a change counts from the newest sample stamp received
+        self.stream.set_running(self.stream.newest_s, msg.data)
 
     def _on_phase(self, msg: String) -> None:
-        with self._lock:
-            self._shaker.set_phase(self._state_time(), msg.data)
+        self.stream.set_phase(self.stream.newest_s, msg.data)
 
     # -- pump thread ---------------------------------------------------------------------------------------
     def _pump_loop(self) -> None:
@@ -194,45 +194,31 @@ class ModalIdentifierNode(ShellNode):
             for b in self._raw:
                 b.clear()
         now = time.monotonic()
+        chunk = []
         for i, bufs in enumerate(batches):
             if not bufs:
                 continue
             stamps, xyz = decode_many(bufs)
             self.received[i] += len(bufs)
             self._last_wall[i] = now
-            self._latest_stamp = float(np.fmax(self._latest_stamp, stamps.max()))
             count, first, last = self._span[i]
             self._span[i] = (np.nan_to_num(count) + len(stamps), np.fmin(first, stamps.min()),
                              np.fmax(last, stamps.max()))
-            self._aligner.add(i, stamps, xyz)
-        t, data = self._aligner.pop()
-        if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread
-            self.errors.append(f"identification worker stopped (exit code {self._worker.exitcode}); "
-                               f"{self._worker.pending_rows} rows lost; continuing in a thread")
-            self.get_logger().error(self.errors[-1])
-            self.dropped_rows += self._worker.pending_rows
-            self._worker = PipelineWorker(self.model, self.fs, self._config, kind="thread")
-        if len(t):
-            if self._worker.pending_rows + len(t) > self.max_backlog_rows:
-                self.dropped_rows += len(t)  # the worker cannot keep up: drop, count, report
-            else:
-                self._worker.submit(t, data)
-        windows, errors = self._worker.poll()
-        self.errors.extend(errors)
-        del self.errors[:-20]
+            chunk.append(SensorChunk(i, stamps, xyz))
+        self.stream.add(chunk)
+        windows, errors = self.stream.poll()
+        for e in errors:
+            self.get_logger().warning(e)
+        self.errors = [*self.errors, *errors][-20:]
         for w in windows:
             self._publish_window(w)
 
-    def _publish_window(self, w: WindowResult) -> None:
-        with self._lock:
-            tags = self._shaker.tags(w.start_s, w.end_s)
-            keep = self._shaker.keep(tags)
-        w = replace(w, tags=tuple(w.tags) + tags)
-        self.window_count += 1
+    def _skipped(self, w: WindowResult) -> None:
         self.windows = [*self.windows[-9:], w]
-        if not keep:
-            self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s not assessed ({self._shaker.policy})")
-            return
+        self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s not assessed ({self.stream.shaker.policy})")
+
+    def _publish_window(self, w: WindowResult) -> None:
+        self.windows = [*self.windows[-9:], w]
         table = identified_table(w.modes, self._sensor_map, self.facility.sensor_names)
         self._ident_pub.publish(table_to_msg(table))
         self._window_pub.publish(String(data=window_to_json(w, self._sensor_map)))
@@ -243,8 +229,10 @@ class ModalIdentifierNode(ShellNode):
     # -- own status ----------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
         now = time.monotonic()
-        values = {"windows": str(self.window_count), "dropped samples": str(self.dropped_rows),
-                  "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
+        counts = self.stream.counts
+        values = {"windows": str(counts.windows), "dropped samples": str(counts.dropped_rows),
+                  "late samples": str(counts.late_samples), "gaps (pipeline restarts)": str(counts.gaps),
+                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}"}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.all_sensors):
@@ -264,8 +252,8 @@ class ModalIdentifierNode(ShellNode):
         if off_rate:
             level = Level.WARN
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
-        if self.dropped_rows:
-            level, message = Level.WARN, f"{message}; {self.dropped_rows} samples dropped (identification too slow)"
+        if counts.dropped_rows:
+            level, message = Level.WARN, f"{message}; {counts.dropped_rows} samples dropped (identification too slow)"
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)
@@ -277,7 +265,7 @@ class ModalIdentifierNode(ShellNode):
             return
         self._stop.set()
         self._pump.join(5.0)
-        self._worker.close()
+        self.stream.close()
 
     def destroy_node(self) -> None:
         self.close()
@@ -286,7 +274,6 @@ class ModalIdentifierNode(ShellNode):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(ModalIdentifierNode, args)
-
 
 
 if __name__ == "__main__":

@@ -1,34 +1,33 @@
 """deviation_monitor: grades and diagnoses each identified window; /diagnostics and isolation_ok.
 
-Subscribes to the identifier's window documents and the model's predicted modes, grades each window
-(core.assess) and diagnoses it (core.diagnosis.Diagnoser, the object `analyze` runs: which support changed, a
-bridge, a payload change, a sensor fault), publishes a DiagnosticArray every `diagnostics_period_s` (node clock,
-so sim time works) and the latched `isolation_ok` interlock, which is false on ERROR, on a mode above the frequency
-limit (bridged isolation), when the diagnosis says so, when stale, and before the first window. The
-`isolation_monitor: isolation effectiveness` status (core.effectiveness) grades the measured floor-to-block ratio of
-the latest shaker-on window against the requirement, and says so when the data are ambient or not measured.
+Subscribes to the identifier's window documents (io/schema.py) and the model's predicted modes, and grades each
+window with core.monitor.service.MonitorService, the object `analyze` runs (assessment; diagnosis: which support
+changed, a bridge, a payload change, a sensor fault; effectiveness; history). Publishes a DiagnosticArray every
+`diagnostics_period_s` (node clock, so sim time works) and the latched `isolation_ok` interlock, which is false on
+ERROR, on a mode above the frequency limit (bridged isolation), when the diagnosis says so, when stale, and before
+the first window. The `isolation_monitor: isolation effectiveness` status grades the measured floor-to-block ratio
+of the latest shaker-on window against the requirement, and says so when the data are ambient or not measured.
 """
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Mapping
-from dataclasses import fields, replace
+from dataclasses import fields
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, String
 
-from ..core.errors import ConfigError, IsolationMonitorError
+from ..core.errors import IsolationMonitorError
 from ..core.model.rigid_body import RigidBodyModel
-from ..core.monitor.assess import Reference, Thresholds, assess, stale_statuses
-from ..core.monitor.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
-from ..core.monitor.diagnosis import Diagnoser, Localiser
-from ..core.monitor.effectiveness import EffectivenessTracker
+from ..core.monitor.assess import Thresholds
+from ..core.monitor.diagnosis import Diagnosis
+from ..core.monitor.service import MonitorService, diagnosis_config, thresholds_from
 from ..core.results import Level, Status
-from ..io.history import History, restore
-from ..io.layout import window_from_json
+from ..io.history import HistoryFile
+from ..io.schema import window_from_json
 from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, WINDOW_TOPIC
 from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, require, run_node, topic_names
 from .convert import diagnostic_array, msg_to_table
@@ -67,21 +66,8 @@ def _threshold_specs() -> tuple[ParamSpec, ...]:
     return tuple(out)
 
 
-def thresholds_from(values: Mapping[str, Any]) -> Thresholds:
-    """Thresholds from parameter values (ConfigError naming the bad one)."""
-    kwargs = {}
-    for f in fields(Thresholds):
-        v = values[f.name]
-        if f.name == "missing_level":
-            if not isinstance(v, str) or v.upper() not in ("OK", "WARN", "ERROR"):
-                raise ConfigError(f"missing_level must be OK, WARN or ERROR, got {v!r}")
-            v = Level[v.upper()]
-        kwargs[f.name] = v
-    return Thresholds(**kwargs)
-
-
 class DeviationMonitorNode(ShellNode):
-    """Thin shell around core.assess: windows in, statuses and the interlock out."""
+    """Thin shell around core MonitorService: windows in, statuses and the interlock out."""
 
     DEFAULT_NAME = "deviation_monitor"
     PARAMS = (
@@ -108,17 +94,16 @@ class DeviationMonitorNode(ShellNode):
     def __init__(self, name: str | None = None, **kwargs: Any) -> None:
         super().__init__(name or self.DEFAULT_NAME, **kwargs)
         values = self.param_values()
-        self._statuses: tuple[Status, ...] = ()
         self._isolation_ok: bool | None = None
         self._last_window = None  # node-clock time of the last window
         self._fresh = False
         self.windows = 0
-        self.diagnoser: Diagnoser | None = None
-        self.diagnosis = None  # the latest Diagnosis
+        self.diagnosis: Diagnosis | None = None  # the latest
         self._history_path = values["history_file"]
         self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
         self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], LATCHED_QOS)
         self._timer = None
+        self.service: MonitorService | None = None
         self.apply(values, set(values))
         self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS)
@@ -134,79 +119,78 @@ class DeviationMonitorNode(ShellNode):
         diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
-        self.thresholds = thresholds_from(values)
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
-        if "facility_file" in changed or "hardware_id" in changed:
+        diagnosis = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
+        starting = self.service is None
+        if starting or "facility_file" in changed:
             model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
-            ref = Reference.from_model(model)
-            if values["hardware_id"]:
-                ref = replace(ref, hardware_id=values["hardware_id"])
-            self.reference = ref
-            self._effectiveness = EffectivenessTracker(model)
-            self._statuses = self._effectiveness.apply(with_stale_diagnosis(
-                stale_statuses(ref, "waiting for the first identified window"),
-                "waiting for the first identified window"), ref.hardware_id)
+            self.service = MonitorService(model, thresholds_from(values), diagnosis, self._history(model, starting),
+                                          hardware_id=values["hardware_id"])
+            self._restore(starting)
+        else:
+            self.service.thresholds = thresholds_from(values)
+            if "hardware_id" in changed:
+                self.service.set_hardware_id(values["hardware_id"])
+            if changed & {"diagnosis_reference", "false_alarm_days"}:
+                self.service.set_diagnosis(diagnosis)
+                self._restore(starting=False)
+        if changed & {"facility_file", "hardware_id"}:
             self._fresh = False
             self._publish_ok(False)  # nothing graded against this facility yet
-            if "facility_file" in changed:
-                self.diagnoser = self._new_diagnoser(model, values, Localiser(model))
-        if changed & {"diagnosis_reference", "false_alarm_days"} and "facility_file" not in changed:
-            self.diagnoser = self._new_diagnoser(self.diagnoser.model, values, self.diagnoser.localiser)
         if "diagnostics_period_s" in changed:
             if self._timer is not None:
                 self.destroy_timer(self._timer)
             self._timer = self.create_timer(values["diagnostics_period_s"], self._tick)
 
-    def _new_diagnoser(self, model: RigidBodyModel, values: Mapping[str, Any], localiser: Localiser) -> Diagnoser:
-        """A Diagnoser of the facility's model (a localiser depends only on the model), resumed from the history."""
-        config = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
-        diagnoser = Diagnoser(model, config, localiser)
-        if self._history_path:
-            # Opened per use: the executor's thread adds, this one restores (sqlite connections are per thread).
-            try:
-                with History(self._history_path, model.facility.name) as history:
-                    n = restore(diagnoser, history)
-            except IsolationMonitorError as exc:
-                if self.diagnoser is None:  # at start-up: the node is not created
-                    raise
-                self.get_logger().error(f"diagnosis starts afresh: {exc}")
-            else:
+    def _history(self, model: RigidBodyModel, starting: bool) -> HistoryFile | None:
+        """The history file of this facility, if configured; at start-up an unusable file stops the node."""
+        if not self._history_path:
+            return None
+        try:
+            return HistoryFile(self._history_path, model.facility.name)
+        except IsolationMonitorError as exc:
+            if starting:
+                raise
+            self.get_logger().error(f"history not used: {exc}")
+            return None
+
+    def _restore(self, starting: bool) -> None:
+        """Resume the diagnosis from the history; at start-up an unreadable history stops the node."""
+        try:
+            n = self.service.restore()
+        except IsolationMonitorError as exc:
+            if starting:
+                raise
+            self.get_logger().error(f"diagnosis starts afresh: {exc}")
+        else:
+            if self.service.history is not None:
                 self.get_logger().info(f"diagnosis resumed from {n} windows in {self._history_path}")
-        return diagnoser
 
     # -- inputs --------------------------------------------------------------------------------------------
     def _on_predicted(self, msg: Float64MultiArray) -> None:
         try:
             table = msg_to_table(msg)
-            self.reference = self.reference.with_modes(table.column("frequency_hz"), table.column("damping_ratio"),
-                                                       table.sensor_shapes())
+            self.service.update_predicted(table.column("frequency_hz"), table.column("damping_ratio"),
+                                          table.sensor_shapes())
         except IsolationMonitorError as exc:
             self.get_logger().error(f"ignoring predicted modes: {exc}")
             return
         self.get_logger().info("predicted modes updated: "
-                               + ", ".join(f"{f:.3f} Hz" for f in self.reference.frequency_hz))
+                               + ", ".join(f"{f:.3f} Hz" for f in self.service.reference.frequency_hz))
 
     def _on_window(self, msg: String) -> None:
         try:
-            window, shapes = window_from_json(msg.data)
-            result = assess(self.reference, window, self.thresholds, identified_sensor_shapes=shapes)
-            self.diagnosis = self.diagnoser.update(window)
-            result = with_diagnosis(result, self.diagnosis)
+            graded = self.service.grade(*window_from_json(msg.data))
         except IsolationMonitorError as exc:
             self.get_logger().error(f"ignoring window: {exc}")
             return
-        if self._history_path:
-            try:
-                with History(self._history_path, self.diagnoser.model.facility.name) as history:
-                    history.add(window, self.diagnosis)
-            except IsolationMonitorError as exc:
-                self.get_logger().error(f"window not stored in the history: {exc}")
+        if graded.persist_error:
+            self.get_logger().error(graded.persist_error)
         self.windows += 1
-        self._effectiveness.update(window)
-        self._statuses = self._effectiveness.apply(result.statuses, self.reference.hardware_id)
+        self.diagnosis = graded.diagnosis
         self._last_window = self.get_clock().now()
         self._fresh = True
-        self._publish_ok(result.isolation_ok)
+        self._publish_ok(graded.isolation_ok)
         self._publish_diagnostics()
 
     # -- outputs -------------------------------------------------------------------------------------------
@@ -215,15 +199,12 @@ class DeviationMonitorNode(ShellNode):
         if self._fresh and self._last_window is not None and now - self._last_window > self.stale_timeout:
             self._fresh = False
             age = (now - self._last_window).nanoseconds * 1e-9
-            reason = f"no identified window for {age:.0f} s"
-            statuses = with_stale_diagnosis(stale_statuses(self.reference, reason, self._statuses), reason,
-                                            self._statuses)
-            self._statuses = self._effectiveness.apply(statuses, self.reference.hardware_id, stale=reason)
+            self.service.stale(f"no identified window for {age:.0f} s")
             self._publish_ok(False)
         self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
-        self._diag_pub.publish(diagnostic_array(self._statuses, self.get_clock().now().to_msg()))
+        self._diag_pub.publish(diagnostic_array(self.service.statuses, self.get_clock().now().to_msg()))
 
     def _publish_ok(self, ok: bool) -> None:
         if ok != self._isolation_ok:
@@ -236,7 +217,11 @@ class DeviationMonitorNode(ShellNode):
 
     @property
     def statuses(self) -> tuple[Status, ...]:
-        return self._statuses
+        return self.service.statuses
+
+    @property
+    def thresholds(self) -> Thresholds:
+        return self.service.thresholds
 
     @property
     def isolation_ok(self) -> bool:

@@ -8,9 +8,20 @@ rows are counted as late and dropped; a second sample in an occupied slot is cou
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..errors import ConfigError, DataError
+
+
+@dataclass(frozen=True)
+class SensorChunk:
+    """Messages of one sensor: header stamps (s) and specific force (n, 3) in m/s², in the sensor's axes."""
+
+    sensor: int  # index into facility.all_sensors (block sensors, then floor sensors)
+    stamps: np.ndarray
+    xyz: np.ndarray
 
 
 class StreamAligner:

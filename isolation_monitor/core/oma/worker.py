@@ -9,6 +9,7 @@ here: the child process imports only the numerical core.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing as mp
 import pickle
 import queue
@@ -17,6 +18,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS, so that single_threaded_blas finds it
 
 from ..errors import IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
@@ -25,6 +27,41 @@ from .pipeline import ModalPipeline, PipelineConfig
 
 KINDS = ("process", "thread")
 _RESET = "reset"
+_BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                        ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                        ("openblas_get_num_threads64_", "openblas_set_num_threads64_"),
+                        ("openblas_get_num_threads", "openblas_set_num_threads"))
+
+
+@contextlib.contextmanager
+def single_threaded_blas() -> Iterator[None]:
+    """Run OpenBLAS (numpy's and scipy's copies) on one thread meanwhile, then restore.
+
+    The identification's matrices are small: on a 2-core machine OpenBLAS threads mostly spin, and they halved
+    the analysis' speed (measured: 9.6 s -> 4.6 s wall, 6.3 s -> 3.0 s CPU for 20 min at 200 Hz). The cores are
+    better spent reading the bag and identifying in parallel. A no-op where OpenBLAS is not found.
+    """
+    restore = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
+    except OSError:
+        paths = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for get, set_ in _BLAS_THREAD_SYMBOLS:
+            if hasattr(lib, get) and hasattr(lib, set_):
+                restore.append((getattr(lib, set_), int(getattr(lib, get)())))
+                getattr(lib, set_)(1)
+                break
+    try:
+        yield
+    finally:
+        for set_, n in restore:
+            set_(n)
 
 
 def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:

@@ -1,4 +1,5 @@
-"""core/monitor/diagnose.py: the reference choice both drivers share, and how a diagnosis joins an assessment."""
+"""core/monitor/service.py: the grading both drivers run: reference choice, thresholds, how a diagnosis joins an
+assessment, stale statuses, persistence."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor import diagnose
+from isolation_monitor.core.monitor import service as diagnose
 from isolation_monitor.core.monitor.assess import assess
 from isolation_monitor.core.monitor.diagnosis import Diagnosis, SupportChange
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult

@@ -1,0 +1,153 @@
+"""What `analyze` produced and how it is shown: the run record, the --json document, the text tables.
+
+The windows of the document are graded window documents of the one window schema (io/schema.py); the summary
+statistics are core/monitor/summary.py's.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from ..core.model.rigid_body import RigidBodyModel
+from ..core.monitor.diagnosis import Diagnosis
+from ..core.monitor.effectiveness import effectiveness_summary
+from ..core.monitor.service import Graded
+from ..core.monitor.summary import GradingSummary, Record, mode_level, paired, summarise
+from ..core.oma.stream import StreamCounts
+from .schema import graded_to_dict
+
+
+@dataclass
+class Analysis:
+    """What an analysis produced so far (kept when it stops early)."""
+
+    facility: str
+    bag: str
+    records: list[Record] = field(default_factory=list)
+    sample_rate_hz: float = float("nan")
+    duration_s: float = float("nan")
+    storage: str = ""
+    messages: int = 0
+    offset_ns: int = 0
+    first_stamp_s: float = 0.0
+    error: str | None = None
+    shown: Record | None = None  # the window the report details, with stabilisation
+    diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
+    restored_windows: int = 0  # windows replayed from --history before this recording
+    stream: StreamCounts | None = None  # what the stream did with the samples
+
+    def keep(self, graded: Graded) -> None:
+        """Record a graded window without its stabilisation data (memory stays small however long the bag), except
+        for the one the report's single-window figures show: the window pairing most modes, the latest on ties."""
+        record = (graded.window, graded.assessment)
+        if self.shown is None or paired(record) >= paired(self.shown):
+            self.shown = record
+        self.records.append((replace(graded.window, stabilisation=None), graded.assessment))
+        if graded.diagnosis is not None:
+            self.diagnoses.append(graded.diagnosis)
+
+
+def _num(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
+    """The --json "summary": the grading summary, then how the run went."""
+    modes = [{**asdict(m), "worst_level": m.worst_level.name} for m in summary.modes]
+    out: dict[str, Any] = {
+        "windows": summary.windows, "status": summary.status.name,
+        "isolation_ok_windows": summary.isolation_ok_windows, "isolation_ok": summary.isolation_ok, "modes": modes,
+        "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
+        "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
+        "error": result.error}
+    if result.stream is not None:
+        out.update(late_samples=result.stream.late_samples, duplicate_samples=result.stream.duplicate_samples,
+                   gaps=result.stream.gaps)
+    if result.diagnoses:
+        out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
+                   history_windows_restored=result.restored_windows)
+    return out
+
+
+def document(result: Analysis, model: RigidBodyModel) -> dict[str, Any]:
+    """The --json document: graded window documents (with their diagnosis when diagnosed, the last one also at the
+    top), the summary, and the isolation effectiveness (predicted, and measured where there are floor sensors)."""
+    h = model.sensor_map()
+    diagnoses: list[Diagnosis | None] = list(result.diagnoses) or [None] * len(result.records)
+    windows = [graded_to_dict(w, a, d, h) for (w, a), d in zip(result.records, diagnoses, strict=True)]
+    doc = {"facility": result.facility, "bag": result.bag, "windows": windows,
+           "summary": summary_dict(result, summarise(model, result.records, result.diagnoses)),
+           "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
+    if result.diagnoses:
+        doc["diagnosis"] = result.diagnoses[-1].to_dict()
+    return doc
+
+
+# --- text ---------------------------------------------------------------------------------------------------------
+def format_window(graded: Graded | Record, t0: float = 0.0) -> str:
+    """The per-window table: one row per predicted mode; times in s from `t0` (the recording's first stamp)."""
+    window, assessment = (graded.window, graded.assessment) if isinstance(graded, Graded) else graded
+    tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
+    start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
+    floor = f"   floor/block {window.isolation.band_db:.1f} dB" if window.isolation is not None else ""
+    head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
+            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{floor}{tags}")
+    lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
+    for m in assessment.matches:
+        idm = m.identified
+        f = f"{idm.frequency_hz:9.4f}" if idm else f"{'-':>9}"
+        z = f"{100 * idm.damping_ratio:7.2f}" if idm else f"{'-':>7}"
+        dev = f"{m.deviation_pct:+7.2f}" if idm else f"{'-':>7}"
+        mac = f"{m.mac:6.3f}" if idm else f"{'-':>6}"
+        lines.append(f"  {m.index} {m.label:<16} {m.predicted_hz:8.4f} {f} {dev} {mac} {z}  "
+                     f"{mode_level(assessment, m.index).name}")
+    if isinstance(graded, Graded) and graded.diagnosis is not None:
+        lines.append(f"  {format_diagnosis(graded.diagnosis)}")
+    return "\n".join(lines)
+
+
+def format_diagnosis(d: Diagnosis) -> str:
+    """One line: the diagnosis' level, message and what it compared with."""
+    return f"diagnosis: {d.level.name} {d.message} [against the {d.reference}, {d.n_windows} window(s)]"
+
+
+def _fmt(x: float | None, spec: str, width: int) -> str:
+    return format(x, spec) if x is not None else "-".rjust(width)
+
+
+def format_summary(s: GradingSummary, facility: str, bag: str, diagnosis: Diagnosis | None = None) -> str:
+    """The summary table: one row per predicted mode (medians over the windows), then the last diagnosis."""
+    lines = [f"summary: {facility}, {bag}: {s.windows} windows, status {s.status.name}, isolation OK in "
+             f"{s.isolation_ok_windows}/{s.windows}",
+             f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7} {'found':>6}  worst"]
+    for m in s.modes:
+        z = None if m.damping_ratio is None else 100 * m.damping_ratio
+        lines.append(f"  {m.index} {m.label:<16} {m.predicted_hz:8.4f} {_fmt(m.identified_hz, '9.4f', 9)} "
+                     f"{_fmt(m.deviation_pct, '+7.2f', 7)} {_fmt(m.mac, '6.3f', 6)} {_fmt(z, '7.2f', 7)} "
+                     f"{m.windows_found:>6}  {m.worst_level.name}")
+    if diagnosis is not None:
+        kinds = ", ".join(f"{k} {n}" for k, n in s.diagnosis_kinds.items())
+        lines.append(format_diagnosis(diagnosis) + (f"; windows: {kinds}" if kinds else ""))
+    return "\n".join(lines)
+
+
+def format_effectiveness(e: dict[str, Any]) -> str:
+    """One line from the --json "effectiveness" entry (core effectiveness_summary): predicted worst
+    transmissibility, and the measured floor/block ratio with its verdict."""
+    p = e["predicted"]
+    line = (f"effectiveness: predicted worst {p['worst_db']:.1f} dB at {p['worst_frequency_hz']:g} Hz "
+            f"(requirement {e['requirement_db']:g} dB)")
+    m = e["measured"]
+    if m is None:
+        return line + "; not measured (no floor sensors in the facility)"
+    s = m["summary"]
+    if s["shaker_windows"]:
+        verdict = "meets" if s["meets_requirement"] else "MISSES"
+        return (line + f"; measured floor/block with the shaker: median {s['shaker_band_db_median']:.1f} dB, worst "
+                f"{s['shaker_band_db_worst']:.1f} dB in {s['shaker_windows']} window(s): {verdict} the requirement")
+    if s["ambient_windows"]:
+        return line + (f"; measured floor/block {s['ambient_band_db_median']:.1f} dB (median of "
+                       f"{s['ambient_windows']} ambient windows, shaker off: not graded)")
+    return line + "; not measured (no floor data in the recording)"
