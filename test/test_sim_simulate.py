@@ -12,6 +12,7 @@ import scipy.signal
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.facility import rotation_from_rpy
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.generator import generate_facility
 from isolation_monitor.core.sim.simulate import (
     AmbientLoad,
     Excitation,
@@ -26,12 +27,17 @@ QUIET = SensorNoise(asd=0.0, anti_alias=False)
 
 
 def _dynamic(model: RigidBodyModel, data: np.ndarray) -> np.ndarray:
-    g = np.tile([0.0, 0.0, model.facility.gravity], len(model.facility.sensors))
+    g = np.concatenate([s.rotation.T @ [0.0, 0.0, model.facility.gravity] for s in model.facility.sensors])
     return data - g
 
 
-def test_free_response_rings_at_damped_modes(model):
-    """Started in one mode's state, every channel is one decaying sinusoid at that mode's f and ζ."""
+@pytest.mark.parametrize("which", ["reference", "heavy non-proportional"])
+def test_free_response_rings_at_damped_modes(model, which):
+    """Started in one mode's state, every channel is one decaying sinusoid at that mode's f and ζ; also for a
+    generated block with 8-22 % non-proportional damping, rotated sensors and products of inertia, whose
+    complex modes (`damped_modes`) are the truth."""
+    if which != "reference":
+        model = generate_facility(4, "heavy_damping").model
     a, _ = model.state_matrices()
     lam, vec = np.linalg.eig(a)
     fs = 100.0
