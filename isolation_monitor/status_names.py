@@ -9,6 +9,7 @@ ISOLATION_STATUS_NAME = f"{PREFIX}: isolation"
 DIAGNOSIS_STATUS_NAME = f"{PREFIX}: diagnosis"
 EFFECTIVENESS_STATUS_NAME = f"{PREFIX}: isolation effectiveness"
 IDENTIFIER_STATUS_NAME = f"{PREFIX}: identifier"
+INTERLOCK_STATUS_NAME = f"{PREFIX}: interlock"
 MODE_STATUS_PREFIX = f"{PREFIX}: mode "
 SENSOR_STATUS_PREFIX = f"{PREFIX}: sensor "
 

@@ -139,9 +139,29 @@ class History:
                                (last,) if last is not None else ()).fetchall()
         return [json.loads(r[0]) for r in reversed(rows)]
 
-    def windows(self, last: int | None = None) -> list[WindowResult]:
-        """Stored windows in time order; only the newest `last` ones if given."""
-        return [window_from_dict(d)[0] for d in self.documents(last)]
+    def windows(self, last: int | None = None, after_s: float | None = None) -> list[WindowResult]:
+        """Stored windows in time order; only those ending after `after_s` and of them the newest `last`, if given."""
+        if after_s is None:
+            return [window_from_dict(d)[0] for d in self.documents(last)]
+        rows = self.db.execute("SELECT doc FROM windows WHERE end_s > ? ORDER BY end_s DESC, id DESC"
+                               + (" LIMIT ?" if last is not None else ""),
+                               (after_s,) if last is None else (after_s, last)).fetchall()
+        return [window_from_dict(json.loads(r[0]))[0] for r in reversed(rows)]
+
+    @property
+    def baseline_after_s(self) -> float | None:
+        """Data time of the last re-baseline (`MonitorService.rebaseline`): the baseline is learnt from the windows
+        ending after it. None: never re-baselined."""
+        row = self.db.execute("SELECT value FROM meta WHERE key = 'baseline_after_s'").fetchone()
+        return None if row is None else float(row[0])
+
+    def set_baseline_after(self, time_s: float) -> None:
+        """Record a re-baseline at data time `time_s` (committed at once)."""
+        try:
+            with self.db:
+                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('baseline_after_s', ?)", (repr(float(time_s)),))
+        except sqlite3.Error as exc:
+            raise HistoryError(f"{self.path}: cannot record the re-baseline: {exc}") from None
 
     def diagnoses(self, since_s: float = float("-inf")) -> list[dict]:
         """Stored diagnoses (their `to_dict()`, the schema's `diagnosis` object), oldest first."""
@@ -161,9 +181,18 @@ class HistoryFile:
         with History(self.path, self.facility) as h:
             h.add(window, diagnosis)
 
-    def windows(self, last: int | None = None) -> list[WindowResult]:
+    def windows(self, last: int | None = None, after_s: float | None = None) -> list[WindowResult]:
         with History(self.path, self.facility) as h:
-            return h.windows(last)
+            return h.windows(last, after_s)
+
+    @property
+    def baseline_after_s(self) -> float | None:
+        with History(self.path, self.facility) as h:
+            return h.baseline_after_s
+
+    def set_baseline_after(self, time_s: float) -> None:
+        with History(self.path, self.facility) as h:
+            h.set_baseline_after(time_s)
 
     def __len__(self) -> int:
         with History(self.path, self.facility) as h:

@@ -16,13 +16,14 @@ from typing import Protocol
 
 import numpy as np
 
-from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
+from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
 from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
 from .diagnosis import Diagnoser, Diagnosis, DiagnosisConfig, Localiser
 from .effectiveness import EffectivenessTracker
+from .interlock import ISOLATION_OK, InterlockState, not_ok
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
@@ -42,9 +43,14 @@ class HistoryStore(Protocol):
 
     def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None: ...
 
-    def windows(self, last: int | None = None) -> list[WindowResult]: ...
+    def windows(self, last: int | None = None, after_s: float | None = None) -> list[WindowResult]: ...
 
     def __len__(self) -> int: ...
+
+    @property
+    def baseline_after_s(self) -> float | None: ...
+
+    def set_baseline_after(self, time_s: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -186,9 +192,11 @@ def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
 
 
 def restore(diagnoser: Diagnoser, history: HistoryStore) -> int:
-    """Replay enough stored windows to rebuild the diagnoser's baseline and charts; returns how many."""
+    """Replay enough stored windows to rebuild the diagnoser's baseline and charts (only those graded after the
+    last re-baseline); returns how many."""
     cfg = diagnoser.config
-    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows)
+    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows,
+                              after_s=history.baseline_after_s)
     for w in windows:
         diagnoser.observe(w)
     return len(windows)
@@ -216,7 +224,9 @@ class MonitorService:
         self.diagnoser: Diagnoser | None = None
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
+        self.interlock: InterlockState = not_ok(WAITING)
         self.stale(WAITING)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
@@ -238,6 +248,22 @@ class MonitorService:
         except BaseException:
             self.set_diagnosis(diagnoser.config)  # not half-restored
             raise
+
+    def rebaseline(self) -> float:
+        """Accept the present state as the new normal (after a repair or an intended change): the diagnosis learns
+        its baseline anew from the windows graded from now on. Returns the data time it starts after (the latest
+        graded window's end; -inf before any), recorded in the history so `restore()` replays only what follows.
+        ConfigError when there is no learnt baseline to replace (no diagnosis, or it compares with the model)."""
+        if self.diagnoser is None:
+            raise ConfigError("no diagnosis is configured, so there is no baseline to re-learn")
+        if self.diagnoser.config.use_model_reference:
+            raise ConfigError("the diagnosis compares with the model (reference 'model'), not with a learnt "
+                              "baseline: there is nothing to re-learn")
+        after = self.last_end_s if self.last_end_s is not None else -math.inf
+        if self.history is not None:
+            self.history.set_baseline_after(after)  # first: a history that cannot record it changes nothing
+        self.diagnoser.rebaseline()
+        return after
 
     def set_hardware_id(self, hardware_id: str | None) -> None:
         """Statuses under another hardware_id (default: the facility name), from the next window on."""
@@ -272,12 +298,17 @@ class MonitorService:
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
                 error = f"window not stored in the history: {exc}"
         self.windows += 1
+        self.last_end_s = window.end_s
         self.statuses = assessment.statuses
+        iso = next(st for st in assessment.statuses if st.name == ISOLATION_STATUS_NAME)
+        self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
+                                                                             f"{iso.message}")
         return Graded(window, assessment, diagnosis, record, error)
 
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness
         status goes STALE only once a window was graded (before, it states the prediction)."""
+        self.interlock = not_ok(reason)
         statuses = stale_statuses(self.reference, reason, self.statuses)
         if self.diagnoser is not None:
             statuses = with_stale_diagnosis(statuses, reason, self.statuses)
