@@ -7,6 +7,9 @@ messages lost, identifier CPU (node + worker, % of one core), resident memory at
 
     .venv/bin/python benchmarks/bench_ros.py           # 1, 2, 3, 4 kHz per sensor, 40 s each
     .venv/bin/python benchmarks/bench_ros.py --quick   # 1 and 2 kHz, 12 s each (< 60 s)
+    .venv/bin/python benchmarks/bench_ros.py --footprint [--runs 3] [--duration 60]
+        # beside shaker control: 4 sensors x 200 Hz, the identifier with its default parameters (sensor-data QoS,
+        # 600 s windows, worker process); CPU of node + worker over each run, median of the runs
 """
 
 from __future__ import annotations
@@ -100,14 +103,21 @@ def _rss_mb(pid: int) -> float:
     return total
 
 
-def run_rate(rate: float, duration: float, window_s: float) -> dict:
+def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, ...] | None = None,
+             profile: str | None = None) -> dict:
+    """One run: the identifier in its own process (`params` replace the load-test parameters), fed `rate` Hz per
+    sensor for `duration` s by a publisher process. `profile`: write a py-spy flame graph of the node there."""
     from isolation_monitor.bringup import bringup
 
-    ident = subprocess.Popen(
-        [sys.executable, "-m", "isolation_monitor.ros.identifier_node", "--ros-args", "-r",
-         "__node:=bench_identifier", "-p", f"rate_hz:={rate:.1f}", "-p", "sensor_reliable:=true",
-         "-p", f"qos_depth:={DEPTH}", "-p", f"window_s:={window_s:.1f}", "-p", "worker:=process"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    if params is None:
+        params = (f"rate_hz:={rate:.1f}", "sensor_reliable:=true", f"qos_depth:={DEPTH}", f"window_s:={window_s:.1f}",
+                  "worker:=process")
+    args = [sys.executable, "-m", "isolation_monitor.ros.identifier_node", "--ros-args", "-r",
+            "__node:=bench_identifier"]
+    for p in params:
+        args += ["-p", p]
+    ident = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    spy = None
     try:
         with bringup(["probe"], name_suffix="_bench") as suite:
             probe = suite.node("probe")
@@ -120,6 +130,11 @@ def run_rate(rate: float, duration: float, window_s: float) -> dict:
             rss0 = _rss_mb(ident.pid)
             pub = subprocess.Popen([sys.executable, __file__, "--publisher", str(rate), str(duration)],
                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            if profile:
+                fmt = "raw" if profile.endswith(".txt") else "flamegraph"
+                spy = subprocess.Popen(["py-spy", "record", "--subprocesses", "-r", "50", "-o", profile, "-f", fmt,
+                                        "-d", str(int(duration)), "-p", str(ident.pid)],
+                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             cpu0, wall0 = _cpu_s(ident.pid), time.monotonic()
             pub_out, _ = pub.communicate(timeout=duration + 60)
             cpu1, wall1 = _cpu_s(ident.pid), time.monotonic()
@@ -134,6 +149,8 @@ def run_rate(rate: float, duration: float, window_s: float) -> dict:
                     "windows": int(st.values["windows"]), "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
                     "rss_start_mb": rss0, "rss_end_mb": rss1, "publisher": pub_out.strip().splitlines()[-1:]}
     finally:
+        if spy is not None:
+            spy.wait(timeout=duration + 30)
         ident.send_signal(2)
         try:
             ident.communicate(timeout=15)
@@ -142,14 +159,40 @@ def run_rate(rate: float, duration: float, window_s: float) -> dict:
             ident.communicate()
 
 
+def footprint(runs: int, duration: float, profile: str | None) -> int:
+    """The identifier beside shaker control: 4 x 200 Hz, default parameters; median CPU of `runs` runs."""
+    print(f"identifier footprint: 4 sensors x 200 Hz from another process, default parameters, {duration:g} s per "
+          f"run, {runs} runs (load average {os.getloadavg()[0]:.1f})")
+    results = []
+    for k in range(runs):
+        r = run_rate(200.0, duration, 600.0, params=(), profile=profile if k == 0 else None)
+        results.append(r)
+        print(f"  run {k + 1}: CPU {r['cpu_pct']:5.1f} % of a core, lost {r['lost_pct']:.3f} % "
+              f"({sum(r['received'])}/{4 * r['expected']}), RSS {r['rss_start_mb']:.0f} -> {r['rss_end_mb']:.0f} MB "
+              f"(node + worker)", flush=True)
+    cpu = float(np.median([r["cpu_pct"] for r in results]))
+    lost = max(r["lost_pct"] for r in results)
+    rss = float(np.median([r["rss_end_mb"] for r in results]))
+    print(f"median CPU {cpu:.1f} % of one core (target <= 10 %), worst loss {lost:.3f} %, median RSS {rss:.0f} MB")
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="1 and 2 kHz for 12 s each (< 60 s)")
+    parser.add_argument("--footprint", action="store_true",
+                        help="4 sensors x 200 Hz, the identifier's default parameters: CPU and memory beside shaker "
+                             "control")
+    parser.add_argument("--runs", type=int, default=3, help="with --footprint: runs (median reported)")
+    parser.add_argument("--duration", type=float, default=60.0, help="with --footprint: seconds per run")
+    parser.add_argument("--profile", metavar="SVG", help="with --footprint: py-spy flame graph of the first run")
     parser.add_argument("--publisher", nargs=2, type=float, metavar=("RATE", "DURATION"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.publisher:
         publisher_main(*args.publisher)
         return 0
+    if args.footprint:
+        return footprint(args.runs, args.duration, args.profile)
     rates, duration, window = (([1000.0, 2000.0], 12.0, 5.0) if args.quick
                                else ([1000.0, 2000.0, 3000.0, 4000.0], 40.0, 20.0))
     print(f"identifier load: 4 sensors, RELIABLE depth {DEPTH}, identification window {window:g} s "

@@ -4,8 +4,13 @@
         suite.wait_until(lambda: suite.node("monitor").windows > 0, timeout_s=60)
 
 Everything uses an explicit rclpy Context (never the global one) and is torn down in order on exit: the spin
-thread stops and joins, the executor and nodes are destroyed, the context is shut down. No thread exception, no
+thread stops and joins, each managed node goes through its shutdown transition (the monitor's interlock says
+False, acknowledged), the executor and nodes are destroyed, the context is shut down. No thread exception, no
 participant left behind, and it can be entered any number of times in one process.
+
+Nodes start in `namespace` (a NodeSpec may name its own), so suites of several facilities share one graph; a suite
+with a simulator in a namespace has `/clock` remapped into it, so its simulated time line reaches only its nodes.
+Managed nodes are configured and activated unless their parameter `autostart` is false.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ class NodeSpec:
     kind: str
     name: str = ""
     parameters: Mapping[str, Any] = field(default_factory=dict)
+    namespace: str | None = None  # None: the suite's
 
 
 @dataclass
@@ -60,11 +66,11 @@ class Suite:
     domain_id: int | None
 
     def node(self, kind_or_name: str) -> Any:
-        """A node by its kind ('monitor') or by its name."""
+        """A node by its kind ('monitor': the first of that kind), its name or its fully qualified name."""
         if kind_or_name in self.nodes:
             return self.nodes[kind_or_name]
         for n in self.nodes.values():
-            if n.get_name() == kind_or_name:
+            if kind_or_name in (n.get_name(), n.get_fully_qualified_name()):
                 return n
         raise KeyError(f"no node {kind_or_name!r}; running: {', '.join(self.nodes)}")
 
@@ -90,14 +96,21 @@ def _spin(executor: Any, stop: threading.Event, errors: list[BaseException]) -> 
             errors.append(exc)
 
 
+def clock_remap(namespace: str) -> list[str]:
+    """Node arguments that move `/clock` into `namespace` (none for the root namespace)."""
+    ns = namespace.rstrip("/")
+    return ["--ros-args", "-r", f"/clock:={ns}/clock"] if ns else []
+
+
 @contextmanager
 def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, use_sim_time: bool = False,
             params_file: str | Path | None = None, parameters: Mapping[str, Any] | None = None,
-            name_suffix: str = "") -> Iterator[Suite]:
+            name_suffix: str = "", namespace: str = "/") -> Iterator[Suite]:
     """Start `nodes` (kinds or NodeSpecs) in this process; yield the Suite; tear everything down on exit.
 
     `parameters` apply to every node that declares them (e.g. facility_file); a NodeSpec's own parameters win;
-    `params_file` is a ROS parameter YAML (node names or /** as keys); `name_suffix` makes node names unique.
+    `params_file` is a ROS parameter YAML (`/**/<node>` or `/**` keys work in any namespace); `name_suffix` makes
+    node names unique; `namespace` is where the nodes live (a NodeSpec's own wins).
     """
     from rclpy.exceptions import ParameterException
     from rclpy.executors import SingleThreadedExecutor
@@ -107,6 +120,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
+    spaces = [_namespace(s.namespace or namespace) for s in specs]
+    simulated = {ns for spec, ns in zip(specs, spaces, strict=True) if spec.kind == "simulator"}
     args = ["bringup"]
     if params_file is not None:
         if not Path(params_file).is_file():
@@ -121,8 +136,8 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     errors: list[BaseException] = []
     try:
         executor = SingleThreadedExecutor(context=context)
-        for spec, cls in zip(specs, classes, strict=True):
-            declared = {p.name for p in cls.PARAMS}
+        for spec, cls, ns in zip(specs, classes, spaces, strict=True):
+            declared = {p.name for p in cls.PARAMS} | ({"autostart"} if hasattr(cls, "start") else set())
             values = {k: v for k, v in (parameters or {}).items() if k in declared}
             values.update(spec.parameters)
             # an empty list has no element type for ROS to infer; the typed default is empty anyway
@@ -130,11 +145,15 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
             name = (spec.name or cls.DEFAULT_NAME) + name_suffix
+            node_args = clock_remap(ns) if ns in simulated else []
             try:
-                node = cls(name, context=context, parameter_overrides=overrides)
+                node = cls(name, context=context, parameter_overrides=overrides, namespace=ns, cli_args=node_args)
             except ParameterException as exc:  # e.g. an integer given for a double parameter
                 raise ConfigError(f"node {name}: {exc}") from None
-            created[spec.kind if spec.kind not in created else name] = node
+            created[spec.kind if spec.kind not in created else node.get_fully_qualified_name()] = node
+            start = getattr(node, "start", None)
+            if start is not None:
+                start()  # configure and activate (unless autostart is false); ConfigError when refused
             executor.add_node(node)
         thread = threading.Thread(target=_spin, args=(executor, stop, errors), name="isolation_monitor-spin",
                                   daemon=True)
@@ -155,3 +174,13 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
         context.try_shutdown()
     if errors:
         raise errors[0]
+
+
+def _namespace(ns: str) -> str:
+    """A namespace as ROS wants it: absolute, no trailing slash ('/' for the root); ConfigError when invalid."""
+    from .topics import name_problem
+
+    ns = "/" + ns.strip("/")
+    if ns != "/" and (problem := name_problem(ns)):
+        raise ConfigError(f"namespace {ns!r} is not valid: {problem}")
+    return ns

@@ -1,11 +1,42 @@
-"""Topic names shared by the live nodes and the bag tools, defined once so recordings and nodes always agree."""
+"""Topic names shared by the live nodes and the bag tools, defined once so recordings and nodes always agree.
 
-PREDICTED_TOPIC = "/isolation_monitor/predicted_modes"
-IDENTIFIED_TOPIC = "/isolation_monitor/identified_modes"
-WINDOW_TOPIC = "/isolation_monitor/window"
-ISOLATION_OK_TOPIC = "/isolation_monitor/isolation_ok"
-SIM_TRUTH_TOPIC = "/isolation_monitor/sim_truth"
+Relative names resolve in the node's namespace (`__ns:=/lab1` → `/lab1/isolation_monitor/window`), so several
+facilities share one ROS graph; in the root namespace they are the absolute names below with a leading `/`.
+`/diagnostics` and `/clock` stay absolute, as ROS has them. Bags store absolute names (`absolute`).
+"""
+
+import re
+
+PREDICTED_TOPIC = "isolation_monitor/predicted_modes"
+IDENTIFIED_TOPIC = "isolation_monitor/identified_modes"
+WINDOW_TOPIC = "isolation_monitor/window"
+ISOLATION_OK_TOPIC = "isolation_monitor/isolation_ok"
+SIM_TRUTH_TOPIC = "isolation_monitor/sim_truth"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 CLOCK_TOPIC = "/clock"
-SHAKER_RUNNING_TOPIC = "/shaker/running"
-SHAKER_PHASE_TOPIC = "/shaker/phase"
+SHAKER_RUNNING_TOPIC = "shaker/running"
+SHAKER_PHASE_TOPIC = "shaker/phase"
+
+
+def absolute(name: str, namespace: str = "/") -> str:
+    """The fully qualified name of topic `name` for a node in `namespace` (no `~` or substitutions): what a bag
+    stores and what `ros2 topic list` shows."""
+    if name.startswith("/"):
+        return name
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def name_problem(name: str) -> str | None:
+    """Why `name` is not a usable ROS topic name (absolute `/a/b` or relative `a/b`: tokens of letters, digits and
+    underscores not starting with a digit), or None. Pure: facility files are checked with it before any ROS."""
+    body = name[1:] if name.startswith("/") else name
+    if not body:
+        return "it is empty"
+    bad = [t for t in body.split("/") if not _TOKEN.fullmatch(t)]
+    if bad:
+        return (f"{bad[0]!r} is not a valid part (letters, digits, '_', not starting with a digit, "
+                f"no '//' or trailing '/')")
+    return None

@@ -26,6 +26,7 @@ from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY_PATH = default_facility_path()
@@ -43,7 +44,7 @@ def write_sim_bag(path: Path, facility, *, storage: str = "mcap", seed: int = 3,
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     encoders = [ImuEncoder(s.name.lower()) for s in facility.sensors]
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        conns = [writer.add_connection(s.topic, "sensor_msgs/msg/Imu", typestore=TYPESTORE)
+        conns = [writer.add_connection(absolute(s.topic), "sensor_msgs/msg/Imu", typestore=TYPESTORE)
                  for s in FACILITY.sensors]
         running = None
         if shaker_on_s is not None:
@@ -177,7 +178,7 @@ def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys)
 
 @pytest.mark.parametrize("case", ["missing", "wrong_type", "other_facility", "empty", "truncated", "short"])
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path, capsys):
-    topics = [s.topic for s in FACILITY.sensors]
+    topics = [absolute(s.topic) for s in FACILITY.sensors]
     bag = tmp_path / "bag"
     expect = {"missing": r"missing sensor topics .*a4/imu \(A4\)", "wrong_type": r"has type std_msgs/msg/Empty",
               "other_facility": r"does not match this bag", "empty": r"empty bag",

@@ -14,6 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from isolation_monitor.io.bagread import BagError, ImuBag, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
@@ -46,7 +47,7 @@ def random_sensor_data(duration_s: float, fs: float, seed: int = 0, topics=None)
     rng = np.random.default_rng(seed)
     n = round(duration_s * fs)
     out = {}
-    for k, s in enumerate(topics or [s.topic for s in FACILITY.sensors]):
+    for k, s in enumerate(topics or [absolute(s.topic) for s in FACILITY.sensors]):
         t = 100.0 + np.arange(n) / fs + 1e-4 * k
         xyz = rng.normal(0.0, 0.01, (n, 3)) + np.array([0.0, 0.0, 9.80665])
         out[s] = (t, xyz)
@@ -75,7 +76,7 @@ def test_round_trip_is_exact_and_chunks_are_bounded(tmp_path, storage):
     assert biggest <= 1000
     assert verified >= 4 * 16  # one deserialisation check per topic per chunk
     for i, s in enumerate(FACILITY.sensors):
-        t, xyz = data[s.topic]
+        t, xyz = data[absolute(s.topic)]
         assert np.array_equal(got[i][1], xyz)
         assert np.allclose(got[i][0], t, atol=1e-9, rtol=0)
     with ImuBag(bag, FACILITY) as b:
@@ -96,10 +97,10 @@ def test_single_file_and_folder_of_segments(tmp_path):
     assert [p.name for p in bag_paths(seg)] == ["rec_0000", "rec_0001"]
     got, _, _ = read_all(seg)
     for i, s in enumerate(FACILITY.sensors):
-        assert np.array_equal(got[i][1], data[s.topic][1])
+        assert np.array_equal(got[i][1], data[absolute(s.topic)][1])
     (file,) = (seg / "rec_0000").glob("*.mcap")
     got_file, _, _ = read_all(file)
-    assert np.array_equal(got_file[0][1], first[FACILITY.sensors[0].topic][1])
+    assert np.array_equal(got_file[0][1], first[absolute(FACILITY.sensors[0].topic)][1])
 
 
 def test_frame_ids_of_varying_length_fall_back_to_deserialisation(tmp_path):
@@ -113,19 +114,19 @@ def test_frame_ids_of_varying_length_fall_back_to_deserialisation(tmp_path):
                 writer.write(conn, int(stamps[k] * 1e9), raw)
     got, _, _ = read_all(bag)
     for i, s in enumerate(FACILITY.sensors):
-        assert np.array_equal(got[i][1], data[s.topic][1])
-        assert np.allclose(got[i][0], data[s.topic][0], atol=1e-9, rtol=0)
+        assert np.array_equal(got[i][1], data[absolute(s.topic)][1])
+        assert np.allclose(got[i][0], data[absolute(s.topic)][0], atol=1e-9, rtol=0)
 
 
 def test_missing_topics_are_listed_against_the_facility(tmp_path):
-    topics = [s.topic for s in FACILITY.sensors]
+    topics = [absolute(s.topic) for s in FACILITY.sensors]
     bag = write_imu_bag(tmp_path / "bag", random_sensor_data(1.0, 50.0, topics=topics[:2]))
     with pytest.raises(BagError, match=r"missing sensor topics .*a3/imu \(A3\), /isolation_block/a4/imu \(A4\)"):
         ImuBag(bag, FACILITY).__enter__()
 
 
 def test_wrong_message_type(tmp_path):
-    topics = [s.topic for s in FACILITY.sensors]
+    topics = [absolute(s.topic) for s in FACILITY.sensors]
     bag = write_imu_bag(tmp_path / "bag", random_sensor_data(1.0, 50.0, topics=topics[1:]),
                         extra={topics[0]: "std_msgs/msg/Empty"})
     with pytest.raises(BagError, match=r"a1/imu has type std_msgs/msg/Empty, expected sensor_msgs/msg/Imu"):
@@ -139,7 +140,8 @@ def test_facility_that_does_not_match_the_bag(tmp_path):
 
 
 def test_empty_bag_and_not_a_bag(tmp_path):
-    bag = write_imu_bag(tmp_path / "bag", {s.topic: (np.zeros(0), np.zeros((0, 3))) for s in FACILITY.sensors})
+    bag = write_imu_bag(tmp_path / "bag",
+                        {absolute(s.topic): (np.zeros(0), np.zeros((0, 3))) for s in FACILITY.sensors})
     with pytest.raises(BagError, match="empty bag"):
         ImuBag(bag, FACILITY).__enter__()
     (tmp_path / "junk").mkdir()
@@ -196,8 +198,8 @@ def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
 
 def test_sensors_on_different_clocks_are_refused(tmp_path):
     data = random_sensor_data(2.0, 50.0, seed=9)
-    t, xyz = data[FACILITY.sensors[2].topic]
-    data[FACILITY.sensors[2].topic] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
+    t, xyz = data[absolute(FACILITY.sensors[2].topic)]
+    data[absolute(FACILITY.sensors[2].topic)] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
     bag = write_imu_bag(tmp_path / "bag", data)
     with ImuBag(bag, FACILITY) as b, pytest.raises(BagError, match=r"stamps of A3 start 1\.7e\+09 s after .*"
                                                                    r"not synchronised"):

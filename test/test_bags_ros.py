@@ -21,6 +21,7 @@ from sensor_msgs.msg import Imu
 from test_bags_read import FACILITY, random_sensor_data, read_all, write_imu_bag
 
 from isolation_monitor.io.bagread import ImuBag, bag_paths
+from isolation_monitor.topics import absolute
 
 CLI = [sys.executable, "-m", "isolation_monitor.cli"]
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -40,7 +41,7 @@ def test_replay_delivers_every_message_with_its_stamps_and_clock(tmp_path, ros_c
     data = random_sensor_data(3.0, 100.0, seed=7)
     bag = write_imu_bag(tmp_path / "bag", data, log_offset_s=0.002)
     node = rclpy.create_node("bags_test_replay_sink", context=ros_context)
-    got: dict[str, list[tuple[float, float]]] = {s.topic: [] for s in FACILITY.sensors}
+    got: dict[str, list[tuple[float, float]]] = {absolute(s.topic): [] for s in FACILITY.sensors}
     clock: list[float] = []
     for topic in got:
         node.create_subscription(Imu, topic, lambda m, t=topic: got[t].append(
@@ -70,7 +71,7 @@ def test_replay_delivers_every_message_with_its_stamps_and_clock(tmp_path, ros_c
         assert np.array_equal([z for _, z in got[topic]], xyz[:, 2])
     assert clock and np.all(np.diff(clock) > 0)
     assert clock[0] == pytest.approx(100.002, abs=1e-6)
-    assert clock[-1] == pytest.approx(data[FACILITY.sensors[-1].topic][0][-1] + 0.002, abs=0.02)
+    assert clock[-1] == pytest.approx(data[absolute(FACILITY.sensors[-1].topic)][0][-1] + 0.002, abs=0.02)
 
 
 def _publish_imu(node, stop: threading.Event, sent: list[float]) -> None:

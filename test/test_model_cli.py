@@ -149,7 +149,10 @@ BAD_MAPPINGS = {
                             "observe only 5 of the 6 rigid-body motions"),
     "no sensors": (lambda m: _set(m, ("sensors",), []), "sensors", "at least one entry is needed"),
     "missing key": (lambda m: m.pop("bodies") and m, "top level", "missing required key 'bodies'"),
-    "relative topic": (lambda m: _set(m, ("sensors", 0, "topic"), "a1/imu"), "sensors[0].topic", "absolute"),
+    "bad topic name": (lambda m: _set(m, ("sensors", 0, "topic"), "a1//imu"), "sensors[0].topic",
+                       "not a ROS topic name"),
+    "non-ASCII topic": (lambda m: _set(m, ("sensors", 0, "topic"), "/isolation_block/ä1/imu"), "sensors[0].topic",
+                        "not a valid part"),
     "file is a list": (lambda m: [m["name"], m["bodies"]], "top level", "expected a mapping"),
 }
 

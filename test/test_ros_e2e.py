@@ -39,9 +39,11 @@ def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome
            "seed": seed, "sensor_reliable": True, "qos_depth": 1000, "duration_s": WINDOW_S + 5.0}
     ident = {"rate_hz": RATE_HZ, "window_s": WINDOW_S, "sensor_reliable": True, "qos_depth": 1000,
              "worker": worker}
+    # a simulation suite: its own namespace (and /clock), a monitor that accepts simulated data
+    monitor = {"stale_timeout_s": 3 * WINDOW_S, "accept_simulated": True}
     specs = [NodeSpec("simulator", parameters=sim), NodeSpec("model"), NodeSpec("identifier", parameters=ident),
-             NodeSpec("monitor", parameters={"stale_timeout_s": 3 * WINDOW_S}), NodeSpec("probe")]
-    with bringup(specs, use_sim_time=True, name_suffix=suffix) as suite:
+             NodeSpec("monitor", parameters=monitor), NodeSpec("probe")]
+    with bringup(specs, use_sim_time=True, name_suffix=suffix, namespace="/e2e") as suite:
         monitor, probe = suite.node("monitor"), suite.node("probe")
         simulator, identifier = suite.node("simulator"), suite.node("identifier")
         assert suite.wait_until(lambda: monitor.windows >= 1, WALL_TIMEOUT_S), (
@@ -51,11 +53,12 @@ def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome
         assert suite.wait_until(lambda: iso in probe.statuses and probe.statuses[iso].level != Level.STALE, 10.0)
         graded_ok = probe.statuses[iso].level < Level.ERROR
         assert suite.wait_until(lambda: probe.isolation_ok is graded_ok, 5.0)
+        interlock = list(probe.isolation_ok_history)  # as graded (once the simulator stops, data starve it)
         assert suite.wait_until(lambda: simulator.finished, WALL_TIMEOUT_S)
         expected = simulator.published // max(1, len(simulator._pubs) - len(mute))
         suite.wait_until(lambda: min(int(identifier.received[i]) for i in range(4)
                                      if f"A{i + 1}" not in mute) >= expected, 5.0)
-        return Outcome(probe.statuses, list(probe.isolation_ok_history), simulator.published,
+        return Outcome(probe.statuses, interlock, simulator.published,
                        identifier.received.tolist(), identifier.dropped_rows, simulator.sim_time_s,
                        probe.diagnostics_stamp_s)
 

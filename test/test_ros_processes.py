@@ -60,7 +60,7 @@ def test_model_and_monitor_in_their_own_processes(processes):
     mass, pos = PAYLOAD
     model_proc = start("model_node", "xproc_model", f"payload_mass_kg:={mass}",
                        f"payload_position_m:=[{pos[0]}, {pos[1]}, {pos[2]}]")
-    monitor_proc = start("monitor_node", "xproc_monitor", "diagnostics_period_s:=0.2")
+    monitor_proc = start("monitor_node", "xproc_monitor", "diagnostics_period_s:=0.2", "input_timeout_s:=0.0")
     processes += [model_proc, monitor_proc]
 
     facility = load_facility(default_facility_path())

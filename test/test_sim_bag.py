@@ -25,6 +25,7 @@ from isolation_monitor.io.bagwrite import (
     write_simulation,
 )
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -70,7 +71,7 @@ def test_bag_reads_back_identical(tmp_path, model, facility, storage):
     t_ns = DEFAULT_START_NS + np.round(np.arange(ref.shape[0]) / fs * 1e9).astype(np.int64)
     noise_var = SensorNoise().asd ** 2 * fs / 2
     for k, sensor in enumerate(facility.sensors):
-        log, stamp, frames, xyz, cov = topics[sensor.topic]
+        log, stamp, frames, xyz, cov = topics[absolute(sensor.topic)]
         np.testing.assert_array_equal(np.array(xyz), ref[:, 3 * k:3 * k + 3])
         np.testing.assert_array_equal(stamp, t_ns)
         np.testing.assert_array_equal(log, t_ns)

@@ -51,10 +51,10 @@ supports:
   - {name: S19, position: [3.9750, -1.72, 2.5], stiffness: [2.47e6, 2.47e6, 1.35e6], damping: [3.0e4, 3.0e4, 3.0e4]}  # corner system with viscous damper
   - {name: S20, position: [3.9750, 1.72, 2.5], stiffness: [2.47e6, 2.47e6, 1.35e6], damping: [3.0e4, 3.0e4, 3.0e4]}  # corner system with viscous damper
 sensors:
-  - {name: A1, topic: /isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}
-  - {name: A2, topic: /isolation_block/a2/imu, position: [-4.4, 2.2, 4.0]}
-  - {name: A3, topic: /isolation_block/a3/imu, position: [-4.4, -2.2, 4.0]}
-  - {name: A4, topic: /isolation_block/a4/imu, position: [4.4, -2.2, 4.0]}
+  - {name: A1, topic: isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}
+  - {name: A2, topic: isolation_block/a2/imu, position: [-4.4, 2.2, 4.0]}
+  - {name: A3, topic: isolation_block/a3/imu, position: [-4.4, -2.2, 4.0]}
+  - {name: A4, topic: isolation_block/a4/imu, position: [4.4, -2.2, 4.0]}
 requirements:
   max_frequency_hz: 3.0        # rigid-body modes must stay below 3 Hz (sine sweeps start at 5 Hz)
   transmissibility_db: -20.0   # isolation better than -20 dB at 1 m from the test system

@@ -57,13 +57,13 @@ supports:
   - {name: S19, position: [3.9750, -1.72, 2.5], stiffness: [2.47e6, 2.47e6, 1.35e6], damping: [3.0e4, 3.0e4, 3.0e4]}  # corner system with viscous damper
   - {name: S20, position: [3.9750, 1.72, 2.5], stiffness: [2.47e6, 2.47e6, 1.35e6], damping: [3.0e4, 3.0e4, 3.0e4]}  # corner system with viscous damper
 sensors:
-  - {name: A1, topic: /isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}
-  - {name: A2, topic: /isolation_block/a2/imu, position: [-4.4, 2.2, 4.0]}
-  - {name: A3, topic: /isolation_block/a3/imu, position: [-4.4, -2.2, 4.0]}
-  - {name: A4, topic: /isolation_block/a4/imu, position: [4.4, -2.2, 4.0]}
+  - {name: A1, topic: isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}
+  - {name: A2, topic: isolation_block/a2/imu, position: [-4.4, 2.2, 4.0]}
+  - {name: A3, topic: isolation_block/a3/imu, position: [-4.4, -2.2, 4.0]}
+  - {name: A4, topic: isolation_block/a4/imu, position: [4.4, -2.2, 4.0]}
 floor_sensors:  # on the floor slab around the pit, 1 m from the block (which spans |x| <= 4.5 m, |y| <= 2.25 m)
-  - {name: F1, topic: /isolation_floor/f1/imu, position: [5.5, 0.0, 4.0]}   # 1 m beyond the +x end
-  - {name: F2, topic: /isolation_floor/f2/imu, position: [0.0, 3.25, 4.0]}  # 1 m beside the +y flange edge
+  - {name: F1, topic: isolation_floor/f1/imu, position: [5.5, 0.0, 4.0]}   # 1 m beyond the +x end
+  - {name: F2, topic: isolation_floor/f2/imu, position: [0.0, 3.25, 4.0]}  # 1 m beside the +y flange edge
 # Assumed (not in the paper): a reinforced-concrete seismic foundation (pit and mat) of 3000 t effective mass, about
 # 8.6 x the isolated 350 t, the usual 2-10 x range for such facilities. Soil springs of an embedded mat on
 # stiff soil put its own resonances at about 10 Hz vertical and 8 Hz horizontal: k = m (2 pi f)^2 =

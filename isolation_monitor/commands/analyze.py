@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 from tqdm import tqdm
 
 from ..core.errors import ConfigError, DataError, IsolationMonitorError
-from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, absolute
 
 if TYPE_CHECKING:
     from ..core.model.rigid_body import RigidBodyModel
@@ -91,7 +91,7 @@ def windows(bag: ImuBag, stream: WindowStream, *, offset_ns: int = 0,
             stream.add(chunk)
             for topic, ts, msg in bag.side_messages:
                 t = (ts - offset_ns) * 1e-9
-                if topic == SHAKER_RUNNING_TOPIC:
+                if topic == absolute(SHAKER_RUNNING_TOPIC):
                     stream.set_running(t, bool(msg.data))  # type: ignore[attr-defined]
                 else:
                     stream.set_phase(t, str(msg.data))  # type: ignore[attr-defined]

@@ -27,11 +27,13 @@ def run(args: argparse.Namespace) -> int:
     from ..core.errors import ConfigError
     from ..io.config import default_facility_path, load_facility
     from ..ros.record import KNOWN_TOPICS, run_recorder
+    from ..topics import absolute
 
     if args.segment_minutes <= 0:
         raise ConfigError(f"--segment-minutes must be positive, got {args.segment_minutes}")
     facility = load_facility(args.facility or default_facility_path())
-    topics = {s.topic: "sensor_msgs/msg/Imu" for s in facility.all_sensors}  # floor sensors too, if any
+    # floor sensors too, if any; bags store absolute names (a relative facility topic is the root namespace's)
+    topics = {absolute(s.topic): "sensor_msgs/msg/Imu" for s in facility.all_sensors}
     if args.extra:
         topics.update(KNOWN_TOPICS)
     run_recorder(args.out, topics, segment_s=args.segment_minutes * 60.0, reliable=args.reliable,

@@ -14,12 +14,16 @@ Start the rigid_body_model, modal_identifier and deviation_monitor nodes in this
 and show the latest /diagnostics on one screen. Ctrl-C stops everything cleanly.
 
   isolation-monitor up                              # the bundled facility, real sensors on its topics
-  isolation-monitor up --simulate --speed 20 --rate 20 --window 240   # simulated, 20x faster than real time
+  isolation-monitor up --namespace /lab1 lab1.yaml  # a second facility beside the first, in its own namespace
+  isolation-monitor up --simulate --speed 20 --rate 20 --window 240   # simulated (namespace /sim), 20x real time
   isolation-monitor up --simulate --speed 20 --rate 20 --window 240 --fault S01:k=0.2 --fault S02:k=0.2
   isolation-monitor up --use-sim-time               # follow /clock, e.g. from `isolation-monitor replay --clock`
 
 Parameters of every node can be set with --params (a ROS parameter YAML such as
 config/isolation_monitor.params.yaml). Units are SI: Hz, s.
+
+A simulation runs in its own namespace (default /sim, never the root one), with its own /clock, so it cannot
+reach the facility's real interlock; its outputs say "simulated".
 """
 
 _LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
@@ -40,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--use-sim-time", action="store_true",
                         help="follow /clock (with --simulate the simulator publishes it)")
     parser.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS domain id (default: env)")
+    parser.add_argument("--namespace", default=None, metavar="NS",
+                        help="ROS namespace of the nodes and their topics (default: / ; with --simulate: /sim)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
                         help="stop after this many wall seconds (default: run until Ctrl-C)")
 
@@ -57,6 +63,19 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError("--speed and --fault need --simulate")
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise ConfigError(f"--domain-id must lie in 0..232, got {args.domain_id}")
+    if args.simulate and args.namespace is not None and not args.namespace.strip("/"):
+        raise ConfigError("--simulate never runs in the root namespace (the facility's real topics): "
+                          "give --namespace /something or leave the default /sim")
+
+
+SIM_NAMESPACE = "/sim"
+
+
+def namespace(args: argparse.Namespace) -> str:
+    """Where `up` starts its nodes: --namespace, else /sim for a simulation and / otherwise."""
+    if args.namespace is not None:
+        return args.namespace
+    return SIM_NAMESPACE if args.simulate else "/"
 
 
 IN_PROCESS_MSG_RATE = 2000.0  # Imu msg/s one process carries from simulator to identifier without loss here
@@ -81,7 +100,9 @@ def node_specs(args: argparse.Namespace) -> list:
             sim["faults"] = list(args.fault)
         specs.append(NodeSpec("simulator", parameters=sim))
         ident.update(sensor_reliable=True, qos_depth=1000)  # one process: best effort loses bursts
-    specs += [NodeSpec("model"), NodeSpec("identifier", parameters=ident), NodeSpec("monitor"), NodeSpec("probe")]
+    monitor = {"accept_simulated": True} if args.simulate else {}
+    specs += [NodeSpec("model"), NodeSpec("identifier", parameters=ident), NodeSpec("monitor", parameters=monitor),
+              NodeSpec("probe")]
     return specs
 
 
@@ -90,10 +111,12 @@ def render(suite, started: float) -> list[str]:
     probe = suite.node("probe")
     ok = probe.isolation_ok
     ident = suite.node("identifier")
-    head = (f"isolation_monitor up  {time.monotonic() - started:6.0f} s  windows {ident.window_count}  "
-            f"isolation_ok {'-' if ok is None else str(ok).lower()}")
+    ns = ident.get_namespace()
+    head = (f"isolation_monitor up{'' if ns == '/' else ' ' + ns}  {time.monotonic() - started:6.0f} s  "
+            f"windows {ident.window_count}  isolation_ok {'-' if ok is None else str(ok).lower()}")
     if "simulator" in suite.nodes:
-        head += f"  simulated {suite.node('simulator').sim_time_s:.0f} s"
+        sim = suite.node("simulator")
+        head += f"  SIMULATED {sim.sim_time_s:.0f} s" + (f"  ({sim.refused})" if sim.refused else "")
     lines = [head, ""]
     for name, st in sorted(probe.statuses.items(), key=lambda kv: (not kv[0].endswith("isolation"), kv[0])):
         lines.append(f"{_LEVELS.get(int(st.level), '?'):5s}  {name:42s}  {st.message}"[:160])
@@ -122,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"isolation-monitor up: warning: {load:.0f} Imu msg/s in one process is more than it carries "
                   f"without loss (about {IN_PROCESS_MSG_RATE:.0f}); lower --speed or --rate", file=sys.stderr)
     with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
-                 params_file=args.params, parameters=params) as suite:
+                 params_file=args.params, parameters=params, namespace=namespace(args)) as suite:
         started = time.monotonic()
         last: list[str] = []
         try:

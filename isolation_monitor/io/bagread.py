@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 from ..core.errors import DataError
 from ..core.model.facility import Facility
 from ..core.oma.align import SensorChunk
-from ..topics import SIM_TRUTH_TOPIC
+from ..topics import SIM_TRUTH_TOPIC, absolute
 from .imu_cdr import ImuLayout
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
@@ -124,8 +124,8 @@ class ImuBag:
         by_topic: dict[str, list[Connection]] = {}
         for c in self.reader.connections:
             by_topic.setdefault(c.topic, []).append(c)
-        wanted = {s.topic: i for i, s in enumerate(fac.sensors)}
-        missing = [f"{s.topic} ({s.name})" for s in fac.sensors if s.topic not in by_topic]
+        wanted = {absolute(s.topic): i for i, s in enumerate(fac.sensors)}  # bags store absolute names
+        missing = [f"{absolute(s.topic)} ({s.name})" for s in fac.sensors if absolute(s.topic) not in by_topic]
         if missing:
             imu_topics = sorted(t for t, cs in by_topic.items() if any(c.msgtype == IMU_TYPE for c in cs))
             others = [t for t in imu_topics if t not in wanted]
@@ -142,13 +142,13 @@ class ImuBag:
             self.connections[i] = by_topic[topic]
         n = len(fac.sensors)
         for j, s in enumerate(fac.floor_sensors):
-            for c in by_topic.get(s.topic, []):
+            for c in by_topic.get(absolute(s.topic), []):
                 if c.msgtype != IMU_TYPE:
                     raise BagError(f"{self.path}: floor topic {s.topic} has type {c.msgtype}, expected {IMU_TYPE}")
-            if s.topic in by_topic:
-                self.connections[n + j] = by_topic[s.topic]
+            if absolute(s.topic) in by_topic:
+                self.connections[n + j] = by_topic[absolute(s.topic)]
         self.floor_present = tuple(n + j in self.connections for j in range(len(fac.floor_sensors)))
-        self.side_connections = [c for t in self.side_topics for c in by_topic.get(t, [])]
+        self.side_connections = [c for t in self.side_topics for c in by_topic.get(absolute(t), [])]
         # By object identity: connection ids repeat across the readers of a folder of segments.
         self._sensor_of = {id(c): i for i, cs in self.connections.items() for c in cs}
         if self.message_count == 0:
@@ -242,7 +242,7 @@ class ImuBag:
 
     def first_on(self, topic: str) -> object | None:
         """The first message on `topic` deserialised (e.g. a latched self-description), or None if absent."""
-        conns = [c for c in self.reader.connections if c.topic == topic]
+        conns = [c for c in self.reader.connections if c.topic == absolute(topic)]
         if not conns:
             return None
         try:

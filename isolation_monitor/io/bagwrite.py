@@ -26,11 +26,11 @@ from ..core.errors import ConfigError
 from ..core.model.facility import Facility
 from ..core.sim.faults import fault_to_dict
 from ..core.sim.simulate import SimChunk, Simulator
-from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
-from ..topics import SIM_TRUTH_TOPIC as TRUTH_TOPIC
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC, absolute
 from .bagqos import offered_qos
 from .imu_cdr import ImuEncoder
 
+TRUTH_TOPIC = absolute(SIM_TRUTH_TOPIC)  # as bags store it
 IMU_TYPE = "sensor_msgs/msg/Imu"
 STRING_TYPE = "std_msgs/msg/String"
 BOOL_TYPE = "std_msgs/msg/Bool"
@@ -278,14 +278,15 @@ class ImuBagWriter:
 
     def __enter__(self) -> ImuBagWriter:
         self.writer.open()
-        self.connections = [self.writer.add_connection(s.topic, IMU_TYPE, typestore=self.typestore,
+        self.connections = [self.writer.add_connection(absolute(s.topic), IMU_TYPE, typestore=self.typestore,
                                                        offered_qos_profiles=offered_qos(False, depth=100))
                             for s in self.facility.all_sensors]
         if self.fast:
             sizes = [e.size for e in self.encoders]
             self._batch = (_McapBatch.attach(self.writer, self.connections, sizes)
                            or _SqliteBatch.attach(self.writer, self.connections, sizes))
-        self.truth_connection = self.writer.add_connection(TRUTH_TOPIC, STRING_TYPE, typestore=self.typestore,
+        self.truth_connection = self.writer.add_connection(TRUTH_TOPIC, STRING_TYPE,
+                                                           typestore=self.typestore,
                                                            offered_qos_profiles=offered_qos(True))
         return self
 
@@ -304,7 +305,7 @@ class ImuBagWriter:
 
     def add_shaker_topics(self) -> None:
         """Connections for /shaker/running (Bool) and /shaker/phase (String), as the test system publishes."""
-        self.shaker_connections = tuple(self.writer.add_connection(topic, kind, typestore=self.typestore,
+        self.shaker_connections = tuple(self.writer.add_connection(absolute(topic), kind, typestore=self.typestore,
                                                                    offered_qos_profiles=offered_qos(False, depth=100))
                                         for topic, kind in ((SHAKER_RUNNING_TOPIC, BOOL_TYPE),
                                                             (SHAKER_PHASE_TOPIC, STRING_TYPE)))

@@ -14,7 +14,7 @@ from ..core.errors import ConfigError
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.assess import Assessment
 from ..core.results import Status, WindowResult
-from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
+from ..topics import DIAGNOSTICS_TOPIC, IDENTIFIED_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC, absolute
 from .bagqos import offered_qos
 from .layout import ModeTable, identified_table, predicted_table
 from .schema import window_to_json
@@ -37,17 +37,16 @@ class ResultsBag:
         self._writer: Writer | None = Writer(self.path, version=9, storage_plugin=plugin)
         self._writer.open()
         w = self._writer
+        # keyed by the package's topic names, stored under their absolute names
         self._conns = {
-            PREDICTED_TOPIC: w.add_connection(PREDICTED_TOPIC, "std_msgs/msg/Float64MultiArray", typestore=self.ts,
-                                              offered_qos_profiles=offered_qos(True)),
-            IDENTIFIED_TOPIC: w.add_connection(IDENTIFIED_TOPIC, "std_msgs/msg/Float64MultiArray",
-                                               typestore=self.ts, offered_qos_profiles=offered_qos(True)),
-            WINDOW_TOPIC: w.add_connection(WINDOW_TOPIC, "std_msgs/msg/String", typestore=self.ts,
-                                           offered_qos_profiles=offered_qos(True)),
-            DIAGNOSTICS_TOPIC: w.add_connection(DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray",
-                                                typestore=self.ts, offered_qos_profiles=offered_qos(False)),
-            ISOLATION_OK_TOPIC: w.add_connection(ISOLATION_OK_TOPIC, "std_msgs/msg/Bool", typestore=self.ts,
-                                                 offered_qos_profiles=offered_qos(True)),
+            topic: w.add_connection(absolute(topic), msgtype, typestore=self.ts,
+                                    offered_qos_profiles=offered_qos(latched))
+            for topic, msgtype, latched in (
+                (PREDICTED_TOPIC, "std_msgs/msg/Float64MultiArray", True),
+                (IDENTIFIED_TOPIC, "std_msgs/msg/Float64MultiArray", True),
+                (WINDOW_TOPIC, "std_msgs/msg/String", True),
+                (DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray", False),
+                (ISOLATION_OK_TOPIC, "std_msgs/msg/Bool", True))
         }
         self._sensor_map = model.sensor_map()
         self._names = model.facility.sensor_names

@@ -1,8 +1,16 @@
-"""What every node shell shares: QoS profiles, declared-and-validated parameters, the console-script main().
+"""What every node shell shares: QoS profiles, declared-and-validated parameters, the lifecycle, the console main().
 
 Parameters follow one pattern: each node lists `ParamSpec`s; they are declared in `__init__` with their
-descriptions, an on-set callback validates a candidate set (current values plus the change) without side effects
-and refuses it with the `ConfigError` text as the reason, and a post-set callback applies accepted changes.
+descriptions and ranges (what `ros2 param describe` shows), an on-set callback validates a candidate set (current
+values plus the change) without side effects and refuses it with the `ConfigError` text as the reason, and a
+post-set callback applies accepted changes.
+
+Every shell is a managed node (`rclpy.lifecycle`): `configure` loads the facility and builds the core objects,
+`activate` creates subscriptions, publishers and timers, `deactivate` destroys them, `cleanup` releases the core
+objects. With the parameter `autostart` (default true) `start()` runs configure and activate at once, which is
+what `run_node`, `bringup` and `up` call; a launch file or lifecycle manager sets it false and drives the
+transitions through the node's lifecycle services. Nodes with a facility file also offer `~/reload_facility`
+(std_srvs/Trigger): the file is checked, then the node is reconfigured (deactivate, cleanup, configure, activate).
 """
 
 from __future__ import annotations
@@ -15,18 +23,30 @@ from dataclasses import dataclass
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import CallbackGroup
 from rclpy.context import Context
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidTopicNameException, ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_topic_name import validate_topic_name
+from std_srvs.srv import Trigger
 
 from ..core.errors import ConfigError, IsolationMonitorError
 
-# Model outputs, identified modes and the interlock: a late joiner gets the last value.
+# Model outputs and identified modes: a late joiner gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # /diagnostics as ros/diagnostics' updater publishes it.
@@ -37,6 +57,15 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Re
                        durability=DurabilityPolicy.VOLATILE)
 
 
+def interlock_qos(deadline_s: float) -> QoSProfile:
+    """The interlock's QoS (docs/DESIGN.md): latched, with a deadline and an AUTOMATIC liveliness lease of
+    `deadline_s`. A consumer requesting these matches only a publisher offering them (or stricter)."""
+    lease = Duration(nanoseconds=round(deadline_s * 1e9))
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL, deadline=lease,
+                      liveliness=LivelinessPolicy.AUTOMATIC, liveliness_lease_duration=lease)
+
+
 def sensor_qos(reliable: bool = False, depth: int = 0) -> QoSProfile:
     """`qos_profile_sensor_data` (best effort, keep last 5), optionally RELIABLE and/or with another depth."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or qos_profile_sensor_data.depth,
@@ -44,15 +73,62 @@ def sensor_qos(reliable: bool = False, depth: int = 0) -> QoSProfile:
                       durability=qos_profile_sensor_data.durability)
 
 
+class PolledGroup(CallbackGroup):
+    """Entities no executor ever waits on or runs: a thread of the node takes their messages itself
+    (`take_all`). The identifier's sensor subscriptions: one executor pass per message costs more than the rest
+    of the reception together (benchmarks/bench_ros.py --footprint)."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        pass
+
+
+def take_all(subscription: Any, limit: int = 100_000) -> list:
+    """Every message waiting in a subscription (raw bytes for a raw one), oldest first, at most `limit`."""
+    out = []
+    with subscription.handle:
+        take = subscription.handle.take_message
+        while len(out) < limit:
+            taken = take(subscription.msg_type, subscription.raw)
+            if taken is None:
+                break
+            out.append(taken[0])
+    return out
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """A node parameter: name, default (its type is the parameter's type; a `Parameter.Type` for a list that
-    starts empty) and what it means, with units."""
+    starts empty), what it means with units, and the range ROS enforces and `ros2 param describe` shows
+    (`low`/`high`, both or neither; integers for an integer parameter)."""
 
     name: str
     default: Any
     description: str
     read_only: bool = False
+    low: float | None = None
+    high: float | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.low is not None and self.high is not None:
+            if isinstance(self.default, bool) or not isinstance(self.default, int | float):
+                raise TypeError(f"{self.name}: a range needs a numeric parameter")
+            if isinstance(self.default, int):
+                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
+            else:
+                d.floating_point_range = [FloatingPointRange(from_value=float(self.low), to_value=float(self.high),
+                                                             step=0.0)]
+        return d
+
+
+AUTOSTART = ParamSpec("autostart", True, "configure and activate at start-up (false: wait for a lifecycle "
+                      "manager or launch file to drive the transitions)", read_only=True)
 
 
 def require(condition: bool, message: str) -> None:
@@ -76,27 +152,46 @@ def nonnegative(values: Mapping[str, Any], *names: str) -> None:
 
 
 def topic_names(values: Mapping[str, Any], *names: str) -> None:
+    """Each value is a valid ROS topic name: absolute (/a/b) or relative to the node's namespace (a/b)."""
     for n in names:
         v = values[n]
-        require(isinstance(v, str) and v.startswith("/") and " " not in v,
-                f"{n} must be an absolute topic name such as /a/b, got {v!r}")
+        ok = isinstance(v, str)
+        if ok:
+            try:
+                validate_topic_name(v)
+            except InvalidTopicNameException:
+                ok = False
+        require(ok, f"{n} must be a ROS topic name such as a/b (relative) or /a/b, got {v!r}")
 
 
-class ShellNode(Node):
-    """A node whose parameters are declared from `PARAMS`, validated by `validate` and applied by `apply`."""
+def status_prefix(node: Node) -> str:
+    """What the statuses of a namespaced node carry before their name on /diagnostics ('lab1/'; '' in the root
+    namespace), as ros/diagnostics' updater prefixes them with the node's name."""
+    ns = node.get_namespace().strip("/")
+    return f"{ns}/" if ns else ""
+
+
+class ShellNode(LifecycleNode):
+    """A managed node whose parameters are declared from `PARAMS`, validated by `validate` and applied by `apply`;
+    subclasses build in `configure`, `activate`, and release in `deactivate`, `cleanup`."""
 
     PARAMS: tuple[ParamSpec, ...] = ()
 
     def __init__(self, name: str, *, context: Context | None = None,
                  parameter_overrides: Sequence[Parameter] | None = None, **kwargs: Any) -> None:
+        self.configured = False
+        self.active = False
+        self.error: str | None = None  # why the latest transition failed
         super().__init__(name, context=context, parameter_overrides=list(parameter_overrides or ()), **kwargs)
-        for spec in self.PARAMS:
-            self.declare_parameter(spec.name, spec.default,
-                                   ParameterDescriptor(description=spec.description, read_only=spec.read_only))
+        for spec in (*self.PARAMS, AUTOSTART):
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
         self.validate(self.param_values())  # bad start-up values: ConfigError, the node is not created
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
+        if any(s.name == "facility_file" for s in self.PARAMS):
+            self.create_service(Trigger, "~/reload_facility", self._on_reload)
 
+    # -- parameters ----------------------------------------------------------------------------------------
     def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
         """Current values of this node's parameters, with `changes` applied on top."""
         values = {spec.name: self._value(spec) for spec in self.PARAMS}
@@ -113,7 +208,7 @@ class ShellNode(Node):
         """Raise ConfigError if `values` cannot be used. Must not change the node."""
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
-        """Put accepted values into effect."""
+        """Put accepted run-time changes into effect (called only while configured)."""
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         mine = [p for p in params if p.name in {s.name for s in self.PARAMS}]
@@ -128,8 +223,135 @@ class ShellNode(Node):
 
     def _post_set(self, params: list[Parameter]) -> None:
         changed = {p.name for p in params} & {s.name for s in self.PARAMS}
-        if changed:
+        if changed and self.configured:
             self.apply(self.param_values(), changed)
+
+    # -- lifecycle: what subclasses implement --------------------------------------------------------------
+    def configure(self, values: Mapping[str, Any]) -> None:
+        """Load the facility and build the core objects (ConfigError: the transition fails, nothing kept)."""
+
+    def activate(self, values: Mapping[str, Any]) -> None:
+        """Create subscriptions, publishers and timers."""
+
+    def deactivate(self) -> None:
+        """Destroy what `activate` created."""
+
+    def cleanup(self) -> None:
+        """Release what `configure` built (also called after a failed configure: must cope with half a build)."""
+
+    # -- lifecycle: the transitions ------------------------------------------------------------------------
+    def _transition(self, what: str, step: Callable[[], None]) -> TransitionCallbackReturn:
+        try:
+            step()
+        except IsolationMonitorError as exc:
+            self.error = str(exc)
+            self.get_logger().error(f"{what} failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.error = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def step() -> None:
+            try:
+                self.configure(self.param_values())
+            except BaseException:
+                self.cleanup()
+                raise
+            self.configured = True
+
+        return self._transition("configure", step)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        def step() -> None:
+            try:
+                self.activate(self.param_values())
+            except BaseException:
+                self.deactivate()
+                raise
+            self.active = True
+
+        result = self._transition("activate", step)
+        return super().on_activate(state) if result == TransitionCallbackReturn.SUCCESS else result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self.deactivate()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.configured = False
+        self.cleanup()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_shutdown(state)
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().error(f"error in a transition from {state.label}: releasing everything")
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        if self.active:
+            self.active = False
+            self.deactivate()
+        if self.configured:
+            self.configured = False
+            self.cleanup()
+
+    @property
+    def lifecycle_state(self) -> str:
+        """'unconfigured', 'inactive', 'active' or 'finalized'."""
+        return self._state_machine.current_state[1]
+
+    def start(self) -> None:
+        """Configure and activate if `autostart` (ConfigError with the reason when a transition fails)."""
+        if not self.get_parameter("autostart").value:
+            return
+        for what, trigger in (("configure", self.trigger_configure), ("activate", self.trigger_activate)):
+            if trigger() != TransitionCallbackReturn.SUCCESS:
+                raise ConfigError(f"{self.get_name()}: {what} failed: {self.error or 'see the log'}")
+
+    def close(self) -> None:
+        """Orderly end before the node is destroyed: the shutdown transition (outputs say so, e.g. the interlock
+        False) unless already finalized. Idempotent."""
+        if self.lifecycle_state != "finalized":
+            self.trigger_shutdown()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+        # rclpy 7 leaves the lifecycle state machine holding the node handle: the node would stay in the graph
+        self._state_machine.destroy_when_not_in_use()
+
+    # -- services ------------------------------------------------------------------------------------------
+    def _on_reload(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """~/reload_facility: check the facility file, then reconfigure (a bad file changes nothing)."""
+        from .model_node import facility_from_param
+
+        path = self.get_parameter("facility_file").value
+        try:
+            facility = facility_from_param(path)
+        except IsolationMonitorError as exc:
+            response.success, response.message = False, f"facility file refused, nothing changed: {exc}"
+            return response
+        if not self.configured:
+            response.success = True
+            response.message = f"{self.lifecycle_state}: the facility is loaded at configure"
+            return response
+        was_active = self.active
+        steps = [self.trigger_deactivate] if was_active else []
+        steps += [self.trigger_cleanup, self.trigger_configure] + ([self.trigger_activate] if was_active else [])
+        for trigger in steps:
+            if trigger() != TransitionCallbackReturn.SUCCESS:
+                response.success = False
+                response.message = f"reload failed in {trigger.__name__}: {self.error or 'see the log'}"
+                return response
+        response.success = True
+        response.message = f"reloaded {facility.name} from {path or 'the bundled reference facility'}"
+        self.get_logger().info(response.message)
+        return response
 
 
 def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
@@ -154,7 +376,8 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
-    """Console-script body: init an explicit Context, build the node, spin until Ctrl-C, shut down cleanly.
+    """Console-script body: init an explicit Context, build the node (and start it: configure, activate unless
+    `autostart` is false), spin until Ctrl-C, end with the shutdown transition, shut down cleanly.
 
     A ConfigError while building (bad parameters, a facility file with a mistake) is one line and exit status 2.
     """
@@ -173,6 +396,9 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
     try:
         try:
             node = factory(context=context)
+            start = getattr(node, "start", None)
+            if start is not None:
+                start()
         except (IsolationMonitorError, ParameterException) as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2

@@ -28,19 +28,32 @@ def msg_to_table(msg: Float64MultiArray) -> ModeTable:
     return ModeTable.from_layout(dims, list(msg.data))
 
 
-def status_to_msg(status: Status) -> DiagnosticStatus:
-    return DiagnosticStatus(level=bytes([int(status.level)]), name=status.name, message=status.message,
+def status_to_msg(status: Status, prefix: str = "", simulated: bool = False) -> DiagnosticStatus:
+    """A status as a DiagnosticStatus; `prefix` (a namespace, 'lab1/') goes before its name, and a status derived
+    from simulated data says so in its message and a `simulated` value."""
+    values = dict(status.values)
+    message = status.message
+    if simulated:
+        values["simulated"] = "true"
+        message = f"[simulated] {message}"
+    return DiagnosticStatus(level=bytes([int(status.level)]), name=prefix + status.name, message=message,
                             hardware_id=status.hardware_id,
-                            values=[KeyValue(key=k, value=v) for k, v in status.values.items()])
+                            values=[KeyValue(key=k, value=v) for k, v in values.items()])
 
 
-def msg_to_status(msg: DiagnosticStatus) -> Status:
+def msg_to_status(msg: DiagnosticStatus, prefix: str = "") -> Status | None:
+    """The status of a DiagnosticStatus whose name starts with `prefix` (without it); None for another
+    namespace's (or another package's) status."""
+    if not msg.name.startswith(prefix) or "/" in msg.name[len(prefix):].split(":", 1)[0]:
+        return None
     level = msg.level[0] if isinstance(msg.level, bytes | bytearray) else int(msg.level)
-    return Status(msg.name, Level(level), msg.message, msg.hardware_id, {kv.key: kv.value for kv in msg.values})
+    return Status(msg.name[len(prefix):], Level(level), msg.message, msg.hardware_id,
+                  {kv.key: kv.value for kv in msg.values})
 
 
-def diagnostic_array(statuses: Sequence[Status], stamp: Time) -> DiagnosticArray:
+def diagnostic_array(statuses: Sequence[Status], stamp: Time, prefix: str = "",
+                     simulated: bool = False) -> DiagnosticArray:
     msg = DiagnosticArray()
     msg.header.stamp = stamp
-    msg.status = [status_to_msg(s) for s in statuses]
+    msg.status = [status_to_msg(s, prefix, simulated) for s in statuses]
     return msg

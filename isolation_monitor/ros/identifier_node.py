@@ -1,20 +1,26 @@
 """modal_identifier: facility Imu topics in, identified modes (+ uncertainties) and data quality out.
 
 Three stages, so that a window's identification never holds up the reception of samples:
-  1. raw subscription callbacks (executor thread) only append the serialized message to a per-sensor list;
-  2. a pump thread decodes them with numpy at fixed CDR offsets and hands them to the core WindowStream (the
-     object `analyze` feeds), which aligns the sensors by header stamp into uniform rows, restarts the pipeline
-     after a gap longer than a window, and hands the rows to its worker;
+  1. the sensor subscriptions are raw and never run by the executor (`PolledGroup`): DDS keeps up to
+     `reader_buffer_s` of messages per sensor in the reader;
+  2. every `pump_period_s` a pump thread takes all of them at once, decodes them with numpy at fixed CDR offsets
+     and hands them to the core WindowStream (the object `analyze` feeds), which aligns the sensors by header
+     stamp into uniform rows, restarts the pipeline after a gap longer than a window, and hands the rows to its
+     worker (one executor pass per message cost more CPU than everything else together);
   3. the worker (a child process by default, so even the GIL is not shared; or a thread) runs the core
      ModalPipeline and returns each finished window, which the pump publishes (io/schema.py).
 Memory is bounded: the backlog waiting for the worker is capped at `max_backlog_s` of data (rows beyond it are
 dropped and counted). The shaker's state (`std_msgs/Bool` running, `std_msgs/String` phase) tags windows
 (`shaker_policy`). The facility's floor sensors, if any, are received and aligned like the block sensors; the
 pipeline keeps them out of the identification and measures each window's floor-to-block ratio from them.
+Once a simulator has announced itself on `isolation_monitor/sim_truth`, every window is tagged `simulated` and the
+status says so (until the node is cleaned up). A managed node: configure builds the stream and its worker,
+activate subscribes and starts the pump, deactivate stops both.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import threading
 import time
@@ -38,30 +44,44 @@ from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
 from ..status_names import IDENTIFIER_STATUS_NAME
-from ..topics import DIAGNOSTICS_TOPIC, SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+from ..topics import (
+    DIAGNOSTICS_TOPIC,
+    IDENTIFIED_TOPIC,
+    SHAKER_PHASE_TOPIC,
+    SHAKER_RUNNING_TOPIC,
+    SIM_TRUTH_TOPIC,
+    WINDOW_TOPIC,
+)
 from .common import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
     STATE_QOS,
     ParamSpec,
+    PolledGroup,
     ShellNode,
     positive,
     require,
     run_node,
     sensor_qos,
+    status_prefix,
+    take_all,
     topic_names,
 )
 from .convert import diagnostic_array, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
-from .monitor_node import WINDOW_TOPIC
-from .probe import IDENTIFIED_TOPIC
 
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
+SIMULATED_TAG = "simulated"
 
 
 def pipeline_config(values: Mapping[str, Any]) -> PipelineConfig:
     """The core PipelineConfig for these parameter values (ConfigError on bad ones)."""
     return PipelineConfig(window_s=float(values["window_s"]), overlap=float(values["overlap"]))
+
+
+def reader_depth(values: Mapping[str, Any]) -> int:
+    """History depth of a sensor reader: `qos_depth`, or (0) `reader_buffer_s` of samples at `rate_hz`."""
+    return int(values["qos_depth"]) or max(10, math.ceil(values["reader_buffer_s"] * values["rate_hz"]))
 
 
 class ModalIdentifierNode(ShellNode):
@@ -71,22 +91,27 @@ class ModalIdentifierNode(ShellNode):
     PARAMS = (
         replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
-                  read_only=True),
-        ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True),
-        ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 1)", read_only=True),
+                  read_only=True, low=1.0, high=5000.0),
+        ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True, low=1.0,
+                  high=86400.0),
+        ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 1)", read_only=True, low=0.0,
+                  high=0.95),
         ParamSpec("max_delay_s", 1.0, "data time to wait for a late or silent sensor before its samples count as "
-                  "missing (NaN), s", read_only=True),
+                  "missing (NaN), s", read_only=True, low=0.0, high=60.0),
         ParamSpec("sensor_reliable", False, "subscribe to sensors RELIABLE instead of sensor-data (best effort)",
                   read_only=True),
-        ParamSpec("qos_depth", 0, "history depth of the sensor subscriptions (0: the profile's default, 5; "
-                  "use >= 1000 at 1 kHz)", read_only=True),
+        ParamSpec("qos_depth", 0, "history depth of the sensor subscriptions (0: reader_buffer_s of samples)",
+                  read_only=True, low=0, high=1_000_000),
+        ParamSpec("reader_buffer_s", 2.0, "with qos_depth 0: seconds of samples each sensor reader holds until the "
+                  "pump takes them, s", read_only=True, low=0.1, high=60.0),
         ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
                   "'thread'", read_only=True),
-        ParamSpec("pump_period_s", 0.1, "how often received samples are decoded, aligned and handed on, s"),
+        ParamSpec("pump_period_s", 0.1, "how often received samples are taken, decoded, aligned and handed on, s "
+                  "(at most reader_buffer_s / 4)", low=0.01, high=15.0),
         ParamSpec("max_backlog_s", 120.0, "rows arriving while this much data waits for identification are dropped "
-                  "and counted (the worker cannot keep up), s"),
+                  "and counted (the worker cannot keep up), s", low=1.0, high=86400.0),
         ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
-                  "silent in the identifier status, s"),
+                  "silent in the identifier status, s", low=0.1, high=3600.0),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
                   "(ambient only) or 'only_running'"),
         ParamSpec("shaker_running_topic", SHAKER_RUNNING_TOPIC, "shaker running state (std_msgs/Bool)",
@@ -96,44 +121,25 @@ class ModalIdentifierNode(ShellNode):
                   read_only=True),
         ParamSpec("window_topic", WINDOW_TOPIC, "identified windows with data quality (String JSON, latched)",
                   read_only=True),
+        ParamSpec("sim_truth_topic", SIM_TRUTH_TOPIC, "where a simulator announces itself (std_msgs/String): "
+                  "windows are then tagged 'simulated'", read_only=True),
+        ParamSpec("diagnostics_topic", DIAGNOSTICS_TOPIC, "the identifier status (DiagnosticArray)", read_only=True),
     )
 
     def __init__(self, name: str | None = None, **kwargs: Any) -> None:
-        super().__init__(name or self.DEFAULT_NAME, **kwargs)
-        values = self.param_values()
-        self.model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
-        self.facility = self.model.facility
-        self.fs = float(values["rate_hz"])
-        self._sensor_map = self.model.sensor_map()
-        n = len(self.facility.all_sensors)  # block sensors, then floor sensors: the aligner's and pipeline's columns
-        self._lock = threading.Lock()
-        self._raw: list[list[bytes]] = [[] for _ in range(n)]
-        self.received = np.zeros(n, np.int64)
-        self.windows: list[WindowResult] = []  # the most recent windows, assessed or not (bounded)
-        self.errors: list[str] = []
-        self._last_wall = np.full(n, np.nan)
-        # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
-        self._span = np.full((n, 3), np.nan)
-        self.apply(values, set(values))
-        self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
-                                   max_delay_s=float(values["max_delay_s"]), shaker_policy=values["shaker_policy"],
-                                   max_backlog_s=float(values["max_backlog_s"]), on_skipped=self._skipped)
-        self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
-        self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
-        qos = sensor_qos(values["sensor_reliable"], values["qos_depth"])
-        for i, s in enumerate(self.facility.all_sensors):
-            self.create_subscription(Imu, s.topic, self._make_callback(i), qos, raw=True)
-        self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS)
-        self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS)
-        self.create_timer(1.0, self._publish_status)
+        self.stream: WindowStream | None = None
         self._stop = threading.Event()
-        self._pump = threading.Thread(target=self._pump_loop, name="isolation_monitor-pump", daemon=True)
-        self._pump.start()
+        self._pump: threading.Thread | None = None
+        self._subs: list = []
+        self._sensor_subs: list = []
+        self._pubs: list = []
+        self._timer = None
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
 
     # -- parameters ----------------------------------------------------------------------------------------
     def validate(self, values: Mapping[str, Any]) -> None:
-        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s", "max_delay_s")
+        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s", "max_delay_s",
+                 "reader_buffer_s")
         require(0 <= values["overlap"] < 1, f"overlap must lie in [0, 1), got {values['overlap']}")
         require(values["worker"] in WORKERS, f"worker must be one of {', '.join(WORKERS)}, got {values['worker']!r}")
         require(values["shaker_policy"] in SHAKER_POLICIES,
@@ -141,37 +147,87 @@ class ModalIdentifierNode(ShellNode):
         require(values["qos_depth"] >= 0, f"qos_depth must be >= 0, got {values['qos_depth']}")
         require(values["window_s"] * values["rate_hz"] >= 64,
                 f"window_s x rate_hz = {values['window_s'] * values['rate_hz']:g} samples; at least 64 are needed")
-        topic_names(values, "shaker_running_topic", "shaker_phase_topic", "identified_topic", "window_topic")
+        require(values["pump_period_s"] * 4 <= values["reader_buffer_s"] or values["qos_depth"] > 0,
+                f"pump_period_s ({values['pump_period_s']:g} s) must be at most reader_buffer_s / 4 "
+                f"({values['reader_buffer_s'] / 4:g} s): the readers would overflow between two pumps")
+        topic_names(values, "shaker_running_topic", "shaker_phase_topic", "identified_topic", "window_topic",
+                    "sim_truth_topic", "diagnostics_topic")
         facility_from_param(values["facility_file"])
         pipeline_config(values)
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.pump_period_s = float(values["pump_period_s"])
         self.silence_timeout_s = float(values["silence_timeout_s"])
-        if hasattr(self, "stream"):
-            if "max_backlog_s" in changed:
-                self.stream.max_backlog_rows = int(values["max_backlog_s"] * self.fs)
-            if "shaker_policy" in changed:
-                self.stream.set_policy(values["shaker_policy"])
+        if "max_backlog_s" in changed:
+            self.stream.max_backlog_rows = int(values["max_backlog_s"] * self.fs)
+        if "shaker_policy" in changed:
+            self.stream.set_policy(values["shaker_policy"])
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+    def configure(self, values: Mapping[str, Any]) -> None:
+        self.model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
+        self.facility = self.model.facility
+        self.fs = float(values["rate_hz"])
+        self._sensor_map = self.model.sensor_map()
+        n = len(self.facility.all_sensors)  # block sensors, then floor sensors: the aligner's and pipeline's columns
+        self.received = np.zeros(n, np.int64)
+        self.windows: list[WindowResult] = []  # the most recent windows, assessed or not (bounded)
+        self.errors: list[str] = []
+        self.simulated = False
+        self._last_wall = np.full(n, np.nan)
+        # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
+        self._span = np.full((n, 3), np.nan)
+        self.pump_period_s = float(values["pump_period_s"])
+        self.silence_timeout_s = float(values["silence_timeout_s"])
+        self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
+                                   max_delay_s=float(values["max_delay_s"]), shaker_policy=values["shaker_policy"],
+                                   max_backlog_s=float(values["max_backlog_s"]), on_skipped=self._skipped)
+
+    def activate(self, values: Mapping[str, Any]) -> None:
+        self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
+        self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
+        self._pubs = [self._ident_pub, self._window_pub, self._diag_pub]
+        qos = sensor_qos(values["sensor_reliable"], reader_depth(values))
+        polled = PolledGroup()
+        self._sensor_subs = [self.create_subscription(Imu, s.topic, _never, qos, raw=True, callback_group=polled)
+                             for s in self.facility.all_sensors]
+        self._subs = [self.create_subscription(Bool, values["shaker_running_topic"], self._on_running, STATE_QOS),
+                      self.create_subscription(String, values["shaker_phase_topic"], self._on_phase, STATE_QOS),
+                      self.create_subscription(String, values["sim_truth_topic"], self._on_sim_truth, LATCHED_QOS)]
+        self._timer = self.create_timer(1.0, self._publish_status)
+        self._stop.clear()
+        self._pump = threading.Thread(target=self._pump_loop, name="isolation_monitor-pump", daemon=True)
+        self._pump.start()
+
+    def deactivate(self) -> None:
+        self._stop.set()
+        if self._pump is not None:
+            self._pump.join(5.0)
+            self._pump = None
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        for sub in (*self._sensor_subs, *self._subs):
+            self.destroy_subscription(sub)
+        for pub in self._pubs:
+            self.destroy_publisher(pub)
+        self._sensor_subs, self._subs, self._pubs = [], [], []
+
+    def cleanup(self) -> None:
+        if self.stream is not None:
+            self.stream.close()
+            self.stream = None
 
     @property
     def window_count(self) -> int:
-        return self.stream.counts.windows
+        return self.stream.counts.windows if self.stream is not None else 0
 
     @property
     def dropped_rows(self) -> int:
-        return self.stream.counts.dropped_rows
+        return self.stream.counts.dropped_rows if self.stream is not None else 0
 
-    # -- reception (executor thread): as little as possible --------------------------------------------------
-    def _make_callback(self, i: int):
-        raw, lock = self._raw[i], self._lock
-
-        def on_imu(buf: bytes) -> None:
-            with lock:
-                raw.append(buf)
-
-        return on_imu
-
+    # -- state topics (executor thread) --------------------------------------------------------------------
     def _on_running(self, msg: Bool) -> None:
         # the state messages have no stamp: a change counts from the newest sample stamp received
         self.stream.set_running(self.stream.newest_s, msg.data)
@@ -179,7 +235,12 @@ class ModalIdentifierNode(ShellNode):
     def _on_phase(self, msg: String) -> None:
         self.stream.set_phase(self.stream.newest_s, msg.data)
 
-    # -- pump thread ---------------------------------------------------------------------------------------
+    def _on_sim_truth(self, msg: String) -> None:
+        if not self.simulated:
+            self.simulated = True
+            self.get_logger().warning("a simulator announced itself on sim_truth: windows are tagged 'simulated'")
+
+    # -- pump thread: reception, decoding, alignment -------------------------------------------------------
     def _pump_loop(self) -> None:
         while not self._stop.wait(self.pump_period_s):
             try:
@@ -189,13 +250,10 @@ class ModalIdentifierNode(ShellNode):
                 self.get_logger().error(f"pump failed: {exc!r}")
 
     def _pump_once(self) -> None:
-        with self._lock:
-            batches = [b[:] for b in self._raw]
-            for b in self._raw:
-                b.clear()
         now = time.monotonic()
         chunk = []
-        for i, bufs in enumerate(batches):
+        for i, sub in enumerate(self._sensor_subs):
+            bufs = take_all(sub)
             if not bufs:
                 continue
             stamps, xyz = decode_many(bufs)
@@ -218,6 +276,8 @@ class ModalIdentifierNode(ShellNode):
         self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s not assessed ({self.stream.shaker.policy})")
 
     def _publish_window(self, w: WindowResult) -> None:
+        if self.simulated and SIMULATED_TAG not in w.tags:
+            w = replace(w, tags=(*w.tags, SIMULATED_TAG))
         self.windows = [*self.windows[-9:], w]
         table = identified_table(w.modes, self._sensor_map, self.facility.sensor_names)
         self._ident_pub.publish(table_to_msg(table))
@@ -230,9 +290,14 @@ class ModalIdentifierNode(ShellNode):
     def _publish_status(self) -> None:
         now = time.monotonic()
         counts = self.stream.counts
+        n_block = len(self.facility.sensors)
+        newest = np.nanmax(self._last_wall[:n_block]) if np.isfinite(self._last_wall[:n_block]).any() else None
         values = {"windows": str(counts.windows), "dropped samples": str(counts.dropped_rows),
                   "late samples": str(counts.late_samples), "gaps (pipeline restarts)": str(counts.gaps),
-                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}"}
+                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}",
+                  # seconds since a block sensor last delivered: the monitor's interlock watches it
+                  "data age (s)": "" if newest is None else f"{now - newest:.2f}",
+                  "simulated": str(self.simulated).lower()}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.all_sensors):
@@ -257,19 +322,12 @@ class ModalIdentifierNode(ShellNode):
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)
-        self._diag_pub.publish(diagnostic_array([status], self.get_clock().now().to_msg()))
+        self._diag_pub.publish(diagnostic_array([status], self.get_clock().now().to_msg(), status_prefix(self),
+                                                simulated=self.simulated))
 
-    def close(self) -> None:
-        """Stop the pump and the worker (bringup calls this; destroy_node does too)."""
-        if self._stop.is_set():
-            return
-        self._stop.set()
-        self._pump.join(5.0)
-        self.stream.close()
 
-    def destroy_node(self) -> None:
-        self.close()
-        super().destroy_node()
+def _never(msg: bytes) -> None:
+    """The sensor subscriptions' callback: never called (`PolledGroup`; the pump takes their messages)."""
 
 
 def main(args: list[str] | None = None) -> int:

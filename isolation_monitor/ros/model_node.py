@@ -1,5 +1,7 @@
 """rigid_body_model: publishes the facility's predicted modes (latched) and republishes when the payload changes.
 
+A managed node: configure builds the model, activate publishes it (and every change while active).
+
     ros2 run isolation_monitor rigid_body_model --ros-args -p facility_file:=my_facility.yaml \
         -p payload_mass_kg:=1200.0 -p payload_position_m:="[0.0, 0.0, 5.5]"
 """
@@ -44,7 +46,7 @@ class RigidBodyModelNode(ShellNode):
     DEFAULT_NAME = "rigid_body_model"
     PARAMS = (
         FACILITY_PARAM,
-        ParamSpec("payload_mass_kg", 0.0, "added payload mass on the block, kg (0: none)"),
+        ParamSpec("payload_mass_kg", 0.0, "added payload mass on the block, kg (0: none)", low=0.0, high=1e7),
         ParamSpec("payload_position_m", [0.0, 0.0, 0.0], "payload centre of gravity [x, y, z], m, facility frame"),
         ParamSpec("payload_inertia_kgm2", [0.0, 0.0, 0.0],
                   "payload principal inertia about its own CG [Ixx, Iyy, Izz], kg·m² (0: point mass)"),
@@ -54,10 +56,8 @@ class RigidBodyModelNode(ShellNode):
 
     def __init__(self, name: str | None = None, **kwargs: Any) -> None:
         self.model: RigidBodyModel | None = None
+        self._pub = None
         super().__init__(name or self.DEFAULT_NAME, **kwargs)
-        values = self.param_values()
-        self._pub = self.create_publisher(Float64MultiArray, values["predicted_topic"], LATCHED_QOS)
-        self.apply(values, set(values))
 
     def _build(self, values: Mapping[str, Any]) -> RigidBodyModel:
         facility = facility_from_param(values["facility_file"])
@@ -74,8 +74,27 @@ class RigidBodyModelNode(ShellNode):
         topic_names(values, "predicted_topic")
         self._build(values)  # the facility must load and the model must be restrained
 
+    def configure(self, values: Mapping[str, Any]) -> None:
+        self.model = self._build(values)
+
+    def activate(self, values: Mapping[str, Any]) -> None:
+        self._pub = self.create_publisher(Float64MultiArray, values["predicted_topic"], LATCHED_QOS)
+        self._publish()
+
+    def deactivate(self) -> None:
+        if self._pub is not None:
+            self.destroy_publisher(self._pub)
+            self._pub = None
+
+    def cleanup(self) -> None:
+        self.model = None
+
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.model = self._build(values)
+        if self.active:
+            self._publish()
+
+    def _publish(self) -> None:
         modes = self.model.damped_modes()
         self._pub.publish(table_to_msg(predicted_table(modes, self.model.sensor_map(),
                                                        self.model.facility.sensor_names)))

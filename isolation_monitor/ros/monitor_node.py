@@ -1,37 +1,62 @@
-"""deviation_monitor: grades and diagnoses each identified window; /diagnostics and isolation_ok.
+"""deviation_monitor: grades and diagnoses each identified window; /diagnostics and the isolation_ok interlock.
 
 Subscribes to the identifier's window documents (io/schema.py) and the model's predicted modes, and grades each
 window with core.monitor.service.MonitorService, the object `analyze` runs (assessment; diagnosis: which support
 changed, a bridge, a payload change, a sensor fault; effectiveness; history). Publishes a DiagnosticArray every
-`diagnostics_period_s` (node clock, so sim time works) and the latched `isolation_ok` interlock, which is false on
-ERROR, on a mode above the frequency limit (bridged isolation), when the diagnosis says so, when stale, and before
-the first window. The `isolation_monitor: isolation effectiveness` status grades the measured floor-to-block ratio
-of the latest shaker-on window against the requirement, and says so when the data are ambient or not measured.
+`diagnostics_period_s` (node clock, so sim time works). The `isolation_monitor: isolation effectiveness` status
+grades the measured floor-to-block ratio of the latest shaker-on window against the requirement.
+
+The interlock (docs/DESIGN.md, the contract): `isolation_ok` every `interlock_period_s` on the steady clock and at
+once on a change, with a deadline and liveliness lease of `interlock_deadline_s`; true only while active, graded
+OK and not stale (`MonitorService.interlock`), with sensor data flowing (the identifier's status, within
+`input_timeout_s`) and not simulated (unless `accept_simulated`), else false with the reason in the
+`isolation_monitor: interlock` status that accompanies every message. False once more before any orderly end.
+Services: `~/rebaseline` (accept the present state as the new normal) and `~/reload_facility`.
 """
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 from collections.abc import Mapping
 from dataclasses import fields
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from std_msgs.msg import Bool, Float64MultiArray, String
+from std_srvs.srv import Trigger
 
 from ..core.errors import IsolationMonitorError
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.assess import Thresholds
 from ..core.monitor.diagnosis import Diagnosis
+from ..core.monitor.interlock import InterlockState, combine, input_condition, not_ok
 from ..core.monitor.service import MonitorService, diagnosis_config, thresholds_from
 from ..core.results import Level, Status
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
-from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, WINDOW_TOPIC
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, require, run_node, topic_names
+from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
+from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
+from .common import (
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    ParamSpec,
+    ShellNode,
+    interlock_qos,
+    positive,
+    require,
+    run_node,
+    status_prefix,
+    topic_names,
+)
 from .convert import diagnostic_array, msg_to_table
-from .model_node import FACILITY_PARAM, PREDICTED_TOPIC, facility_from_param
+from .model_node import FACILITY_PARAM, facility_from_param
+
+SIMULATED_TAG = "simulated"  # the identifier's tag on windows of simulated data
 
 _THRESHOLD_HELP = {
     "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
@@ -56,13 +81,25 @@ _THRESHOLD_HELP = {
 }
 
 
+# The ranges ROS enforces (and `ros2 param describe` shows); the relations between thresholds are checked by
+# core Thresholds (e.g. mac_error <= mac_warn).
+_THRESHOLD_RANGE = {
+    "frequency_warn_pct": (0.0, 100.0), "frequency_error_pct": (0.0, 100.0), "frequency_sigma": (0.0, 100.0),
+    "mac_warn": (0.0, 1.0), "mac_error": (0.0, 1.0), "damping_warn_pct": (0.0, 10000.0),
+    "damping_error_pct": (0.0, 10000.0), "pair_max_deviation_pct": (0.0, 100.0), "pair_min_mac": (0.0, 1.0),
+    "gap_warn_pct": (0.0, 100.0), "gap_error_pct": (0.0, 100.0), "max_frequency_hz": (0.0, 10000.0),
+    "close_modes_pct": (0.0, 100.0), "bridge_max_std_pct": (0.0, 100.0),
+}
+
+
 def _threshold_specs() -> tuple[ParamSpec, ...]:
     defaults = Thresholds()
     out = []
     for f in fields(Thresholds):
         value = getattr(defaults, f.name)
         default = value.name if isinstance(value, Level) else float(value)
-        out.append(ParamSpec(f.name, default, _THRESHOLD_HELP[f.name]))
+        low, high = _THRESHOLD_RANGE.get(f.name, (None, None))
+        out.append(ParamSpec(f.name, default, _THRESHOLD_HELP[f.name], low=low, high=high))
     return tuple(out)
 
 
@@ -73,45 +110,57 @@ class DeviationMonitorNode(ShellNode):
     PARAMS = (
         FACILITY_PARAM,
         *_threshold_specs(),
-        ParamSpec("stale_timeout_s", 900.0, "no window for this long (node clock) turns every status STALE, s"),
-        ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s"),
+        ParamSpec("stale_timeout_s", 900.0, "no window for this long (node clock) turns every status STALE, s",
+                  low=0.0, high=604800.0),
+        ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s", low=0.01,
+                  high=3600.0),
+        ParamSpec("interlock_period_s", 1.0, "period of the isolation_ok heartbeat (steady clock), s", low=0.05,
+                  high=60.0, read_only=True),
+        ParamSpec("interlock_deadline_s", 3.0, "isolation_ok QoS deadline and liveliness lease: consumers treat "
+                  "the interlock as not OK when no message came for this long, s (at least 2 periods)", low=0.1,
+                  high=600.0, read_only=True),
+        ParamSpec("input_timeout_s", 2.0, "the interlock is false when the identifier's status or its newest "
+                  "sensor sample is older than this, s (0: not watched, for a monitor fed windows only)", low=0.0,
+                  high=3600.0),
+        ParamSpec("accept_simulated", False, "whether windows of simulated data may set the interlock true (a "
+                  "simulation's own monitor); false: they make it false"),
         ParamSpec("hardware_id", "", "hardware_id of the statuses; empty: the facility name"),
         ParamSpec("diagnosis_reference", "baseline", "what the diagnosis compares with: 'baseline' (learnt from "
                   "the first 6 h of windows, for continuous monitoring) or 'model' (the model itself: a validated "
                   "model, simulation)"),
         ParamSpec("false_alarm_days", 365.0, "the diagnosis' alarm limits allow one false alarm per this many "
-                  "days of windows, days"),
+                  "days of windows, days", low=0.001, high=1e6),
         ParamSpec("history_file", "", "SQLite file of windows and diagnoses (created if missing, one per "
                   "facility): the diagnosis resumes its baseline and charts from it after a restart; empty: none",
                   read_only=True),
         ParamSpec("window_topic", WINDOW_TOPIC, "identified windows (std_msgs/String JSON)", read_only=True),
         ParamSpec("predicted_topic", PREDICTED_TOPIC, "predicted modes (Float64MultiArray)", read_only=True),
-        ParamSpec("isolation_ok_topic", ISOLATION_OK_TOPIC, "interlock output (std_msgs/Bool, latched)",
+        ParamSpec("isolation_ok_topic", ISOLATION_OK_TOPIC, "interlock output (std_msgs/Bool, periodic, with "
+                  "deadline and liveliness)", read_only=True),
+        ParamSpec("diagnostics_topic", DIAGNOSTICS_TOPIC, "diagnostics output, and the identifier's status input",
                   read_only=True),
-        ParamSpec("diagnostics_topic", DIAGNOSTICS_TOPIC, "diagnostics output", read_only=True),
     )
 
     def __init__(self, name: str | None = None, **kwargs: Any) -> None:
-        super().__init__(name or self.DEFAULT_NAME, **kwargs)
-        values = self.param_values()
-        self._isolation_ok: bool | None = None
-        self._last_window = None  # node-clock time of the last window
-        self._fresh = False
+        self.service: MonitorService | None = None
+        self._ok_pub = self._diag_pub = self._heartbeat_timer = self._diag_timer = None
+        self._subs: list = []
+        self._state = not_ok("not configured")
+        self._published: bool | None = None
+        self._ending: str | None = None
         self.windows = 0
         self.diagnosis: Diagnosis | None = None  # the latest
-        self._history_path = values["history_file"]
-        self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
-        self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], LATCHED_QOS)
-        self._timer = None
-        self.service: MonitorService | None = None
-        self.apply(values, set(values))
-        self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS)
-        self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        super().__init__(name or self.DEFAULT_NAME, **kwargs)
+        self.create_service(Trigger, "~/rebaseline", self._on_rebaseline)
 
     # -- parameters ----------------------------------------------------------------------------------------
     def validate(self, values: Mapping[str, Any]) -> None:
         thresholds_from(values)
-        positive(values, "stale_timeout_s", "diagnostics_period_s")
+        positive(values, "stale_timeout_s", "diagnostics_period_s", "interlock_period_s", "interlock_deadline_s")
+        require(values["interlock_deadline_s"] >= 2 * values["interlock_period_s"],
+                f"interlock_deadline_s ({values['interlock_deadline_s']:g} s) must be at least twice "
+                f"interlock_period_s ({values['interlock_period_s']:g} s): one late heartbeat would trip it")
         topic_names(values, "window_topic", "predicted_topic", "isolation_ok_topic", "diagnostics_topic")
         facility_from_param(values["facility_file"])
         require(values["diagnosis_reference"] in ("baseline", "model"),
@@ -120,13 +169,11 @@ class DeviationMonitorNode(ShellNode):
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
+        self.input_timeout_s = float(values["input_timeout_s"])
+        self.accept_simulated = bool(values["accept_simulated"])
         diagnosis = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
-        starting = self.service is None
-        if starting or "facility_file" in changed:
-            model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
-            self.service = MonitorService(model, thresholds_from(values), diagnosis, self._history(model, starting),
-                                          hardware_id=values["hardware_id"])
-            self._restore(starting)
+        if "facility_file" in changed:
+            self._build_service(values, starting=False)
         else:
             self.service.thresholds = thresholds_from(values)
             if "hardware_id" in changed:
@@ -135,19 +182,26 @@ class DeviationMonitorNode(ShellNode):
                 self.service.set_diagnosis(diagnosis)
                 self._restore(starting=False)
         if changed & {"facility_file", "hardware_id"}:
-            self._fresh = False
-            self._publish_ok(False)  # nothing graded against this facility yet
-        if "diagnostics_period_s" in changed:
-            if self._timer is not None:
-                self.destroy_timer(self._timer)
-            self._timer = self.create_timer(values["diagnostics_period_s"], self._tick)
+            self._fresh = False  # nothing graded against this facility yet: the service says so
+        if "diagnostics_period_s" in changed and self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = self.create_timer(values["diagnostics_period_s"], self._tick)
+        self._update_interlock()
+
+    def _build_service(self, values: Mapping[str, Any], starting: bool) -> None:
+        model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
+        diagnosis = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
+        self.service = MonitorService(model, thresholds_from(values), diagnosis, self._history(model, starting),
+                                      hardware_id=values["hardware_id"])
+        self._restore(starting)
 
     def _history(self, model: RigidBodyModel, starting: bool) -> HistoryFile | None:
-        """The history file of this facility, if configured; at start-up an unusable file stops the node."""
-        if not self._history_path:
+        """The history file of this facility, if configured; at configure an unusable file fails the transition."""
+        path = self.get_parameter("history_file").value
+        if not path:
             return None
         try:
-            return HistoryFile(self._history_path, model.facility.name)
+            return HistoryFile(path, model.facility.name)
         except IsolationMonitorError as exc:
             if starting:
                 raise
@@ -155,7 +209,7 @@ class DeviationMonitorNode(ShellNode):
             return None
 
     def _restore(self, starting: bool) -> None:
-        """Resume the diagnosis from the history; at start-up an unreadable history stops the node."""
+        """Resume the diagnosis from the history; at configure an unreadable history fails the transition."""
         try:
             n = self.service.restore()
         except IsolationMonitorError as exc:
@@ -164,7 +218,91 @@ class DeviationMonitorNode(ShellNode):
             self.get_logger().error(f"diagnosis starts afresh: {exc}")
         else:
             if self.service.history is not None:
-                self.get_logger().info(f"diagnosis resumed from {n} windows in {self._history_path}")
+                self.get_logger().info(f"diagnosis resumed from {n} windows in {self.service.history.path}")
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+    def configure(self, values: Mapping[str, Any]) -> None:
+        self._ending = None
+        self._fresh = False
+        self._last_window = None  # node-clock time of the last window
+        self._last_key: tuple[float, float] | None = None
+        self._redelivered: tuple[float, float] | None = None
+        self._simulated = False
+        self._ident_heard: float | None = None  # monotonic time the identifier's status last arrived
+        self._ident_data_age: float | None = None
+        self._last_beat: float | None = None
+        self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
+        self.input_timeout_s = float(values["input_timeout_s"])
+        self.accept_simulated = bool(values["accept_simulated"])
+        self.period_s, self.deadline_s = float(values["interlock_period_s"]), float(values["interlock_deadline_s"])
+        self._build_service(values, starting=True)
+        # the interlock and its reason live from configure to cleanup: false while inactive, not silent
+        self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], interlock_qos(self.deadline_s))
+        self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
+        self._heartbeat_timer = self.create_timer(self.period_s, self._heartbeat, clock=self._steady)
+        self._update_interlock(force=True)
+
+    def activate(self, values: Mapping[str, Any]) -> None:
+        self._ident_heard = None  # the data flow must be seen anew
+        self._redelivered = self._last_key  # what the latched window topic may hand over again
+        self._subs = [
+            self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS),
+            self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS),
+            self.create_subscription(DiagnosticArray, values["diagnostics_topic"], self._on_diagnostics,
+                                     DIAGNOSTICS_QOS)]
+        self._diag_timer = self.create_timer(values["diagnostics_period_s"], self._tick)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)
+        self._update_interlock()
+        return result
+
+    def deactivate(self) -> None:
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        if self._diag_timer is not None:
+            self.destroy_timer(self._diag_timer)
+            self._diag_timer = None
+        if self._ok_pub is not None:
+            self._update_interlock(force=True)  # False: inactive
+
+    def cleanup(self) -> None:
+        if self._ok_pub is not None:
+            self._state = not_ok(self._ending or "monitor not configured (cleaned up)")
+            self._publish_interlock(wait=True)
+            self.destroy_publisher(self._ok_pub)
+            self._ok_pub = None
+        if self._heartbeat_timer is not None:
+            self.destroy_timer(self._heartbeat_timer)
+            self._heartbeat_timer = None
+        if self._diag_pub is not None:
+            self.destroy_publisher(self._diag_pub)
+            self._diag_pub = None
+        self.service = None
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._ending = "monitor shutting down"
+        return super().on_shutdown(state)
+
+    # -- services ------------------------------------------------------------------------------------------
+    def _on_rebaseline(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """~/rebaseline: the diagnosis accepts the present state as the new normal (MonitorService.rebaseline)."""
+        if self.service is None:
+            response.success, response.message = False, f"{self.lifecycle_state}: configure the node first"
+            return response
+        try:
+            after = self.service.rebaseline()
+        except IsolationMonitorError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        since = "the start" if math.isinf(after) else f"{after:.1f} s (data time)"
+        response.success = True
+        response.message = (f"re-baselined: the diagnosis learns its new baseline from the windows after {since} "
+                            f"({self.service.diagnoser.config.baseline.min_windows} windows)")
+        self.get_logger().warning(response.message)
+        self._publish_diagnostics()
+        return response
 
     # -- inputs --------------------------------------------------------------------------------------------
     def _on_predicted(self, msg: Float64MultiArray) -> None:
@@ -180,18 +318,44 @@ class DeviationMonitorNode(ShellNode):
 
     def _on_window(self, msg: String) -> None:
         try:
-            graded = self.service.grade(*window_from_json(msg.data))
+            window, shapes = window_from_json(msg.data)
         except IsolationMonitorError as exc:
             self.get_logger().error(f"ignoring window: {exc}")
             return
+        key = (window.start_s, window.end_s)
+        redelivered, self._redelivered = self._redelivered, None
+        if key == redelivered:  # the latched window again, after a re-activation: graded already
+            return
+        try:
+            graded = self.service.grade(window, shapes)
+        except IsolationMonitorError as exc:
+            self.get_logger().error(f"ignoring window: {exc}")
+            return
+        self._last_key = key
         if graded.persist_error:
             self.get_logger().error(graded.persist_error)
+        self._simulated = self._simulated or SIMULATED_TAG in window.tags
         self.windows += 1
         self.diagnosis = graded.diagnosis
         self._last_window = self.get_clock().now()
         self._fresh = True
-        self._publish_ok(graded.isolation_ok)
+        self._update_interlock()
         self._publish_diagnostics()
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """The identifier's status (same namespace): when its newest sensor sample arrived; whether simulated."""
+        name = status_prefix(self) + IDENTIFIER_STATUS_NAME
+        for st in msg.status:
+            if st.name != name:
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            try:
+                age = float(values["data age (s)"])
+            except (KeyError, ValueError):
+                age = None  # no sample yet (or an identifier that does not report it)
+            self._ident_heard, self._ident_data_age = time.monotonic(), age
+            self._simulated = self._simulated or values.get("simulated") == "true"
+            self._update_interlock()
 
     # -- outputs -------------------------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -200,20 +364,75 @@ class DeviationMonitorNode(ShellNode):
             self._fresh = False
             age = (now - self._last_window).nanoseconds * 1e-9
             self.service.stale(f"no identified window for {age:.0f} s")
-            self._publish_ok(False)
+            self._update_interlock()
         self._publish_diagnostics()
 
-    def _publish_diagnostics(self) -> None:
-        self._diag_pub.publish(diagnostic_array(self.service.statuses, self.get_clock().now().to_msg()))
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        # after a stall of this thread the identifier's statuses may still wait in the queue: judge next beat
+        stalled = self._last_beat is not None and now - self._last_beat > 2 * self.period_s
+        self._last_beat = now
+        if not stalled:
+            self._state = self._interlock()
+        self._publish_interlock()
 
-    def _publish_ok(self, ok: bool) -> None:
-        if ok != self._isolation_ok:
-            self._isolation_ok = ok
-            self._ok_pub.publish(Bool(data=ok))
+    def _interlock(self) -> InterlockState:
+        """The interlock now: every condition of the contract, the first failing one gives the reason."""
+        if self.service is None:
+            return not_ok(self._ending or "monitor not configured")
+        if self._ending:
+            return not_ok(self._ending)
+        heard = None if self._ident_heard is None else time.monotonic() - self._ident_heard
+        data = None if heard is None or self._ident_data_age is None else self._ident_data_age + heard
+        simulated = InterlockState(True, "")
+        if self._simulated and not self.accept_simulated:
+            simulated = not_ok("simulated data reached this monitor (windows tagged 'simulated'); a simulation's "
+                               "own monitor sets accept_simulated")
+        active = InterlockState(True, "") if self.active else not_ok("monitor inactive (lifecycle: not activated)")
+        state = combine(active, simulated, input_condition(heard, data, self.input_timeout_s), self.service.interlock)
+        if state.ok and self._simulated:
+            return InterlockState(True, f"{state.reason} (simulated data)")
+        return state
+
+    def _update_interlock(self, force: bool = False) -> None:
+        """Re-evaluate; publish at once if the value changed (the heartbeat repeats it)."""
+        if self._ok_pub is None:
+            return
+        state = self._interlock()
+        changed = state.ok != self._published
+        self._state = state
+        if changed or force:
+            self._publish_interlock()
+
+    def _interlock_status(self) -> Status:
+        hardware = self.service.reference.hardware_id if self.service is not None else ""
+        return Status(INTERLOCK_STATUS_NAME, Level.OK if self._state.ok else Level.ERROR, self._state.reason,
+                      hardware, {"isolation_ok": str(self._state.ok).lower(), "reason": self._state.reason,
+                                 "period (s)": f"{self.period_s:g}", "deadline (s)": f"{self.deadline_s:g}",
+                                 "simulated": str(self._simulated).lower()})
+
+    def _publish_interlock(self, wait: bool = False) -> None:
+        """The reason (its status on /diagnostics), then the value; `wait`: until subscribers acknowledged it."""
+        ok = self._state.ok
+        self._diag_pub.publish(diagnostic_array([self._interlock_status()], self.get_clock().now().to_msg(),
+                                                status_prefix(self)))
+        self._ok_pub.publish(Bool(data=ok))
+        if ok != self._published:
             if ok:
-                self.get_logger().info("isolation_ok = true")
+                self.get_logger().info(f"isolation_ok = true ({self._state.reason})")
             else:
-                self.get_logger().warning("isolation_ok = false")
+                self.get_logger().warning(f"isolation_ok = false: {self._state.reason}")
+        self._published = ok
+        if wait:
+            for pub in (self._diag_pub, self._ok_pub):
+                pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def _publish_diagnostics(self) -> None:
+        if self._diag_pub is None or self.service is None:
+            return
+        statuses = (*self.service.statuses, self._interlock_status())
+        self._diag_pub.publish(diagnostic_array(statuses, self.get_clock().now().to_msg(), status_prefix(self),
+                                                simulated=self._simulated))
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -225,7 +444,12 @@ class DeviationMonitorNode(ShellNode):
 
     @property
     def isolation_ok(self) -> bool:
-        return bool(self._isolation_ok)
+        return bool(self._published)
+
+    @property
+    def interlock(self) -> InterlockState:
+        """The interlock as last published (value and reason)."""
+        return self._state
 
 
 def main(args: list[str] | None = None) -> int:

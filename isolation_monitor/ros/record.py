@@ -16,13 +16,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import ConfigError
-from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC, absolute
 
 # Types of the non-sensor topics the package knows (DESIGN.md), recorded with --extra.
 KNOWN_TOPICS: dict[str, str] = {
-    SHAKER_RUNNING_TOPIC: "std_msgs/msg/Bool",
-    SHAKER_PHASE_TOPIC: "std_msgs/msg/String",
-    SIM_TRUTH_TOPIC: "std_msgs/msg/String",
+    absolute(SHAKER_RUNNING_TOPIC): "std_msgs/msg/Bool",
+    absolute(SHAKER_PHASE_TOPIC): "std_msgs/msg/String",
+    absolute(SIM_TRUTH_TOPIC): "std_msgs/msg/String",
 }
 
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ...topics import absolute, name_problem
 from ..errors import FacilityError
 from .facility import (
     STANDARD_GRAVITY,
@@ -175,8 +176,9 @@ def _sensor(p: _Parser, item: Any, key: str) -> Sensor:
     item = p.mapping(item, key, _SENSOR_KEYS, ("name", "topic", "position"))
     name = p.name(item["name"], f"{key}.name")
     topic = p.name(item["topic"], f"{key}.topic")
-    if not topic.startswith("/"):
-        raise p.fail(f"{key}.topic", f"topic must be absolute (start with '/'), got {topic!r}")
+    problem = name_problem(topic)
+    if problem:
+        raise p.fail(f"{key}.topic", f"{topic!r} is not a ROS topic name: {problem}")
     return Sensor(name=name, topic=topic, position=p.vector(item["position"], f"{key}.position"),
                   rotation=p.rotation(item, key))
 
@@ -220,12 +222,12 @@ def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> N
 
 def _distinct(p: _Parser, sensors: Sequence[Sensor], floor: Sequence[Sensor]) -> None:
     """A floor sensor shares neither name nor topic with a block sensor (data and topics are keyed by both)."""
-    for what in ("name", "topic"):
-        block = {getattr(s, what): i for i, s in enumerate(sensors)}
+    for what, key in (("name", lambda s: s.name), ("topic", lambda s: absolute(s.topic))):  # a/b is /a/b
+        block = {key(s): i for i, s in enumerate(sensors)}
         for i, s in enumerate(floor):
-            if getattr(s, what) in block:
+            if key(s) in block:
                 raise p.fail(f"floor_sensors[{i}].{what}", f"{what} {getattr(s, what)!r} is also that of "
-                                                           f"sensors[{block[getattr(s, what)]}] (on the block)")
+                                                           f"sensors[{block[key(s)]}] (on the block)")
 
 
 def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
@@ -253,13 +255,13 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     bodies = _items(p, data, "bodies", _body)
     supports = _items(p, data, "supports", _support)
     sensors = _items(p, data, "sensors", _sensor)
-    _unique(p, [s.topic for s in sensors], "sensors", "topic")
+    _unique(p, [absolute(s.topic) for s in sensors], "sensors", "topic")
     floor: tuple[Sensor, ...] = ()
     if "floor_sensors" in data:
         raw = p.sequence(data["floor_sensors"], "floor_sensors")
         floor = tuple(_sensor(p, item, f"floor_sensors[{i}]") for i, item in enumerate(raw))
         _unique(p, [s.name for s in floor], "floor_sensors")
-        _unique(p, [s.topic for s in floor], "floor_sensors", "topic")
+        _unique(p, [absolute(s.topic) for s in floor], "floor_sensors", "topic")
         _distinct(p, sensors, floor)
     facility = Facility(
         name=name,
