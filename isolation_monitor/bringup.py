@@ -120,7 +120,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
-    spaces = [_namespace(s.namespace or namespace) for s in specs]
+    spaces = [normalise_namespace(s.namespace or namespace) for s in specs]
     simulated = {ns for spec, ns in zip(specs, spaces, strict=True) if spec.kind == "simulator"}
     args = ["bringup"]
     if params_file is not None:
@@ -176,7 +176,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
         raise errors[0]
 
 
-def _namespace(ns: str) -> str:
+def normalise_namespace(ns: str) -> str:
     """A namespace as ROS wants it: absolute, no trailing slash ('/' for the root); ConfigError when invalid."""
     from .topics import name_problem
 

@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "simulate": "isolation_monitor.commands.simulate",
     "analyze": "isolation_monitor.commands.analyze",
     "up": "isolation_monitor.commands.up",
+    "interlock": "isolation_monitor.commands.interlock",
     "replay": "isolation_monitor.commands.replay",
     "record": "isolation_monitor.commands.record",
     "demo": "isolation_monitor.commands.demo",
