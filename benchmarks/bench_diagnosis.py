@@ -1,6 +1,6 @@
 """Diagnosis benchmark: detection and localisation of support faults, bridges, healthy false alarms, sensor faults.
 
-Data: synthetic identified modes (`core.diagnosis.synthetic_windows`) of the reference facility, i.e. the
+Data: synthetic identified modes (`isolation_monitor.testing.synthetic_windows`) of the reference facility, i.e. the
 faulted model's damped modes with identification noise: frequency 1-σ per mode from Au's law for a 600 s window
 times 1.5 (clipped to 0.2-0.4 %), unit shapes 0.05 per direction, lag-1 correlation 0.5 (50 % overlap), 3 % of
 modes missing, and an excitation level varying over the day that scales the scatter (0.7-1.4x).
@@ -26,12 +26,14 @@ import numpy as np
 from isolation_monitor.core.model.facility import Support
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.diagnose import diagnosis_config
-from isolation_monitor.core.monitor.diagnosis import Diagnoser, Localiser, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.diagnoser import Diagnoser
+from isolation_monitor.core.monitor.localise import Localiser
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
 from isolation_monitor.core.sim.faults import parse_faults
 from isolation_monitor.core.sim.simulate import AmbientLoad, Excitation, GroundMotion, Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.testing import scaled_support, synthetic_windows
 
 STEP_S = 300.0
 

@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.oma.preprocess import decimation_factor
-from isolation_monitor.core.oma.ssi import mac
 from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
 
@@ -65,7 +65,7 @@ class Tally:
             for j, f in enumerate(freqs):
                 if j in taken or abs(f / m.frequency_hz - 1) > 0.05:
                     continue
-                c = mac(np.real(sensor_shapes[j])[None], ref[None])[0, 0]
+                c = mac_matrix(np.real(sensor_shapes[j])[None], ref[None])[0, 0]
                 if c > 0.5 and (best is None or c > best[1]):
                     best = (j, c)
             if best is None:

@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline
-from isolation_monitor.core.oma.ssi import mac
 from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
 
@@ -57,7 +57,7 @@ def matches(model: RigidBodyModel, modes, truth) -> tuple[np.ndarray, int]:
         for j, md in enumerate(modes):
             if j in taken or abs(md.frequency_hz / m.frequency_hz - 1) >= 0.015:
                 continue
-            c = mac((h @ md.shape)[None], (h @ m.shape)[None])[0, 0]
+            c = mac_matrix((h @ md.shape)[None], (h @ m.shape)[None])[0, 0]
             if c > need and (best is None or c > best[1]):
                 best = (j, c)
         if best is not None:

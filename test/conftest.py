@@ -21,6 +21,6 @@ def model() -> RigidBodyModel:
 @pytest.fixture(scope="session")
 def localiser(model: RigidBodyModel):
     """The diagnosis' Localiser of the reference model (its hypothesis family), built once for the whole run."""
-    from isolation_monitor.core.monitor.diagnosis import Localiser
+    from isolation_monitor.core.monitor.localise import Localiser
 
     return Localiser(model)

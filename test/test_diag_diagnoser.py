@@ -7,14 +7,10 @@ import pytest
 
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.diagnosis import (
-    Diagnoser,
-    DiagnosisConfig,
-    scaled_support,
-    synthetic_windows,
-)
+from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
+from isolation_monitor.testing import scaled_support, synthetic_windows
 
 STEP = 300.0
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48))

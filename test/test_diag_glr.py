@@ -5,9 +5,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from isolation_monitor.core.monitor.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig, shape_metric
 from isolation_monitor.core.results import Level
+from isolation_monitor.testing import scaled_support, synthetic_windows
 
 STEP = 300.0
 
@@ -70,7 +71,7 @@ def mixed_run(model, localiser):
         d.observe(w)
         if d.baseline.ready:
             ref = replace(d.reference()[0], shape_metric=None)
-            recent = [o for _, o, _ in d.recent]
+            recent = [r.observation for r in d.recent]
             obs = [d.combine(recent[-n:]) for n in d.config.glr_spans if n <= len(recent)]
             whitened.append(d.glr)
             isotropic.append(max(localiser.likelihood_ratios(obs, ref)))

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from isolation_monitor.core.monitor.diagnosis import Diagnoser, DiagnosisConfig, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.results import ChannelQuality, DataQuality
 from isolation_monitor.io.history import History, HistoryError, restore
+from isolation_monitor.testing import scaled_support, synthetic_windows
 
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=30, lag_windows=10))
 

@@ -4,11 +4,8 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.diagnosis import (
-    ModalObservation,
-    Reference,
-    scaled_support,
-)
+from isolation_monitor.core.monitor.localise import ModalObservation, ModalReference
+from isolation_monitor.testing import scaled_support
 
 
 def observe(localiser, changed, freq_sd=0.001, shape_sd=0.01, rng=None):
@@ -22,7 +19,7 @@ def observe(localiser, changed, freq_sd=0.001, shape_sd=0.01, rng=None):
         s = s + shape_sd * rng.standard_normal(s.shape)
         s /= np.linalg.norm(s, axis=1, keepdims=True)
     obs = ModalObservation(f, f * freq_sd, s, np.full(f.size, shape_sd))
-    return obs, Reference(fam.f0, np.zeros(f.size), fam.s0, np.zeros(f.size))
+    return obs, ModalReference(fam.f0, np.zeros(f.size), fam.s0, np.zeros(f.size))
 
 
 def test_exact_single_support_change_is_recovered(localiser, model):

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from test_model_common import facility_of, frequencies, model_of, reference_mapping
 
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.facility import rotation_from_rpy
-from isolation_monitor.core.model.rigid_body import RigidBodyModel, mac_matrix
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.model.validate import check_physics
 
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import ConfigError, DataError
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.oma.ssi import mac
 from isolation_monitor.core.sim.simulate import simulate
 
 FS = 200.0
@@ -24,7 +24,7 @@ def match(model, result, truth):
         best = None
         for md in result.modes:
             if abs(md.frequency_hz / m.frequency_hz - 1) < 0.03:
-                mc = mac((h @ md.shape)[None], (h @ m.shape)[None])[0, 0]
+                mc = mac_matrix((h @ md.shape)[None], (h @ m.shape)[None])[0, 0]
                 if best is None or mc > best[2]:
                     best = (md.frequency_hz / m.frequency_hz - 1, md.damping_ratio / m.damping_ratio - 1, mc, md)
         out.append(best)
@@ -58,7 +58,7 @@ def test_close_modes_near_1_4_hz_are_separated(model, record):
     close = [md for md in result.modes if 1.33 < md.frequency_hz < 1.43]
     assert len(close) == 2
     h = model.sensor_map()
-    assert mac((h @ close[0].shape)[None], (h @ close[1].shape)[None])[0, 0] < 0.3
+    assert mac_matrix((h @ close[0].shape)[None], (h @ close[1].shape)[None])[0, 0] < 0.3
 
 
 def test_chunked_push_equals_whole_record(model):

@@ -4,8 +4,8 @@ with a random test and sine dwells above the rigid-body band, and a sine inside 
 import numpy as np
 import pytest
 
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.oma.pipeline import ModalPipeline
-from isolation_monitor.core.oma.ssi import mac
 from isolation_monitor.core.sim.simulate import Excitation, Shaker, Simulator, simulate
 
 
@@ -16,9 +16,9 @@ def assert_all_six(model, result, truth):
     for m in truth:
         near = [md for md in result.modes if abs(md.frequency_hz / m.frequency_hz - 1) < 0.015]
         assert near, f"mode {m.label} at {m.frequency_hz:.3f} Hz not found"
-        md = max(near, key=lambda x: mac((h @ x.shape)[None], (h @ m.shape)[None])[0, 0])
+        md = max(near, key=lambda x: mac_matrix((h @ x.shape)[None], (h @ m.shape)[None])[0, 0])
         assert abs(md.damping_ratio / m.damping_ratio - 1) < 0.6, m.label
-        assert mac((h @ md.shape)[None], (h @ m.shape)[None])[0, 0] > (0.7 if m.label in ("surge", "sway")
+        assert mac_matrix((h @ md.shape)[None], (h @ m.shape)[None])[0, 0] > (0.7 if m.label in ("surge", "sway")
                                                                          else 0.95), m.label
 
 

@@ -6,8 +6,9 @@ import scipy.linalg
 import scipy.signal
 
 from isolation_monitor.core.errors import ConfigError, DataError
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.oma.efdd import efdd
-from isolation_monitor.core.oma.ssi import SsiConfig, mac, mpc, ssi_cov
+from isolation_monitor.core.oma.ssi import SsiConfig, mpc, ssi_cov
 
 FS = 10.0
 
@@ -65,7 +66,7 @@ def test_known_truth_frequencies_damping_and_shapes():
     for mode, f, z, s in zip(result.modes, f_true, z_true, shapes, strict=True):
         assert abs(mode.frequency_hz - f) < max(4 * mode.frequency_std_hz, 1e-3 * f)
         assert abs(mode.damping_ratio - z) < 0.25 * z
-        assert mac(mode.shape[None], s[None])[0, 0] > 0.99
+        assert mac_matrix(mode.shape[None], s[None])[0, 0] > 0.99
         assert mode.mpc > 0.95
         au = f * np.sqrt(z / (2 * np.pi * f * 2400.0))  # Au's lower bound on the frequency's standard deviation
         assert 0.5 * au < mode.frequency_std_hz < 0.02 * f
@@ -105,7 +106,7 @@ def test_efdd_cross_check_agrees_with_truth_in_frequency():
         assert e is not None
         assert abs(e.frequency_hz / f - 1) < 0.01
         assert z / 3 < e.damping_ratio < 3 * z  # indicative only: the bell's edges bias EFDD damping
-        assert mac(e.shape[None], s[None])[0, 0] > 0.98
+        assert mac_matrix(e.shape[None], s[None])[0, 0] > 0.98
 
 
 def test_mpc_and_mac_closed_forms():
@@ -113,8 +114,8 @@ def test_mpc_and_mac_closed_forms():
     assert mpc(real)[0] == pytest.approx(1.0)
     assert mpc(real * np.exp(0.7j))[0] == pytest.approx(1.0)
     assert mpc(np.array([[1.0, 1j]]))[0] == pytest.approx(0.0, abs=1e-12)
-    assert mac(real, 3 * real)[0, 0] == pytest.approx(1.0)
-    assert mac(np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))[0, 0] == 0.0
+    assert mac_matrix(real, 3 * real)[0, 0] == pytest.approx(1.0)
+    assert mac_matrix(np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))[0, 0] == 0.0
 
 
 def test_bad_settings_and_short_data():

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.assess import Reference, Thresholds, assess, mac_matrix, stale_statuses
+from isolation_monitor.core.monitor.assess import PredictedModes, Thresholds, assess, stale_statuses
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.status_names import ISOLATION_STATUS_NAME
 
@@ -132,7 +133,7 @@ def test_sensor_quality_statuses(model):
 
 
 def test_reference_with_modes_and_stale(model):
-    ref = Reference.from_model(model)
+    ref = PredictedModes.from_model(model)
     moved = ref.with_modes(ref.frequency_hz * 1.1, ref.damping_ratio, ref.sensor_shapes)
     a = assess(moved, window_from_modes(model, model.damped_modes()))
     assert all(m.deviation_pct == pytest.approx(100 * (1 / 1.1 - 1)) for m in a.matches)
@@ -159,7 +160,7 @@ def test_bad_thresholds_are_refused(kwargs):
 
 def test_reference_update_keeps_names_on_the_same_motions(model):
     """A payload that swaps surge and sway in frequency order must not swap what the names refer to."""
-    ref = Reference.from_model(model)
+    ref = PredictedModes.from_model(model)
     perm = [0, 1, 2, 4, 3, 5]
     moved = ref.with_modes(ref.frequency_hz[perm], ref.damping_ratio[perm], ref.sensor_shapes[perm])
     np.testing.assert_array_equal(moved.frequency_hz, ref.frequency_hz)
@@ -220,7 +221,7 @@ def test_mixed_shapes_of_close_modes_are_not_a_shape_error(model):
 
 
 def test_close_groups_chain_neighbours():
-    from isolation_monitor.core.monitor.assess import close_groups
+    from isolation_monitor.core.modal import close_groups
 
     assert close_groups(np.array([1.0, 1.015, 1.5, 1.52, 1.54, 3.0]), 2.0) == [
         (0, 1), (0, 1), (2, 3, 4), (2, 3, 4), (2, 3, 4), (5,)]

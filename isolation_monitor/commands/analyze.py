@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from ..core.model.facility import Facility
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.assess import Assessment, Thresholds
-    from ..core.monitor.diagnosis import Diagnoser
+    from ..core.monitor.diagnoser import Diagnoser
     from ..core.oma.pipeline import PipelineConfig
     from ..core.results import WindowResult
     from ..io.bagread import ImuBag, SensorChunk
@@ -292,7 +292,7 @@ def make_diagnoser(model: RigidBodyModel, config: PipelineConfig, reference: str
     when the recording plus the history hold too few windows to learn a baseline), resumed from `history`; and how
     many stored windows were replayed."""
     from ..core.monitor.diagnose import diagnosis_config
-    from ..core.monitor.diagnosis import Diagnoser
+    from ..core.monitor.diagnoser import Diagnoser
     from ..io.history import restore
 
     step = config.window_s * (1.0 - config.overlap)

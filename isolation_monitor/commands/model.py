@@ -31,19 +31,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _summary(model: Any) -> dict[str, Any]:
     """Everything both outputs show, as plain Python values."""
+    from ..core.modal import pair_modes
     from ..core.model.paper import REFERENCE_FACILITY_NAME, TABLE1, percent_difference
-    from ..core.model.rigid_body import pair_modes
     from ..core.monitor.effectiveness import predicted_isolation
 
     facility = model.facility
     mp = model.mass_properties
     undamped = model.undamped_modes()
     damped = model.damped_modes()
-    partner = pair_modes(damped, undamped, model.M)
+    pairs = pair_modes([m.frequency_hz for m in undamped], [m.shape for m in undamped],
+                       [m.frequency_hz for m in damped], [m.shape for m in damped], weight=model.M)
+    partner = {p.identified: p.reference for p in pairs}
     modes = []
-    for m, j in zip(damped, partner, strict=True):
+    for k, m in enumerate(damped):
         d = m.to_dict()
         d["damped_frequency_hz"] = m.damped_frequency_hz
+        j = partner.get(k)
         d["undamped_frequency_hz"] = undamped[j].frequency_hz if j is not None else None
         modes.append(d)
     ok, top = model.frequency_limit_ok()

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import IsolationMonitorError
-from ..core.monitor.diagnosis import Diagnoser, Diagnosis
+from ..core.monitor.diagnoser import Diagnoser
+from ..core.monitor.diagnosis import Diagnosis
 from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
 
 SCHEMA_VERSION = "1"

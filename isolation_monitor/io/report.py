@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.modal import mac_matrix
 from ..core.model.rigid_body import RigidBodyModel, rigid_map
-from ..core.monitor.assess import Assessment, mac_matrix
+from ..core.monitor.assess import Assessment
 from ..core.results import Level, WindowResult
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}

@@ -22,10 +22,11 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.errors import ConfigError, IsolationMonitorError
 from ..core.model.rigid_body import RigidBodyModel
-from ..core.monitor.assess import Reference, Thresholds, assess, stale_statuses
+from ..core.monitor.assess import PredictedModes, Thresholds, assess, stale_statuses
 from ..core.monitor.diagnose import diagnosis_config, with_diagnosis, with_stale_diagnosis
-from ..core.monitor.diagnosis import Diagnoser, Localiser
+from ..core.monitor.diagnoser import Diagnoser
 from ..core.monitor.effectiveness import EffectivenessTracker
+from ..core.monitor.localise import Localiser
 from ..core.results import Level, Status
 from ..io.history import History, restore
 from ..io.layout import window_from_json
@@ -138,7 +139,7 @@ class DeviationMonitorNode(ShellNode):
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
         if "facility_file" in changed or "hardware_id" in changed:
             model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
-            ref = Reference.from_model(model)
+            ref = PredictedModes.from_model(model)
             if values["hardware_id"]:
                 ref = replace(ref, hardware_id=values["hardware_id"])
             self.reference = ref

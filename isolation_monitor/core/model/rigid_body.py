@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from ..errors import ConfigError
+from ..modal import positive_largest
 from .facility import Facility, Sensor
 
 DOF_NAMES = ("u", "v", "w", "theta_x", "theta_y", "theta_z")
@@ -131,12 +131,6 @@ def null_motions(a: np.ndarray, rtol: float = 1e-9) -> list[str]:
     return [mode_label(b**2 / np.sum(b**2), threshold=0.2) for b in basis.T]
 
 
-def _normalise_sign(shape: np.ndarray) -> np.ndarray:
-    """Make the largest-magnitude component positive (a mode shape's sign is arbitrary)."""
-    i = int(np.argmax(np.abs(shape)))
-    return shape if np.real(shape[i]) >= 0 else -shape
-
-
 def complex_to_real(shape: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
     """Real-normalise a complex shape: turn it to the phase that maximises its real part and keep that part.
 
@@ -209,7 +203,7 @@ class RigidBodyModel:
         w2, phi = scipy.linalg.eigh(self.K, self.M)
         modes = []
         for i in np.argsort(w2):
-            shape = _normalise_sign(phi[:, i])
+            shape = positive_largest(phi[:, i])
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.sqrt(max(w2[i], 0.0)) / (2 * np.pi)),
                               damping_ratio=0.0, shape=shape, label=mode_label(energy), energy=energy))
@@ -236,7 +230,7 @@ class RigidBodyModel:
             cshape = vec[:6, i]
             cshape = cshape / cshape[np.argmax(np.abs(cshape))]
             shape = complex_to_real(cshape, self.M)
-            shape = _normalise_sign(shape / np.sqrt(shape @ self.M @ shape))
+            shape = positive_largest(shape / np.sqrt(shape @ self.M @ shape))
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.abs(lam[i]) / (2 * np.pi)),
                               damping_ratio=float(-lam[i].real / np.abs(lam[i])), shape=shape,
@@ -320,26 +314,3 @@ class RigidBodyModel:
         """(highest rigid-body frequency below requirements.max_frequency_hz, that frequency in Hz)."""
         top = max(m.frequency_hz for m in self.undamped_modes())
         return top < self.facility.requirements.max_frequency_hz, top
-
-
-def mac_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray], weight: np.ndarray | None = None) -> np.ndarray:
-    """Modal assurance criterion |aᵢᴴ W bⱼ|² / ((aᵢᴴ W aᵢ)(bⱼᴴ W bⱼ)) for every pair; W = I by default."""
-    am = np.atleast_2d(np.asarray(a, complex))
-    bm = np.atleast_2d(np.asarray(b, complex))
-    w = np.eye(am.shape[1]) if weight is None else np.asarray(weight, float)
-    cross = np.abs(am.conj() @ w @ bm.T) ** 2
-    na = np.real(np.einsum("ij,jk,ik->i", am.conj(), w, am))
-    nb = np.real(np.einsum("ij,jk,ik->i", bm.conj(), w, bm))
-    return cross / np.outer(na, nb)
-
-
-def pair_modes(a: Sequence[Mode], b: Sequence[Mode], weight: np.ndarray | None = None) -> list[int | None]:
-    """For each mode in `a`, the index of its partner in `b` (best total MAC, one-to-one; None if b is short)."""
-    if not a or not b:
-        return [None] * len(a)
-    mac = mac_matrix([m.shape for m in a], [m.shape for m in b], weight)
-    rows, cols = scipy.optimize.linear_sum_assignment(-mac)
-    out: list[int | None] = [None] * len(a)
-    for r, c in zip(rows, cols, strict=True):
-        out[r] = int(c)
-    return out

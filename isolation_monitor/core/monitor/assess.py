@@ -1,10 +1,9 @@
 """Assessment of one identified window against the predicted modes: pairing, deviations, status levels.
 
-Identified modes are paired one-to-one with predicted modes by an assignment on a cost that combines the
-relative frequency distance and 1 − MAC, where the MAC is computed on the shapes at the sensor points (these do
-not depend on where the CG is assumed to be). Each predicted mode, each sensor and the isolation as a whole get a
-`Status` with a stable name, a level and key-values whose keys carry their units; `isolation_ok` is what a shaker
-controller interlocks on.
+Identified modes are paired one-to-one with predicted modes by the pairing of core/modal.py (the diagnosis
+pairs the same way), on the shapes at the sensor points (these do not depend on where the CG is assumed to be).
+Each predicted mode, each sensor and the isolation as a whole get a `Status` with a stable name, a level and
+key-values whose keys carry their units; `isolation_ok` is what a shaker controller interlocks on.
 """
 
 from __future__ import annotations
@@ -14,14 +13,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from ...status_names import ISOLATION_STATUS_NAME, mode_status_name, sensor_status_name
 from ..errors import ConfigError, DataError
+from ..modal import PairingGates, close_groups, pair_modes, track_modes
 from ..model.rigid_body import RigidBodyModel
 from ..results import IdentifiedMode, Level, Status, WindowResult
-
-_FORBIDDEN = 1e6
 
 
 @dataclass(frozen=True)
@@ -65,9 +62,14 @@ class Thresholds:
         if self.mac_error > self.mac_warn:
             raise ConfigError(f"mac_error ({self.mac_error}) must not exceed mac_warn ({self.mac_warn})")
 
+    @property
+    def pairing(self) -> PairingGates:
+        """The pairing gates these thresholds set (the diagnosis pairs with the same ones)."""
+        return PairingGates(self.pair_max_deviation_pct, self.pair_min_mac, self.close_modes_pct)
+
 
 @dataclass(frozen=True)
-class Reference:
+class PredictedModes:
     """The predicted modes as assessment sees them: names, frequencies, damping and shapes at the sensors."""
 
     labels: tuple[str, ...]
@@ -80,7 +82,7 @@ class Reference:
     hardware_id: str
 
     @classmethod
-    def from_model(cls, model: RigidBodyModel) -> Reference:
+    def from_model(cls, model: RigidBodyModel) -> PredictedModes:
         modes = model.damped_modes()
         h = model.sensor_map()
         return cls(labels=tuple(m.label for m in modes),
@@ -91,10 +93,11 @@ class Reference:
                    max_frequency_hz=model.facility.requirements.max_frequency_hz,
                    hardware_id=model.facility.name)
 
-    def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray, sensor_shapes: np.ndarray) -> Reference:
+    def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray,
+                   sensor_shapes: np.ndarray) -> PredictedModes:
         """The same names with new predicted values (a payload change); the mode count must not change.
 
-        The new modes are matched to the old ones by shape (MAC assignment), so a name keeps meaning the same
+        The new modes are matched to the old ones by shape (`track_modes`), so a name keeps meaning the same
         motion even when a payload change reorders two close modes by frequency.
         """
         f = np.asarray(frequency_hz, float)
@@ -102,7 +105,7 @@ class Reference:
         if f.shape != self.frequency_hz.shape or s.shape != self.sensor_shapes.shape:
             raise DataError(f"predicted modes changed shape: {f.shape[0]} modes x {s.shape[-1]} sensor columns, "
                             f"expected {self.frequency_hz.size} x {self.sensor_shapes.shape[1]}")
-        _, order = linear_sum_assignment(1.0 - mac_matrix(self.sensor_shapes, s))
+        order = track_modes(self.frequency_hz, self.sensor_shapes, f, s)
         return replace(self, frequency_hz=f[order], damping_ratio=np.asarray(damping_ratio, float)[order],
                        sensor_shapes=s[order])
 
@@ -129,74 +132,6 @@ class Assessment:
     statuses: tuple[Status, ...]
     isolation_ok: bool
     unpaired: tuple[IdentifiedMode, ...] = ()
-
-
-def mac_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion between every row of `a` and every row of `b` (real shapes)."""
-    a = np.atleast_2d(np.asarray(a, float))
-    b = np.atleast_2d(np.asarray(b, float))
-    num = (a @ b.T) ** 2
-    den = np.outer(np.sum(a * a, axis=1), np.sum(b * b, axis=1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(den > 0, num / den, 0.0)
-    return out
-
-
-def close_groups(frequency_hz: np.ndarray, close_pct: float) -> list[tuple[int, ...]]:
-    """For each mode, the modes (itself included) chained to it by neighbours less than `close_pct` apart.
-
-    Nearly repeated modes (surge/sway of a symmetric block) are identified as any mix of their shapes; only the
-    subspace they span is meaningful.
-    """
-    f = np.asarray(frequency_hz, float)
-    order = np.argsort(f)
-    groups: list[list[int]] = []
-    for i in order:
-        if groups and close_pct > 0 and 100.0 * (f[i] - f[groups[-1][-1]]) / f[groups[-1][-1]] < close_pct:
-            groups[-1].append(int(i))
-        else:
-            groups.append([int(i)])
-    out: list[tuple[int, ...]] = [()] * f.size
-    for g in groups:
-        for i in g:
-            out[i] = tuple(sorted(g))
-    return out
-
-
-def subspace_mac(pred_shapes: np.ndarray, groups: list[tuple[int, ...]], id_shapes: np.ndarray) -> np.ndarray:
-    """(n_pred, n_id) share of each identified shape lying in the span of predicted mode i's group.
-
-    For a mode alone in its group this is exactly the MAC.
-    """
-    pred = np.atleast_2d(np.asarray(pred_shapes, float))
-    ids = np.atleast_2d(np.asarray(id_shapes, float))
-    norm = np.sum(ids * ids, axis=1)
-    out = np.zeros((pred.shape[0], ids.shape[0]))
-    for i, g in enumerate(groups):
-        basis, _ = np.linalg.qr(pred[list(g)].T)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[i] = np.where(norm > 0, np.sum((ids @ basis) ** 2, axis=1) / norm, 0.0)
-    return out
-
-
-def pair_modes(pred_f: np.ndarray, pred_shapes: np.ndarray, id_f: np.ndarray, id_shapes: np.ndarray,
-               thresholds: Thresholds, groups: list[tuple[int, ...]] | None = None) -> list[tuple[int, int, float]]:
-    """One-to-one assignment (predicted i, identified j, MAC) minimising frequency distance and 1 − MAC.
-
-    With `groups` (see `close_groups`) the MAC that gates and is returned is taken on the group's shape subspace.
-    """
-    if len(pred_f) == 0 or len(id_f) == 0:
-        return []
-    plain = mac_matrix(pred_shapes, id_shapes)
-    mac = plain if groups is None else subspace_mac(pred_shapes, groups, id_shapes)
-    rel = np.abs(np.asarray(id_f)[None, :] - np.asarray(pred_f)[:, None]) / np.asarray(pred_f)[:, None]
-    gate_f = max(thresholds.pair_max_deviation_pct / 100.0, 1e-12)
-    # the plain MAC still orders partners inside a group when the shapes are clean; the group's MAC gates
-    cost = rel / gate_f + (1.0 - plain) / max(1.0 - thresholds.pair_min_mac, 1e-12)
-    forbidden = (rel > gate_f) | (mac < thresholds.pair_min_mac) | ~np.isfinite(cost)
-    cost = np.where(forbidden, _FORBIDDEN, cost)
-    rows, cols = linear_sum_assignment(cost)
-    return [(int(i), int(j), float(mac[i, j])) for i, j in zip(rows, cols, strict=True) if not forbidden[i, j]]
 
 
 def _level_above(value: float, warn: float, error: float) -> Level:
@@ -243,7 +178,7 @@ def _frequency_level(m: Match, th: Thresholds) -> Level:
     return level
 
 
-def _mode_status(m: Match, ref: Reference, th: Thresholds, group: tuple[int, ...]) -> Status:
+def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int, ...]) -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
               "predicted damping ratio": _fmt(m.predicted_damping, 3)}
@@ -269,7 +204,7 @@ def _mode_status(m: Match, ref: Reference, th: Thresholds, group: tuple[int, ...
     return Status(name, level, message, ref.hardware_id, values)
 
 
-def _sensor_statuses(window: WindowResult, ref: Reference, th: Thresholds) -> list[Status]:
+def _sensor_statuses(window: WindowResult, ref: PredictedModes, th: Thresholds) -> list[Status]:
     by_name = {c.sensor: c for c in window.quality.channels}
     out = []
     for sensor in ref.sensor_names:
@@ -294,11 +229,11 @@ def _sensor_statuses(window: WindowResult, ref: Reference, th: Thresholds) -> li
     return out
 
 
-def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: Thresholds | None = None,
+def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresholds: Thresholds | None = None,
            identified_sensor_shapes: np.ndarray | None = None) -> Assessment:
     """Pair, grade and summarise one window. Shapes at the sensors default to `sensor_map @ shape`."""
     th = thresholds or Thresholds()
-    ref = model if isinstance(model, Reference) else Reference.from_model(model)
+    ref = model if isinstance(model, PredictedModes) else PredictedModes.from_model(model)
     modes = tuple(window.modes)
     if identified_sensor_shapes is None:
         id_shapes = np.array([ref.sensor_map @ np.real(m.shape) for m in modes])
@@ -310,8 +245,8 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
                         f"{ref.sensor_shapes.shape[1]}")
     id_f = np.array([m.frequency_hz for m in modes])
     groups = close_groups(ref.frequency_hz, th.close_modes_pct)
-    pairs = {i: (j, mac) for i, j, mac in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th,
-                                                      groups)}
+    pairs = {p.reference: (p.identified, p.mac)
+             for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th.pairing)}
     matches = []
     for i, label in enumerate(ref.labels):
         fp, zp = float(ref.frequency_hz[i]), float(ref.damping_ratio[i])
@@ -359,7 +294,7 @@ def assess(model: RigidBodyModel | Reference, window: WindowResult, thresholds: 
     return Assessment(tuple(matches), statuses, isolation_ok=level < Level.ERROR, unpaired=unpaired)
 
 
-def stale_statuses(ref: Reference, reason: str, previous: Sequence[Status] = ()) -> tuple[Status, ...]:
+def stale_statuses(ref: PredictedModes, reason: str, previous: Sequence[Status] = ()) -> tuple[Status, ...]:
     """Every status at STALE (data stopped), keeping the last values so a display still shows them."""
     last = {s.name: s for s in previous}
     names = [(mode_status_name(i + 1, label), ref.hardware_id) for i, label in enumerate(ref.labels)]

@@ -13,7 +13,8 @@ from ...status_names import DIAGNOSIS_STATUS_NAME
 from ..errors import ConfigError
 from ..results import Level, Status
 from .assess import Assessment
-from .diagnosis import Diagnosis, DiagnosisConfig
+from .diagnoser import DiagnosisConfig
+from .diagnosis import Diagnosis
 
 REFERENCES = ("auto", "model", "baseline")
 # Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/monitor/trend.py

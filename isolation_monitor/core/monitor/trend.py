@@ -18,6 +18,7 @@ import scipy.optimize
 import scipy.stats
 
 from ..errors import ConfigError
+from ..modal import align_signs
 
 
 def cusum_arl(h: float, k: float) -> float:
@@ -316,8 +317,7 @@ class Baseline:
         for i in range(self.n_modes):
             ok = np.all(np.isfinite(s[:, i]), axis=1)
             x = s[ok, i]
-            sgn = np.where(x @ shape[i] < 0, -1.0, 1.0)
-            dev = (x * sgn[:, None] - shape[i]) / factor[ok, i, None]
+            dev = (align_signs(x, shape[i]) - shape[i]) / factor[ok, i, None]
             out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor))
         return tuple(out)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
-from .ssi import mac
+from ..modal import mac_matrix
 
 
 @dataclass(frozen=True)
@@ -94,14 +94,13 @@ def efdd(segments: tuple[np.ndarray, ...], fs: float, references: list[tuple[flo
         if window.size == 0:
             out.append(None)
             continue
-        macs = np.abs(np.einsum("i,kij->kj", np.conj(ref), svec)) ** 2
-        macs /= np.sum(np.abs(ref) ** 2)
+        macs = mac_matrix(ref, svec.transpose(0, 2, 1).reshape(-1, svec.shape[1])).reshape(f.size, -1)
         pick = np.argmax(macs, axis=1)
         val = sval[np.arange(f.size), pick]
         vec = svec[np.arange(f.size), :, pick]
         k0 = int(window[np.argmax(val[window] * (macs[window, pick[window]] >= mac_threshold))])
         peak = vec[k0]
-        similar = mac(peak[None], vec)[0] >= mac_threshold
+        similar = mac_matrix(peak, vec)[0] >= mac_threshold
         left = k0 - int(np.argmin(similar[k0::-1])) if not similar[: k0 + 1].all() else -1
         right = k0 + int(np.argmin(similar[k0:])) if not similar[k0:].all() else f.size
         bell = np.zeros(nperseg // 2 + 1)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import ConfigError, DataError
+from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..monitor.effectiveness import isolation_band, window_isolation
 from ..results import DataQuality, IdentifiedMode, WindowResult
@@ -194,10 +195,7 @@ class ModalPipeline:
         cshape = np.array(shape_scaled, complex)
         cshape[3:] /= scale
         real = complex_to_real(cshape)
-        real /= max(float(np.linalg.norm(self.sensor_map @ real)), 1e-300)
-        i = int(np.argmax(np.abs(real)))
-        if real[i] < 0:
-            real = -real
+        real = positive_largest(real / max(float(np.linalg.norm(self.sensor_map @ real)), 1e-300))
         cshape = cshape / cshape[int(np.argmax(np.abs(cshape)))]
         return IdentifiedMode(frequency_hz=f, damping_ratio=zeta, shape=real, frequency_std_hz=f_std,
                               damping_std=z_std, mpc=mpc, complex_shape=cshape)

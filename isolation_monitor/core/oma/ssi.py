@@ -17,6 +17,7 @@ from scipy.cluster.hierarchy import fcluster, linkage
 from scipy.spatial.distance import squareform
 
 from ..errors import ConfigError, DataError
+from ..modal import mac_matrix
 from ..results import Stabilisation
 
 
@@ -31,13 +32,18 @@ class SsiConfig:
     order_step: int = 2
     n_blocks: int = 12  # time blocks for the jackknife uncertainty
     freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders
-    damping_tol: float = 0.25  # relative damping change allowed (plus 0.002 absolute)
+    damping_tol: float = 0.25  # relative damping change allowed between consecutive orders ...
+    damping_tol_abs: float = 0.002  # ... plus this absolute change (near-zero damping scatters relatively most)
     mac_tol: float = 0.95
     min_mpc: float = 0.0  # close modes get complex estimated shapes, so MPC rejects nothing by default
     max_damping: float = 0.2
+    min_damping: float = -0.01  # poles below this damping (growing: unphysical) are never modes
     cluster_distance: float = 0.03  # |Δf|/f + (1 − MAC) below which poles belong together
     min_cluster_fraction: float = 0.4  # share of the orders at which a cluster must appear
     harmonic_damping: float = 0.002  # stable poles less damped than this are harmonics, not modes
+    duplicate_mac: float = 0.9  # a cluster repeats a bigger one when their MAC exceeds this and they lie ...
+    duplicate_frequency: float = 0.02  # ... closer than this relative distance or than the half-power bandwidth
+    replicate_distance: float = 0.1  # a jackknife replicate's pole within |Δf|/f + (1 − MAC) of this is the mode's
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that cannot work."""
@@ -45,10 +51,13 @@ class SsiConfig:
             raise ConfigError("ssi: block_rows must be >= 0, order_step >= 1 and max_order >= 2")
         if self.n_blocks < 3:
             raise ConfigError(f"ssi.n_blocks must be >= 3 for the jackknife, got {self.n_blocks}")
-        for name in ("periods", "freq_tol", "damping_tol", "max_damping", "cluster_distance", "harmonic_damping"):
+        for name in ("periods", "freq_tol", "damping_tol", "max_damping", "cluster_distance", "harmonic_damping",
+                     "duplicate_frequency", "replicate_distance"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"ssi.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("mac_tol", "min_mpc", "min_cluster_fraction"):
+        if not self.damping_tol_abs >= 0 or not self.min_damping < self.max_damping:
+            raise ConfigError("ssi.damping_tol_abs must be >= 0 and ssi.min_damping below ssi.max_damping")
+        for name in ("mac_tol", "min_mpc", "min_cluster_fraction", "duplicate_mac"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"ssi.{name} must be in [0, 1], got {getattr(self, name)}")
 
@@ -80,13 +89,6 @@ class _Poles:
     frequency: np.ndarray
     damping: np.ndarray
     shapes: np.ndarray  # (n_poles, channels) complex
-
-
-def mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion between the rows of a (m, nch) and b (k, nch): (m, k) in [0, 1]."""
-    num = np.abs(np.conj(a) @ b.T) ** 2
-    den = np.outer(np.sum(np.abs(a) ** 2, axis=1), np.sum(np.abs(b) ** 2, axis=1))
-    return num / np.maximum(den, 1e-300)
 
 
 def mpc(shapes: np.ndarray) -> np.ndarray:
@@ -184,18 +186,19 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
         return np.zeros(cur.frequency.size, bool)
     df = np.abs(cur.frequency[:, None] - prev.frequency[None, :]) / cur.frequency[:, None]
     dz = np.abs(cur.damping[:, None] - prev.damping[None, :])
-    ok = (df <= cfg.freq_tol) & (dz <= cfg.damping_tol * np.abs(cur.damping[:, None]) + 0.002)
-    ok &= mac(cur.shapes, prev.shapes) >= cfg.mac_tol
+    ok = (df <= cfg.freq_tol) & (dz <= cfg.damping_tol * np.abs(cur.damping[:, None]) + cfg.damping_tol_abs)
+    ok &= mac_matrix(cur.shapes, prev.shapes) >= cfg.mac_tol
     return ok.any(axis=1)
 
 
-def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles) -> np.ndarray:
-    """Per reference mode, the index of the closest pole (frequency distance + 1 − MAC), or -1 if none is."""
+def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles, cfg: SsiConfig) -> np.ndarray:
+    """Per reference mode, the index of the closest pole (frequency distance + 1 − MAC), or -1 if none is within
+    `cfg.replicate_distance`."""
     if poles.frequency.size == 0:
         return np.full(ref_f.size, -1)
-    d = np.abs(poles.frequency[None, :] - ref_f[:, None]) / ref_f[:, None] + 1 - mac(ref_shapes, poles.shapes)
+    d = np.abs(poles.frequency[None, :] - ref_f[:, None]) / ref_f[:, None] + 1 - mac_matrix(ref_shapes, poles.shapes)
     best = np.argmin(d, axis=1)
-    return np.where(d[np.arange(ref_f.size), best] < 0.1, best, -1)
+    return np.where(d[np.arange(ref_f.size), best] < cfg.replicate_distance, best, -1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
@@ -233,7 +236,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     shapes = np.concatenate([p.shapes for p in all_poles])
     stable = np.concatenate(stable_flags)
     stab = Stabilisation(orders=order_arr, frequency_hz=freq, damping_ratio=damp, stable=stable, singular_values=s)
-    cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq <= band_hz[1]) & (damp > -0.01)
+    cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq <= band_hz[1]) & (damp > cfg.min_damping)
                       & (damp < cfg.max_damping) & (mpc(shapes) >= cfg.min_mpc))[0]
     clusters = _clusters(cand, freq, shapes, cfg)
     accepted = []
@@ -246,10 +249,10 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
             harmonics.append(float(np.median(freq[members])))
             continue
         accepted.append(members)
-    modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
+    modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes, cfg)
     cluster_of = {int(i): c for c in accepted for i in c}
     right = h_full.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))  # V_n of the full Hankel
-    std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes)
+    std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes, cfg)
     modes = []
     for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
         members = cluster_of[rep]
@@ -269,7 +272,8 @@ def _clusters(cand: np.ndarray, freq: np.ndarray, shapes: np.ndarray, cfg: SsiCo
     if cand.size == 1:
         return [cand]
     f = freq[cand]
-    d = np.abs(f[:, None] - f[None, :]) / np.maximum(f[:, None], f[None, :]) + 1 - mac(shapes[cand], shapes[cand])
+    d = (np.abs(f[:, None] - f[None, :]) / np.maximum(f[:, None], f[None, :])
+         + 1 - mac_matrix(shapes[cand], shapes[cand]))
     d = np.clip(0.5 * (d + d.T), 0, None)
     np.fill_diagonal(d, 0.0)
     labels = fcluster(linkage(squareform(d, checks=False), method="average"), cfg.cluster_distance,
@@ -307,15 +311,15 @@ def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) ->
     return np.array(sorted(best.values()))
 
 
-def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.ndarray,
-                      shapes: np.ndarray) -> list[tuple[int, int]]:
-    """Drop a cluster that repeats a bigger one: MAC > 0.9 and closer in frequency than 2 % or than the
-    half-power bandwidth (a noisy mode split over two poles at high orders)."""
+def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray,
+                      cfg: SsiConfig) -> list[tuple[int, int]]:
+    """Drop a cluster that repeats a bigger one (a noisy mode split over two poles at high orders): MAC above
+    `cfg.duplicate_mac` and closer in frequency than `cfg.duplicate_frequency` or than the half-power bandwidth."""
     keep: list[tuple[int, int]] = []
     for mode in sorted(modes, key=lambda m: -m[1]):
         rep = mode[0]
-        dup = any(abs(freq[rep] - freq[r]) < max(0.02, 2 * damp[r]) * freq[r]
-                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _ in keep)
+        dup = any(abs(freq[rep] - freq[r]) < max(cfg.duplicate_frequency, 2 * damp[r]) * freq[r]
+                  and mac_matrix(shapes[rep], shapes[r])[0, 0] > cfg.duplicate_mac for r, _ in keep)
         if not dup:
             keep.append(mode)
     return keep
@@ -323,7 +327,7 @@ def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.n
 
 def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
                right: np.ndarray, nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
-               shapes: np.ndarray) -> list[tuple[float, float]]:
+               shapes: np.ndarray, cfg: SsiConfig) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
 
     A replicate's observability matrix is its Hankel matrix projected on the full estimate's right singular
@@ -342,7 +346,7 @@ def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarra
             p = poles_at_order(real, n, fs)
             js = [j for j, (rep, _) in enumerate(modes) if int(orders[rep]) == n]
             reps = [modes[j][0] for j in js]
-            for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
+            for j, i in zip(js, _match(freq[reps], shapes[reps], p, cfg), strict=True):
                 if i >= 0:
                     f_rep[j, b], z_rep[j, b] = p.frequency[i], p.damping[i]
     widen: dict[int, float] = {}

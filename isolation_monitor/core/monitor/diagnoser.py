@@ -1,0 +1,413 @@
+"""The `Diagnoser`: pairing, baseline, trend charts and likelihood ratio per window; localisation and the report."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.linalg
+import scipy.stats
+
+from ..errors import ConfigError
+from ..modal import PairingGates, align_signs, pair_modes, unit_shapes
+from ..model.rigid_body import RigidBodyModel
+from ..results import DataQuality, Level, WindowResult
+from .diagnosis import Diagnosis, SupportChange, SuspectSensor
+from .effectiveness import predicted_isolation
+from .hypotheses import FAMILIES
+from .localise import Fit, Localiser, ModalObservation, ModalReference
+from .trend import (
+    Baseline,
+    BaselineConfig,
+    BaselineStatistics,
+    TrendConfig,
+    TrendMonitor,
+    TrendStatus,
+    excitation_factor,
+)
+
+
+@dataclass(frozen=True)
+class DiagnosisConfig:
+    """Settings of `Diagnoser`; every default suits 600 s windows with 50 % overlap."""
+
+    trend: TrendConfig = field(default_factory=TrendConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    use_model_reference: bool = False  # compare with the model itself (validated model, simulation) not a baseline
+    model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference (0 in simulation)
+    model_tolerance_pct: float = 5.0  # a deviation from the model this large is a change even without a baseline
+    default_frequency_std_pct: float = 0.3  # used when a mode comes without frequency_std_hz
+    shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H
+    gross_z: float = 8.0  # one window this far from the baseline is a change at once (bridges)
+    pairing: PairingGates = field(default_factory=PairingGates)  # the assessment's (`Thresholds.pairing`)
+    min_observed_mac: float = 0.5  # a paired mode whose MAC with its own reference shape is below this is unseen
+    sensor_residual_limit: float = 0.25  # a sensor whose non-rigid residual ratio exceeds this is faulty ...
+    sensor_residual_outlier: float = 3.0  # ... when it is also this many times the median of the others
+    min_std_fraction: float = 0.5  # a window's σ is at least this fraction of the baseline's typical one
+    min_shape_std_fraction: float = 0.1  # a window's shape σ is at least this fraction of `shape_std`
+    absorb_glr_fraction: float = 0.5  # a window joins the baseline only while the GLR is below this x its limit
+    error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
+    min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
+    max_windows: int = 144  # windows combined at most for one localisation (12 h)
+    pair_fallback_sigma: float = 4.0  # a best single-support fit this many σ above its dof tries two supports
+    error_min_probability: float = 0.5  # a support change is an ERROR only when at least this probable
+    # Windows back to test with the likelihood ratio of frequencies and shapes; () = charts only; not 1
+    # (docs/diagnosis.md, "Settings").
+    glr_spans: tuple[int, ...] = (2, 4, 8, 16, 24, 48, 96, 144)
+    glr_inflation: float = 1.25  # against a learnt baseline: the χ²₁ Bonferroni limit times this (measured)
+    families: tuple[str, ...] = FAMILIES
+
+    def __post_init__(self) -> None:
+        positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "gross_z",
+                    "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation",
+                    "pair_fallback_sigma")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"diagnosis {name} must be positive, got {getattr(self, name)}")
+        for name in ("min_observed_mac", "min_std_fraction", "min_shape_std_fraction", "absorb_glr_fraction",
+                     "error_min_probability"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"diagnosis {name} must be in [0, 1], got {getattr(self, name)}")
+        if self.max_windows < 1:
+            raise ConfigError(f"diagnosis max_windows must be >= 1, got {self.max_windows}")
+        unknown = set(self.families) - set(FAMILIES)
+        if unknown or not self.families:
+            raise ConfigError(f"diagnosis families must be some of {', '.join(FAMILIES)}, got {list(self.families)}")
+
+
+@dataclass(frozen=True)
+class WindowObservation:
+    """What `Diagnoser.observe` made of one window: the paired observation, the charts (None before a baseline
+    exists), whether the window alone is a gross change, and the accused sensors."""
+
+    observation: ModalObservation
+    trend: TrendStatus | None
+    gross: bool
+    sensors: tuple[SuspectSensor, ...]
+
+
+@dataclass(frozen=True)
+class RecentWindow:
+    """One charted window kept for localisation: its end time, observation and normalised deviations."""
+
+    time_s: float
+    observation: ModalObservation
+    z: np.ndarray
+
+
+def suspect_sensors(quality: DataQuality, residual_limit: float,
+                    outlier: float = 3.0) -> tuple[SuspectSensor, ...]:
+    """Sensors that preprocessing excluded or warned about, or (when none was excluded) whose rigid-body residual
+    ratio stands out: above `residual_limit` and above `outlier` x the median of the others (a low excitation
+    raises every sensor's ratio together; one bad sensor raises its own)."""
+    out = []
+    for ch in quality.channels:
+        if not ch.used:
+            out.append(SuspectSensor(ch.sensor, ch.reason or "excluded", True))
+        elif ch.reason:
+            out.append(SuspectSensor(ch.sensor, ch.reason, False))
+    if out:
+        return tuple(out)
+    ratios = np.array([ch.residual_ratio for ch in quality.channels], float)
+    for i, ch in enumerate(quality.channels):
+        others = np.delete(ratios, i)
+        others = others[np.isfinite(others)]
+        r = ch.residual_ratio
+        if np.isfinite(r) and r > residual_limit and (others.size == 0 or r > outlier * np.median(others)):
+            out.append(SuspectSensor(ch.sensor, f"rigid-body residual {r:.2f}", False))
+    return tuple(out)
+
+
+class Diagnoser:
+    """Feed it every window; it keeps the baseline and charts and says what changed.
+
+    `update(window)` → `Diagnosis`; `observe(window)` does the same bookkeeping without localising (used to
+    replay stored history after a restart).
+    """
+
+    def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None,
+                 localiser: Localiser | None = None) -> None:
+        self.model = model
+        self.config = config or DiagnosisConfig()
+        # The localiser depends only on the model: several diagnosers (or restarts) may share one.
+        self.localiser = localiser or Localiser(model, families=self.config.families)
+        fam = self.localiser.family
+        self.n_modes = len(fam.f0)
+        self.model_reference = ModalReference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
+                                              np.zeros(self.n_modes), "model")
+        corr = self.config.trend.window_correlation
+        self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
+        self.trend = TrendMonitor(self.n_modes, self.config.trend)
+        # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
+        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail; against a learnt
+        # baseline times the inflation measured on healthy identified data (`glr_inflation`).
+        tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
+        p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
+        self.glr_nominal = float(scipy.stats.chi2.isf(p, 1))
+        self.glr_span = 0
+        self.recent: deque[RecentWindow] = deque(maxlen=self.config.max_windows)
+        self.status: TrendStatus | None = None
+        self.glr = 0.0
+
+    def rebaseline(self) -> None:
+        """Accept the present state as the new normal (after a repair or an intended change): learn anew."""
+        self.baseline.clear()
+        self.trend.reset()
+        self.recent.clear()
+        self.status = None
+        self.glr, self.glr_span = 0.0, 0
+
+    @property
+    def glr_limit(self) -> float:
+        """The likelihood-ratio detector's limit: nominal against the model, inflated against a learnt baseline."""
+        learnt = not self.config.use_model_reference and self.baseline.ready
+        return self.glr_nominal * (self.config.glr_inflation if learnt else 1.0)
+
+    # -----------------------------------------------------------------------------------------------------
+    def reference(self) -> tuple[ModalReference, np.ndarray]:
+        """The current reference and the per-mode calibration of reported σ (1 for the model)."""
+        if self.config.use_model_reference or not self.baseline.ready:
+            return self.model_reference, np.ones(self.n_modes)
+        st = self.baseline.statistics()
+        # A mode never seen in the baseline falls back to the model.
+        m = self.model_reference
+        ok = np.isfinite(st.frequency_hz)
+        shape = np.where(ok[:, None], st.shape, m.shape)
+        ref = ModalReference(np.where(ok, st.frequency_hz, m.frequency_hz),
+                             np.where(ok, st.frequency_std_hz, m.frequency_std_hz), shape,
+                             np.where(ok, st.shape_std, 0.0), "baseline", self._shape_metric(st, shape))
+        return ref, st.calibration
+
+    def _shape_metric(self, st: BaselineStatistics, shape: np.ndarray) -> np.ndarray:
+        """The baseline's shape whitening per mode; isotropic in the shape's tangent space where it has none."""
+        basis = self.localiser.basis
+        out = []
+        for i, metric in enumerate(st.shape_metric):
+            if metric is None:
+                metric = basis @ scipy.linalg.null_space((basis.T @ shape[i])[None, :])
+            out.append(metric)
+        return np.array(out)
+
+    def shape_std(self, frequency_std_hz: np.ndarray) -> np.ndarray:
+        """Per-mode σ of one window's unit shape: the baseline's observed scatter, scaled by how this window's
+        reported frequency σ compares with the baseline's typical one (both follow the excitation); else the
+        configured value."""
+        if self.config.use_model_reference or not self.baseline.ready:
+            return np.full(self.n_modes, self.config.shape_std)
+        st = self.baseline.statistics()
+        sd = st.window_shape_std * excitation_factor(frequency_std_hz, st.reported_std_hz)
+        least = self.config.min_shape_std_fraction * self.config.shape_std
+        return np.where(np.isfinite(sd), np.maximum(sd, least), self.config.shape_std)
+
+    def pair(self, window: WindowResult, ref: ModalReference) -> ModalObservation:
+        """The window's modes paired with the reference modes by the assessment's pairing (`core.modal.pair_modes`
+        with `config.pairing`); a pair whose own MAC is below `config.min_observed_mac` stays unseen."""
+        n, c = self.n_modes, self.localiser.family.H.shape[0]
+        cfg = self.config
+        f = np.full(n, np.nan)
+        sd = np.full(n, np.nan)
+        shapes = np.full((n, c), np.nan)
+        modes = [m for m in window.modes if np.isfinite(m.frequency_hz) and m.frequency_hz > 0]
+        if modes:
+            s = unit_shapes(np.array([np.real(m.shape) for m in modes]).T, self.localiser.family.H)
+            fid = np.array([m.frequency_hz for m in modes])
+            for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing):
+                if p.mode_mac < cfg.min_observed_mac:
+                    continue
+                i, j = p.reference, p.identified
+                f[i] = fid[j]
+                std = modes[j].frequency_std_hz
+                sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * cfg.default_frequency_std_pct / 100
+                shapes[i] = align_signs(s[j], ref.shape[i])
+        if not cfg.use_model_reference and self.baseline.ready:
+            # No window is trusted to be much more precise than the baseline's typical one (docs/diagnosis.md).
+            least = cfg.min_std_fraction * self.baseline.statistics().reported_std_hz
+            sd = np.where(np.isfinite(least), np.maximum(sd, least), sd)
+        return ModalObservation(f, sd, shapes, self.shape_std(sd), 1)
+
+    def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
+        """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
+        f = np.array([o.frequency_hz for o in observations])
+        sd = np.array([o.frequency_std_hz for o in observations])
+        s = np.array([o.shape for o in observations])
+        seen = np.isfinite(f)
+        n = seen.sum(axis=0)
+        infl = 1.0 + 2.0 * self.config.trend.window_correlation if len(observations) > 1 else 1.0
+        w = np.where(seen, 1.0 / np.where(seen, sd, 1.0) ** 2, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fm = np.sum(np.where(seen, f, 0.0) * w, axis=0) / w.sum(axis=0)
+            fsd = np.sqrt(infl / w.sum(axis=0))
+            sm = np.nansum(s, axis=0)
+            sm /= np.linalg.norm(sm, axis=1, keepdims=True)
+            ssd = np.sqrt(np.nanmean(np.array([o.shape_std for o in observations]) ** 2, axis=0) * infl
+                          / np.maximum(n, 1))
+        fm = np.where(n > 0, fm, np.nan)
+        return ModalObservation(fm, np.where(n > 0, fsd, np.nan), np.where((n > 0)[:, None], sm, np.nan), ssd,
+                                len(observations))
+
+    # -----------------------------------------------------------------------------------------------------
+    def observe(self, window: WindowResult) -> WindowObservation:
+        """Bookkeeping for one window: pairing, sensor check, charts and baseline (no localisation). A window with
+        an accused sensor still in use is not charted."""
+        cfg = self.config
+        suspects = suspect_sensors(window.quality, cfg.sensor_residual_limit, cfg.sensor_residual_outlier)
+        ref, calib = self.reference()
+        obs = self.pair(window, ref)
+        t = float(window.end_s)
+        if any(not f.excluded for f in suspects) or not window.quality.observable:
+            return WindowObservation(obs, self.status, False, suspects)
+        rel = obs.frequency_hz / ref.frequency_hz - 1.0
+        charted = ref.source == "baseline" or cfg.use_model_reference
+        if charted:
+            sd = calib * obs.frequency_std_hz
+            z = (obs.frequency_hz - ref.frequency_hz) / sd
+            self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
+            z_all = (obs.frequency_hz - ref.frequency_hz) / np.hypot(sd, ref.frequency_std_hz)
+            gross = bool(np.nanmax(np.abs(z_all), initial=0.0) > cfg.gross_z)
+        else:
+            gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > cfg.model_tolerance_pct)
+        z_now = self.status.z if charted and self.status is not None else np.full(self.n_modes, np.nan)
+        self.recent.append(RecentWindow(t, obs, z_now))
+        glr = self._likelihood_ratio(ref) if charted else 0.0
+        alarmed = gross or glr > self.glr_limit or (self.status is not None and self.status.any_alarm)
+        if alarmed:
+            self.baseline.discard_pending()
+        elif not cfg.use_model_reference:
+            was_ready = self.baseline.ready
+            quiet = (self.status is None or not charted
+                     or (self.status.quiet and glr < cfg.absorb_glr_fraction * self.glr_limit))
+            self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape, absorb=quiet)
+            if self.baseline.ready and not was_ready:
+                self.trend.reset()
+        return WindowObservation(obs, self.status if charted else None, gross, suspects)
+
+    def _likelihood_ratio(self, ref: ModalReference) -> float:
+        """Largest likelihood ratio of a change over the recent spans; remembers the span that gave it."""
+        best, self.glr_span = 0.0, 0
+        recent = [r.observation for r in self.recent]
+        spans = [n for n in self.config.glr_spans if n <= len(recent)]
+        ratios = self.localiser.likelihood_ratios([self.combine(recent[-n:]) for n in spans], ref)
+        for n, lr in zip(spans, ratios, strict=True):
+            if lr > best:
+                best, self.glr_span = lr, n
+        self.glr = best
+        return best
+
+    def update(self, window: WindowResult) -> Diagnosis:
+        """Process one window and diagnose: none, a support, a bridge, a payload change, or a sensor fault."""
+        seen = self.observe(window)
+        obs, status = seen.observation, seen.trend
+        ref, _ = self.reference()
+        fmax = max((m.frequency_hz for m in window.modes if np.isfinite(m.frequency_hz)), default=float("nan"))
+        limit = self.model.facility.requirements.max_frequency_hz
+        limit_ok = not (np.isfinite(fmax) and fmax >= limit)
+        # What every diagnosis of this window reports, whatever it concludes.
+        base = Diagnosis("none", Level.OK, "", float(window.end_s), reference=ref.source, max_frequency_hz=fmax,
+                         frequency_limit_ok=limit_ok, n_windows=1,
+                         deviation_pct=tuple(100 * (obs.frequency_hz / ref.frequency_hz - 1.0)),
+                         z=tuple(status.z) if status is not None else tuple(np.full(self.n_modes, np.nan)),
+                         alarm=tuple(bool(a) for a in status.alarm) if status is not None
+                         else (False,) * self.n_modes)
+        if seen.sensors:
+            names = ", ".join(f"{f.name} ({f.reason})" for f in seen.sensors)
+            level = Level.WARN if window.quality.observable else Level.ERROR
+            return replace(base, kind="sensor", level=level, message=f"sensor fault, not a structural change: {names}",
+                           sensors=seen.sensors, isolation_ok=limit_ok)
+        charts = status is not None and status.any_alarm
+        glr = self.glr_span > 0 and self.glr > self.glr_limit
+        if not (seen.gross or charts or glr or not limit_ok):
+            return replace(base, message="no change against the " + ref.source)
+        if seen.gross:
+            observations = [obs]
+        else:
+            # The longer of the charts' change-point set and the likelihood ratio's best span.
+            since = self._since_onset(status) if charts else []
+            span = [r.observation for r in list(self.recent)[-self.glr_span:]] if glr else []
+            observations = max(since, span, key=len) or [obs]
+        return self._localise(self.combine(observations), ref, replace(base, n_windows=len(observations)))
+
+    def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:
+        """The windows since the change: the most likely change point (a shift in the mean of the normalised
+        deviations, all modes together) among the windows since the earliest alarmed chart's last zero."""
+        if status is None or not status.any_alarm:
+            return [self.recent[-1].observation]
+        onset = np.nanmin(np.where(status.alarm, status.onset_s, np.nan), initial=np.inf)
+        times = np.array([r.time_s for r in self.recent])
+        start = int(np.searchsorted(times, onset))
+        start = max(0, start - (len(times) - start) // 2)  # the CUSUM's last zero may be late or early
+        z = np.nan_to_num(np.array([r.z for r in list(self.recent)[start:]]))
+        if len(z) > 2:
+            tail = np.cumsum(z[::-1], axis=0)[::-1]  # Σ_{t ≥ τ} z_t per mode
+            n = np.arange(len(z), 0, -1)[:, None]
+            tau = int(np.argmax(np.sum(tail**2 / n, axis=1)))
+            start += tau
+        picked = [r.observation for r in list(self.recent)[start:]]
+        return picked or [self.recent[-1].observation]
+
+    def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis) -> Diagnosis:
+        """Fit every hypothesis to the combined observation and word the most probable change."""
+        cfg = self.config
+        fits = self.localiser.fit_all(obs, ref)
+        dof = max(self.localiser.dof(obs), 1)
+        null = self.localiser.null_chi2(obs, ref)
+        if not fits:
+            return replace(base, level=Level.WARN, message="change suspected but no mode could be paired")
+        best = fits[0]
+        kind = best.family
+        same = [f for f in fits if f.family == kind]
+        changes = [self._change(f) for f in same[:5] if f.probability >= 0.01 or f is best]
+        residual = best.chi2 / dof
+        if kind == "support" and best.chi2 > dof + cfg.pair_fallback_sigma * np.sqrt(2 * dof):
+            pair = self.localiser.fit_pair(obs, ref, same)
+            if pair is not None and best.chi2 - pair.chi2 > cfg.min_delta_chi2:
+                p = float(1.0 / (1.0 + np.exp(-(best.chi2 - pair.chi2 - cfg.min_delta_chi2) / 2)))
+                changes = [SupportChange(n, a, 100 * th, (100 * iv[0], 100 * iv[1]), p, "support")
+                           for n, a, th, iv in zip(pair.names, pair.axis.split(","), pair.theta, pair.interval,
+                                                   strict=True)]
+                residual = pair.chi2 / dof
+        top = changes[0]
+        conclusive = null - best.chi2 >= cfg.min_delta_chi2
+        where = f"{top.name} {top.axis}" + (f" (or {', '.join(top.equivalent)})" if top.equivalent else "")
+        text = f"{top.change_pct:+.1f} % (95 %: {top.interval_pct[0]:+.1f} … {top.interval_pct[1]:+.1f} %)"
+        payload = None
+        if kind == "bridge":
+            level = Level.ERROR
+            message = f"bridge {where}: adds {text} of the total {top.axis} stiffness; isolation short-circuited"
+        elif kind == "payload":
+            level = Level.WARN
+            payload, changes = top, []
+            message = f"payload change ({top.name}): mass {text}; update the model's payload"
+        else:
+            big = abs(top.change_pct) >= cfg.error_change_pct and top.probability >= cfg.error_min_probability
+            level = Level.ERROR if big else Level.WARN
+            others = "" if len(changes) < 2 or changes[1].probability < 0.05 else f"; next {changes[1].name}"
+            message = f"support {where} stiffness {text}, p={top.probability:.2f}{others}"
+        if not conclusive:
+            message = "change detected, location uncertain; best guess: " + message
+        if not base.frequency_limit_ok:
+            level = Level.ERROR
+            message += f"; a mode at {base.max_frequency_hz:.2f} Hz is above the limit"
+        isolation_ok = kind != "bridge" and base.frequency_limit_ok and level != Level.ERROR
+        updated = self._updated_model(best)
+        worst = predicted_isolation(updated).worst_db if updated is not None else float("nan")
+        return replace(base, kind=kind, level=level, message=message, supports=tuple(changes), residual=residual,
+                       null_residual=null / dof, payload=payload, isolation_ok=isolation_ok,
+                       transmissibility_worst_db=worst)
+
+    def _updated_model(self, fit: Fit) -> RigidBodyModel | None:
+        """The model with the best single change applied (for its predicted isolation)."""
+        for g in self.localiser.groups:
+            h = g[0]
+            if h.family == fit.family and h.name == fit.names[0] and h.axis == fit.axis:
+                theta = float(fit.theta[0])
+                return replace(self.model, K=self.model.K + theta * h.d_k, M=self.model.M + theta * h.d_m)
+        return None
+
+    @staticmethod
+    def _change(f: Fit) -> SupportChange:
+        loc = None if f.location is None else tuple(float(x) for x in f.location)
+        return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
+                             (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
+                             f.names[1:], loc)
