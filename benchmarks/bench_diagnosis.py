@@ -30,8 +30,9 @@ from isolation_monitor.core.monitor.diagnoser import Diagnoser
 from isolation_monitor.core.monitor.localise import Localiser
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
+from isolation_monitor.core.sim.excitation import AmbientLoad, Excitation, GroundMotion
 from isolation_monitor.core.sim.faults import parse_faults
-from isolation_monitor.core.sim.simulate import AmbientLoad, Excitation, GroundMotion, Simulator
+from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.testing import scaled_support, synthetic_windows
 

@@ -25,7 +25,8 @@ from isolation_monitor.core.monitor.effectiveness import (
     shaker_point,
 )
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
+from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import load_facility, share_dir
 
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"

@@ -28,7 +28,8 @@ import numpy as np
 from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline
-from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
+from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
 
 WINDOW_S = 600.0

@@ -17,8 +17,9 @@ import time
 from pathlib import Path
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
 from isolation_monitor.core.sim.faults import parse_faults
-from isolation_monitor.core.sim.simulate import Excitation, SensorNoise, Shaker, Simulator
+from isolation_monitor.core.sim.simulate import SensorNoise, Simulator
 from isolation_monitor.io.bagwrite import write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 

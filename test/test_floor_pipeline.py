@@ -17,7 +17,8 @@ from isolation_monitor.core.oma.align import StreamAligner
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.oma.shaker import RUNNING_TAG
 from isolation_monitor.core.results import Level, MeasuredIsolation
-from isolation_monitor.core.sim.simulate import Excitation, Shaker, simulate
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
+from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import load_facility, share_dir
 from isolation_monitor.io.layout import window_from_json, window_to_json
 from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME

@@ -9,8 +9,9 @@ import pytest
 from isolation_monitor.core.model.facility import STANDARD_GRAVITY
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.effectiveness import measured_isolation, predicted_floor_ratio
+from isolation_monitor.core.sim.excitation import Excitation, GroundMotion, Shaker
 from isolation_monitor.core.sim.faults import parse_faults
-from isolation_monitor.core.sim.simulate import Excitation, GroundMotion, SensorNoise, Shaker, Simulator, simulate
+from isolation_monitor.core.sim.simulate import SensorNoise, Simulator, simulate
 from isolation_monitor.io.config import load_facility, share_dir
 
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"

@@ -109,7 +109,7 @@ def test_bad_input_and_config_raise_one_line_errors(model):
 
 
 def test_shaker_sine_dwell_is_reported_as_a_harmonic(model):
-    from isolation_monitor.core.sim.simulate import Excitation, Shaker
+    from isolation_monitor.core.sim.excitation import Excitation, Shaker
 
     exc = Excitation(shaker=Shaker(kind="sine", frequency_hz=3.0, amplitude_n=1000.0))
     rec = simulate(model, 600.0, FS, excitation=exc, seed=8)

@@ -6,7 +6,8 @@ import pytest
 
 from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.oma.pipeline import ModalPipeline
-from isolation_monitor.core.sim.simulate import Excitation, Shaker, Simulator, simulate
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
+from isolation_monitor.core.sim.simulate import Simulator, simulate
 
 
 def assert_all_six(model, result, truth):

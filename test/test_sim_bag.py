@@ -15,8 +15,9 @@ from rosbags.typesys import Stores, get_typestore
 from isolation_monitor.cli import main
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.excitation import Excitation, Shaker
 from isolation_monitor.core.sim.faults import apply_structural, parse_faults
-from isolation_monitor.core.sim.simulate import Excitation, SensorNoise, Shaker, Simulator
+from isolation_monitor.core.sim.simulate import SensorNoise, Simulator
 from isolation_monitor.io.bagwrite import (
     DEFAULT_START_NS,
     TRUTH_TOPIC,

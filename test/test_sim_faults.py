@@ -12,6 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.sim.excitation import Excitation
 from isolation_monitor.core.sim.faults import (
     BridgeFault,
     FaultSpecError,
@@ -23,7 +24,7 @@ from isolation_monitor.core.sim.faults import (
     parse_fault,
     parse_faults,
 )
-from isolation_monitor.core.sim.simulate import Excitation, SensorNoise, Simulator
+from isolation_monitor.core.sim.simulate import SensorNoise, Simulator
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 

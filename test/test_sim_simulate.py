@@ -12,15 +12,8 @@ import scipy.signal
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.facility import rotation_from_rpy
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.sim.simulate import (
-    AmbientLoad,
-    Excitation,
-    GroundMotion,
-    SensorNoise,
-    Shaker,
-    Simulator,
-    simulate,
-)
+from isolation_monitor.core.sim.excitation import AmbientLoad, Excitation, GroundMotion, Shaker
+from isolation_monitor.core.sim.simulate import SensorNoise, Simulator, simulate
 
 QUIET = SensorNoise(asd=0.0, anti_alias=False)
 

@@ -77,8 +77,9 @@ def run(args: argparse.Namespace) -> int:
 
     from ..core.errors import ConfigError
     from ..core.model.rigid_body import RigidBodyModel
+    from ..core.sim.excitation import AmbientLoad, Excitation, GroundMotion, Shaker
     from ..core.sim.faults import parse_faults
-    from ..core.sim.simulate import MICRO_G, AmbientLoad, Excitation, GroundMotion, SensorNoise, Shaker, Simulator
+    from ..core.sim.simulate import MICRO_G, SensorNoise, Simulator
     from ..io.bagwrite import DEFAULT_START_NS, FILE_SUFFIXES, write_simulation
     from ..io.config import default_facility_path, load_facility
 

@@ -41,7 +41,6 @@ class Hypothesis:
     location: np.ndarray
 
 
-
 class ModelFamily:
     """The reference model and the modal predictions of any K₀ + θ ΔK, M₀ + θ ΔM, tracked to its modes."""
 

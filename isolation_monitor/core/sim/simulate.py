@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -30,184 +30,13 @@ import scipy.signal
 
 from ..errors import ConfigError
 from ..model.rigid_body import Mode, RigidBodyModel, rigid_map
+from .dsp import band_filter, design_anti_alias, recursions, tall
+from .excitation import SHAKER_EDGE_ORDER, Excitation
 from .faults import STRUCTURAL, Fault, SensorFault, SensorFaultInjector, SensorMessages, apply_structural
+from .floor import FloorModel
 
 MICRO_G = 9.80665e-6  # m/s² per µg
 MAX_INTERNAL_HZ = 100_000.0  # beyond this a chunk's internal arrays and the anti-alias filter get unwieldy
-
-
-def _vec3(value: Sequence[float], what: str, *, nonnegative: bool = True) -> tuple[float, float, float]:
-    arr = np.asarray(value, float)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or (nonnegative and np.any(arr < 0)):
-        raise ConfigError(f"{what} must be 3 finite{' non-negative' if nonnegative else ''} numbers, got {value!r}")
-    return (float(arr[0]), float(arr[1]), float(arr[2]))
-
-
-def _band(band: tuple[float, float] | None, what: str) -> tuple[float, float] | None:
-    if band is None:
-        return None
-    lo, hi = (float(b) for b in band)
-    if not (0 <= lo < hi) or not math.isfinite(hi):
-        raise ConfigError(f"{what} band must be (low, high) Hz with 0 <= low < high, got {band!r}")
-    return (lo, hi)
-
-
-@dataclass(frozen=True)
-class GroundMotion:
-    """Ground acceleration in facility x, y, z: random (one-sided ASD, m/s²/√Hz, white or band-limited to
-    `band_hz`) plus an optional sine of `sine_hz` with amplitudes `sine_amplitude` (m/s²)."""
-
-    asd: tuple[float, float, float] = (1.0e-6, 1.0e-6, 1.0e-6)
-    band_hz: tuple[float, float] | None = (0.2, 20.0)
-    sine_hz: float = 0.0
-    sine_amplitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "asd", _vec3(self.asd, "ground asd"))
-        amp = _vec3(self.sine_amplitude, "ground sine_amplitude", nonnegative=False)
-        object.__setattr__(self, "sine_amplitude", amp)
-        object.__setattr__(self, "band_hz", _band(self.band_hz, "ground"))
-        if not (math.isfinite(self.sine_hz) and self.sine_hz >= 0):
-            raise ConfigError(f"ground sine_hz must be >= 0, got {self.sine_hz!r}")
-
-
-@dataclass(frozen=True)
-class AmbientLoad:
-    """Random forces (N/√Hz along x, y, z) and torques (N·m/√Hz about x, y, z) on the block at its CG, from
-    machinery, people and air; band-limited to `band_hz` (None = white). The torques are what excite yaw."""
-
-    force_asd: tuple[float, float, float] = (8.0, 8.0, 8.0)
-    torque_asd: tuple[float, float, float] = (15.0, 20.0, 30.0)
-    band_hz: tuple[float, float] | None = (0.2, 20.0)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "force_asd", _vec3(self.force_asd, "ambient force_asd"))
-        object.__setattr__(self, "torque_asd", _vec3(self.torque_asd, "ambient torque_asd"))
-        object.__setattr__(self, "band_hz", _band(self.band_hz, "ambient"))
-
-
-SHAKER_KINDS = ("off", "random", "sweep", "sine")
-
-
-@dataclass(frozen=True)
-class Shaker:
-    """Reaction force of the shaker on the block at `position` (default: the body named 'shaker', else the CG)
-    along `direction` (unit vector, facility axes).
-
-    kind 'random': band-limited random force with ASD `force_asd` (N/√Hz) over `band_hz` (its top clipped to
-    0.9 × the internal Nyquist frequency: above the output band it would be filtered out anyway; 48 dB/octave
-    below the lower edge, like a controller's drive, see SHAKER_EDGE_ORDER);
-    'sweep': logarithmic sine sweep of amplitude `amplitude_n` from `sweep_hz[0]` to `sweep_hz[1]` and back at
-    `sweep_oct_per_min`, repeating, phase-continuous; 'sine': fixed sine at `frequency_hz`. The shaker switches on at
-    `start_s` (sweep phase 0 there; None = running all along, also through the settling time, so the response
-    is in steady state at t = 0) and off at `stop_s` (None = never).
-    """
-
-    kind: str = "off"
-    position: tuple[float, float, float] | None = None
-    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    force_asd: float = 100.0
-    band_hz: tuple[float, float] | None = (5.0, 2000.0)
-    amplitude_n: float = 1000.0
-    frequency_hz: float = 10.0
-    sweep_hz: tuple[float, float] = (5.0, 2000.0)
-    sweep_oct_per_min: float = 2.0
-    start_s: float | None = None
-    stop_s: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in SHAKER_KINDS:
-            raise ConfigError(f"shaker kind must be one of {', '.join(SHAKER_KINDS)}, got {self.kind!r}")
-        d = np.asarray(_vec3(self.direction, "shaker direction", nonnegative=False))
-        if np.linalg.norm(d) == 0:
-            raise ConfigError("shaker direction must not be the zero vector")
-        object.__setattr__(self, "direction", tuple(float(x) for x in d / np.linalg.norm(d)))
-        if self.position is not None:
-            object.__setattr__(self, "position", _vec3(self.position, "shaker position", nonnegative=False))
-        object.__setattr__(self, "band_hz", _band(self.band_hz, "shaker"))
-        lo, hi = self.sweep_hz
-        if not (0 < lo < hi) or self.sweep_oct_per_min <= 0:
-            raise ConfigError(f"shaker sweep needs 0 < start < stop Hz and a positive rate, got {self.sweep_hz!r}, "
-                              f"{self.sweep_oct_per_min!r} oct/min")
-        if self.force_asd < 0 or self.amplitude_n < 0 or self.frequency_hz <= 0:
-            raise ConfigError("shaker force_asd and amplitude_n must be >= 0 and frequency_hz > 0")
-        if self.start_s is not None and self.stop_s is not None and self.stop_s <= self.start_s:
-            raise ConfigError(f"shaker stop_s {self.stop_s:g} must be after start_s {self.start_s:g}")
-
-    def active(self, t: np.ndarray) -> np.ndarray:
-        """Whether the shaker runs at times t."""
-        t = np.asarray(t, float)
-        on = np.full(t.shape, self.kind != "off")
-        if self.start_s is not None:
-            on &= t >= self.start_s
-        if self.stop_s is not None:
-            on &= t < self.stop_s
-        return on
-
-    def phase(self) -> str:
-        """A short description of the test while running (what /shaker/phase says), e.g. 'sweep 5-2000 Hz'."""
-        if self.kind == "sweep":
-            return f"sweep {self.sweep_hz[0]:g}-{self.sweep_hz[1]:g} Hz at {self.sweep_oct_per_min:g} oct/min"
-        if self.kind == "sine":
-            return f"sine {self.frequency_hz:g} Hz"
-        if self.kind == "random":
-            band = f" {self.band_hz[0]:g}-{self.band_hz[1]:g} Hz" if self.band_hz else ""
-            return f"random{band}"
-        return "idle"
-
-    def switches(self, duration_s: float) -> list[tuple[float, bool]]:
-        """(time, running) at t = 0 and at every switch on or off within [0, duration_s)."""
-        out = [(0.0, bool(self.active(np.array([0.0]))[0]))]
-        for t in (self.start_s, self.stop_s):
-            if t is not None and 0 < t < duration_s:
-                out.append((float(t), bool(self.active(np.array([t]))[0])))
-        return out
-
-    def highest_frequency_hz(self) -> float:
-        """The highest frequency this excitation puts in (0 when off)."""
-        if self.kind == "sine":
-            return self.frequency_hz
-        if self.kind == "sweep":
-            return self.sweep_hz[1]
-        if self.kind == "random":
-            return self.band_hz[1] if self.band_hz else 0.0
-        return 0.0
-
-    def force(self, t: np.ndarray) -> np.ndarray:
-        """Deterministic force (N) at times t for 'sweep' and 'sine' (zeros otherwise and before start_s)."""
-        tau = np.asarray(t, float) - (self.start_s or 0.0)
-        if self.kind == "sine":
-            out = self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * tau)
-        elif self.kind == "sweep":
-            # Up to the top and back down, with a continuous phase: a controller never jumps from the top
-            # frequency back to the bottom one, and such a jump (a force step and a switched-on 5 Hz sine every
-            # sweep) would kick the rigid-body modes far harder than the sweep itself does.
-            lo, hi = self.sweep_hz
-            rate = self.sweep_oct_per_min / 60.0 * math.log(2.0)  # |d ln f / dt|
-            leg = math.log(hi / lo) / rate
-            up = 2 * np.pi * (hi - lo) / rate  # phase gained on one leg
-            cycles = np.floor(tau / (2 * leg))
-            r = tau - cycles * 2 * leg
-            phase = np.where(r < leg, 2 * np.pi * lo / rate * np.expm1(rate * np.minimum(r, leg)),
-                             up - 2 * np.pi * hi / rate * np.expm1(-rate * np.maximum(r - leg, 0.0)))
-            out = self.amplitude_n * np.sin(phase + cycles * 2 * up)
-        else:
-            return np.zeros_like(tau)
-        return np.where(self.active(t), out, 0.0)
-
-
-@dataclass(frozen=True)
-class Excitation:
-    """Everything that drives the block: ground motion, ambient loads and the shaker."""
-
-    ground: GroundMotion = field(default_factory=GroundMotion)
-    ambient: AmbientLoad = field(default_factory=AmbientLoad)
-    shaker: Shaker = field(default_factory=Shaker)
-
-    @classmethod
-    def none(cls) -> Excitation:
-        """No excitation at all (free response from an initial state, gravity checks)."""
-        return cls(ground=GroundMotion(asd=(0, 0, 0)), ambient=AmbientLoad(force_asd=(0, 0, 0), torque_asd=(0, 0, 0)))
 
 
 @dataclass(frozen=True)
@@ -271,60 +100,6 @@ class SimRecord:
     truth: list[Mode]
     fs: float
     floor: np.ndarray | None = None
-
-
-def _design_anti_alias(fs: float, oversample: int) -> np.ndarray:
-    """Linear-phase low-pass at the internal rate: flat (±0.1 %) to 0.4·fs, ≥ 60 dB down from 0.5·fs."""
-    if oversample == 1:
-        return np.ones(1)
-    n = math.ceil(36 * oversample) | 1
-    return scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65))
-
-
-# A random vibration controller synthesises its drive from spectral lines inside the test profile only, so
-# below the profile's lower edge the force is down by the line leakage, typically 60 dB or more within an
-# octave. A second-order band edge (12 dB/octave) would instead leave a 5 Hz test driving the rigid-body modes
-# at 1.2-2.2 Hz 20-30 dB harder than the ambient does; an 8th-order Butterworth high-pass (48 dB/octave,
-# -3 dB at the edge, -48 dB one octave below) is a conservative stand-in for the controller's edge.
-SHAKER_EDGE_ORDER = 8
-
-
-def _band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int, low_order: int = 0):
-    """Second-order Butterworth band-pass (or low-pass when band[0] == 0) at the internal rate, as SOS, with
-    zero initial state per channel; None for white input or a band reaching beyond the internal Nyquist.
-    `low_order` > 0: a high-pass of that order at band[0] followed by a second-order low-pass at band[1]."""
-    if band is None:
-        return None
-    lo, hi = band
-    nyq = 0.5 * fs_int
-    hi = min(hi, 0.9 * nyq)
-    if lo <= 0:
-        sos = scipy.signal.butter(2, hi, btype="lowpass", fs=fs_int, output="sos")
-    elif lo >= hi:
-        raise ConfigError(f"excitation band {band} lies above the internal Nyquist frequency {nyq:g} Hz")
-    elif low_order:
-        sos = np.vstack([scipy.signal.butter(low_order, lo, btype="highpass", fs=fs_int, output="sos"),
-                         scipy.signal.butter(2, hi, btype="lowpass", fs=fs_int, output="sos")])
-    else:
-        sos = scipy.signal.butter(2, (lo, hi), btype="bandpass", fs=fs_int, output="sos")
-    return sos, np.zeros((sos.shape[0], 2, n_channels))
-
-
-def _tall(x: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """x @ m.T for a tall x (n, k) and a small m (j, k), single-threaded."""
-    return np.einsum("nk,jk->nj", x, m)
-
-
-def _recursions(mu: np.ndarray, drive: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """Modal recursions z[i+1] = mu z[i] + drive[i] (one column per mode) from `state` (updated in place to the
-    state after the last step); returns the state seen by each step, z[0] = the state on entry."""
-    z = np.empty_like(drive)
-    for k, m in enumerate(mu):
-        s, _ = scipy.signal.lfilter([1.0], [1.0, -m], drive[:, k], zi=[m * state[k]])
-        z[0, k] = state[k]
-        z[1:, k] = s[:-1]
-        state[k] = s[-1]
-    return z
 
 
 def auto_settle_s(model: RigidBodyModel, decay: float = 3.0, cap_s: float = 300.0) -> float:
@@ -391,12 +166,12 @@ class Simulator:
 
         self._setup_dynamics(initial_state)
         self._setup_inputs()
-        self._taps = _design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
+        self._taps = design_anti_alias(self.fs, self.oversample) if self.noise.anti_alias else np.ones(1)
         self._delay = (self._taps.size - 1) // 2
         self._gravity = self._gravity_vector()
         self._injector = SensorFaultInjector(self.faults, model.facility.sensor_names, self.fs, self._gravity,
                                              fault_seq)
-        self._floor = _FloorModel(self, floor_seq) if model.facility.floor_sensors else None
+        self._floor = FloorModel(self, floor_seq) if model.facility.floor_sensors else None
         # Internal simulation starts `settle + delay` samples before t = 0; `_next_i` is the next internal index.
         self._next_i = -round(self.settle_s * self.fs_internal) - self._delay
         self._ybuf = np.zeros((0, 3 * n_s))  # internal-rate samples not yet consumed by the FIR
@@ -487,13 +262,13 @@ class Simulator:
         scale = math.sqrt(fs_int / 2.0)  # white ZOH sequence of one-sided PSD S has variance S fs/2
         self._ground_sigma = np.asarray(ex.ground.asd) * scale
         self._ambient_sigma = np.concatenate([ex.ambient.force_asd, ex.ambient.torque_asd]) * scale
-        self._ground_filter = _band_filter(ex.ground.band_hz, fs_int, 3) if any(ex.ground.asd) else None
-        self._ambient_filter = (_band_filter(ex.ambient.band_hz, fs_int, 6)
+        self._ground_filter = band_filter(ex.ground.band_hz, fs_int, 3) if any(ex.ground.asd) else None
+        self._ambient_filter = (band_filter(ex.ambient.band_hz, fs_int, 6)
                                 if any(self._ambient_sigma) else None)
         sh = ex.shaker
         self._shaker_gen = rigid_map(self._shaker_point() - self.model.mass_properties.cg).T @ np.asarray(sh.direction)
         self._shaker_sigma = sh.force_asd * scale if sh.kind == "random" else 0.0
-        self._shaker_filter = (_band_filter(sh.band_hz, fs_int, 1, SHAKER_EDGE_ORDER)
+        self._shaker_filter = (band_filter(sh.band_hz, fs_int, 1, SHAKER_EDGE_ORDER)
                                if sh.kind == "random" else None)
 
     # ---------------------------------------------------------------------------------------------------
@@ -542,11 +317,11 @@ class Simulator:
         # Complex drive of each modal recursion. Products of tall, thin matrices go through einsum, not BLAS:
         # multithreaded BLAS on such shapes is up to 10x slower on a busy machine.
         w = np.empty((n, self._mu.size), complex)
-        w.real = _tall(u, self._beta.real)
-        w.imag = _tall(u, self._beta.imag)
-        z = _recursions(self._mu, w, self._z)
+        w.real = tall(u, self._beta.real)
+        w.imag = tall(u, self._beta.imag)
+        z = recursions(self._mu, w, self._z)
         self._next_i += n
-        block = _tall(z.real, self._out.real) - _tall(z.imag, self._out.imag) + _tall(u_now, self._dy)
+        block = tall(z.real, self._out.real) - tall(z.imag, self._out.imag) + tall(u_now, self._dy)
         floor = None if self._floor is None else self._floor.advance(z, u, u_now)
         return block, floor
 
@@ -627,9 +402,9 @@ class Simulator:
             _, resp = scipy.signal.sosfreqz(filt[0], worN=f, fs=self.fs_internal)
             return np.abs(resp) ** 2
 
-        ground_bg = band_gain(_band_filter(ex.ground.band_hz, self.fs_internal, 3))
-        amb_bg = band_gain(_band_filter(ex.ambient.band_hz, self.fs_internal, 6))
-        sh_bg = (band_gain(_band_filter(ex.shaker.band_hz, self.fs_internal, 1, SHAKER_EDGE_ORDER))
+        ground_bg = band_gain(band_filter(ex.ground.band_hz, self.fs_internal, 3))
+        amb_bg = band_gain(band_filter(ex.ambient.band_hz, self.fs_internal, 6))
+        sh_bg = (band_gain(band_filter(ex.shaker.band_hz, self.fs_internal, 1, SHAKER_EDGE_ORDER))
                  if ex.shaker.kind == "random" else 0)
         _, aa = scipy.signal.freqz(self._taps, worN=f, fs=self.fs_internal)
         aa = aa * np.exp(2j * np.pi * f * self._delay * h)  # delay compensated
@@ -650,81 +425,6 @@ class Simulator:
         return out
 
 
-class _FloorModel:
-    """The floor sensors of a `Simulator`: foundation dynamics driven by the support forces (one-way coupled, see
-    the module docstring), the sensors' own axes, gravity, noise and faults. Streams with its own state."""
-
-    def __init__(self, sim: Simulator, seed: np.random.SeedSequence) -> None:
-        fac = sim.model.facility
-        self.fs = sim.fs
-        self.noise = sim.noise
-        self.rot = np.vstack([s.rotation.T for s in fac.floor_sensors])  # (3 n_f, 3) facility -> sensor axes
-        self.rest = self.rot @ np.array([0.0, 0.0, fac.gravity])
-        noise_seq, fault_seq = seed.spawn(2)
-        self._rng_noise = np.random.default_rng(noise_seq)
-        self._injector = SensorFaultInjector(sim.faults, fac.floor_sensor_names, sim.fs, self.rest, fault_seq)
-        self.foundation = fac.foundation
-        if self.foundation is not None:
-            self._setup(sim)
-
-    def _setup(self, sim: Simulator) -> None:
-        """Exact ZOH rows of the foundation in the augmented system (block x, foundation x_f, inputs u), and its
-        per-axis modal basis (eigenvectors [1, λ] of each axis' 2x2 system, so equal axes never mix)."""
-        fd, m = self.foundation, sim.model
-        a, b, h = sim._aug_inputs
-        kt = np.hstack([m.K[:3], m.C[:3]])  # (3, 12): force into the foundation from the block state
-        a_f = np.block([[np.zeros((3, 3)), np.eye(3)], [-np.diag(fd.stiffness), -np.diag(fd.damping)]]) / np.r_[
-            np.ones(3), np.full(3, fd.mass)][:, None]
-        b_f = np.vstack([np.zeros((3, 3)), np.eye(3) / fd.mass])
-        n_u = b.shape[1]
-        aug = np.zeros((18 + n_u, 18 + n_u))
-        aug[:12, :12] = a * h
-        aug[:12, 18:] = b * h
-        aug[12:18, :12] = b_f @ kt * h
-        aug[12:18, 12:18] = a_f * h
-        phi = scipy.linalg.expm(aug)
-        w = np.sqrt(fd.stiffness / fd.mass)
-        lam = -fd.damping_ratio * w + 1j * w * np.sqrt(1.0 - fd.damping_ratio ** 2)
-        vec = np.zeros((6, 6), complex)
-        for ax in range(3):
-            vec[ax, 2 * ax] = vec[ax, 2 * ax + 1] = 1.0
-            vec[3 + ax, 2 * ax], vec[3 + ax, 2 * ax + 1] = lam[ax], np.conj(lam[ax])
-        vinv = np.linalg.inv(vec)[0::2]  # rows of the kept (+iω) modes
-        self._mu = np.exp(lam * h)
-        self._from_state = vinv @ phi[12:18, :12]  # (3, 12) modal drive per real block state
-        self._from_input = vinv @ phi[12:18, 18:]  # (3, n_u) modal drive per held input
-        self._out = (np.hstack([np.diag(fd.stiffness), np.diag(fd.damping)]) / fd.mass) @ vec[:, 0::2] * 2.0
-        self._force = kt / fd.mass  # (3, 12)
-        self._state_out = sim._state_out
-        self._y = np.zeros(3, complex)
-
-    def advance(self, z: np.ndarray, u: np.ndarray, u_now: np.ndarray) -> np.ndarray:
-        """Floor accelerations at the floor sensors (n, 3 n_f), sensor axes, for internal steps whose block modal
-        states are z (n, modes), held inputs u and step-start inputs u_now (n, 9)."""
-        acc = u_now[:, :3].copy()  # the ground
-        if self.foundation is not None:
-            so = self._state_out
-            x = _tall(z.real, so.real) - _tall(z.imag, so.imag)  # (n, 12) real block state
-            drive = np.empty((x.shape[0], 3), complex)
-            drive.real = _tall(x, self._from_state.real) + _tall(u, self._from_input.real)
-            drive.imag = _tall(x, self._from_state.imag) + _tall(u, self._from_input.imag)
-            y = _recursions(self._mu, drive, self._y)
-            acc += _tall(x, self._force) - (_tall(y.real, self._out.real) - _tall(y.imag, self._out.imag))
-        return _tall(acc, self.rot)
-
-    def outputs(self, t: np.ndarray, dyn: np.ndarray) -> tuple[np.ndarray, tuple[SensorMessages, ...] | None]:
-        """Specific force of the floor sensors at output times t from the filtered accelerations `dyn`: gravity,
-        noise, faults and ADC resolution, as for the block sensors."""
-        data = dyn + self.rest
-        if self.noise.asd > 0:
-            data = data + self._rng_noise.standard_normal(data.shape) * (self.noise.asd * math.sqrt(self.fs / 2))
-        if self._injector.active:
-            return self._injector.apply(t, data, self.noise.resolution)
-        if self.noise.resolution > 0:
-            data = np.round(data / self.noise.resolution) * self.noise.resolution
-        return data, None
-
-
 def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excitation: Excitation | None = None,
              noise: SensorNoise | None = None, seed: int = 0, **kwargs) -> SimRecord:
     """Simulate a whole record in memory (tests, short runs); keyword arguments go to `Simulator`."""
@@ -739,5 +439,4 @@ def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excita
     return SimRecord(t=t, data=data, truth=sim.truth, fs=sim.fs, floor=floor)
 
 
-__all__ = ["MICRO_G", "AmbientLoad", "Excitation", "GroundMotion", "SensorNoise", "Shaker", "SimChunk",
-           "SimRecord", "Simulator", "auto_settle_s", "simulate"]
+__all__ = ["MICRO_G", "SensorNoise", "SimChunk", "SimRecord", "Simulator", "auto_settle_s", "simulate"]
