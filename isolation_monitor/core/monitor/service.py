@@ -20,9 +20,11 @@ from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
-from .diagnosis import Diagnoser, Diagnosis, DiagnosisConfig, Localiser
+from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .diagnoser import Diagnoser, DiagnosisConfig
+from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
+from .localise import Localiser
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
@@ -209,7 +211,7 @@ class MonitorService:
         self.model = model
         self.thresholds = thresholds or Thresholds()
         self.history = history
-        ref = Reference.from_model(model)
+        ref = PredictedModes.from_model(model)
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
         self._localiser = localiser
@@ -225,7 +227,8 @@ class MonitorService:
             self.diagnoser = None
             return
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
-        self.diagnoser = Diagnoser(self.model, config, self._localiser)
+        # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
+        self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
 
     def restore(self) -> int:
         """Resume the diagnosis from the history; how many stored windows were replayed (HistoryError when the
@@ -259,6 +262,8 @@ class MonitorService:
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
         diagnosis = None
         if self.diagnoser is not None:
+            if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
+                self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
             diagnosis = self.diagnoser.update(window)
             assessment = with_diagnosis(assessment, diagnosis)
         self.effectiveness.update(window)
