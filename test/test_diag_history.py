@@ -69,3 +69,42 @@ def test_a_file_that_is_not_a_database_is_refused(tmp_path):
     p.write_bytes(b"this is not sqlite" * 100)
     with pytest.raises(HistoryError, match="cannot use"):
         History(p, "alpha")
+
+
+def test_a_history_of_schema_1_is_converted_and_a_newer_one_refused(tmp_path, model):
+    import json
+    import sqlite3
+
+    path = tmp_path / "v1.sqlite"
+    db = sqlite3.connect(path)  # the layout and compact rows version 1 wrote
+    db.executescript("""
+        CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+        CREATE TABLE windows (id INTEGER PRIMARY KEY, start_s REAL NOT NULL, end_s REAL NOT NULL,
+            modes TEXT NOT NULL, quality TEXT NOT NULL, tags TEXT NOT NULL);
+        CREATE INDEX windows_end ON windows (end_s);
+        CREATE TABLE diagnoses (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, kind TEXT NOT NULL,
+            level TEXT NOT NULL, message TEXT NOT NULL, json TEXT NOT NULL);""")
+    modes = [{"f": 1.25, "fs": 0.002, "z": 0.04, "zs": None, "mpc": 0.99, "shape": [1, 0, 0, 0, 0, 0]}]
+    quality = {"channels": [{"sensor": "A1", "used": True, "reason": "", "residual": 0.01, "gaps": 0.0}],
+               "n": 15000, "fs": 25.0, "afs": 12.5, "gaps": 0, "rms": None, "observable": True, "cond": 3.0,
+               "notes": []}
+    with db:
+        db.executemany("INSERT INTO meta VALUES (?, ?)", [("schema", "1"), ("facility", model.facility.name)])
+        db.execute("INSERT INTO windows (start_s, end_s, modes, quality, tags) VALUES (0, 600, ?, ?, ?)",
+                   (json.dumps(modes), json.dumps(quality), json.dumps(["shaker_running"])))
+        db.execute("INSERT INTO diagnoses (time_s, kind, level, message, json) VALUES (600, 'none', 'OK', 'x', ?)",
+                   (json.dumps({"kind": "none"}),))
+    db.close()
+    with History(path, model.facility.name) as h:
+        (w,) = h.windows()
+        assert (w.start_s, w.end_s, w.tags) == (0.0, 600.0, ("shaker_running",)) and len(h) == 1
+        assert w.modes[0].frequency_std_hz == 0.002 and np.isnan(w.modes[0].damping_std)
+        assert w.quality.channels[0].residual_ratio == 0.01 and h.diagnoses() == [{"kind": "none"}]
+        h.add(w)
+    with History(path, model.facility.name) as h:  # converted once: now a schema-2 file
+        assert len(h) == 2 and h.documents()[0]["schema_version"] == 2
+    with sqlite3.connect(path) as db:
+        db.execute("UPDATE meta SET value = '3' WHERE key = 'schema'")
+    db.close()
+    with pytest.raises(HistoryError, match="history schema 3, this version reads 2"):
+        History(path, model.facility.name)

@@ -10,6 +10,7 @@ from isolation_monitor.core.oma.align import SensorChunk
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.oma.shaker import RUNNING_TAG
 from isolation_monitor.core.oma.stream import WindowStream
+from isolation_monitor.core.oma.worker import single_threaded_blas
 from isolation_monitor.core.sim.simulate import simulate
 
 FS = 20.0
@@ -48,7 +49,8 @@ def key(windows):
 
 
 def test_same_rows_give_the_same_windows_whatever_the_chunking(model, record):
-    direct = ModalPipeline(model, FS, CONFIG).push(record.t, record.data)
+    with single_threaded_blas():  # as the stream's worker runs it
+        direct = ModalPipeline(model, FS, CONFIG).push(record.t, record.data)
     n = record.t.size
     rng = np.random.default_rng(0)
     bag_like = run(WindowStream(model, FS, CONFIG, max_pending=4, max_delay_s=3.0),

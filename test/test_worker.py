@@ -8,7 +8,7 @@ import pytest
 
 from isolation_monitor.core.errors import DataError, IsolationMonitorError
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.oma.worker import PipelineWorker
+from isolation_monitor.core.oma.worker import PipelineWorker, single_threaded_blas
 from isolation_monitor.core.sim.simulate import simulate
 
 FS = 20.0
@@ -30,7 +30,8 @@ def chunks(record, n=7):
 
 @pytest.mark.parametrize("kind", ["thread", "process"])
 def test_worker_gives_the_windows_of_a_direct_push(model, record, kind):
-    direct = ModalPipeline(model, FS, CONFIG).push(record.t, record.data)
+    with single_threaded_blas():  # as the worker runs it: OpenBLAS threads sum in another order
+        direct = ModalPipeline(model, FS, CONFIG).push(record.t, record.data)
     worker = PipelineWorker(model, FS, CONFIG, kind=kind, max_pending=2)
     try:
         got = []

@@ -162,8 +162,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             try:
                 for window in windows(bag, stream, offset_ns=result.offset_ns, on_progress=count):
                     graded = service.grade(window)
-                    if graded.persist_error:
-                        tqdm.write(f"isolation-monitor analyze: warning: {graded.persist_error}", file=sys.stderr)
+                    for note in graded.notes:
+                        tqdm.write(f"isolation-monitor analyze: warning: {note}", file=sys.stderr)
                     result.keep(graded)
                     if on_window is not None:
                         on_window(graded)

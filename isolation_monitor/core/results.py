@@ -83,6 +83,7 @@ class WindowResult:
     harmonics_hz: tuple[float, ...] = ()  # harmonic components found and kept out of the mode list
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
     isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded
+    step_s: float | None = None  # the stream's window step, window_s x (1 - overlap) (diagnosis calibration), s
 
 
 @dataclass(frozen=True)

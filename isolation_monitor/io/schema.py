@@ -55,7 +55,8 @@ def window_to_dict(window: WindowResult, sensor_map: np.ndarray | None = None, *
         modes.append(mode)
     doc: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION, "start_s": float(window.start_s), "end_s": float(window.end_s),
-        "tags": list(window.tags), "harmonics_hz": [float(h) for h in window.harmonics_hz], "modes": modes,
+        "step_s": None if window.step_s is None else float(window.step_s), "tags": list(window.tags),
+        "harmonics_hz": [float(h) for h in window.harmonics_hz], "modes": modes,
         "quality": {
             "channels": [{"sensor": c.sensor, "used": c.used, "reason": c.reason,
                           "residual_ratio": _num(c.residual_ratio), "gap_fraction": float(c.gap_fraction)}
@@ -97,7 +98,8 @@ def window_from_dict(doc: dict[str, Any]) -> tuple[WindowResult, np.ndarray | No
         window = WindowResult(start_s=float(doc["start_s"]), end_s=float(doc["end_s"]), modes=modes,
                               quality=quality, harmonics_hz=tuple(float(h) for h in doc.get("harmonics_hz", ())),
                               tags=tuple(doc.get("tags", ())),
-                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso))
+                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso),
+                              step_s=None if doc.get("step_s") is None else float(doc["step_s"]))
         if shapes is None:
             return window, None
         width = len(shapes[0])

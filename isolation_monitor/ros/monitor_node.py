@@ -184,8 +184,8 @@ class DeviationMonitorNode(ShellNode):
         except IsolationMonitorError as exc:
             self.get_logger().error(f"ignoring window: {exc}")
             return
-        if graded.persist_error:
-            self.get_logger().error(graded.persist_error)
+        for note in graded.notes:
+            self.get_logger().warning(note)
         self.windows += 1
         self.diagnosis = graded.diagnosis
         self._last_window = self.get_clock().now()

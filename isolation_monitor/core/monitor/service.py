@@ -58,14 +58,13 @@ class HistoryRecord:
 @dataclass(frozen=True)
 class Graded:
     """One graded window: the assessment with every status (modes, sensors, diagnosis, effectiveness, isolation,
-    in publication order), the diagnosis (None when not diagnosed), and what was (or, `persist_error`, was not)
-    stored in the history."""
+    in publication order), the diagnosis (None when not diagnosed), and what was stored in the history."""
 
     window: WindowResult
     assessment: Assessment
     diagnosis: Diagnosis | None
     record: HistoryRecord
-    persist_error: str | None = None
+    notes: tuple[str, ...] = ()  # one-line reports for the driver's log: not stored, diagnosis recalibrated
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -257,6 +256,7 @@ class MonitorService:
         3·n_sensors): the identified shapes at the sensors if already known (default: from the model's map).
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
+        notes = self._follow_step(window.step_s)
         diagnosis = None
         if self.diagnoser is not None:
             diagnosis = self.diagnoser.update(window)
@@ -265,15 +265,28 @@ class MonitorService:
         assessment = replace(assessment, statuses=self.effectiveness.apply(assessment.statuses,
                                                                            self.reference.hardware_id))
         record = HistoryRecord(window, diagnosis)
-        error = None
         if self.history is not None:
             try:
                 self.history.add(record.window, record.diagnosis)
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
-                error = f"window not stored in the history: {exc}"
+                notes.append(f"window not stored in the history: {exc}")
         self.windows += 1
         self.statuses = assessment.statuses
-        return Graded(window, assessment, diagnosis, record, error)
+        return Graded(window, assessment, diagnosis, record, tuple(notes))
+
+    def _follow_step(self, step_s: float | None) -> list[str]:
+        """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
+        it is known and differs (a node told nothing of the identifier's window_s and overlap)."""
+        d = self.diagnoser
+        if d is None or step_s is None or not step_s > 0 or step_s == d.config.trend.window_step_s:
+            return []
+        self.set_diagnosis(replace(d.config, trend=replace(d.config.trend, window_step_s=float(step_s))))
+        note = f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"
+        try:
+            n = self.restore()
+        except IsolationMonitorError as exc:
+            return [f"{note}; it starts afresh: {exc}"]
+        return [f"{note}; resumed from {n} stored windows" if self.history is not None else note]
 
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness

@@ -71,6 +71,7 @@ class WindowStream:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
+        self.step_s = self.config.window_s * (1.0 - self.config.overlap)  # between window starts
         self.kind = kind
         self.n_sensors = len(model.facility.all_sensors)  # block sensors, then floor sensors
         self.max_delay_s = float(max_delay_s)
@@ -160,7 +161,7 @@ class WindowStream:
             with self._shaker_lock:
                 tags = self._shaker.tags(w.start_s, w.end_s)
                 keep = self._shaker.keep(tags)
-            w = replace(w, tags=(*w.tags, *tags))
+            w = replace(w, tags=(*w.tags, *tags), step_s=self.step_s)
             self._windows += 1
             if keep:
                 yield w

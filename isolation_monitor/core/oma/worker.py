@@ -66,21 +66,13 @@ def single_threaded_blas() -> Iterator[None]:
 
 def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:
     """Worker body: push rows until None arrives. A user-data error is reported and the next rows are still
-    identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done')."""
+    identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done').
+    OpenBLAS runs on one thread meanwhile, whichever driver runs the worker: faster on few cores, and its threads
+    sum in another order, which changes the identified values in their last digits."""
     pipeline = ModalPipeline(model, fs, config)
     try:
-        while (item := inbox.get()) is not None:
-            if item == _RESET:
-                pipeline = ModalPipeline(model, fs, config)
-                outbox.put(("done", 0))
-                continue
-            t, data = item
-            try:
-                for window in pipeline.push(t, data):
-                    outbox.put(("window", window))
-            except IsolationMonitorError as exc:
-                outbox.put(("error", exc))
-            outbox.put(("done", len(t)))
+        with single_threaded_blas():
+            _serve(model, fs, config, inbox, outbox, pipeline)
     except BaseException as exc:  # a bug: hand it to the caller, which raises or reports it
         if spawned:
             try:
@@ -89,6 +81,22 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
                 exc = RuntimeError(repr(exc))
         outbox.put(("fatal", exc))
     outbox.put(("end", None))
+
+
+def _serve(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any,
+           pipeline: ModalPipeline) -> None:
+    while (item := inbox.get()) is not None:
+        if item == _RESET:
+            pipeline = ModalPipeline(model, fs, config)
+            outbox.put(("done", 0))
+            continue
+        t, data = item
+        try:
+            for window in pipeline.push(t, data):
+                outbox.put(("window", window))
+        except IsolationMonitorError as exc:
+            outbox.put(("error", exc))
+        outbox.put(("done", len(t)))
 
 
 class PipelineWorker:
