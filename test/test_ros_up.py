@@ -6,7 +6,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+import threading
 
 import pytest
 
@@ -17,11 +17,20 @@ def test_up_simulated_shows_statuses_and_stops_on_sigint():
     cmd = [sys.executable, "-m", "isolation_monitor.cli", "up", "--simulate", "--speed", "10", "--rate", "20",
            "--window", "240", "--use-sim-time"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
+    seen: list[str] = []
     try:
-        time.sleep(8.0)
-        assert proc.poll() is None, proc.communicate()[0]
+        # until the statuses show (a fixed sleep was too short on a loaded machine), at most 60 s
+        timer = threading.Timer(60.0, proc.send_signal, (signal.SIGINT,))
+        timer.start()
+        for line in proc.stdout:
+            seen.append(line)
+            if "isolation_monitor: identifier" in "".join(seen[-40:]) and "mode 1 (pitch)" in "".join(seen[-40:]):
+                break
+        timer.cancel()
+        assert proc.poll() is None, "".join(seen) + proc.communicate()[0]
         proc.send_signal(signal.SIGINT)
-        out, _ = proc.communicate(timeout=20)
+        rest, _ = proc.communicate(timeout=20)
+        out = "".join(seen) + rest
     finally:
         if proc.poll() is None:
             proc.kill()
