@@ -18,6 +18,8 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
+from rclpy.time import Time
+from rclpy.timer import Timer
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.errors import IsolationMonitorError
@@ -95,16 +97,15 @@ class DeviationMonitorNode(ShellNode):
         super().__init__(name or self.DEFAULT_NAME, **kwargs)
         values = self.param_values()
         self._isolation_ok: bool | None = None
-        self._last_window = None  # node-clock time of the last window
+        self._last_window: Time | None = None  # node-clock time of the last window
         self._fresh = False
         self.windows = 0
         self.diagnosis: Diagnosis | None = None  # the latest
         self._history_path = values["history_file"]
         self._diag_pub = self.create_publisher(DiagnosticArray, values["diagnostics_topic"], DIAGNOSTICS_QOS)
         self._ok_pub = self.create_publisher(Bool, values["isolation_ok_topic"], LATCHED_QOS)
-        self._timer = None
-        self.service: MonitorService | None = None
-        self.apply(values, set(values))
+        self._timer: Timer | None = None
+        self.apply(values, set(values))  # creates self.service
         self.create_subscription(String, values["window_topic"], self._on_window, LATCHED_QOS)
         self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS)
 
@@ -121,7 +122,7 @@ class DeviationMonitorNode(ShellNode):
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
         diagnosis = diagnosis_config(values["diagnosis_reference"], false_alarm_days=values["false_alarm_days"])
-        starting = self.service is None
+        starting = not hasattr(self, "service")
         if starting or "facility_file" in changed:
             model = RigidBodyModel.from_facility(facility_from_param(values["facility_file"]))
             self.service = MonitorService(model, thresholds_from(values), diagnosis, self._history(model, starting),
