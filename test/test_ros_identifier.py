@@ -111,3 +111,39 @@ def test_identifier_status_checks_the_stamp_rate(stamp_rate, warned):
         assert float(st.values["A1 stamp rate (Hz)"]) == pytest.approx(stamp_rate, rel=1e-3)
         assert ("stamps say" in st.message) is warned
         assert (st.level == 1) is warned
+
+
+def test_a_gap_longer_than_a_window_restarts_identification():
+    """Data, an hour of silence, data: windows on both sides, none spanning the gap (the callbacks are called
+    directly: no DDS timing)."""
+    import time
+
+    from isolation_monitor.ros.common import init_context
+    from isolation_monitor.ros.identifier_node import ModalIdentifierNode
+
+    sensors = load_facility(default_facility_path()).sensors
+    params = {"rate_hz": RATE, "window_s": WINDOW, "overlap": 0.0, "worker": "thread", "pump_period_s": 3600.0}
+    ctx = init_context(["gap"])
+    node = ModalIdentifierNode("identifier_gap_test", context=ctx,
+                               parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    try:
+        rng = np.random.default_rng(3)
+        encoders = [ImuEncoder(s.name) for s in sensors]
+        n = int(RATE * WINDOW) + 40
+        for t0 in (100.0, 3700.0):
+            for k in range(0, n, 10):  # 0.5 s per pump
+                t = t0 + (k + np.arange(10)) / RATE
+                for i, enc in enumerate(encoders):
+                    node._raw[i].extend(enc.encode_many(t, rng.normal(0, 1e-4, (10, 3)) + np.array([0, 0, 9.80665])))
+                node._pump_once()
+        deadline = time.monotonic() + 30.0
+        while node.window_count < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+            node._pump_once()
+        assert [w.start_s for w in node.windows] == pytest.approx([100.0, 3700.0])
+        assert node.stream.counts.gaps == 1 and node.dropped_rows == 0
+        assert all(w.quality.gaps == 0 for w in node.windows)
+    finally:
+        node.close()
+        node.destroy_node()
+        ctx.try_shutdown()
