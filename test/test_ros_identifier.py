@@ -50,7 +50,9 @@ def test_windows_are_tagged_and_the_policy_applies():
         assert "shaker_running" not in first.tags and "shaker_running" in second.tags
         assert suite.wait_until(lambda: probe.identified_count >= 1, 5.0)
         assert probe.identified_count == 1  # the running window was not published
-        assert sum(node.received) == 4 * (2 * n + 40) and node.dropped_rows == 0
+        # the window can be done before the pump has counted the last messages: wait for them
+        assert suite.wait_until(lambda: sum(node.received) == 4 * (2 * n + 40), 10.0), node.received
+        assert node.dropped_rows == 0
 
         for name, value in (("shaker_policy", "sometimes"), ("pump_period_s", 0.0), ("max_backlog_s", -5.0)):
             res = node.set_parameters([Parameter(name, value=value)])[0]
