@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
@@ -18,22 +17,24 @@ def test_up_simulated_shows_statuses_and_stops_on_sigint():
     cmd = [sys.executable, "-m", "isolation_monitor.cli", "up", "--simulate", "--speed", "10", "--rate", "20",
            "--window", "240", "--use-sim-time"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
-    reader.start()
+    seen: list[str] = []
     try:
-        deadline = time.monotonic() + 40.0  # start-up (imports, the diagnosis' hypotheses) is slow on a busy machine
-        while time.monotonic() < deadline and not any("isolation_monitor: mode 1 (pitch)" in s for s in lines):
-            assert proc.poll() is None, "".join(lines)
-            time.sleep(0.2)
+        # until the statuses show (a fixed sleep was too short on a loaded machine), at most 60 s
+        timer = threading.Timer(60.0, proc.send_signal, (signal.SIGINT,))
+        timer.start()
+        for line in proc.stdout:
+            seen.append(line)
+            if "isolation_monitor: identifier" in "".join(seen[-40:]) and "mode 1 (pitch)" in "".join(seen[-40:]):
+                break
+        timer.cancel()
+        assert proc.poll() is None, "".join(seen) + proc.communicate()[0]
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=20)
-        reader.join(timeout=5)
+        rest, _ = proc.communicate(timeout=20)
+        out = "".join(seen) + rest
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    out = "".join(lines)
     assert proc.returncode == 0, out
     assert "Traceback" not in out, out
     assert "isolation_monitor: isolation" in out and "isolation_monitor: mode 1 (pitch)" in out

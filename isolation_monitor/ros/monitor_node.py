@@ -27,6 +27,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.time import Time
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -224,7 +225,7 @@ class DeviationMonitorNode(ShellNode):
     def configure(self, values: Mapping[str, Any]) -> None:
         self._ending = None
         self._fresh = False
-        self._last_window = None  # node-clock time of the last window
+        self._last_window: Time | None = None  # node-clock time of the last window
         self._last_key: tuple[float, float] | None = None
         self._redelivered: tuple[float, float] | None = None
         self._simulated = False
@@ -332,8 +333,8 @@ class DeviationMonitorNode(ShellNode):
             self.get_logger().error(f"ignoring window: {exc}")
             return
         self._last_key = key
-        if graded.persist_error:
-            self.get_logger().error(graded.persist_error)
+        for note in graded.notes:
+            self.get_logger().warning(note)
         self._simulated = self._simulated or SIMULATED_TAG in window.tags
         self.windows += 1
         self.diagnosis = graded.diagnosis

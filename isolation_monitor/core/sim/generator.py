@@ -35,7 +35,8 @@ from ..errors import ConfigError
 from ..model.facility import Facility
 from ..model.rigid_body import Mode, RigidBodyModel, rigid_map
 from ..model.validate import facility_from_mapping
-from .simulate import AmbientLoad, Excitation, GroundMotion, SensorNoise, SimRecord, Simulator, simulate
+from .excitation import AmbientLoad, Excitation, GroundMotion
+from .simulate import SensorNoise, SimRecord, Simulator, simulate
 
 KINDS = ("random", "heavy_damping", "close_pair", "close_damped", "three_sensors", "rotated_sensors")
 _KIND_WEIGHTS = (0.4, 0.15, 0.15, 0.1, 0.1, 0.1)  # when no kind is forced
