@@ -1,4 +1,5 @@
 # Parameters of the isolation_monitor nodes: every parameter, its default, its range and its meaning (SI units).
+# Written by `python -m isolation_monitor.ros.paramfile` from the nodes' declarations.
 # Use with `isolation-monitor up --params FILE`, `ros2 run isolation_monitor NODE --ros-args --params-file FILE`,
 # the launch file (launch/isolation_monitor.launch.py), or bringup(params_file=FILE).
 # Keys are `/**/<node name>`: they apply in any namespace (a plain `<node name>:` key would only match a node in
@@ -12,11 +13,11 @@
   ros__parameters:
     # facility YAML file; empty: the bundled 350 t reference facility
     facility_file: ""
-    # follow /clock instead of the system clock (every node; the simulator paces on the wall clock regardless
-    # and is the clock source when its publish_clock is true)
+    # follow /clock instead of the system clock (every node; the simulator paces on the wall clock regardless and is
+    # the clock source when its publish_clock is true)
     use_sim_time: false
-    # configure and activate at start-up (false: wait for a lifecycle manager or launch file to drive the
-    # transitions) (read-only)
+    # configure and activate at start-up (false: wait for a lifecycle manager or launch file to drive the transitions)
+    # (read-only)
     autostart: true
 
 /**/rigid_body_model:
@@ -48,10 +49,11 @@
     reader_buffer_s: 2.0
     # where identification runs: 'process' (own CPU, no GIL sharing) or 'thread' (read-only)
     worker: "process"
-    # how often received samples are taken, decoded, aligned and handed on, s (at most reader_buffer_s / 4) [0.01, 15]
+    # how often received samples are taken, decoded, aligned and handed on, s (at most reader_buffer_s / 4 unless
+    # qos_depth is set) [0.01, 3600]
     pump_period_s: 0.1
-    # rows arriving while this much data waits for identification are dropped and counted (the worker cannot keep up), s
-    # [1, 86400]
+    # rows arriving while this much data waits for identification are dropped and counted (the worker cannot keep up),
+    # s [1, 1e+06]
     max_backlog_s: 120.0
     # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s [0.1, 3600]
     silence_timeout_s: 2.0
@@ -122,8 +124,8 @@
     accept_simulated: false
     # hardware_id of the statuses; empty: the facility name
     hardware_id: ""
-    # what the diagnosis compares with: 'baseline' (learnt from the first 6 h of windows, for continuous monitoring) or
-    # 'model' (the model itself: a validated model, simulation)
+    # what the diagnosis compares with: 'baseline' (learnt from the first 6 h of windows, for continuous monitoring)
+    # or 'model' (the model itself: a validated model, simulation)
     diagnosis_reference: "baseline"
     # the diagnosis' alarm limits allow one false alarm per this many days of windows, days [0.001, 1e+06]
     false_alarm_days: 365.0

@@ -35,6 +35,7 @@ from isolation_monitor.ros.common import init_context
 from isolation_monitor.ros.convert import table_to_msg
 from isolation_monitor.ros.identifier_node import ModalIdentifierNode
 from isolation_monitor.ros.monitor_node import DeviationMonitorNode
+from isolation_monitor.topics import absolute
 
 BAGS = share_dir() / "bags"
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"
@@ -48,6 +49,7 @@ def nodes(*specs: tuple[type, str, dict]) -> Iterator[list]:
     try:
         for cls, name, params in specs:
             made.append(cls(name, context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
+            made[-1].start()  # configure and activate (managed nodes)
         yield made
     finally:
         for node in made:
@@ -66,7 +68,9 @@ def offline(bag: Path, model: RigidBodyModel, config: PipelineConfig, history: P
 
 
 def monitor_params(facility: Path, history: Path) -> dict:
-    return {"facility_file": str(facility), "diagnosis_reference": "model", "history_file": str(history)}
+    # fed windows only, no identifier status: sensor data not watched, so the interlock is the grading's verdict
+    return {"facility_file": str(facility), "diagnosis_reference": "model", "history_file": str(history),
+            "input_timeout_s": 0.0}
 
 
 def grade_live(monitor: DeviationMonitorNode, model: RigidBodyModel, texts: Sequence[str]) -> list[tuple]:
@@ -122,30 +126,32 @@ def raw_messages(bag: Path, topics: Sequence[str]) -> list[tuple[int, int, bytes
 
 
 def test_the_same_samples_through_the_live_chain_and_analyze_give_the_same_windows_and_grading(tmp_path):
-    """Raw Imu messages into modal_identifier's reception in 0.1 s batches (as DDS hands them over), its pump,
-    its window JSON into the deviation_monitor; against `analyze` of the same bag."""
+    """Raw Imu messages into modal_identifier's reception in 0.1 s batches (as its pump takes them from DDS), its
+    window JSON into the deviation_monitor; against `analyze` of the same bag."""
     bag = BAGS / "degraded_S07.mcap"
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     graded = offline(bag, model, PipelineConfig(), tmp_path / "offline.sqlite")
     ident = {"rate_hz": 25.0, "window_s": 600.0, "overlap": 0.5, "worker": "thread", "pump_period_s": 3600.0,
-             "max_backlog_s": 1e6}  # the test pumps; no row is dropped however fast it feeds
+             "qos_depth": 10, "max_backlog_s": 1e6}  # the test pumps; no row is dropped however fast it feeds
     specs = [(ModalIdentifierNode, "live_offline_identifier", ident),
              (DeviationMonitorNode, "live_offline_monitor", monitor_params(default_facility_path(),
                                                                            tmp_path / "live.sqlite"))]
     with nodes(*specs) as (identifier, monitor):
-        messages = raw_messages(bag, [s.topic for s in model.facility.all_sensors])
+        messages = raw_messages(bag, [absolute(s.topic) for s in model.facility.all_sensors])
         step = 100_000_000  # 0.1 s of bag time per pump
         t_end = messages[0][1] + step
+        batches: list[list[bytes]] = [[] for _ in model.facility.all_sensors]
         for sensor, t, raw in messages:
             if t >= t_end:
-                identifier._pump_once()
+                identifier.ingest(batches)
+                batches = [[] for _ in batches]
                 t_end += step
-            identifier._raw[sensor].append(raw)
-        identifier._pump_once()
+            batches[sensor].append(raw)
+        identifier.ingest(batches)
         deadline = time.monotonic() + 120.0  # waiting for the worker thread to finish, not comparing timing
         while identifier.stream.counts.pending_rows and time.monotonic() < deadline:
             time.sleep(0.05)
-            identifier._pump_once()
+            identifier.ingest([])
         assert not identifier.errors
         windows = list(identifier.windows)
         # The live aligner releases a row once 1 s newer data arrived (offline: at the end of the bag), so a

@@ -124,10 +124,12 @@ def test_a_gap_longer_than_a_window_restarts_identification():
     from isolation_monitor.ros.identifier_node import ModalIdentifierNode
 
     sensors = load_facility(default_facility_path()).sensors
-    params = {"rate_hz": RATE, "window_s": WINDOW, "overlap": 0.0, "worker": "thread", "pump_period_s": 3600.0}
+    params = {"rate_hz": RATE, "window_s": WINDOW, "overlap": 0.0, "worker": "thread", "pump_period_s": 3600.0,
+              "qos_depth": 10}  # the test pumps
     ctx = init_context(["gap"])
     node = ModalIdentifierNode("identifier_gap_test", context=ctx,
                                parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    node.start()
     try:
         rng = np.random.default_rng(3)
         encoders = [ImuEncoder(s.name) for s in sensors]
@@ -135,13 +137,12 @@ def test_a_gap_longer_than_a_window_restarts_identification():
         for t0 in (100.0, 3700.0):
             for k in range(0, n, 10):  # 0.5 s per pump
                 t = t0 + (k + np.arange(10)) / RATE
-                for i, enc in enumerate(encoders):
-                    node._raw[i].extend(enc.encode_many(t, rng.normal(0, 1e-4, (10, 3)) + np.array([0, 0, 9.80665])))
-                node._pump_once()
+                node.ingest([enc.encode_many(t, rng.normal(0, 1e-4, (10, 3)) + np.array([0, 0, 9.80665]))
+                             for enc in encoders])
         deadline = time.monotonic() + 30.0
         while node.window_count < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
-            node._pump_once()
+            node.ingest([])
         assert [w.start_s for w in node.windows] == pytest.approx([100.0, 3700.0])
         assert node.stream.counts.gaps == 1 and node.dropped_rows == 0
         assert all(w.quality.gaps == 0 for w in node.windows)

@@ -10,29 +10,19 @@ from rclpy.parameter import Parameter
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.ros.model_node import RigidBodyModelNode
-from isolation_monitor.ros.monitor_node import DeviationMonitorNode
+from isolation_monitor.ros.paramfile import node_classes, render
 
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "config" / "isolation_monitor.params.yaml"
 
 
-def node_classes():
-    from isolation_monitor.ros.identifier_node import ModalIdentifierNode
-    from isolation_monitor.ros.simulator_node import SimulatorNode
-
-    return (RigidBodyModelNode, ModalIdentifierNode, DeviationMonitorNode, SimulatorNode)
-
-
-def test_every_parameter_is_in_the_file_with_its_meaning():
+def test_the_shipped_file_is_written_from_the_declarations():
+    """Every parameter, with its default, range and meaning; regenerate with `python -m
+    isolation_monitor.ros.paramfile > config/isolation_monitor.params.yaml`."""
+    assert PARAMS_FILE.read_text() == render()
     doc = yaml.safe_load(PARAMS_FILE.read_text())
-    text = PARAMS_FILE.read_text()
-    shared = set(doc["/**"]["ros__parameters"])
     for cls in node_classes():
-        in_file = set(doc[f"/**/{cls.DEFAULT_NAME}"]["ros__parameters"]) | shared
-        for spec in cls.PARAMS:
-            listed = spec.name in in_file or f"# {spec.name}:" in text  # typed lists are shown commented out
-            assert listed, f"{cls.DEFAULT_NAME}.{spec.name} missing from {PARAMS_FILE.name}"
-            assert spec.description.split(",")[0][:40] in text.replace("\n    # ", " "), spec.name
+        listed = set(doc[f"/**/{cls.DEFAULT_NAME}"]["ros__parameters"]) | set(doc["/**"]["ros__parameters"])
+        assert {s.name for s in cls.PARAMS if not isinstance(s.default, Parameter.Type)} <= listed, cls
 
 
 def test_parameter_file_loads_and_applies(tmp_path):

@@ -24,7 +24,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -107,9 +107,9 @@ class ModalIdentifierNode(ShellNode):
         ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
                   "'thread'", read_only=True),
         ParamSpec("pump_period_s", 0.1, "how often received samples are taken, decoded, aligned and handed on, s "
-                  "(at most reader_buffer_s / 4)", low=0.01, high=15.0),
+                  "(at most reader_buffer_s / 4 unless qos_depth is set)", low=0.01, high=3600.0),
         ParamSpec("max_backlog_s", 120.0, "rows arriving while this much data waits for identification are dropped "
-                  "and counted (the worker cannot keep up), s", low=1.0, high=86400.0),
+                  "and counted (the worker cannot keep up), s", low=1.0, high=1e6),
         ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
                   "silent in the identifier status, s", low=0.1, high=3600.0),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
@@ -250,10 +250,14 @@ class ModalIdentifierNode(ShellNode):
                 self.get_logger().error(f"pump failed: {exc!r}")
 
     def _pump_once(self) -> None:
+        self.ingest([take_all(sub) for sub in self._sensor_subs])
+
+    def ingest(self, batches: Sequence[Sequence[bytes]]) -> None:
+        """Raw Imu messages per sensor (`facility.all_sensors` order), as the pump takes them from the readers:
+        decode, hand to the stream, publish the windows it finished."""
         now = time.monotonic()
         chunk = []
-        for i, sub in enumerate(self._sensor_subs):
-            bufs = take_all(sub)
+        for i, bufs in enumerate(batches):
             if not bufs:
                 continue
             stamps, xyz = decode_many(bufs)
