@@ -14,6 +14,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"share/{PACKAGE}/config/facilities", glob("config/facilities/*.yaml")),
         (f"share/{PACKAGE}/bags", glob("bags/*.mcap") + glob("bags/*.json") + glob("bags/*.md")),
         (f"share/{PACKAGE}/bags/shaker_run", glob("bags/shaker_run/*")),

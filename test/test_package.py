@@ -2,6 +2,7 @@
 
 import ast
 import importlib
+import sys
 import xml.etree.ElementTree as ET
 from glob import glob
 from pathlib import Path
@@ -27,16 +28,94 @@ def console_scripts() -> list[tuple[str, str, str]]:
     return out
 
 
-def test_package_xml_is_format_3_ament_python_with_runtime_dependencies():
+# rosdep keys of the Python packages that are not ROS packages (a ROS package's key is its name)
+ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
+               "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "rosbags": "python3-rosbags-pip",
+               "pytest": "python3-pytest"}
+LAUNCH_FILE = ROOT / "launch" / "isolation_monitor.launch.py"
+
+
+def imported(paths) -> set[str]:
+    """Top-level modules imported anywhere in these files, less the standard library and this package."""
+    names = set()
+    for path in paths:
+        for node in ast.walk(ast.parse(Path(path).read_text())):
+            if isinstance(node, ast.Import):
+                names |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    local = {Path(p).stem for p in glob(str(ROOT / "test" / "*.py"))}
+    return {n for n in names if n not in sys.stdlib_module_names and n not in local and n != "isolation_monitor"}
+
+
+def launch_constants() -> dict:
+    """The launch file's module-level constants (it cannot be imported here: launch_ros is not installable)."""
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    return {t.id: ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+            for t in n.targets if isinstance(t, ast.Name) and isinstance(n.value, ast.Constant | ast.Tuple)}
+
+
+def test_package_xml_is_format_3_ament_python():
     root = ET.parse(ROOT / "package.xml").getroot()
     assert root.get("format") == "3"
     assert root.findtext("name") == "isolation_monitor"
     assert root.find("export/build_type").text == "ament_python"
-    deps = {e.text for e in root.findall("exec_depend")}
-    for dep in ("rclpy", "std_msgs", "sensor_msgs", "geometry_msgs", "diagnostic_msgs", "builtin_interfaces",
-                "python3-numpy", "python3-scipy", "python3-rosbags-pip"):
-        assert dep in deps, dep
     assert (ROOT / "resource" / "isolation_monitor").is_file()
+
+
+def test_package_xml_depends_on_exactly_what_the_code_imports_and_launches():
+    root = ET.parse(ROOT / "package.xml").getroot()
+    code = imported([*glob(str(ROOT / "isolation_monitor" / "**" / "*.py"), recursive=True), LAUNCH_FILE])
+    launched = {launch_constants()["AGGREGATOR"][0]}
+    need = {ROSDEP_KEYS.get(m, m) for m in code} | launched
+    assert {e.text for e in root.findall("exec_depend")} == need
+    tests = {ROSDEP_KEYS.get(m, m) for m in imported(glob(str(ROOT / "test" / "*.py")))}
+    assert tests <= need | {e.text for e in root.findall("test_depend")}
+
+
+def test_launch_file_names_only_what_exists():
+    from isolation_monitor.ros.paramfile import node_classes
+
+    consts = launch_constants()
+    scripts = {name for name, _, _ in console_scripts()}
+    assert consts["PACKAGE"] == "isolation_monitor" and set(consts["MANAGED_NODES"]) <= scripts
+    classes = {cls.DEFAULT_NAME: cls for cls in node_classes()}
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    nodes = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "LifecycleNode"]
+    assert nodes, "no LifecycleNode in the launch file"
+    for call in nodes:
+        kw = {k.arg: k.value for k in call.keywords}
+        assert ast.unparse(kw["executable"]) == ast.unparse(kw["name"]) == "name"  # the loop over MANAGED_NODES
+        # every parameter it sets is declared by every managed node
+        keys = {k.value for d in ast.walk(kw["parameters"]) if isinstance(d, ast.Dict) for k in d.keys}
+        for name in consts["MANAGED_NODES"]:
+            declared = {p.name for p in classes[name].PARAMS} | {"autostart", "use_sim_time"}
+            assert keys <= declared, (name, keys - declared)
+    for rel in (consts["PARAMS_FILE"], consts["ANALYZERS_FILE"]):
+        path = ROOT.joinpath(*rel)
+        assert path.is_file() and f"{rel[0]}/*.yaml" in (ROOT / "setup.py").read_text(), rel
+    assert "launch/*.launch.py" in (ROOT / "setup.py").read_text()
+
+
+def test_analyzers_group_every_published_status_exactly_once(model):
+    """Each status name the nodes publish (plain and namespaced) falls into exactly one analyzer group."""
+    import re
+
+    import yaml
+
+    from isolation_monitor import status_names as names
+    from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
+
+    doc = yaml.safe_load((ROOT / "config" / "diagnostic_analyzers.yaml").read_text())
+    group = doc["/**/analyzers"]["ros__parameters"]["isolation_monitor"]
+    assert group["type"] == "diagnostic_aggregator/AnalyzerGroup"
+    patterns = {k: [re.compile(r) for r in a["regex"]] for k, a in group["analyzers"].items()}
+    assert all(a["type"] == "diagnostic_aggregator/GenericAnalyzer" for a in group["analyzers"].values())
+    published = [s.name for s in MonitorService(model, diagnosis=diagnosis_config("model")).statuses]
+    published += [names.IDENTIFIER_STATUS_NAME, names.INTERLOCK_STATUS_NAME, names.EFFECTIVENESS_STATUS_NAME]
+    for name in {*published, *(f"lab1/{n}" for n in published)}:
+        hits = [k for k, res in patterns.items() if any(r.fullmatch(name) for r in res)]
+        assert len(hits) == 1, (name, hits)
 
 
 @pytest.mark.parametrize(("name", "module", "func"), console_scripts())
