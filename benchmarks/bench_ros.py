@@ -91,9 +91,11 @@ def _cpu_s(pid: int) -> float:
     return total
 
 
-def _rss_mb(pid: int) -> float:
+def _rss_mb(pid: int, children: bool = True) -> float:
+    """Resident memory of a process, with its direct children (worker, resource tracker) unless `children` is
+    false."""
     total = 0.0
-    for p in _family(pid):
+    for p in _family(pid) if children else [pid]:
         try:
             for line in Path(f"/proc/{p}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):
@@ -138,7 +140,7 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
             cpu0, wall0 = _cpu_s(ident.pid), time.monotonic()
             pub_out, _ = pub.communicate(timeout=duration + 60)
             cpu1, wall1 = _cpu_s(ident.pid), time.monotonic()
-            rss1 = _rss_mb(ident.pid)
+            rss1, node_rss = _rss_mb(ident.pid), _rss_mb(ident.pid, children=False)
             expected = int(rate * duration)
             suite.wait_until(lambda: all(int(status().values.get(f"A{i} messages", 0)) >= expected
                                          for i in range(1, 5)), 10)
@@ -147,7 +149,8 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
             return {"rate": rate, "msgs_per_s": 4 * rate, "expected": expected, "received": got,
                     "lost_pct": 100.0 * (1 - sum(got) / (4 * expected)), "dropped": int(st.values["dropped samples"]),
                     "windows": int(st.values["windows"]), "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
-                    "rss_start_mb": rss0, "rss_end_mb": rss1, "publisher": pub_out.strip().splitlines()[-1:]}
+                    "rss_start_mb": rss0, "rss_end_mb": rss1, "node_rss_mb": node_rss,
+                    "publisher": pub_out.strip().splitlines()[-1:]}
     finally:
         if spy is not None:
             spy.wait(timeout=duration + 30)
@@ -159,21 +162,26 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
             ident.communicate()
 
 
-def footprint(runs: int, duration: float, profile: str | None) -> int:
-    """The identifier beside shaker control: 4 x 200 Hz, default parameters; median CPU of `runs` runs."""
-    print(f"identifier footprint: 4 sensors x 200 Hz from another process, default parameters, {duration:g} s per "
+def footprint(runs: int, duration: float, profile: str | None, window_s: float | None) -> int:
+    """The identifier beside shaker control: 4 x 200 Hz, default parameters; median CPU of `runs` runs.
+    `window_s`: shorter windows, so identification (once per window step) happens within the runs."""
+    params = () if window_s is None else (f"window_s:={window_s:.1f}",)
+    what = "default parameters" if window_s is None else f"default parameters but {window_s:g} s windows"
+    print(f"identifier footprint: 4 sensors x 200 Hz from another process, {what}, {duration:g} s per "
           f"run, {runs} runs (load average {os.getloadavg()[0]:.1f})")
     results = []
     for k in range(runs):
-        r = run_rate(200.0, duration, 600.0, params=(), profile=profile if k == 0 else None)
+        r = run_rate(200.0, duration, 600.0, params=params, profile=profile if k == 0 else None)
         results.append(r)
         print(f"  run {k + 1}: CPU {r['cpu_pct']:5.1f} % of a core, lost {r['lost_pct']:.3f} % "
-              f"({sum(r['received'])}/{4 * r['expected']}), RSS {r['rss_start_mb']:.0f} -> {r['rss_end_mb']:.0f} MB "
-              f"(node + worker)", flush=True)
+              f"({sum(r['received'])}/{4 * r['expected']}), windows {r['windows']}, RSS {r['rss_start_mb']:.0f} -> "
+              f"{r['rss_end_mb']:.0f} MB with the worker ({r['node_rss_mb']:.0f} MB the node alone)", flush=True)
     cpu = float(np.median([r["cpu_pct"] for r in results]))
     lost = max(r["lost_pct"] for r in results)
     rss = float(np.median([r["rss_end_mb"] for r in results]))
-    print(f"median CPU {cpu:.1f} % of one core (target <= 10 %), worst loss {lost:.3f} %, median RSS {rss:.0f} MB")
+    node = float(np.median([r["node_rss_mb"] for r in results]))
+    print(f"median CPU {cpu:.1f} % of one core (target <= 10 %), worst loss {lost:.3f} %, median RSS {rss:.0f} MB "
+          f"with the worker, {node:.0f} MB the node alone")
     return 0
 
 
@@ -185,14 +193,17 @@ def main() -> int:
                              "control")
     parser.add_argument("--runs", type=int, default=3, help="with --footprint: runs (median reported)")
     parser.add_argument("--duration", type=float, default=60.0, help="with --footprint: seconds per run")
-    parser.add_argument("--profile", metavar="SVG", help="with --footprint: py-spy flame graph of the first run")
+    parser.add_argument("--profile", metavar="SVG", help="with --footprint: py-spy flame graph of the first run "
+                        "(.txt: raw collapsed stacks)")
+    parser.add_argument("--window", type=float, default=None, metavar="S",
+                        help="with --footprint: identification window (default: the node's 600 s)")
     parser.add_argument("--publisher", nargs=2, type=float, metavar=("RATE", "DURATION"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.publisher:
         publisher_main(*args.publisher)
         return 0
     if args.footprint:
-        return footprint(args.runs, args.duration, args.profile)
+        return footprint(args.runs, args.duration, args.profile, args.window)
     rates, duration, window = (([1000.0, 2000.0], 12.0, 5.0) if args.quick
                                else ([1000.0, 2000.0, 3000.0, 4000.0], 40.0, 20.0))
     print(f"identifier load: 4 sensors, RELIABLE depth {DEPTH}, identification window {window:g} s "
