@@ -22,10 +22,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check isolation_monitor test benchmarks
+	$(PY) -m mypy
 	$(PY) -m pytest
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) build install log *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) build install log *.egg-info .pytest_cache .ruff_cache .mypy_cache

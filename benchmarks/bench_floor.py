@@ -18,12 +18,8 @@ import time
 import numpy as np
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.effectiveness import (
-    measured_isolation,
-    predicted_floor_ratio,
-    predicted_isolation,
-    shaker_point,
-)
+from isolation_monitor.core.monitor.effectiveness import predicted_floor_ratio, predicted_isolation, shaker_point
+from isolation_monitor.core.oma.isolation import measured_isolation
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.sim.excitation import Excitation, Shaker
 from isolation_monitor.core.sim.simulate import simulate

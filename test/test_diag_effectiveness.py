@@ -5,8 +5,9 @@ import pytest
 
 from isolation_monitor.core.errors import DataError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.effectiveness import measured_isolation, predicted_isolation, shaker_point
+from isolation_monitor.core.monitor.effectiveness import predicted_isolation, shaker_point
 from isolation_monitor.core.monitor.localise import Localiser
+from isolation_monitor.core.oma.isolation import measured_isolation
 
 
 def test_vertical_transmissibility_follows_the_single_dof_law_far_above_resonance(model):

@@ -8,7 +8,8 @@ import pytest
 
 from isolation_monitor.core.model.facility import STANDARD_GRAVITY
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.effectiveness import measured_isolation, predicted_floor_ratio
+from isolation_monitor.core.monitor.effectiveness import predicted_floor_ratio
+from isolation_monitor.core.oma.isolation import measured_isolation
 from isolation_monitor.core.sim.excitation import Excitation, GroundMotion, Shaker
 from isolation_monitor.core.sim.faults import parse_faults
 from isolation_monitor.core.sim.simulate import SensorNoise, Simulator, simulate

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,7 @@ class MeasuredIsolation:
         sel = (self.frequency_hz >= self.band_hz[0]) & (self.frequency_hz <= self.band_hz[1])
         return self.frequency_hz[sel], self.ratio_db[sel]
 
-    def to_dict(self, spectrum: bool = False) -> dict:
+    def to_dict(self, spectrum: bool = False) -> dict[str, Any]:
         """JSON-ready, `band_db` exact (the effectiveness status grades it); with `spectrum`, the in-band lines as
         `frequency_hz` and `ratio_db` lists (rounded: for display)."""
         out = {"band_hz": list(self.band_hz), "band_db": float(self.band_db),
@@ -124,7 +125,7 @@ class MeasuredIsolation:
         return out
 
     @classmethod
-    def from_dict(cls, doc: dict) -> MeasuredIsolation:
+    def from_dict(cls, doc: dict[str, Any]) -> MeasuredIsolation:
         """Inverse of `to_dict(spectrum=True)` (KeyError/TypeError/ValueError on a malformed document)."""
         lo, hi = (float(x) for x in doc["band_hz"])
         return cls(np.asarray(doc.get("frequency_hz", ()), float), np.asarray(doc.get("ratio_db", ()), float),

@@ -28,7 +28,7 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    return np.asarray(rz @ ry @ rx)
 
 
 @dataclass(frozen=True)
@@ -53,11 +53,11 @@ class Support:
 
     def stiffness_matrix(self) -> np.ndarray:
         """3x3 translational stiffness in facility axes."""
-        return self.rotation @ np.diag(self.stiffness) @ self.rotation.T
+        return np.asarray(self.rotation @ np.diag(self.stiffness) @ self.rotation.T)
 
     def damping_matrix(self) -> np.ndarray:
         """3x3 translational damping in facility axes."""
-        return self.rotation @ np.diag(self.damping) @ self.rotation.T
+        return np.asarray(self.rotation @ np.diag(self.damping) @ self.rotation.T)
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class Foundation:
     def accelerance(self, frequency_hz: np.ndarray) -> np.ndarray:
         """Floor acceleration per unit force on the foundation, (n_f, 3) complex, m/s² per N, per axis."""
         w = 2 * np.pi * np.asarray(frequency_hz, float)[:, None]
-        return -w * w / (self.stiffness - w * w * self.mass + 1j * w * self.damping)
+        return np.asarray(-w * w / (self.stiffness - w * w * self.mass + 1j * w * self.damping))
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -47,7 +48,7 @@ class MassProperties:
     inertia: np.ndarray
 
     @classmethod
-    def from_bodies(cls, bodies: Sequence) -> MassProperties:
+    def from_bodies(cls, bodies: Sequence[Any]) -> MassProperties:
         """Combine parts with the parallel-axis theorem: J = Σ Jᵢ + mᵢ (dᵢ·dᵢ I − dᵢ dᵢᵀ)."""
         masses = np.array([b.mass for b in bodies])
         centers = np.array([b.center for b in bodies])
@@ -84,7 +85,7 @@ class Mode:
         """Frequency of the decaying oscillation, f·√(1 − ζ²) (= Im λ / 2π for a damped mode)."""
         return self.frequency_hz * float(np.sqrt(max(1.0 - self.damping_ratio**2, 0.0)))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"index": self.index, "frequency_hz": self.frequency_hz, "damping_ratio": self.damping_ratio,
                 "label": self.label, "shape": [float(x) for x in self.shape],
                 "energy": [float(x) for x in self.energy]}
@@ -153,7 +154,7 @@ class FrequencyResponse:
     outputs: tuple[str, ...]
 
     def magnitude_db(self) -> np.ndarray:
-        return 20.0 * np.log10(np.maximum(np.abs(self.response), 1e-300))
+        return np.asarray(20.0 * np.log10(np.maximum(np.abs(self.response), 1e-300)))
 
 
 @dataclass(frozen=True)
@@ -201,7 +202,7 @@ class RigidBodyModel:
     def undamped_modes(self) -> list[Mode]:
         """Solve (K − ω² M) Q = 0 (Eq. 14); shapes are mass-normalised (Φᵀ M Φ = I), sorted by frequency."""
         w2, phi = scipy.linalg.eigh(self.K, self.M)
-        modes = []
+        modes: list[Mode] = []
         for i in np.argsort(w2):
             shape = positive_largest(phi[:, i])
             energy = energy_fractions(shape, self.M)
@@ -225,7 +226,7 @@ class RigidBodyModel:
         lam, vec = np.linalg.eig(a)
         keep = np.nonzero(lam.imag > 1e-9 * np.abs(lam).max())[0]
         keep = keep[np.argsort(np.abs(lam[keep]))]
-        modes = []
+        modes: list[Mode] = []
         for i in keep:
             cshape = vec[:6, i]
             cshape = cshape / cshape[np.argmax(np.abs(cshape))]
@@ -308,7 +309,7 @@ class RigidBodyModel:
         sens = self.stiffness_sensitivities()
         freqs = np.array([m.frequency_hz for m in self.undamped_modes()])
         k = np.array([s.stiffness for s in self.facility.supports])
-        return sens * k[None, :, :] / freqs[:, None, None]
+        return np.asarray(sens * k[None, :, :] / freqs[:, None, None])
 
     def frequency_limit_ok(self) -> tuple[bool, float]:
         """(highest rigid-body frequency below requirements.max_frequency_hz, that frequency in Hz)."""

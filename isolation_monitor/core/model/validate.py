@@ -51,7 +51,7 @@ class _Parser:
     def fail(self, key: str, message: str) -> FacilityError:
         return FacilityError(message, source=self.source, key=key)
 
-    def mapping(self, value: Any, key: str, allowed: Sequence[str], required: Sequence[str]) -> Mapping:
+    def mapping(self, value: Any, key: str, allowed: Sequence[str], required: Sequence[str]) -> Mapping[str, Any]:
         if not isinstance(value, Mapping):
             got = "an empty file" if value is None and key == TOP_LEVEL else f"a {_kind(value)}"
             raise self.fail(key, f"expected a mapping of keys ({', '.join(required) or 'key: value'}), got {got}")
@@ -95,12 +95,13 @@ class _Parser:
             raise self.fail(key, f"expected a non-empty name, got {_show(value)}")
         return value
 
-    def sequence(self, value: Any, key: str) -> Sequence:
+    def sequence(self, value: Any, key: str) -> Sequence[Any]:
         if not _is_list(value):
             raise self.fail(key, f"expected a list, got a {_kind(value)}")
-        return value
+        out: Sequence[Any] = value
+        return out
 
-    def rotation(self, item: Mapping, key: str) -> np.ndarray:
+    def rotation(self, item: Mapping[str, Any], key: str) -> np.ndarray:
         if "orientation_deg" not in item:
             return np.eye(3)
         rpy = np.radians(self.vector(item["orientation_deg"], f"{key}.orientation_deg"))
@@ -228,7 +229,7 @@ def _distinct(p: _Parser, sensors: Sequence[Sensor], floor: Sequence[Sensor]) ->
                                                            f"sensors[{block[getattr(s, what)]}] (on the block)")
 
 
-def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
+def _items(p: _Parser, data: Mapping[str, Any], key: str, parse: Any) -> tuple[Any, ...]:
     """Parse the non-empty list `data[key]` item by item, then check its names are unique."""
     raw = p.sequence(data[key], key)
     if len(raw) == 0:

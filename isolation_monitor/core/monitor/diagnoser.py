@@ -407,7 +407,7 @@ class Diagnoser:
 
     @staticmethod
     def _change(f: Fit) -> SupportChange:
-        loc = None if f.location is None else tuple(float(x) for x in f.location)
+        loc = None if f.location is None else (float(f.location[0]), float(f.location[1]), float(f.location[2]))
         return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
                              (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
                              f.names[1:], loc)

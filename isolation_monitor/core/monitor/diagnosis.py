@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ class SupportChange:
     equivalent: tuple[str, ...] = ()
     location: tuple[float, float, float] | None = None
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         out = {"name": self.name, "axis": self.axis, "change_pct": round(self.change_pct, 3),
                "interval_pct": [round(self.interval_pct[0], 3), round(self.interval_pct[1], 3)],
                "probability": round(self.probability, 4), "equivalent": list(self.equivalent)}
@@ -40,7 +41,7 @@ class SuspectSensor:
     reason: str
     excluded: bool
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "reason": self.reason, "excluded": self.excluded}
 
 
@@ -67,7 +68,7 @@ class Diagnosis:
     alarm: tuple[bool, ...] = ()
     transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         def num(x: float) -> float | None:
             return round(float(x), 4) if np.isfinite(x) else None
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -133,7 +133,7 @@ class Localiser:
         reference's metric when it has one."""
         if metric is not None:
             diff = np.einsum("...nc,ncm->...nm", diff, metric)
-        return np.sum(np.sum(diff**2, axis=-1) / sd**2, axis=-1)
+        return np.asarray(np.sum(np.sum(diff**2, axis=-1) / sd**2, axis=-1))
 
     def chi2(self, d_k: np.ndarray, d_m: np.ndarray, theta: float, data: Residuals) -> float:
         """χ² of the observed changes against those the model predicts at θ."""
@@ -158,7 +158,7 @@ class Localiser:
         seen = data.seen
         pr, pd = self._pred[k]
         c = np.sum(((data.r - pr)[:, seen] / data.sr[seen]) ** 2, axis=1)
-        return c + self._shape_chi2((data.d - pd)[:, seen], data.sd[seen], data.metric)
+        return np.asarray(c + self._shape_chi2((data.d - pd)[:, seen], data.sd[seen], data.metric))
 
     def fit_one(self, k: int, data: Residuals) -> tuple[float, float, np.ndarray]:
         """Best θ, its χ² and the 95 % profile interval for group k (grid, then bounded refinement)."""
@@ -252,7 +252,7 @@ class Localiser:
         by_name = {(h.name, h.axis): h for h in supports}
         lead = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:leaders]
         best: Fit | None = None
-        tried: set[frozenset] = set()
+        tried: set[frozenset[tuple[str, str]]] = set()
         for a, fa in zip(lead, [f for f in candidates if f.family == "support"], strict=False):
             for b in supports:
                 key = frozenset(((a.name, a.axis), (b.name, b.axis)))
@@ -276,7 +276,9 @@ class Localiser:
         return replace(best, interval=interval)
 
     @staticmethod
-    def _pair_interval(c2, x: np.ndarray, bounds: list, best: float) -> np.ndarray:
+    def _pair_interval(c2: Callable[[np.ndarray], float], x: np.ndarray, bounds: list[tuple[float, float]],
+                       best: float) -> np.ndarray:
+        """95 % intervals of a two-parameter fit from the χ² curvature (finite differences), within the bounds."""
         h = 1e-3
         hess = np.zeros((2, 2))
         for i in range(2):

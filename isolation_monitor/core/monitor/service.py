@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -107,7 +107,7 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
 THRESHOLD_NAMES = tuple(f.name for f in fields(Thresholds))
 
 
-def _threshold_value(name: str, value: object) -> object:
+def _threshold_value(name: str, value: object) -> Any:
     """One threshold from a parameter value or text: a level name for missing_level, else a number."""
     if name == "missing_level":
         if isinstance(value, Level):
@@ -129,7 +129,7 @@ def thresholds_from(values: Mapping[str, object] | Iterable[str], *, option: str
     the deviation_monitor's parameters; ConfigError naming the bad one."""
     if isinstance(values, Mapping):
         return Thresholds(**{k: _threshold_value(k, v) for k, v in values.items() if k in THRESHOLD_NAMES})
-    given = {}
+    given: dict[str, Any] = {}
     for item in values:
         name, sep, text = item.partition("=")
         name = name.strip()

@@ -180,7 +180,7 @@ def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarra
         cov = y[keep].T @ y[keep] / (np.sum(keep) - 1)
     w, v = np.linalg.eigh(cov)
     w = np.maximum(w, floor * max(float(np.mean(w)), 1e-300))
-    return basis @ tangent @ v / np.sqrt(w)
+    return np.asarray(basis @ tangent @ v / np.sqrt(w))
 
 
 @dataclass(frozen=True)

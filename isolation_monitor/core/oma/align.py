@@ -52,6 +52,7 @@ class StreamAligner:
         """Move the first r buffered rows to the output queue."""
         if r <= 0:
             return
+        assert self._k0 is not None  # rows are buffered only once the first sample has set the grid
         r_buf = min(r, self._cap)
         self._queue.append(self._buf[:r_buf].copy())
         if r > r_buf:

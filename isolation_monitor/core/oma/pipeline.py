@@ -19,9 +19,9 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
-from ..monitor.effectiveness import isolation_band, window_isolation
 from ..results import DataQuality, IdentifiedMode, WindowResult
 from .efdd import efdd
+from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import SsiConfig, SsiResult, ssi_cov
 

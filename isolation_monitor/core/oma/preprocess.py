@@ -224,7 +224,7 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[i
         fit = h[others] @ fit_q
 
         def ss(w: np.ndarray) -> np.ndarray:
-            return np.einsum("ij,jk,ik->i", w, cov, w)
+            return np.asarray(np.einsum("ij,jk,ik->i", w, cov, w))
 
         ratio = float(np.sqrt(ss(sel_own - pred).sum() / max(ss(pred).sum(), 1e-300)))
         rest = float(np.sqrt(ss(sel_oth - fit).sum() / max(ss(fit).sum(), 1e-300)))

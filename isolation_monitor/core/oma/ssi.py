@@ -98,7 +98,7 @@ def mpc(shapes: np.ndarray) -> np.ndarray:
     syy = np.sum(im * im, axis=1)
     sxy = np.sum(re * im, axis=1)
     root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
-    return (root / np.maximum(sxx + syy, 1e-300)) ** 2
+    return np.asarray((root / np.maximum(sxx + syy, 1e-300)) ** 2)
 
 
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +137,7 @@ def hankel(cov: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Block Hankel matrix [R_{i+j+1}] (`rows` x `cols` blocks) from covariances (lags, nch, nch)."""
     nch = cov.shape[1]
     idx = np.add.outer(np.arange(rows), np.arange(cols)) + 1
-    return cov[idx].transpose(0, 2, 1, 3).reshape(rows * nch, cols * nch)
+    return np.asarray(cov[idx].transpose(0, 2, 1, 3).reshape(rows * nch, cols * nch))
 
 
 def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -188,7 +188,7 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     dz = np.abs(cur.damping[:, None] - prev.damping[None, :])
     ok = (df <= cfg.freq_tol) & (dz <= cfg.damping_tol * np.abs(cur.damping[:, None]) + cfg.damping_tol_abs)
     ok &= mac_matrix(cur.shapes, prev.shapes) >= cfg.mac_tol
-    return ok.any(axis=1)
+    return np.asarray(ok.any(axis=1))
 
 
 def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles, cfg: SsiConfig) -> np.ndarray:

@@ -103,6 +103,8 @@ class PipelineWorker:
         if kind not in KINDS:
             raise IsolationMonitorError(f"worker must be one of {', '.join(KINDS)}, got {kind!r}")
         spawned = kind == "process"
+        self._inbox: Any
+        self._outbox: Any  # a multiprocessing or a thread queue: the same interface
         if spawned:
             ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
             self._inbox, self._outbox = ctx.Queue(max_pending), ctx.Queue()
@@ -118,7 +120,7 @@ class PipelineWorker:
 
     @property
     def alive(self) -> bool:
-        return self._runner.is_alive()
+        return bool(self._runner.is_alive())
 
     @property
     def exitcode(self) -> int | None:

@@ -15,10 +15,15 @@ def design_anti_alias(fs: float, oversample: int) -> np.ndarray:
     if oversample == 1:
         return np.ones(1)
     n = math.ceil(36 * oversample) | 1
-    return scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65))
+    return np.asarray(scipy.signal.firwin(n, 0.45 * fs, fs=fs * oversample, window=("kaiser", 5.65)))
 
 
-def band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int, low_order: int = 0):
+# A band filter with its state: second-order sections (k, 6) and the per-channel state (k, 2, channels).
+Filter = tuple[np.ndarray, np.ndarray]
+
+
+def band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int,
+                low_order: int = 0) -> Filter | None:
     """Second-order Butterworth band-pass (or low-pass when band[0] == 0) at the internal rate, as SOS, with
     zero initial state per channel; None for white input or a band reaching beyond the internal Nyquist.
     `low_order` > 0: a high-pass of that order at band[0] followed by a second-order low-pass at band[1]."""
@@ -41,7 +46,7 @@ def band_filter(band: tuple[float, float] | None, fs_int: float, n_channels: int
 
 def tall(x: np.ndarray, m: np.ndarray) -> np.ndarray:
     """x @ m.T for a tall x (n, k) and a small m (j, k), single-threaded."""
-    return np.einsum("nk,jk->nj", x, m)
+    return np.asarray(np.einsum("nk,jk->nj", x, m))
 
 
 def recursions(mu: np.ndarray, drive: np.ndarray, state: np.ndarray) -> np.ndarray:

@@ -28,9 +28,9 @@ Message faults act on the published messages (all three axes):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -109,9 +109,15 @@ Fault = SupportFault | BridgeFault | PayloadFault | MoveFault | SensorFault
 STRUCTURAL = (SupportFault, BridgeFault, PayloadFault, MoveFault)
 
 
-def fault_to_dict(fault: Fault) -> dict:
+def _three(values: Iterable[float]) -> tuple[float, float, float]:
+    """Three plain floats (a point or a per-axis value)."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
+def fault_to_dict(fault: Fault) -> dict[str, Any]:
     """JSON-ready description (the spec plus its parsed fields)."""
-    out = {"type": type(fault).__name__}
+    out: dict[str, Any] = {"type": type(fault).__name__}
     for k, v in fault.__dict__.items():
         out[k] = (list(v) if isinstance(v, tuple) else None if isinstance(v, float) and math.isinf(v) else v)
     return out
@@ -168,21 +174,22 @@ class _Spec:
         raw = self.items.get(key) or ""
         parts = raw.split("/")
         try:
-            vec = tuple(float(p) for p in parts)
+            vec = [float(p) for p in parts]
         except ValueError:
-            vec = ()
+            vec = []
         if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
             raise self.fail(f"{key} must be x/y/z in metres, got {raw!r}")
-        return vec  # type: ignore[return-value]
+        return _three(vec)
 
     def point(self, key: str, facility: Facility) -> tuple[float, float, float]:
         """x/y/z, or the position of a named support or sensor."""
         raw = self.items.get(key)
         if raw is None:
             raise self.fail(f"missing {key}=x/y/z (or a support or sensor name)")
-        for item in (*facility.supports, *facility.sensors):
-            if item.name == raw:
-                return tuple(float(v) for v in item.position)  # type: ignore[return-value]
+        places = [(s.name, s.position) for s in facility.supports] + [(s.name, s.position) for s in facility.sensors]
+        for name, position in places:
+            if name == raw:
+                return _three(position)
         if "/" not in raw:
             raise self.fail(f"{key}={raw!r} is neither x/y/z nor a support or sensor name")
         return self.vector(key)
@@ -197,7 +204,7 @@ def _support_fault(p: _Spec) -> SupportFault:
     for a, ax in enumerate("xyz"):
         k[a] *= p.number(f"k{ax}", nonnegative=True, default=1.0)
         c[a] *= p.number(f"c{ax}", nonnegative=True, default=1.0)
-    return SupportFault(p.spec, p.target, tuple(k), tuple(c))  # type: ignore[arg-type]
+    return SupportFault(p.spec, p.target, _three(k), _three(c))
 
 
 def _axis_values(p: _Spec, base: str) -> tuple[float, float, float]:
@@ -205,7 +212,7 @@ def _axis_values(p: _Spec, base: str) -> tuple[float, float, float]:
     for a, ax in enumerate("xyz"):
         if f"{base}{ax}" in p.items:
             v[a] = p.number(f"{base}{ax}", nonnegative=True)
-    return tuple(v)  # type: ignore[return-value]
+    return _three(v)
 
 
 def _bridge(p: _Spec, facility: Facility) -> BridgeFault:
@@ -234,11 +241,8 @@ def _move(p: _Spec, facility: Facility) -> MoveFault:
         raise p.fail(f"body={name or ''} is not a body of the facility; bodies are {', '.join(bodies)}")
     if ("by" in p.items) == ("to" in p.items):
         raise p.fail("give exactly one of by=dx/dy/dz or to=x/y/z")
-    if "by" in p.items:
-        offset = p.vector("by")
-    else:
-        offset = tuple(float(a - b) for a, b in zip(p.vector("to"), bodies[name].center, strict=True))
-    return MoveFault(p.spec, name, offset)  # type: ignore[arg-type]
+    offset = p.vector("by") if "by" in p.items else _three(np.asarray(p.vector("to")) - bodies[name].center)
+    return MoveFault(p.spec, name, offset)
 
 
 def _sensor_fault(p: _Spec) -> SensorFault:
@@ -264,7 +268,7 @@ def _sensor_fault(p: _Spec) -> SensorFault:
         value = p.number(kind, positive=True)
     else:
         value = p.number(kind)
-    axes = (0, 1, 2)
+    axes: tuple[int, ...] = (0, 1, 2)
     if "axis" in p.items:
         raw = p.items["axis"] or ""
         if not raw or any(c not in "xyz" for c in raw) or len(set(raw)) != len(raw):
@@ -437,7 +441,8 @@ class SensorFaultInjector:
                 rest = self.rest[cols]
                 block[on] = np.clip(block[on], rest - f.value, rest + f.value)
             elif f.kind in ("nan", "dropout"):
-                hit = self._bursts[k].mask(t) if self._bursts[k] is not None else rng.random(n) < f.value
+                bursts = self._bursts[k]
+                hit = bursts.mask(t) if bursts is not None else rng.random(n) < f.value
                 hit &= on
                 if f.kind == "nan":
                     block[hit] = np.nan
@@ -449,8 +454,8 @@ class SensorFaultInjector:
             elif f.kind == "offset":
                 stamps[on, s] += f.value
             elif f.kind == "reorder":
-                draw = rng.random(n) < f.value
-                reorder[s] |= draw & on
+                late = rng.random(n) < f.value
+                reorder[s] |= late & on
             data[:, cols] = block
         if resolution > 0:
             data = np.round(data / resolution) * resolution

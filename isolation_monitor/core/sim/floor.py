@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.linalg
 
+from ..model.facility import Foundation
 from .dsp import recursions, tall
 from .faults import SensorFaultInjector, SensorMessages
 
@@ -31,12 +32,12 @@ class FloorModel:
         self._injector = SensorFaultInjector(sim.faults, fac.floor_sensor_names, sim.fs, self.rest, fault_seq)
         self.foundation = fac.foundation
         if self.foundation is not None:
-            self._setup(sim)
+            self._setup(sim, self.foundation)
 
-    def _setup(self, sim: Simulator) -> None:
+    def _setup(self, sim: Simulator, fd: Foundation) -> None:
         """Exact ZOH rows of the foundation in the augmented system (block x, foundation x_f, inputs u), and its
         per-axis modal basis (eigenvectors [1, λ] of each axis' 2x2 system, so equal axes never mix)."""
-        fd, m = self.foundation, sim.model
+        m = sim.model
         a, b, h = sim._aug_inputs
         kt = np.hstack([m.K[:3], m.C[:3]])  # (3, 12): force into the foundation from the block state
         a_f = np.block([[np.zeros((3, 3)), np.eye(3)], [-np.diag(fd.stiffness), -np.diag(fd.damping)]]) / np.r_[

@@ -26,10 +26,13 @@ mode that is not in the data. Pure numpy/scipy; the same seed and kind always gi
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.optimize
+from numpy.typing import ArrayLike
 
 from ..errors import ConfigError
 from ..model.facility import Facility
@@ -53,7 +56,7 @@ class GeneratedFacility:
     """A generated facility, the simulation settings that go with it, its class and the facts it was drawn to."""
 
     facility: Facility
-    mapping: dict  # the plain mapping it was validated from (what a YAML file would hold)
+    mapping: dict[str, Any]  # the plain mapping it was validated from (what a YAML file would hold)
     fs: float
     excitation: Excitation
     noise: SensorNoise
@@ -62,22 +65,18 @@ class GeneratedFacility:
     closest_spacing_pct: float  # smallest relative distance between two adjacent modes, % of the lower one
     damping_range: tuple[float, float]  # smallest and largest modal damping ratio
     min_snr_db: float  # the weakest mode's peak above the sensor noise
-    model: RigidBodyModel = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
-
-    def __post_init__(self) -> None:
-        if self.model is None:
-            object.__setattr__(self, "model", RigidBodyModel.from_facility(self.facility))
+    model: RigidBodyModel = field(repr=False, compare=False)
 
     @property
     def truth(self) -> list[Mode]:
         """The damped (complex) modes of the generated block: what identification should find."""
         return self.model.damped_modes()
 
-    def simulator(self, seed: int = 0, **kwargs) -> Simulator:
+    def simulator(self, seed: int = 0, **kwargs: Any) -> Simulator:
         """A streaming `Simulator` with this facility's rate, excitation and noise (keywords go to it)."""
         return Simulator(self.model, self.fs, excitation=self.excitation, noise=self.noise, seed=seed, **kwargs)
 
-    def simulate(self, duration_s: float, seed: int = 0, **kwargs) -> SimRecord:
+    def simulate(self, duration_s: float, seed: int = 0, **kwargs: Any) -> SimRecord:
         """A whole simulated record with this facility's settings."""
         return simulate(self.model, duration_s, self.fs, excitation=self.excitation, noise=self.noise, seed=seed,
                         **kwargs)
@@ -116,11 +115,12 @@ def _loguniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
-def _r(x: np.ndarray | float, digits: int = 4) -> list[float] | float:
+def _r(x: ArrayLike, digits: int = 4) -> list[float] | float:
     """Plain floats (a YAML-ready mapping), rounded to keep files readable."""
-    if np.ndim(x) == 0:
-        return float(f"{float(x):.{digits + 2}g}")
-    return [float(f"{float(v):.{digits + 2}g}") for v in np.asarray(x).ravel()]
+    a = np.asarray(x, float)
+    if a.ndim == 0:
+        return float(f"{float(a):.{digits + 2}g}")
+    return [float(f"{float(v):.{digits + 2}g}") for v in a.ravel()]
 
 
 @dataclass
@@ -129,7 +129,7 @@ class _Block:
     ly: float
     height: float
     mass: float
-    bodies: list[dict]
+    bodies: list[dict[str, Any]]
     spring_z: float
 
 
@@ -141,7 +141,7 @@ def _block(rng: np.random.Generator) -> _Block:
     ax, ay = rng.uniform(1.5, 4.0), rng.uniform(1.0, 2.5)  # length and width over height
     height = (volume / (ax * ay)) ** (1.0 / 3.0)
     lx, ly = ax * height, ay * height
-    bodies: list[dict] = []
+    bodies: list[dict[str, Any]] = []
     if rng.random() < 0.4:  # T-section: a narrower web below, the flange on top carries the springs
         web_h, web_w = height * rng.uniform(0.5, 0.7), ly * rng.uniform(0.5, 0.7)
         web_v = lx * web_w * web_h
@@ -199,7 +199,7 @@ def _layout(rng: np.random.Generator, n: int, lx: float, ly: float) -> np.ndarra
     else:
         pts = np.column_stack([rng.uniform(-hx, hx, n), rng.uniform(-hy, hy, n)])
     pts = pts + rng.normal(0, 0.04, pts.shape) * [lx, ly]
-    return np.clip(pts, [-0.5 * lx, -0.5 * ly], [0.5 * lx, 0.5 * ly])
+    return np.asarray(np.clip(pts, [-0.5 * lx, -0.5 * ly], [0.5 * lx, 0.5 * ly]))
 
 
 def _on_perimeter(s: float, hx: float, hy: float) -> tuple[float, float]:
@@ -212,7 +212,7 @@ def _on_perimeter(s: float, hx: float, hy: float) -> tuple[float, float]:
     return -hx, -hy
 
 
-def _supports(rng: np.random.Generator, block: _Block, kind: str) -> tuple[list[dict], list[dict]]:
+def _supports(rng: np.random.Generator, block: _Block, kind: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Spring units (stiffness for a drawn heave frequency) and damper placements (unit damping, scaled later)."""
     separate = kind == "heavy_damping" or rng.random() < 0.5
     n_separate = int(rng.integers(4, 9)) if separate else 0
@@ -252,7 +252,7 @@ def _supports(rng: np.random.Generator, block: _Block, kind: str) -> tuple[list[
     return springs, dampers
 
 
-def _sensors(rng: np.random.Generator, block: _Block, kind: str) -> list[dict]:
+def _sensors(rng: np.random.Generator, block: _Block, kind: str) -> list[dict[str, Any]]:
     """3-8 triaxial sensors on the top and sides, some rotated (all for 'rotated_sensors')."""
     n = 3 if kind == "three_sensors" else int(rng.integers(3, 9))
     hx, hy, top = 0.5 * block.lx, 0.5 * block.ly, block.height
@@ -289,8 +289,8 @@ def _sensors(rng: np.random.Generator, block: _Block, kind: str) -> list[dict]:
     return out
 
 
-def _mapping(name: str, block: _Block, springs: list[dict], dampers: list[dict], sensors: list[dict],
-             c_scale: float, top_hz: float, limit_factor: float) -> dict:
+def _mapping(name: str, block: _Block, springs: list[dict[str, Any]], dampers: list[dict[str, Any]],
+             sensors: list[dict[str, Any]], c_scale: float, top_hz: float, limit_factor: float) -> dict[str, Any]:
     supports = [dict(s) for s in springs]
     for s in supports:
         if "damping" in s:
@@ -408,18 +408,23 @@ def _excitation(rng: np.random.Generator, block: _Block) -> tuple[Excitation, Se
     ground = GroundMotion(asd=(g0 * rng.uniform(0.7, 1.3), g0 * rng.uniform(0.7, 1.3), g0 * rng.uniform(0.5, 1.5)))
     f0 = 8.0 * block.mass / 350e3 * _loguniform(rng, 0.3, 3.0)
     size = math.sqrt(block.lx * block.ly)
-    force = tuple(f0 * rng.uniform(0.6, 1.4) for _ in range(3))
-    torque = tuple(f0 * size * rng.uniform(0.2, 0.6) for _ in range(3))
+    force = _three(f0 * rng.uniform(0.6, 1.4) for _ in range(3))
+    torque = _three(f0 * size * rng.uniform(0.2, 0.6) for _ in range(3))
     return (Excitation(ground=ground, ambient=AmbientLoad(force_asd=force, torque_asd=torque)),
             SensorNoise(asd=_loguniform(rng, 0.3, 2.0) * 9.80665e-6))
+
+
+def _three(values: Iterable[float]) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 def _raised(ex: Excitation, factor: float) -> Excitation:
     """The same excitation with every amplitude spectral density times `factor`."""
     g, a = ex.ground, ex.ambient
-    return Excitation(ground=GroundMotion(asd=tuple(factor * x for x in g.asd), band_hz=g.band_hz),
-                      ambient=AmbientLoad(force_asd=tuple(factor * x for x in a.force_asd),
-                                          torque_asd=tuple(factor * x for x in a.torque_asd), band_hz=a.band_hz),
+    return Excitation(ground=GroundMotion(asd=_three(factor * x for x in g.asd), band_hz=g.band_hz),
+                      ambient=AmbientLoad(force_asd=_three(factor * x for x in a.force_asd),
+                                          torque_asd=_three(factor * x for x in a.torque_asd), band_hz=a.band_hz),
                       shaker=ex.shaker)
 
 
@@ -434,8 +439,8 @@ def _attempt(rng: np.random.Generator, kind: str, seed: int) -> GeneratedFacilit
     sensors = _sensors(rng, block, kind)
     limit_factor = rng.uniform(1.2, 1.5)
     name = f"generated-{kind.replace('_', '-')}-{seed}"
-    lo, hi = _DAMPING.get(kind, (None, None))
-    target = rng.uniform(lo, hi) if lo is not None else _loguniform(rng, 0.01, 0.15)
+    band = _DAMPING.get(kind)
+    target = rng.uniform(*band) if band is not None else _loguniform(rng, 0.01, 0.15)
     try:
         base = RigidBodyModel.from_facility(facility_from_mapping(_mapping(name, block, springs, dampers, sensors,
                                                                            1.0, 10.0, 1.0)))
@@ -445,11 +450,12 @@ def _attempt(rng: np.random.Generator, kind: str, seed: int) -> GeneratedFacilit
     c_scale = _scale_damping(base.M, base.K, base.C, target)
     if c_scale is None:
         return None
-    factors: np.ndarray | None = np.ones(3)
+    factors = np.ones(3)
     if kind in _SPACING:
-        factors = _tune_spacing(base.M, k_axes, c_scale * base.C, rng.uniform(*_SPACING[kind]))
-        if factors is None:
+        tuned = _tune_spacing(base.M, k_axes, c_scale * base.C, rng.uniform(*_SPACING[kind]))
+        if tuned is None:
             return None
+        factors = tuned
         springs = [{**u, "stiffness": _r(np.asarray(u["stiffness"]) * factors)} for u in springs]
     f, z = _modal(base.M, np.einsum("a,aij->ij", factors, k_axes), c_scale * base.C)
     if f.size != 6 or f.min() < 0.5 or f.max() > 8.0:
@@ -459,7 +465,8 @@ def _attempt(rng: np.random.Generator, kind: str, seed: int) -> GeneratedFacilit
     spacing = closest_spacing(f)
     if kind in _SPACING and not _SPACING[kind][0] * 0.99 <= spacing <= _SPACING[kind][1] * 1.01:
         return None
-    if kind in ("close_pair", "close_damped"):
+    if kind in ("close_pair", "close_damped") and band is not None:
+        lo, hi = band
         pair = int(np.argmin(np.diff(f) / f[:-1]))
         if not (lo * 0.7 <= z[pair:pair + 2].min() and z[pair:pair + 2].max() <= hi * 1.4):
             return None

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -30,7 +31,7 @@ import scipy.signal
 
 from ..errors import ConfigError
 from ..model.rigid_body import Mode, RigidBodyModel, rigid_map
-from .dsp import band_filter, design_anti_alias, recursions, tall
+from .dsp import Filter, band_filter, design_anti_alias, recursions, tall
 from .excitation import SHAKER_EDGE_ORDER, Excitation
 from .faults import STRUCTURAL, Fault, SensorFault, SensorFaultInjector, SensorMessages, apply_structural
 from .floor import FloorModel
@@ -73,7 +74,7 @@ class SimChunk:
 
     @property
     def n_sensors(self) -> int:
-        return self.data.shape[1] // 3
+        return int(self.data.shape[1] // 3)
 
     @property
     def n_floor_sensors(self) -> int:
@@ -82,11 +83,14 @@ class SimChunk:
     def messages(self, sensor: int) -> SensorMessages:
         """What sensor number `sensor` publishes in this chunk, in publication order; numbers from n_sensors on
         are the floor sensors (the order of `facility.all_sensors`)."""
-        data, published, k = self.data, self.published, sensor
+        data: np.ndarray | None = self.data
+        published, k = self.published, sensor
         if sensor >= self.n_sensors:
             data, published, k = self.floor, self.floor_published, sensor - self.n_sensors
         if published is not None:
             return published[k]
+        if data is None:
+            raise IndexError(f"sensor {sensor} out of range: {self.n_sensors} block sensors and no floor sensors")
         return SensorMessages(self.t, self.t, data[:, 3 * k:3 * k + 3])
 
 
@@ -273,7 +277,8 @@ class Simulator:
 
     # ---------------------------------------------------------------------------------------------------
     @staticmethod
-    def _filtered(rng: np.random.Generator, sigma: np.ndarray, filt, n: int) -> tuple[np.ndarray, object]:
+    def _filtered(rng: np.random.Generator, sigma: np.ndarray, filt: Filter | None,
+                  n: int) -> tuple[np.ndarray, Filter | None]:
         x = rng.standard_normal((n, sigma.size)) * sigma
         if filt is None:
             return x, None
@@ -328,7 +333,7 @@ class Simulator:
     def _fir(self, buf: np.ndarray, start: int, n: int) -> np.ndarray:
         """Anti-alias filter and decimate: n output samples from internal-rate rows buf[start:]."""
         win = np.lib.stride_tricks.sliding_window_view(buf[start:], self._taps.size, axis=0)
-        return np.einsum("jcl,l->jc", win[::self.oversample][:n], self._taps[::-1])
+        return np.asarray(np.einsum("jcl,l->jc", win[::self.oversample][:n], self._taps[::-1]))
 
     def step(self, n: int) -> SimChunk:
         """The next n output samples (n ≥ 0)."""
@@ -396,16 +401,16 @@ class Simulator:
         g = np.vstack([np.eye(3), np.zeros((3, 3))])
         out = np.zeros((f.size, self.n_channels, self.n_channels), complex)
 
-        def band_gain(filt) -> np.ndarray:
+        def band_gain(filt: Filter | None) -> np.ndarray:
             if filt is None:
                 return np.ones(f.size)
             _, resp = scipy.signal.sosfreqz(filt[0], worN=f, fs=self.fs_internal)
-            return np.abs(resp) ** 2
+            return np.asarray(np.abs(resp) ** 2)
 
         ground_bg = band_gain(band_filter(ex.ground.band_hz, self.fs_internal, 3))
         amb_bg = band_gain(band_filter(ex.ambient.band_hz, self.fs_internal, 6))
         sh_bg = (band_gain(band_filter(ex.shaker.band_hz, self.fs_internal, 1, SHAKER_EDGE_ORDER))
-                 if ex.shaker.kind == "random" else 0)
+                 if ex.shaker.kind == "random" else np.zeros(f.size))
         _, aa = scipy.signal.freqz(self._taps, worN=f, fs=self.fs_internal)
         aa = aa * np.exp(2j * np.pi * f * self._delay * h)  # delay compensated
         for k, fk in enumerate(f):
@@ -426,7 +431,7 @@ class Simulator:
 
 
 def simulate(model: RigidBodyModel, duration_s: float, fs: float = 200.0, excitation: Excitation | None = None,
-             noise: SensorNoise | None = None, seed: int = 0, **kwargs) -> SimRecord:
+             noise: SensorNoise | None = None, seed: int = 0, **kwargs: Any) -> SimRecord:
     """Simulate a whole record in memory (tests, short runs); keyword arguments go to `Simulator`."""
     sim = Simulator(model, fs, excitation=excitation, noise=noise, seed=seed, **kwargs)
     parts = list(sim.chunks(duration_s, chunk_s=max(1.0, min(60.0, duration_s))))
