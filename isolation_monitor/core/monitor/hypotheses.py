@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -22,6 +23,14 @@ from ..model.rigid_body import RigidBodyModel, rigid_map
 
 AXES = ("x", "y", "z")
 FAMILIES = ("support", "bridge", "payload")
+
+
+class PredictedChange(NamedTuple):
+    """What a model change does to the reference modes: relative frequency changes (n,) and unit sensor-point
+    shape changes (n, 3·n_sensors)."""
+
+    frequency: np.ndarray
+    shape: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -53,15 +62,15 @@ class ModelFamily:
         self.f0 = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
         self.s0 = unit_shapes(phi, self.H)
 
-    def predict(self, d_k: np.ndarray, d_m: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
-        """Relative frequency changes (n,) and shape changes (n, 3·ns) of the reference modes at θ."""
+    def predict(self, d_k: np.ndarray, d_m: np.ndarray, theta: float) -> PredictedChange:
+        """The reference modes' changes at θ, tracked to their shapes."""
         w2, phi = scipy.linalg.eigh(self.K0 + theta * d_k, self.M0 + theta * d_m)
         f = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
         s = unit_shapes(phi, self.H)
         # Track modes by shape (and frequency as a tie-breaker): close modes may swap order as θ grows.
         col = track_modes(self.f0, self.s0, f, s)
         s = align_signs(s[col], self.s0)
-        return f[col] / self.f0 - 1.0, s - self.s0
+        return PredictedChange(f[col] / self.f0 - 1.0, s - self.s0)
 
 
 def support_hypotheses(model: RigidBodyModel, bounds: tuple[float, float] = (-0.95, 0.1)) -> list[Hypothesis]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 import scipy.optimize
@@ -15,6 +16,7 @@ from .hypotheses import (
     FAMILIES,
     Hypothesis,
     ModelFamily,
+    PredictedChange,
     bridge_hypotheses,
     group_hypotheses,
     payload_hypotheses,
@@ -86,6 +88,14 @@ class Residuals:
         return int(np.sum(self.seen))
 
 
+class GroupFit(NamedTuple):
+    """The best θ of one hypothesis group, its χ² and its 95 % interval (2,)."""
+
+    theta: float
+    chi2: float
+    interval: np.ndarray
+
+
 class Localiser:
     """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first."""
 
@@ -107,10 +117,11 @@ class Localiser:
                                           for g in self.groups]) + 1e-300)
         # Predictions on a fixed θ grid per group do not depend on the data: computed once.
         self._grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in self.groups]
-        self._pred = []
+        self._pred: list[PredictedChange] = []  # per group, stacked over its grid
         for g, thetas in zip(self.groups, self._grids, strict=True):
             preds = [self.family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
-            self._pred.append((np.array([p[0] for p in preds]), np.array([p[1] for p in preds])))
+            self._pred.append(PredictedChange(np.array([p.frequency for p in preds]),
+                                              np.array([p.shape for p in preds])))
         # All groups stacked (grids padded by repeating their last point) for one vectorised evaluation.
         width = max(len(t) for t in self._grids)
         self._all_r = np.array([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r, _ in self._pred])
@@ -160,7 +171,7 @@ class Localiser:
         c = np.sum(((data.r - pr)[:, seen] / data.sr[seen]) ** 2, axis=1)
         return np.asarray(c + self._shape_chi2((data.d - pd)[:, seen], data.sd[seen], data.metric))
 
-    def fit_one(self, k: int, data: Residuals) -> tuple[float, float, np.ndarray]:
+    def fit_one(self, k: int, data: Residuals) -> GroupFit:
         """Best θ, its χ² and the 95 % profile interval for group k (grid, then bounded refinement)."""
         h = self.groups[k][0]
         grid, vals = self._grids[k], self._grid_chi2(k, data)
@@ -170,7 +181,7 @@ class Localiser:
         res = scipy.optimize.minimize_scalar(lambda t: self.chi2(h.d_k, h.d_m, t, data), bounds=(a, b),
                                              method="bounded", options={"xatol": 1e-4 * (hi - lo)})
         theta, best = (float(res.x), float(res.fun)) if res.fun < vals[i] else (float(grid[i]), float(vals[i]))
-        return theta, best, self._interval(h, data, theta, best, grid, vals)
+        return GroupFit(theta, best, self._interval(h, data, theta, best, grid, vals))
 
     def _interval(self, h: Hypothesis, data: Residuals, theta: float, best: float, grid: np.ndarray,
                   vals: np.ndarray) -> np.ndarray:

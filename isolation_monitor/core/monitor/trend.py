@@ -200,8 +200,10 @@ class BaselineStatistics:
     shape_metric: tuple[np.ndarray | None, ...] = ()
 
 
-@dataclass
-class _Entry:
+@dataclass(frozen=True)
+class BaselineEntry:
+    """One window the baseline holds: its end time, per-mode frequencies and their σ, unit shapes."""
+
     time_s: float
     frequency_hz: np.ndarray
     frequency_std_hz: np.ndarray
@@ -246,15 +248,15 @@ class Baseline:
     shape_basis: np.ndarray | None = None  # (channels, shape_rank) orthonormal basis of that space, for shape_metric
 
     def __post_init__(self) -> None:
-        self._pending: deque[_Entry] = deque()
-        self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
+        self._pending: deque[BaselineEntry] = deque()
+        self._kept: deque[BaselineEntry] = deque(maxlen=self.config.max_windows)
         self._stats: BaselineStatistics | None = None
 
     def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray,
             absorb: bool = True) -> None:
         """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived and
         `absorb` is true (the caller holds absorption while its charts are building up towards an alarm)."""
-        self._pending.append(_Entry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
+        self._pending.append(BaselineEntry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
                                     np.asarray(shape, float)))
         while len(self._pending) > self.config.max_windows:
             self._pending.popleft()
@@ -321,6 +323,6 @@ class Baseline:
             out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor))
         return tuple(out)
 
-    def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
-        """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
-        return [(e.time_s, e.frequency_hz, e.frequency_std_hz, e.shape) for e in self._kept]
+    def entries(self) -> list[BaselineEntry]:
+        """The absorbed windows, oldest first."""
+        return list(self._kept)
