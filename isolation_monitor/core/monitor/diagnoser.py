@@ -140,9 +140,8 @@ class Diagnoser:
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
-        # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
-        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail; against a learnt
-        # baseline times the inflation measured on healthy identified data (`glr_inflation`).
+        # The likelihood ratio gets the charts' false-alarm rate: χ²₁ tail, Bonferroni over hypothesis groups and
+        # spans; against a learnt baseline times `glr_inflation` (docs/diagnosis.md, "Limit").
         tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
         p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
         self.glr_nominal = float(scipy.stats.chi2.isf(p, 1))

@@ -28,13 +28,8 @@ from .localise import Localiser
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
-# Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/monitor/trend.py
-# shape_metric) a window's unit sensor-point shape is taken as this uncertain per direction, isotropically, and the
-# likelihood-ratio detector (frequencies and shapes) runs over these spans at its nominal limit. Measured with
-# Simulator -> ModalPipeline at 25 Hz, 600 s / 50 % windows: 73 healthy windows (two 3-h seeds and the bundled
-# bag) and the 3 sensor-fault windows gave no structural diagnosis; S07 kz x 0.75 was named (-26.6 %) in 8 of 11
-# windows of 1 h, the bundled S07 kz x 0.5 bag in all 3 windows (2 as S07), a 20 % x bridge in its only window.
-# With 0.05 the bundled healthy bag's ratio reached 37 (limit 32.5, a false WARN); with 0.07 at most 19.
+# Against the model (no learnt shape scatter): a unit shape's σ per direction and the likelihood-ratio spans,
+# measured as docs/diagnosis.md ("Integration", Reference) tells.
 MODEL_REFERENCE_SHAPE_STD = 0.07
 MODEL_REFERENCE_GLR_SPANS = (1, 2, 4, 8, 16, 24, 48, 96, 144)
 

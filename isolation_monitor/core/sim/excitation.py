@@ -154,9 +154,8 @@ class Shaker:
         if self.kind == "sine":
             out = self.amplitude_n * np.sin(2 * np.pi * self.frequency_hz * tau)
         elif self.kind == "sweep":
-            # Up to the top and back down, with a continuous phase: a controller never jumps from the top
-            # frequency back to the bottom one, and such a jump (a force step and a switched-on 5 Hz sine every
-            # sweep) would kick the rigid-body modes far harder than the sweep itself does.
+            # Up and back down with a continuous phase, as a controller sweeps: a jump back to the bottom would
+            # kick the rigid-body modes far harder than the sweep itself does (docs/simulator.md).
             lo, hi = self.sweep_hz
             rate = self.sweep_oct_per_min / 60.0 * math.log(2.0)  # |d ln f / dt|
             leg = math.log(hi / lo) / rate
