@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(PY) -m isolation_monitor.cli demo
 
 test: $(STAMP)
-	$(PY) -m ruff check isolation_monitor test benchmarks
+	$(PY) -m ruff check isolation_monitor test benchmarks launch
 	$(PY) -m mypy
 	$(PY) -m pytest
 
