@@ -92,7 +92,8 @@ def test_bad_start_up_parameters_raise_one_clear_error():
 def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
     history = tmp_path / "history.sqlite"
     # fed windows only (no identifier): sensor data not watched
-    params = {"stale_timeout_s": 1.0, "diagnostics_period_s": 0.2, "history_file": str(history), "input_timeout_s": 0.0}
+    params = {"stale_timeout_s": 1.0, "diagnostics_period_s": 0.2, "history_file": str(history),
+              "input_timeout_s": 0.0}
     with bringup([NodeSpec("monitor", parameters=params), "probe"], name_suffix="_mon") as suite:
         probe, monitor = suite.node("probe"), suite.node("monitor")
         pub = monitor.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS)
@@ -102,6 +103,8 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
 
         pub.publish(String(data=window(model)))
         assert suite.wait_until(lambda: probe.isolation_ok is True, TIMEOUT)
+        # isolation_ok and /diagnostics are separate topics: no order between them is guaranteed
+        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: isolation"].level == Level.OK, TIMEOUT)
         st = probe.statuses
         assert st["isolation_monitor: mode 1 (pitch)"].level == Level.OK
         assert st["isolation_monitor: mode 1 (pitch)"].hardware_id == model.facility.name

@@ -340,8 +340,10 @@ class DeviationMonitorNode(ShellNode):
         self.diagnosis = graded.diagnosis
         self._last_window = self.get_clock().now()
         self._fresh = True
-        self._update_interlock()
+        # the statuses first, then the interlock they explain (a consumer reading both sees them in that order)
+        self._state = self._interlock()
         self._publish_diagnostics()
+        self._update_interlock()
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         """The identifier's status (same namespace): when its newest sensor sample arrived; whether simulated."""
