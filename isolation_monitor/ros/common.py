@@ -240,37 +240,29 @@ class ShellNode(LifecycleNode):
         """Release what `configure` built (also called after a failed configure: must cope with half a build)."""
 
     # -- lifecycle: the transitions ------------------------------------------------------------------------
-    def _transition(self, what: str, step: Callable[[], None]) -> TransitionCallbackReturn:
+    def _transition(self, what: str, build: Callable[[Mapping[str, Any]], None], undo: Callable[[], None],
+                    flag: str) -> TransitionCallbackReturn:
+        """Run `build` with the parameter values; on a ConfigError undo what it half built and fail with the
+        reason (kept in `error`), else set the state `flag`."""
         try:
-            step()
+            try:
+                build(self.param_values())
+            except BaseException:
+                undo()
+                raise
         except IsolationMonitorError as exc:
             self.error = str(exc)
             self.get_logger().error(f"{what} failed: {exc}")
             return TransitionCallbackReturn.FAILURE
+        setattr(self, flag, True)
         self.error = None
         return TransitionCallbackReturn.SUCCESS
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        def step() -> None:
-            try:
-                self.configure(self.param_values())
-            except BaseException:
-                self.cleanup()
-                raise
-            self.configured = True
-
-        return self._transition("configure", step)
+        return self._transition("configure", self.configure, self.cleanup, "configured")
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        def step() -> None:
-            try:
-                self.activate(self.param_values())
-            except BaseException:
-                self.deactivate()
-                raise
-            self.active = True
-
-        result = self._transition("activate", step)
+        result = self._transition("activate", self.activate, self.deactivate, "active")
         return super().on_activate(state) if result == TransitionCallbackReturn.SUCCESS else result
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
