@@ -12,7 +12,25 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
+from ..errors import ConfigError
 from ..modal import mac_matrix
+
+
+@dataclass(frozen=True)
+class EfddConfig:
+    """Where and how EFDD looks for a reference mode's bell."""
+
+    resolution_hz: float = 0.01  # spectral line spacing wanted (shortened to fit the longest segment)
+    mac_threshold: float = 0.8  # singular vectors this similar to the peak's (and the reference's) form the bell
+    search_fraction: float = 0.03  # the peak is looked for within this fraction of the reference frequency
+    span_factor: float = 1.3  # the spectrum is decomposed from the lowest reference / this to the highest x this
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first value that cannot work."""
+        if not (self.resolution_hz > 0 and self.search_fraction > 0 and self.span_factor > 1):
+            raise ConfigError("efdd: resolution_hz and search_fraction must be > 0 and span_factor > 1")
+        if not 0 < self.mac_threshold <= 1:
+            raise ConfigError(f"efdd.mac_threshold must be in (0, 1], got {self.mac_threshold}")
 
 
 @dataclass(frozen=True)
@@ -77,20 +95,21 @@ def _decay(r: np.ndarray, fs: float) -> tuple[float, float]:
 
 
 def efdd(segments: tuple[np.ndarray, ...], fs: float, references: list[tuple[float, np.ndarray]],
-         resolution_hz: float = 0.01, mac_threshold: float = 0.8) -> list[EfddMode | None]:
+         cfg: EfddConfig = EfddConfig()) -> list[EfddMode | None]:
     """EFDD estimates near each reference (frequency Hz, shape); None where no bell could be traced."""
-    nperseg = int(2 ** np.ceil(np.log2(fs / resolution_hz)))
+    mac_threshold = cfg.mac_threshold
+    nperseg = int(2 ** np.ceil(np.log2(fs / cfg.resolution_hz)))
     longest = max(s.shape[0] for s in segments)
     nperseg = min(nperseg, int(2 ** np.floor(np.log2(max(longest // 4, 8)))))
     f, g = spectral_matrix(segments, fs, nperseg)
-    lo = min(f0 for f0, _ in references) / 1.3
-    hi = max(f0 for f0, _ in references) * 1.3
+    lo = min(f0 for f0, _ in references) / cfg.span_factor
+    hi = max(f0 for f0, _ in references) * cfg.span_factor
     keep = (f >= lo) & (f <= hi)  # the bells lie near the references: decompose only there
     f, g = f[keep], g[keep]
     sval, svec = np.linalg.eigh(g)  # ascending; Hermitian, so these are the singular values/vectors
     out: list[EfddMode | None] = []
     for f0, ref in references:
-        window = np.nonzero(np.abs(f - f0) <= 0.03 * f0)[0]
+        window = np.nonzero(np.abs(f - f0) <= cfg.search_fraction * f0)[0]
         if window.size == 0:
             out.append(None)
             continue

@@ -20,7 +20,7 @@ from ..errors import ConfigError, DataError
 from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..results import DataQuality, IdentifiedMode, WindowResult
-from .efdd import efdd
+from .efdd import EfddConfig, efdd
 from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import SsiConfig, SsiResult, ssi_cov
@@ -37,6 +37,7 @@ class PipelineConfig:
     low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
     cross_check: bool = True  # run EFDD next to SSI and note disagreements
     cross_check_tolerance: float = 0.05  # relative SSI-EFDD frequency difference that is noted (gross errors)
+    efdd: EfddConfig = field(default_factory=EfddConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
@@ -53,6 +54,7 @@ class PipelineConfig:
             raise ConfigError(f"low_factor must be in (0, 1), got {self.low_factor}")
         self.preprocess.validate()
         self.ssi.validate()
+        self.efdd.validate()
 
 
 class ModalPipeline:
@@ -203,7 +205,7 @@ class ModalPipeline:
     def _cross_check(self, segments: tuple[np.ndarray, ...], fs: float, ssi: SsiResult) -> list[str]:
         """EFDD next to SSI: one note with the largest differences, one per mode that disagrees."""
         refs = [(m.frequency_hz, m.shape) for m in ssi.modes]
-        est = efdd(segments, fs, refs)
+        est = efdd(segments, fs, refs, self.config.efdd)
         notes = []
         diffs = []
         for m, e in zip(ssi.modes, est, strict=True):
