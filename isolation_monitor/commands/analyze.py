@@ -248,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_effectiveness, format_summary
+    from ..io.analysis import document, format_data, format_effectiveness, format_summary
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -260,6 +260,8 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        if data := format_data(result.stream, result.sample_rate_hz):
+            print(data)
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

@@ -58,6 +58,9 @@ class DataQuality:
     observable: bool = True
     condition_number: float = float("nan")
     notes: tuple[str, ...] = ()
+    # samples of the window's time span dropped or set missing before identification: (sensor, reason, samples);
+    # the reasons are core/oma/stream.py's DROP_REASONS
+    dropped: tuple[tuple[str, str, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -84,6 +87,7 @@ class WindowResult:
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
     isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded
     step_s: float | None = None  # the stream's window step, window_s x (1 - overlap) (diagnosis calibration), s
+    pipeline_id: str = ""  # digest of the identification settings (rate, PipelineConfig): part of the history key
 
 
 @dataclass(frozen=True)

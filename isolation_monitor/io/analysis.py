@@ -15,7 +15,9 @@ from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.effectiveness import effectiveness_summary
 from ..core.monitor.service import Graded
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired, summarise
-from ..core.oma.stream import StreamCounts
+from ..core.oma.stream import DROP_REASONS, StreamCounts
+from ..core.results import Level
+from ..status_names import ISOLATION_STATUS_NAME
 from .schema import graded_to_dict
 
 
@@ -62,9 +64,15 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
         "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
         "error": result.error}
+    out["ungraded_windows"] = summary.ungraded_windows
     if result.stream is not None:
-        out.update(late_samples=result.stream.late_samples, duplicate_samples=result.stream.duplicate_samples,
-                   gaps=result.stream.gaps)
+        c = result.stream
+        out.update(late_samples=c.late_samples, duplicate_samples=c.duplicate_samples, gaps=c.gaps,
+                   stamp_jumps=c.jumps, clock_steps=c.clock_steps, dropped_rows=c.dropped_rows,
+                   samples_dropped=[{"sensor": s, "reason": r, "samples": n} for s, r, n in c.samples_dropped],
+                   samples_dropped_by_reason=c.dropped_by_reason(),
+                   missing_samples={s: n for s, n in c.missing_samples},
+                   data_complete=not (c.total_dropped or c.dropped_rows or c.clock_steps))
     if result.diagnoses:
         out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
                    history_windows_restored=result.restored_windows)
@@ -92,8 +100,10 @@ def format_window(graded: Graded | Record, t0: float = 0.0) -> str:
     tags = f"  [{', '.join(window.tags)}]" if window.tags else ""
     start, end = (round(x - t0, 1) + 0.0 for x in (window.start_s, window.end_s))  # no '-0.0'
     floor = f"   floor/block {window.isolation.band_db:.1f} dB" if window.isolation is not None else ""
-    head = (f"window {start:8.1f} - {end:8.1f} s   isolation "
-            f"{'OK' if assessment.isolation_ok else 'NOT OK'}{floor}{tags}")
+    iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+    verdict = "OK" if assessment.isolation_ok else f"CANNOT GRADE ({iso.message.split(': ', 1)[-1]})" \
+        if iso.level == Level.STALE else "NOT OK"
+    head = f"window {start:8.1f} - {end:8.1f} s   isolation {verdict}{floor}{tags}"
     lines = [head, f"  {'mode':<18} {'pred Hz':>8} {'ident Hz':>9} {'dev %':>7} {'MAC':>6} {'zeta %':>7}  status"]
     for m in assessment.matches:
         idm = m.identified
@@ -127,10 +137,35 @@ def format_summary(s: GradingSummary, facility: str, bag: str, diagnosis: Diagno
         lines.append(f"  {m.index} {m.label:<16} {m.predicted_hz:8.4f} {_fmt(m.identified_hz, '9.4f', 9)} "
                      f"{_fmt(m.deviation_pct, '+7.2f', 7)} {_fmt(m.mac, '6.3f', 6)} {_fmt(z, '7.2f', 7)} "
                      f"{m.windows_found:>6}  {m.worst_level.name}")
+    if s.ungraded_windows:
+        lines.append(f"  {s.ungraded_windows} of {s.windows} windows could not be graded (isolation not OK in them)")
     if diagnosis is not None:
         kinds = ", ".join(f"{k} {n}" for k, n in s.diagnosis_kinds.items())
         lines.append(format_diagnosis(diagnosis) + (f"; windows: {kinds}" if kinds else ""))
     return "\n".join(lines)
+
+
+def format_data(counts: StreamCounts | None, fs: float) -> str:
+    """One line on what the data lost before identification (empty when nothing): samples dropped or set missing
+    per reason and sensor, rows dropped, jumps and steps of the stamps."""
+    if counts is None:
+        return ""
+    parts = []
+    by_reason: dict[str, list[str]] = {}
+    for sensor, reason, n in counts.samples_dropped:
+        by_reason.setdefault(reason, []).append(f"{sensor} {n}")
+    for reason, items in by_reason.items():
+        parts.append(f"{reason} ({', '.join(items)}): {DROP_REASONS.get(reason, reason)}")
+    if counts.dropped_rows:
+        parts.append(f"{counts.dropped_rows} rows ({counts.dropped_rows / fs:.1f} s) dropped: identification too slow")
+    if counts.clock_steps:
+        parts.append(f"the clocks stepped back {counts.clock_steps} time(s)")
+    if counts.jumps or counts.gaps:
+        parts.append(f"the stamps jumped forward {counts.jumps + counts.gaps} time(s) ({counts.gaps} longer than a "
+                     f"window: identification restarted)")
+    if not parts:
+        return ""
+    return f"data: {counts.total_dropped} samples dropped or set missing; " + "; ".join(parts)
 
 
 def format_effectiveness(e: dict[str, Any]) -> str:

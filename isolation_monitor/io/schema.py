@@ -55,7 +55,8 @@ def window_to_dict(window: WindowResult, sensor_map: np.ndarray | None = None, *
         modes.append(mode)
     doc: dict[str, Any] = {
         "schema_version": SCHEMA_VERSION, "start_s": float(window.start_s), "end_s": float(window.end_s),
-        "step_s": None if window.step_s is None else float(window.step_s), "tags": list(window.tags),
+        "step_s": None if window.step_s is None else float(window.step_s), "pipeline_id": window.pipeline_id,
+        "tags": list(window.tags),
         "harmonics_hz": [float(h) for h in window.harmonics_hz], "modes": modes,
         "quality": {
             "channels": [{"sensor": c.sensor, "used": c.used, "reason": c.reason,
@@ -64,6 +65,7 @@ def window_to_dict(window: WindowResult, sensor_map: np.ndarray | None = None, *
             "n_samples": int(q.n_samples), "fs_hz": _num(q.fs_hz), "analysis_fs_hz": _num(q.analysis_fs_hz),
             "gaps": int(q.gaps), "excitation_rms": _num(q.excitation_rms), "observable": bool(q.observable),
             "condition_number": _num(q.condition_number), "notes": list(q.notes),
+            "dropped": [{"sensor": sensor, "reason": reason, "samples": int(n)} for sensor, reason, n in q.dropped],
         },
     }
     if window.isolation is not None:
@@ -86,7 +88,9 @@ def window_from_dict(doc: dict[str, Any]) -> tuple[WindowResult, np.ndarray | No
         quality = DataQuality(channels=channels, n_samples=int(q["n_samples"]), fs_hz=_float(q.get("fs_hz")),
                               analysis_fs_hz=_float(q.get("analysis_fs_hz")), gaps=int(q.get("gaps", 0)),
                               excitation_rms=_float(q.get("excitation_rms")), observable=bool(q["observable"]),
-                              condition_number=_float(q.get("condition_number")), notes=tuple(q.get("notes", ())))
+                              condition_number=_float(q.get("condition_number")), notes=tuple(q.get("notes", ())),
+                              dropped=tuple((str(d["sensor"]), str(d["reason"]), int(d["samples"]))
+                                            for d in q.get("dropped", ())))
         modes = tuple(IdentifiedMode(frequency_hz=_float(m["frequency_hz"]), damping_ratio=_float(m["damping_ratio"]),
                                      shape=np.asarray(m["shape"], float),
                                      frequency_std_hz=_float(m.get("frequency_std_hz")),
@@ -99,7 +103,8 @@ def window_from_dict(doc: dict[str, Any]) -> tuple[WindowResult, np.ndarray | No
                               quality=quality, harmonics_hz=tuple(float(h) for h in doc.get("harmonics_hz", ())),
                               tags=tuple(doc.get("tags", ())),
                               isolation=None if iso is None else MeasuredIsolation.from_dict(iso),
-                              step_s=None if doc.get("step_s") is None else float(doc["step_s"]))
+                              step_s=None if doc.get("step_s") is None else float(doc["step_s"]),
+                              pipeline_id=str(doc.get("pipeline_id") or ""))
         if shapes is None:
             return window, None
         width = len(shapes[0])

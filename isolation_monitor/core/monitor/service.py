@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
+from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
@@ -65,6 +65,7 @@ class Graded:
     diagnosis: Diagnosis | None
     record: HistoryRecord
     notes: tuple[str, ...] = ()  # one-line reports for the driver's log: not stored, diagnosis recalibrated
+    cannot_grade: str | None = None  # why the window could not be graded (its statuses STALE, isolation not OK)
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -184,6 +185,48 @@ def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
     return (*rest, stale, iso)
 
 
+def cannot_grade(window: WindowResult, assessment: Assessment) -> str | None:
+    """Why a window cannot support a verdict on the isolation (None: it can): no mode identified (the
+    identification's own reason, e.g. too few usable samples), sensors that do not observe all six motions, or no
+    identified mode that pairs with a predicted one. A mode above the frequency limit (a bridged isolation) is a
+    finding, not a lack of data: such a window is graded."""
+    iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+    if iso.level >= Level.ERROR and not any(m.identified is not None for m in assessment.matches) and window.modes:
+        return None  # a bridge (a certain mode above the limit) is an ERROR found in the data
+    rejected = [n.removeprefix("rejected: ") for n in window.quality.notes if n.startswith("rejected: ")]
+    if not window.modes:
+        return "no mode identified" + (f" ({'; '.join(rejected)})" if rejected else "")
+    if not window.quality.observable:
+        return "the sensors in use do not observe all six rigid-body motions"
+    if not any(m.identified is not None for m in assessment.matches):
+        return f"none of the {len(window.modes)} identified modes matches a predicted mode"
+    return None
+
+
+def ungraded(assessment: Assessment, reason: str) -> Assessment:
+    """The assessment of a window that cannot be graded: the mode statuses and the isolation status STALE with the
+    reason (their values kept), the sensor statuses as assessed, and `isolation_ok` false (the interlock falls
+    when the monitor cannot vouch for the isolation)."""
+    out = []
+    for s in assessment.statuses:
+        if s.name.startswith(MODE_STATUS_PREFIX):
+            s = replace(s, level=Level.STALE, message=f"cannot grade: {reason}")
+        elif s.name == ISOLATION_STATUS_NAME:
+            s = replace(s, level=Level.STALE, message=f"cannot grade this window: {reason}",
+                        values={**s.values, "graded": "false"})
+        out.append(s)
+    return replace(assessment, statuses=tuple(out), isolation_ok=False)
+
+
+def _not_diagnosed(diagnosis: Diagnosis, reason: str) -> Diagnosis:
+    """The diagnosis after a window that cannot be graded: a sensor fault stands as found; anything else is
+    STALE (the recent windows' verdict is kept in the message, it was not refreshed)."""
+    if diagnosis.kind == "sensor":
+        return diagnosis
+    return replace(diagnosis, level=Level.STALE, isolation_ok=False,
+                   message=f"not diagnosed: {reason} (the recent windows: {diagnosis.message})")
+
+
 def restore(diagnoser: Diagnoser, history: HistoryStore) -> int:
     """Replay enough stored windows to rebuild the diagnoser's baseline and charts; returns how many."""
     cfg = diagnoser.config
@@ -257,10 +300,15 @@ class MonitorService:
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
         notes = self._follow_step(window.step_s)
+        reason = cannot_grade(window, assessment)
         diagnosis = None
         if self.diagnoser is not None:
             diagnosis = self.diagnoser.update(window)
+            if reason is not None:
+                diagnosis = _not_diagnosed(diagnosis, reason)
             assessment = with_diagnosis(assessment, diagnosis)
+        if reason is not None:
+            assessment = ungraded(assessment, reason)
         self.effectiveness.update(window)
         assessment = replace(assessment, statuses=self.effectiveness.apply(assessment.statuses,
                                                                            self.reference.hardware_id))
@@ -272,7 +320,7 @@ class MonitorService:
                 notes.append(f"window not stored in the history: {exc}")
         self.windows += 1
         self.statuses = assessment.statuses
-        return Graded(window, assessment, diagnosis, record, tuple(notes))
+        return Graded(window, assessment, diagnosis, record, tuple(notes), reason)
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when

@@ -71,6 +71,7 @@ class GradingSummary:
     modes: tuple[ModeSummary, ...]
     diagnosis_kinds: dict[str, int] = field(default_factory=dict)
     diagnosis_reference: str | None = None
+    ungraded_windows: int = 0  # windows that could not be graded (isolation status STALE, not OK)
 
 
 def summarise(model: RigidBodyModel, records: Sequence[Record],
@@ -93,4 +94,5 @@ def summarise(model: RigidBodyModel, records: Sequence[Record],
         isolation_ok_windows=sum(a.isolation_ok for _, a in records),
         isolation_ok=bool(records) and all(a.isolation_ok for _, a in records), modes=tuple(modes),
         diagnosis_kinds={k: kinds.count(k) for k in dict.fromkeys(kinds)},
-        diagnosis_reference=diagnoses[-1].reference if diagnoses else None)
+        diagnosis_reference=diagnoses[-1].reference if diagnoses else None,
+        ungraded_windows=sum(isolation_level(a) == Level.STALE for _, a in records))

@@ -12,6 +12,7 @@ floor-to-block ratio over the measurable part of the test band becomes `WindowRe
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -20,6 +21,7 @@ from ..errors import ConfigError, DataError
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..monitor.effectiveness import isolation_band, window_isolation
 from ..results import DataQuality, IdentifiedMode, WindowResult
+from .align import MAX_ABS_ACCELERATION, clean_values
 from .efdd import efdd
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import SsiConfig, SsiResult, ssi_cov
@@ -52,6 +54,13 @@ class PipelineConfig:
             raise ConfigError(f"low_factor must be in (0, 1), got {self.low_factor}")
         self.preprocess.validate()
         self.ssi.validate()
+
+
+def pipeline_id(fs: float, config: PipelineConfig) -> str:
+    """A short digest of what decides a window's identification (rate and every PipelineConfig value): windows
+    with the same id are comparable; a changed setting gives another id (the history starts a new baseline)."""
+    text = repr((round(float(fs), 9), config))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 class ModalPipeline:
@@ -165,7 +174,18 @@ class ModalPipeline:
         if t.size < 8:
             raise DataError(f"a window needs more than {t.size} samples")
         start, end = float(t[0]), float(t[-1]) + 1.0 / self.fs
-        prep = preprocess(data, self.fs, self.sensor_map, self.sensor_names, self.band_hz, self.config.preprocess)
+        data, cleaned = _clean_rows(data, self.sensor_names)
+        if floor is not None and self.n_floor_channels:
+            floor, floor_cleaned = _clean_rows(np.asarray(floor, float), self.floor_names)
+            cleaned += floor_cleaned
+        try:
+            prep = preprocess(data, self.fs, self.sensor_map, self.sensor_names, self.band_hz, self.config.preprocess)
+        except (np.linalg.LinAlgError, FloatingPointError) as exc:
+            quality = DataQuality(n_samples=t.size, fs_hz=self.fs, observable=False,
+                                  notes=(*cleaned, f"rejected: preprocessing failed ({type(exc).__name__}: {exc})"))
+            return WindowResult(start_s=start, end_s=end, modes=(), quality=quality)
+        if cleaned:
+            prep = replace(prep, quality=_with_notes(prep.quality, *cleaned))
         iso = None
         if floor is not None and self.n_floor_channels:
             used = [c.used for c in prep.quality.channels] if len(prep.quality.channels) == len(self.sensor_names) \
@@ -176,8 +196,10 @@ class ModalPipeline:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
             ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi)
-        except DataError as exc:
-            quality = _with_notes(prep.quality, f"rejected: {exc}")
+        except (DataError, np.linalg.LinAlgError, FloatingPointError) as exc:
+            # a numerical failure on strange data is this window's problem, never the stream's (the worker lives on)
+            why = str(exc) if isinstance(exc, DataError) else f"identification failed ({type(exc).__name__}: {exc})"
+            quality = _with_notes(prep.quality, f"rejected: {why}")
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
         modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
                                  m.frequency_std_hz, m.damping_std) for m in ssi.modes)
@@ -219,6 +241,25 @@ class ModalPipeline:
         if diffs:
             notes.insert(0, f"efdd cross-check: max |df| {100 * max(diffs):.2f} %")
         return notes
+
+
+def _clean_rows(data: np.ndarray, sensor_names: tuple[str, ...]) -> tuple[np.ndarray, list[str]]:
+    """Rows with every value that is infinite or beyond MAX_ABS_ACCELERATION set missing (NaN), and a note per
+    sensor that had any. The drivers' aligner already does this (and counts it); a direct caller gets the same
+    protection: such a value would overflow the covariances and break the linear algebra."""
+    worst = np.max(np.abs(data), initial=0.0, where=~np.isnan(data))
+    if worst <= MAX_ABS_ACCELERATION:
+        return data, []
+    notes = []
+    data = data.copy()
+    for s, name in enumerate(sensor_names):
+        cols = data[:, 3 * s:3 * s + 3]
+        clean, nonfinite, out_of_range = clean_values(cols)
+        n = int(nonfinite.sum() - np.isnan(cols).any(axis=1).sum() + out_of_range.sum())
+        if n:
+            data[:, 3 * s:3 * s + 3] = clean
+            notes.append(f"{name}: {n} sample(s) infinite or beyond ±{MAX_ABS_ACCELERATION:g} m/s², set missing")
+    return data, notes
 
 
 def _with_notes(quality: DataQuality, *notes: str) -> DataQuality:
