@@ -285,11 +285,13 @@ def test_a_bridge_is_diagnosed_within_one_window_and_opens_the_interlock(tmp_pat
 def test_history_carries_the_diagnosis_across_runs(tmp_path, capsys):
     history = tmp_path / "history.sqlite"
     first = analyze_json(BUNDLED, tmp_path, capsys, "--history", str(history))
-    second = analyze_json(BUNDLED, tmp_path, capsys, "--history", str(history))
-    assert first["summary"]["history_windows_restored"] == 0
-    assert second["summary"]["history_windows_restored"] == 3
+    second = analyze_json(BUNDLED, tmp_path, capsys, "--history", str(history))  # the same recording again
+    assert first["summary"]["history_windows_restored"] == 0 and first["summary"]["history_windows_added"] == 3
+    assert second["summary"]["history_windows_restored"] == 0  # nothing stored lies before the recording
+    assert second["summary"]["history_windows_added"] == 0 and second["summary"]["history_windows_already"] == 3
+    assert second["diagnosis"] == first["diagnosis"]
     with History(history, FACILITY.name) as stored:
-        assert len(stored) == 6 and [d["kind"] for d in stored.diagnoses()] == ["none"] * 6
+        assert len(stored) == 3 and [d["kind"] for d in stored.diagnoses()] == ["none"] * 3
     code, _, err = run_cli([str(BUNDLED), "--history", str(BUNDLED), "--quiet"], capsys)
     assert code == 2 and "history" in err and "Traceback" not in err
 

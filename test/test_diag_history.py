@@ -7,7 +7,7 @@ from isolation_monitor.core.monitor.diagnosis import Diagnoser, DiagnosisConfig,
 from isolation_monitor.core.monitor.service import restore
 from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.results import ChannelQuality, DataQuality
-from isolation_monitor.io.history import History, HistoryError
+from isolation_monitor.io.history import LEGACY, History, HistoryError
 
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=30, lag_windows=10))
 
@@ -100,11 +100,12 @@ def test_a_history_of_schema_1_is_converted_and_a_newer_one_refused(tmp_path, mo
         assert (w.start_s, w.end_s, w.tags) == (0.0, 600.0, ("shaker_running",)) and len(h) == 1
         assert w.modes[0].frequency_std_hz == 0.002 and np.isnan(w.modes[0].damping_std)
         assert w.quality.channels[0].residual_ratio == 0.01 and h.diagnoses() == [{"kind": "none"}]
-        h.add(w)
-    with History(path, model.facility.name) as h:  # converted once: now a schema-2 file
-        assert len(h) == 2 and h.documents()[0]["schema_version"] == 2
+        assert h.add(w, series=LEGACY) is not None  # the same span again: not added
+        assert h.add(w) is None  # in another series (known settings): a window of its own
+    with History(path, model.facility.name) as h:  # converted once: now a schema-3 file
+        assert len(h) == 2 and h.documents()[0]["schema_version"] == 2 and h.count(LEGACY) == 1
     with sqlite3.connect(path) as db:
-        db.execute("UPDATE meta SET value = '3' WHERE key = 'schema'")
+        db.execute("UPDATE meta SET value = '4' WHERE key = 'schema'")
     db.close()
-    with pytest.raises(HistoryError, match="history schema 3, this version reads 2"):
+    with pytest.raises(HistoryError, match="history schema 4, this version reads 3"):
         History(path, model.facility.name)

@@ -75,11 +75,17 @@ def test_thresholds_from_parameter_values_and_from_name_value_texts_agree():
 class FailingStore:
     """A history that cannot be written (a full disk): the grading must stand."""
 
-    def add(self, window, diagnosis=None):
+    def add(self, window, diagnosis=None, series=("", "")):
         raise ConfigError("disk full")
 
-    def windows(self, last=None):
+    def windows(self, last=None, *, series=None, before_s=None):
         return []
+
+    def latest_series(self, facility_digest):
+        return None
+
+    def count(self, series, before_s=None):
+        return 0
 
     def __len__(self):
         return 0

@@ -128,7 +128,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     every finished window in `result`. With a `reference` ('auto', 'model', 'baseline') each window is also
     diagnosed (resuming from and adding to `history` if given; 'auto' picks the model when the recording plus the
     history hold too few windows to learn a baseline); None: assessment only."""
-    from ..core.monitor.service import MonitorService, diagnosis_config
+    from ..core.monitor.service import MonitorService, diagnosis_config, facility_digest
+    from ..core.oma.pipeline import pipeline_id
     from ..core.oma.stream import WindowStream
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
@@ -142,11 +143,14 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
         result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         log_ns, result.first_stamp_s = bag.first_message()
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
+        series = (facility_digest(model.facility), pipeline_id(fs, config))
+        # windows this run can build on: the recording's, and the history's of the same series before it
+        before = history.count(series, before_s=result.first_stamp_s) if history else 0
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
+            expected_windows=expected_windows(bag.duration_s, config) + before)
         service = MonitorService(model, thresholds, diagnosis, history)
-        result.restored_windows = service.restore()
+        service.restore(series, before_s=result.first_stamp_s)
         # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
         # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
         stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
@@ -170,6 +174,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             finally:
                 bar.close()
                 result.stream = stream.counts
+                result.restored_windows = service.restored
+                result.history_added, result.history_known = service.history_added, service.history_known
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
@@ -248,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_data, format_effectiveness, format_summary
+    from ..io.analysis import document, format_data, format_effectiveness, format_history, format_summary
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -262,6 +268,8 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         print(format_effectiveness(doc["effectiveness"]))
         if data := format_data(result.stream, result.sample_rate_hz):
             print(data)
+        if args.history:
+            print(format_history(result, args.history))
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

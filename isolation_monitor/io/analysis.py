@@ -38,6 +38,8 @@ class Analysis:
     shown: Record | None = None  # the window the report details, with stabilisation
     diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
+    history_added: int = 0  # windows stored in --history
+    history_known: int = 0  # windows not stored: the same data was already in --history
     stream: StreamCounts | None = None  # what the stream did with the samples
 
     def keep(self, graded: Graded) -> None:
@@ -75,7 +77,8 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
                    data_complete=not (c.total_dropped or c.dropped_rows or c.clock_steps))
     if result.diagnoses:
         out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
-                   history_windows_restored=result.restored_windows)
+                   history_windows_restored=result.restored_windows, history_windows_added=result.history_added,
+                   history_windows_already=result.history_known)
     return out
 
 
@@ -143,6 +146,16 @@ def format_summary(s: GradingSummary, facility: str, bag: str, diagnosis: Diagno
         kinds = ", ".join(f"{k} {n}" for k, n in s.diagnosis_kinds.items())
         lines.append(format_diagnosis(diagnosis) + (f"; windows: {kinds}" if kinds else ""))
     return "\n".join(lines)
+
+
+def format_history(result: Analysis, path: str) -> str:
+    """One line on what --history did: windows replayed, added, and not added again."""
+    line = (f"history {path}: diagnosis resumed from {result.restored_windows} stored windows; "
+            f"{result.history_added} windows added")
+    if result.history_known:
+        line += (f", {result.history_known} not added (already in the history: the same facility, settings and "
+                 f"data time)")
+    return line
 
 
 def format_data(counts: StreamCounts | None, fs: float) -> str:

@@ -1,10 +1,24 @@
-"""Persistent history of identified windows and diagnoses (SQLite, stdlib), so trends survive restarts.
+"""Persistent history of identified windows and diagnoses (SQLite, stdlib): a set of windows, so trends survive
+restarts and re-analysing data never counts it twice.
 
-One file per facility. Every window is stored as a document of the window schema (io/schema.py, without shapes at
-the sensors or spectra), each diagnosis as its `to_dict()`; `core.monitor.service.restore` replays the stored
-windows through `Diagnoser.observe`, which rebuilds the baseline and the EWMA/CUSUM charts exactly as they were,
-without re-running any localisation. Writes are committed per window (WAL journal), so a crash loses at most the
-window being written. A file of history schema 1 (compact window rows) is converted to schema 2 when opened.
+One file per facility (by name). Windows belong to a *series*: the facility's content digest and the pipeline
+settings' digest (`core.monitor.service.facility_digest`, `core.oma.pipeline.pipeline_id`); the diagnosis resumes
+only from windows of its own series, so a changed facility (new values under the same name, a calibration) or a
+changed setting (rate, window, overlap, identification settings) starts a new baseline instead of mixing. Within a
+series a window is identified by its span on the data's own clock: a window starting less than half a window step
+from a stored one is the same data and is not added again (`add` says so), a window older than the newest stored
+one is merged in time order. So rerunning `analyze` on a recording, or on one overlapping stored data, adds
+nothing, and the diagnosis made from the windows before it is the first run's.
+
+Every window is stored as a document of the window schema (io/schema.py, without shapes at the sensors or
+spectra), each diagnosis as its `to_dict()`; `core.monitor.service.restore` replays the stored windows through
+`Diagnoser.observe`, which rebuilds the baseline and the EWMA/CUSUM charts exactly as they were, without re-running
+any localisation. Writes are committed per window (WAL journal), so a crash loses at most the window being written.
+Files of history schema 1 and 2 are converted when opened (their windows form a series of their own, 'legacy':
+their settings are unknown; repeated windows are kept once).
+
+For archive work (`coverage`): whether the windows of a series already cover a time span is one indexed query, so
+recordings already in the history can be skipped before anything is read but their first and last stamps.
 """
 
 from __future__ import annotations
@@ -17,16 +31,24 @@ import numpy as np
 
 from ..core.errors import IsolationMonitorError
 from ..core.monitor.diagnosis import Diagnosis
+from ..core.monitor.service import window_step
 from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
 from .schema import window_from_dict, window_to_dict
 
-SCHEMA_VERSION = "2"
-_WINDOWS = ("CREATE TABLE IF NOT EXISTS windows (id INTEGER PRIMARY KEY, start_s REAL NOT NULL, end_s REAL NOT NULL, "
-            "doc TEXT NOT NULL)", "CREATE INDEX IF NOT EXISTS windows_end ON windows (end_s)")
-_OTHERS = ("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
-           "CREATE TABLE IF NOT EXISTS diagnoses (id INTEGER PRIMARY KEY, time_s REAL NOT NULL, kind TEXT NOT NULL, "
-           "level TEXT NOT NULL, message TEXT NOT NULL, json TEXT NOT NULL)",
-           "CREATE INDEX IF NOT EXISTS diagnoses_time ON diagnoses (time_s)")
+SCHEMA_VERSION = "3"
+LEGACY = ("legacy", "")  # the series of windows converted from history schema 1 or 2
+Series = tuple[str, str]  # (facility digest, pipeline id)
+_TABLES = (
+    "CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)",
+    "CREATE TABLE IF NOT EXISTS series (id INTEGER PRIMARY KEY, facility_digest TEXT NOT NULL, "
+    "pipeline_id TEXT NOT NULL, UNIQUE (facility_digest, pipeline_id))",
+    "CREATE TABLE IF NOT EXISTS windows (id INTEGER PRIMARY KEY, series INTEGER NOT NULL, start_s REAL NOT NULL, "
+    "end_s REAL NOT NULL, step_s REAL NOT NULL, doc TEXT NOT NULL)",
+    "CREATE INDEX IF NOT EXISTS windows_span ON windows (series, start_s)",
+    "CREATE TABLE IF NOT EXISTS diagnoses (id INTEGER PRIMARY KEY, series INTEGER NOT NULL, time_s REAL NOT NULL, "
+    "kind TEXT NOT NULL, level TEXT NOT NULL, message TEXT NOT NULL, json TEXT NOT NULL)",
+    "CREATE INDEX IF NOT EXISTS diagnoses_time ON diagnoses (series, time_s)",
+)
 
 
 class HistoryError(IsolationMonitorError):
@@ -61,6 +83,7 @@ class History:
     def __init__(self, path: str | Path, facility: str) -> None:
         self.path = Path(path)
         self.facility = facility
+        self._series_ids: dict[Series, int] = {}
         try:
             self.db = sqlite3.connect(self.path)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -69,14 +92,15 @@ class History:
                 self.db.close()
                 raise HistoryError(f"{self.path}: history of facility {meta.get('facility')!r}, not {facility!r}; "
                                    f"use another file")
-            if meta.get("schema") == "1":
-                self._convert_v1()
-            elif meta and meta.get("schema") != SCHEMA_VERSION:
+            schema = meta.get("schema")
+            if meta and schema not in ("1", "2", SCHEMA_VERSION):
                 self.db.close()
-                raise HistoryError(f"{self.path}: history schema {meta.get('schema')}, this version reads "
-                                   f"{SCHEMA_VERSION} (and converts 1)")
+                raise HistoryError(f"{self.path}: history schema {schema}, this version reads {SCHEMA_VERSION} "
+                                   f"(and converts 1 and 2)")
+            if schema in ("1", "2"):
+                self._convert(schema)
             with self.db:
-                for statement in (*_OTHERS, *_WINDOWS):
+                for statement in _TABLES:
                     self.db.execute(statement)
             if not meta:
                 with self.db:
@@ -89,22 +113,41 @@ class History:
         return self.db.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?", (table,)).fetchone() \
             is not None
 
-    def _convert_v1(self) -> None:
-        """Rewrite a schema-1 file's windows as schema-2 documents, in one transaction (all or nothing)."""
-        rows = self.db.execute("SELECT id, start_s, end_s, modes, quality, tags FROM windows ORDER BY id").fetchall()
+    def _convert(self, schema: str) -> None:
+        """Rewrite a schema-1 or -2 file as schema 3 in one transaction (all or nothing): its windows, each span
+        once, become the legacy series; its diagnoses are kept with them."""
         try:
-            docs = [(i, s, e, _doc(_v1_window(s, e, m, q, t))) for i, s, e, m, q, t in rows]
-        except (ValueError, KeyError, TypeError) as exc:
+            if schema == "1":
+                rows = self.db.execute("SELECT id, start_s, end_s, modes, quality, tags FROM windows "
+                                       "ORDER BY id").fetchall()
+                windows = [_v1_window(s, e, m, q, t) for _, s, e, m, q, t in rows]
+            else:
+                rows = self.db.execute("SELECT doc FROM windows ORDER BY id").fetchall()
+                windows = [window_from_dict(json.loads(d))[0] for (d,) in rows]
+        except (ValueError, KeyError, TypeError, IsolationMonitorError) as exc:
             self.db.close()
-            raise HistoryError(f"{self.path}: history schema 1 with an unreadable window ({exc!r}); cannot "
+            raise HistoryError(f"{self.path}: history schema {schema} with an unreadable window ({exc!r}); cannot "
                                f"convert it, use another file") from None
+        seen: set[tuple[float, float]] = set()
+        kept = []
+        for w in windows:
+            if (w.start_s, w.end_s) not in seen:  # schema 2 stored a re-analysed recording again
+                seen.add((w.start_s, w.end_s))
+                kept.append(w)
+        diagnoses = self.db.execute("SELECT time_s, kind, level, message, json FROM diagnoses ORDER BY id").fetchall()
         with self.db:
-            self.db.execute("ALTER TABLE windows RENAME TO windows_v1")
+            self.db.execute("DROP TABLE windows")
+            self.db.execute("DROP TABLE diagnoses")
             self.db.execute("DROP INDEX IF EXISTS windows_end")
-            for statement in _WINDOWS:
+            self.db.execute("DROP INDEX IF EXISTS diagnoses_time")
+            for statement in _TABLES:
                 self.db.execute(statement)
-            self.db.executemany("INSERT INTO windows (id, start_s, end_s, doc) VALUES (?, ?, ?, ?)", docs)
-            self.db.execute("DROP TABLE windows_v1")
+            series = self._series_id(LEGACY)
+            self.db.executemany("INSERT INTO windows (series, start_s, end_s, step_s, doc) VALUES (?, ?, ?, ?, ?)",
+                                [(series, w.start_s, w.end_s, window_step(w), _doc(w))
+                                 for w in sorted(kept, key=lambda w: w.start_s)])
+            self.db.executemany("INSERT INTO diagnoses (series, time_s, kind, level, message, json) VALUES "
+                                "(?, ?, ?, ?, ?, ?)", [(series, *d) for d in diagnoses])
             self.db.execute("UPDATE meta SET value = ? WHERE key = 'schema'", (SCHEMA_VERSION,))
 
     def __enter__(self) -> History:
@@ -116,32 +159,110 @@ class History:
     def close(self) -> None:
         self.db.close()
 
-    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None:
-        """Store one window (and the diagnosis made after it), committed at once."""
+    # -- series ------------------------------------------------------------------------------------------------
+    def _series_id(self, series: Series, create: bool = True) -> int | None:
+        if series in self._series_ids:
+            return self._series_ids[series]
+        row = self.db.execute("SELECT id FROM series WHERE facility_digest = ? AND pipeline_id = ?",
+                              series).fetchone()
+        if row is None:
+            if not create:
+                return None
+            row = (self.db.execute("INSERT INTO series (facility_digest, pipeline_id) VALUES (?, ?)",
+                                   series).lastrowid,)
+        self._series_ids[series] = int(row[0])
+        return int(row[0])
+
+    def series(self) -> list[tuple[Series, int]]:
+        """Every series with its number of windows, oldest series first."""
+        rows = self.db.execute("SELECT s.facility_digest, s.pipeline_id, COUNT(w.id) FROM series s LEFT JOIN "
+                               "windows w ON w.series = s.id GROUP BY s.id ORDER BY s.id").fetchall()
+        return [((f, p), int(n)) for f, p, n in rows]
+
+    def latest_series(self, facility_digest: str) -> Series | None:
+        """The series of this facility digest that received a window last (None: none has windows)."""
+        row = self.db.execute("SELECT s.pipeline_id FROM windows w JOIN series s ON s.id = w.series WHERE "
+                              "s.facility_digest = ? ORDER BY w.id DESC LIMIT 1", (facility_digest,)).fetchone()
+        return None if row is None else (facility_digest, str(row[0]))
+
+    # -- windows -----------------------------------------------------------------------------------------------
+    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None, series: Series = ("", "")) -> str | None:
+        """Store one window of `series` (and the diagnosis made after it), committed at once. Returns None when
+        stored, else one line saying why not (the same data is already in the history). A window older than the
+        newest stored one is merged in time order."""
+        step = window_step(window)
         try:
             with self.db:
-                self.db.execute("INSERT INTO windows (start_s, end_s, doc) VALUES (?, ?, ?)",
-                                (window.start_s, window.end_s, _doc(window)))
+                sid = self._series_id(series)
+                same = self.db.execute("SELECT start_s, end_s FROM windows WHERE series = ? AND start_s > ? AND "
+                                       "start_s < ? LIMIT 1", (sid, window.start_s - 0.5 * step,
+                                                               window.start_s + 0.5 * step)).fetchone()
+                if same is not None:
+                    return (f"window {window.start_s:.3f}-{window.end_s:.3f} s is already in the history (as "
+                            f"{same[0]:.3f}-{same[1]:.3f} s, same facility and settings): not added again")
+                self.db.execute("INSERT INTO windows (series, start_s, end_s, step_s, doc) VALUES (?, ?, ?, ?, ?)",
+                                (sid, window.start_s, window.end_s, step, _doc(window)))
                 if diagnosis is not None:
-                    self.db.execute("INSERT INTO diagnoses (time_s, kind, level, message, json) VALUES "
-                                    "(?, ?, ?, ?, ?)", (diagnosis.time_s, diagnosis.kind, diagnosis.level.name,
-                                                        diagnosis.message, json.dumps(diagnosis.to_dict())))
+                    self.db.execute("INSERT INTO diagnoses (series, time_s, kind, level, message, json) VALUES "
+                                    "(?, ?, ?, ?, ?, ?)", (sid, diagnosis.time_s, diagnosis.kind,
+                                                           diagnosis.level.name, diagnosis.message,
+                                                           json.dumps(diagnosis.to_dict())))
         except sqlite3.Error as exc:
             raise HistoryError(f"{self.path}: cannot store the window: {exc}") from None
+        return None
 
     def __len__(self) -> int:
         return int(self.db.execute("SELECT COUNT(*) FROM windows").fetchone()[0])
 
-    def documents(self, last: int | None = None) -> list[dict]:
-        """Stored window documents in time order; only the newest `last` ones if given."""
-        rows = self.db.execute("SELECT doc FROM windows ORDER BY end_s DESC, id DESC"
-                               + (" LIMIT ?" if last is not None else ""),
-                               (last,) if last is not None else ()).fetchall()
+    def count(self, series: Series, before_s: float | None = None) -> int:
+        """Windows stored in `series` (starting before `before_s` if given)."""
+        sid = self._series_id(series, create=False)
+        if sid is None:
+            return 0
+        before = np.inf if before_s is None else before_s
+        return int(self.db.execute("SELECT COUNT(*) FROM windows WHERE series = ? AND start_s < ?",
+                                   (sid, before)).fetchone()[0])
+
+    def documents(self, last: int | None = None, *, series: Series | None = None,
+                  before_s: float | None = None) -> list[dict]:
+        """Stored window documents in time order (of `series` if given; starting before `before_s` if given); only
+        the newest `last` ones if given."""
+        where, args = [], []
+        if series is not None:
+            sid = self._series_id(series, create=False)
+            if sid is None:
+                return []
+            where.append("series = ?")
+            args.append(sid)
+        if before_s is not None:
+            where.append("start_s < ?")
+            args.append(before_s)
+        query = "SELECT doc FROM windows" + (" WHERE " + " AND ".join(where) if where else "")
+        query += " ORDER BY start_s DESC, id DESC" + (" LIMIT ?" if last is not None else "")
+        rows = self.db.execute(query, (*args, *([last] if last is not None else []))).fetchall()
         return [json.loads(r[0]) for r in reversed(rows)]
 
-    def windows(self, last: int | None = None) -> list[WindowResult]:
-        """Stored windows in time order; only the newest `last` ones if given."""
-        return [window_from_dict(d)[0] for d in self.documents(last)]
+    def windows(self, last: int | None = None, *, series: Series | None = None,
+                before_s: float | None = None) -> list[WindowResult]:
+        """Stored windows in time order (see `documents`)."""
+        return [window_from_dict(d)[0] for d in self.documents(last, series=series, before_s=before_s)]
+
+    def coverage(self, series: Series, start_s: float, end_s: float) -> float:
+        """Share of [start_s, end_s] (data clock, s) covered by stored windows of `series`: 1.0 means a recording of
+        that span is already in the history (archive analysis skips it). One indexed query."""
+        sid = self._series_id(series, create=False)
+        if sid is None or not end_s > start_s:
+            return 0.0
+        longest = self.db.execute("SELECT MAX(end_s - start_s) FROM windows WHERE series = ?", (sid,)).fetchone()[0]
+        rows = self.db.execute("SELECT start_s, end_s FROM windows WHERE series = ? AND start_s < ? AND start_s >= ? "
+                               "ORDER BY start_s", (sid, end_s, start_s - float(longest or 0.0))).fetchall()
+        covered, reach = 0.0, start_s
+        for a, b in rows:
+            a, b = max(a, reach), min(b, end_s)
+            if b > a:
+                covered += b - a
+                reach = b
+        return covered / (end_s - start_s)
 
     def diagnoses(self, since_s: float = float("-inf")) -> list[dict]:
         """Stored diagnoses (their `to_dict()`, the schema's `diagnosis` object), oldest first."""
@@ -157,13 +278,22 @@ class HistoryFile:
         self.path, self.facility = Path(path), facility
         History(self.path, facility).close()
 
-    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None:
+    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None, series: Series = ("", "")) -> str | None:
         with History(self.path, self.facility) as h:
-            h.add(window, diagnosis)
+            return h.add(window, diagnosis, series)
 
-    def windows(self, last: int | None = None) -> list[WindowResult]:
+    def windows(self, last: int | None = None, *, series: Series | None = None,
+                before_s: float | None = None) -> list[WindowResult]:
         with History(self.path, self.facility) as h:
-            return h.windows(last)
+            return h.windows(last, series=series, before_s=before_s)
+
+    def latest_series(self, facility_digest: str) -> Series | None:
+        with History(self.path, self.facility) as h:
+            return h.latest_series(facility_digest)
+
+    def count(self, series: Series, before_s: float | None = None) -> int:
+        with History(self.path, self.facility) as h:
+            return h.count(series, before_s)
 
     def __len__(self) -> int:
         with History(self.path, self.facility) as h:

@@ -114,6 +114,7 @@ class ModalIdentifierNode(ShellNode):
         self._last_wall = np.full(n, np.nan)
         # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
         self._span = np.full((n, 3), np.nan)
+        self._reported: dict[tuple[str, str], int] = {}  # samples dropped per (sensor, reason) at the last status
         self.apply(values, set(values))
         self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
                                    max_delay_s=float(values["max_delay_s"]), shaker_policy=values["shaker_policy"],
@@ -232,7 +233,13 @@ class ModalIdentifierNode(ShellNode):
         counts = self.stream.counts
         values = {"windows": str(counts.windows), "dropped samples": str(counts.dropped_rows),
                   "late samples": str(counts.late_samples), "gaps (pipeline restarts)": str(counts.gaps),
-                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}"}
+                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}", "clock steps back": str(counts.clock_steps),
+                  "stamp jumps forward": str(counts.jumps)}
+        by_reason = counts.dropped_by_reason()
+        values.update({f"samples dropped: {reason}": str(n) for reason, n in sorted(by_reason.items())})
+        new_drops = {(sensor, reason): n - self._reported.get((sensor, reason), 0)
+                     for sensor, reason, n in counts.samples_dropped if n > self._reported.get((sensor, reason), 0)}
+        self._reported = {(sensor, reason): n for sensor, reason, n in counts.samples_dropped}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.all_sensors):
@@ -254,6 +261,10 @@ class ModalIdentifierNode(ShellNode):
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
         if counts.dropped_rows:
             level, message = Level.WARN, f"{message}; {counts.dropped_rows} samples dropped (identification too slow)"
+        if new_drops:  # since the last status: the reasons with the sensors they hit
+            level = Level.WARN
+            message += "; dropped since the last status: " + ", ".join(
+                f"{sensor} {n} ({reason})" for (sensor, reason), n in sorted(new_drops.items()))
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)

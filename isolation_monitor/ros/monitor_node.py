@@ -186,6 +186,8 @@ class DeviationMonitorNode(ShellNode):
             return
         for note in graded.notes:
             self.get_logger().warning(note)
+        for text in filter(None, (graded.not_stored, graded.cannot_grade and f"cannot grade: {graded.cannot_grade}")):
+            self.get_logger().info(text)
         self.windows += 1
         self.diagnosis = graded.diagnosis
         self._last_window = self.get_clock().now()

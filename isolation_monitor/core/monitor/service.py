@@ -9,6 +9,9 @@ status built from a `Diagnosis`. Pure core: no rclpy, no sqlite (the history is 
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
@@ -18,6 +21,7 @@ import numpy as np
 
 from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from ..errors import ConfigError, IsolationMonitorError
+from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
 from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
@@ -37,14 +41,50 @@ MODEL_REFERENCE_SHAPE_STD = 0.07
 MODEL_REFERENCE_GLR_SPANS = (1, 2, 4, 8, 16, 24, 48, 96, 144)
 
 
+Series = tuple[str, str]  # a history series: (facility digest, pipeline id)
+
+
 class HistoryStore(Protocol):
-    """Where graded windows persist (`io.history.History`): the service restores the diagnoser from it."""
+    """Where graded windows persist (`io.history.History`, a set of windows per series): the service resumes the
+    diagnoser from the windows of its series before the window it grades."""
 
-    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None: ...
+    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None,
+            series: Series = ("", "")) -> str | None: ...
 
-    def windows(self, last: int | None = None) -> list[WindowResult]: ...
+    def windows(self, last: int | None = None, *, series: Series | None = None,
+                before_s: float | None = None) -> list[WindowResult]: ...
+
+    def latest_series(self, facility_digest: str) -> Series | None: ...
+
+    def count(self, series: Series, before_s: float | None = None) -> int: ...
 
     def __len__(self) -> int: ...
+
+
+def facility_digest(facility: Facility) -> str:
+    """A short digest of a facility's content (every value; not the file it came from): the history's windows of
+    a facility whose values changed (a calibration, an edit) start a new series instead of mixing."""
+    def plain(x: object) -> object:
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):
+            return {f.name: plain(getattr(x, f.name)) for f in fields(x) if f.name != "source"}
+        if isinstance(x, np.ndarray):
+            return [plain(v) for v in x.tolist()]
+        if isinstance(x, list | tuple):
+            return [plain(v) for v in x]
+        if isinstance(x, float):
+            return repr(x)
+        return x
+
+    text = json.dumps(plain(facility), sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def window_step(window: WindowResult) -> float:
+    """The step between the starts of consecutive windows of this window's stream (half its length if unknown):
+    a stored window starting less than half a step from it holds the same data."""
+    step = window.step_s
+    length = window.end_s - window.start_s
+    return float(step) if step is not None and 0 < step <= length else 0.5 * length
 
 
 @dataclass(frozen=True)
@@ -66,6 +106,7 @@ class Graded:
     record: HistoryRecord
     notes: tuple[str, ...] = ()  # one-line reports for the driver's log: not stored, diagnosis recalibrated
     cannot_grade: str | None = None  # why the window could not be graded (its statuses STALE, isolation not OK)
+    not_stored: str | None = None  # why the history did not take the window (the same data is already in it)
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -227,10 +268,16 @@ def _not_diagnosed(diagnosis: Diagnosis, reason: str) -> Diagnosis:
                    message=f"not diagnosed: {reason} (the recent windows: {diagnosis.message})")
 
 
-def restore(diagnoser: Diagnoser, history: HistoryStore) -> int:
-    """Replay enough stored windows to rebuild the diagnoser's baseline and charts; returns how many."""
-    cfg = diagnoser.config
-    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows)
+def replay_count(config: DiagnosisConfig) -> int:
+    """How many of the newest stored windows rebuild a diagnoser's baseline and charts."""
+    return config.baseline.max_windows + config.baseline.lag_windows + config.max_windows
+
+
+def restore(diagnoser: Diagnoser, history: HistoryStore, series: Series | None = None,
+            before_s: float | None = None) -> int:
+    """Replay enough stored windows (of `series`, starting before `before_s`, if given) to rebuild the diagnoser's
+    baseline and charts; returns how many."""
+    windows = history.windows(last=replay_count(diagnoser.config), series=series, before_s=before_s)
     for w in windows:
         diagnoser.observe(w)
     return len(windows)
@@ -254,8 +301,14 @@ class MonitorService:
         ref = Reference.from_model(model)
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
+        self.facility_digest = facility_digest(model.facility)
         self._localiser = localiser
         self.diagnoser: Diagnoser | None = None
+        self._series: Series | None = None  # the history series the diagnoser was resumed from
+        self._resumed_to = -math.inf  # start of the newest window replayed into it
+        self._checked = True  # the window after a restore was checked against what was replayed
+        self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
+        self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         self.statuses: tuple[Status, ...] = ()
@@ -269,17 +322,57 @@ class MonitorService:
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
         self.diagnoser = Diagnoser(self.model, config, self._localiser)
 
-    def restore(self) -> int:
-        """Resume the diagnosis from the history; how many stored windows were replayed (HistoryError when the
-        history cannot be read: the diagnosis then starts afresh)."""
+    def restore(self, series: Series | None = None, before_s: float | None = None) -> int:
+        """Resume the diagnosis from the history: from the windows of `series` (default: this facility's series
+        that was added to last) starting before `before_s` (default: all); how many stored windows were replayed
+        (HistoryError when the history cannot be read: the diagnosis then starts afresh). The first window graded
+        after it resumes again from the windows before it if it is not newer than those replayed (the same
+        recording again) or belongs to another series (other settings)."""
         if self.diagnoser is None or self.history is None:
             return 0
         diagnoser = self.diagnoser
+        self.set_diagnosis(diagnoser.config)
         try:
-            return restore(diagnoser, self.history)
+            series = series or self.history.latest_series(self.facility_digest)
+            windows = [] if series is None else self.history.windows(last=replay_count(diagnoser.config),
+                                                                     series=series, before_s=before_s)
+            for w in windows:
+                self.diagnoser.observe(w)
         except BaseException:
             self.set_diagnosis(diagnoser.config)  # not half-restored
             raise
+        self._series, self._checked, self.restored = series, False, len(windows)
+        self._resumed_to = windows[-1].start_s if windows else -math.inf
+        return len(windows)
+
+    def _resume_for(self, window: WindowResult) -> list[str]:
+        """Resume the diagnosis for `window` when needed: its series differs from the one resumed (first window,
+        changed settings or facility values), or it is not newer than the windows replayed. Notes for the log."""
+        if self.diagnoser is None or self.history is None:
+            return []
+        series = (self.facility_digest, window.pipeline_id)
+        step = window_step(window)
+        known = self._series == series and (self._checked or window.start_s >= self._resumed_to + 0.5 * step)
+        self._checked = True
+        if known:
+            return []
+        previous = self._series
+        try:
+            n = self.restore(series, before_s=window.start_s - 0.5 * step)
+        except IsolationMonitorError as exc:
+            self._series, self._checked = series, True
+            return [f"diagnosis starts afresh: {exc}"]
+        self._checked = True
+        notes = []
+        if previous is not None and previous != series and self.history.count(previous):
+            notes.append("facility values or identification settings differ from the history's last windows: a new "
+                         "baseline starts (those windows are kept apart, not mixed)")
+        if n:
+            notes.append(f"diagnosis resumed from the {n} stored windows before {window.start_s:.3f} s")
+        elif self.history.count(series):
+            notes.append(f"diagnosis starts afresh: the history holds no window of this facility and settings "
+                         f"before {window.start_s:.3f} s (the recording is older than those stored, or already in)")
+        return notes
 
     def set_hardware_id(self, hardware_id: str | None) -> None:
         """Statuses under another hardware_id (default: the facility name), from the next window on."""
@@ -300,6 +393,7 @@ class MonitorService:
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
         notes = self._follow_step(window.step_s)
+        notes += self._resume_for(window)
         reason = cannot_grade(window, assessment)
         diagnosis = None
         if self.diagnoser is not None:
@@ -313,14 +407,20 @@ class MonitorService:
         assessment = replace(assessment, statuses=self.effectiveness.apply(assessment.statuses,
                                                                            self.reference.hardware_id))
         record = HistoryRecord(window, diagnosis)
+        known = None
         if self.history is not None:
             try:
-                self.history.add(record.window, record.diagnosis)
+                known = self.history.add(record.window, record.diagnosis, (self.facility_digest, window.pipeline_id))
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
                 notes.append(f"window not stored in the history: {exc}")
+            else:
+                if known:
+                    self.history_known += 1
+                else:
+                    self.history_added += 1
         self.windows += 1
         self.statuses = assessment.statuses
-        return Graded(window, assessment, diagnosis, record, tuple(notes), reason)
+        return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
@@ -329,12 +429,8 @@ class MonitorService:
         if d is None or step_s is None or not step_s > 0 or step_s == d.config.trend.window_step_s:
             return []
         self.set_diagnosis(replace(d.config, trend=replace(d.config.trend, window_step_s=float(step_s))))
-        note = f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"
-        try:
-            n = self.restore()
-        except IsolationMonitorError as exc:
-            return [f"{note}; it starts afresh: {exc}"]
-        return [f"{note}; resumed from {n} stored windows" if self.history is not None else note]
+        self._series = None  # resumed again for this window (`_resume_for`)
+        return [f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"]
 
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness
