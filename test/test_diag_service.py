@@ -78,8 +78,13 @@ class FailingStore:
     def add(self, window, diagnosis=None, series=("", "")):
         raise ConfigError("disk full")
 
-    def windows(self, last=None, *, series=None, before_s=None):
+    def windows(self, last=None, after_s=None, *, series=None, before_s=None):
         return []
+
+    baseline_after_s = None
+
+    def set_baseline_after(self, time_s):
+        raise ConfigError("disk full")
 
     def latest_series(self, facility_digest):
         return None

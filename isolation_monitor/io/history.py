@@ -223,11 +223,14 @@ class History:
         return int(self.db.execute("SELECT COUNT(*) FROM windows WHERE series = ? AND start_s < ?",
                                    (sid, before)).fetchone()[0])
 
-    def documents(self, last: int | None = None, *, series: Series | None = None,
-                  before_s: float | None = None) -> list[dict]:
-        """Stored window documents in time order (of `series` if given; starting before `before_s` if given); only
-        the newest `last` ones if given."""
+    def documents(self, last: int | None = None, *, series: Series | None = None, before_s: float | None = None,
+                  after_s: float | None = None) -> list[dict]:
+        """Stored window documents in time order (of `series`, starting before `before_s`, ending after `after_s`,
+        each if given); only the newest `last` ones if given."""
         where, args = [], []
+        if after_s is not None:
+            where.append("end_s > ?")
+            args.append(after_s)
         if series is not None:
             sid = self._series_id(series, create=False)
             if sid is None:
@@ -242,10 +245,11 @@ class History:
         rows = self.db.execute(query, (*args, *([last] if last is not None else []))).fetchall()
         return [json.loads(r[0]) for r in reversed(rows)]
 
-    def windows(self, last: int | None = None, *, series: Series | None = None,
+    def windows(self, last: int | None = None, after_s: float | None = None, *, series: Series | None = None,
                 before_s: float | None = None) -> list[WindowResult]:
-        """Stored windows in time order (see `documents`)."""
-        return [window_from_dict(d)[0] for d in self.documents(last, series=series, before_s=before_s)]
+        """Stored windows in time order (see `documents`; only those ending after `after_s` if given)."""
+        return [window_from_dict(d)[0] for d in self.documents(last, series=series, before_s=before_s,
+                                                                after_s=after_s)]
 
     def coverage(self, series: Series, start_s: float, end_s: float) -> float:
         """Share of [start_s, end_s] (data clock, s) covered by stored windows of `series`: 1.0 means a recording of
@@ -263,6 +267,21 @@ class History:
                 covered += b - a
                 reach = b
         return covered / (end_s - start_s)
+
+    @property
+    def baseline_after_s(self) -> float | None:
+        """Data time of the last re-baseline (`MonitorService.rebaseline`): the baseline is learnt from the windows
+        ending after it. None: never re-baselined."""
+        row = self.db.execute("SELECT value FROM meta WHERE key = 'baseline_after_s'").fetchone()
+        return None if row is None else float(row[0])
+
+    def set_baseline_after(self, time_s: float) -> None:
+        """Record a re-baseline at data time `time_s` (committed at once)."""
+        try:
+            with self.db:
+                self.db.execute("INSERT OR REPLACE INTO meta VALUES ('baseline_after_s', ?)", (repr(float(time_s)),))
+        except sqlite3.Error as exc:
+            raise HistoryError(f"{self.path}: cannot record the re-baseline: {exc}") from None
 
     def diagnoses(self, since_s: float = float("-inf")) -> list[dict]:
         """Stored diagnoses (their `to_dict()`, the schema's `diagnosis` object), oldest first."""
@@ -282,10 +301,10 @@ class HistoryFile:
         with History(self.path, self.facility) as h:
             return h.add(window, diagnosis, series)
 
-    def windows(self, last: int | None = None, *, series: Series | None = None,
+    def windows(self, last: int | None = None, after_s: float | None = None, *, series: Series | None = None,
                 before_s: float | None = None) -> list[WindowResult]:
         with History(self.path, self.facility) as h:
-            return h.windows(last, series=series, before_s=before_s)
+            return h.windows(last, after_s, series=series, before_s=before_s)
 
     def latest_series(self, facility_digest: str) -> Series | None:
         with History(self.path, self.facility) as h:
@@ -294,6 +313,15 @@ class HistoryFile:
     def count(self, series: Series, before_s: float | None = None) -> int:
         with History(self.path, self.facility) as h:
             return h.count(series, before_s)
+
+    @property
+    def baseline_after_s(self) -> float | None:
+        with History(self.path, self.facility) as h:
+            return h.baseline_after_s
+
+    def set_baseline_after(self, time_s: float) -> None:
+        with History(self.path, self.facility) as h:
+            h.set_baseline_after(time_s)
 
     def __len__(self) -> int:
         with History(self.path, self.facility) as h:

@@ -15,7 +15,7 @@ import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -24,9 +24,12 @@ from ..errors import ConfigError, IsolationMonitorError
 from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
-from .diagnosis import Diagnoser, Diagnosis, DiagnosisConfig, Localiser
+from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .diagnoser import Diagnoser, DiagnosisConfig
+from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
+from .interlock import ISOLATION_OK, InterlockState, not_ok
+from .localise import Localiser
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
@@ -51,7 +54,7 @@ class HistoryStore(Protocol):
     def add(self, window: WindowResult, diagnosis: Diagnosis | None = None,
             series: Series = ("", "")) -> str | None: ...
 
-    def windows(self, last: int | None = None, *, series: Series | None = None,
+    def windows(self, last: int | None = None, after_s: float | None = None, *, series: Series | None = None,
                 before_s: float | None = None) -> list[WindowResult]: ...
 
     def latest_series(self, facility_digest: str) -> Series | None: ...
@@ -59,6 +62,11 @@ class HistoryStore(Protocol):
     def count(self, series: Series, before_s: float | None = None) -> int: ...
 
     def __len__(self) -> int: ...
+
+    @property
+    def baseline_after_s(self) -> float | None: ...
+
+    def set_baseline_after(self, time_s: float) -> None: ...
 
 
 def facility_digest(facility: Facility) -> str:
@@ -146,7 +154,7 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
 THRESHOLD_NAMES = tuple(f.name for f in fields(Thresholds))
 
 
-def _threshold_value(name: str, value: object) -> object:
+def _threshold_value(name: str, value: object) -> Any:
     """One threshold from a parameter value or text: a level name for missing_level, else a number."""
     if name == "missing_level":
         if isinstance(value, Level):
@@ -168,7 +176,7 @@ def thresholds_from(values: Mapping[str, object] | Iterable[str], *, option: str
     the deviation_monitor's parameters; ConfigError naming the bad one."""
     if isinstance(values, Mapping):
         return Thresholds(**{k: _threshold_value(k, v) for k, v in values.items() if k in THRESHOLD_NAMES})
-    given = {}
+    given: dict[str, Any] = {}
     for item in values:
         name, sep, text = item.partition("=")
         name = name.strip()
@@ -275,9 +283,10 @@ def replay_count(config: DiagnosisConfig) -> int:
 
 def restore(diagnoser: Diagnoser, history: HistoryStore, series: Series | None = None,
             before_s: float | None = None) -> int:
-    """Replay enough stored windows (of `series`, starting before `before_s`, if given) to rebuild the diagnoser's
-    baseline and charts; returns how many."""
-    windows = history.windows(last=replay_count(diagnoser.config), series=series, before_s=before_s)
+    """Replay enough stored windows (of `series`, starting before `before_s`, if given; only those graded after the
+    last re-baseline) to rebuild the diagnoser's baseline and charts; returns how many."""
+    windows = history.windows(last=replay_count(diagnoser.config), after_s=history.baseline_after_s, series=series,
+                              before_s=before_s)
     for w in windows:
         diagnoser.observe(w)
     return len(windows)
@@ -298,7 +307,7 @@ class MonitorService:
         self.model = model
         self.thresholds = thresholds or Thresholds()
         self.history = history
-        ref = Reference.from_model(model)
+        ref = PredictedModes.from_model(model)
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
         self.facility_digest = facility_digest(model.facility)
@@ -311,7 +320,9 @@ class MonitorService:
         self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
+        self.interlock: InterlockState = not_ok(WAITING)
         self.stale(WAITING)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
@@ -320,7 +331,8 @@ class MonitorService:
             self.diagnoser = None
             return
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
-        self.diagnoser = Diagnoser(self.model, config, self._localiser)
+        # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
+        self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
 
     def restore(self, series: Series | None = None, before_s: float | None = None) -> int:
         """Resume the diagnosis from the history: from the windows of `series` (default: this facility's series
@@ -334,8 +346,9 @@ class MonitorService:
         self.set_diagnosis(diagnoser.config)
         try:
             series = series or self.history.latest_series(self.facility_digest)
-            windows = [] if series is None else self.history.windows(last=replay_count(diagnoser.config),
-                                                                     series=series, before_s=before_s)
+            windows = [] if series is None else self.history.windows(
+                last=replay_count(diagnoser.config), after_s=self.history.baseline_after_s, series=series,
+                before_s=before_s)
             for w in windows:
                 self.diagnoser.observe(w)
         except BaseException:
@@ -374,6 +387,22 @@ class MonitorService:
                          f"before {window.start_s:.3f} s (the recording is older than those stored, or already in)")
         return notes
 
+    def rebaseline(self) -> float:
+        """Accept the present state as the new normal (after a repair or an intended change): the diagnosis learns
+        its baseline anew from the windows graded from now on. Returns the data time it starts after (the latest
+        graded window's end; -inf before any), recorded in the history so `restore()` replays only what follows.
+        ConfigError when there is no learnt baseline to replace (no diagnosis, or it compares with the model)."""
+        if self.diagnoser is None:
+            raise ConfigError("no diagnosis is configured, so there is no baseline to re-learn")
+        if self.diagnoser.config.use_model_reference:
+            raise ConfigError("the diagnosis compares with the model (reference 'model'), not with a learnt "
+                              "baseline: there is nothing to re-learn")
+        after = self.last_end_s if self.last_end_s is not None else -math.inf
+        if self.history is not None:
+            self.history.set_baseline_after(after)  # first: a history that cannot record it changes nothing
+        self.diagnoser.rebaseline()
+        return after
+
     def set_hardware_id(self, hardware_id: str | None) -> None:
         """Statuses under another hardware_id (default: the facility name), from the next window on."""
         self.reference = replace(self.reference, hardware_id=hardware_id or self.model.facility.name)
@@ -397,6 +426,8 @@ class MonitorService:
         reason = cannot_grade(window, assessment)
         diagnosis = None
         if self.diagnoser is not None:
+            if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
+                self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
             diagnosis = self.diagnoser.update(window)
             if reason is not None:
                 diagnosis = _not_diagnosed(diagnosis, reason)
@@ -419,7 +450,11 @@ class MonitorService:
                 else:
                     self.history_added += 1
         self.windows += 1
+        self.last_end_s = window.end_s
         self.statuses = assessment.statuses
+        iso = next(st for st in assessment.statuses if st.name == ISOLATION_STATUS_NAME)
+        self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
+                                                                             f"{iso.message}")
         return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
 
     def _follow_step(self, step_s: float | None) -> list[str]:
@@ -435,6 +470,7 @@ class MonitorService:
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness
         status goes STALE only once a window was graded (before, it states the prediction)."""
+        self.interlock = not_ok(reason)
         statuses = stale_statuses(self.reference, reason, self.statuses)
         if self.diagnoser is not None:
             statuses = with_stale_diagnosis(statuses, reason, self.statuses)
