@@ -236,27 +236,27 @@ class WindowStream:
             if support < self.quorum:
                 self._hold(cluster)
                 return
-            names = self._names(cluster)
+            names, by = self._names(cluster), lo - clock - 1.0 / self.fs
             if lo - clock > window:  # a gap longer than a window: no window spans it
                 self._restart()
                 self._gaps += 1
-                self._event(lo, f"stamps of {names} jumped {lo - clock:.6g} s forward: identification restarted")
+                self._event(lo, f"stamps of {names} jumped {by:.6g} s forward: identification restarted")
             else:
                 self._jumps += 1
-                self._event(lo, f"stamps of {names} jumped {lo - clock:.6g} s forward: a gap of missing samples")
+                self._event(lo, f"stamps of {names} jumped {by:.6g} s forward: a gap of missing samples")
             self._place(cluster)
         else:  # entirely before the released rows
-            back = [p for p in cluster if p.hi < self._last[p.sensor] - self.jump_s]
+            back = [p for p in cluster if p.hi < self._last[p.sensor] + 0.5 / self.fs]
             if len({p.sensor for p in back}) >= self.quorum and clock - lo > window:
                 self._steps += 1
                 self._restart()
-                self._event(lo, f"clocks of {self._names(back)} stepped back {clock - lo:.6g} s: identification "
-                            f"restarted on the new time; these windows' stamps repeat earlier ones")
+                self._event(lo, f"clocks of {self._names(back)} stepped back {clock + 1.0 / self.fs - lo:.6g} s: "
+                            f"identification restarted on the new time; these windows' stamps repeat earlier ones")
                 self._place(cluster)
                 return
             for p in cluster:
                 if p in back:  # counted where its sensor stood on the time line when its clock stepped back
-                    self._stepped_back(p.sensor, self._last[p.sensor] - p.lo)
+                    self._stepped_back(p.sensor, self._last[p.sensor] + 1.0 / self.fs - p.lo)
                     self._drop(p.sensor, CLOCK_BACK, p.stamps.size, self._last[p.sensor])
                 else:
                     self._drop(p.sensor, LATE if floor - p.hi <= window else STAMP_JUMP, p.stamps.size, clock)
@@ -271,13 +271,15 @@ class WindowStream:
         floor = self._floor()
         for p in sorted(cluster, key=lambda p: p.rank):  # each sensor's pieces in the order they arrived
             s, stamps, xyz = p.sensor, p.stamps, p.xyz
-            back = stamps < self._last[s] - self.jump_s  # stamps its own sensor had passed: repeated
+            # stamps its own sensor had passed (behind the released rows, or by more than a jump): repeated
+            passed = stamps < self._last[s] + 0.5 / self.fs
+            back = (stamps < self._last[s] - self.jump_s) | ((stamps < floor) & passed)
             late = ~back & (stamps < floor)
             if back.any() or late.any():
                 self._drop(s, CLOCK_BACK, int(back.sum()), self._last[s])
                 self._drop(s, LATE, int(late.sum()), self.newest_s)
                 if back.any():
-                    self._stepped_back(s, self._last[s] - float(stamps[back].min()))
+                    self._stepped_back(s, self._last[s] + 1.0 / self.fs - float(stamps[back].min()))
                 stamps, xyz = stamps[~(back | late)], xyz[~(back | late)]
             if not stamps.size:
                 continue
