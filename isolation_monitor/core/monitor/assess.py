@@ -225,6 +225,11 @@ def _sensor_statuses(window: WindowResult, ref: PredictedModes, th: Thresholds) 
             if c.reason:
                 level = max(level, Level.WARN)
                 message = c.reason if message == "OK" else f"{message}; {c.reason}"
+        drops = [(reason, n) for s, reason, n in window.quality.dropped if s == sensor]
+        if drops:  # counted in the missing share already; said here with the reasons (core/oma/stream.py)
+            values["samples dropped"] = str(sum(n for _, n in drops))
+            values["samples dropped (reasons)"] = ", ".join(f"{reason} {n}" for reason, n in drops)
+            message += f"; {values['samples dropped']} sample(s) dropped ({values['samples dropped (reasons)']})"
         out.append(Status(name, level, message, hw, values))
     return out
 

@@ -318,6 +318,7 @@ class MonitorService:
         self._checked = True  # the window after a restore was checked against what was replayed
         self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
         self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
+        self._pending: list[str] = []  # notes for the next graded window
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         self.last_end_s: float | None = None  # data time of the latest graded window's end
@@ -356,6 +357,10 @@ class MonitorService:
             raise
         self._series, self._checked, self.restored = series, False, len(windows)
         self._resumed_to = windows[-1].start_s if windows else -math.inf
+        others = len(self.history) - (self.history.count(series) if series is not None else 0)
+        if not windows and others:
+            self._pending.append(f"a new baseline starts: the history's {others} windows were made with other "
+                                 f"facility values or identification settings and are not mixed with these")
         return len(windows)
 
     def _resume_for(self, window: WindowResult) -> list[str]:
@@ -369,7 +374,6 @@ class MonitorService:
         self._checked = True
         if known:
             return []
-        previous = self._series
         try:
             n = self.restore(series, before_s=window.start_s - 0.5 * step)
         except IsolationMonitorError as exc:
@@ -377,9 +381,6 @@ class MonitorService:
             return [f"diagnosis starts afresh: {exc}"]
         self._checked = True
         notes = []
-        if previous is not None and previous != series and self.history.count(previous):
-            notes.append("facility values or identification settings differ from the history's last windows: a new "
-                         "baseline starts (those windows are kept apart, not mixed)")
         if n:
             notes.append(f"diagnosis resumed from the {n} stored windows before {window.start_s:.3f} s")
         elif self.history.count(series):
@@ -423,6 +424,7 @@ class MonitorService:
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
         notes = self._follow_step(window.step_s)
         notes += self._resume_for(window)
+        notes, self._pending = self._pending + notes, []
         reason = cannot_grade(window, assessment)
         diagnosis = None
         if self.diagnoser is not None:
