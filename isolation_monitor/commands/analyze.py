@@ -151,8 +151,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             expected_windows=expected_windows(bag.duration_s, config) + before)
         service = MonitorService(model, thresholds, diagnosis, history)
         service.restore(series, before_s=result.first_stamp_s)
-        # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
-        # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
+        # A chunk holds up to chunk_messages / n samples of each sensor; the aligner takes it whole, so the delay
+        # budget only has to cover how far the storage order runs one topic ahead of another: a chunk's worth.
         stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
                               max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
         bar = tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc="analyze",
