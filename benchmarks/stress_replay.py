@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -22,11 +23,14 @@ ROOT = Path(__file__).resolve().parent.parent
 TEST = "test/test_bags_ros.py::test_replay_into_the_live_identifier_gives_the_modes_analyze_gives"
 
 
-def busy() -> None:
-    """Keep one CPU busy until terminated."""
-    x = 0
+def busy(parent: int) -> None:
+    """Keep one CPU busy until terminated or the parent is gone."""
+    x, n = 0, 0
     while True:
         x = (x * 1103515245 + 12345) % 2147483648
+        n += 1
+        if n % 1_000_000 == 0 and os.getppid() != parent:
+            return
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,9 +38,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=20, help="runs of the test (default 20)")
     parser.add_argument("--busy", type=int, default=2, help="busy processes meanwhile (default 2)")
     parser.add_argument("--quick", action="store_true", help="3 runs")
+    parser.add_argument("--logs", type=Path, help="folder for the output of failed runs")
     args = parser.parse_args(argv)
     runs = 3 if args.quick else args.runs
-    load = [mp.get_context("spawn").Process(target=busy, daemon=True) for _ in range(args.busy)]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # the finally below stops the busy processes
+    load = [mp.get_context("spawn").Process(target=busy, args=(os.getpid(),), daemon=True)
+            for _ in range(args.busy)]
     for p in load:
         p.start()
     passed, times = 0, []
@@ -50,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
             ok = proc.returncode == 0
             passed += ok
             tail = proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr[-200:]
+            if not ok and args.logs is not None:
+                args.logs.mkdir(parents=True, exist_ok=True)
+                (args.logs / f"run{k + 1}.log").write_text(proc.stdout + proc.stderr, encoding="utf-8")
             print(f"run {k + 1:2d}/{runs}: {'pass' if ok else 'FAIL'} ({times[-1]:.0f} s) {'' if ok else tail}",
                   flush=True)
     finally:

@@ -124,6 +124,7 @@ class StreamAligner:
         """Move the first r buffered rows to the output queue (counting the slots no sample filled)."""
         if r <= 0:
             return
+        assert self._k0 is not None  # rows are buffered only once the first sample has set the grid
         self._ensure(r)
         self._queue.append(self._buf[:r].copy())
         self.missing += r - self._filled[:r].sum(axis=0)
