@@ -194,11 +194,13 @@ def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
     shutil.rmtree(bag)
 
 
-def test_sensors_on_different_clocks_are_refused(tmp_path):
+def test_a_sensor_on_another_clock_is_noted_and_the_timeline_taken_from_the_others(tmp_path):
     data = random_sensor_data(2.0, 50.0, seed=9)
-    t, xyz = data[FACILITY.sensors[2].topic]
-    data[FACILITY.sensors[2].topic] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
+    t, xyz = data[FACILITY.sensors[0].topic]
+    data[FACILITY.sensors[0].topic] = (t + 1.7e9, xyz)  # A1 stamps Unix time, the others time since boot
     bag = write_imu_bag(tmp_path / "bag", data)
-    with ImuBag(bag, FACILITY) as b, pytest.raises(BagError, match=r"stamps of A3 start 1\.7e\+09 s after .*"
-                                                                   r"not synchronised"):
-        b.sample_rate()
+    with ImuBag(bag, FACILITY) as b:
+        assert b.sample_rate() == 50.0
+        assert b.first_message()[1] == pytest.approx(float(t[0]), abs=0.01)  # not A1's, though A1 comes first
+        (note,) = b.clock_notes
+        assert "A1 start +1.7e+09 s" in note and "not synchronised" in note

@@ -160,7 +160,7 @@ def analyze_doc(bag, tmp_path, capsys, *extra):
     text = capsys.readouterr()
     assert code == 0, text.err
     assert "Traceback" not in text.err
-    return json.loads(out.read_text()), text.out
+    return json.loads(out.read_text()), text.out + text.err
 
 
 @pytest.fixture(scope="module")
@@ -246,3 +246,14 @@ def test_bag_whose_clocks_all_step_back_is_flagged_and_counted(tmp_path, capsys)
     assert by[CLOCK_BACK] + by.get(DUPLICATE, 0) == 4 * 300 * 25  # every repeated sample, none silently
     assert any("stepped back" in n for w in doc["windows"] for n in w["quality"]["notes"])
     assert "the clocks stepped back 1 time(s)" in out
+
+
+def test_bag_with_one_sensor_on_another_clock_from_the_start_is_analysed(tmp_path, capsys):
+    """A1 stamps Unix time (+1.7e9 s), the others time since boot: once refused whole ('not synchronised'), now a
+    warning; A1's samples are set apart, the others identify every window on their own timeline."""
+    bag = write_faulty_bag(tmp_path / "a1_unix", fs=FS, stamps=lambda k, t: t + 1.7e9 if k == 0 else t)
+    doc, out = analyze_doc(bag, tmp_path, capsys)
+    assert doc["summary"]["windows"] == 5 and all(len(w["modes"]) >= 5 for w in doc["windows"])
+    assert doc["windows"][0]["start_s"] == T0
+    assert doc["summary"]["samples_dropped"] == [{"sensor": "A1", "reason": STAMP_JUMP, "samples": 900 * 25}]
+    assert "warning" in out and "A1 start +1.7e+09 s from those of the other sensors" in out

@@ -142,6 +142,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                             f"analysis window (use --window)")
         result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         log_ns, result.first_stamp_s = bag.first_message()
+        for note in bag.clock_notes:
+            print(f"isolation-monitor analyze: warning: {bag_path}: {note}", file=sys.stderr)
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         series = (facility_digest(model.facility), pipeline_id(fs, config))
         # windows this run can build on: the recording's, and the history's of the same series before it

@@ -86,6 +86,7 @@ class ImuBag:
         self._probed: tuple[float, int, float] | None = None
         self.messages_read = 0
         self.verified = 0  # messages checked against full deserialisation
+        self.clock_notes: list[str] = []  # sensors whose header stamps are on another clock than the others'
 
     # --- opening and checks -------------------------------------------------------------------------------------
     def __enter__(self) -> ImuBag:
@@ -204,7 +205,7 @@ class ImuBag:
             read, verified = self.messages_read, self.verified
             chunks = self._decode_batch(batch)
             self.messages_read, self.verified = read, verified
-            self._check_clocks(chunks)
+            off = self._check_clocks(chunks)
             steps = np.concatenate([np.diff(np.sort(c.stamps)) for c in chunks])
             steps = steps[steps > 0]
             if not steps.size:
@@ -213,23 +214,31 @@ class ImuBag:
             # Stamps as float seconds near 1.7e9 s carry ~0.2 µs of rounding: snap to the integer rate sensors
             # use, or an hour at 200 Hz would drift by a sample on the aligner's grid.
             rate = float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
-            conn, ts, raw = batch[0]
+            # the recording's timeline from a sensor on the common clock (not one whose clock is off)
+            conn, ts, raw = next((m for m in batch if self._sensor_of.get(id(m[0])) not in off), batch[0])
             self._probed = (rate, int(ts), self._deserialise(conn, raw)[0])
         return self._probed
 
-    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> None:
-        """The sensors' first header stamps must agree (a sensor on another clock would put its samples hours or
-        years away on the common grid, and the aligner would fill the gap with NaN rows)."""
+    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> set[int]:
+        """The sensors whose first header stamps lie more than `tolerance_s` away from those of most others: their
+        clock is off (a sensor stamping Unix time among sensors stamping time since boot). They are noted in
+        `clock_notes`, not refused: the stream's time rule sets their samples apart and counts them (docs/DESIGN.md),
+        and the others are analysed."""
         first = {}
         for c in chunks:
             if np.isfinite(c.stamps).any():
                 first[c.sensor] = min(first.get(c.sensor, np.inf), float(np.nanmin(c.stamps)))
-        if len(first) > 1:
-            lo, hi = min(first, key=first.get), max(first, key=first.get)
-            if first[hi] - first[lo] > tolerance_s:
-                names = [s.name for s in self.facility.all_sensors]
-                raise BagError(f"{self.path}: header stamps of {names[hi]} start {first[hi] - first[lo]:.6g} s after "
-                               f"those of {names[lo]}: the sensors' clocks are not synchronised")
+        if len(first) < 2:
+            return set()
+        agree = {s: sum(abs(t - u) <= tolerance_s for u in first.values()) for s, t in first.items()}
+        best = max(agree.values())
+        anchor = min(t for s, t in first.items() if agree[s] == best)  # the earliest stamp most sensors share
+        off = {s for s, t in first.items() if abs(t - anchor) > tolerance_s}
+        names = [s.name for s in self.facility.all_sensors]
+        self.clock_notes = [f"header stamps of {names[s]} start {first[s] - anchor:+.6g} s from those of the other "
+                            f"sensors: its clock is not synchronised; its samples are set apart (counted as "
+                            f"'stamp jump')" for s in sorted(off)]
+        return off
 
     def sample_rate(self) -> float:
         """The sensors' sample rate (Hz) from the median step of the first header stamps of each sensor."""

@@ -237,6 +237,7 @@ class ModalIdentifierNode(ShellNode):
                   "stamp jumps forward": str(counts.jumps)}
         by_reason = counts.dropped_by_reason()
         values.update({f"samples dropped: {reason}": str(n) for reason, n in sorted(by_reason.items())})
+        values.update({f"{sensor} samples missing (none in time)": str(n) for sensor, n in counts.missing_samples})
         new_drops = {(sensor, reason): n - self._reported.get((sensor, reason), 0)
                      for sensor, reason, n in counts.samples_dropped if n > self._reported.get((sensor, reason), 0)}
         self._reported = {(sensor, reason): n for sensor, reason, n in counts.samples_dropped}
