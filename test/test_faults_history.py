@@ -164,3 +164,18 @@ def test_a_schema_2_file_with_repeated_windows_is_converted_to_each_span_once(tm
     with History(path, FACILITY.name) as h:
         assert len(h) == 3 and h.count(LEGACY) == 3
         assert [w.start_s for w in h.windows()] == [w.start_s for w in windows]
+
+
+def test_a_window_sent_again_is_diagnosed_once(model, localiser):
+    """Live, without a history: the identifier re-sends its last window (a restart, a latched topic) three times;
+    the diagnosis counts it once, so its interval cannot shrink."""
+    bad = degraded_model()
+    windows = [dataclasses.replace(w, step_s=300.0)
+               for w in synthetic_windows(bad, 300.0 * np.arange(2, 6), np.random.default_rng(7))]
+    service = MonitorService(model, diagnosis=diagnosis_config("model"), localiser=localiser)
+    graded = [service.grade(w) for w in windows]
+    again = [service.grade(windows[-1]) for _ in range(3)]
+    assert all(g.diagnosis.to_dict() == graded[-1].diagnosis.to_dict() for g in again)
+    assert all("not diagnosed again" in " ".join(g.notes) for g in again)
+    assert service.grade(dataclasses.replace(windows[-1], start_s=windows[-1].start_s + 300.0,
+                                             end_s=windows[-1].end_s + 300.0)).notes == ()

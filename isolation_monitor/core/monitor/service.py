@@ -314,6 +314,8 @@ class MonitorService:
         self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
         self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
         self._pending: list[str] = []  # notes for the next graded window
+        self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
+        self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         self.last_end_s: float | None = None  # data time of the latest graded window's end
@@ -323,6 +325,7 @@ class MonitorService:
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
         """A fresh Diagnoser with these settings (None: no diagnosis); `restore()` resumes it from the history."""
+        self._diagnosed_to, self._last_diagnosis = None, None
         if config is None:
             self.diagnoser = None
             return
@@ -351,6 +354,7 @@ class MonitorService:
             self.set_diagnosis(diagnoser.config)  # not half-restored
             raise
         self._series, self._checked, self.restored = series, False, len(windows)
+        self._diagnosed_to = windows[-1].start_s if windows else None
         self._resumed_to = windows[-1].start_s if windows else -math.inf
         others = len(self.history) - (self.history.count(series) if series is not None else 0)
         if not windows and others:
@@ -425,7 +429,16 @@ class MonitorService:
         if self.diagnoser is not None:
             if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
                 self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
-            diagnosis = self.diagnoser.update(window)
+            step = window_step(window)
+            if self._diagnosed_to is not None and window.start_s < self._diagnosed_to + 0.5 * step \
+                    and self._last_diagnosis is not None:
+                # the same data again (a re-sent window) or stamps gone back: counted once, never twice
+                diagnosis = self._last_diagnosis
+                notes.append(f"window {window.start_s:.3f} s does not follow the last diagnosed one "
+                             f"({self._diagnosed_to:.3f} s): graded, not diagnosed again")
+            else:
+                diagnosis = self.diagnoser.update(window)
+                self._diagnosed_to, self._last_diagnosis = window.start_s, diagnosis
             if reason is not None:
                 diagnosis = _not_diagnosed(diagnosis, reason)
             assessment = with_diagnosis(assessment, diagnosis)
