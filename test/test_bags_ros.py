@@ -141,16 +141,17 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
     offline = json.loads(out.read_text())["windows"]
     assert len(offline) == 3
     params = {"facility_file": str(FACILITY_PATH), "rate_hz": 50.0, "window_s": 100.0, "overlap": 0.5,
-              "sensor_reliable": True, "qos_depth": 2000}
+              "sensor_reliable": True, "qos_depth": 10000}  # a node starved of CPU for seconds loses nothing
     with bringup(["identifier"], parameters=params, name_suffix="_bags_test") as suite:
         node = suite.node("identifier")
         proc = subprocess.run([*CLI, "replay", str(bag), "--rate", "12", "--wait", "10"], capture_output=True,
                               text=True, timeout=90)
         assert proc.returncode == 0, proc.stderr
-        assert suite.wait_until(lambda: node.window_count >= 2, timeout_s=30)
-        time.sleep(1.0)
+        assert suite.wait_until(lambda: int(node.received.sum()) == 4 * 10000, timeout_s=60), \
+            f"every replayed message reaches the node: {node.received}"
+        assert suite.wait_until(lambda: node.window_count >= 2 and node.stream.counts.pending_rows == 0,
+                                timeout_s=60)
         live = list(node.windows)
-    assert int(node.received.sum()) == 4 * 10000, "every replayed message reached the node"
     assert len(live) >= 2
     for w_live, w_off in zip(live, offline, strict=False):
         assert w_live.start_s == pytest.approx(w_off["start_s"], abs=1e-6)

@@ -18,6 +18,12 @@ from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
 from ..topics import CLOCK_TOPIC
 from .record import message_class
 
+# A reliable writer keeps its last WRITER_DEPTH messages per topic for subscribers that have not acknowledged them:
+# a subscriber starved of CPU for a few seconds (2400 msg/s replayed into a node sharing a loaded machine) must not
+# lose what it has not taken yet, so several seconds' worth; at the end, up to DRAIN_S for the last of them.
+WRITER_DEPTH = 10_000
+DRAIN_S = 30.0
+
 
 @dataclass(frozen=True)
 class ReplayStats:
@@ -79,7 +85,7 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
                 on_status(f"skipping {c.topic}: {exc}")
                 continue
             durability = DurabilityPolicy.TRANSIENT_LOCAL if _transient_local(c) else DurabilityPolicy.VOLATILE
-            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+            qos = QoSProfile(depth=WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
             pubs[c.topic] = node.create_publisher(cls, c.topic, qos)
         conns = [c for c in conns if c.topic in pubs]
         if not conns:
@@ -131,7 +137,7 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
     return ReplayStats(published, loops, span_ns * 1e-9)
 
 
-def _drain(pubs: list, timeout_s: float = 5.0) -> None:
+def _drain(pubs: list, timeout_s: float = DRAIN_S) -> None:
     """Wait until subscribers have acknowledged everything published (reliable topics), so the last messages
     are not lost with the writer when the process ends right after publishing them."""
     from rclpy.duration import Duration
