@@ -141,7 +141,9 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
     offline = json.loads(out.read_text())["windows"]
     assert len(offline) == 3
     params = {"facility_file": str(FACILITY_PATH), "rate_hz": 50.0, "window_s": 100.0, "overlap": 0.5,
-              "sensor_reliable": True, "qos_depth": 10000}  # a node starved of CPU for seconds loses nothing
+              "sensor_reliable": True, "qos_depth": 10000,  # a node starved of CPU for seconds loses nothing
+              # at --rate 12 a 0.1 s pump holds 1.2 s of data: wait 1 s of wall time (12 s of data) for a late topic
+              "max_delay_s": 12.0}
     with bringup(["identifier"], parameters=params, name_suffix="_bags_test") as suite:
         node = suite.node("identifier")
         proc = subprocess.run([*CLI, "replay", str(bag), "--rate", "12", "--wait", "10"], capture_output=True,
@@ -153,6 +155,8 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
                                 timeout_s=60)
         live = list(node.windows)
     assert len(live) >= 2
+    counts = node.stream.counts
+    assert counts.total_dropped == 0 and all(n == 0 for _, n in counts.missing_samples), counts
     for w_live, w_off in zip(live, offline, strict=False):
         assert w_live.start_s == pytest.approx(w_off["start_s"], abs=1e-6)
         f_live = sorted(m.frequency_hz for m in w_live.modes)

@@ -23,7 +23,7 @@ def test_a_live_clock_step_back_is_counted_and_a_stalled_pump_loses_nothing(tmp_
     bag = write_faulty_bag(tmp_path / "back", fs=FS, duration_s=DURATION_S,
                            stamps=lambda k, t: np.where(t >= T0 + STEP_AT_S, t - STEP_S, t))
     common = {"facility_file": str(default_facility_path()), "rate_hz": FS, "window_s": 150.0,
-              "sensor_reliable": True, "qos_depth": 4000, "worker": "thread"}
+              "sensor_reliable": True, "qos_depth": 10000, "worker": "thread"}
     specs = [NodeSpec("identifier", parameters=common),
              NodeSpec("identifier", name="modal_identifier_stalled", parameters={**common, "pump_period_s": 1.5}),
              NodeSpec("probe")]

@@ -28,8 +28,8 @@ def test_effectiveness_status_on_diagnostics_from_floor_topics():
     from std_msgs.msg import String
 
     sim = {"rate_hz": RATE_HZ, "speed": SPEED, "publish_clock": True, "seed": 5, "sensor_reliable": True,
-           "qos_depth": 1000, "duration_s": WINDOW_S + 5.0}
-    ident = {"rate_hz": RATE_HZ, "window_s": WINDOW_S, "sensor_reliable": True, "qos_depth": 1000,
+           "qos_depth": 10000, "duration_s": WINDOW_S + 5.0}
+    ident = {"rate_hz": RATE_HZ, "window_s": WINDOW_S, "sensor_reliable": True, "qos_depth": 10000,
              "worker": "thread"}
     specs = [NodeSpec("simulator", parameters=sim), NodeSpec("model"), NodeSpec("identifier", parameters=ident),
              NodeSpec("monitor", parameters={"stale_timeout_s": 3 * WINDOW_S}), NodeSpec("probe")]

@@ -36,8 +36,8 @@ class Outcome:
 def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome:
     """One window through the whole suite; the simulator stops just after it so reception can be counted."""
     sim = {"rate_hz": RATE_HZ, "speed": SPEED, "publish_clock": True, "faults": list(faults), "mute": list(mute),
-           "seed": seed, "sensor_reliable": True, "qos_depth": 1000, "duration_s": WINDOW_S + 5.0}
-    ident = {"rate_hz": RATE_HZ, "window_s": WINDOW_S, "sensor_reliable": True, "qos_depth": 1000,
+           "seed": seed, "sensor_reliable": True, "qos_depth": 10000, "duration_s": WINDOW_S + 5.0}
+    ident = {"rate_hz": RATE_HZ, "window_s": WINDOW_S, "sensor_reliable": True, "qos_depth": 10000,
              "worker": worker}
     specs = [NodeSpec("simulator", parameters=sim), NodeSpec("model"), NodeSpec("identifier", parameters=ident),
              NodeSpec("monitor", parameters={"stale_timeout_s": 3 * WINDOW_S}), NodeSpec("probe")]

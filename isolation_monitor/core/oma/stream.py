@@ -90,7 +90,7 @@ class StreamCounts:
         return sum(n for _, _, n in self.samples_dropped)
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity (its arrays have no truth value)
 class _Piece:
     """A run of one sensor's samples whose stamps follow each other without a jump."""
 
