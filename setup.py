@@ -28,10 +28,10 @@ setup(
     entry_points={
         "console_scripts": [
             "isolation-monitor = isolation_monitor.cli:main",
-            "rigid_body_model = isolation_monitor.ros.model_node:main",
-            "modal_identifier = isolation_monitor.ros.identifier_node:main",
-            "deviation_monitor = isolation_monitor.ros.monitor_node:main",
-            "simulator = isolation_monitor.ros.simulator_node:main",
+            "rigid_body_model = isolation_monitor.ros.entry:rigid_body_model",
+            "modal_identifier = isolation_monitor.ros.entry:modal_identifier",
+            "deviation_monitor = isolation_monitor.ros.entry:deviation_monitor",
+            "simulator = isolation_monitor.ros.entry:simulator",
         ],
     },
 )

@@ -2,6 +2,7 @@
 
 Each module in `isolation_monitor.commands` defines HELP (one line), `add_arguments(parser)` and
 `run(args) -> int`. User mistakes raise `IsolationMonitorError` and become one line on stderr, exit status 2.
+SIGINT, SIGTERM and SIGHUP stop any command as Ctrl-C does (`interrupts`): one line, exit status 128 + signal.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from . import interrupts
 from .core.errors import IsolationMonitorError
 
 # Subcommand name -> module; the order is the order in --help.
@@ -43,8 +45,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    previous = interrupts.install()  # first: a signal while the parser loads must not print a traceback either
+    try:
+        return _main(argv)
+    finally:
+        interrupts.restore(previous)  # main() called from Python (tests, scripts) leaves the handlers as they were
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt as exc:
+        print(f"isolation-monitor: {interrupts.describe(exc)}", file=sys.stderr)
+        return interrupts.exit_status(exc)
     try:
         return int(args._run(args) or 0)
     except IsolationMonitorError as exc:
@@ -58,9 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"isolation-monitor {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"isolation-monitor {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM (`timeout`), SIGHUP: the command kept what it had finished
+        print(f"isolation-monitor {args.command}: {interrupts.describe(exc)}", file=sys.stderr)
+        return interrupts.exit_status(exc)
 
 
 if __name__ == "__main__":

@@ -574,8 +574,10 @@ def run(args: argparse.Namespace) -> int:
                 reference=args.reference, history=history, false_alarm_days=args.false_alarm_days)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
-    except KeyboardInterrupt as exc:
-        failure, result.error = exc, "interrupted"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM from `timeout` (isolation_monitor.interrupts)
+        from ..interrupts import describe
+
+        failure, result.error = exc, describe(exc)
     finally:
         if out_bag is not None:
             out_bag.close()

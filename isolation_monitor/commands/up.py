@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import time
 
@@ -100,18 +99,11 @@ def render(suite, started: float) -> list[str]:
     return lines
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     _check(args)
     from ..bringup import bringup
 
     params = {"facility_file": str(args.facility)} if args.facility else {}
-    # Ctrl-C and SIGTERM stop the loop below, even if our parent started us with SIGINT ignored
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _interrupt)
     tty = sys.stdout.isatty()
     if args.simulate:
         from ..io.config import default_facility_path, load_facility
@@ -121,11 +113,13 @@ def run(args: argparse.Namespace) -> int:
         if load > IN_PROCESS_MSG_RATE:
             print(f"isolation-monitor up: warning: {load:.0f} Imu msg/s in one process is more than it carries "
                   f"without loss (about {IN_PROCESS_MSG_RATE:.0f}); lower --speed or --rate", file=sys.stderr)
-    with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
-                 params_file=args.params, parameters=params) as suite:
-        started = time.monotonic()
-        last: list[str] = []
-        try:
+    # Ctrl-C, SIGTERM and SIGHUP (isolation_monitor.interrupts, installed by the CLI) stop the suite cleanly at any
+    # point, start-up included: bringup tears down whatever it had started.
+    try:
+        with bringup(node_specs(args), domain_id=args.domain_id, use_sim_time=args.use_sim_time,
+                     params_file=args.params, parameters=params) as suite:
+            started = time.monotonic()
+            last: list[str] = []
             while not args.duration or time.monotonic() - started < args.duration:
                 lines = render(suite, started)
                 if tty:
@@ -135,6 +129,6 @@ def run(args: argparse.Namespace) -> int:
                     print("\n".join(lines), flush=True)
                 last = lines
                 time.sleep(1.0)
-        except KeyboardInterrupt:
-            print("\nisolation-monitor up: stopping", file=sys.stderr)
+    except KeyboardInterrupt:
+        print("\nisolation-monitor up: stopping", file=sys.stderr)
     return 0

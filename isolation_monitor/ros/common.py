@@ -8,7 +8,6 @@ and refuses it with the `ConfigError` text as the reason, and a post-set callbac
 from __future__ import annotations
 
 import math
-import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 
+from .. import interrupts
 from ..core.errors import ConfigError, IsolationMonitorError
 
 # Model outputs, identified modes and the interlock: a late joiner gets the last value.
@@ -149,21 +149,26 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
     return context
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
-    """Console-script body: init an explicit Context, build the node, spin until Ctrl-C, shut down cleanly.
+    """Console-script body: init an explicit Context, build the node, spin until stopped, shut down cleanly.
 
     A ConfigError while building (bad parameters, a facility file with a mistake) is one line and exit status 2.
+    SIGINT, SIGTERM and SIGHUP stop the node at any point, start-up included, with exit status 0 and no traceback.
     """
     argv = list(sys.argv if args is None else args)
-    # Ctrl-C and SIGTERM become KeyboardInterrupt in this (the spinning) thread, even when the parent started us
-    # with SIGINT ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _interrupt)
     name = argv[0].rsplit("/", 1)[-1] if argv else "node"
+    # Signals become KeyboardInterrupt in this (the spinning) thread, even when the parent started us with SIGINT
+    # ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
+    previous = interrupts.install()
+    try:
+        return _run_node(factory, argv, name)
+    except KeyboardInterrupt:  # during start-up or tear-down: stopping is what was asked for
+        return 0
+    finally:
+        interrupts.restore(previous)
+
+
+def _run_node(factory: Callable[..., Node], argv: list[str], name: str) -> int:
     try:
         context = init_context(argv)
     except ConfigError as exc:
@@ -187,6 +192,8 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
             executor.shutdown()
         return 0
     finally:
-        if node is not None:
-            node.destroy_node()
-        context.try_shutdown()
+        try:
+            if node is not None:
+                node.destroy_node()
+        finally:
+            context.try_shutdown()

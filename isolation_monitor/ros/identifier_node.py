@@ -122,7 +122,7 @@ class ModalIdentifierNode(ShellNode):
 
         self._aligner = StreamAligner(n, self.fs, max_delay_s=float(values["max_delay_s"]))
         self._config = pipeline_config(values)
-        self._worker = PipelineWorker(self.model, self.fs, self._config, kind=values["worker"])
+        self._worker = PipelineWorker(self.model, self.fs, self._config, kind=values["worker"], restart=True)
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
         self._window_pub = self.create_publisher(String, values["window_topic"], LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
@@ -206,18 +206,14 @@ class ModalIdentifierNode(ShellNode):
                              np.fmax(last, stamps.max()))
             self._aligner.add(i, stamps, xyz)
         t, data = self._aligner.pop()
-        if not self._worker.alive:  # e.g. a spawned child that could not start: fall back to a thread
-            self.errors.append(f"identification worker stopped (exit code {self._worker.exitcode}); "
-                               f"{self._worker.pending_rows} rows lost; continuing in a thread")
-            self.get_logger().error(self.errors[-1])
-            self.dropped_rows += self._worker.pending_rows
-            self._worker = PipelineWorker(self.model, self.fs, self._config, kind="thread")
         if len(t):
             if self._worker.pending_rows + len(t) > self.max_backlog_rows:
                 self.dropped_rows += len(t)  # the worker cannot keep up: drop, count, report
             else:
                 self._worker.submit(t, data)
-        windows, errors = self._worker.poll()
+        windows, errors = self._worker.poll()  # a worker that died is restarted on its unfinished rows, reported
+        for e in errors:
+            self.get_logger().error(e)
         self.errors.extend(errors)
         del self.errors[:-20]
         for w in windows:
@@ -243,8 +239,10 @@ class ModalIdentifierNode(ShellNode):
     # -- own status ----------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
         now = time.monotonic()
-        values = {"windows": str(self.window_count), "dropped samples": str(self.dropped_rows),
-                  "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}"}
+        dropped = self.dropped_rows + self._worker.lost_rows
+        values = {"windows": str(self.window_count), "dropped samples": str(dropped),
+                  "backlog (s)": f"{self._worker.pending_rows / self.fs:.1f}",
+                  "worker restarts": str(self._worker.restarts)}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.all_sensors):
@@ -266,6 +264,8 @@ class ModalIdentifierNode(ShellNode):
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
         if self.dropped_rows:
             level, message = Level.WARN, f"{message}; {self.dropped_rows} samples dropped (identification too slow)"
+        if self._worker.lost_rows:
+            level, message = Level.WARN, f"{message}; {self._worker.lost_rows} samples lost with a dead worker"
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)

@@ -7,7 +7,6 @@ recorder died; `isolation-monitor analyze <out>` reads every closed one in order
 
 from __future__ import annotations
 
-import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,6 +14,7 @@ from pathlib import Path
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from .. import interrupts
 from ..core.errors import ConfigError
 from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, SIM_TRUTH_TOPIC
 
@@ -98,35 +98,32 @@ def run_recorder(out_dir: str | Path, topics: dict[str, str], *, segment_s: floa
     recorder = SegmentedRecorder(out_dir, topics, segment_s)
     context = rclpy.Context()
     rclpy.init(context=context)
-    stop = {"now": False}
-
-    def _terminate(signum: int, frame: object) -> None:
-        stop["now"] = True
-
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
-        node = rclpy.create_node("isolation_monitor_recorder", context=context)
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
-                         else ReliabilityPolicy.BEST_EFFORT)
-        clock = node.get_clock()
-        for topic, msgtype in topics.items():
-            def callback(raw: bytes, topic: str = topic) -> None:
-                recorder.write(topic, clock.now().nanoseconds, raw)
-            node.create_subscription(message_class(msgtype), topic, callback, qos, raw=True)
-        node.create_timer(1.0, recorder.rotate_if_due)
-        on_status(f"recording {len(topics)} topics to {recorder.out_dir} in {segment_s:g} s segments (Ctrl-C stops)")
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        end = None if duration_s is None else time.monotonic() + duration_s
+    # A stop signal (Ctrl-C, SIGTERM, SIGHUP, also in a background job) only sets a flag the loop polls: raising
+    # inside a callback could leave a half-written record in the open segment.
+    with interrupts.as_flag() as stopped:
         try:
-            while not stop["now"] and (end is None or time.monotonic() < end):
-                executor.spin_once(timeout_sec=0.2)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            pass
-        node.destroy_node()
-    finally:
-        recorder.close()
-        signal.signal(signal.SIGTERM, previous)
-        context.try_shutdown()
+            node = rclpy.create_node("isolation_monitor_recorder", context=context)
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT)
+            clock = node.get_clock()
+            for topic, msgtype in topics.items():
+                def callback(raw: bytes, topic: str = topic) -> None:
+                    recorder.write(topic, clock.now().nanoseconds, raw)
+                node.create_subscription(message_class(msgtype), topic, callback, qos, raw=True)
+            node.create_timer(1.0, recorder.rotate_if_due)
+            on_status(f"recording {len(topics)} topics to {recorder.out_dir} in {segment_s:g} s segments "
+                      f"(Ctrl-C stops)")
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            end = None if duration_s is None else time.monotonic() + duration_s
+            try:
+                while not stopped() and (end is None or time.monotonic() < end):
+                    executor.spin_once(timeout_sec=0.2)
+            except ExternalShutdownException:
+                pass
+            node.destroy_node()
+        finally:
+            recorder.close()
+            context.try_shutdown()
     on_status(f"recorded {recorder.messages} messages in {len(recorder.closed)} closed segments")
     return recorder

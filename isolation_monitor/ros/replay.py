@@ -14,6 +14,7 @@ from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
 from ..core.errors import ConfigError
+from ..interrupts import describe
 from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
 from ..topics import CLOCK_TOPIC
 from .record import message_class
@@ -118,8 +119,8 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         except DAMAGE_ERRORS as exc:
             raise BagError(f"{path}: bag is damaged after {published} replayed messages: "
                            f"{describe_error(exc)}") from None
-        except KeyboardInterrupt:
-            on_status("replay interrupted")
+        except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP: stop, and deliver what was published
+            on_status(f"replay {describe(exc)}")
         finally:
             bar.close()
         _drain(everyone)

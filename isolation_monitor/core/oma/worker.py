@@ -4,16 +4,24 @@ Rows go in, finished windows come out, in FIFO order, so the windows are exactly
 the same rows (and chunking never changes them). The pipeline runs in a thread (it overlaps the GIL-bound bag
 reading with its LAPACK work) or in a spawned child process (its own CPU and GIL, for the live node). No rclpy
 here: the child process imports only the numerical core.
+
+A child exits as soon as its parent is gone (even after SIGKILL, which leaves the parent no time to tell it), so
+no worker or multiprocessing resource tracker outlives the node. With `restart=True` (the live node) a worker that
+died (killed, out of memory) is started again on the rows it had not yet turned into windows, which the driver
+keeps (at most one window's worth): the windows come out as if nothing had happened, and what could not be
+recovered is counted in `lost_rows`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
+import os
 import pickle
 import queue
 import threading
 from collections.abc import Iterator
+from multiprocessing.connection import wait as wait_for
 from typing import Any
 
 import numpy as np
@@ -30,6 +38,8 @@ _RESET = "reset"
 def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:
     """Worker body: push rows until None arrives. A user-data error is reported and the next rows are still
     identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done')."""
+    if spawned:
+        _exit_with_parent()
     pipeline = ModalPipeline(model, fs, config)
     try:
         while (item := inbox.get()) is not None:
@@ -54,29 +64,61 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
     outbox.put(("end", None))
 
 
+def _exit_with_parent() -> None:
+    """In a spawned worker: end this process the moment the parent's end of its pipe closes (the parent died)."""
+    parent = mp.parent_process()
+    if parent is None or parent.sentinel is None:
+        return
+
+    def watch(sentinel: int) -> None:
+        wait_for([sentinel])
+        os._exit(0)  # the main thread may be inside LAPACK: no clean-up to wait for, the parent is gone
+
+    threading.Thread(target=watch, args=(parent.sentinel,), name="isolation_monitor-parent-watch",
+                     daemon=True).start()
+
+
 class PipelineWorker:
     """A `ModalPipeline` in a thread or a spawned child process (`kind`), fed through a FIFO.
 
     `max_pending` bounds the chunks waiting to be identified (`submit` waits while it is reached; 0: unbounded,
-    the caller keeps its own account in `pending_rows`).
+    the caller keeps its own account in `pending_rows`). `restart`: start a worker that died again (see module).
     """
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig, kind: str = "thread",
-                 max_pending: int = 0) -> None:
+                 max_pending: int = 0, restart: bool = False) -> None:
         if kind not in KINDS:
             raise IsolationMonitorError(f"worker must be one of {', '.join(KINDS)}, got {kind!r}")
+        self._args = (model, fs, config)
+        self.fs = float(fs)
+        self.kind = kind
+        self.max_pending = max_pending
+        self.restart = restart
+        window_n = round(config.window_s * fs)
+        self._hop_s = max(1, round(window_n * (1.0 - config.overlap))) / self.fs  # a window's start to the next's
+        self._retained: list[tuple[np.ndarray, np.ndarray]] = []  # rows since the next window's start
+        self._progress = True  # a window came out since the worker (re)started
+        self._carried: list[tuple[str, Any]] = []  # results taken from a dead worker, not yet handed on
+        self.restarts = 0
+        self.lost_rows = 0  # rows a dead worker took with it (0 unless it died twice on the same rows)
+        self.pending_rows = 0  # rows handed over and not yet identified
+        self._closed = False
+        self._start(kind)
+
+    def _start(self, kind: str) -> None:
+        model, fs, config = self._args
         spawned = kind == "process"
         if spawned:
             ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
-            self._inbox, self._outbox = ctx.Queue(max_pending), ctx.Queue()
+            self._inbox, self._outbox = ctx.Queue(self.max_pending), ctx.Queue()
             self._runner: Any = ctx.Process(target=_run, args=(model, fs, config, self._inbox, self._outbox, True),
                                             name="isolation_monitor-identify", daemon=True)
         else:
-            self._inbox, self._outbox = queue.Queue(max_pending), queue.Queue()
+            self._inbox, self._outbox = queue.Queue(self.max_pending), queue.Queue()
             self._runner = threading.Thread(target=_run, args=(model, fs, config, self._inbox, self._outbox, False),
                                             name="isolation_monitor-identify", daemon=True)
+        self.kind = kind
         self._runner.start()
-        self.pending_rows = 0  # rows handed over and not yet identified
         self._ended = False
 
     @property
@@ -91,26 +133,71 @@ class PipelineWorker:
         """Queue rows (samples, channels) with their times (samples,); nothing to do for no rows."""
         if len(t):
             self.pending_rows += len(t)
+            if self.restart:
+                self._retained.append((t, data))
             self._put((t, data))
 
     def reset(self) -> None:
         """Identify the rows queued after this with a fresh pipeline (across a gap in a recording)."""
+        self._retained.clear()  # the old pipeline's partial window is dropped by the reset anyway
         self._put(_RESET)
 
     def _put(self, item: Any) -> None:
-        while self.alive:
+        while True:
+            if not self.alive:
+                if self.restart and not self._closed:
+                    self.revive()  # rows are among the retained ones it re-feeds; a reset it is already
+                    if item is None:
+                        self._inbox.put(None)
+                return
             try:
                 self._inbox.put(item, timeout=0.1)
                 return
             except queue.Full:
                 continue
 
+    def revive(self) -> str | None:
+        """If the worker died, start a new one on the retained rows and say so in one line; else None.
+
+        The new worker is of the same kind; if the last one died before finishing a single window, a thread, and
+        the rows it died on are dropped (counted in `lost_rows`) rather than fed to it again.
+        """
+        if self.alive or self._closed:
+            return None
+        self._carried += list(self._take(block=False))  # results it finished before dying are not lost
+        code = self.exitcode
+        self._discard_queues()
+        rows = sum(len(t) for t, _ in self._retained)
+        again = self._progress
+        if not again:
+            self.lost_rows += rows
+            self._retained.clear()
+        self._start(self.kind if again else "thread")
+        self.restarts += 1
+        self._progress = False
+        self.pending_rows = 0
+        for t, data in self._retained:
+            self.pending_rows += len(t)
+            self._inbox.put((t, data))
+        what = (f"{rows} rows ({rows / self.fs:.1f} s) not yet in a window identified again, none lost" if again
+                else f"{rows} rows ({rows / self.fs:.1f} s) it died on dropped")
+        return (f"identification worker stopped (exit code {code}); restarted ({self.kind}, restart "
+                f"{self.restarts}): {what}")
+
+    def _discard_queues(self) -> None:
+        if isinstance(self._runner, mp.process.BaseProcess):
+            for q in (self._inbox, self._outbox):
+                q.cancel_join_thread()  # its reader is dead: a full pipe must not block us forever
+                q.close()
+
     def _take(self, block: bool) -> Iterator[tuple[str, Any]]:
         """('window', WindowResult) / ('error', exc) / ('fatal', exc) as they arrive; with `block`, until the end."""
+        while self._carried:
+            yield self._carried.pop(0)
         while not self._ended:
             try:
                 kind, value = self._outbox.get(timeout=0.5) if block else self._outbox.get_nowait()
-            except queue.Empty:
+            except (queue.Empty, EOFError, OSError, pickle.UnpicklingError):  # (a dead child's half message)
                 if block and self.alive:
                     continue
                 return
@@ -119,16 +206,33 @@ class PipelineWorker:
             elif kind == "end":
                 self._ended = True
             else:
+                if kind == "window":
+                    self._forget_before(value.start_s + self._hop_s)
                 yield kind, value
 
+    def _forget_before(self, t_next: float) -> None:
+        """Drop retained rows before the next window's start: the windows holding them are done."""
+        self._progress = True
+        cut = t_next - 0.5 / self.fs
+        while self._retained and self._retained[0][0][-1] < cut:
+            self._retained.pop(0)
+        if self._retained:
+            t, data = self._retained[0]
+            k = int(np.searchsorted(t, cut))
+            if k:
+                self._retained[0] = (t[k:], data[k:])
+
     def poll(self) -> tuple[list[WindowResult], list[str]]:
-        """Windows finished so far and the errors met meanwhile, as one-line messages (does not wait)."""
+        """Windows finished so far and the errors met meanwhile, as one-line messages (does not wait); a worker
+        restarted meanwhile (`restart`) is one of the messages."""
         windows, errors = [], []
         for kind, value in self._take(block=False):
             if kind == "window":
                 windows.append(value)
             else:
                 errors.append(str(value) if kind == "error" else f"identification failed: {value!r}")
+        if self.restart and (note := self.revive()):
+            errors.append(note)
         return windows, errors
 
     def ready(self) -> list[WindowResult]:
@@ -157,6 +261,7 @@ class PipelineWorker:
 
     def close(self, timeout_s: float = 10.0) -> None:
         """End the input and join the worker (a child that does not stop in time is terminated)."""
+        self._closed = True
         with contextlib.suppress(queue.Full, ValueError, OSError):
             self._inbox.put(None, timeout=1.0)
         self._runner.join(timeout_s)
