@@ -9,7 +9,7 @@ import signal
 import time
 
 import pytest
-from faults import command, descendants, started, wait_for_line, wait_gone
+from faults import command, descendants, kill, started, wait_for_line, wait_gone
 from rosbags.highlevel import AnyReader
 from test_bags_read import random_sensor_data, write_imu_bag
 
@@ -141,11 +141,16 @@ def test_up_stopped_during_start_up_prints_no_traceback_and_leaves_no_process(de
 def test_up_killed_leaves_no_orphan_worker_or_resource_tracker():
     """SIGKILL gives `up` no chance to stop its spawned identification worker: the worker notices and exits, and
     the multiprocessing resource tracker with it."""
-    with started(command("isolation-monitor", "up")) as proc:
-        assert wait_for_line(proc.stdout, "isolation_monitor up", 120) is not None
-        tree = descendants(proc.pid)
-        assert len(tree) >= 2  # the identification worker and the resource tracker
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(30)
-        left = wait_gone(tree, 10)
+    tree: set[int] = set()
+    try:
+        with started(command("isolation-monitor", "up")) as proc:
+            assert wait_for_line(proc.stdout, "isolation_monitor up", 120) is not None
+            tree = descendants(proc.pid)
+            assert len(tree) >= 2  # the identification worker and the resource tracker
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(30)
+            left = wait_gone(tree, 10)
+    finally:
+        for pid in tree:  # orphans are no longer below the dead parent: end them by the pids seen
+            kill(pid)
     assert not left, left

@@ -99,6 +99,7 @@ class PipelineWorker:
         self._retained: list[tuple[np.ndarray, np.ndarray]] = []  # rows since the next window's start
         self._progress = True  # a window came out since the worker (re)started
         self._carried: list[tuple[str, Any]] = []  # results taken from a dead worker, not yet handed on
+        self._notes: list[str] = []  # restarts not yet reported by `poll`
         self.restarts = 0
         self.lost_rows = 0  # rows a dead worker took with it (0 unless it died twice on the same rows)
         self.pending_rows = 0  # rows handed over and not yet identified
@@ -157,7 +158,8 @@ class PipelineWorker:
                 continue
 
     def revive(self) -> str | None:
-        """If the worker died, start a new one on the retained rows and say so in one line; else None.
+        """If the worker died, start a new one on the retained rows and say so in one line (also among the next
+        `poll`'s messages); else None.
 
         The new worker is of the same kind; if the last one died before finishing a single window, a thread, and
         the rows it died on are dropped (counted in `lost_rows`) rather than fed to it again.
@@ -181,8 +183,9 @@ class PipelineWorker:
             self._inbox.put((t, data))
         what = (f"{rows} rows ({rows / self.fs:.1f} s) not yet in a window identified again, none lost" if again
                 else f"{rows} rows ({rows / self.fs:.1f} s) it died on dropped")
-        return (f"identification worker stopped (exit code {code}); restarted ({self.kind}, restart "
-                f"{self.restarts}): {what}")
+        self._notes.append(f"identification worker stopped (exit code {code}); restarted ({self.kind}, restart "
+                           f"{self.restarts}): {what}")
+        return self._notes[-1]
 
     def _discard_queues(self) -> None:
         if isinstance(self._runner, mp.process.BaseProcess):
@@ -231,8 +234,10 @@ class PipelineWorker:
                 windows.append(value)
             else:
                 errors.append(str(value) if kind == "error" else f"identification failed: {value!r}")
-        if self.restart and (note := self.revive()):
-            errors.append(note)
+        if self.restart:
+            self.revive()
+        errors += self._notes
+        self._notes.clear()
         return windows, errors
 
     def ready(self) -> list[WindowResult]:
