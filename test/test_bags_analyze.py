@@ -162,17 +162,17 @@ def test_degraded_bag_flags_the_right_modes_and_writes_a_report(bags, tmp_path, 
     assert "<h2>Diagnosis</h2>" in (report / "index.html").read_text()
 
 
-def test_damaged_bag_keeps_the_windows_before_the_damage(bags, tmp_path, capsys):
+def test_damaged_chunk_is_skipped_and_the_windows_around_it_kept(bags, tmp_path, capsys):
     (file,) = bags["degraded"].glob("*.mcap")
     bad = corrupt_mcap(file, tmp_path / "bad.mcap", 0.8)  # damage at ~770 s: after the window ending at 650 s
     out, results = tmp_path / "partial.json", tmp_path / "partial_bag"
     code, _, err = run_cli([str(bad), *WINDOW, "--json", str(out), "--out", str(results)], capsys)
     assert code == 2
-    assert err.count("\n") == 1 and "bag is damaged after" in err and "OverflowError" in err
-    doc = json.loads(out.read_text())
-    assert len(doc["windows"]) == 1 and doc["summary"]["complete"] is False
+    assert err.count("\n") == 1 and "1 damaged chunk(s) skipped" in err and "OverflowError" in err
+    doc = json.loads(out.read_text())  # the chunk (~30 s) is skipped: the second window has a gap, not an end
+    assert len(doc["windows"]) == 2 and doc["summary"]["complete"] is False
     with AnyReader([results]) as reader:
-        assert {c.topic: c.msgcount for c in reader.connections}["/diagnostics"] == 1
+        assert {c.topic: c.msgcount for c in reader.connections}["/diagnostics"] == 2
 
 
 @pytest.mark.parametrize("case", ["missing", "wrong_type", "other_facility", "empty", "truncated", "short"])
@@ -181,7 +181,8 @@ def test_bad_input_is_one_line_and_exit_2(case, tmp_path, capsys):
     bag = tmp_path / "bag"
     expect = {"missing": r"missing sensor topics .*a4/imu \(A4\)", "wrong_type": r"has type std_msgs/msg/Empty",
               "other_facility": r"does not match this bag", "empty": r"empty bag",
-              "truncated": r"cannot open bag", "short": r"shorter than one 600 s analysis window"}[case]
+              "truncated": r"cut short \(no MCAP footer\).*: no complete message before the cut",
+              "short": r"shorter than one 600 s analysis window"}[case]
     if case == "missing":
         write_imu_bag(bag, random_sensor_data(1.0, 50.0, topics=topics[:3]))
     elif case == "wrong_type":

@@ -82,7 +82,7 @@ def test_round_trip_is_exact_and_chunks_are_bounded(tmp_path, storage):
         assert b.storage == storage
         assert b.message_count == 4 * 4000
         assert b.sample_rate() == pytest.approx(200.0, rel=1e-6)
-        assert b.duration_s == pytest.approx(20.0 - 1 / 200 + 3e-4, abs=1e-6)
+        assert b.duration_s == pytest.approx(20.0 + 3e-4, abs=1e-6)  # header stamps, plus one sample period
 
 
 def test_single_file_and_folder_of_segments(tmp_path):
@@ -156,12 +156,22 @@ def _single_file(tmp_path, storage):
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_truncated_bag_is_one_clear_error(tmp_path, storage):
+def test_truncated_bag_is_read_up_to_its_cut_or_is_one_clear_error(tmp_path, storage):
     file = _single_file(tmp_path, storage)
     cut = tmp_path / f"cut{file.suffix}"
     cut.write_bytes(file.read_bytes()[: file.stat().st_size // 2])
-    with pytest.raises(BagError, match=r"cut\.(mcap|db3): (cannot open bag|bag is damaged)"):
-        read_all(cut)
+    if storage == "sqlite3":  # a sqlite3 file cut in half has lost its table's pages: nothing to salvage
+        with pytest.raises(BagError, match=r"cut\.db3: cannot open bag"):
+            read_all(cut)
+        return
+    seen = 0
+    with pytest.raises(BagError, match=r"cut\.mcap: cut\.mcap is cut short \(no MCAP footer\): its records are "
+                       r"complete up to byte [\d,]+ of [\d,]+: the part before the cut was read \((\d+) messages, "
+                       r"header stamps up to 1\d\d\.\d+ s, \d+\.\d s after the first\); the rest is lost") as info, \
+            ImuBag(cut, FACILITY) as bag:
+        for chunk in bag.chunks():
+            seen += sum(len(c.stamps) for c in chunk)
+    assert 0.4 * 24000 < seen < 0.6 * 24000 and f"({seen} messages" in str(info.value)
 
 
 def corrupt_mcap(file: Path, out: Path, fraction: float) -> Path:
@@ -175,15 +185,16 @@ def corrupt_mcap(file: Path, out: Path, fraction: float) -> Path:
     return out
 
 
-def test_corrupt_record_inside_mcap_keeps_what_was_read(tmp_path):
+def test_corrupt_chunk_inside_mcap_is_skipped_and_the_rest_read(tmp_path):
     bad = corrupt_mcap(_single_file(tmp_path, "mcap"), tmp_path / "bad.mcap", 0.5)
     seen = 0
-    damaged = r"bad\.mcap: bag is damaged after \d+ good messages: OverflowError"
+    damaged = r"bad\.mcap: 1 damaged chunk\(s\) skipped, (\d+) messages lost between .*\(OverflowError.*the rest was "
     with pytest.raises(BagError, match=damaged) as info, ImuBag(bad, FACILITY, chunk_messages=2000) as bag:
         for chunk in bag.chunks():
             seen += sum(len(c.stamps) for c in chunk)
     assert "\n" not in str(info.value)
-    assert 0.4 * 24000 < seen == int(str(info.value).split("after ")[1].split()[0]) < 0.6 * 24000
+    lost = int(str(info.value).split("skipped, ")[1].split()[0])
+    assert seen + lost == 24000 and 0 < lost < 0.2 * 24000  # one chunk of about 1 MB: the rest is read
 
 
 def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):

@@ -95,6 +95,7 @@ class Analysis:
     shown: tuple[WindowResult, Assessment] | None = None  # the window the report details, with stabilisation
     diagnoses: list[dict] = field(default_factory=list)  # `Diagnosis.to_dict()` per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
+    warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
 
 
 _BLAS_THREAD_SYMBOLS = (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
@@ -280,6 +281,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                         on_window(window, assessment, diagnosis)
             finally:
                 bar.close()
+                result.warnings = bag.notes()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
@@ -426,7 +428,7 @@ def summary(result: Analysis, model: RigidBodyModel) -> dict:
             "isolation_ok": bool(result.records) and all(a.isolation_ok for _, a in result.records),
             "modes": modes, "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
             "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
-            "error": result.error, **extra}
+            "error": result.error, "warnings": result.warnings, **extra}
 
 
 def _mode_level(assessment: Assessment, index: int) -> Any:
@@ -585,6 +587,8 @@ def run(args: argparse.Namespace) -> int:
             history.close()
     if result.records or failure is None:
         _write_outputs(args, result, model)
+    for warning in result.warnings:
+        print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
     if failure is not None:
         raise failure
     return 0

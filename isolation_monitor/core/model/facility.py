@@ -63,12 +63,13 @@ class Support:
 @dataclass(frozen=True)
 class Sensor:
     """A triaxial accelerometer (on the block, or on the floor for `floor_sensors`); `rotation` columns are its
-    x, y, z axes in facility axes."""
+    x, y, z axes in facility axes; `frame_id` the header.frame_id its messages carry ("": not declared)."""
 
     name: str
     topic: str
     position: np.ndarray
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    frame_id: str = ""
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ _TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "floor_sens
              "gravity")
 _BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "orientation_deg", "note")
 _SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
-_SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
+_SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "frame_id", "note")
 _FOUNDATION_KEYS = ("mass", "stiffness", "damping_ratio", "note")
 TOP_LEVEL = "top level"  # the key path reported for problems with the file as a whole
 
@@ -177,8 +177,9 @@ def _sensor(p: _Parser, item: Any, key: str) -> Sensor:
     topic = p.name(item["topic"], f"{key}.topic")
     if not topic.startswith("/"):
         raise p.fail(f"{key}.topic", f"topic must be absolute (start with '/'), got {topic!r}")
+    frame_id = p.name(item["frame_id"], f"{key}.frame_id") if "frame_id" in item else ""
     return Sensor(name=name, topic=topic, position=p.vector(item["position"], f"{key}.position"),
-                  rotation=p.rotation(item, key))
+                  rotation=p.rotation(item, key), frame_id=frame_id)
 
 
 def _requirements(p: _Parser, item: Any) -> Requirements:
