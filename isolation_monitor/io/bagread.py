@@ -531,7 +531,7 @@ class ImuBag:
         stamps = np.full(n, np.nan)
         xyz = np.full((n, 3), np.nan)
         done = np.zeros(n, bool)
-        frames: list[tuple[np.ndarray, str]] = []  # (message indices, frame_id) of the fast-decoded ones
+        frames: list[tuple[int, int, str]] = []  # (connection id, messages, frame_id) of the fast-decoded ones
         for length in np.unique(lengths[is_sensor]).tolist():
             idx = np.flatnonzero((lengths == length) & is_sensor)
             layout = ImuLayout.of(raws[int(idx[0])])
@@ -545,7 +545,7 @@ class ImuBag:
             ok = idx[same]
             stamps[ok], xyz[ok], done[ok] = s[same], a[same], True
             if count:
-                frames += _frame_ids(block[same], ok, layout.frame_len)
+                frames += _frame_ids(block[same], cids[ok], layout.frame_len, list(self._sensor_of))
         names: dict[int, str] = {}
         for i in np.flatnonzero(is_sensor & ~done).tolist():
             stamps[i], xyz[i], names[i] = self._deserialise(batch[i][0], raws[i], with_frame=True)
@@ -563,7 +563,7 @@ class ImuBag:
             self._tally(out, cids, frames, names)
         return out
 
-    def _tally(self, chunks: list[SensorChunk], cids: np.ndarray, frames: list[tuple[np.ndarray, str]],
+    def _tally(self, chunks: list[SensorChunk], cids: np.ndarray, frames: list[tuple[int, int, str]],
                names: dict[int, str]) -> None:
         """Add decoded chunks to the reading's counts: non-finite samples, frame ids per sensor, stamp range."""
         for c in chunks:
@@ -575,9 +575,8 @@ class ImuBag:
                 self._stamp_range = [min(self._stamp_range[0], float(finite.min())),
                                      max(self._stamp_range[1], float(finite.max()))]
         sensor_of = self._sensor_of
-        for idx, frame in frames:
-            for cid, k in zip(*np.unique(cids[idx], return_counts=True), strict=True):
-                self.frames.setdefault(sensor_of[int(cid)], Counter())[frame] += int(k)
+        for cid, k, frame in frames:
+            self.frames.setdefault(sensor_of[cid], Counter())[frame] += k
         for i, frame in names.items():
             self.frames.setdefault(sensor_of[int(cids[i])], Counter())[frame] += 1
 
@@ -637,15 +636,23 @@ def _skip_damaged_chunk(owner: object, conns: Sequence[Connection], last_ns: int
     return bad.message_start_time, bad.message_end_time, sum(bad.channel_count.get(i, 0) for i in ids)
 
 
-def _frame_ids(block: np.ndarray, idx: np.ndarray, frame_len: int) -> list[tuple[np.ndarray, str]]:
-    """(message indices, frame_id) groups of an (n, length) block of Imu messages with one frame_id length."""
-    if not idx.size:
-        return []
+def _frame_ids(block: np.ndarray, cids: np.ndarray, frame_len: int, candidates: Sequence[int]) \
+        -> list[tuple[int, int, str]]:
+    """(connection id, messages, frame_id) of an (n, length) block of Imu messages with one frame_id length, whose
+    connections are `cids`, among `candidates` (a topic has one frame_id nearly always: one comparison each)."""
+    out: list[tuple[int, int, str]] = []
     names = block[:, 16:16 + max(frame_len - 1, 0)]  # the characters, without the closing NUL
-    if (names == names[0]).all():
-        return [(idx, names[0].tobytes().decode("utf-8", "replace"))]
-    rows, inverse = np.unique(names, axis=0, return_inverse=True)
-    return [(idx[inverse.ravel() == k], row.tobytes().decode("utf-8", "replace")) for k, row in enumerate(rows)]
+    one = bool(cids.size) and bool((cids == cids[0]).all())
+    for cid in [int(cids[0])] if one else candidates:
+        part = names if one else names[cids == cid]
+        if not len(part):
+            continue
+        if (part == part[0]).all():
+            out.append((cid, len(part), part[0].tobytes().decode("utf-8", "replace")))
+        else:
+            rows, counts = np.unique(part, axis=0, return_counts=True)
+            out += [(cid, int(k), r.tobytes().decode("utf-8", "replace")) for r, k in zip(rows, counts, strict=True)]
+    return out
 
 
 def _frame_notes(sensors: Sequence, i: int, seen: Counter[str]) -> list[str]:
