@@ -133,7 +133,7 @@ def test_identifier_node_keeps_every_window_when_its_worker_is_killed():
     with bringup(specs, use_sim_time=True, name_suffix="_faults_worker") as suite:
         identifier, probe = suite.node("identifier"), suite.node("probe")
         assert suite.wait_until(lambda: identifier.window_count >= 2, 60.0), identifier.errors
-        os.kill(identifier._worker._runner.pid, signal.SIGKILL)
+        os.kill(identifier.stream._worker._runner.pid, signal.SIGKILL)
         assert suite.wait_until(lambda: identifier.window_count >= 6, 60.0), identifier.errors
         windows = list(identifier.windows)
         status = None
@@ -141,6 +141,6 @@ def test_identifier_node_keeps_every_window_when_its_worker_is_killed():
                             and probe.statuses[IDENTIFIER_STATUS_NAME].values.get("worker restarts") == "1", 5.0):
             status = probe.statuses[IDENTIFIER_STATUS_NAME]
     assert np.allclose(np.diff([w.start_s for w in windows]), 30.0)
-    assert identifier.dropped_rows == 0 and identifier._worker.lost_rows == 0
+    assert identifier.dropped_rows == 0 and identifier.stream.counts.worker_restarts == 1
     assert status is not None and status.values["dropped samples"] == "0"
     assert any("restarted (process, restart 1)" in e and "none lost" in e for e in identifier.errors)
