@@ -192,6 +192,7 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core import limits
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
@@ -203,10 +204,12 @@ def run(args: argparse.Namespace) -> int:
 
     facility = load_facility(args.facility or default_facility_path())
     model = RigidBodyModel.from_facility(facility)
+    for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
+                                 limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
+        if value is not None:
+            limit.check(value, option)  # the ranges the nodes' parameters have (core/limits.py)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     thresholds = thresholds_from(args.threshold, option="--threshold")
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():

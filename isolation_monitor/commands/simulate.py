@@ -75,6 +75,7 @@ def _positive(value: float, what: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from ..core import limits
     from ..core.errors import ConfigError
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.sim.faults import parse_faults
@@ -84,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
 
     _positive(args.duration, "--duration")
     _positive(args.rate, "--rate")
+    limits.DURATION_S.check(args.duration, "--duration")
+    limits.RATE_HZ.check(args.rate, "--rate")
     _positive(args.chunk, "--chunk")
     if not (math.isfinite(args.ambient_scale) and args.ambient_scale >= 0):
         raise ConfigError(f"--ambient-scale must be >= 0, got {args.ambient_scale!r}")

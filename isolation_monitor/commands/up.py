@@ -44,12 +44,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
+    from ..core import limits
     from ..core.errors import ConfigError
 
     for name in ("speed", "rate", "window"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise ConfigError(f"--{name} must be a positive number, got {v!r}")
+    for name, limit in (("rate", limits.RATE_HZ), ("window", limits.WINDOW_S)):
+        if getattr(args, name) is not None:
+            limit.check(getattr(args, name), f"--{name}")  # as the identifier's parameters (core/limits.py)
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ConfigError(f"--duration must be >= 0 s, got {args.duration!r}")
     if (args.fault or args.speed != 1.0) and not args.simulate:

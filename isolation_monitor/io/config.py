@@ -9,6 +9,7 @@ from pathlib import Path
 import yaml
 
 from ..core.errors import FacilityError
+from ..core.limits import MAX_FACILITY_BYTES
 from ..core.model.facility import Facility
 from ..core.model.validate import facility_from_mapping
 
@@ -62,15 +63,25 @@ def default_facility_path() -> Path:
     return share_dir() / "config" / "facilities" / "spacecraft_shaker_350t.yaml"
 
 
-def load_yaml(path: str | Path, what: str = "file") -> object:
-    """Parse a YAML file; any problem becomes one FacilityError line naming the file."""
+def load_yaml(path: str | Path, what: str = "file", max_bytes: int = MAX_FACILITY_BYTES) -> object:
+    """Parse a YAML file; any problem becomes one FacilityError line naming the file. A file over `max_bytes` is
+    refused before parsing (PyYAML takes minutes and gigabytes over tens of MB)."""
     p = Path(path)
     if not p.is_file():
         raise FacilityError(f"{what} not found" if not p.exists() else f"{what} is not a regular file",
                             source=str(p))
     try:
+        size = p.stat().st_size
+    except OSError as exc:
+        raise FacilityError(f"cannot read: {exc.strerror or exc}", source=str(p)) from None
+    if size > max_bytes:
+        raise FacilityError(f"{what} is {size / 2**20:.1f} MiB; at most {max_bytes / 2**20:g} MiB is read (is it the "
+                            f"right file?)", source=str(p))
+    try:
         with p.open(encoding="utf-8") as fh:
             return yaml.load(fh, Loader=_Loader)
+    except RecursionError:
+        raise FacilityError("not valid YAML: nested too deeply", source=str(p)) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else None

@@ -25,6 +25,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from .. import interrupts
 from ..core.errors import ConfigError, IsolationMonitorError
+from ..core.limits import Limit, topic_problem
 
 # Model outputs, identified modes and the interlock: a late joiner gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -75,11 +76,18 @@ def nonnegative(values: Mapping[str, Any], *names: str) -> None:
                 f"{n} must be a finite number >= 0, got {v!r}")
 
 
+def within(values: Mapping[str, Any], limit: Limit, *names: str) -> None:
+    """Each named value lies in `limit`'s sane range (core/limits.py)."""
+    for n in names:
+        limit.check(values[n], n)
+
+
 def topic_names(values: Mapping[str, Any], *names: str) -> None:
+    """Each named value is a fully qualified ROS topic name (the facility loader's rule, core/limits.py)."""
     for n in names:
         v = values[n]
-        require(isinstance(v, str) and v.startswith("/") and " " not in v,
-                f"{n} must be an absolute topic name such as /a/b, got {v!r}")
+        why = topic_problem(v)
+        require(why is None, f"{n} {why}, got {v!r}")
 
 
 class ShellNode(Node):

@@ -27,6 +27,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
+from ..core import limits
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.oma.align import SensorChunk
 from ..core.oma.pipeline import PipelineConfig
@@ -50,6 +51,7 @@ from .common import (
     run_node,
     sensor_qos,
     topic_names,
+    within,
 )
 from .convert import diagnostic_array, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
@@ -143,8 +145,13 @@ class ModalIdentifierNode(ShellNode):
         require(values["window_s"] * values["rate_hz"] >= 64,
                 f"window_s x rate_hz = {values['window_s'] * values['rate_hz']:g} samples; at least 64 are needed")
         topic_names(values, "shaker_running_topic", "shaker_phase_topic", "identified_topic", "window_topic")
-        facility_from_param(values["facility_file"])
+        within(values, limits.PERIOD_S, "pump_period_s", "silence_timeout_s")
+        within(values, limits.QOS_DEPTH, "qos_depth")
+        facility = facility_from_param(values["facility_file"])
         pipeline_config(values)
+        # before anything is allocated: the window, the aligner's delay budget and the backlog these values imply
+        limits.check_stream(values["rate_hz"], 3 * len(facility.all_sensors), window_s=values["window_s"],
+                            max_delay_s=values["max_delay_s"], backlog_s=values["max_backlog_s"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.pump_period_s = float(values["pump_period_s"])

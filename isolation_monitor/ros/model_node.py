@@ -14,12 +14,13 @@ from typing import Any
 import numpy as np
 from std_msgs.msg import Float64MultiArray
 
+from ..core import limits
 from ..core.model.facility import Body, Facility
 from ..core.model.rigid_body import RigidBodyModel
 from ..io.config import default_facility_path, load_facility
 from ..io.layout import predicted_table
 from ..topics import PREDICTED_TOPIC
-from .common import LATCHED_QOS, ParamSpec, ShellNode, nonnegative, require, run_node, topic_names
+from .common import LATCHED_QOS, ParamSpec, ShellNode, nonnegative, require, run_node, topic_names, within
 from .convert import table_to_msg
 
 FACILITY_PARAM = ParamSpec("facility_file", "", "facility YAML file; empty: the bundled 350 t reference facility")
@@ -67,9 +68,13 @@ class RigidBodyModelNode(ShellNode):
 
     def validate(self, values: Mapping[str, Any]) -> None:
         nonnegative(values, "payload_mass_kg")
-        for key in ("payload_position_m", "payload_inertia_kgm2"):
+        if values["payload_mass_kg"]:  # 0: no payload
+            within(values, limits.BODY_MASS_KG, "payload_mass_kg")
+        for key, limit in (("payload_position_m", limits.POSITION_M), ("payload_inertia_kgm2", limits.INERTIA_KGM2)):
             v = values[key]
             require(len(v) == 3 and all(math.isfinite(x) for x in v), f"{key} must be 3 finite numbers, got {v!r}")
+            for x in v:
+                limit.check(x, key)
         require(min(values["payload_inertia_kgm2"]) >= 0, "payload_inertia_kgm2 must not be negative")
         topic_names(values, "predicted_topic")
         self._build(values)  # the facility must load and the model must be restrained

@@ -21,6 +21,7 @@ from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core.errors import IsolationMonitorError
+from ..core.limits import PERIOD_S
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.assess import Thresholds
 from ..core.monitor.diagnosis import Diagnosis
@@ -29,7 +30,17 @@ from ..core.results import Level, Status
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
 from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, WINDOW_TOPIC
-from .common import DIAGNOSTICS_QOS, LATCHED_QOS, ParamSpec, ShellNode, positive, require, run_node, topic_names
+from .common import (
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    ParamSpec,
+    ShellNode,
+    positive,
+    require,
+    run_node,
+    topic_names,
+    within,
+)
 from .convert import diagnostic_array, msg_to_table
 from .model_node import FACILITY_PARAM, PREDICTED_TOPIC, facility_from_param
 
@@ -112,6 +123,7 @@ class DeviationMonitorNode(ShellNode):
     def validate(self, values: Mapping[str, Any]) -> None:
         thresholds_from(values)
         positive(values, "stale_timeout_s", "diagnostics_period_s")
+        within(values, PERIOD_S, "stale_timeout_s", "diagnostics_period_s")  # a timer's period counts int64 ns
         topic_names(values, "window_topic", "predicted_topic", "isolation_ok_topic", "diagnostics_topic")
         facility_from_param(values["facility_file"])
         require(values["diagnosis_reference"] in ("baseline", "model"),

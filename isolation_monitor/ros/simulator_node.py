@@ -20,10 +20,11 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 
+from ..core import limits
 from ..core.model.rigid_body import RigidBodyModel
 from ..io.imu_cdr import ImuEncoder
 from ..topics import CLOCK_TOPIC
-from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos
+from .common import ParamSpec, ShellNode, nonnegative, positive, require, run_node, sensor_qos, within
 from .model_node import FACILITY_PARAM, facility_from_param
 
 _MAX_BACKLOG_S = 2.0  # of data time: beyond this behind schedule, skip ahead instead of bursting
@@ -86,6 +87,11 @@ class SimulatorNode(ShellNode):
         nonnegative(values, "duration_s", "clock_start_s", "qos_depth")
         require(values["seed"] >= 0, f"seed must be >= 0, got {values['seed']}")
         require(values["rate_hz"] <= 5000.0, f"rate_hz above 5000 Hz is not supported, got {values['rate_hz']}")
+        within(values, limits.PERIOD_S, "chunk_s")
+        within(values, limits.QOS_DEPTH, "qos_depth")
+        if values["duration_s"]:  # 0: run until stopped
+            within(values, limits.DURATION_S, "duration_s")
+        require(values["speed"] <= 1e4, f"speed above x10000 is not supported, got {values['speed']}")
         if values["facility_file"] != self.get_parameter("facility_file").value and hasattr(self, "_pubs"):
             facility = facility_from_param(values["facility_file"])
             require([(s.name, s.topic) for s in facility.all_sensors]

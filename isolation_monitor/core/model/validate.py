@@ -8,12 +8,14 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
+from .. import limits as lim
 from ..errors import FacilityError
 from .facility import (
     STANDARD_GRAVITY,
@@ -65,7 +67,10 @@ class _Parser:
                 raise self.fail(key, f"missing required key {k!r}")
         return value
 
-    def number(self, value: Any, key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
+    def number(self, value: Any, key: str, *, positive: bool = False, nonnegative: bool = False,
+               limit: lim.Limit | None = None) -> float:
+        """A finite real number, optionally > 0 / >= 0, and within `limit` (core/limits.py: sane physical ranges,
+        so nothing downstream overflows)."""
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise self.fail(key, f"expected a number, got {_show(value)}")
         x = float(value)
@@ -75,24 +80,28 @@ class _Parser:
             raise self.fail(key, f"must be positive, got {_show(value)}")
         if nonnegative and x < 0:
             raise self.fail(key, f"must not be negative, got {_show(value)}")
+        if limit is not None and (why := limit.problem(x)):
+            raise self.fail(key, why)
         return x
 
     def vector(self, value: Any, key: str, n: int = 3, *, positive: bool = False,
-               nonnegative: bool = False) -> np.ndarray:
+               nonnegative: bool = False, limit: lim.Limit | None = None) -> np.ndarray:
         if not _is_list(value) or len(value) != n:
             raise self.fail(key, f"expected a list of {n} numbers, got {_show(value)}")
-        return np.array([self.number(v, f"{key}[{i}]", positive=positive, nonnegative=nonnegative)
+        return np.array([self.number(v, f"{key}[{i}]", positive=positive, nonnegative=nonnegative, limit=limit)
                          for i, v in enumerate(value)])
 
-    def matrix3(self, value: Any, key: str) -> np.ndarray:
+    def matrix3(self, value: Any, key: str, limit: lim.Limit | None = None) -> np.ndarray:
         if not _is_list(value) or len(value) != 3 or any(not _is_list(row) or len(row) != 3 for row in value):
             raise self.fail(key, f"expected a 3x3 list of lists [[Ixx, Ixy, Ixz], [..], [..]], got {_show(value)}")
-        return np.array([[self.number(v, f"{key}[{i}][{j}]") for j, v in enumerate(row)]
+        return np.array([[self.number(v, f"{key}[{i}][{j}]", limit=limit) for j, v in enumerate(row)]
                          for i, row in enumerate(value)])
 
-    def name(self, value: Any, key: str) -> str:
+    def name(self, value: Any, key: str, max_chars: int = lim.MAX_NAME_CHARS) -> str:
         if not isinstance(value, str) or not value.strip():
             raise self.fail(key, f"expected a non-empty name, got {_show(value)}")
+        if len(value) > max_chars:
+            raise self.fail(key, f"is {len(value)} characters long; at most {max_chars} are allowed")
         return value
 
     def sequence(self, value: Any, key: str) -> Sequence:
@@ -103,7 +112,7 @@ class _Parser:
     def rotation(self, item: Mapping, key: str) -> np.ndarray:
         if "orientation_deg" not in item:
             return np.eye(3)
-        rpy = np.radians(self.vector(item["orientation_deg"], f"{key}.orientation_deg"))
+        rpy = np.radians(self.vector(item["orientation_deg"], f"{key}.orientation_deg", limit=lim.ANGLE_DEG))
         return rotation_from_rpy(*rpy)
 
 
@@ -116,9 +125,14 @@ def _kind(value: Any) -> str:
     return "null" if value is None else type(value).__name__
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxdict, _REPR.maxstring, _REPR.maxother = 3, 6, 6, 40, 40
+
+
 def _show(value: Any, limit: int = 60) -> str:
-    """A value for an error message, cut short so the message stays one readable line."""
-    text = repr(value.tolist() if isinstance(value, np.ndarray) else value)
+    """A value for an error message, cut short so the message stays one readable line. Built with bounded
+    depth and length: a YAML alias can make a 6 kB file a list of 10^8 numbers (its full repr took 23 s)."""
+    text = _REPR.repr(value.tolist() if isinstance(value, np.ndarray) else value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -137,22 +151,22 @@ def _check_inertia(p: _Parser, inertia: np.ndarray, key: str) -> None:
 def _body(p: _Parser, item: Any, key: str) -> Body:
     item = p.mapping(item, key, _BODY_KEYS, ("name", "mass", "center"))
     name = p.name(item["name"], f"{key}.name")
-    mass = p.number(item["mass"], f"{key}.mass", positive=True)
-    center = p.vector(item["center"], f"{key}.center")
+    mass = p.number(item["mass"], f"{key}.mass", positive=True, limit=lim.BODY_MASS_KG)
+    center = p.vector(item["center"], f"{key}.center", limit=lim.POSITION_M)
     given = [k for k in ("box", "inertia", "cylinder") if k in item]
     if len(given) > 1:
         raise p.fail(key, f"give only one of box, inertia, cylinder (got {', '.join(given)})")
     if "box" in item:
-        a, b, c = p.vector(item["box"], f"{key}.box", positive=True)
+        a, b, c = p.vector(item["box"], f"{key}.box", positive=True, limit=lim.LENGTH_M)
         inertia = mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
     elif "cylinder" in item:
         cyl = p.mapping(item["cylinder"], f"{key}.cylinder", ("radius", "height"), ("radius", "height"))
-        r = p.number(cyl["radius"], f"{key}.cylinder.radius", positive=True)
-        h = p.number(cyl["height"], f"{key}.cylinder.height", positive=True)
+        r = p.number(cyl["radius"], f"{key}.cylinder.radius", positive=True, limit=lim.LENGTH_M)
+        h = p.number(cyl["height"], f"{key}.cylinder.height", positive=True, limit=lim.LENGTH_M)
         ixx = mass * (3 * r * r + h * h) / 12.0
         inertia = np.diag([ixx, ixx, mass * r * r / 2.0])
     elif "inertia" in item:
-        inertia = p.matrix3(item["inertia"], f"{key}.inertia")
+        inertia = p.matrix3(item["inertia"], f"{key}.inertia", limit=lim.INERTIA_KGM2)
         _check_inertia(p, inertia, f"{key}.inertia")
     else:
         inertia = np.zeros((3, 3))  # a point mass
@@ -163,9 +177,9 @@ def _body(p: _Parser, item: Any, key: str) -> Body:
 def _support(p: _Parser, item: Any, key: str) -> Support:
     item = p.mapping(item, key, _SUPPORT_KEYS, ("name", "position", "stiffness"))
     name = p.name(item["name"], f"{key}.name")
-    position = p.vector(item["position"], f"{key}.position")
-    stiffness = p.vector(item["stiffness"], f"{key}.stiffness", nonnegative=True)
-    damping = (p.vector(item["damping"], f"{key}.damping", nonnegative=True)
+    position = p.vector(item["position"], f"{key}.position", limit=lim.POSITION_M)
+    stiffness = p.vector(item["stiffness"], f"{key}.stiffness", nonnegative=True, limit=lim.STIFFNESS_N_PER_M)
+    damping = (p.vector(item["damping"], f"{key}.damping", nonnegative=True, limit=lim.DAMPING_NS_PER_M)
                if "damping" in item else np.zeros(3))
     return Support(name=name, position=position, stiffness=stiffness, damping=damping,
                    rotation=p.rotation(item, key))
@@ -174,11 +188,11 @@ def _support(p: _Parser, item: Any, key: str) -> Support:
 def _sensor(p: _Parser, item: Any, key: str) -> Sensor:
     item = p.mapping(item, key, _SENSOR_KEYS, ("name", "topic", "position"))
     name = p.name(item["name"], f"{key}.name")
-    topic = p.name(item["topic"], f"{key}.topic")
-    if not topic.startswith("/"):
-        raise p.fail(f"{key}.topic", f"topic must be absolute (start with '/'), got {topic!r}")
+    topic = p.name(item["topic"], f"{key}.topic", max_chars=10 * lim.MAX_TOPIC_CHARS)
+    if why := lim.topic_problem(topic):  # a name ROS refuses would only fail later, in the node
+        raise p.fail(f"{key}.topic", f"topic {why}, got {topic!r}")
     frame_id = p.name(item["frame_id"], f"{key}.frame_id") if "frame_id" in item else ""
-    return Sensor(name=name, topic=topic, position=p.vector(item["position"], f"{key}.position"),
+    return Sensor(name=name, topic=topic, position=p.vector(item["position"], f"{key}.position", limit=lim.POSITION_M),
                   rotation=p.rotation(item, key), frame_id=frame_id)
 
 
@@ -187,12 +201,12 @@ def _requirements(p: _Parser, item: Any) -> Requirements:
     req = Requirements()
     if "max_frequency_hz" in item:
         req = replace(req, max_frequency_hz=p.number(item["max_frequency_hz"], "requirements.max_frequency_hz",
-                                                     positive=True))
+                                                     positive=True, limit=lim.FREQUENCY_HZ))
     if "transmissibility_db" in item:
         req = replace(req, transmissibility_db=p.number(item["transmissibility_db"],
-                                                        "requirements.transmissibility_db"))
+                                                        "requirements.transmissibility_db", limit=lim.LEVEL_DB))
     if "test_band_hz" in item:
-        lo, hi = p.vector(item["test_band_hz"], "requirements.test_band_hz", 2, positive=True)
+        lo, hi = p.vector(item["test_band_hz"], "requirements.test_band_hz", 2, positive=True, limit=lim.FREQUENCY_HZ)
         if hi <= lo:
             raise p.fail("requirements.test_band_hz", f"upper edge {hi} must exceed lower edge {lo}")
         req = replace(req, test_band_hz=(lo, hi))
@@ -201,8 +215,9 @@ def _requirements(p: _Parser, item: Any) -> Requirements:
 
 def _foundation(p: _Parser, item: Any) -> Foundation:
     item = p.mapping(item, "foundation", _FOUNDATION_KEYS, ("mass", "stiffness"))
-    mass = p.number(item["mass"], "foundation.mass", positive=True)
-    stiffness = p.vector(item["stiffness"], "foundation.stiffness", positive=True)
+    mass = p.number(item["mass"], "foundation.mass", positive=True, limit=lim.FOUNDATION_MASS_KG)
+    stiffness = p.vector(item["stiffness"], "foundation.stiffness", positive=True,
+                         limit=lim.FOUNDATION_STIFFNESS_N_PER_M)
     zeta = (p.vector(item["damping_ratio"], "foundation.damping_ratio", nonnegative=True)
             if "damping_ratio" in item else np.zeros(3))
     for a, z in enumerate(zeta):
@@ -229,9 +244,22 @@ def _distinct(p: _Parser, sensors: Sequence[Sensor], floor: Sequence[Sensor]) ->
                                                            f"sensors[{block[getattr(s, what)]}] (on the block)")
 
 
+_MAX_ITEMS = {"bodies": lim.MAX_PARTS, "supports": lim.MAX_PARTS, "sensors": lim.MAX_SENSORS,
+              "floor_sensors": lim.MAX_SENSORS}
+
+
+def _counted(p: _Parser, data: Mapping, key: str) -> Sequence:
+    """The list `data[key]`, refused before it is walked if it is longer than its limit (a YAML alias can make
+    a short file a list of millions)."""
+    raw = p.sequence(data[key], key)
+    if len(raw) > _MAX_ITEMS[key]:
+        raise p.fail(key, f"{len(raw)} entries; at most {_MAX_ITEMS[key]} are allowed")
+    return raw
+
+
 def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
     """Parse the non-empty list `data[key]` item by item, then check its names are unique."""
-    raw = p.sequence(data[key], key)
+    raw = _counted(p, data, key)
     if len(raw) == 0:
         raise p.fail(key, "at least one entry is needed, got an empty list")
     items = tuple(parse(p, item, f"{key}[{i}]") for i, item in enumerate(raw))
@@ -257,7 +285,7 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     _unique(p, [s.topic for s in sensors], "sensors", "topic")
     floor: tuple[Sensor, ...] = ()
     if "floor_sensors" in data:
-        raw = p.sequence(data["floor_sensors"], "floor_sensors")
+        raw = _counted(p, data, "floor_sensors")
         floor = tuple(_sensor(p, item, f"floor_sensors[{i}]") for i, item in enumerate(raw))
         _unique(p, [s.name for s in floor], "floor_sensors")
         _unique(p, [s.topic for s in floor], "floor_sensors", "topic")
@@ -268,7 +296,8 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
         supports=supports,
         sensors=sensors,
         requirements=_requirements(p, data.get("requirements", {})),
-        gravity=p.number(data["gravity"], "gravity", positive=True) if "gravity" in data else STANDARD_GRAVITY,
+        gravity=(p.number(data["gravity"], "gravity", positive=True, limit=lim.GRAVITY_M_S2) if "gravity" in data
+                 else STANDARD_GRAVITY),
         source=source,
         floor_sensors=floor,
         foundation=_foundation(p, data["foundation"]) if "foundation" in data else None,
@@ -290,6 +319,10 @@ def check_physics(facility: Facility) -> None:
         raise p.fail("supports", f"the supports leave {len(free)} rigid-body motion(s) unrestrained "
                                  f"({', '.join(free)}): the stiffness matrix is singular; add stiffness that "
                                  f"resists them")
+    out = [m.frequency_hz for m in model.undamped_modes() if lim.MODE_FREQUENCY_HZ.problem(m.frequency_hz)]
+    if out:
+        raise p.fail("supports", f"the model predicts a rigid-body mode at {out[0]:.4g} Hz, outside "
+                                 f"{lim.MODE_FREQUENCY_HZ.text()}: check the units (kg, m, N/m, N·s/m)")
     h = sensor_map(facility.sensors, model.mass_properties.cg)
     blind = null_motions(h)
     if blind:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import limits
 from ..errors import ConfigError, DataError
 
 
@@ -30,10 +31,11 @@ class StreamAligner:
     def __init__(self, n_sensors: int, fs: float, *, max_delay_s: float = 1.0, origin_s: float = 0.0) -> None:
         if n_sensors < 1:
             raise ConfigError(f"n_sensors must be >= 1, got {n_sensors}")
-        if not (np.isfinite(fs) and fs > 0):
-            raise ConfigError(f"fs must be a positive rate in Hz, got {fs}")
-        if not max_delay_s >= 0:
+        limits.RATE_HZ.check(fs, "fs")
+        if not (np.isfinite(max_delay_s) and max_delay_s >= 0):
             raise ConfigError(f"max_delay_s must be >= 0 s, got {max_delay_s}")
+        limits.check_buffer(2 * np.ceil(max_delay_s * fs) + 64, 3 * n_sensors,
+                            f"the aligner's buffer for {max_delay_s:g} s of delay at {fs:g} Hz", "lower max_delay_s")
         self.n_sensors = n_sensors
         self.fs = float(fs)
         self.origin_s = float(origin_s)

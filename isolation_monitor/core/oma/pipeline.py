@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import limits
 from ..errors import ConfigError, DataError
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..monitor.effectiveness import isolation_band, window_isolation
@@ -40,10 +41,8 @@ class PipelineConfig:
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.window_s) and self.window_s > 0):
-            raise ConfigError(f"window_s must be > 0 s, got {self.window_s}")
-        if not 0 <= self.overlap < 1:
-            raise ConfigError(f"overlap must be in [0, 1), got {self.overlap}")
+        limits.WINDOW_S.check(self.window_s, "window_s")
+        limits.OVERLAP.check(self.overlap, "overlap")
         if not self.band_factor > 1:
             raise ConfigError(f"band_factor must be > 1, got {self.band_factor}")
         if self.band_hz is not None and not self.band_hz > 0:
@@ -58,8 +57,7 @@ class ModalPipeline:
     """Identify the rigid-body modes of `model` from rows sampled at `fs` (see module docstring)."""
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig = PipelineConfig()) -> None:
-        if not (np.isfinite(fs) and fs > 0):
-            raise ConfigError(f"fs must be a positive rate in Hz, got {fs}")
+        limits.RATE_HZ.check(fs, "fs")
         self.model = model
         self.fs = float(fs)
         self.config = config
@@ -82,6 +80,8 @@ class ModalPipeline:
         self.hop_n = max(1, round(self.window_n * (1.0 - config.overlap)))
         if self.window_n < 8:
             raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
+        limits.check_buffer(self.window_n, self.n_channels + self.n_floor_channels,
+                            f"a {config.window_s:g} s window at {fs:g} Hz", "use a shorter window or a lower rate")
         self._buf = np.empty((self.window_n, self.n_channels))
         self._tbuf = np.empty(self.window_n)
         self._fbuf = np.empty((self.window_n, self.n_floor_channels))
