@@ -83,8 +83,9 @@ def check_buffer(rows: float, channels: int, what: str, hint: str) -> None:
     'a 3600 s window at 1000 Hz'), `hint` says what to change."""
     size = float(rows) * channels * 8
     if not size <= MAX_BUFFER_BYTES:
-        raise ConfigError(f"{what} holds {rows:.3g} rows x {channels} channels = {size / 2**20:.4g} MiB, more than "
-                          f"the {MAX_BUFFER_BYTES >> 20} MiB a buffer may take; {hint}")
+        shown = f"{size / 2**30:.3g} GiB" if size >= 2**30 else f"{size / 2**20:.0f} MiB"
+        raise ConfigError(f"{what} holds {rows:.3g} rows x {channels} channels = {shown}, more than the "
+                          f"{MAX_BUFFER_BYTES >> 20} MiB a buffer may take; {hint}")
 
 
 def check_stream(rate_hz: float, channels: int, *, window_s: float | None = None, max_delay_s: float | None = None,
