@@ -13,20 +13,18 @@ import time
 import numpy as np
 import pytest
 from faults import ENV, descendants, running, wait_gone
+from test_worker import CONFIG, FS, chunks
 
 from isolation_monitor.bringup import NodeSpec, bringup
-from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.oma.worker import PipelineWorker
 from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME
 
-FS = 20.0
-CONFIG = PipelineConfig(window_s=300.0, overlap=0.5)
-
 
 @pytest.fixture(scope="module")
 def record(model):
-    return simulate(model, 900.0, FS, seed=5)
+    return simulate(model, 900.0, FS, seed=5)  # as test_worker's: five 300 s windows
 
 
 def starts(windows):
@@ -49,7 +47,7 @@ def drain(worker, timeout_s=60.0):
 def test_killed_worker_is_restarted_on_its_unfinished_rows_and_no_window_is_lost(model, record):
     direct = ModalPipeline(model, FS, CONFIG).push(record.t, record.data)  # windows at 0, 150, ... 600 s
     worker = PipelineWorker(model, FS, CONFIG, kind="process", restart=True)
-    parts = list(zip(np.array_split(record.t, 9), np.array_split(record.data, 9), strict=True))
+    parts = list(chunks(record, 9))
     try:
         got, notes = [], []
         for t, data in parts[:4]:  # 400 s: the window at 0 s is done, 250 s of rows wait in the pipeline
@@ -90,6 +88,23 @@ def test_worker_dying_twice_on_the_same_rows_drops_them_counted_and_goes_on_in_a
     finally:
         worker.close()
     assert starts(windows)[:2] == pytest.approx([record.t[n], record.t[n] + 150.0])
+
+
+def test_spawned_worker_leaves_a_terminal_ctrl_c_to_its_parent(model, record, capfd):
+    """Ctrl-C at a terminal signals the whole process group: the child, still importing, must neither print a
+    traceback nor die; the parent decides (it closes the worker)."""
+    worker = PipelineWorker(model, FS, CONFIG, kind="process")
+    try:
+        for _ in range(3):
+            os.kill(worker._runner.pid, signal.SIGINT)
+            time.sleep(0.3)
+        n = int(300 * FS)
+        worker.submit(record.t[:n], record.data[:n])
+        windows = list(worker.finish())
+    finally:
+        worker.close()
+    assert len(windows) == 1 and worker.exitcode == 0
+    assert "Traceback" not in capfd.readouterr().err
 
 
 def test_worker_exits_when_its_parent_is_killed(tmp_path):

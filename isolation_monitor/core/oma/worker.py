@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import signal
 import threading
 from collections.abc import Iterator
 from multiprocessing.connection import wait as wait_for
@@ -77,6 +78,10 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
     identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done')."""
     if spawned:
         _exit_with_parent()
+        # Ctrl-C at a terminal reaches the whole process group; stopping is the parent's to decide (it closes us).
+        # SIGINT was blocked while we were forked (see PipelineWorker._start), so none is lost in a traceback.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     pipeline = ModalPipeline(model, fs, config)
     try:
         while (item := inbox.get()) is not None:
@@ -156,7 +161,14 @@ class PipelineWorker:
             self._runner = threading.Thread(target=_run, args=(model, fs, config, self._inbox, self._outbox, False),
                                             name="isolation_monitor-identify", daemon=True)
         self.kind = kind
-        self._runner.start()
+        if spawned:  # the child starts with SIGINT blocked until `_run` ignores it: no traceback while it imports
+            mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            try:
+                self._runner.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        else:
+            self._runner.start()
         self._ended = False
 
     @property
