@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from ..errors import ConfigError
+from ..modal import positive_largest
 from .facility import Facility, Sensor
 
 DOF_NAMES = ("u", "v", "w", "theta_x", "theta_y", "theta_z")
@@ -47,7 +48,7 @@ class MassProperties:
     inertia: np.ndarray
 
     @classmethod
-    def from_bodies(cls, bodies: Sequence) -> MassProperties:
+    def from_bodies(cls, bodies: Sequence[Any]) -> MassProperties:
         """Combine parts with the parallel-axis theorem: J = Σ Jᵢ + mᵢ (dᵢ·dᵢ I − dᵢ dᵢᵀ)."""
         masses = np.array([b.mass for b in bodies])
         centers = np.array([b.center for b in bodies])
@@ -84,7 +85,7 @@ class Mode:
         """Frequency of the decaying oscillation, f·√(1 − ζ²) (= Im λ / 2π for a damped mode)."""
         return self.frequency_hz * float(np.sqrt(max(1.0 - self.damping_ratio**2, 0.0)))
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"index": self.index, "frequency_hz": self.frequency_hz, "damping_ratio": self.damping_ratio,
                 "label": self.label, "shape": [float(x) for x in self.shape],
                 "energy": [float(x) for x in self.energy]}
@@ -131,12 +132,6 @@ def null_motions(a: np.ndarray, rtol: float = 1e-9) -> list[str]:
     return [mode_label(b**2 / np.sum(b**2), threshold=0.2) for b in basis.T]
 
 
-def _normalise_sign(shape: np.ndarray) -> np.ndarray:
-    """Make the largest-magnitude component positive (a mode shape's sign is arbitrary)."""
-    i = int(np.argmax(np.abs(shape)))
-    return shape if np.real(shape[i]) >= 0 else -shape
-
-
 def complex_to_real(shape: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
     """Real-normalise a complex shape: turn it to the phase that maximises its real part and keep that part.
 
@@ -159,7 +154,7 @@ class FrequencyResponse:
     outputs: tuple[str, ...]
 
     def magnitude_db(self) -> np.ndarray:
-        return 20.0 * np.log10(np.maximum(np.abs(self.response), 1e-300))
+        return np.asarray(20.0 * np.log10(np.maximum(np.abs(self.response), 1e-300)))
 
 
 @dataclass(frozen=True)
@@ -207,9 +202,9 @@ class RigidBodyModel:
     def undamped_modes(self) -> list[Mode]:
         """Solve (K − ω² M) Q = 0 (Eq. 14); shapes are mass-normalised (Φᵀ M Φ = I), sorted by frequency."""
         w2, phi = scipy.linalg.eigh(self.K, self.M)
-        modes = []
+        modes: list[Mode] = []
         for i in np.argsort(w2):
-            shape = _normalise_sign(phi[:, i])
+            shape = positive_largest(phi[:, i])
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.sqrt(max(w2[i], 0.0)) / (2 * np.pi)),
                               damping_ratio=0.0, shape=shape, label=mode_label(energy), energy=energy))
@@ -231,12 +226,12 @@ class RigidBodyModel:
         lam, vec = np.linalg.eig(a)
         keep = np.nonzero(lam.imag > 1e-9 * np.abs(lam).max())[0]
         keep = keep[np.argsort(np.abs(lam[keep]))]
-        modes = []
+        modes: list[Mode] = []
         for i in keep:
             cshape = vec[:6, i]
             cshape = cshape / cshape[np.argmax(np.abs(cshape))]
             shape = complex_to_real(cshape, self.M)
-            shape = _normalise_sign(shape / np.sqrt(shape @ self.M @ shape))
+            shape = positive_largest(shape / np.sqrt(shape @ self.M @ shape))
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.abs(lam[i]) / (2 * np.pi)),
                               damping_ratio=float(-lam[i].real / np.abs(lam[i])), shape=shape,
@@ -314,32 +309,9 @@ class RigidBodyModel:
         sens = self.stiffness_sensitivities()
         freqs = np.array([m.frequency_hz for m in self.undamped_modes()])
         k = np.array([s.stiffness for s in self.facility.supports])
-        return sens * k[None, :, :] / freqs[:, None, None]
+        return np.asarray(sens * k[None, :, :] / freqs[:, None, None])
 
     def frequency_limit_ok(self) -> tuple[bool, float]:
         """(highest rigid-body frequency below requirements.max_frequency_hz, that frequency in Hz)."""
         top = max(m.frequency_hz for m in self.undamped_modes())
         return top < self.facility.requirements.max_frequency_hz, top
-
-
-def mac_matrix(a: Sequence[np.ndarray], b: Sequence[np.ndarray], weight: np.ndarray | None = None) -> np.ndarray:
-    """Modal assurance criterion |aᵢᴴ W bⱼ|² / ((aᵢᴴ W aᵢ)(bⱼᴴ W bⱼ)) for every pair; W = I by default."""
-    am = np.atleast_2d(np.asarray(a, complex))
-    bm = np.atleast_2d(np.asarray(b, complex))
-    w = np.eye(am.shape[1]) if weight is None else np.asarray(weight, float)
-    cross = np.abs(am.conj() @ w @ bm.T) ** 2
-    na = np.real(np.einsum("ij,jk,ik->i", am.conj(), w, am))
-    nb = np.real(np.einsum("ij,jk,ik->i", bm.conj(), w, bm))
-    return cross / np.outer(na, nb)
-
-
-def pair_modes(a: Sequence[Mode], b: Sequence[Mode], weight: np.ndarray | None = None) -> list[int | None]:
-    """For each mode in `a`, the index of its partner in `b` (best total MAC, one-to-one; None if b is short)."""
-    if not a or not b:
-        return [None] * len(a)
-    mac = mac_matrix([m.shape for m in a], [m.shape for m in b], weight)
-    rows, cols = scipy.optimize.linear_sum_assignment(-mac)
-    out: list[int | None] = [None] * len(a)
-    for r, c in zip(rows, cols, strict=True):
-        out[r] = int(c)
-    return out

@@ -18,10 +18,11 @@ import numpy as np
 
 from .. import limits
 from ..errors import ConfigError, DataError
+from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
-from ..monitor.effectiveness import isolation_band, window_isolation
 from ..results import DataQuality, IdentifiedMode, WindowResult
 from .efdd import efdd
+from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import SsiConfig, SsiResult, ssi_cov
 
@@ -194,10 +195,7 @@ class ModalPipeline:
         cshape = np.array(shape_scaled, complex)
         cshape[3:] /= scale
         real = complex_to_real(cshape)
-        real /= max(float(np.linalg.norm(self.sensor_map @ real)), 1e-300)
-        i = int(np.argmax(np.abs(real)))
-        if real[i] < 0:
-            real = -real
+        real = positive_largest(real / max(float(np.linalg.norm(self.sensor_map @ real)), 1e-300))
         cshape = cshape / cshape[int(np.argmax(np.abs(cshape)))]
         return IdentifiedMode(frequency_hz=f, damping_ratio=zeta, shape=real, frequency_std_hz=f_std,
                               damping_std=z_std, mpc=mpc, complex_shape=cshape)

@@ -75,7 +75,9 @@ def single_threaded_blas() -> Iterator[None]:
 
 def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:
     """Worker body: push rows until None arrives. A user-data error is reported and the next rows are still
-    identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done')."""
+    identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done').
+    OpenBLAS runs on one thread meanwhile, whichever driver runs the worker: faster on few cores, and its threads
+    sum in another order, which changes the identified values in their last digits."""
     if spawned:
         _exit_with_parent()
         # Ctrl-C at a terminal reaches the whole process group; stopping is the parent's to decide (it closes us).
@@ -84,18 +86,8 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     pipeline = ModalPipeline(model, fs, config)
     try:
-        while (item := inbox.get()) is not None:
-            if item == _RESET:
-                pipeline = ModalPipeline(model, fs, config)
-                outbox.put(("done", 0))
-                continue
-            t, data = item
-            try:
-                for window in pipeline.push(t, data):
-                    outbox.put(("window", window))
-            except IsolationMonitorError as exc:
-                outbox.put(("error", exc))
-            outbox.put(("done", len(t)))
+        with single_threaded_blas():
+            _serve(model, fs, config, inbox, outbox, pipeline)
     except BaseException as exc:  # a bug: hand it to the caller, which raises or reports it
         if spawned:
             try:
@@ -118,6 +110,22 @@ def _exit_with_parent() -> None:
 
     threading.Thread(target=watch, args=(parent.sentinel,), name="isolation_monitor-parent-watch",
                      daemon=True).start()
+
+
+def _serve(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any,
+           pipeline: ModalPipeline) -> None:
+    while (item := inbox.get()) is not None:
+        if item == _RESET:
+            pipeline = ModalPipeline(model, fs, config)
+            outbox.put(("done", 0))
+            continue
+        t, data = item
+        try:
+            for window in pipeline.push(t, data):
+                outbox.put(("window", window))
+        except IsolationMonitorError as exc:
+            outbox.put(("error", exc))
+        outbox.put(("done", len(t)))
 
 
 class PipelineWorker:
@@ -151,6 +159,8 @@ class PipelineWorker:
     def _start(self, kind: str) -> None:
         model, fs, config = self._args
         spawned = kind == "process"
+        self._inbox: Any
+        self._outbox: Any  # a multiprocessing or a thread queue: the same interface
         if spawned:
             ctx = mp.get_context("spawn")  # never fork a process that runs DDS threads
             self._inbox, self._outbox = ctx.Queue(self.max_pending), ctx.Queue()
@@ -173,7 +183,7 @@ class PipelineWorker:
 
     @property
     def alive(self) -> bool:
-        return self._runner.is_alive()
+        return bool(self._runner.is_alive())
 
     @property
     def exitcode(self) -> int | None:
