@@ -128,7 +128,7 @@ def test_the_same_samples_through_the_live_chain_and_analyze_give_the_same_windo
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     graded = offline(bag, model, PipelineConfig(), tmp_path / "offline.sqlite")
     ident = {"rate_hz": 25.0, "window_s": 600.0, "overlap": 0.5, "worker": "thread", "pump_period_s": 3600.0,
-             "max_backlog_s": 1e6}  # the test pumps; no row is dropped however fast it feeds
+             "max_backlog_s": 86400.0}  # the test pumps; no row is dropped however fast it feeds (the largest allowed)
     specs = [(ModalIdentifierNode, "live_offline_identifier", ident),
              (DeviationMonitorNode, "live_offline_monitor", monitor_params(default_facility_path(),
                                                                            tmp_path / "live.sqlite"))]
