@@ -231,10 +231,12 @@ def test_frame_id_changing_during_the_recording_is_reported(record, tmp_path, ca
     assert f"A3 (/isolation_block/a3/imu): frame_id changes during the recording: 'a3' ({half}), 'imu_link'" in err
 
 
-def test_damaged_bag_from_the_command_line_is_one_line_not_a_traceback(zstd_bag, tmp_path):
-    """The same zstd damage through the console script, as a user meets it."""
-    blob = bytearray(zstd_bag.read_bytes())
-    _op, pos, _length = [r for r in mcap_records(zstd_bag) if r[0] == 0x06][2]
+def test_damaged_bag_from_the_command_line_is_one_line_not_a_traceback(model, tmp_path):
+    """The same zstd damage through the console script, as a user meets it (150 s: one window)."""
+    bag = tmp_path / "short.mcap"
+    write_simulation(Simulator(model, FS, seed=13), bag, 150.0)
+    blob = bytearray(bag.read_bytes())
+    _op, pos, _length = [r for r in mcap_records(bag) if r[0] == 0x06][2]
     blob[pos + 60:pos + 60 + 256] = b"\xff" * 256
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(blob))

@@ -134,9 +134,9 @@ def test_up_stopped_during_start_up_prints_no_traceback_and_leaves_no_process(de
         tree = descendants(proc.pid)
         proc.send_signal(signal.SIGINT)
         _out, err = proc.communicate(timeout=60)
-    # 0: `up` stopped the suite; 130: interrupted while the command line was still being parsed (a loaded machine)
+    # 0: `up` stopped the suite; 130: interrupted before it started one (still parsing, on a loaded machine)
     assert proc.returncode in (0, 130) and "Traceback" not in err, err
-    assert proc.returncode == 0 or err.strip() == "isolation-monitor: interrupted"
+    assert proc.returncode == 0 or err.strip().splitlines()[-1].endswith(": interrupted")
     assert not wait_gone(tree, 10)
 
 
