@@ -37,6 +37,7 @@ class Analysis:
     diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
     stream: StreamCounts | None = None  # what the stream did with the samples
+    warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
 
     def keep(self, graded: Graded) -> None:
         """Record a graded window without its stabilisation data (memory stays small however long the bag), except
@@ -61,7 +62,7 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         "isolation_ok_windows": summary.isolation_ok_windows, "isolation_ok": summary.isolation_ok, "modes": modes,
         "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
         "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
-        "error": result.error}
+        "error": result.error, "warnings": result.warnings}
     if result.stream is not None:
         out.update(late_samples=result.stream.late_samples, duplicate_samples=result.stream.duplicate_samples,
                    gaps=result.stream.gaps)
