@@ -142,8 +142,6 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                             f"analysis window (use --window)")
         result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
         log_ns, result.first_stamp_s = bag.first_message()
-        for note in bag.clock_notes:
-            print(f"isolation-monitor analyze: warning: {bag_path}: {note}", file=sys.stderr)
         result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
         series = (facility_digest(model.facility), pipeline_id(fs, config))
         # windows this run can build on: the recording's, and the history's of the same series before it
@@ -178,6 +176,7 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
                 result.stream = stream.counts
                 result.restored_windows = service.restored
                 result.history_added, result.history_known = service.history_added, service.history_known
+                result.warnings = bag.notes()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
@@ -199,9 +198,11 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core import limits
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
+    from ..interrupts import describe
     from ..io.analysis import Analysis, format_window
     from ..io.config import default_facility_path, load_facility
     from ..io.history import History
@@ -209,10 +210,12 @@ def run(args: argparse.Namespace) -> int:
 
     facility = load_facility(args.facility or default_facility_path())
     model = RigidBodyModel.from_facility(facility)
+    for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
+                                 limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
+        if value is not None:
+            limit.check(value, option)  # the ranges the nodes' parameters have (core/limits.py)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     thresholds = thresholds_from(args.threshold, option="--threshold")
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
@@ -240,8 +243,8 @@ def run(args: argparse.Namespace) -> int:
                 reference=args.reference, history=history, false_alarm_days=args.false_alarm_days)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
-    except KeyboardInterrupt as exc:
-        failure, result.error = exc, "interrupted"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM from `timeout` (isolation_monitor.interrupts)
+        failure, result.error = exc, describe(exc)
     finally:
         if out_bag is not None:
             out_bag.close()
@@ -249,6 +252,8 @@ def run(args: argparse.Namespace) -> int:
             history.close()
     if result.records or failure is None:
         _write_outputs(args, result, model)
+    for warning in result.warnings:
+        print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
     if failure is not None:
         raise failure
     return 0

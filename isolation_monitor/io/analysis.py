@@ -41,6 +41,7 @@ class Analysis:
     history_added: int = 0  # windows stored in --history
     history_known: int = 0  # windows not stored: the same data was already in --history
     stream: StreamCounts | None = None  # what the stream did with the samples
+    warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
 
     def keep(self, graded: Graded) -> None:
         """Record a graded window without its stabilisation data (memory stays small however long the bag), except
@@ -65,7 +66,7 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         "isolation_ok_windows": summary.isolation_ok_windows, "isolation_ok": summary.isolation_ok, "modes": modes,
         "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
         "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
-        "error": result.error}
+        "error": result.error, "warnings": result.warnings}
     out["ungraded_windows"] = summary.ungraded_windows
     if result.stream is not None:
         c = result.stream

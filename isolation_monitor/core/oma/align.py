@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import limits
 from ..errors import ConfigError, DataError
 
 MAX_ABS_ACCELERATION = 1.0e5  # m/s² (about 10 000 g): beyond any accelerometer's range on an isolation block
-MAX_ROWS = 1 << 24  # an aligner never holds more unreleased rows than this (a guard: the stream splits long before)
 # what `StreamAligner.add` did with each sample
 STORED, LATE, DUPLICATE, NOT_FINITE, OUT_OF_RANGE, NO_STAMP = range(6)
 
@@ -57,20 +57,22 @@ class StreamAligner:
     """
 
     def __init__(self, n_sensors: int, fs: float, *, max_delay_s: float = 1.0, origin_s: float = 0.0,
-                 max_abs: float = MAX_ABS_ACCELERATION, max_rows: int = MAX_ROWS) -> None:
+                 max_abs: float = MAX_ABS_ACCELERATION, max_rows: int | None = None) -> None:
         if n_sensors < 1:
             raise ConfigError(f"n_sensors must be >= 1, got {n_sensors}")
-        if not (np.isfinite(fs) and fs > 0):
-            raise ConfigError(f"fs must be a positive rate in Hz, got {fs}")
+        limits.RATE_HZ.check(fs, "fs")
         if not (np.isfinite(max_delay_s) and max_delay_s >= 0):
             raise ConfigError(f"max_delay_s must be a finite number >= 0 s, got {max_delay_s}")
+        limits.check_buffer(np.ceil(max_delay_s * fs) + 64, 3 * n_sensors,
+                            f"the aligner's buffer for {max_delay_s:g} s of delay at {fs:g} Hz", "lower max_delay_s")
         if not max_abs > 0:
             raise ConfigError(f"max_abs must be > 0 m/s², got {max_abs}")
         self.n_sensors = n_sensors
         self.fs = float(fs)
         self.origin_s = float(origin_s)
         self.max_abs = float(max_abs)
-        self.max_rows = int(max_rows)
+        # a guard (the stream restarts at gaps longer than a window long before): twice the buffer limit
+        self.max_rows = int(max_rows or 2 * limits.MAX_BUFFER_BYTES // (8 * 3 * n_sensors))
         self._delay = int(np.ceil(max_delay_s * fs))
         self._cap = 256
         self._buf = np.full((self._cap, 3 * n_sensors), np.nan)

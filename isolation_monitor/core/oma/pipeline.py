@@ -17,12 +17,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import limits
 from ..errors import ConfigError, DataError
 from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..results import DataQuality, IdentifiedMode, WindowResult
 from .align import MAX_ABS_ACCELERATION, clean_values
-from .efdd import efdd
+from .efdd import EfddConfig, efdd
 from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import SsiConfig, SsiResult, ssi_cov
@@ -39,14 +40,13 @@ class PipelineConfig:
     low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
     cross_check: bool = True  # run EFDD next to SSI and note disagreements
     cross_check_tolerance: float = 0.05  # relative SSI-EFDD frequency difference that is noted (gross errors)
+    efdd: EfddConfig = field(default_factory=EfddConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.window_s) and self.window_s > 0):
-            raise ConfigError(f"window_s must be > 0 s, got {self.window_s}")
-        if not 0 <= self.overlap < 1:
-            raise ConfigError(f"overlap must be in [0, 1), got {self.overlap}")
+        limits.WINDOW_S.check(self.window_s, "window_s")
+        limits.OVERLAP.check(self.overlap, "overlap")
         if not self.band_factor > 1:
             raise ConfigError(f"band_factor must be > 1, got {self.band_factor}")
         if self.band_hz is not None and not self.band_hz > 0:
@@ -55,6 +55,7 @@ class PipelineConfig:
             raise ConfigError(f"low_factor must be in (0, 1), got {self.low_factor}")
         self.preprocess.validate()
         self.ssi.validate()
+        self.efdd.validate()
 
 
 def pipeline_id(fs: float, config: PipelineConfig) -> str:
@@ -68,8 +69,7 @@ class ModalPipeline:
     """Identify the rigid-body modes of `model` from rows sampled at `fs` (see module docstring)."""
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig = PipelineConfig()) -> None:
-        if not (np.isfinite(fs) and fs > 0):
-            raise ConfigError(f"fs must be a positive rate in Hz, got {fs}")
+        limits.RATE_HZ.check(fs, "fs")
         self.model = model
         self.fs = float(fs)
         self.config = config
@@ -92,6 +92,8 @@ class ModalPipeline:
         self.hop_n = max(1, round(self.window_n * (1.0 - config.overlap)))
         if self.window_n < 8:
             raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
+        limits.check_buffer(self.window_n, self.n_channels + self.n_floor_channels,
+                            f"a {config.window_s:g} s window at {fs:g} Hz", "use a shorter window or a lower rate")
         self._buf = np.empty((self.window_n, self.n_channels))
         self._tbuf = np.empty(self.window_n)
         self._fbuf = np.empty((self.window_n, self.n_floor_channels))
@@ -225,7 +227,7 @@ class ModalPipeline:
     def _cross_check(self, segments: tuple[np.ndarray, ...], fs: float, ssi: SsiResult) -> list[str]:
         """EFDD next to SSI: one note with the largest differences, one per mode that disagrees."""
         refs = [(m.frequency_hz, m.shape) for m in ssi.modes]
-        est = efdd(segments, fs, refs)
+        est = efdd(segments, fs, refs, self.config.efdd)
         notes = []
         diffs = []
         for m, e in zip(ssi.modes, est, strict=True):

@@ -69,6 +69,7 @@ class StreamCounts:
     windows: int  # windows identified (assessed or not)
     skipped: int  # windows the shaker policy did not hand on
     dropped_rows: int  # rows dropped because identification could not keep up (max_backlog_s) or its worker died
+    # twice on them (PipelineWorker.lost_rows)
     late_samples: int  # samples older than the rows already released (the aligner's delay budget was exceeded)
     duplicate_samples: int  # second samples in an occupied grid slot
     gaps: int  # forward jumps of the stamps longer than a window: the pipeline restarted after each
@@ -77,6 +78,7 @@ class StreamCounts:
     clock_steps: int = 0  # steps back of sensors' clocks (their repeated stamps dropped, or a restart)
     samples_dropped: tuple[tuple[str, str, int], ...] = ()  # (sensor, reason, samples) since the start
     missing_samples: tuple[tuple[str, int], ...] = ()  # per sensor: slots of released rows it never filled
+    worker_restarts: int = 0  # identification workers that died and were started again on their unfinished rows
 
     def dropped_by_reason(self) -> dict[str, int]:
         """Samples dropped or set missing per reason (all sensors)."""
@@ -139,14 +141,15 @@ class WindowStream:
     `kind` / `max_pending`: the `PipelineWorker`'s; `max_delay_s`: data time to wait for a late sensor before its
     samples count as missing; `max_backlog_s`: rows arriving while this much data waits for identification are
     dropped and counted (None: never drop, `submit` waits instead when `max_pending` is reached). `on_skipped` is
-    called with each window the policy does not assess. Use from one thread, except `set_running` / `set_phase` /
-    `set_policy`, which any thread may call.
+    called with each window the policy does not assess. `restart` (live use): a worker that died is started again on
+    the rows it had not finished (`PipelineWorker`), so no window is lost. Use from one thread, except
+    `set_running` / `set_phase` / `set_policy`, which any thread may call.
     """
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig | None = None, *,
                  kind: str = "thread", max_pending: int = 0, max_delay_s: float = 1.0, shaker_policy: str = "tag",
                  max_backlog_s: float | None = None,
-                 on_skipped: Callable[[WindowResult], None] | None = None) -> None:
+                 on_skipped: Callable[[WindowResult], None] | None = None, restart: bool = False) -> None:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
@@ -163,7 +166,8 @@ class WindowStream:
         self._shaker = ShakerLog(shaker_policy)
         self._shaker_lock = threading.Lock()
         self._aligner = self._new_aligner()
-        self._worker = PipelineWorker(model, self.fs, self.config, kind=kind, max_pending=max_pending)
+        self._worker = PipelineWorker(model, self.fs, self.config, kind=kind, max_pending=max_pending,
+                                      restart=restart)
         self.newest_s = -math.inf  # the data clock: the newest stamp placed (where an unstamped event goes)
         self._last = np.full(self.n_sensors, -math.inf)  # per sensor: its newest stamp placed
         self._held: list[_Piece] = []
@@ -442,15 +446,10 @@ class WindowStream:
         return list(self._tagged(self._worker.ready()))
 
     def poll(self) -> tuple[list[WindowResult], list[str]]:
-        """Windows finished so far and the errors met meanwhile as one-line messages, never raising (live use). A
-        worker process that died (could not start, was killed) is replaced by a thread; its rows are counted
-        as dropped."""
+        """Windows finished so far and the errors met meanwhile as one-line messages, never raising (live use). With
+        `restart`, a worker that died (could not start, was killed) is started again on its unfinished rows, and
+        one of the messages says so."""
         windows, errors = self._worker.poll()
-        if not self._worker.alive:
-            errors.append(f"identification worker stopped (exit code {self._worker.exitcode}); "
-                          f"{self._worker.pending_rows} rows lost; continuing in a thread")
-            self._dropped += self._worker.pending_rows
-            self._worker = PipelineWorker(self.model, self.fs, self.config, kind="thread")
         return list(self._tagged(windows)), errors
 
     def finish(self) -> Iterator[WindowResult]:
@@ -478,9 +477,11 @@ class WindowStream:
         for (_, reason), n in drops.items():
             by_reason[reason] += n
         missing = self._missing + self._aligner.missing
-        return StreamCounts(windows=self._windows, skipped=self._skipped, dropped_rows=self._dropped,
+        return StreamCounts(windows=self._windows, skipped=self._skipped,
+                            dropped_rows=self._dropped + self._worker.lost_rows,
                             late_samples=by_reason[LATE], duplicate_samples=by_reason[DUPLICATE], gaps=self._gaps,
                             pending_rows=self._worker.pending_rows, jumps=self._jumps, clock_steps=self._steps,
                             samples_dropped=dropped,
                             missing_samples=tuple((n, int(m)) for n, m in zip(self.sensor_names, missing,
-                                                                             strict=True)))
+                                                                             strict=True)),
+                            worker_restarts=self._worker.restarts)
