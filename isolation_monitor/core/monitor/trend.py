@@ -156,7 +156,7 @@ class TrendMonitor:
 
 
 def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarray, scale: float,
-                 floor: float = 0.5, trim: float = 0.999) -> np.ndarray | None:
+                 floor: float = 0.5, trim: float = 0.999, min_windows: int | None = None) -> np.ndarray | None:
     """Whitening of one mode's unit-shape deviations, (channels, rank − 1), from healthy windows.
 
     `deviation` (windows, channels) are aligned unit shapes minus `mean_shape`, each already divided by its
@@ -166,16 +166,16 @@ def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarra
     window's factor: the tangent-space covariance (unit norm removes the `mean_shape` direction) in units of
     `scale`², trimmed once of windows beyond its `trim` χ² quantile (mis-paired modes), eigenvalues floored at
     `floor` × their mean (a direction seen barely varying in a few dozen windows is not trusted to be exact).
-    None when there are too few windows (fewer than 2 × rank)."""
+    None when there are too few windows (fewer than `min_windows`, default 2 × rank)."""
     rank = basis.shape[1]
-    if len(deviation) < 2 * rank or not scale > 0:
+    if len(deviation) < (2 * rank if min_windows is None else min_windows) or not scale > 0:
         return None
     u = basis.T @ mean_shape
     tangent = scipy.linalg.null_space(u[None, :] / np.linalg.norm(u))  # (rank, rank − 1)
     y = deviation @ basis @ tangent / scale
     cov = y.T @ y / (len(y) - 1)
     keep = np.einsum("ij,jk,ik->i", y, np.linalg.pinv(cov), y) <= scipy.stats.chi2.ppf(trim, rank - 1)
-    if np.sum(keep) >= 2 * rank:
+    if np.sum(keep) >= (2 * rank if min_windows is None else min_windows):
         cov = y[keep].T @ y[keep] / (np.sum(keep) - 1)
     w, v = np.linalg.eigh(cov)
     w = np.maximum(w, floor * max(float(np.mean(w)), 1e-300))
