@@ -19,6 +19,7 @@ COMMANDS: dict[str, str] = {
     "model": "isolation_monitor.commands.model",
     "simulate": "isolation_monitor.commands.simulate",
     "analyze": "isolation_monitor.commands.analyze",
+    "calibrate": "isolation_monitor.commands.calibrate",
     "up": "isolation_monitor.commands.up",
     "replay": "isolation_monitor.commands.replay",
     "record": "isolation_monitor.commands.record",

@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from ..modal import PairingGates, align_signs, mac_matrix, pair_modes, track_modes, unit_rows
+from ..modal import PairingGates, align_signs, mac_matrix, pair_modes, track_modes
 from .facility import Facility
 from .measured import CalibrationError, ModalData
 from .parameters import ParameterSet
@@ -234,6 +234,7 @@ class Calibration:
 
     facility: Facility
     design: Facility
+    parameter_set: ParameterSet
     parameters: tuple[ParameterEstimate, ...]
     covariance: FloatArray  # of θ, Birge-inflated
     correlation: FloatArray
@@ -351,7 +352,27 @@ def initial_pairing(design: ModelModes, data: ModalData, gates: PairingGates) ->
 
 
 def calibrate(pset: ParameterSet, data: ModalData, config: CalibrationConfig | None = None) -> Calibration:
-    """Fit `pset` to the measured modes; CalibrationError when no mode pairs or the data determine nothing."""
+    """Fit `pset` to the measured modes; CalibrationError when no mode pairs or the data determine nothing.
+
+    An unlisted mass the data put below zero (or its interval down to zero) is no finding: it is left out and the
+    rest refitted, with a warning."""
+    cal = _calibrate(pset, data, config)
+    if not pset.has("unlisted_mass"):
+        return cal
+    m = next(e for e in cal.parameters if e.kind == "unlisted_mass")
+    if m.interval[0] > 0:
+        return cal
+    reduced = pset.without("unlisted_mass", "unlisted_position")
+    if not len(reduced):
+        raise CalibrationError(f"the data show no unlisted mass (fit {m.value:+.4g} kg, 95 %: {m.interval[0]:+.4g} … "
+                               f"{m.interval[1]:+.4g} kg) and no other parameter was asked for")
+    rest = _calibrate(reduced, data, config)
+    note = (f"no unlisted mass found (fit {m.value:+.4g} kg, 95 %: {m.interval[0]:+.4g} … {m.interval[1]:+.4g} kg): "
+            f"left out, the other parameters refitted")
+    return replace(rest, warnings=(*rest.warnings, note))
+
+
+def _calibrate(pset: ParameterSet, data: ModalData, config: CalibrationConfig | None) -> Calibration:
     cfg = config or CalibrationConfig()
     design_model = RigidBodyModel.from_facility(pset.facility)
     design = model_modes(design_model)
@@ -489,7 +510,7 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
                                       m.damping_ratio, float(design.damping_ratio[j]),
                                       float(mm.damping_ratio[i])))
     facility = pset.apply(theta)
-    return Calibration(facility, pset.facility, tuple(estimates), cov, corr, tuple(residuals), chi2_0, chi2, dof,
+    return Calibration(facility, pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0, chi2, dof,
                        iterations, tuple(warnings), problem.data.source)
 
 
@@ -526,5 +547,6 @@ def identifiability_warnings(estimates: Sequence[ParameterEstimate], corr: Float
     return out
 
 
-__all__ = ["Calibration", "CalibrationConfig", "ModeResidual", "ModelModes", "ParameterEstimate", "Sensitivities", "calibrate", "identifiability_warnings",
-           "initial_pairing", "matrix_derivatives", "model_modes", "sensitivities"]
+__all__ = ["Calibration", "CalibrationConfig", "ModeResidual", "ModelModes", "ParameterEstimate", "Sensitivities",
+           "calibrate", "identifiability_warnings", "initial_pairing", "matrix_derivatives", "model_modes",
+           "real_unit", "sensitivities", "start_points"]

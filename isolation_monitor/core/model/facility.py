@@ -106,6 +106,23 @@ class Requirements:
 
 
 @dataclass(frozen=True)
+class CalibrationRecord:
+    """Where a calibrated (as-built) facility file came from: when (`date`, ISO 8601 UTC), from which design file
+    and which recordings or modal table (written by `isolation-monitor calibrate`, the file's `calibration` key)."""
+
+    date: str
+    design: str = ""
+    recordings: tuple[str, ...] = ()
+    note: str = ""
+
+    def describe(self) -> str:
+        """One line for logs and reports: 'calibrated 2026-01-05T10:00:00Z from a.mcap, b.mcap (design d.yaml)'."""
+        src = f" from {', '.join(self.recordings)}" if self.recordings else ""
+        design = f" (design {self.design})" if self.design else ""
+        return f"calibrated {self.date}{src}{design}"
+
+
+@dataclass(frozen=True)
 class Facility:
     """A complete, validated facility description."""
 
@@ -118,6 +135,18 @@ class Facility:
     source: str = "<facility>"
     floor_sensors: tuple[Sensor, ...] = ()  # accelerometers on the floor next to the block (not on the block)
     foundation: Foundation | None = None  # None: a rigid ground (floor sensors read the ground motion only)
+    calibration: CalibrationRecord | None = None  # set in an as-built file written by `calibrate`; None: design
+
+    @property
+    def model_kind(self) -> str:
+        """'calibrated' for an as-built file from `calibrate`, else 'design'."""
+        return "design" if self.calibration is None else "calibrated"
+
+    def describe_model(self) -> str:
+        """One line saying what the model is: 'design model (f.yaml)' or 'calibrated model: calibrated ... '."""
+        if self.calibration is None:
+            return f"design model ({self.source})"
+        return f"calibrated model ({self.source}), {self.calibration.describe()}"
 
     def support(self, name: str) -> Support:
         """The support called `name` (FacilityError if there is none)."""

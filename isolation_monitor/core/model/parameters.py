@@ -92,6 +92,10 @@ class ParameterSet:
         """θ of the design facility (no factor, no offset, no unlisted mass): the prior's mean."""
         return self.prior_mean
 
+    def without(self, *kinds: str) -> ParameterSet:
+        """The same set less the parameters of these kinds."""
+        return replace(self, parameters=tuple(p for p in self.parameters if p.kind not in kinds))
+
     def has(self, kind: str) -> bool:
         return any(p.kind == kind for p in self.parameters)
 
@@ -329,7 +333,8 @@ def parameter_set(facility: Facility, spec: Any = None, source: str = "--paramet
             raise ParameterSpecError(where, f"expected a mapping such as {{stiffness: all, axes: [z]}}, got {entry!r}")
         kinds = [k for k in KINDS if k in entry]
         if len(kinds) != 1:
-            raise ParameterSpecError(where, f"give exactly one of {', '.join(KINDS)} (got {', '.join(kinds) or 'none'})")
+            got = ", ".join(kinds) or "none"
+            raise ParameterSpecError(where, f"give exactly one of {', '.join(KINDS)} (got {got})")
         kind = kinds[0]
         if kind in ("stiffness", "damping"):
             out += _support_parameters(facility, entry, kind, where, tol if kind == "stiffness" else dtol)

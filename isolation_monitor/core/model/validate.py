@@ -18,6 +18,7 @@ from ..errors import FacilityError
 from .facility import (
     STANDARD_GRAVITY,
     Body,
+    CalibrationRecord,
     Facility,
     Foundation,
     Requirements,
@@ -27,12 +28,13 @@ from .facility import (
 )
 from .rigid_body import RigidBodyModel, null_motions, sensor_map
 
-_TOP_KEYS = ("name", "description", "bodies", "supports", "sensors", "floor_sensors", "foundation", "requirements",
-             "gravity")
+_TOP_KEYS = ("name", "description", "calibration", "bodies", "supports", "sensors", "floor_sensors", "foundation",
+             "requirements", "gravity")
 _BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "orientation_deg", "note")
 _SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
 _SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
 _FOUNDATION_KEYS = ("mass", "stiffness", "damping_ratio", "note")
+_CALIBRATION_KEYS = ("date", "design", "recordings", "note", "fit")
 TOP_LEVEL = "top level"  # the key path reported for problems with the file as a whole
 
 
@@ -210,6 +212,21 @@ def _foundation(p: _Parser, item: Any) -> Foundation:
     return Foundation(mass=mass, stiffness=stiffness, damping_ratio=zeta)
 
 
+def _calibration(p: _Parser, item: Any) -> CalibrationRecord:
+    """The provenance of an as-built file; `fit` (the calibration's figures) is kept for people, not read."""
+    item = p.mapping(item, "calibration", _CALIBRATION_KEYS, ("date",))
+    text = {}
+    for key in ("date", "design", "note"):
+        value = item.get(key, "")
+        if not isinstance(value, str):
+            raise p.fail(f"calibration.{key}", f"expected text, got {_show(value)}")
+        text[key] = value
+    recordings = item.get("recordings", [])
+    if not _is_list(recordings) or not all(isinstance(r, str) for r in recordings):
+        raise p.fail("calibration.recordings", f"expected a list of file names, got {_show(recordings)}")
+    return CalibrationRecord(text["date"], text["design"], tuple(recordings), text["note"])
+
+
 def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> None:
     seen: dict[str, int] = {}
     for i, n in enumerate(names):
@@ -241,7 +258,8 @@ def _items(p: _Parser, data: Mapping, key: str, parse: Any) -> tuple:
 def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     """Validate a parsed facility file and build the `Facility`; raises `FacilityError` on the first problem.
 
-    Checks go in file order (name, bodies, supports, sensors, floor_sensors, requirements, gravity, foundation),
+    Checks go in file order (name, bodies, supports, sensors, floor_sensors, requirements, gravity, foundation,
+    calibration),
     each list item by item, then the checks that need the whole model (inertia, unrestrained motions,
     observability).
     """
@@ -271,6 +289,7 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
         source=source,
         floor_sensors=floor,
         foundation=_foundation(p, data["foundation"]) if "foundation" in data else None,
+        calibration=_calibration(p, data["calibration"]) if "calibration" in data else None,
     )
     check_physics(facility)
     return facility

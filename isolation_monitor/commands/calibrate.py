@@ -1,0 +1,205 @@
+"""isolation-monitor calibrate: fit the model of a facility to measured modes and write its as-built file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ..core.errors import ConfigError
+
+if TYPE_CHECKING:
+    from ..core.model.calibrate import Calibration
+    from ..core.model.measured import ModalData
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..core.oma.pipeline import PipelineConfig
+    from ..core.results import WindowResult
+
+HELP = "calibrate the model on commissioning recordings or a modal table; write the as-built facility file"
+DESCRIPTION = """\
+Model updating (Friswell & Mottershead): every real block differs from its drawings, and a monitor that compares
+with the design model alarms on a healthy block and blames the wrong thing. This fits a few physical parameters
+of the design model to measured modes and writes the as-built facility file, in the same schema, for every
+other command and node to use (the design file is never changed).
+
+RECORDING: one or more rosbag2 recordings of the healthy block (identified window by window with the pipeline
+'analyze' runs; modes pooled over the windows with their σ), or one measured modal table (.yaml/.yml/.csv:
+frequency_hz, optional frequency_std_hz, damping_ratio, mode, and shapes at the facility's sensors; see
+docs/calibrate.md) from a commissioning test made with another tool.
+
+Parameters (--parameters FILE, YAML; default: kx and ky factors of all supports, kz factors per quadrant of the
+supports, one damping factor): stiffness or damping factors per axis for supports 'all', 'each', 'lines',
+'sides', 'ends', 'quadrants' or a list of names; a listed body's mass, centre, inertia; an unlisted point mass
+(mass and position). Each has a prior: the design within a tolerance (default ±20 %, 'tolerance:').
+
+The fit: σ-weighted frequency residuals, damping residuals (with damping factors) and shape residuals at the
+sensors, modes paired by MAC, plus the prior; Gauss-Newton on the full eigenproblem with analytic
+sensitivities. Printed: residual per mode before/after, each parameter with its 95 % interval and how much of
+it the data determined, strong correlations, and one warning line per parameter set the data cannot tell apart.
+
+Examples:
+  isolation-monitor calibrate commissioning.mcap --facility design.yaml --out asbuilt.yaml --report calib/
+  isolation-monitor calibrate table1.yaml --facility design.yaml --out asbuilt.yaml --parameters spec.yaml
+  isolation-monitor analyze later.mcap --facility asbuilt.yaml
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recordings", nargs="+", metavar="RECORDING",
+                        help="rosbag2 recordings of the healthy block, or one modal table (.yaml/.yml/.csv)")
+    parser.add_argument("--facility", help="the design facility YAML file (default: the bundled 350 t reference)")
+    parser.add_argument("--out", required=True, metavar="ASBUILT.yaml", help="the as-built facility file to write")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    parser.add_argument("--parameters", metavar="SPEC.yaml", help="what to calibrate (default: kx, ky of all supports, "
+                        "kz per quadrant, one damping factor; see docs/calibrate.md)")
+    parser.add_argument("--json", metavar="FILE", help="write the calibration as JSON to FILE ('-' for stdout)")
+    parser.add_argument("--report", metavar="DIR", help="write an HTML report with figures to DIR/index.html")
+    parser.add_argument("--window", type=float, metavar="S", help="analysis window, s (default: the pipeline's, 600)")
+    parser.add_argument("--overlap", type=float, metavar="F", help="overlap of windows, 0 <= F < 1 (default 0.5)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="the sensors' sample rate (default: from the stamps)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def recording_windows(path: str, model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
+                      progress: bool) -> list[WindowResult]:
+    """Every identified window of one recording, with the analysis' streaming (same objects, same rules)."""
+    from tqdm import tqdm
+
+    from ..core.errors import DataError
+    from ..io.bagread import ImuBag
+    from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+    from .analyze import check_self_description, iter_windows, single_threaded_blas
+
+    with ImuBag(path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
+        check_self_description(bag, model.facility)
+        if bag.duration_s < config.window_s:
+            raise DataError(f"{path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
+                            f"analysis window (use --window)")
+        fs = rate_hz or bag.sample_rate()
+        log_ns, first = bag.first_message()
+        out = []
+        with tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc=f"identify {Path(path).name}",
+                  disable=None if progress else True, leave=False, file=sys.stderr) as bar, single_threaded_blas():
+            for window, _ in iter_windows(bag, model, config, fs, offset_ns=log_ns - round(first * 1e9),
+                                          on_progress=bar.update):
+                out.append(window)
+    return out
+
+
+def measured_modes(args: argparse.Namespace, model: RigidBodyModel, config: PipelineConfig) -> ModalData:
+    """The modes to fit: a modal table's, or the recordings' windows pooled."""
+    from ..core.errors import DataError
+    from ..core.monitor.pooling import pool_windows
+    from ..io.modal_table import is_table, read_modal_table
+
+    tables = [r for r in args.recordings if is_table(r)]
+    if tables:
+        if len(args.recordings) > 1:
+            raise ConfigError("give either one modal table or recordings (bags), not both or several tables")
+        return read_modal_table(tables[0], model.facility)
+    windows: list[WindowResult] = []
+    for path in args.recordings:
+        got = recording_windows(path, model, config, args.rate, not args.quiet)
+        if not any(w.modes for w in got):
+            raise DataError(f"{path}: no mode identified in its {len(got)} windows")
+        windows += got
+    return pool_windows(model, windows, config.overlap, source=args.recordings)
+
+
+def _check_out(args: argparse.Namespace, design: Path) -> None:
+    out = Path(args.out)
+    if out.exists() and out.resolve() == design.resolve():
+        raise ConfigError(f"--out {args.out}: that is the design file; the design is never changed")
+    if out.exists() and not args.force:
+        raise ConfigError(f"--out {args.out}: file exists; choose another name or add --force")
+    for opt, folder in (("--out", out.parent), ("--report", Path(args.report) if args.report else None),
+                        ("--json", Path(args.json).parent if args.json and args.json != "-" else None)):
+        if folder is None:
+            continue
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{opt}: cannot create folder {folder}: {exc.strerror or exc}") from None
+
+
+def format_calibration(cal: Calibration, data: ModalData) -> str:
+    """The printed summary: modes before/after, parameters with intervals, correlations, fit, warnings."""
+    import numpy as np
+
+    lines = [f"calibration of {cal.facility.name} on {', '.join(data.source)}: {len(cal.residuals)} modes"
+             + (f" pooled over windows ({min(m.n_windows for m in data.modes)}-{max(m.n_windows for m in data.modes)}"
+                f" per mode)" if max(m.n_windows for m in data.modes) > 1 else ""),
+             f"  {'mode':<22} {'measured Hz':>16} {'design Hz':>10} {'dev %':>7} {'calibr. Hz':>10} {'dev %':>7}"
+             f" {'MAC des->cal':>13}"]
+    for r in cal.residuals:
+        mac = (f"{r.design_mac:5.3f}->{r.calibrated_mac:5.3f}" if np.isfinite(r.calibrated_mac) else "-")
+        lines.append(f"  {r.index} {r.label:<20} {r.measured_hz:8.4f} ±{r.measured_std_hz:6.4f} {r.design_hz:10.4f} "
+                     f"{r.design_deviation_pct:+7.2f} {r.calibrated_hz:10.4f} {r.calibrated_deviation_pct:+7.2f} "
+                     f"{mac:>13}")
+    lines.append(f"  {'parameter':<22} {'design':>10} {'calibrated':>11} {'95 % interval':>24} {'from data':>10}")
+    for p, e in zip(cal.parameter_set.parameters, cal.parameters, strict=True):
+        unit = f" {p.unit}" if p.unit else ""
+        lines.append(f"  {e.name:<22} {e.design_value:10.4g} {e.value:11.4g} "
+                     f"{f'{e.interval[0]:.4g} … {e.interval[1]:.4g}{unit}':>24} {100 * e.data_share:9.0f} %")
+    n = len(cal.parameters)
+    strong = [(abs(cal.correlation[i, j]), i, j) for i in range(n) for j in range(i + 1, n)
+              if abs(cal.correlation[i, j]) >= 0.5]
+    if strong:
+        lines.append("  correlations |r| >= 0.5: " + ", ".join(
+            f"{cal.parameters[i].name}~{cal.parameters[j].name} {cal.correlation[i, j]:+.2f}"
+            for _, i, j in sorted(strong, reverse=True)[:8]))
+    dof = max(cal.dof, 1)
+    lines.append(f"  fit: chi2/dof {cal.chi2_design / dof:.3g} with the design -> {cal.birge:.3g} calibrated "
+                 f"({cal.dof} degrees of freedom)")
+    lines += [f"warning: {w}" for w in cal.warnings]
+    return "\n".join(lines)
+
+
+def document(cal: Calibration, data: ModalData, out: str) -> dict[str, Any]:
+    doc = cal.to_dict()
+    doc["out"] = out
+    doc["measured_modes"] = [{"frequency_hz": m.frequency_hz, "frequency_std_hz": m.frequency_std_hz,
+                              "damping_ratio": m.damping_ratio if m.damping_ratio == m.damping_ratio else None,
+                              "n_windows": m.n_windows} for m in data.modes]
+    return doc
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..core.model.calibrate import calibrate
+    from ..core.model.parameters import parameter_set
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..core.oma.pipeline import PipelineConfig
+    from ..io.asbuilt import write_asbuilt
+    from ..io.config import default_facility_path, load_facility, load_yaml
+
+    design_path = Path(args.facility or default_facility_path())
+    facility = load_facility(design_path)
+    model = RigidBodyModel.from_facility(facility)
+    spec = load_yaml(args.parameters, "parameters file") if args.parameters else None
+    pset = parameter_set(facility, spec, source=args.parameters or "default parameters")
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
+    overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
+    config = PipelineConfig(**overrides)
+    _check_out(args, design_path)
+    data = measured_modes(args, model, config)
+    cal = calibrate(pset, data)
+    loaded = write_asbuilt(args.out, cal, design_path, data.source)
+    doc = document(cal, data, args.out)
+    if args.json == "-":
+        json.dump(doc, sys.stdout, indent=1)
+        print()
+    else:
+        print(format_calibration(cal, data))
+        print(f"wrote {args.out}: {loaded.describe_model()}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    if args.report:
+        from ..io.calibration_report import write_calibration_report
+
+        page = write_calibration_report(args.report, cal, data, args.out)
+        if args.json != "-":
+            print(f"report: {page}")
+    return 0
