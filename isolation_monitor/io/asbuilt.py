@@ -47,7 +47,9 @@ def _calibration_block(record: Mapping[str, Any]) -> list[str]:
     """The `calibration` key: provenance, then the fit's figures (one flow line per parameter)."""
     fit = record["fit"]
     lines = ["calibration:", f"  date: {_flow(record['date'])}", f"  design: {_flow(record['design'])}",
-             f"  recordings: {_flow(record['recordings'])}", "  fit:"]
+             f"  recordings: {_flow(record['recordings'])}",
+             f"  model_frequency_std_pct: {_flow(record['model_frequency_std_pct'])}  # 1-σ of each calibrated mode",
+             "  fit:"]
     lines += [f"    {k}: {_flow(v)}" for k, v in fit.items() if k != "parameters"]
     lines.append("    parameters:")
     lines += [f"      - {_flow(p)}" for p in fit["parameters"]]
@@ -159,7 +161,8 @@ def asbuilt_text(cal: Calibration, design_path: str | Path, recordings: Sequence
            "parameters": [{"name": e.name, "value": _r(e.value), "interval_95": [_r(e.interval[0]),
                                                                                  _r(e.interval[1])],
                            "design": _r(e.design_value), "from_data": _r(e.data_share)} for e in cal.parameters]}
-    record = {"date": date, "design": str(path), "recordings": [str(r) for r in recordings], "fit": fit}
+    record = {"date": date, "design": str(path), "recordings": [str(r) for r in recordings],
+              "model_frequency_std_pct": [_r(x) for x in cal.frequency_std_pct], "fit": fit}
     lines = [f"# As-built model of {cal.facility.name}, written by `isolation-monitor calibrate` on {date}",
              f"# from {', '.join(str(r) for r in recordings)}; design file {path}.",
              f"# Fit: chi2/dof {cal.chi2_design / max(cal.dof, 1):.3g} with the design -> {cal.birge:.3g} calibrated "

@@ -28,7 +28,7 @@ from ..modal import PairingGates, align_signs, mac_matrix, pair_modes, track_mod
 from .facility import Facility
 from .measured import CalibrationError, ModalData
 from .parameters import ParameterSet
-from .rigid_body import RigidBodyModel
+from .rigid_body import RigidBodyModel, rigid_map
 
 FloatArray = NDArray[np.float64]
 
@@ -38,6 +38,7 @@ class CalibrationConfig:
     """Settings of `calibrate`. Defaults: see docs/calibrate.md."""
 
     max_iterations: int = 50
+    screen_iterations: int = 6  # steps each start point gets before the two best are finished
     refits: int = 3  # re-pairings of measured with model modes after a fit
     pairing: PairingGates = field(default_factory=lambda: PairingGates(max_deviation_pct=40.0, min_mac=0.5))
     prior_share_limit: float = 0.5  # a parameter whose variance the data reduce by less than this is "prior-bound"
@@ -105,15 +106,33 @@ def _matrices(pset: ParameterSet, theta: FloatArray) -> tuple[FloatArray, ...]:
 
 
 def matrix_derivatives(pset: ParameterSet, theta: FloatArray) -> list[tuple[FloatArray, ...]]:
-    """(∂K, ∂M, ∂C, ∂H) per parameter at θ by central differences of the assembled matrices (exact to rounding
-    for factors, which enter linearly; masses also move the CG the model is written about)."""
-    out = []
-    steps = 1e-5 * np.maximum(pset.prior_std, 1e-9)
-    for j, h in enumerate(steps):
+    """(∂K, ∂M, ∂C, ∂H) per parameter at θ. A stiffness or damping factor (θ = ln f) scales its supports' values
+    along its axes: ∂K = Σ k (Tᵀe)(Tᵀe)ᵀ over them, exactly (Eqs. 3-9). Mass parameters also move the CG the
+    model is written about, so theirs come from central differences of the assembled matrices (exact to rounding
+    and O(h²))."""
+    facility = pset.apply(theta)
+    cg = RigidBodyModel.from_facility(facility, check=False).mass_properties.cg
+    supports = {s.name: s for s in facility.supports}
+    zero = np.zeros((6, 6))
+    h0 = np.zeros((3 * len(facility.sensors), 6))
+    out: list[tuple[FloatArray, ...]] = []
+    for j, p in enumerate(pset.parameters):
+        if p.kind in ("stiffness", "damping"):
+            d = np.zeros((6, 6))
+            for name in p.targets:
+                sup = supports[name]
+                t = rigid_map(sup.position - cg)
+                values = sup.stiffness if p.kind == "stiffness" else sup.damping
+                for a in p.axes:
+                    e = t.T @ sup.rotation[:, a]
+                    d += values[a] * np.outer(e, e)
+            out.append((d, zero, zero, h0) if p.kind == "stiffness" else (zero, zero, d, h0))
+            continue
+        step = 1e-5 * max(float(pset.prior_std[j]), 1e-9)
         e = np.zeros(theta.size)
-        e[j] = h
+        e[j] = step
         plus, minus = _matrices(pset, theta + e), _matrices(pset, theta - e)
-        out.append(tuple((p - q) / (2 * h) for p, q in zip(plus, minus, strict=True)))
+        out.append(tuple((p_ - q_) / (2 * step) for p_, q_ in zip(plus, minus, strict=True)))
     return out
 
 
@@ -245,6 +264,14 @@ class Calibration:
     iterations: int
     warnings: tuple[str, ...]
     source: tuple[str, ...]
+    frequency_std_hz: FloatArray  # 1-σ of the calibrated model's frequencies (its modes in order), from the fit
+
+    @property
+    def frequency_std_pct(self) -> FloatArray:
+        """The calibrated frequencies' 1-σ in % of themselves, mode by mode."""
+        f = model_modes(RigidBodyModel.from_facility(self.facility, check=False)).frequency_hz
+        out: FloatArray = 100.0 * self.frequency_std_hz / f
+        return out
 
     @property
     def birge(self) -> float:
@@ -256,6 +283,7 @@ class Calibration:
                 "parameters": [p.to_dict() for p in self.parameters],
                 "correlation": np.round(self.correlation, 4).tolist(),
                 "modes": [r.to_dict() for r in self.residuals], "chi2_design": self.chi2_design, "chi2": self.chi2,
+                "model_frequency_std_pct": [float(x) for x in self.frequency_std_pct],
                 "dof": self.dof, "chi2_per_dof": self.birge, "iterations": self.iterations,
                 "warnings": list(self.warnings)}
 
@@ -404,9 +432,20 @@ def _calibrate(pset: ParameterSet, data: ModalData, config: CalibrationConfig | 
     for i, p in enumerate(pset.parameters):
         if p.kind == "unlisted_mass":
             lower[i] = -0.2 * sum(b.mass for b in pset.facility.bodies)
-    best: tuple[float, FloatArray, FloatArray] | None = None
+    starts = start_points(pset)
     iterations = 0
-    for start in start_points(pset):
+    if len(starts) > 2:  # screen the starts with a few steps each, then finish the two most promising
+        screened = []
+        for start in starts:
+            problem.targets = targets
+            problem.cache.clear()
+            theta, nfev = _fit(problem, start, (lower, upper), cfg, max_nfev=cfg.screen_iterations)
+            iterations += nfev
+            r = problem.residual(theta)
+            screened.append((float(r @ r), theta))
+        starts = [t for _, t in sorted(screened, key=lambda c: c[0])[:2]]
+    best: tuple[float, FloatArray, FloatArray] | None = None
+    for start in starts:
         problem.targets = targets
         problem.cache.clear()
         theta, nfev = _fit(problem, start, (lower, upper), cfg)
@@ -446,14 +485,15 @@ def start_points(pset: ParameterSet) -> list[FloatArray]:
 
 
 def _fit(problem: _Problem, start: FloatArray, bounds: tuple[FloatArray, FloatArray],
-         cfg: CalibrationConfig) -> tuple[FloatArray, int]:
+         cfg: CalibrationConfig, max_nfev: int | None = None) -> tuple[FloatArray, int]:
     """Trust-region Gauss-Newton from `start`; then the measured modes without a shape are re-paired with the
     fitted model and the fit repeated while that changes the pairing. Returns θ and the evaluations used."""
     theta, nfev = start, 0
-    for _ in range(max(cfg.refits, 1)):
+    for _ in range(max(cfg.refits, 1) if max_nfev is None else 1):
         fit = scipy.optimize.least_squares(problem.residual, theta, jac=problem.jacobian, bounds=bounds,
-                                           method="trf", x_scale=problem.tau, max_nfev=cfg.max_iterations,
-                                           xtol=1e-10, ftol=1e-12, gtol=1e-10)
+                                           method="trf", x_scale=problem.tau,
+                                           max_nfev=max_nfev or cfg.max_iterations,
+                                           xtol=1e-8, ftol=1e-10, gtol=1e-8)
         nfev += int(fit.nfev)
         theta = fit.x
         mm, idx = problem.modes_at(theta)
@@ -509,9 +549,10 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
                                       float(design.frequency_hz[j]), float(mm.frequency_hz[i]), mac_d, mac_c,
                                       m.damping_ratio, float(design.damping_ratio[j]),
                                       float(mm.damping_ratio[i])))
-    facility = pset.apply(theta)
-    return Calibration(facility, pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0, chi2, dof,
-                       iterations, tuple(warnings), problem.data.source)
+    sens = sensitivities(mm, matrix_derivatives(pset, theta)).frequency
+    f_sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", sens, cov, sens), 0.0))
+    return Calibration(pset.apply(theta), pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0,
+                       chi2, dof, iterations, tuple(warnings), problem.data.source, f_sd)
 
 
 def identifiability_warnings(estimates: Sequence[ParameterEstimate], corr: FloatArray,

@@ -114,6 +114,7 @@ class CalibrationRecord:
     design: str = ""
     recordings: tuple[str, ...] = ()
     note: str = ""
+    frequency_std_pct: tuple[float, ...] = ()  # 1-σ of the calibrated model's frequencies, % (its modes in order)
 
     def describe(self) -> str:
         """One line for logs and reports: 'calibrated 2026-01-05T10:00:00Z from a.mcap, b.mcap (design d.yaml)'."""

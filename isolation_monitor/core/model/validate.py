@@ -34,7 +34,7 @@ _BODY_KEYS = ("name", "mass", "center", "box", "inertia", "cylinder", "orientati
 _SUPPORT_KEYS = ("name", "position", "stiffness", "damping", "orientation_deg", "note")
 _SENSOR_KEYS = ("name", "topic", "position", "orientation_deg", "note")
 _FOUNDATION_KEYS = ("mass", "stiffness", "damping_ratio", "note")
-_CALIBRATION_KEYS = ("date", "design", "recordings", "note", "fit")
+_CALIBRATION_KEYS = ("date", "design", "recordings", "model_frequency_std_pct", "note", "fit")
 TOP_LEVEL = "top level"  # the key path reported for problems with the file as a whole
 
 
@@ -213,7 +213,8 @@ def _foundation(p: _Parser, item: Any) -> Foundation:
 
 
 def _calibration(p: _Parser, item: Any) -> CalibrationRecord:
-    """The provenance of an as-built file; `fit` (the calibration's figures) is kept for people, not read."""
+    """The provenance of an as-built file and how well its frequencies are known; `fit` (the calibration's
+    figures) is kept for people, not read."""
     item = p.mapping(item, "calibration", _CALIBRATION_KEYS, ("date",))
     text = {}
     for key in ("date", "design", "note"):
@@ -224,7 +225,11 @@ def _calibration(p: _Parser, item: Any) -> CalibrationRecord:
     recordings = item.get("recordings", [])
     if not _is_list(recordings) or not all(isinstance(r, str) for r in recordings):
         raise p.fail("calibration.recordings", f"expected a list of file names, got {_show(recordings)}")
-    return CalibrationRecord(text["date"], text["design"], tuple(recordings), text["note"])
+    std = item.get("model_frequency_std_pct", [])
+    if not _is_list(std):
+        raise p.fail("calibration.model_frequency_std_pct", f"expected a list of numbers, got {_show(std)}")
+    pct = tuple(p.number(v, f"calibration.model_frequency_std_pct[{i}]", nonnegative=True) for i, v in enumerate(std))
+    return CalibrationRecord(text["date"], text["design"], tuple(recordings), text["note"], pct)
 
 
 def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> None:

@@ -1,0 +1,221 @@
+"""Calibration benchmark: simulated as-built states of the reference facility and of generated facilities.
+
+Each case: a design facility (the bundled reference, or `core/sim/generator.py`'s), the default parameters plus an
+unlisted mass; the as-built truth has every factor off by 5-25 % either way (random signs) and an unlisted mass of
+1-5 % of the total somewhere on the block top. Then, as a user would:
+1. 1 h of healthy as-built data (Simulator at 25 Hz for the reference, 50 Hz for generated blocks; their
+   excitation and noise) identified with the design model (ModalPipeline, 600 s windows, 50 % overlap), pooled
+   (core/monitor/pooling.py) and calibrated (core/model/calibrate.py); the as-built file written and read back;
+2. a second healthy hour (another seed) identified with the calibrated model and graded as `analyze` grades it
+   (assessment, diagnosis against the model): windows with any WARN/ERROR status are counted;
+3. an hour after one support lost 30 % of its vertical stiffness, graded the same way: is that support the
+   diagnosis' top-1 in the last window?
+Figures: calibrated frequencies vs truth (max error %), coverage of the factors' 95 % intervals, WARN/ERROR windows
+on the healthy hour, the fault named top-1. --coverage-cases adds cases that only do step 1 (more intervals).
+    python benchmarks/bench_calibrate.py [--quick] [--reference N] [--generated N] [--coverage-cases N] [--jobs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from isolation_monitor.core.model.calibrate import calibrate, model_modes
+from isolation_monitor.core.model.parameters import DEFAULT_SPEC, parameter_set
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.assess import assess
+from isolation_monitor.core.monitor.diagnose import diagnosis_config, with_diagnosis
+from isolation_monitor.core.monitor.diagnosis import Diagnoser
+from isolation_monitor.core.monitor.pooling import pool_windows
+from isolation_monitor.core.oma.pipeline import ModalPipeline
+from isolation_monitor.core.results import Level, WindowResult
+from isolation_monitor.core.sim.generator import generate_facility
+from isolation_monitor.core.sim.simulate import Excitation, SensorNoise, Simulator
+from isolation_monitor.io.asbuilt import write_asbuilt
+from isolation_monitor.io.config import default_facility_path, load_facility
+
+SPEC = {"parameters": [*DEFAULT_SPEC["parameters"], {"unlisted_mass": {}}]}
+HOUR = 3600.0
+
+
+@dataclass
+class Case:
+    label: str
+    design_path: Path
+    fs: float
+    excitation: Excitation | None
+    noise: SensorNoise | None
+
+
+def make_case(kind: str, seed: int, folder: Path) -> Case:
+    if kind == "reference":
+        return Case(f"reference s{seed}", default_facility_path(), 25.0, None, None)
+    gen = generate_facility(seed)
+    path = folder / f"generated_{seed}.yaml"
+    path.write_text(yaml.safe_dump(gen.mapping, sort_keys=False), encoding="utf-8")
+    return Case(f"{gen.kind} s{seed} ({len(gen.facility.supports)} sup, {len(gen.facility.sensors)} sens)", path,
+                min(50.0, gen.fs), gen.excitation, gen.noise)
+
+
+def truth_theta(pset, rng: np.random.Generator) -> np.ndarray:
+    th = pset.design.copy()
+    total = sum(b.mass for b in pset.facility.bodies)
+    for i, p in enumerate(pset.parameters):
+        if p.is_factor:
+            th[i] = np.log1p(rng.choice([-1.0, 1.0]) * rng.uniform(0.05, 0.25))
+        elif p.kind == "unlisted_mass":
+            th[i] = rng.uniform(0.01, 0.05) * total
+        elif p.kind == "unlisted_position" and p.axes[0] < 2:
+            th[i] += rng.uniform(-0.6, 0.6) * p.prior_std
+    return th
+
+
+def identify(model: RigidBodyModel, truth: RigidBodyModel, case: Case, seed: int) -> list[WindowResult]:
+    """1 h of the true block identified with `model` (what a user's recording analysed with that file gives)."""
+    sim = Simulator(truth, case.fs, excitation=case.excitation, noise=case.noise, seed=seed)
+    pipe = ModalPipeline(model, case.fs)
+    out: list[WindowResult] = []
+    for ch in sim.chunks(HOUR, 300.0):
+        out += pipe.push(ch.t, ch.data)
+    return out
+
+
+def grade(model: RigidBodyModel, windows: list[WindowResult]) -> tuple[int, int, list]:
+    """As `analyze` grades a 1 h recording ('auto' reference: the model itself, trusted to its calibration's σ when
+    calibrated): windows with a WARN/ERROR status, those of them with more than a mode not identified, and the
+    diagnoses."""
+    cfg = diagnosis_config("auto", expected_windows=len(windows))
+    record = model.facility.calibration
+    if record is not None and record.frequency_std_pct:
+        cfg = replace(cfg, model_uncertainty_pct=max(0.2, max(record.frequency_std_pct)))
+    diagnoser = Diagnoser(model, cfg)
+    bad, not_missing, diagnoses = 0, 0, []
+    for w in windows:
+        d = diagnoser.update(w)
+        a = with_diagnosis(assess(model, w), d)
+        alarms = [s for s in a.statuses if s.level >= Level.WARN]
+        bad += bool(alarms)
+        not_missing += any(not s.message.startswith("not identified") and not s.message.startswith("deviations")
+                           for s in alarms)
+        diagnoses.append(d)
+    return bad, not_missing, diagnoses
+
+
+def run_case(kind: str, seed: int, full: bool) -> dict:
+    rng = np.random.default_rng(1000 + seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        case = make_case(kind, seed, Path(tmp))
+        design = load_facility(case.design_path)
+        design_model = RigidBodyModel.from_facility(design)
+        pset = parameter_set(design, SPEC)
+        theta = truth_theta(pset, rng)
+        truth_fac = pset.apply(theta)
+        truth = RigidBodyModel.from_facility(truth_fac)
+        t0 = time.perf_counter()
+        data = pool_windows(design_model, identify(design_model, truth, case, seed), 0.5, source=["hour 1"])
+        t_id = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        cal = calibrate(pset, data)
+        t_cal = time.perf_counter() - t0
+        loaded = write_asbuilt(Path(tmp) / "asbuilt.yaml", cal, case.design_path, ["hour 1"])
+        calibrated = RigidBodyModel.from_facility(loaded)
+    f_true, f_cal = model_modes(truth).frequency_hz, model_modes(calibrated).frequency_hz
+    f_design = model_modes(design_model).frequency_hz
+    hold, mass_hold = [], []
+    by_name = {e.name: e for e in cal.parameters}
+    for i, p in enumerate(pset.parameters):
+        e = by_name.get(p.name)
+        if e is None:
+            continue
+        ok = e.interval[0] <= p.value(theta[i]) <= e.interval[1]
+        (hold if p.is_factor else mass_hold).append(ok)
+    same = f_cal.shape == f_true.shape
+    out = {"case": case.label, "modes": len(data.modes),
+           "design_err_pct": float(np.max(np.abs(f_design / f_true - 1))) * 100,
+           "cal_err_pct": float(np.max(np.abs(f_cal / f_true - 1))) * 100 if same else np.nan,
+           "hold": hold, "mass_hold": mass_hold, "birge": cal.birge, "t_identify": t_id, "t_calibrate": t_cal,
+           "warnings": len(cal.warnings), "mass_kept": "unlisted mass" in by_name}
+    if not full:
+        return out
+    healthy_bad, healthy_model, _ = grade(calibrated, identify(calibrated, truth, case, seed + 500))
+    design_bad, _, _ = grade(design_model, identify(design_model, truth, case, seed + 500))
+    truth_bad, _, _ = grade(truth, identify(truth, truth, case, seed + 500))
+    supports = [s for s in truth_fac.supports if s.stiffness[2] > 0]
+    kz = np.array([s.stiffness[2] for s in supports])
+    pick = supports[int(rng.choice(np.flatnonzero(kz >= np.median(kz))))] if kind != "reference" else \
+        truth_fac.support("S07")
+    k = pick.stiffness.copy()
+    k[2] *= 0.7
+    faulted = RigidBodyModel.from_facility(truth_fac.with_supports(
+        [replace(s, stiffness=k) if s.name == pick.name else s for s in truth_fac.supports]))
+    fault_bad, _, diagnoses = grade(calibrated, identify(calibrated, faulted, case, seed + 900))
+    last = diagnoses[-1]
+    named = last.kind == "support" and bool(last.supports) and last.supports[0].axis == "z" and (
+        pick.name == last.supports[0].name or pick.name in last.supports[0].equivalent)
+    out.update(healthy_bad=healthy_bad, healthy_model=healthy_model, truth_bad=truth_bad,
+               healthy_windows=len(diagnoses), design_bad=design_bad, fault=pick.name,
+               fault_named=named, fault_diagnosis=last.message, fault_alarmed=fault_bad)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="1 reference and 1 generated case (about a minute)")
+    ap.add_argument("--reference", type=int, default=4, help="reference-facility cases with all steps (default 4)")
+    ap.add_argument("--generated", type=int, default=8, help="generated-facility cases with all steps (default 8)")
+    ap.add_argument("--coverage-cases", type=int, default=12, help="extra cases, calibration only (default 12)")
+    ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.reference, args.generated, args.coverage_cases = 1, 1, 0
+    jobs = [("reference", s, True) for s in range(args.reference)]
+    jobs += [("generated", 100 + s, True) for s in range(args.generated)]
+    jobs += [("reference" if s % 3 == 0 else "generated", 200 + s, False) for s in range(args.coverage_cases)]
+    start = time.perf_counter()
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            rows = list(pool.map(run_case, *zip(*jobs, strict=True)))
+    else:
+        rows = [run_case(*j) for j in jobs]
+    for r in rows:
+        extra = ""
+        if "healthy_bad" in r:
+            extra = (f"  healthy WARN/ERROR {r['healthy_bad']}/{r['healthy_windows']} ({r['healthy_model']} beyond a "
+                     f"missed mode; true model {r['truth_bad']}, design file {r['design_bad']}); {r['fault']} kz -30 "
+                     f"% top-1 "
+                     f"{'yes' if r['fault_named'] else 'NO: ' + r['fault_diagnosis']}")
+        print(f"{r['case']:<40} modes {r['modes']}  design err {r['design_err_pct']:5.2f} %  calibrated err "
+              f"{r['cal_err_pct']:5.3f} %  factors held {sum(r['hold'])}/{len(r['hold'])}  mass/position held "
+              f"{sum(r['mass_hold'])}/{len(r['mass_hold'])}  chi2/dof {r['birge']:.2f}{extra}")
+    hold = [h for r in rows for h in r["hold"]]
+    mass = [h for r in rows for h in r["mass_hold"]]
+    full = [r for r in rows if "healthy_bad" in r]
+    err = [r["cal_err_pct"] for r in rows]
+    print(f"\nsummary over {len(rows)} cases ({time.perf_counter() - start:.0f} s wall):")
+    print(f"  calibrated frequencies vs as-built truth: median max-error {np.nanmedian(err):.3f} %, worst "
+          f"{np.nanmax(err):.3f} % (design file: median {np.median([r['design_err_pct'] for r in rows]):.2f} %)")
+    print(f"  factors' 95 % intervals hold the truth: {100 * np.mean(hold):.1f} % of {len(hold)}; unlisted mass and "
+          f"position: {100 * np.mean(mass) if mass else float('nan'):.1f} % of {len(mass)}")
+    if full:
+        n = sum(r["healthy_windows"] for r in full)
+        print(f"  second healthy hour with the calibrated file: {sum(r['healthy_bad'] for r in full)} WARN/ERROR "
+              f"windows of {n}, {sum(r['healthy_model'] for r in full)} for more than a mode identification missed "
+              f"(the true model's own file: {sum(r['truth_bad'] for r in full)}; the design file: "
+              f"{sum(r['design_bad'] for r in full)})")
+        print(f"  30 % kz loss of one support named top-1 on the calibrated model: "
+              f"{sum(r['fault_named'] for r in full)}/{len(full)}")
+    print(f"  median time per case: identification of 1 h {np.median([r['t_identify'] for r in rows]):.1f} s, "
+          f"calibration {np.median([r['t_calibrate'] for r in rows]):.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
