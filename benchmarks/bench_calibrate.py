@@ -31,10 +31,8 @@ import yaml
 from isolation_monitor.core.model.calibrate import calibrate, model_modes
 from isolation_monitor.core.model.parameters import DEFAULT_SPEC, parameter_set
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.assess import assess
-from isolation_monitor.core.monitor.diagnose import diagnosis_config, with_diagnosis
-from isolation_monitor.core.monitor.diagnosis import Diagnoser
 from isolation_monitor.core.monitor.pooling import pool_windows
+from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import Level, WindowResult
 from isolation_monitor.core.sim.generator import generate_facility
@@ -89,23 +87,16 @@ def identify(model: RigidBodyModel, truth: RigidBodyModel, case: Case, seed: int
 
 
 def grade(model: RigidBodyModel, windows: list[WindowResult]) -> tuple[int, int, list]:
-    """As `analyze` grades a 1 h recording ('auto' reference: the model itself, trusted to its calibration's σ when
-    calibrated): windows with a WARN/ERROR status, those of them with more than a mode not identified, and the
-    diagnoses."""
-    cfg = diagnosis_config("auto", expected_windows=len(windows))
-    record = model.facility.calibration
-    if record is not None and record.frequency_std_pct:
-        cfg = replace(cfg, model_uncertainty_pct=max(0.2, max(record.frequency_std_pct)))
-    diagnoser = Diagnoser(model, cfg)
+    """As `analyze` grades a 1 h recording (MonitorService, 'auto' reference: the model itself): windows with a
+    WARN/ERROR status, those of them with more than a mode not identified, and the diagnoses."""
+    service = MonitorService(model, diagnosis=diagnosis_config("auto", expected_windows=len(windows)))
     bad, not_missing, diagnoses = 0, 0, []
     for w in windows:
-        d = diagnoser.update(w)
-        a = with_diagnosis(assess(model, w), d)
-        alarms = [s for s in a.statuses if s.level >= Level.WARN]
+        graded = service.grade(w)
+        alarms = [s for s in graded.statuses if s.level >= Level.WARN]
         bad += bool(alarms)
-        not_missing += any(not s.message.startswith("not identified") and not s.message.startswith("deviations")
-                           for s in alarms)
-        diagnoses.append(d)
+        not_missing += any(not s.message.startswith(("not identified", "deviations within")) for s in alarms)
+        diagnoses.append(graded.diagnosis)
     return bad, not_missing, diagnoses
 
 

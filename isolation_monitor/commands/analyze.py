@@ -119,6 +119,26 @@ def expected_windows(duration_s: float, config: PipelineConfig) -> int:
     return max(int((duration_s - config.window_s) // step) + 1, 0)
 
 
+def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, rate_hz: float | None = None,
+                shaker_policy: str = "tag") -> tuple[WindowStream, float, int, float]:
+    """Check an open bag against the facility and its length against a window, and set up the `WindowStream`
+    its samples go through; returns the stream, the sample rate, the bag-time offset of the header stamps (ns) and
+    the first stamp (s). `analyze` and `calibrate` read recordings through this."""
+    from ..core.oma.stream import WindowStream
+
+    bag.check_describes(model.facility)
+    if bag.duration_s < config.window_s:
+        raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
+                        f"analysis window (use --window)")
+    fs = rate_hz or bag.sample_rate()
+    log_ns, first_stamp_s = bag.first_message()
+    # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
+    # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
+    stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
+                          max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
+    return stream, fs, log_ns - round(first_stamp_s * 1e9), first_stamp_s
+
+
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
             on_window: Callable[[Graded], None] | None = None, progress: bool = False,
             shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
@@ -129,28 +149,18 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     diagnosed (resuming from and adding to `history` if given; 'auto' picks the model when the recording plus the
     history hold too few windows to learn a baseline); None: assessment only."""
     from ..core.monitor.service import MonitorService, diagnosis_config
-    from ..core.oma.stream import WindowStream
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
-        bag.check_describes(model.facility)
         result.storage, result.duration_s = bag.storage, bag.duration_s
-        if bag.duration_s < config.window_s:
-            raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
-                            f"analysis window (use --window)")
-        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
-        log_ns, result.first_stamp_s = bag.first_message()
-        result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
+        stream, result.sample_rate_hz, result.offset_ns, result.first_stamp_s = open_stream(
+            bag, model, config, rate_hz=rate_hz, shaker_policy=shaker_policy)
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
             expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
         service = MonitorService(model, thresholds, diagnosis, history)
         result.restored_windows = service.restore()
-        # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
-        # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
-        stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
-                              max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
         bar = tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
 
@@ -260,6 +270,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        print(f"model: {model.facility.describe_model()}")
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

@@ -64,28 +64,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def recording_windows(path: str, model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
                       progress: bool) -> list[WindowResult]:
-    """Every identified window of one recording, with the analysis' streaming (same objects, same rules)."""
+    """Every identified window of one recording, streamed as `analyze` streams it (same objects, same rules)."""
     from tqdm import tqdm
 
-    from ..core.errors import DataError
+    from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
     from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
-    from .analyze import check_self_description, iter_windows, single_threaded_blas
+    from .analyze import open_stream, windows
 
     with ImuBag(path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
-        check_self_description(bag, model.facility)
-        if bag.duration_s < config.window_s:
-            raise DataError(f"{path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
-                            f"analysis window (use --window)")
-        fs = rate_hz or bag.sample_rate()
-        log_ns, first = bag.first_message()
-        out = []
+        stream, _, offset_ns, _ = open_stream(bag, model, config, rate_hz=rate_hz)
         with tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc=f"identify {Path(path).name}",
                   disable=None if progress else True, leave=False, file=sys.stderr) as bar, single_threaded_blas():
-            for window, _ in iter_windows(bag, model, config, fs, offset_ns=log_ns - round(first * 1e9),
-                                          on_progress=bar.update):
-                out.append(window)
-    return out
+            return list(windows(bag, stream, offset_ns=offset_ns, on_progress=bar.update))
 
 
 def measured_modes(args: argparse.Namespace, model: RigidBodyModel, config: PipelineConfig) -> ModalData:

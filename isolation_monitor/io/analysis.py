@@ -71,13 +71,22 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
     return out
 
 
+def model_dict(model: RigidBodyModel) -> dict[str, Any]:
+    """Which model the recording was graded against: its file, 'design' or 'calibrated', and from when."""
+    rec = model.facility.calibration
+    out: dict[str, Any] = {"source": model.facility.source, "kind": model.facility.model_kind}
+    if rec is not None:
+        out.update(calibrated=rec.date, design=rec.design, recordings=list(rec.recordings))
+    return out
+
+
 def document(result: Analysis, model: RigidBodyModel) -> dict[str, Any]:
     """The --json document: graded window documents (with their diagnosis when diagnosed, the last one also at the
     top), the summary, and the isolation effectiveness (predicted, and measured where there are floor sensors)."""
     h = model.sensor_map()
     diagnoses: list[Diagnosis | None] = list(result.diagnoses) or [None] * len(result.records)
     windows = [graded_to_dict(w, a, d, h) for (w, a), d in zip(result.records, diagnoses, strict=True)]
-    doc = {"facility": result.facility, "bag": result.bag, "windows": windows,
+    doc = {"facility": result.facility, "model": model_dict(model), "bag": result.bag, "windows": windows,
            "summary": summary_dict(result, summarise(model, result.records, result.diagnoses)),
            "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
     if result.diagnoses:

@@ -383,6 +383,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              "margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px}th{background:#eee}"
              "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}</style></head><body>",
              f"<h1>Isolation monitor report: {e(fac.name)}</h1>",
+             f"<p>Model: {e(fac.describe_model())}.</p>",
              f"<p>Bag <code>{e(bag)}</code>; {len(records)} windows analysed. "
              f"Overall: <b>{e(summary.status.name)}</b>; isolation OK in "
              f"{summary.isolation_ok_windows} of {len(records)} windows.</p>"]

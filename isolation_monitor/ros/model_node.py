@@ -81,7 +81,8 @@ class RigidBodyModelNode(ShellNode):
                                                        self.model.facility.sensor_names)))
         summary = ", ".join(f"{m.frequency_hz:.3f} Hz {m.label}" for m in modes)
         self.get_logger().info(f"predicted modes of {self.model.facility.name} "
-                               f"({self.model.mass_properties.mass:.0f} kg): {summary}")
+                               f"({self.model.mass_properties.mass:.0f} kg, {self.model.facility.describe_model()}): "
+                               f"{summary}")
 
 
 def main(args: list[str] | None = None) -> int:

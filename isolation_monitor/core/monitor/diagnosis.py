@@ -526,7 +526,7 @@ class SensorFault:
 class Diagnosis:
     """What changed, where, how sure; `to_dict()` is the `"diagnosis"` object of `analyze --json`."""
 
-    kind: str  # "none" | "support" | "bridge" | "payload" | "sensor"
+    kind: str  # "none" | "support" | "bridge" | "payload" | "sensor" | "model" (the model does not fit, model_fit.py)
     level: Level
     message: str
     time_s: float

@@ -16,13 +16,14 @@ from typing import Protocol
 
 import numpy as np
 
-from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
+from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
 from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
 from .diagnosis import Diagnoser, Diagnosis, DiagnosisConfig, Localiser
 from .effectiveness import EffectivenessTracker
+from .model_fit import calibrated_config, model_fit_diagnosis, with_model_value
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
@@ -220,10 +221,12 @@ class MonitorService:
         self.stale(WAITING)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
-        """A fresh Diagnoser with these settings (None: no diagnosis); `restore()` resumes it from the history."""
+        """A fresh Diagnoser with these settings (None: no diagnosis), trusting a calibrated model to its fit
+        (`model_fit.calibrated_config`); `restore()` resumes it from the history."""
         if config is None:
             self.diagnoser = None
             return
+        config = calibrated_config(config, self.model.facility)
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
         self.diagnoser = Diagnoser(self.model, config, self._localiser)
 
@@ -260,10 +263,13 @@ class MonitorService:
         diagnosis = None
         if self.diagnoser is not None:
             diagnosis = self.diagnoser.update(window)
+            against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
+            diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds, against_model)
             assessment = with_diagnosis(assessment, diagnosis)
         self.effectiveness.update(window)
-        assessment = replace(assessment, statuses=self.effectiveness.apply(assessment.statuses,
-                                                                           self.reference.hardware_id))
+        statuses = self.effectiveness.apply(assessment.statuses, self.reference.hardware_id)
+        assessment = replace(assessment, statuses=with_model_value(statuses, self.model.facility,
+                                                                   ISOLATION_STATUS_NAME))
         record = HistoryRecord(window, diagnosis)
         error = None
         if self.history is not None:
@@ -281,6 +287,7 @@ class MonitorService:
         statuses = stale_statuses(self.reference, reason, self.statuses)
         if self.diagnoser is not None:
             statuses = with_stale_diagnosis(statuses, reason, self.statuses)
-        self.statuses = self.effectiveness.apply(statuses, self.reference.hardware_id,
-                                                 stale=reason if self.windows else None)
+        statuses = self.effectiveness.apply(statuses, self.reference.hardware_id,
+                                            stale=reason if self.windows else None)
+        self.statuses = with_model_value(statuses, self.model.facility, ISOLATION_STATUS_NAME)
         return self.statuses
