@@ -53,7 +53,8 @@ def test_paper_table_gives_a_loadable_as_built_file(tmp_path: Path, capsys: pyte
     code, text, _ = run(capsys, str(PAPER_TABLE), "--out", str(out), "--json", str(tmp_path / "c.json"),
                         "--report", str(tmp_path / "report"))
     assert code == 0
-    assert "warning: cannot tell apart kz[" in text  # frequencies alone cannot split a symmetric block
+    # frequencies only: one kz for all supports by default; the paper's mode 6 (1.97 Hz, like mode 5) misfits
+    assert "kz[all]" in text and "kz[+x+y]" not in text and "warning: the calibrated model still misses" in text
     assert hashlib.sha256(design.read_bytes()).hexdigest() == before  # the design is never changed
     fac = load_facility(out)
     assert fac.model_kind == "calibrated" and fac.calibration is not None

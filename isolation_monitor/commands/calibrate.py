@@ -30,7 +30,8 @@ frequency_hz, optional frequency_std_hz, damping_ratio, mode, and shapes at the 
 docs/calibrate.md) from a commissioning test made with another tool.
 
 Parameters (--parameters FILE, YAML; default: kx and ky factors of all supports, kz factors per quadrant of the
-supports, one damping factor): stiffness or damping factors per axis for supports 'all', 'each', 'lines',
+supports (one kz of all supports when the data have no mode shapes), one damping factor (when they have damping
+ratios)): stiffness or damping factors per axis for supports 'all', 'each', 'lines',
 'sides', 'ends', 'quadrants' or a list of names; a listed body's mass, centre, inertia; an unlisted point mass
 (mass and position). Each has a prior: the design within a tolerance (default ±20 %, 'tolerance:').
 
@@ -53,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="ASBUILT.yaml", help="the as-built facility file to write")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     parser.add_argument("--parameters", metavar="SPEC.yaml", help="what to calibrate (default: kx, ky of all supports, "
-                        "kz per quadrant, one damping factor; see docs/calibrate.md)")
+                        "kz per quadrant (all, without shapes), one damping factor (with damping ratios); see "
+                        "docs/calibrate.md)")
     parser.add_argument("--json", metavar="FILE", help="write the calibration as JSON to FILE ('-' for stdout)")
     parser.add_argument("--report", metavar="DIR", help="write an HTML report with figures to DIR/index.html")
     parser.add_argument("--window", type=float, metavar="S", help="analysis window, s (default: the pipeline's, 600)")
@@ -159,7 +161,7 @@ def document(cal: Calibration, data: ModalData, out: str) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     from ..core.model.calibrate import calibrate
-    from ..core.model.parameters import parameter_set
+    from ..core.model.parameters import default_spec, parameter_set
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.oma.pipeline import PipelineConfig
     from ..io.asbuilt import write_asbuilt
@@ -169,13 +171,17 @@ def run(args: argparse.Namespace) -> int:
     facility = load_facility(design_path)
     model = RigidBodyModel.from_facility(facility)
     spec = load_yaml(args.parameters, "parameters file") if args.parameters else None
-    pset = parameter_set(facility, spec, source=args.parameters or "default parameters")
+    parameter_set(facility, spec, source=args.parameters or "default parameters")  # a bad file fails before reading
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
     _check_out(args, design_path)
     data = measured_modes(args, model, config)
+    if spec is None:  # the default fits what was measured
+        spec = default_spec(shapes=any(m.shape is not None for m in data.modes),
+                            damping=any(m.damping_ratio == m.damping_ratio for m in data.modes))
+    pset = parameter_set(facility, spec, source=args.parameters or "default parameters")
     cal = calibrate(pset, data)
     loaded = write_asbuilt(args.out, cal, design_path, data.source)
     doc = document(cal, data, args.out)

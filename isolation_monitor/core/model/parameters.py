@@ -314,8 +314,20 @@ DEFAULT_SPEC: dict[str, Any] = {
 }
 
 
+def default_spec(shapes: bool = True, damping: bool = True) -> dict[str, Any]:
+    """The default parameters for what was measured: kx, ky of all supports and kz per quadrant when mode shapes
+    were (how the vertical stiffness is spread shows in the shapes), one kz of all supports when only
+    frequencies were; one damping factor when damping ratios were."""
+    items: list[dict[str, Any]] = ([{"stiffness": "all", "axes": ["x", "y"]}, {"stiffness": "quadrants", "axes": ["z"]}]
+                                   if shapes else [{"stiffness": "all", "axes": ["x", "y", "z"]}])
+    if damping:
+        items.append({"damping": "all"})
+    return {"parameters": items}
+
+
 def parameter_set(facility: Facility, spec: Any = None, source: str = "--parameters") -> ParameterSet:
-    """Parse a --parameters mapping (`DEFAULT_SPEC` when None) into the facility's `ParameterSet`."""
+    """Parse a --parameters mapping (`DEFAULT_SPEC`, i.e. `default_spec()`, when None) into the facility's
+    `ParameterSet`."""
     spec = DEFAULT_SPEC if spec is None else spec
     if not isinstance(spec, Mapping):
         raise ParameterSpecError(source, f"expected a mapping with 'parameters: [...]', got {type(spec).__name__}")
