@@ -3,7 +3,6 @@ priors, parameter correlations, and the warnings (PNG figures, also embedded so 
 
 from __future__ import annotations
 
-import base64
 import html
 import math
 from pathlib import Path
@@ -12,7 +11,7 @@ import numpy as np
 
 from ..core.model.calibrate import Calibration
 from ..core.model.measured import ModalData
-from .report import _pyplot, _save
+from .report import _pyplot, _save, figure_html
 
 
 def residual_figure(cal: Calibration, path: Path) -> bytes:
@@ -120,10 +119,7 @@ def write_calibration_report(out_dir: str | Path, cal: Calibration, data: ModalD
                      f"<td>{est.interval[0]:.4g} … {est.interval[1]:.4g}{unit}</td>"
                      f"<td>{100 * est.data_share:.0f}</td></tr>")
     parts.append("</table>")
-    for name, caption, png in figures:
-        b64 = base64.b64encode(png).decode()
-        parts.append(f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,{b64}'>"
-                     f"<p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>")
+    parts += figure_html(figures)
     parts.append("</body></html>")
     page = out / "index.html"
     page.write_text("\n".join(parts), encoding="utf-8")

@@ -52,6 +52,14 @@ def _save(fig, path: Path) -> bytes:
     return data
 
 
+def figure_html(figures: Sequence[tuple[str, str, bytes]]) -> list[str]:
+    """(file name, caption, PNG) figures as HTML sections: embedded, with a link to the file beside the page."""
+    e = html.escape
+    return [f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,"
+            f"{base64.b64encode(data).decode()}'><p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>"
+            for name, caption, data in figures]
+
+
 # --- figures --------------------------------------------------------------------------------------------------
 def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path, t0: float = 0.0) -> bytes:
     """Poles against model order (stable ones filled), predicted frequencies as dashed lines."""
@@ -400,10 +408,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
                      f"<td>{_fmt(100 * m.damping_ratio if m.damping_ratio is not None else None, '.2f')}</td>"
                      f"<td>{m.windows_found}</td>{_level_cell(m.worst_level)}</tr>")
     parts.append("</table>")
-    for name, caption, data in figures:
-        b64 = base64.b64encode(data).decode()
-        parts.append(f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,{b64}'>"
-                     f"<p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>")
+    parts += figure_html(figures)
     parts.append("<h2>Windows</h2><table><tr><th>start (s)</th><th>end (s)</th><th>mode</th><th>predicted (Hz)"
                  "</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping (%)</th>"
                  "<th>status</th></tr>")
