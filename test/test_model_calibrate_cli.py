@@ -138,3 +138,18 @@ def test_bad_options_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_a_table_and_bags_together_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = run(capsys, str(PAPER_TABLE), str(PAPER_TABLE), "--out", str(tmp_path / "a.yaml"))
     one_line_error(code, err, "either one modal table or recordings")
+
+
+def test_too_few_modes_give_a_partial_fit_with_a_warning(tmp_path: Path, model: RigidBodyModel,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    table = tmp_path / "two.csv"
+    write_csv(table, model)
+    lines = table.read_text(encoding="utf-8").splitlines()
+    table.write_text("\n".join(lines[:2] + lines[5:7]) + "\n", encoding="utf-8")  # surge and sway only
+    code, text, _ = run(capsys, str(table), "--out", str(tmp_path / "a.yaml"))
+    assert code == 0 and "warning: not measured: model mode 1 (pitch), 2 (roll), 3 (heave), 6 (yaw)" in text
+    assert "determined by the prior, not the data: kz[" in text
+    one = tmp_path / "none.yaml"
+    one.write_text("modes: []\n", encoding="utf-8")
+    code, _, err = run(capsys, str(one), "--out", str(tmp_path / "b.yaml"))
+    one_line_error(code, err, "none.yaml", "the table lists no mode")
