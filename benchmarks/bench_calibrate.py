@@ -12,6 +12,8 @@ unlisted mass; the as-built truth has every factor off by 5-25 % either way (ran
    diagnosis' top-1 in the last window?
 Figures: calibrated frequencies vs truth (max error %), coverage of the factors' 95 % intervals, WARN/ERROR windows
 on the healthy hour, the fault named top-1. --coverage-cases adds cases that only do step 1 (more intervals).
+4. (not with --quick) continuous monitoring with the as-built file as the deviation_monitor runs it: a baseline
+   learnt over 6 h of healthy data, then 2 h after the same support loss: named top-1 within 2 h?
     python benchmarks/bench_calibrate.py [--quick] [--reference N] [--generated N] [--coverage-cases N] [--jobs N]
 """
 
@@ -28,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from isolation_monitor.core.modal import track_modes
 from isolation_monitor.core.model.calibrate import calibrate, model_modes
 from isolation_monitor.core.model.parameters import DEFAULT_SPEC, parameter_set
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
@@ -76,14 +79,36 @@ def truth_theta(pset, rng: np.random.Generator) -> np.ndarray:
     return th
 
 
-def identify(model: RigidBodyModel, truth: RigidBodyModel, case: Case, seed: int) -> list[WindowResult]:
-    """1 h of the true block identified with `model` (what a user's recording analysed with that file gives)."""
+def identify(model: RigidBodyModel, truth: RigidBodyModel, case: Case, seed: int, hours: float = 1.0,
+             t0: float = 0.0) -> list[WindowResult]:
+    """`hours` of the true block (from time `t0`) identified with `model` (what a recording analysed with that
+    file gives)."""
     sim = Simulator(truth, case.fs, excitation=case.excitation, noise=case.noise, seed=seed)
     pipe = ModalPipeline(model, case.fs)
     out: list[WindowResult] = []
-    for ch in sim.chunks(HOUR, 300.0):
-        out += pipe.push(ch.t, ch.data)
+    for ch in sim.chunks(hours * HOUR, 300.0):
+        out += pipe.push(ch.t + t0, ch.data)
     return out
+
+
+def named(d, support: str) -> bool:
+    """The diagnosis names that support's vertical stiffness first."""
+    return d is not None and d.kind == "support" and bool(d.supports) and d.supports[0].axis == "z" and (
+        support == d.supports[0].name or support in d.supports[0].equivalent)
+
+
+def monitor(model: RigidBodyModel, truth: RigidBodyModel, faulted: RigidBodyModel, case: Case, seed: int,
+            support: str) -> tuple[int, int, float | None]:
+    """Continuous monitoring with the file (the deviation_monitor's service, a baseline learnt over 6 h): WARN/ERROR
+    windows in the 6 h, windows, and the hours after the fault until `support` is named top-1 (None: not in 2 h)."""
+    learn = identify(model, truth, case, seed + 2000, hours=6.0)
+    fault = identify(model, faulted, case, seed + 3000, hours=2.0, t0=6 * HOUR)
+    service = MonitorService(model, diagnosis=diagnosis_config("baseline"))
+    bad = sum(any(s.level >= Level.WARN for s in service.grade(w).statuses) for w in learn)
+    for w in fault:
+        if named(service.grade(w).diagnosis, support):
+            return bad, len(learn), (w.end_s - 6 * HOUR) / HOUR
+    return bad, len(learn), None
 
 
 def grade(model: RigidBodyModel, windows: list[WindowResult]) -> tuple[int, int, list]:
@@ -100,7 +125,7 @@ def grade(model: RigidBodyModel, windows: list[WindowResult]) -> tuple[int, int,
     return bad, not_missing, diagnoses
 
 
-def run_case(kind: str, seed: int, full: bool) -> dict:
+def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
     rng = np.random.default_rng(1000 + seed)
     with tempfile.TemporaryDirectory() as tmp:
         case = make_case(kind, seed, Path(tmp))
@@ -118,8 +143,14 @@ def run_case(kind: str, seed: int, full: bool) -> dict:
         t_cal = time.perf_counter() - t0
         loaded = write_asbuilt(Path(tmp) / "asbuilt.yaml", cal, case.design_path, ["hour 1"])
         calibrated = RigidBodyModel.from_facility(loaded)
-    f_true, f_cal = model_modes(truth).frequency_hz, model_modes(calibrated).frequency_hz
-    f_design = model_modes(design_model).frequency_hz
+    mt, mc, md = model_modes(truth), model_modes(calibrated), model_modes(design_model)
+    err_cal = np.abs(mc.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, mc.frequency_hz, mc.shapes)]
+                     / mt.frequency_hz - 1) * 100
+    err_design = np.abs(md.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, md.frequency_hz, md.shapes)]
+                        / mt.frequency_hz - 1) * 100
+    measured = [i for i, f in enumerate(mc.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, mc.frequency_hz,
+                                                                    mc.shapes)])
+                if any(abs(r.calibrated_hz - f) < 1e-5 * f for r in cal.residuals)]
     hold, mass_hold = [], []
     by_name = {e.name: e for e in cal.parameters}
     for i, p in enumerate(pset.parameters):
@@ -128,10 +159,8 @@ def run_case(kind: str, seed: int, full: bool) -> dict:
             continue
         ok = e.interval[0] <= p.value(theta[i]) <= e.interval[1]
         (hold if p.is_factor else mass_hold).append(ok)
-    same = f_cal.shape == f_true.shape
-    out = {"case": case.label, "modes": len(data.modes),
-           "design_err_pct": float(np.max(np.abs(f_design / f_true - 1))) * 100,
-           "cal_err_pct": float(np.max(np.abs(f_cal / f_true - 1))) * 100 if same else np.nan,
+    out = {"case": case.label, "modes": len(data.modes), "design_err_pct": float(err_design.max()),
+           "cal_err_pct": float(err_cal.max()), "cal_err_measured_pct": float(err_cal[measured].max()),
            "hold": hold, "mass_hold": mass_hold, "birge": cal.birge, "t_identify": t_id, "t_calibrate": t_cal,
            "warnings": len(cal.warnings), "mass_kept": "unlisted mass" in by_name}
     if not full:
@@ -149,11 +178,12 @@ def run_case(kind: str, seed: int, full: bool) -> dict:
         [replace(s, stiffness=k) if s.name == pick.name else s for s in truth_fac.supports]))
     fault_bad, _, diagnoses = grade(calibrated, identify(calibrated, faulted, case, seed + 900))
     last = diagnoses[-1]
-    named = last.kind == "support" and bool(last.supports) and last.supports[0].axis == "z" and (
-        pick.name == last.supports[0].name or pick.name in last.supports[0].equivalent)
     out.update(healthy_bad=healthy_bad, healthy_model=healthy_model, truth_bad=truth_bad,
                healthy_windows=len(diagnoses), design_bad=design_bad, fault=pick.name,
-               fault_named=named, fault_diagnosis=last.message, fault_alarmed=fault_bad)
+               fault_named=named(last, pick.name), fault_diagnosis=last.message, fault_alarmed=fault_bad)
+    if baseline:
+        learn_bad, learn_windows, named_h = monitor(calibrated, truth, faulted, case, seed, pick.name)
+        out.update(learn_bad=learn_bad, learn_windows=learn_windows, named_h=named_h)
     return out
 
 
@@ -164,12 +194,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--generated", type=int, default=8, help="generated-facility cases with all steps (default 8)")
     ap.add_argument("--coverage-cases", type=int, default=12, help="extra cases, calibration only (default 12)")
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
+    ap.add_argument("--no-continuous", action="store_true", help="skip the 6 h baseline + 2 h fault runs")
     args = ap.parse_args(argv)
     if args.quick:
         args.reference, args.generated, args.coverage_cases = 1, 1, 0
-    jobs = [("reference", s, True) for s in range(args.reference)]
-    jobs += [("generated", 100 + s, True) for s in range(args.generated)]
-    jobs += [("reference" if s % 3 == 0 else "generated", 200 + s, False) for s in range(args.coverage_cases)]
+    cont = not (args.quick or args.no_continuous)
+    jobs = [("reference", s, True, cont) for s in range(args.reference)]
+    jobs += [("generated", 100 + s, True, cont) for s in range(args.generated)]
+    jobs += [("reference" if s % 3 == 0 else "generated", 200 + s, False, False) for s in range(args.coverage_cases)]
     start = time.perf_counter()
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
@@ -183,16 +215,25 @@ def main(argv: list[str] | None = None) -> int:
                      f"missed mode; true model {r['truth_bad']}, design file {r['design_bad']}); {r['fault']} kz -30 "
                      f"% top-1 "
                      f"{'yes' if r['fault_named'] else 'NO: ' + r['fault_diagnosis']}")
+        if r.get("learn_windows"):
+            h = r["named_h"]
+            extra += (f"; continuous (6 h baseline): WARN/ERROR {r['learn_bad']}/{r['learn_windows']}, named "
+                      + (f"after {h:.2f} h" if h is not None else "NOT within 2 h"))
         print(f"{r['case']:<40} modes {r['modes']}  design err {r['design_err_pct']:5.2f} %  calibrated err "
-              f"{r['cal_err_pct']:5.3f} %  factors held {sum(r['hold'])}/{len(r['hold'])}  mass/position held "
+              f"{r['cal_err_pct']:5.3f} % ({r['cal_err_measured_pct']:5.3f} % measured modes)  factors held "
+              f"{sum(r['hold'])}/{len(r['hold'])}  mass/position held "
               f"{sum(r['mass_hold'])}/{len(r['mass_hold'])}  chi2/dof {r['birge']:.2f}{extra}")
     hold = [h for r in rows for h in r["hold"]]
     mass = [h for r in rows for h in r["mass_hold"]]
     full = [r for r in rows if "healthy_bad" in r]
     err = [r["cal_err_pct"] for r in rows]
     print(f"\nsummary over {len(rows)} cases ({time.perf_counter() - start:.0f} s wall):")
-    print(f"  calibrated frequencies vs as-built truth: median max-error {np.nanmedian(err):.3f} %, worst "
-          f"{np.nanmax(err):.3f} % (design file: median {np.median([r['design_err_pct'] for r in rows]):.2f} %)")
+    err_m = [r["cal_err_measured_pct"] for r in rows]
+    five = [r["cal_err_pct"] for r in rows if r["modes"] >= 5]
+    print(f"  calibrated frequencies vs as-built truth (max over modes): median {np.nanmedian(err):.3f} %, worst "
+          f"{np.nanmax(err):.3f} %; worst over the modes measured {np.nanmax(err_m):.3f} %; worst of the "
+          f"{len(five)} cases with 5-6 modes identified {max(five, default=float('nan')):.3f} % (design file: median "
+          f"{np.median([r['design_err_pct'] for r in rows]):.2f} %)")
     print(f"  factors' 95 % intervals hold the truth: {100 * np.mean(hold):.1f} % of {len(hold)}; unlisted mass and "
           f"position: {100 * np.mean(mass) if mass else float('nan'):.1f} % of {len(mass)}")
     if full:
@@ -201,8 +242,15 @@ def main(argv: list[str] | None = None) -> int:
               f"windows of {n}, {sum(r['healthy_model'] for r in full)} for more than a mode identification missed "
               f"(the true model's own file: {sum(r['truth_bad'] for r in full)}; the design file: "
               f"{sum(r['design_bad'] for r in full)})")
-        print(f"  30 % kz loss of one support named top-1 on the calibrated model: "
+        print(f"  30 % kz loss of one support named top-1 on the calibrated model, 1 h recording against the model: "
               f"{sum(r['fault_named'] for r in full)}/{len(full)}")
+        cont = [r for r in full if r.get("learn_windows")]
+        if cont:
+            hours = [r["named_h"] for r in cont if r["named_h"] is not None]
+            print(f"  ... continuous monitoring with the calibrated file (6 h baseline): named within 2 h "
+                  f"{len(hours)}/{len(cont)} (median {np.median(hours) if hours else float('nan'):.2f} h); "
+                  f"WARN/ERROR windows in the 6 h {sum(r['learn_bad'] for r in cont)} of "
+                  f"{sum(r['learn_windows'] for r in cont)}")
     print(f"  median time per case: identification of 1 h {np.median([r['t_identify'] for r in rows]):.1f} s, "
           f"calibration {np.median([r['t_calibrate'] for r in rows]):.2f} s")
     return 0
