@@ -11,11 +11,12 @@ import pytest
 
 from isolation_monitor.core.model.facility import CalibrationRecord
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.diagnosis import Diagnosis, scaled_support, synthetic_windows
+from isolation_monitor.core.monitor.diagnosis import Diagnosis
 from isolation_monitor.core.monitor.model_fit import CALIBRATED_MODEL_FLOOR_PCT, model_fit_diagnosis
 from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.results import Level
 from isolation_monitor.status_names import ISOLATION_STATUS_NAME
+from isolation_monitor.testing import scaled_support, synthetic_windows
 
 TIMES = 300.0 * np.arange(2, 8)
 

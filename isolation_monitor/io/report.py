@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.modal import mac_matrix
 from ..core.model.rigid_body import RigidBodyModel, rigid_map
-from ..core.monitor.assess import Assessment, mac_matrix
+from ..core.monitor.assess import Assessment
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult

@@ -12,7 +12,8 @@ import numpy as np
 from ..model.facility import Facility
 from ..results import Level, Status
 from .assess import Assessment, Thresholds, _frequency_level
-from .diagnosis import Diagnosis, DiagnosisConfig
+from .diagnoser import DiagnosisConfig
+from .diagnosis import Diagnosis
 
 # A calibrated model is trusted to its fit's 1-σ but never better than this (twice the identification bias the
 # pooling floors at, core/monitor/pooling.py): against it, 12 simulated healthy hours of calibrated blocks gave a

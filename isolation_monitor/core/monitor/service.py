@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -20,9 +20,12 @@ from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, IS
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, Reference, Thresholds, assess, stale_statuses
-from .diagnosis import Diagnoser, Diagnosis, DiagnosisConfig, Localiser
+from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .diagnoser import Diagnoser, DiagnosisConfig
+from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
+from .interlock import ISOLATION_OK, InterlockState, not_ok
+from .localise import Localiser
 from .model_fit import calibrated_config, model_fit_diagnosis, with_model_value
 
 REFERENCES = ("auto", "model", "baseline")
@@ -43,9 +46,14 @@ class HistoryStore(Protocol):
 
     def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None: ...
 
-    def windows(self, last: int | None = None) -> list[WindowResult]: ...
+    def windows(self, last: int | None = None, after_s: float | None = None) -> list[WindowResult]: ...
 
     def __len__(self) -> int: ...
+
+    @property
+    def baseline_after_s(self) -> float | None: ...
+
+    def set_baseline_after(self, time_s: float) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -59,14 +67,13 @@ class HistoryRecord:
 @dataclass(frozen=True)
 class Graded:
     """One graded window: the assessment with every status (modes, sensors, diagnosis, effectiveness, isolation,
-    in publication order), the diagnosis (None when not diagnosed), and what was (or, `persist_error`, was not)
-    stored in the history."""
+    in publication order), the diagnosis (None when not diagnosed), and what was stored in the history."""
 
     window: WindowResult
     assessment: Assessment
     diagnosis: Diagnosis | None
     record: HistoryRecord
-    persist_error: str | None = None
+    notes: tuple[str, ...] = ()  # one-line reports for the driver's log: not stored, diagnosis recalibrated
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -106,7 +113,7 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
 THRESHOLD_NAMES = tuple(f.name for f in fields(Thresholds))
 
 
-def _threshold_value(name: str, value: object) -> object:
+def _threshold_value(name: str, value: object) -> Any:
     """One threshold from a parameter value or text: a level name for missing_level, else a number."""
     if name == "missing_level":
         if isinstance(value, Level):
@@ -128,7 +135,7 @@ def thresholds_from(values: Mapping[str, object] | Iterable[str], *, option: str
     the deviation_monitor's parameters; ConfigError naming the bad one."""
     if isinstance(values, Mapping):
         return Thresholds(**{k: _threshold_value(k, v) for k, v in values.items() if k in THRESHOLD_NAMES})
-    given = {}
+    given: dict[str, Any] = {}
     for item in values:
         name, sep, text = item.partition("=")
         name = name.strip()
@@ -187,9 +194,11 @@ def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
 
 
 def restore(diagnoser: Diagnoser, history: HistoryStore) -> int:
-    """Replay enough stored windows to rebuild the diagnoser's baseline and charts; returns how many."""
+    """Replay enough stored windows to rebuild the diagnoser's baseline and charts (only those graded after the
+    last re-baseline); returns how many."""
     cfg = diagnoser.config
-    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows)
+    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows,
+                              after_s=history.baseline_after_s)
     for w in windows:
         diagnoser.observe(w)
     return len(windows)
@@ -210,14 +219,16 @@ class MonitorService:
         self.model = model
         self.thresholds = thresholds or Thresholds()
         self.history = history
-        ref = Reference.from_model(model)
+        ref = PredictedModes.from_model(model)
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
         self._localiser = localiser
         self.diagnoser: Diagnoser | None = None
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
+        self.interlock: InterlockState = not_ok(WAITING)
         self.stale(WAITING)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
@@ -228,7 +239,8 @@ class MonitorService:
             return
         config = calibrated_config(config, self.model.facility)
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
-        self.diagnoser = Diagnoser(self.model, config, self._localiser)
+        # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
+        self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
 
     def restore(self) -> int:
         """Resume the diagnosis from the history; how many stored windows were replayed (HistoryError when the
@@ -241,6 +253,22 @@ class MonitorService:
         except BaseException:
             self.set_diagnosis(diagnoser.config)  # not half-restored
             raise
+
+    def rebaseline(self) -> float:
+        """Accept the present state as the new normal (after a repair or an intended change): the diagnosis learns
+        its baseline anew from the windows graded from now on. Returns the data time it starts after (the latest
+        graded window's end; -inf before any), recorded in the history so `restore()` replays only what follows.
+        ConfigError when there is no learnt baseline to replace (no diagnosis, or it compares with the model)."""
+        if self.diagnoser is None:
+            raise ConfigError("no diagnosis is configured, so there is no baseline to re-learn")
+        if self.diagnoser.config.use_model_reference:
+            raise ConfigError("the diagnosis compares with the model (reference 'model'), not with a learnt "
+                              "baseline: there is nothing to re-learn")
+        after = self.last_end_s if self.last_end_s is not None else -math.inf
+        if self.history is not None:
+            self.history.set_baseline_after(after)  # first: a history that cannot record it changes nothing
+        self.diagnoser.rebaseline()
+        return after
 
     def set_hardware_id(self, hardware_id: str | None) -> None:
         """Statuses under another hardware_id (default: the facility name), from the next window on."""
@@ -260,8 +288,11 @@ class MonitorService:
         3·n_sensors): the identified shapes at the sensors if already known (default: from the model's map).
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
+        notes = self._follow_step(window.step_s)
         diagnosis = None
         if self.diagnoser is not None:
+            if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
+                self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
             diagnosis = self.diagnoser.update(window)
             against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
             diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds, against_model)
@@ -271,19 +302,37 @@ class MonitorService:
         assessment = replace(assessment, statuses=with_model_value(statuses, self.model.facility,
                                                                    ISOLATION_STATUS_NAME))
         record = HistoryRecord(window, diagnosis)
-        error = None
         if self.history is not None:
             try:
                 self.history.add(record.window, record.diagnosis)
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
-                error = f"window not stored in the history: {exc}"
+                notes.append(f"window not stored in the history: {exc}")
         self.windows += 1
+        self.last_end_s = window.end_s
         self.statuses = assessment.statuses
-        return Graded(window, assessment, diagnosis, record, error)
+        iso = next(st for st in assessment.statuses if st.name == ISOLATION_STATUS_NAME)
+        self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
+                                                                             f"{iso.message}")
+        return Graded(window, assessment, diagnosis, record, tuple(notes))
+
+    def _follow_step(self, step_s: float | None) -> list[str]:
+        """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
+        it is known and differs (a node told nothing of the identifier's window_s and overlap)."""
+        d = self.diagnoser
+        if d is None or step_s is None or not step_s > 0 or step_s == d.config.trend.window_step_s:
+            return []
+        self.set_diagnosis(replace(d.config, trend=replace(d.config.trend, window_step_s=float(step_s))))
+        note = f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"
+        try:
+            n = self.restore()
+        except IsolationMonitorError as exc:
+            return [f"{note}; it starts afresh: {exc}"]
+        return [f"{note}; resumed from {n} stored windows" if self.history is not None else note]
 
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness
         status goes STALE only once a window was graded (before, it states the prediction)."""
+        self.interlock = not_ok(reason)
         statuses = stale_statuses(self.reference, reason, self.statuses)
         if self.diagnoser is not None:
             statuses = with_stale_diagnosis(statuses, reason, self.statuses)
