@@ -55,8 +55,11 @@ def test_calibrated_on_one_recording_the_next_is_clean(tmp_path: Path, recording
     calibrated = RigidBodyModel.from_facility(load_facility(out))
     f_true = model_modes(as_built).frequency_hz
     assert np.max(np.abs(model_modes(calibrated).frequency_hz / f_true - 1)) < 0.01
-    code, text, _ = run(capsys, "analyze", str(recordings[1]), "--facility", str(out), "--json", "-")
+    code, text, _ = run(capsys, "analyze", str(recordings[1]), "--facility", str(out), "--json", "-", "--report",
+                        str(tmp_path / "report"))
     assert code == 0
+    page = (tmp_path / "report" / "index.html").read_text(encoding="utf-8")
+    assert f"Model: calibrated model ({out}), calibrated " in page and str(recordings[0]) in page
     doc = json.loads(text)
     assert doc["model"]["kind"] == "calibrated" and doc["model"]["recordings"] == [str(recordings[0])]
     levels = [s["level"] for w in doc["windows"] for s in w["diagnostics"]]
