@@ -22,8 +22,10 @@ from ..errors import DataError
 from ..modal import PairingGates, align_signs, pair_modes, unit_rows, unit_shapes
 from ..model.measured import FloatArray, MeasuredMode, ModalData
 from ..model.rigid_body import RigidBodyModel
-from ..results import WindowResult
+from ..results import IdentifiedMode, WindowResult
 from .trend import shape_metric
+
+Hit = tuple[IdentifiedMode, FloatArray]  # an identified mode and its unit shape at the sensors
 
 
 @dataclass(frozen=True)
@@ -57,7 +59,7 @@ def pool_windows(model: RigidBodyModel, windows: Sequence[WindowResult], overlap
     design = model.damped_modes()
     f_ref = np.array([m.frequency_hz for m in design])
     u_ref = unit_shapes(np.array([m.shape for m in design]).T, h)
-    per_window = []
+    per_window: list[tuple[list[IdentifiedMode], FloatArray]] = []
     for w in windows:
         modes = [m for m in w.modes if math.isfinite(m.frequency_hz) and m.frequency_hz > 0]
         if modes:
@@ -89,11 +91,11 @@ def pool_windows(model: RigidBodyModel, windows: Sequence[WindowResult], overlap
     return ModalData(tuple(out), tuple(source), tuple(notes))
 
 
-def _collect(per_window: Sequence[tuple[list, FloatArray]], f_ref: FloatArray, u_ref: FloatArray,
-             gates: PairingGates) -> tuple[list[list[tuple]], list[list[tuple]]]:
+def _collect(per_window: Sequence[tuple[list[IdentifiedMode], FloatArray]], f_ref: FloatArray, u_ref: FloatArray,
+             gates: PairingGates) -> tuple[list[list[Hit]], list[list[Hit]]]:
     """Per reference mode the (mode, unit shape) of each window paired with it; and per window the unpaired."""
-    hits: list[list[tuple]] = [[] for _ in f_ref]
-    rest: list[list[tuple]] = []
+    hits: list[list[Hit]] = [[] for _ in f_ref]
+    rest: list[list[Hit]] = []
     for modes, shapes in per_window:
         pairs = pair_modes(f_ref, u_ref, [m.frequency_hz for m in modes], shapes, gates)
         for p in pairs:
@@ -103,10 +105,10 @@ def _collect(per_window: Sequence[tuple[list, FloatArray]], f_ref: FloatArray, u
     return hits, rest
 
 
-def _clusters(rest: Sequence[Sequence[tuple]], gates: PairingGates) -> list[tuple[float, FloatArray]]:
+def _clusters(rest: Sequence[Sequence[Hit]], gates: PairingGates) -> list[tuple[float, FloatArray]]:
     """Modes that recur over windows (each window's unpaired modes paired with a growing list of seeds), as
     (median frequency, mean shape), the most frequent first."""
-    seeds: list[list[tuple]] = []
+    seeds: list[list[Hit]] = []
     for modes in rest:
         if not modes:
             continue
@@ -131,7 +133,7 @@ def _mean_shape(shapes: Sequence[FloatArray], like: FloatArray) -> FloatArray:
     return out
 
 
-def _pooled(found: Sequence[tuple], like: FloatArray, infl: float, basis: FloatArray, cfg: PoolConfig) -> MeasuredMode:
+def _pooled(found: Sequence[Hit], like: FloatArray, infl: float, basis: FloatArray, cfg: PoolConfig) -> MeasuredMode:
     """One mode's pooled estimate from its (identified mode, unit sensor shape) in each window."""
     n = len(found)
     f = np.array([m.frequency_hz for m, _ in found])
@@ -158,7 +160,7 @@ def _pooled(found: Sequence[tuple], like: FloatArray, infl: float, basis: FloatA
     return MeasuredMode(fm, f_sd, zm, z_sd, mean, u_sd, n, shape_whitening=whitening)
 
 
-def _pooled_damping(found: Sequence[tuple], infl: float, cfg: PoolConfig) -> tuple[float, float]:
+def _pooled_damping(found: Sequence[Hit], infl: float, cfg: PoolConfig) -> tuple[float, float]:
     z = np.array([m.damping_ratio for m, _ in found])
     ok = np.isfinite(z)
     if not ok.any():
