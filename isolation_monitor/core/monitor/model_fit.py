@@ -16,8 +16,9 @@ from .diagnoser import DiagnosisConfig
 from .diagnosis import Diagnosis
 
 # A calibrated model is trusted to its fit's 1-σ but never better than this (twice the identification bias the
-# pooling floors at, core/monitor/pooling.py): against it, 12 simulated healthy hours of calibrated blocks gave a
-# likelihood ratio of at most ~4 against the limit 32.5, and a 30 % support loss was named (benchmarks/RESULTS.md).
+# pooling floors at, core/monitor/pooling.py). Measured (bench_calibrate, 12 blocks): healthy hours graded against
+# the calibrated files gave no WARN/ERROR window beyond those the true model's own file gives (the calibrated
+# reference block's likelihood ratio stayed <= 4, limit 32.5), and a 30 % support loss was named in 8 of 12.
 CALIBRATED_MODEL_FLOOR_PCT = 0.2
 MIN_MODES_OFF = 3  # "several modes": at least this many, and at least half of those paired
 MODEL_VALUE = "model"  # key of the isolation status' value saying which model it grades against
