@@ -57,6 +57,9 @@ def test_only_while_comparing_with_the_model_and_never_over_a_bridge(model: Rigi
     assert model_fit_diagnosis(plain, *args, against_model=False) is plain
     bridge = replace(plain, kind="bridge", level=Level.ERROR, isolation_ok=False)
     assert model_fit_diagnosis(bridge, *args, against_model=True) is bridge
+    replaced = model_fit_diagnosis(replace(plain, kind="support", level=Level.ERROR, isolation_ok=False), *args,
+                                   against_model=True)
+    assert replaced.kind == "model" and replaced.level == Level.WARN and replaced.isolation_ok
     assert model_fit_diagnosis(plain, *args, against_model=True).kind == "model"
     explained = replace(plain, residual=0.4)  # one payload change explains the data: reported as such
     assert model_fit_diagnosis(explained, *args, against_model=True) is explained

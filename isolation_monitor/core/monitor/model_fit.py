@@ -77,7 +77,10 @@ def model_fit_diagnosis(diagnosis: Diagnosis, assessment: Assessment, facility: 
                f"change explains them, so the block differs from its model; calibrate it on a healthy recording: "
                f"isolation-monitor calibrate RECORDING --facility {facility.source} --out ASBUILT.yaml, then monitor "
                f"with ASBUILT.yaml")
-    return replace(diagnosis, kind="model", level=Level.WARN, message=message, supports=(), payload=None)
+    # no support is blamed, so none trips the interlock; a crossed frequency limit still does (and so do the mode
+    # statuses, which keep comparing with the model)
+    return replace(diagnosis, kind="model", level=Level.WARN, message=message, supports=(), payload=None,
+                   isolation_ok=diagnosis.frequency_limit_ok)
 
 
 def with_model_value(statuses: tuple[Status, ...], facility: Facility, name: str) -> tuple[Status, ...]:
