@@ -9,6 +9,9 @@ status built from a `Diagnosis`. Pure core: no rclpy, no sqlite (the history is 
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields, replace
@@ -16,8 +19,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
+from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from ..errors import ConfigError, IsolationMonitorError
+from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
 from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
@@ -36,12 +40,22 @@ MODEL_REFERENCE_SHAPE_STD = 0.07
 MODEL_REFERENCE_GLR_SPANS = (1, 2, 4, 8, 16, 24, 48, 96, 144)
 
 
+Series = tuple[str, str]  # a history series: (facility digest, pipeline id)
+
+
 class HistoryStore(Protocol):
-    """Where graded windows persist (`io.history.History`): the service restores the diagnoser from it."""
+    """Where graded windows persist (`io.history.History`, a set of windows per series): the service resumes the
+    diagnoser from the windows of its series before the window it grades."""
 
-    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None) -> None: ...
+    def add(self, window: WindowResult, diagnosis: Diagnosis | None = None,
+            series: Series = ("", "")) -> str | None: ...
 
-    def windows(self, last: int | None = None, after_s: float | None = None) -> list[WindowResult]: ...
+    def windows(self, last: int | None = None, after_s: float | None = None, *, series: Series | None = None,
+                before_s: float | None = None) -> list[WindowResult]: ...
+
+    def latest_series(self, facility_digest: str) -> Series | None: ...
+
+    def count(self, series: Series, before_s: float | None = None) -> int: ...
 
     def __len__(self) -> int: ...
 
@@ -49,6 +63,32 @@ class HistoryStore(Protocol):
     def baseline_after_s(self) -> float | None: ...
 
     def set_baseline_after(self, time_s: float) -> None: ...
+
+
+def facility_digest(facility: Facility) -> str:
+    """A short digest of a facility's content (every value; not the file it came from): the history's windows of
+    a facility whose values changed (a calibration, an edit) start a new series instead of mixing."""
+    def plain(x: object) -> object:
+        if dataclasses.is_dataclass(x) and not isinstance(x, type):
+            return {f.name: plain(getattr(x, f.name)) for f in fields(x) if f.name != "source"}
+        if isinstance(x, np.ndarray):
+            return [plain(v) for v in x.tolist()]
+        if isinstance(x, list | tuple):
+            return [plain(v) for v in x]
+        if isinstance(x, float):
+            return repr(x)
+        return x
+
+    text = json.dumps(plain(facility), sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def window_step(window: WindowResult) -> float:
+    """The step between the starts of consecutive windows of this window's stream (half its length if unknown):
+    a stored window starting less than half a step from it holds the same data."""
+    step = window.step_s
+    length = window.end_s - window.start_s
+    return float(step) if step is not None and 0 < step <= length else 0.5 * length
 
 
 @dataclass(frozen=True)
@@ -69,6 +109,8 @@ class Graded:
     diagnosis: Diagnosis | None
     record: HistoryRecord
     notes: tuple[str, ...] = ()  # one-line reports for the driver's log: not stored, diagnosis recalibrated
+    cannot_grade: str | None = None  # why the window could not be graded (its statuses STALE, isolation not OK)
+    not_stored: str | None = None  # why the history did not take the window (the same data is already in it)
 
     @property
     def statuses(self) -> tuple[Status, ...]:
@@ -188,12 +230,59 @@ def with_stale_diagnosis(statuses: tuple[Status, ...], reason: str,
     return (*rest, stale, iso)
 
 
-def restore(diagnoser: Diagnoser, history: HistoryStore) -> int:
-    """Replay enough stored windows to rebuild the diagnoser's baseline and charts (only those graded after the
-    last re-baseline); returns how many."""
-    cfg = diagnoser.config
-    windows = history.windows(last=cfg.baseline.max_windows + cfg.baseline.lag_windows + cfg.max_windows,
-                              after_s=history.baseline_after_s)
+def cannot_grade(window: WindowResult, assessment: Assessment) -> str | None:
+    """Why a window cannot support a verdict on the isolation (None: it can): no mode identified (the
+    identification's own reason, e.g. too few usable samples), sensors that do not observe all six motions, or no
+    identified mode that pairs with a predicted one. A mode above the frequency limit (a bridged isolation) is a
+    finding, not a lack of data: such a window is graded."""
+    iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+    if iso.level >= Level.ERROR and not any(m.identified is not None for m in assessment.matches) and window.modes:
+        return None  # a bridge (a certain mode above the limit) is an ERROR found in the data
+    rejected = [n.removeprefix("rejected: ") for n in window.quality.notes if n.startswith("rejected: ")]
+    if not window.modes:
+        return "no mode identified" + (f" ({'; '.join(rejected)})" if rejected else "")
+    if not window.quality.observable:
+        return "the sensors in use do not observe all six rigid-body motions"
+    if not any(m.identified is not None for m in assessment.matches):
+        return f"none of the {len(window.modes)} identified modes matches a predicted mode"
+    return None
+
+
+def ungraded(assessment: Assessment, reason: str) -> Assessment:
+    """The assessment of a window that cannot be graded: the mode statuses and the isolation status STALE with the
+    reason (their values kept), the sensor statuses as assessed, and `isolation_ok` false (the interlock falls
+    when the monitor cannot vouch for the isolation)."""
+    out = []
+    for s in assessment.statuses:
+        if s.name.startswith(MODE_STATUS_PREFIX):
+            s = replace(s, level=Level.STALE, message=f"cannot grade: {reason}")
+        elif s.name == ISOLATION_STATUS_NAME:
+            s = replace(s, level=Level.STALE, message=f"cannot grade this window: {reason}",
+                        values={**s.values, "graded": "false"})
+        out.append(s)
+    return replace(assessment, statuses=tuple(out), isolation_ok=False)
+
+
+def _not_diagnosed(diagnosis: Diagnosis, reason: str) -> Diagnosis:
+    """The diagnosis after a window that cannot be graded: a sensor fault stands as found; anything else is
+    STALE (the recent windows' verdict is kept in the message, it was not refreshed)."""
+    if diagnosis.kind == "sensor":
+        return diagnosis
+    return replace(diagnosis, level=Level.STALE, isolation_ok=False,
+                   message=f"not diagnosed: {reason} (the recent windows: {diagnosis.message})")
+
+
+def replay_count(config: DiagnosisConfig) -> int:
+    """How many of the newest stored windows rebuild a diagnoser's baseline and charts."""
+    return config.baseline.max_windows + config.baseline.lag_windows + config.max_windows
+
+
+def restore(diagnoser: Diagnoser, history: HistoryStore, series: Series | None = None,
+            before_s: float | None = None) -> int:
+    """Replay enough stored windows (of `series`, starting before `before_s`, if given; only those graded after the
+    last re-baseline) to rebuild the diagnoser's baseline and charts; returns how many."""
+    windows = history.windows(last=replay_count(diagnoser.config), after_s=history.baseline_after_s, series=series,
+                              before_s=before_s)
     for w in windows:
         diagnoser.observe(w)
     return len(windows)
@@ -217,8 +306,17 @@ class MonitorService:
         ref = PredictedModes.from_model(model)
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
+        self.facility_digest = facility_digest(model.facility)
         self._localiser = localiser
         self.diagnoser: Diagnoser | None = None
+        self._series: Series | None = None  # the history series the diagnoser was resumed from
+        self._resumed_to = -math.inf  # start of the newest window replayed into it
+        self._checked = True  # the window after a restore was checked against what was replayed
+        self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
+        self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
+        self._pending: list[str] = []  # notes for the next graded window
+        self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
+        self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         self.last_end_s: float | None = None  # data time of the latest graded window's end
@@ -229,6 +327,7 @@ class MonitorService:
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
         """A fresh Diagnoser with these settings (None: no diagnosis), trusting a calibrated model to its fit
         (`model_fit.calibrated_config`); `restore()` resumes it from the history."""
+        self._diagnosed_to, self._last_diagnosis = None, None
         if config is None:
             self.diagnoser = None
             return
@@ -237,17 +336,59 @@ class MonitorService:
         # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
         self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
 
-    def restore(self) -> int:
-        """Resume the diagnosis from the history; how many stored windows were replayed (HistoryError when the
-        history cannot be read: the diagnosis then starts afresh)."""
+    def restore(self, series: Series | None = None, before_s: float | None = None) -> int:
+        """Resume the diagnosis from the history: from the windows of `series` (default: this facility's series
+        that was added to last) starting before `before_s` (default: all); how many stored windows were replayed
+        (HistoryError when the history cannot be read: the diagnosis then starts afresh). The first window graded
+        after it resumes again from the windows before it if it is not newer than those replayed (the same
+        recording again) or belongs to another series (other settings)."""
         if self.diagnoser is None or self.history is None:
             return 0
         diagnoser = self.diagnoser
+        self.set_diagnosis(diagnoser.config)
         try:
-            return restore(diagnoser, self.history)
+            series = series or self.history.latest_series(self.facility_digest)
+            windows = [] if series is None else self.history.windows(
+                last=replay_count(diagnoser.config), after_s=self.history.baseline_after_s, series=series,
+                before_s=before_s)
+            for w in windows:
+                self.diagnoser.observe(w)
         except BaseException:
             self.set_diagnosis(diagnoser.config)  # not half-restored
             raise
+        self._series, self._checked, self.restored = series, False, len(windows)
+        self._diagnosed_to = windows[-1].start_s if windows else None
+        self._resumed_to = windows[-1].start_s if windows else -math.inf
+        others = len(self.history) - (self.history.count(series) if series is not None else 0)
+        if not windows and others:
+            self._pending.append(f"a new baseline starts: the history's {others} windows were made with other "
+                                 f"facility values or identification settings and are not mixed with these")
+        return len(windows)
+
+    def _resume_for(self, window: WindowResult) -> list[str]:
+        """Resume the diagnosis for `window` when needed: its series differs from the one resumed (first window,
+        changed settings or facility values), or it is not newer than the windows replayed. Notes for the log."""
+        if self.diagnoser is None or self.history is None:
+            return []
+        series = (self.facility_digest, window.pipeline_id)
+        step = window_step(window)
+        known = self._series == series and (self._checked or window.start_s >= self._resumed_to + 0.5 * step)
+        self._checked = True
+        if known:
+            return []
+        try:
+            n = self.restore(series, before_s=window.start_s - 0.5 * step)
+        except IsolationMonitorError as exc:
+            self._series, self._checked = series, True
+            return [f"diagnosis starts afresh: {exc}"]
+        self._checked = True
+        notes = []
+        if n:
+            notes.append(f"diagnosis resumed from the {n} stored windows before {window.start_s:.3f} s")
+        elif self.history.count(series):
+            notes.append(f"diagnosis starts afresh: the history holds no window of this facility and settings "
+                         f"before {window.start_s:.3f} s (the recording is older than those stored, or already in)")
+        return notes
 
     def rebaseline(self) -> float:
         """Accept the present state as the new normal (after a repair or an intended change): the diagnosis learns
@@ -284,31 +425,54 @@ class MonitorService:
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
         notes = self._follow_step(window.step_s)
+        notes += self._resume_for(window)
+        notes, self._pending = self._pending + notes, []
+        reason = cannot_grade(window, assessment)
         diagnosis = None
         if self.diagnoser is not None:
             if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
                 self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
-            diagnosis = self.diagnoser.update(window)
-            against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
-            diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds, against_model)
+            step = window_step(window)
+            if self._diagnosed_to is not None and window.start_s < self._diagnosed_to + 0.5 * step \
+                    and self._last_diagnosis is not None:
+                # the same data again (a re-sent window) or stamps gone back: counted once, never twice
+                diagnosis = self._last_diagnosis
+                notes.append(f"window {window.start_s:.3f} s does not follow the last diagnosed one "
+                             f"({self._diagnosed_to:.3f} s): graded, not diagnosed again")
+            else:
+                diagnosis = self.diagnoser.update(window)
+                against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
+                diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds,
+                                                against_model)
+                self._diagnosed_to, self._last_diagnosis = window.start_s, diagnosis
+            if reason is not None:
+                diagnosis = _not_diagnosed(diagnosis, reason)
             assessment = with_diagnosis(assessment, diagnosis)
+        if reason is not None:
+            assessment = ungraded(assessment, reason)
         self.effectiveness.update(window)
         statuses = self.effectiveness.apply(assessment.statuses, self.reference.hardware_id)
         assessment = replace(assessment, statuses=with_model_value(statuses, self.model.facility,
                                                                    ISOLATION_STATUS_NAME))
         record = HistoryRecord(window, diagnosis)
+        known = None
         if self.history is not None:
             try:
-                self.history.add(record.window, record.diagnosis)
+                known = self.history.add(record.window, record.diagnosis, (self.facility_digest, window.pipeline_id))
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
                 notes.append(f"window not stored in the history: {exc}")
+            else:
+                if known:
+                    self.history_known += 1
+                else:
+                    self.history_added += 1
         self.windows += 1
         self.last_end_s = window.end_s
         self.statuses = assessment.statuses
         iso = next(st for st in assessment.statuses if st.name == ISOLATION_STATUS_NAME)
         self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
                                                                              f"{iso.message}")
-        return Graded(window, assessment, diagnosis, record, tuple(notes))
+        return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
@@ -317,12 +481,8 @@ class MonitorService:
         if d is None or step_s is None or not step_s > 0 or step_s == d.config.trend.window_step_s:
             return []
         self.set_diagnosis(replace(d.config, trend=replace(d.config.trend, window_step_s=float(step_s))))
-        note = f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"
-        try:
-            n = self.restore()
-        except IsolationMonitorError as exc:
-            return [f"{note}; it starts afresh: {exc}"]
-        return [f"{note}; resumed from {n} stored windows" if self.history is not None else note]
+        self._series = None  # resumed again for this window (`_resume_for`)
+        return [f"diagnosis calibrated for the windows' step of {step_s:g} s (was {d.config.trend.window_step_s:g} s)"]
 
     def stale(self, reason: str) -> tuple[Status, ...]:
         """Every status at STALE with `reason` (no window for too long), keeping the last values; the effectiveness
