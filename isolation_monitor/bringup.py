@@ -178,9 +178,9 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
 
 def normalise_namespace(ns: str) -> str:
     """A namespace as ROS wants it: absolute, no trailing slash ('/' for the root); ConfigError when invalid."""
-    from .topics import name_problem
+    from .core.limits import topic_problem
 
     ns = "/" + ns.strip("/")
-    if ns != "/" and (problem := name_problem(ns)):
-        raise ConfigError(f"namespace {ns!r} is not valid: {problem}")
+    if ns != "/" and (problem := topic_problem(ns)):
+        raise ConfigError(f"namespace {ns!r} is not valid: it {problem}")
     return ns

@@ -5,7 +5,6 @@ facilities share one ROS graph; in the root namespace they are the absolute name
 `/diagnostics` and `/clock` stay absolute, as ROS has them. Bags store absolute names (`absolute`).
 """
 
-import re
 
 PREDICTED_TOPIC = "isolation_monitor/predicted_modes"
 IDENTIFIED_TOPIC = "isolation_monitor/identified_modes"
@@ -26,17 +25,3 @@ def absolute(name: str, namespace: str = "/") -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
 
-_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-
-
-def name_problem(name: str) -> str | None:
-    """Why `name` is not a usable ROS topic name (absolute `/a/b` or relative `a/b`: tokens of letters, digits and
-    underscores not starting with a digit), or None. Pure: facility files are checked with it before any ROS."""
-    body = name[1:] if name.startswith("/") else name
-    if not body:
-        return "it is empty"
-    bad = [t for t in body.split("/") if not _TOKEN.fullmatch(t)]
-    if bad:
-        return (f"{bad[0]!r} is not a valid part (letters, digits, '_', not starting with a digit, "
-                f"no '//' or trailing '/')")
-    return None

@@ -16,7 +16,6 @@ transitions through the node's lifecycle services. Nodes with a facility file al
 from __future__ import annotations
 
 import math
-import signal
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import CallbackGroup
 from rclpy.context import Context
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidTopicNameException, ParameterException, ParameterUninitializedException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
@@ -41,10 +40,11 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 from rclpy.signals import SignalHandlerOptions
-from rclpy.validate_topic_name import validate_topic_name
 from std_srvs.srv import Trigger
 
+from .. import interrupts
 from ..core.errors import ConfigError, IsolationMonitorError
+from ..core.limits import Limit, topic_problem
 
 # Model outputs and identified modes: a late joiner gets the last value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -151,17 +151,18 @@ def nonnegative(values: Mapping[str, Any], *names: str) -> None:
                 f"{n} must be a finite number >= 0, got {v!r}")
 
 
+def within(values: Mapping[str, Any], limit: Limit, *names: str) -> None:
+    """Each named value lies in `limit`'s sane range (core/limits.py)."""
+    for n in names:
+        limit.check(values[n], n)
+
+
 def topic_names(values: Mapping[str, Any], *names: str) -> None:
-    """Each value is a valid ROS topic name: absolute (/a/b) or relative to the node's namespace (a/b)."""
+    """Each named value is a ROS topic name, absolute or relative (the facility loader's rule, core/limits.py)."""
     for n in names:
         v = values[n]
-        ok = isinstance(v, str)
-        if ok:
-            try:
-                validate_topic_name(v)
-            except InvalidTopicNameException:
-                ok = False
-        require(ok, f"{n} must be a ROS topic name such as a/b (relative) or /a/b, got {v!r}")
+        why = topic_problem(v)
+        require(why is None, f"{n} {why}, got {v!r}")
 
 
 def status_prefix(node: Node) -> str:
@@ -363,22 +364,27 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
     return context
 
 
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
-
-
 def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Console-script body: init an explicit Context, build the node (and start it: configure, activate unless
     `autostart` is false), spin until Ctrl-C, end with the shutdown transition, shut down cleanly.
 
     A ConfigError while building (bad parameters, a facility file with a mistake) is one line and exit status 2.
+    SIGINT, SIGTERM and SIGHUP stop the node at any point, start-up included, with exit status 0 and no traceback.
     """
     argv = list(sys.argv if args is None else args)
-    # Ctrl-C and SIGTERM become KeyboardInterrupt in this (the spinning) thread, even when the parent started us
-    # with SIGINT ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _interrupt)
     name = argv[0].rsplit("/", 1)[-1] if argv else "node"
+    # Signals become KeyboardInterrupt in this (the spinning) thread, even when the parent started us with SIGINT
+    # ignored (background jobs of a non-interactive shell); rclpy's own handlers are not needed.
+    previous = interrupts.install()
+    try:
+        return _run_node(factory, argv, name)
+    except KeyboardInterrupt:  # during start-up or tear-down: stopping is what was asked for
+        return 0
+    finally:
+        interrupts.restore(previous)
+
+
+def _run_node(factory: Callable[..., Node], argv: list[str], name: str) -> int:
     try:
         context = init_context(argv)
     except ConfigError as exc:
@@ -405,6 +411,8 @@ def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) ->
             executor.shutdown()
         return 0
     finally:
-        if node is not None:
-            node.destroy_node()
-        context.try_shutdown()
+        try:
+            if node is not None:
+                node.destroy_node()
+        finally:
+            context.try_shutdown()

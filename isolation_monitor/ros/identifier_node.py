@@ -33,6 +33,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
+from ..core import limits
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.oma.align import SensorChunk
 from ..core.oma.pipeline import PipelineConfig
@@ -66,6 +67,7 @@ from .common import (
     status_prefix,
     take_all,
     topic_names,
+    within,
 )
 from .convert import diagnostic_array, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
@@ -152,8 +154,13 @@ class ModalIdentifierNode(ShellNode):
                 f"({values['reader_buffer_s'] / 4:g} s): the readers would overflow between two pumps")
         topic_names(values, "shaker_running_topic", "shaker_phase_topic", "identified_topic", "window_topic",
                     "sim_truth_topic", "diagnostics_topic")
-        facility_from_param(values["facility_file"])
+        within(values, limits.PERIOD_S, "pump_period_s", "silence_timeout_s")
+        within(values, limits.QOS_DEPTH, "qos_depth")
+        facility = facility_from_param(values["facility_file"])
         pipeline_config(values)
+        # before anything is allocated: the window, the aligner's delay budget and the backlog these values imply
+        limits.check_stream(values["rate_hz"], 3 * len(facility.all_sensors), window_s=values["window_s"],
+                            max_delay_s=values["max_delay_s"], backlog_s=values["max_backlog_s"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.pump_period_s = float(values["pump_period_s"])
@@ -177,11 +184,13 @@ class ModalIdentifierNode(ShellNode):
         self._last_wall = np.full(n, np.nan)
         # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
         self._span = np.full((n, 3), np.nan)
+        self._reported: dict[tuple[str, str], int] = {}  # samples dropped per (sensor, reason) at the last status
         self.pump_period_s = float(values["pump_period_s"])
         self.silence_timeout_s = float(values["silence_timeout_s"])
         self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
                                    max_delay_s=float(values["max_delay_s"]), shaker_policy=values["shaker_policy"],
-                                   max_backlog_s=float(values["max_backlog_s"]), on_skipped=self._skipped)
+                                   max_backlog_s=float(values["max_backlog_s"]), on_skipped=self._skipped,
+                                   restart=True)
 
     def activate(self, values: Mapping[str, Any]) -> None:
         self._ident_pub = self.create_publisher(Float64MultiArray, values["identified_topic"], LATCHED_QOS)
@@ -298,10 +307,17 @@ class ModalIdentifierNode(ShellNode):
         newest = np.nanmax(self._last_wall[:n_block]) if np.isfinite(self._last_wall[:n_block]).any() else None
         values = {"windows": str(counts.windows), "dropped samples": str(counts.dropped_rows),
                   "late samples": str(counts.late_samples), "gaps (pipeline restarts)": str(counts.gaps),
-                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}",
+                  "backlog (s)": f"{counts.pending_rows / self.fs:.1f}", "clock steps back": str(counts.clock_steps),
+                  "stamp jumps forward": str(counts.jumps), "worker restarts": str(counts.worker_restarts),
                   # seconds since a block sensor last delivered: the monitor's interlock watches it
                   "data age (s)": "" if newest is None else f"{now - newest:.2f}",
                   "simulated": str(self.simulated).lower()}
+        by_reason = counts.dropped_by_reason()
+        values.update({f"samples dropped: {reason}": str(n) for reason, n in sorted(by_reason.items())})
+        values.update({f"{sensor} samples missing (none in time)": str(n) for sensor, n in counts.missing_samples})
+        new_drops = {(sensor, reason): n - self._reported.get((sensor, reason), 0)
+                     for sensor, reason, n in counts.samples_dropped if n > self._reported.get((sensor, reason), 0)}
+        self._reported = {(sensor, reason): n for sensor, reason, n in counts.samples_dropped}
         silent, off_rate = [], []
         span, self._span = self._span, np.full_like(self._span, np.nan)
         for i, s in enumerate(self.facility.all_sensors):
@@ -323,6 +339,10 @@ class ModalIdentifierNode(ShellNode):
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
         if counts.dropped_rows:
             level, message = Level.WARN, f"{message}; {counts.dropped_rows} samples dropped (identification too slow)"
+        if new_drops:  # since the last status: the reasons with the sensors they hit
+            level = Level.WARN
+            message += "; dropped since the last status: " + ", ".join(
+                f"{sensor} {n} ({reason})" for (sensor, reason), n in sorted(new_drops.items()))
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)

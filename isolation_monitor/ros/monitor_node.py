@@ -32,6 +32,7 @@ from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ..core.errors import IsolationMonitorError
+from ..core.limits import PERIOD_S
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.assess import Thresholds
 from ..core.monitor.diagnosis import Diagnosis
@@ -53,6 +54,7 @@ from .common import (
     run_node,
     status_prefix,
     topic_names,
+    within,
 )
 from .convert import diagnostic_array, msg_to_table
 from .model_node import FACILITY_PARAM, facility_from_param
@@ -159,6 +161,9 @@ class DeviationMonitorNode(ShellNode):
     def validate(self, values: Mapping[str, Any]) -> None:
         thresholds_from(values)
         positive(values, "stale_timeout_s", "diagnostics_period_s", "interlock_period_s", "interlock_deadline_s")
+        # a timer's period counts int64 ns
+        within(values, PERIOD_S, "stale_timeout_s", "diagnostics_period_s", "interlock_period_s",
+               "interlock_deadline_s")
         require(values["interlock_deadline_s"] >= 2 * values["interlock_period_s"],
                 f"interlock_deadline_s ({values['interlock_deadline_s']:g} s) must be at least twice "
                 f"interlock_period_s ({values['interlock_period_s']:g} s): one late heartbeat would trip it")
@@ -335,6 +340,8 @@ class DeviationMonitorNode(ShellNode):
         self._last_key = key
         for note in graded.notes:
             self.get_logger().warning(note)
+        for text in filter(None, (graded.not_stored, graded.cannot_grade and f"cannot grade: {graded.cannot_grade}")):
+            self.get_logger().info(text)
         self._simulated = self._simulated or SIMULATED_TAG in window.tags
         self.windows += 1
         self.diagnosis = graded.diagnosis
