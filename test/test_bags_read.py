@@ -82,7 +82,8 @@ def test_round_trip_is_exact_and_chunks_are_bounded(tmp_path, storage):
         assert b.storage == storage
         assert b.message_count == 4 * 4000
         assert b.sample_rate() == pytest.approx(200.0, rel=1e-6)
-        assert b.duration_s == pytest.approx(20.0 + 3e-4, abs=1e-6)  # header stamps, plus one sample period
+        # header stamps (from the earliest first one to the median sensor's last one), plus one sample period
+        assert b.duration_s == pytest.approx(20.0 + 1.5e-4, abs=1e-6)
 
 
 def test_single_file_and_folder_of_segments(tmp_path):

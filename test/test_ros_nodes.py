@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -26,7 +27,11 @@ from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
 
 
-def window(model, scale=1.0, extra=(), end_s=60.0) -> str:
+_END_S = itertools.count(60.0, 60.0)  # each window follows the last: the diagnosis never counts one span twice
+
+
+def window(model, scale=1.0, extra=(), end_s=None) -> str:
+    end_s = next(_END_S) if end_s is None else end_s
     modes = tuple(IdentifiedMode(m.frequency_hz * scale, m.damping_ratio, m.shape) for m in model.damped_modes())
     chans = tuple(ChannelQuality(s, True) for s in model.facility.sensor_names)
     w = WindowResult(end_s - 60.0, end_s, modes + tuple(extra), DataQuality(channels=chans, n_samples=1200))
