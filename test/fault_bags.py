@@ -15,6 +15,7 @@ from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
@@ -31,7 +32,8 @@ def write_faulty_bag(path: Path, *, fs: float = 25.0, duration_s: float = 900.0,
     model = model or RigidBodyModel.from_facility(facility)
     encoders = [ImuEncoder(s.name.lower()) for s in facility.sensors]
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = [writer.add_connection(s.topic, "sensor_msgs/msg/Imu", typestore=TYPESTORE) for s in facility.sensors]
+        conns = [writer.add_connection(absolute(s.topic), "sensor_msgs/msg/Imu", typestore=TYPESTORE)
+                 for s in facility.sensors]
         for chunk in Simulator(model, fs, seed=seed).chunks(duration_s, 60.0):
             t = chunk.t + T0
             ns = np.round(t * 1e9 + 5e5).astype(np.int64).tolist()

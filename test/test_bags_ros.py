@@ -155,8 +155,8 @@ def test_replay_into_the_live_identifier_gives_the_modes_analyze_gives(tmp_path,
         assert suite.wait_until(lambda: node.window_count >= 2 and node.stream.counts.pending_rows == 0,
                                 timeout_s=60)
         live = list(node.windows)
+        counts = node.stream.counts  # the stream goes with the node's cleanup
     assert len(live) >= 2
-    counts = node.stream.counts
     assert counts.total_dropped == 0 and all(n == 0 for _, n in counts.missing_samples), counts
     for w_live, w_off in zip(live, offline, strict=False):
         assert w_live.start_s == pytest.approx(w_off["start_s"], abs=1e-6)

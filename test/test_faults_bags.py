@@ -20,10 +20,11 @@ from isolation_monitor.core.sim.simulate import Simulator, simulate
 from isolation_monitor.io.bagwrite import write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY = load_facility(default_facility_path())
-TOPICS = [s.topic for s in FACILITY.sensors]
+TOPICS = [absolute(s.topic) for s in FACILITY.sensors]  # as bags store them
 FS = 25.0
 DURATION_S = 400.0
 WINDOW = ["--window", "100", "--overlap", "0"]  # four windows in 400 s
@@ -208,7 +209,7 @@ def test_sensor_carrying_another_sensors_frame_id_is_reported(record, tmp_path, 
 
 def test_frame_id_other_than_the_facility_declares_is_reported(record, tmp_path, capsys):
     text = default_facility_path().read_text().replace(
-        "{name: A2, topic: /isolation_block/a2/imu,", "{name: A2, topic: /isolation_block/a2/imu, frame_id: a2_link,")
+        "{name: A2, topic: isolation_block/a2/imu,", "{name: A2, topic: isolation_block/a2/imu, frame_id: a2_link,")
     facility = tmp_path / "declared.yaml"
     facility.write_text(text)
     bag = write_bag(tmp_path / "frames", record.t, record.data)  # A2's messages say 'a2'

@@ -108,7 +108,7 @@ def test_deviation_monitor_publishes_stale_and_not_ok_for_a_window_without_modes
     h = model.sensor_map()
     good = synthetic_windows(model, [1200.0, 1500.0], np.random.default_rng(4))
     with bringup(["model", "monitor", "probe"], name_suffix="_faults_grading",
-                 parameters={"diagnosis_reference": "model"}) as suite:
+                 parameters={"diagnosis_reference": "model", "input_timeout_s": 0.0}) as suite:
         monitor, probe = suite.node("monitor"), suite.node("probe")
         node = rclpy.create_node("faults_grading_window_pub", context=suite.context)
         try:

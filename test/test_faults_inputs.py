@@ -21,7 +21,7 @@ from isolation_monitor.core.limits import topic_problem
 from isolation_monitor.io.config import default_facility_path
 
 REFERENCE = default_facility_path().read_text()
-A1 = "  - {name: A1, topic: /isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}"
+A1 = "  - {name: A1, topic: isolation_block/a1/imu, position: [4.4, 2.2, 4.0]}"
 WEB = "  - {name: block_web, mass: 140865, center: [0, 0, 1.25], box: [9.0, 2.5, 2.5]}"
 S03 = "  - {name: S03, position: [-3.0917, -1.72, 2.5], stiffness: [2.47e6, 2.47e6, 1.35e6], damping: [0, 0, 0]}"
 
@@ -100,7 +100,7 @@ def test_a_mass_that_makes_the_modes_absurd_is_caught_by_the_model_check(tmp_pat
 @pytest.mark.parametrize("topic", ["/isolation_block/ä1/imu", "/isolation_block//a1", "/isolation_block/a1/",
                                    "/isolation_block/1a/imu", "/isolation block/a1", "/" + "a" * 250])
 def test_sensor_topics_that_ros_refuses_are_refused_at_facility_load(tmp_path, capsys, topic):
-    code, err = model_cli(facility(tmp_path, A1, A1.replace("/isolation_block/a1/imu", topic)), capsys)
+    code, err = model_cli(facility(tmp_path, A1, A1.replace("isolation_block/a1/imu", topic)), capsys)
     assert code == 2 and err.count("\n") == 1 and "sensors[0].topic: topic " in err
 
 
@@ -156,7 +156,9 @@ def test_run_time_changes_out_of_range_are_refused_with_the_reason_and_the_nodes
                   (model, "payload_position_m", [0.0, 0.0, 1e300], "payload_position_m must lie in [-1000, 1000] m")]
         for node, name, value, expect in checks:
             (result,) = node.set_parameters([Parameter(name, value=value)])
-            assert not result.successful and expect in result.reason, (name, result.reason)
+            # a value outside the declared range is refused by rclpy itself, in its words; the others by us
+            assert not result.successful, name
+            assert expect in result.reason or f"Parameter {name} out of range" in result.reason, (name, result.reason)
         assert monitor.get_parameter("diagnostics_period_s").value != 1e12
         (ok,) = monitor.set_parameters([Parameter("diagnostics_period_s", value=2.0)])  # a sane change still works
         assert ok.successful

@@ -155,7 +155,8 @@ def test_identifier_node_keeps_every_window_when_its_worker_is_killed():
         if suite.wait_until(lambda: probe.statuses.get(IDENTIFIER_STATUS_NAME) is not None
                             and probe.statuses[IDENTIFIER_STATUS_NAME].values.get("worker restarts") == "1", 5.0):
             status = probe.statuses[IDENTIFIER_STATUS_NAME]
+        counts = identifier.stream.counts  # the stream goes with the node's cleanup
     assert np.allclose(np.diff([w.start_s for w in windows]), 30.0)
-    assert identifier.dropped_rows == 0 and identifier.stream.counts.worker_restarts == 1
+    assert counts.dropped_rows == 0 and counts.worker_restarts == 1
     assert status is not None and status.values["dropped samples"] == "0"
     assert any("restarted (process, restart 1)" in e and "none lost" in e for e in identifier.errors)

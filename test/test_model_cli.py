@@ -150,9 +150,9 @@ BAD_MAPPINGS = {
     "no sensors": (lambda m: _set(m, ("sensors",), []), "sensors", "at least one entry is needed"),
     "missing key": (lambda m: m.pop("bodies") and m, "top level", "missing required key 'bodies'"),
     "bad topic name": (lambda m: _set(m, ("sensors", 0, "topic"), "a1//imu"), "sensors[0].topic",
-                       "not a ROS topic name"),
+                       "must not contain '//'"),
     "non-ASCII topic": (lambda m: _set(m, ("sensors", 0, "topic"), "/isolation_block/ä1/imu"), "sensors[0].topic",
-                        "not a valid part"),
+                        "may hold only ASCII letters"),
     "file is a list": (lambda m: [m["name"], m["bodies"]], "top level", "expected a mapping"),
 }
 

@@ -31,7 +31,10 @@ def console_scripts() -> list[tuple[str, str, str]]:
 # rosdep keys of the Python packages that are not ROS packages (a ROS package's key is its name)
 ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
                "matplotlib": "python3-matplotlib", "tqdm": "python3-tqdm", "rosbags": "python3-rosbags-pip",
-               "pytest": "python3-pytest"}
+               "pytest": "python3-pytest",
+               # the zstd module bagread reads MCAP chunks with: the standard library's from Python 3.14, before
+               # that the backports.zstd that rosbags itself depends on
+               "compression": "python3-rosbags-pip", "backports": "python3-rosbags-pip"}
 LAUNCH_FILE = ROOT / "launch" / "isolation_monitor.launch.py"
 
 

@@ -246,7 +246,8 @@ class ImuBag:
         for j, s in enumerate(fac.floor_sensors):
             for c in by_topic.get(absolute(s.topic), []):
                 if c.msgtype != IMU_TYPE:
-                    raise BagError(f"{self.path}: floor topic {s.topic} has type {c.msgtype}, expected {IMU_TYPE}")
+                    raise BagError(f"{self.path}: floor topic {absolute(s.topic)} has type {c.msgtype}, "
+                                   f"expected {IMU_TYPE}")
             if absolute(s.topic) in by_topic:
                 self.connections[n + j] = by_topic[absolute(s.topic)]
         self.floor_present = tuple(n + j in self.connections for j in range(len(fac.floor_sensors)))
@@ -691,7 +692,7 @@ def _frame_notes(sensors: Sequence, i: int, seen: Counter[str]) -> list[str]:
     """The frame_id rule: a sensor that declares `frame_id` in the facility must carry it; one that does not must
     carry one frame_id throughout, and not another sensor's name or declared frame (swapped cables or topics)."""
     s = sensors[i]
-    where = f"{s.name} ({s.topic})"
+    where = f"{s.name} ({absolute(s.topic)})"
     declared = getattr(s, "frame_id", "")
     if declared:
         return [f"{where}: frame_id {f!r} in {n} message(s), the facility says {declared!r}"

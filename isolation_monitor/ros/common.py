@@ -26,8 +26,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.callback_groups import CallbackGroup
 from rclpy.context import Context
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.exceptions import InvalidParameterValueException, ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -105,7 +106,8 @@ def take_all(subscription: Any, limit: int = 100_000) -> list:
 class ParamSpec:
     """A node parameter: name, default (its type is the parameter's type; a `Parameter.Type` for a list that
     starts empty), what it means with units, and the range ROS enforces and `ros2 param describe` shows
-    (`low`/`high`, both or neither; integers for an integer parameter)."""
+    (`low`/`high`, both or neither; integers for an integer parameter). A `limit` (core/limits.py, shared with
+    the CLI and the facility loader) gives the range instead, and the wording of a refused start-up value."""
 
     name: str
     default: Any
@@ -113,6 +115,17 @@ class ParamSpec:
     read_only: bool = False
     low: float | None = None
     high: float | None = None
+    limit: Limit | None = None
+
+    def __post_init__(self) -> None:
+        if self.limit is not None:
+            object.__setattr__(self, "low", self.limit.low)
+            object.__setattr__(self, "high", self.limit.high)
+
+    def refused(self, value: Any) -> str:
+        """Why a start-up `value` was refused by the range, in the words of the rest of the suite."""
+        why = self.limit.problem(value) if self.limit is not None else None
+        return f"{self.name} {why or f'must lie in [{self.low:g}, {self.high:g}], got {value!r}'}"
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(description=self.description, read_only=self.read_only)
@@ -185,7 +198,11 @@ class ShellNode(LifecycleNode):
         self.error: str | None = None  # why the latest transition failed
         super().__init__(name, context=context, parameter_overrides=list(parameter_overrides or ()), **kwargs)
         for spec in (*self.PARAMS, AUTOSTART):
-            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            try:
+                self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            except InvalidParameterValueException:  # an override outside the range: say so as the CLI does
+                override = self._parameter_overrides.get(spec.name)  # rclpy's merged -p / overrides
+                raise ConfigError(spec.refused(override.value if override else None)) from None
         self.validate(self.param_values())  # bad start-up values: ConfigError, the node is not created
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -308,9 +325,13 @@ class ShellNode(LifecycleNode):
 
     def close(self) -> None:
         """Orderly end before the node is destroyed: the shutdown transition (outputs say so, e.g. the interlock
-        False) unless already finalized. Idempotent."""
+        False) unless already finalized. Idempotent. Stopped in the middle of a transition (a signal during
+        configure), the state machine refuses a shutdown: then what was built is released directly."""
         if self.lifecycle_state != "finalized":
-            self.trigger_shutdown()
+            try:
+                self.trigger_shutdown()
+            except rclpy_implementation.RCLError:
+                self._release()
 
     def destroy_node(self) -> None:
         self.close()
@@ -352,7 +373,6 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
 
     A parameter file ROS cannot parse becomes a ConfigError naming it instead of an RCLError traceback.
     """
-    from rclpy.impl.implementation_singleton import rclpy_implementation
 
     context = Context()
     try:

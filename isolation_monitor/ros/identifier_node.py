@@ -93,27 +93,27 @@ class ModalIdentifierNode(ShellNode):
     PARAMS = (
         replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
-                  read_only=True, low=1.0, high=5000.0),
-        ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True, low=1.0,
-                  high=86400.0),
-        ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 1)", read_only=True, low=0.0,
-                  high=0.95),
+                  read_only=True, limit=limits.RATE_HZ),
+        ParamSpec("window_s", 600.0, "identification window length, s of data", read_only=True,
+                  limit=limits.WINDOW_S),
+        ParamSpec("overlap", 0.5, "overlap of consecutive windows, fraction in [0, 0.95]", read_only=True,
+                  limit=limits.OVERLAP),
         ParamSpec("max_delay_s", 1.0, "data time to wait for a late or silent sensor before its samples count as "
-                  "missing (NaN), s", read_only=True, low=0.0, high=60.0),
+                  "missing (NaN), s", read_only=True, limit=limits.DELAY_S),
         ParamSpec("sensor_reliable", False, "subscribe to sensors RELIABLE instead of sensor-data (best effort)",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor subscriptions (0: reader_buffer_s of samples)",
-                  read_only=True, low=0, high=1_000_000),
+                  read_only=True, limit=limits.QOS_DEPTH),
         ParamSpec("reader_buffer_s", 2.0, "with qos_depth 0: seconds of samples each sensor reader holds until the "
                   "pump takes them, s", read_only=True, low=0.1, high=60.0),
         ParamSpec("worker", "process", "where identification runs: 'process' (own CPU, no GIL sharing) or "
                   "'thread'", read_only=True),
         ParamSpec("pump_period_s", 0.1, "how often received samples are taken, decoded, aligned and handed on, s "
-                  "(at most reader_buffer_s / 4 unless qos_depth is set)", low=0.01, high=3600.0),
+                  "(at most reader_buffer_s / 4 unless qos_depth is set)", limit=limits.PERIOD_S),
         ParamSpec("max_backlog_s", 120.0, "rows arriving while this much data waits for identification are dropped "
-                  "and counted (the worker cannot keep up), s", low=1.0, high=1e6),
+                  "and counted (the worker cannot keep up), s", limit=limits.BACKLOG_S),
         ParamSpec("silence_timeout_s", 2.0, "a sensor with no message for this long (wall clock) is reported "
-                  "silent in the identifier status, s", low=0.1, high=3600.0),
+                  "silent in the identifier status, s", limit=limits.PERIOD_S),
         ParamSpec("shaker_policy", "tag", "windows and the shaker: 'tag' (assess all, tagged), 'skip_running' "
                   "(ambient only) or 'only_running'"),
         ParamSpec("shaker_running_topic", SHAKER_RUNNING_TOPIC, "shaker running state (std_msgs/Bool)",

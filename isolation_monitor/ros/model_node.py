@@ -47,7 +47,8 @@ class RigidBodyModelNode(ShellNode):
     DEFAULT_NAME = "rigid_body_model"
     PARAMS = (
         FACILITY_PARAM,
-        ParamSpec("payload_mass_kg", 0.0, "added payload mass on the block, kg (0: none)", low=0.0, high=1e7),
+        ParamSpec("payload_mass_kg", 0.0, "added payload mass on the block, kg (0: none)", low=0.0,
+                  high=limits.BODY_MASS_KG.high),
         ParamSpec("payload_position_m", [0.0, 0.0, 0.0], "payload centre of gravity [x, y, z], m, facility frame"),
         ParamSpec("payload_inertia_kgm2", [0.0, 0.0, 0.0],
                   "payload principal inertia about its own CG [Ixx, Iyy, Izz], kg·m² (0: point mass)"),

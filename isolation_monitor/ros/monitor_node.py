@@ -114,9 +114,9 @@ class DeviationMonitorNode(ShellNode):
         FACILITY_PARAM,
         *_threshold_specs(),
         ParamSpec("stale_timeout_s", 900.0, "no window for this long (node clock) turns every status STALE, s",
-                  low=0.0, high=604800.0),
-        ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s", low=0.01,
-                  high=3600.0),
+                  limit=PERIOD_S),
+        ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics publication (node clock), s",
+                  limit=PERIOD_S),
         ParamSpec("interlock_period_s", 1.0, "period of the isolation_ok heartbeat (steady clock), s", low=0.05,
                   high=60.0, read_only=True),
         ParamSpec("interlock_deadline_s", 3.0, "isolation_ok QoS deadline and liveliness lease: consumers treat "

@@ -72,7 +72,7 @@ class SimulatorNode(ShellNode):
         ParamSpec("sensor_reliable", False, "publish sensors RELIABLE instead of the sensor-data (best effort) QoS",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor publishers (0: the profile's default)",
-                  read_only=True, low=0, high=1_000_000),
+                  read_only=True, limit=limits.QOS_DEPTH),
         ParamSpec("chunk_s", 0.5, "simulated seconds computed ahead per step of the core simulator, s", low=0.01,
                   high=60.0),
         ParamSpec("sim_truth_topic", SIM_TRUTH_TOPIC, "where the simulator announces itself and its truth (latched "
