@@ -22,7 +22,7 @@
 
 /**/rigid_body_model:
   ros__parameters:
-    # added payload mass on the block, kg (0: none) [0, 1e+07]
+    # added payload mass on the block, kg (0: none) [0, 1e+08]
     payload_mass_kg: 0.0
     # payload centre of gravity [x, y, z], m, facility frame
     payload_position_m: [0.0, 0.0, 0.0]
@@ -33,29 +33,29 @@
 
 /**/modal_identifier:
   ros__parameters:
-    # nominal accelerometer rate, Hz (stamps are aligned onto this grid) [1, 5000] (read-only)
+    # nominal accelerometer rate, Hz (stamps are aligned onto this grid) [0, 20000] (read-only)
     rate_hz: 200.0
-    # identification window length, s of data [1, 86400] (read-only)
+    # identification window length, s of data [0, 86400] (read-only)
     window_s: 600.0
-    # overlap of consecutive windows, fraction in [0, 1) [0, 0.95] (read-only)
+    # overlap of consecutive windows, fraction in [0, 0.95] [0, 0.95] (read-only)
     overlap: 0.5
-    # data time to wait for a late or silent sensor before its samples count as missing (NaN), s [0, 60] (read-only)
+    # data time to wait for a late or silent sensor before its samples count as missing (NaN), s [0, 600] (read-only)
     max_delay_s: 1.0
     # subscribe to sensors RELIABLE instead of sensor-data (best effort) (read-only)
     sensor_reliable: false
-    # history depth of the sensor subscriptions (0: reader_buffer_s of samples) [0, 1e+06] (read-only)
+    # history depth of the sensor subscriptions (0: reader_buffer_s of samples) [0, 100000] (read-only)
     qos_depth: 0
     # with qos_depth 0: seconds of samples each sensor reader holds until the pump takes them, s [0.1, 60] (read-only)
     reader_buffer_s: 2.0
     # where identification runs: 'process' (own CPU, no GIL sharing) or 'thread' (read-only)
     worker: "process"
     # how often received samples are taken, decoded, aligned and handed on, s (at most reader_buffer_s / 4 unless
-    # qos_depth is set) [0.01, 3600]
+    # qos_depth is set) [0, 86400]
     pump_period_s: 0.1
     # rows arriving while this much data waits for identification are dropped and counted (the worker cannot keep up),
-    # s [1, 1e+06]
+    # s [0, 86400]
     max_backlog_s: 120.0
-    # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s [0.1, 3600]
+    # a sensor with no message for this long (wall clock) is reported silent in the identifier status, s [0, 86400]
     silence_timeout_s: 2.0
     # windows and the shaker: 'tag' (assess all, tagged), 'skip_running' (ambient only) or 'only_running'
     shaker_policy: "tag"
@@ -107,9 +107,9 @@
     # predicted modes closer than this are graded on the shape subspace they span (their identified shapes may mix), %
     # (0: off) [0, 100]
     close_modes_pct: 3.0
-    # no window for this long (node clock) turns every status STALE, s [0, 604800]
+    # no window for this long (node clock) turns every status STALE, s [0, 86400]
     stale_timeout_s: 900.0
-    # period of /diagnostics publication (node clock), s [0.01, 3600]
+    # period of /diagnostics publication (node clock), s [0, 86400]
     diagnostics_period_s: 1.0
     # period of the isolation_ok heartbeat (steady clock), s [0.05, 60] (read-only)
     interlock_period_s: 1.0
@@ -161,7 +161,7 @@
     # mute: ["A3"]   (empty by default)
     # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
     sensor_reliable: false
-    # history depth of the sensor publishers (0: the profile's default) [0, 1e+06] (read-only)
+    # history depth of the sensor publishers (0: the profile's default) [0, 100000] (read-only)
     qos_depth: 0
     # simulated seconds computed ahead per step of the core simulator, s [0.01, 60]
     chunk_s: 0.5

@@ -107,6 +107,13 @@ class InterlockClient:
         with self._lock:
             self._incompatible = True
 
+    @property
+    def last_word(self) -> tuple[bool | None, str]:
+        """The last value received (None before any) and the last reason the monitor's status gave: what it
+        said before it went, whatever the verdict is now."""
+        with self._lock:
+            return self._value, self._reason
+
     def reading(self) -> InterlockReading:
         """The consumer's rule applied now."""
         with self._lock:

@@ -61,13 +61,13 @@ class Reader:
         while not self._stop.is_set():
             self.executor.spin_once(timeout_sec=0.02)
 
-    def wait(self, ns: str, verdict: str, timeout_s: float, words: str = "") -> float:
-        """Seconds until the client of `ns` reads `verdict` with `words` in the reason (AssertionError after
-        `timeout_s`)."""
+    def wait(self, ns: str, verdict: str | tuple[str, ...], timeout_s: float, words: str = "") -> float:
+        """Seconds until the client of `ns` reads `verdict` (or one of them) with `words` in the reason
+        (AssertionError after `timeout_s`)."""
         t0 = time.monotonic()
         while time.monotonic() - t0 < timeout_s:
             reading = self.clients[ns].reading()
-            if reading.verdict == verdict and words in reading.reason:
+            if reading.verdict in ((verdict,) if isinstance(verdict, str) else verdict) and words in reading.reason:
                 return time.monotonic() - t0
             time.sleep(0.01)
         raise AssertionError(f"{ns}: {self.clients[ns].reading()} after {timeout_s} s, wanted {verdict}")
@@ -111,8 +111,11 @@ def test_a_stopped_or_killed_monitor_reads_not_ok_within_the_deadline(model, pro
 
         # orderly stop: the monitor says False (acknowledged) before it goes
         procs[stopped].send_signal(signal.SIGINT)
-        took = reader.wait(stopped, NOT_OK, DEADLINE_S)
-        assert "shutting down" in reader.clients[stopped].reading().reason, reader.clients[stopped].reading()
+        # not OK at once; on a loaded machine the publisher's end (liveliness lost: STALE) may follow the False
+        # before a poll sees it, so either verdict counts, with the False and its reason as the last word
+        took = reader.wait(stopped, (NOT_OK, STALE), DEADLINE_S)
+        value, reason = reader.clients[stopped].last_word
+        assert value is False and "shutting down" in reason, (value, reason)
         out, _ = procs[stopped].communicate(timeout=20)
         assert procs[stopped].returncode == 0 and "Traceback" not in out, out
         print(f"\nSIGINT: not OK after {took:.2f} s")

@@ -149,8 +149,7 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert not res.successful and "diagnosis_reference" in res.reason
         assert monitor.set_parameters([Parameter("diagnosis_reference", value="model")])[0].successful
         bridge = parse_fault("bridge:at=S20,kx=1e7", model.facility)  # +20 % of the total x stiffness
-        pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])),
-                                       end_s=600.0)))
+        pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])))))
         assert suite.wait_until(lambda: probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR, TIMEOUT)
         diag = probe.statuses["isolation_monitor: diagnosis"]
         assert diag.values["kind"] == "bridge" and diag.values["axis"] == "x", diag.message

@@ -10,6 +10,7 @@ from rclpy.parameter import Parameter
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.errors import ConfigError
+from isolation_monitor.core.limits import RATE_HZ
 from isolation_monitor.ros.paramfile import node_classes, render
 
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "config" / "isolation_monitor.params.yaml"
@@ -94,5 +95,5 @@ def test_parameter_ranges_are_declared_for_ros2_param_describe():
         mac = ranges["mac_warn"].floating_point_range[0]
         assert (mac.from_value, mac.to_value) == (0.0, 1.0) and "MAC" in ranges["mac_warn"].description
         assert ranges["interlock_deadline_s"].read_only
-        assert ranges["rate_hz"].floating_point_range[0].to_value == 5000.0
+        assert ranges["rate_hz"].floating_point_range[0].to_value == RATE_HZ.high  # core/limits.py, as the CLI
         assert ranges["qos_depth"].integer_range[0].from_value == 0
