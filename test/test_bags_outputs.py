@@ -84,7 +84,7 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     records = known_records()
     result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
     doc = json.loads(json.dumps(document(result, MODEL)))
-    assert set(doc) == {"facility", "bag", "windows", "summary", "effectiveness"}
+    assert set(doc) == {"facility", "bag", "windows", "summary", "effectiveness", "recordings", "skipped_bags"}
     w = doc["windows"][0]
     # the keys of the first --json version are kept (window schema 2 adds some: docs/schema.md)
     assert {"start_s", "end_s", "modes", "diagnostics"} <= set(w) and w["schema_version"] == 2

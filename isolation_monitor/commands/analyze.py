@@ -10,10 +10,14 @@ The numerical modules load in `run` and `analyze` only, so the other subcommands
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
+import functools
 import json
 import os
+import socket
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -23,15 +27,20 @@ from ..core.errors import ConfigError, DataError, IsolationMonitorError
 from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
 
 if TYPE_CHECKING:
+    from ..core.model.facility import Facility
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.assess import Thresholds
-    from ..core.monitor.service import Graded, HistoryStore
+    from ..core.monitor.service import Graded, HistoryStore, MonitorService
     from ..core.oma.pipeline import PipelineConfig
     from ..core.oma.stream import WindowStream
     from ..core.results import WindowResult
-    from ..io.analysis import Analysis
+    from ..io.analysis import Analysis, RecordingResult
+    from ..io.archive import BagSpan, Done, Recording
     from ..io.bagread import ImuBag
 
+# Sensor messages an archive must hold before `--jobs`' default starts worker processes (a few seconds each, more
+# on a loaded machine); below, one process identifies the recordings one after the other.
+AUTO_PARALLEL_MESSAGES = 1_000_000
 HELP = "identify the rigid-body modes in a bag and compare them with the model (the main offline job)"
 DESCRIPTION = """Identify the block's rigid-body modes in a rosbag2 recording (MCAP or sqlite3; a bag directory, a
 single .mcap/.db3 file, or a folder of segments from 'isolation-monitor record') of the facility's accelerometer
@@ -50,7 +59,9 @@ messages in a results bag on the input's timeline, and as an HTML page with figu
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", help="rosbag2 directory, .mcap/.db3 file, or folder of recorded segments")
+    parser.add_argument("bags", nargs="+", metavar="BAG", help="rosbag2 directory, .mcap/.db3 file, folder of "
+                        "recorded segments, or folder of such recordings (searched recursively); several give an "
+                        "archive, analysed in the order of the data's own header stamps")
     parser.add_argument("--facility", help="facility YAML file (default: the bundled 350 t reference)")
     parser.add_argument("--window", type=float, metavar="S", help="analysis window length in seconds "
                         "(default: the pipeline's, 600 s)")
@@ -78,6 +89,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--false-alarm-days", type=float, default=365.0, metavar="D", help="the diagnosis' alarm "
                         "limits allow one false alarm per D days of continuous windows (default 365)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
+    parser.add_argument("--jobs", type=int, metavar="N", help="identify up to N recordings of an archive at once, "
+                        "each in its own worker process (default: the cores; 1: one after the other, here); the "
+                        "grading stays in this process, in time order, so the results do not depend on N")
+    parser.add_argument("--scheduler", metavar="ADDRESS", help="identify the recordings on the Dask cluster whose "
+                        "scheduler is at ADDRESS (tcp://host:8786; needs isolation_monitor[dask], the package on "
+                        "the workers, and the bags at the same paths there); grading stays here")
 
 
 def windows(bag: ImuBag, stream: WindowStream, *, offset_ns: int = 0,
@@ -119,61 +136,245 @@ def expected_windows(duration_s: float, config: PipelineConfig) -> int:
     return max(int((duration_s - config.window_s) // step) + 1, 0)
 
 
-def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
-            on_window: Callable[[Graded], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
-            reference: str | None = None, history: HistoryStore | None = None,
-            false_alarm_days: float = 365.0) -> Analysis:
-    """Run the analysis into `result` (appending records as windows finish); raises on bad input after keeping
-    every finished window in `result`. With a `reference` ('auto', 'model', 'baseline') each window is also
-    diagnosed (resuming from and adding to `history` if given; 'auto' picks the model when the recording plus the
-    history hold too few windows to learn a baseline); None: assessment only."""
-    from ..core.monitor.service import MonitorService, diagnosis_config
+# -- identification of one recording (in this process or in a worker) -----------------------------------------------
+def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, facts: RecordingResult, *,
+             rate_hz: float | None = None, shaker_policy: str = "tag",
+             on_progress: Callable[[int], None] | None = None) -> Iterator[WindowResult]:
+    """The windows of one recording (bags that continue each other, read as one stream), identified as they are
+    done; `facts` is filled in meanwhile (storage, rate, duration, offset, messages, stream counts). Raises on bad
+    input after yielding every window finished before. What a worker runs, and what a serial run streams."""
     from ..core.oma.stream import WindowStream
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
 
-    with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
+    with ImuBag(paths, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
         bag.check_describes(model.facility)
-        result.storage, result.duration_s = bag.storage, bag.duration_s
+        facts.storage, facts.duration_s = bag.storage, bag.duration_s
         if bag.duration_s < config.window_s:
-            raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
+            raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                             f"analysis window (use --window)")
-        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
-        log_ns, result.first_stamp_s = bag.first_message()
-        result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
-        diagnosis = None if reference is None else diagnosis_config(
-            reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
-        service = MonitorService(model, thresholds, diagnosis, history)
-        result.restored_windows = service.restore()
+        facts.sample_rate_hz = fs = rate_hz or bag.sample_rate()
+        log_ns, facts.first_stamp_s = bag.first_message()
+        facts.offset_ns = log_ns - round(facts.first_stamp_s * 1e9)
         # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
         # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
         stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
                               max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
-        bar = tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc="analyze",
-                   disable=None if progress else True, leave=False, file=sys.stderr)
 
         def count(n: int) -> None:
-            result.messages += n
-            bar.update(n)
+            facts.messages += n
+            if on_progress is not None:
+                on_progress(n)
 
         with single_threaded_blas():
             try:
-                for window in windows(bag, stream, offset_ns=result.offset_ns, on_progress=count):
-                    graded = service.grade(window)
-                    for note in graded.notes:
-                        tqdm.write(f"isolation-monitor analyze: warning: {note}", file=sys.stderr)
-                    result.keep(graded)
-                    if on_window is not None:
-                        on_window(graded)
+                yield from windows(bag, stream, offset_ns=facts.offset_ns, on_progress=count)
             finally:
-                bar.close()
-                result.stream = stream.counts
+                facts.stream = stream.counts
+
+
+@dataclass(frozen=True)
+class IdentifyTask:
+    """What a worker needs to identify one recording (picklable: sent to worker processes or a Dask cluster)."""
+
+    recording: Recording
+    facility: Facility
+    config: PipelineConfig
+    rate_hz: float | None = None
+    shaker_policy: str = "tag"
+
+
+def identify_recording(task: IdentifyTask) -> tuple[RecordingResult, list[WindowResult]]:
+    """A worker's job: every window of one recording, and its facts (with the error that ended it, if any: the
+    windows before it are kept), how long it took and the worker's peak memory."""
+    import resource
+    import time
+
+    from ..core.model.rigid_body import RigidBodyModel
+    from ..io.analysis import RecordingResult
+
+    wall, cpu = time.perf_counter(), time.process_time()
+    facts = RecordingResult.of(task.recording)
+    found: list[WindowResult] = []
+    try:
+        model = RigidBodyModel.from_facility(task.facility)
+        found.extend(identify(task.recording.paths, model, task.config, facts, rate_hz=task.rate_hz,
+                              shaker_policy=task.shaker_policy))
+    except IsolationMonitorError as exc:
+        facts.error = str(exc)
+    facts.wall_s, facts.cpu_s = time.perf_counter() - wall, time.process_time() - cpu
+    facts.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
+    facts.worker = f"{socket.gethostname()}:{os.getpid()}"
+    return facts, found
+
+
+# -- the archive: recordings in time order, identified anywhere, graded here ------------------------------------------
+def _scan(paths: Sequence[Path], facility: Facility, executor: cf.Executor | None, ahead: int,
+          on_skip: Callable[[str, str], None]) -> list[BagSpan]:
+    """Where each bag's data lie; bags that cannot be read are reported (`on_skip(bag, why)`) and left out."""
+    from ..io.archive import in_order, scan_bag
+
+    if executor is None:
+        spans = []
+        for p in paths:
+            try:
+                spans.append(scan_bag(p, facility))
+            except IsolationMonitorError as exc:
+                if len(paths) == 1:
+                    raise
+                on_skip(str(p), str(exc))
+        return spans
+    spans = []
+    for done in in_order(functools.partial(scan_bag, facility=facility), paths, executor, ahead=4 * ahead):
+        if done.error is None:
+            spans.append(done.result)
+        else:
+            on_skip(str(paths[done.index]), _why(done.error))
+    return spans
+
+
+def _why(exc: BaseException) -> str:
+    """One line for what stopped a recording: the user-facing message, or the exception's kind and text."""
+    if isinstance(exc, IsolationMonitorError):
+        return str(exc)
+    from ..io.bagread import describe_error
+
+    return f"failed in its worker: {describe_error(exc)}"
+
+
+def _remote(done: Done, task: IdentifyTask) -> tuple[RecordingResult, Iterator[WindowResult]]:
+    """A worker's outcome as the serial run has it: its facts and its windows (then the error that ended it)."""
+    from ..io.analysis import RecordingResult
+
+    if done.error is not None:
+        facts = RecordingResult.of(task.recording)
+        facts.error = _why(done.error)
+        found: list[WindowResult] = []
+    else:
+        facts, found = done.result
+
+    def replay() -> Iterator[WindowResult]:
+        yield from found
+        if facts.error is not None:
+            raise DataError(facts.error)
+
+    return facts, replay()
+
+
+def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, config: PipelineConfig,
+            result: Analysis, *, on_window: Callable[[Graded], None] | None = None,
+            on_recording: Callable[[RecordingResult], None] | None = None,
+            on_skip: Callable[[str, str], None] | None = None, progress: bool = False,
+            shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
+            reference: str | None = None, history: HistoryStore | None = None,
+            false_alarm_days: float = 365.0, jobs: int | None = 1, executor: cf.Executor | None = None
+            ) -> Analysis:
+    """Run the analysis of one recording or an archive into `result` (appending records as windows are graded).
+
+    The bags (and the bags in folders) are ordered by their header stamps and grouped into recordings
+    (`io.archive`); each recording is identified on its own: here, streamed, when `jobs` is 1 or there is one
+    recording; else on `executor` (any `concurrent.futures.Executor`, e.g. a Dask cluster's) or on `jobs` worker
+    processes (None: the cores when the archive holds `AUTO_PARALLEL_MESSAGES` or more, else 1). Either way one
+    `MonitorService` grades every window here, in time order, so the results are those of a serial run. With a
+    `reference` ('auto', 'model', 'baseline') each window is also diagnosed (resuming from and adding to `history`
+    if given; 'auto' picks the model when the archive plus the history hold too few windows to learn a baseline);
+    None: assessment only.
+
+    One recording: bad input raises (after keeping every finished window in `result`). Several: a recording that
+    cannot be read or identified is reported (`on_skip(name, why)`, one line), kept in `result.recordings` with its
+    error, and the others go on; DataError at the end when no window at all was graded."""
+    from ..core.monitor.service import MonitorService, diagnosis_config
+    from ..core.oma.worker import single_threaded_blas
+    from ..io.analysis import RecordingResult
+    from ..io.archive import default_jobs, find_bags, in_order, process_pool, recordings, stop
+
+    inputs = [bags] if isinstance(bags, (str, Path)) else list(bags)
+    paths = find_bags(inputs)
+    skip = on_skip or (lambda name, why: None)
+    pool, own, bar, finished = executor, False, None, False
+    try:
+        failures: list[tuple[str, str]] = []
+
+        def skipped(name: str, why: str) -> None:
+            failures.append((name, why))
+            skip(name, why)
+
+        spans = _scan(paths, model.facility, executor, jobs or 1, skipped)
+        recs = recordings(spans, config.window_s)
+        if not recs:
+            raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
+        result.skipped_bags, result.planned = list(failures), len(recs)
+        single = len(recs) == 1 and not failures
+        if jobs is None:  # workers take seconds to start: worth it for a large archive only
+            jobs = default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
+        if executor is None and jobs > 1 and len(recs) > 1:
+            pool, own = process_pool(min(jobs, len(recs))), True
+        expected = sum(expected_windows(r.duration_s, config) for r in recs)
+        diagnosis = None if reference is None else diagnosis_config(
+            reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
+            expected_windows=expected + (len(history) if history else 0))
+        service = MonitorService(model, thresholds, diagnosis, history)
+        result.restored_windows = service.restore()
+        bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
+                   disable=None if progress else True, leave=False, file=sys.stderr)
+        tasks = [IdentifyTask(r, model.facility, config, rate_hz, shaker_policy) for r in recs]
+        if pool is None or len(recs) == 1:
+            def serial() -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
+                for task in tasks:
+                    facts = RecordingResult.of(task.recording)
+                    yield facts, identify(task.recording.paths, model, config, facts, rate_hz=rate_hz,
+                                          shaker_policy=shaker_policy, on_progress=bar.update)
+            runs = serial()
+        else:
+            ahead = jobs + 1  # the workers' tasks and one ready to start: results wait only for earlier ones
+            runs = (_remote(done, tasks[done.index])
+                    for done in in_order(identify_recording, tasks, pool, ahead=ahead,
+                                         on_done=lambda i: bar.update(recs[i].messages)))
+        with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
+            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single):
+                if facts.error is not None:
+                    skip(facts.name, facts.error)
+        finished = True
+    finally:
+        if bar is not None:
+            bar.close()
+        if own and pool is not None:
+            stop(pool, at_once=not finished)
     if not result.records:
-        raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
+        where = inputs[0] if single else f"{len(result.recordings)} recordings"
+        raise DataError(f"{where}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]]], service: MonitorService,
+                    result: Analysis, on_window: Callable[[Graded], None] | None,
+                    on_recording: Callable[[RecordingResult], None] | None,
+                    single: bool) -> Iterator[RecordingResult]:
+    """Grade each recording's windows in turn with the one service; yields each recording when it is done."""
+    for facts, found in runs:
+        result.start_recording(facts)
+        if on_recording is not None:
+            on_recording(facts)
+        try:
+            for window in found:
+                graded = service.grade(window)
+                for note in graded.notes:
+                    tqdm.write(f"isolation-monitor analyze: warning: {note}", file=sys.stderr)
+                result.keep(graded)
+                if on_window is not None:
+                    on_window(graded)
+        except IsolationMonitorError as exc:
+            if single:
+                raise
+            facts.error = str(exc)
+        except Exception as exc:  # anything a recording's identification raised must not lose the other recordings
+            if single:
+                raise
+            facts.error = _why(exc)
+        finally:
+            result.end_recording(facts)
+        yield facts
 
 
 def _prepare_output_folders(args: argparse.Namespace) -> None:
@@ -194,7 +395,8 @@ def run(args: argparse.Namespace) -> int:
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
-    from ..io.analysis import Analysis, format_window
+    from ..io.analysis import Analysis, format_recording, format_window, named
+    from ..io.archive import dask_executor
     from ..io.config import default_facility_path, load_facility
     from ..io.history import History
     from ..io.results_bag import ResultsBag
@@ -205,31 +407,48 @@ def run(args: argparse.Namespace) -> int:
     config = PipelineConfig(**overrides)
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
     thresholds = thresholds_from(args.threshold, option="--threshold")
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     _prepare_output_folders(args)
-    result = Analysis(facility=facility.name, bag=str(args.bag))
+    result = Analysis(facility=facility.name, bag=", ".join(args.bags))
     out_bag = None
+    tables = not args.quiet and args.json != "-"
+
+    def on_recording(recording: RecordingResult) -> None:
+        if tables and result.planned > 1:  # an archive: say where each recording starts
+            tqdm.write(format_recording(recording, len(result.recordings), result.planned), file=sys.stdout)
 
     def on_window(graded: Graded) -> None:
         nonlocal out_bag
+        rec = result.current
         if args.out:
             if out_bag is None:
                 out_bag = ResultsBag(args.out, model, offset_ns=result.offset_ns)
-            out_bag.write_window(graded.window, graded.assessment)
-        if not args.quiet and args.json != "-":
-            tqdm.write(format_window(graded, result.first_stamp_s), file=sys.stdout)
+            out_bag.write_window(graded.window, graded.assessment, offset_ns=rec.offset_ns if rec else None)
+        if tables:
+            tqdm.write(format_window(graded, rec.first_stamp_s if rec else result.first_stamp_s), file=sys.stdout)
+
+    def on_skip(name: str, why: str) -> None:
+        tqdm.write(f"isolation-monitor analyze: skipped {named(name, why)}", file=sys.stderr)
 
     failure: BaseException | None = None
     history = None
+    executor, close = None, None
     try:
+        jobs = args.jobs
+        if args.scheduler:
+            executor, workers, close = dask_executor(args.scheduler)
+            jobs = args.jobs or workers
         if args.history:
             history = History(args.history, facility.name)
-        analyze(args.bag, model, config, result, on_window=on_window, progress=True,
-                shaker_policy=args.shaker_policy, rate_hz=args.rate, thresholds=thresholds,
-                reference=args.reference, history=history, false_alarm_days=args.false_alarm_days)
+        analyze(args.bags, model, config, result, on_window=on_window, on_recording=on_recording,
+                on_skip=on_skip, progress=True, shaker_policy=args.shaker_policy, rate_hz=args.rate,
+                thresholds=thresholds, reference=args.reference, history=history,
+                false_alarm_days=args.false_alarm_days, jobs=jobs, executor=executor)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:
@@ -239,6 +458,13 @@ def run(args: argparse.Namespace) -> int:
             out_bag.close()
         if history is not None:
             history.close()
+        if close is not None:
+            close()
+    if failure is None and result.failed:  # an archive with bad recordings: the others are all there
+        n, total = len(result.failed), len(result.recordings) + len(result.skipped_bags)
+        failure = DataError(f"{n} of {total} recordings could not be analysed whole (listed above); "
+                            f"the results hold the others")
+        result.error = str(failure)
     if result.records or failure is None:
         _write_outputs(args, result, model)
     if failure is not None:
@@ -248,7 +474,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_effectiveness, format_summary
+    from ..io.analysis import document, format_archive, format_effectiveness, format_summary
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -260,11 +486,14 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        if result.planned > 1 or result.skipped_bags:
+            print(format_archive(result))
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
         page = write_report(args.report, result.records, model, bag=result.bag, summary=summary, notes=notes,
-                            t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses)
+                            t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses,
+                            recordings=result.recordings)
         if args.json != "-":
             print(f"report: {page}")

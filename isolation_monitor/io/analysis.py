@@ -7,16 +7,81 @@ statistics are core/monitor/summary.py's.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from datetime import datetime, timezone
+from typing import TYPE_CHECKING, Any
 
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.effectiveness import effectiveness_summary
 from ..core.monitor.service import Graded
-from ..core.monitor.summary import GradingSummary, Record, mode_level, paired, summarise
+from ..core.monitor.summary import GradingSummary, Record, isolation_level, mode_level, paired, summarise
 from ..core.oma.stream import StreamCounts
+from ..core.results import Level
 from .schema import graded_to_dict
+
+if TYPE_CHECKING:
+    from .archive import Recording
+
+
+@dataclass
+class RecordingResult:
+    """One recording of an analysis (bags that continue each other): where its data lie, how reading and
+    identification went (filled in by whoever identified it: this process or a worker), and its graded windows
+    (`Analysis.records[first_window:first_window + windows]`)."""
+
+    name: str
+    bags: tuple[str, ...]
+    first_stamp_s: float = math.nan
+    last_stamp_s: float = math.nan
+    storage: str = ""
+    sample_rate_hz: float = math.nan
+    duration_s: float = math.nan
+    offset_ns: int = 0
+    messages: int = 0  # sensor messages read
+    stream: StreamCounts | None = None
+    error: str | None = None  # what stopped it (the windows before are kept)
+    first_window: int = 0
+    windows: int = 0
+    worker: str | None = None  # host:pid of the worker process that identified it (None: this process)
+    wall_s: float = math.nan  # identification in the worker
+    cpu_s: float = math.nan
+    peak_rss_mb: float = math.nan  # the worker's peak resident memory so far
+
+    @classmethod
+    def of(cls, recording: Recording) -> RecordingResult:
+        return cls(recording.name, tuple(str(p) for p in recording.paths), recording.first_s, recording.last_s)
+
+    def records(self, analysis: Analysis) -> list[Record]:
+        return analysis.records[self.first_window:self.first_window + self.windows]
+
+    def to_dict(self, analysis: Analysis) -> dict[str, Any]:
+        """The --json "recordings" entry: the recording, its windows' worst isolation level and how it went."""
+        records = self.records(analysis)
+        out: dict[str, Any] = {
+            "name": self.name, "bags": list(self.bags), "first_stamp_s": _num(self.first_stamp_s),
+            "last_stamp_s": _num(self.last_stamp_s), "duration_s": _num(self.duration_s), "storage": self.storage,
+            "sample_rate_hz": _num(self.sample_rate_hz), "messages_read": self.messages, "windows": self.windows,
+            "status": recording_level(records).name,
+            "isolation_ok_windows": sum(bool(a.isolation_ok) for _, a in records),
+            "complete": self.error is None, "error": self.error}
+        if self.worker is not None:
+            out["identification"] = {"worker": self.worker, "wall_s": _num(self.wall_s), "cpu_s": _num(self.cpu_s),
+                                     "peak_rss_mb": _num(self.peak_rss_mb)}
+        return out
+
+
+def recording_level(records: Sequence[Record]) -> Level:
+    """The worst isolation level of a recording's windows (STALE without any)."""
+    return max((isolation_level(a) for _, a in records), default=Level.STALE)
+
+
+def _add_counts(a: StreamCounts | None, b: StreamCounts | None) -> StreamCounts | None:
+    """Two streams' counts together (the archive's)."""
+    if a is None or b is None:
+        return a or b
+    return StreamCounts(**{f.name: getattr(a, f.name) + getattr(b, f.name) for f in fields(StreamCounts)})
 
 
 @dataclass
@@ -37,6 +102,35 @@ class Analysis:
     diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
     stream: StreamCounts | None = None  # what the stream did with the samples
+    recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded
+    skipped_bags: list[tuple[str, str]] = field(default_factory=list)  # (bag, why) of bags that could not be read
+    current: RecordingResult | None = None  # the recording being graded
+    planned: int = 0  # recordings found (in `recordings` once graded)
+
+    def start_recording(self, recording: RecordingResult) -> None:
+        """The windows kept from now on are `recording`'s."""
+        recording.first_window = len(self.records)
+        self.recordings.append(recording)
+        self.current = recording
+
+    def end_recording(self, recording: RecordingResult) -> None:
+        """`recording` is done (or stopped): the run's totals include it."""
+        recording.windows = len(self.records) - recording.first_window
+        done = self.recordings
+        self.storage = "+".join(sorted({s for r in done for s in r.storage.split("+") if s}))
+        self.duration_s = sum(r.duration_s for r in done if math.isfinite(r.duration_s)) if done else math.nan
+        self.messages = sum(r.messages for r in done)
+        first = done[0]
+        self.sample_rate_hz, self.first_stamp_s, self.offset_ns = first.sample_rate_hz, first.first_stamp_s, \
+            first.offset_ns
+        self.stream = None
+        for r in done:
+            self.stream = _add_counts(self.stream, r.stream)
+
+    @property
+    def failed(self) -> list[tuple[str, str]]:
+        """(bag or recording, why) of everything that could not be analysed whole, in time order."""
+        return [*self.skipped_bags, *((r.name, r.error) for r in self.recordings if r.error is not None)]
 
     def keep(self, graded: Graded) -> None:
         """Record a graded window without its stabilisation data (memory stays small however long the bag), except
@@ -68,6 +162,8 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
     if result.diagnoses:
         out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
                    history_windows_restored=result.restored_windows)
+    out.update(recordings=len(result.recordings), recordings_failed=sum(r.error is not None for r in result.recordings),
+               bags_skipped=len(result.skipped_bags))
     return out
 
 
@@ -82,6 +178,8 @@ def document(result: Analysis, model: RigidBodyModel) -> dict[str, Any]:
            "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
     if result.diagnoses:
         doc["diagnosis"] = result.diagnoses[-1].to_dict()
+    doc["recordings"] = [r.to_dict(result) for r in result.recordings]
+    doc["skipped_bags"] = [{"bag": b, "error": why} for b, why in result.skipped_bags]
     return doc
 
 
@@ -106,6 +204,34 @@ def format_window(graded: Graded | Record, t0: float = 0.0) -> str:
     if isinstance(graded, Graded) and graded.diagnosis is not None:
         lines.append(f"  {format_diagnosis(graded.diagnosis)}")
     return "\n".join(lines)
+
+
+def utc(t: float) -> str:
+    """A header stamp (s since 1970) as a UTC date and time."""
+    return datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC") if math.isfinite(t) else "?"
+
+
+def format_recording(r: RecordingResult, index: int, total: int) -> str:
+    """The line above a recording's windows in an archive: which, from when, how long."""
+    length = r.last_stamp_s - r.first_stamp_s
+    return f"recording {index}/{total}: {r.name}, from {utc(r.first_stamp_s)}, {length:.1f} s"
+
+
+def format_archive(result: Analysis) -> str:
+    """The archive's lines of the summary: its recordings and span, and each one not analysed whole."""
+    recs = result.recordings
+    graded = [r for r in recs if r.windows]
+    ok = sum(recording_level(r.records(result)) == Level.OK for r in graded)
+    span = f"{utc(recs[0].first_stamp_s)} to {utc(max(r.last_stamp_s for r in recs))}" if recs else "none"
+    lines = [f"archive: {len(recs)} recordings, {span}, {result.duration_s / 3600:.1f} h of data, "
+             f"{len(result.records)} windows; OK in {ok} of {len(graded)} recordings with windows"]
+    lines += [f"  not analysed whole: {named(name, why)}" for name, why in result.failed]
+    return "\n".join(lines)
+
+
+def named(name: str, why: str) -> str:
+    """'bag: why', once: bag errors start with the bag already."""
+    return why if why.startswith(name) else f"{name}: {why}"
 
 
 def format_diagnosis(d: Diagnosis) -> str:

@@ -15,6 +15,7 @@ import gc
 import itertools
 import json
 import operator
+import os
 import sqlite3
 import struct
 from collections.abc import Iterator, Sequence
@@ -65,20 +66,25 @@ def bag_paths(path: str | Path) -> list[Path]:
 class ImuBag:
     """An open recording of a facility: checks topics and types on open, then streams decoded sensor chunks.
 
-    Use as a context manager. `chunks()` yields lists of `SensorChunk`; on damage it first yields what was read,
-    then raises `BagError`.
+    `path`: a bag or a folder of segments (`bag_paths`), or a list of bags read as one recording. Use as a context
+    manager. `chunks()` yields lists of `SensorChunk`; on damage it first yields what was read, then raises
+    `BagError`.
     """
 
-    def __init__(self, path: str | Path, facility: Facility, *, chunk_messages: int = 40_000,
-                 side_topics: Sequence[str] = ()) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path | Sequence[str | Path], facility: Facility, *,
+                 chunk_messages: int = 40_000, side_topics: Sequence[str] = ()) -> None:
+        parts = None if isinstance(path, (str, Path)) else [Path(p) for p in path]
+        if parts is not None and not parts:
+            raise BagError("no bag given")
+        # A list of bags is read as one recording (bags that continue each other); messages name their folder.
+        self.path = Path(path) if parts is None else Path(os.path.commonpath(parts)) if len(parts) > 1 else parts[0]
         self.side_topics = tuple(side_topics)
         self.side_connections: list[Connection] = []
         # (topic, bag time ns, message) of the side topics read so far; the consumer drains it after each chunk.
         self.side_messages: list[tuple[str, int, object]] = []
         self.facility = facility
         self.chunk_messages = int(chunk_messages)
-        self.paths = bag_paths(path)
+        self.paths = bag_paths(self.path) if parts is None else [q for p in parts for q in bag_paths(p)]
         self._reader: AnyReader | None = None
         self.connections: dict[int, list[Connection]] = {}  # sensor index (all_sensors) -> its connections
         self.floor_present: tuple[bool, ...] = ()  # per floor sensor: whether the bag has its topic

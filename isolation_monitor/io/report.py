@@ -10,6 +10,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,6 +24,7 @@ from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult
 from ..status_names import MODE_STATUS_PREFIX, PREFIX
+from .analysis import RecordingResult, recording_level, utc
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
@@ -121,15 +123,29 @@ def mac_figure(window: WindowResult, assessment: Assessment, model: RigidBodyMod
     return _save(fig, path)
 
 
-def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float = 0.0) -> bytes:
-    """Per predicted mode: identified frequency or damping per window with a 2-σ band, and the prediction."""
+def _time_axis(stamps: Sequence[float], t0: float, dates: bool) -> tuple[np.ndarray, list[slice]]:
+    """x values of stamps (s from `t0`, or UTC dates for an archive) and the runs to draw as lines: an archive's
+    recordings are joined only where their windows follow each other (gaps longer than 3 window steps break)."""
+    t = np.asarray(stamps, float)
+    if not dates:
+        return t - t0, [slice(0, len(t))]
+    step = np.diff(t)
+    typical = float(np.median(step)) if step.size else 0.0
+    breaks = [0, *(np.flatnonzero(step > 3 * typical) + 1).tolist(), len(t)]
+    x = (t * 1e6).astype("datetime64[us]")
+    return x, [slice(a, b) for a, b in itertools.pairwise(breaks)]
+
+
+def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float = 0.0, dates: bool = False) -> bytes:
+    """Per predicted mode: identified frequency or damping per window with a 2-σ band, and the prediction; on a
+    date axis over an archive's whole span (`dates`)."""
     plt = _pyplot()
     matches0 = records[0][1].matches
     n = len(matches0)
     cols = 3
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(12, 2.8 * rows), squeeze=False, sharex=True)
-    t = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records]) - t0
+    t, runs = _time_axis([0.5 * (w.start_s + w.end_s) for w, _ in records], t0, dates)
     for k in range(n):
         ax = axes[k // cols][k % cols]
         m0 = matches0[k]
@@ -143,8 +159,11 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
                 std[r] = s if np.isfinite(s) else 0.0
         pred = m0.predicted_hz if quantity == "frequency" else 100 * m0.predicted_damping
         ax.axhline(pred, color="#c62828", ls="--", lw=1, label="predicted")
-        ax.fill_between(t, val - 2 * std, val + 2 * std, color="#1565c0", alpha=0.2, label="±2σ")
-        ax.plot(t, val, "o-", color="#1565c0", ms=4, label="identified")
+        for j, run in enumerate(runs):
+            ax.fill_between(t[run], (val - 2 * std)[run], (val + 2 * std)[run], color="#1565c0", alpha=0.2,
+                            label="±2σ" if j == 0 else None)
+            ax.plot(t[run], val[run], "o-", color="#1565c0", ms=4 if not dates else 2.5,
+                    label="identified" if j == 0 else None)
         levels = [mode_level(a, k + 1) for _, a in records]
         bad = [r for r, lv in enumerate(levels) if lv >= Level.WARN and np.isfinite(val[r])]
         if bad:
@@ -158,27 +177,35 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, t0: float
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].set_visible(False)
     for ax in axes[-1]:
-        ax.set_xlabel("window centre, time in recording (s)")
+        ax.set_xlabel("window centre (UTC)" if dates else "window centre, time in recording (s)")
+    if dates:
+        fig.autofmt_xdate()
     fig.suptitle(f"Identified {quantity} per window (circles: WARN/ERROR)", y=1.0)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, t0: float = 0.0,
-                   labels: Sequence[str] = ()) -> bytes:
-    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed)."""
+                   labels: Sequence[str] = (), dates: bool = False) -> bytes:
+    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed); on
+    a date axis over an archive's whole span (`dates`)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
-    t = np.array([d.time_s for d in diagnoses]) - t0
+    t, runs = _time_axis([d.time_s for d in diagnoses], t0, dates)
     for k in range(len(diagnoses[0].z)):
         z = np.array([d.z[k] for d in diagnoses], float)
         name = f"mode {k + 1} ({labels[k]})" if k < len(labels) else f"mode {k + 1}"
-        line, = ax.plot(t, z, "o-", ms=3, lw=1, label=name)
+        line = None
+        for run in runs:
+            line, = ax.plot(t[run], z[run], "o-", ms=3, lw=1, label=name if line is None else None,
+                            color=None if line is None else line.get_color())
         alarm = np.array([d.alarm[k] for d in diagnoses], bool)
-        if alarm.any():
+        if alarm.any() and line is not None:
             ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
     ax.axhline(0, color="#757575", lw=0.8)
-    ax.set_xlabel("window end, time in recording (s)")
+    ax.set_xlabel("window end (UTC)" if dates else "window end, time in recording (s)")
+    if dates:
+        fig.autofmt_xdate()
     ax.set_ylabel("z (σ)")
     ax.set_title(f"Normalised frequency deviation against the {diagnoses[-1].reference} (rings: chart alarm)")
     ax.legend(fontsize=7, ncol=3, loc="best")
@@ -310,6 +337,41 @@ def _status_matrix(records: Sequence[Record], t0: float) -> list[str]:
     return rows
 
 
+def _archive_section(records: Sequence[Record], recordings: Sequence[RecordingResult]) -> list[str]:
+    """An archive's recordings: a status strip (one cell per recording, its windows' worst isolation level; grey
+    hatched: not analysed whole) and a table of them."""
+    e = html.escape
+    n_ok = sum(r.windows > 0 and _recording_level(records, r) == Level.OK for r in recordings)
+    first, last = recordings[0].first_stamp_s, max(r.last_stamp_s for r in recordings)
+    parts = [f"<h2>Archive: {len(recordings)} recordings</h2>",
+             f"<p>From {e(utc(first))} to {e(utc(last))}; {len(records)} windows; OK in {n_ok} of "
+             f"{sum(r.windows > 0 for r in recordings)} recordings with windows. One cell per recording, in time "
+             "order: the worst isolation status of its windows (hover for the recording).</p>",
+             "<table><tr>"]
+    for i, r in enumerate(recordings, 1):
+        level = _recording_level(records, r)
+        title = e(f"{i}: {r.name}, {utc(r.first_stamp_s)}, {r.windows} windows, {level.name}"
+                  + (f"; {r.error}" if r.error else ""), quote=True)
+        style = f"background:{LEVEL_COLOURS[level]}" if r.error is None else \
+            "background:repeating-linear-gradient(45deg,#bdbdbd,#bdbdbd 3px,#fff 3px,#fff 6px)"
+        parts.append(f"<td title=\"{title}\" style='{style};width:14px;height:22px;padding:0'></td>")
+    parts.append("</tr></table>")
+    parts.append("<table><tr><th>#</th><th>recording</th><th>start (UTC)</th><th>duration (s)</th><th>windows</th>"
+                 "<th>isolation OK</th><th>status</th><th>not analysed whole because</th></tr>")
+    for i, r in enumerate(recordings, 1):
+        graded = records[r.first_window:r.first_window + r.windows]
+        parts.append(f"<tr><td>{i}</td><td><code>{e(r.name)}</code></td><td>{e(utc(r.first_stamp_s))}</td>"
+                     f"<td>{_fmt(r.last_stamp_s - r.first_stamp_s, '.0f')}</td><td>{r.windows}</td>"
+                     f"<td>{sum(bool(a.isolation_ok) for _, a in graded)}</td>"
+                     f"{_level_cell(_recording_level(records, r))}<td>{e(r.error or '')}</td></tr>")
+    parts.append("</table>")
+    return parts
+
+
+def _recording_level(records: Sequence[Record], r: RecordingResult) -> Level:
+    return recording_level(records[r.first_window:r.first_window + r.windows])
+
+
 def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path: Path) -> bytes:
     """Measured floor/block ratio vs frequency (median over the shaker-on windows, and over the ambient ones), the
     predicted force transmissibility (worst direction), the model's floor/block ratio when the facility has a
@@ -348,10 +410,13 @@ def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path:
 
 def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBodyModel, *, bag: str,
                  summary: GradingSummary, notes: Sequence[str] = (), t0: float | None = None,
-                 shown: Record | None = None, diagnoses: Sequence[Diagnosis] = ()) -> Path:
+                 shown: Record | None = None, diagnoses: Sequence[Diagnosis] = (),
+                 recordings: Sequence[RecordingResult] = ()) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path. `shown` is the window of the
     single-window figures with its stabilisation data (default: the record pairing most modes); `diagnoses` the
-    windows' diagnoses (a diagnosis section and z-trend figure when given)."""
+    windows' diagnoses (a diagnosis section and z-trend figure when given); `recordings` an archive's (more than
+    one: an archive section, and the trends on a date axis over the whole span)."""
+    dates = len(recordings) > 1
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     figures: list[tuple[str, str, bytes]] = []
@@ -365,9 +430,10 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
             ("singular_values.png", f"Singular-value spectrum, {which}",
              singular_value_figure(w, out / "singular_values.png")),
             ("mac.png", f"MAC matrix, predicted vs identified, {which}", mac_figure(w, a, model, out / "mac.png")),
-            ("frequency_trend.png", "Frequency trend", trend_figure(records, "frequency",
-                                                                    out / "frequency_trend.png", t0)),
-            ("damping_trend.png", "Damping trend", trend_figure(records, "damping", out / "damping_trend.png", t0)),
+            ("frequency_trend.png", "Frequency trend" + (" over the archive" if dates else ""),
+             trend_figure(records, "frequency", out / "frequency_trend.png", t0, dates)),
+            ("damping_trend.png", "Damping trend" + (" over the archive" if dates else ""),
+             trend_figure(records, "damping", out / "damping_trend.png", t0, dates)),
             ("mode_shapes.png", f"Mode shapes, {which}", mode_shape_figure(a, model, out / "mode_shapes.png")),
         ]
     if records and model.facility.floor_sensors:
@@ -376,7 +442,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     if diagnoses:
         figures.append(("z_trend.png", "Diagnosis: normalised frequency deviation per window",
                         z_trend_figure(diagnoses, out / "z_trend.png", t0,
-                                       [m.label for m in model.damped_modes()])))
+                                       [m.label for m in model.damped_modes()], dates)))
     fac = model.facility
     e = html.escape
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>isolation_monitor: {e(fac.name)}</title>",
@@ -388,6 +454,8 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              f"Overall: <b>{e(summary.status.name)}</b>; isolation OK in "
              f"{summary.isolation_ok_windows} of {len(records)} windows.</p>"]
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
+    if dates:
+        parts += _archive_section(records, recordings)
     if diagnoses:
         parts += _diagnosis_section(diagnoses)
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "

@@ -78,12 +78,14 @@ class ResultsBag:
             level=int(s.level), name=s.name, message=s.message, hardware_id=s.hardware_id,
             values=[T["diagnostic_msgs/msg/KeyValue"](key=k, value=v) for k, v in s.values.items()])
 
-    def write_window(self, window: WindowResult, assessment: Assessment) -> None:
-        """Identified modes, the window document, diagnostics and isolation_ok at the window's end."""
+    def write_window(self, window: WindowResult, assessment: Assessment, offset_ns: int | None = None) -> None:
+        """Identified modes, the window document, diagnostics and isolation_ok at the window's end (`offset_ns`:
+        of the window's own recording, in an archive; default the bag's)."""
         T = self._types
-        log_ns = round(window.end_s * 1e9) + self.offset_ns
+        offset = self.offset_ns if offset_ns is None else int(offset_ns)
+        log_ns = round(window.end_s * 1e9) + offset
         if not self._predicted_written:
-            start_ns = round(window.start_s * 1e9) + self.offset_ns
+            start_ns = round(window.start_s * 1e9) + offset
             pred = predicted_table(self.model.damped_modes(), self._sensor_map, self._names)
             self._put(PREDICTED_TOPIC, start_ns, self._array(pred))
             self._predicted_written = True
