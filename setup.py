@@ -19,6 +19,8 @@ setup(
         (f"share/{PACKAGE}/bags/shaker_run", glob("bags/shaker_run/*")),
     ],
     install_requires=["setuptools"],
+    # `analyze --scheduler` identifies an archive's recordings on a Dask cluster (an existing distributed engine).
+    extras_require={"dask": ["distributed>=2024.1"]},
     zip_safe=True,
     maintainer="isolation_monitor developers",
     maintainer_email="isolation-monitor@example.org",

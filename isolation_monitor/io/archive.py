@@ -157,11 +157,19 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+# What every worker imports: loaded once in the fork server, so a worker starts in milliseconds, not seconds.
+WORKER_MODULES = ("isolation_monitor.commands.analyze", "isolation_monitor.io.bagread", "isolation_monitor.io.archive",
+                  "isolation_monitor.core.oma.stream", "isolation_monitor.core.oma.worker")
+
+
 def process_pool(jobs: int) -> cf.ProcessPoolExecutor:
-    """`jobs` spawned worker processes (never forked: the client may run threads)."""
+    """`jobs` worker processes, forked from a fresh fork server that has loaded `WORKER_MODULES` (never forked from
+    this process, which may run threads; spawning each would import numpy, scipy and rosbags again each time)."""
     if jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {jobs}")
-    return cf.ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_MODULES))
+    return cf.ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_init)
 
 
 def dask_executor(address: str) -> tuple[cf.Executor, int, Callable[[], None]]:
