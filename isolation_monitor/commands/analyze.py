@@ -372,6 +372,9 @@ def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]
             if single:
                 raise
             facts.error = _why(exc)
+        except BaseException:  # Ctrl-C: this recording stops here
+            facts.error = "interrupted"
+            raise
         finally:
             result.end_recording(facts)
         yield facts

@@ -163,7 +163,7 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
                    history_windows_restored=result.restored_windows)
     out.update(recordings=len(result.recordings), recordings_failed=sum(r.error is not None for r in result.recordings),
-               bags_skipped=len(result.skipped_bags))
+               recordings_found=result.planned, bags_skipped=len(result.skipped_bags))
     return out
 
 
