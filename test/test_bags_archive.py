@@ -127,7 +127,8 @@ def test_identification_on_a_dask_local_cluster_grades_as_the_serial_run(archive
     _, alone, _ = serial
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                   silence_logs=40) as cluster:
-        code, doc, _, _ = run(archive["inputs"], tmp_path / "d.json", capsys, "--scheduler", cluster.scheduler_address)
+        code, doc, _, _ = run(archive["inputs"], tmp_path / "d.json", capsys, "--scheduler", cluster.scheduler_address,
+                              "--history", str(tmp_path / "h.sqlite"))
     assert code == 2
     assert len({r["identification"]["worker"] for r in doc["recordings"]}) >= 1
     assert without_workers(doc) == without_workers(alone)

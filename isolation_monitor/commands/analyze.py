@@ -212,7 +212,7 @@ def identify_recording(task: IdentifyTask) -> tuple[RecordingResult, list[Window
 def _scan(paths: Sequence[Path], facility: Facility, executor: cf.Executor | None, ahead: int,
           on_skip: Callable[[str, str], None]) -> list[BagSpan]:
     """Where each bag's data lie; bags that cannot be read are reported (`on_skip(bag, why)`) and left out."""
-    from ..io.archive import in_order, scan_bag
+    from ..io.archive import in_order, scan_bag, scan_or_why
 
     if executor is None:
         spans = []
@@ -225,11 +225,11 @@ def _scan(paths: Sequence[Path], facility: Facility, executor: cf.Executor | Non
                 on_skip(str(p), str(exc))
         return spans
     spans = []
-    for done in in_order(functools.partial(scan_bag, facility=facility), paths, executor, ahead=4 * ahead):
-        if done.error is None:
+    for done in in_order(functools.partial(scan_or_why, facility=facility), paths, executor, ahead=4 * ahead):
+        if done.error is None and not isinstance(done.result, str):
             spans.append(done.result)
         else:
-            on_skip(str(paths[done.index]), _why(done.error))
+            on_skip(str(paths[done.index]), done.result if done.error is None else _why(done.error))
     return spans
 
 

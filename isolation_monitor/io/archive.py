@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from ..core.errors import ConfigError
+from ..core.errors import ConfigError, IsolationMonitorError
 from ..core.model.facility import Facility
 from .bagread import BAG_SUFFIXES, BagError, ImuBag
 
@@ -93,6 +93,15 @@ def scan_bag(path: Path, facility: Facility) -> BagSpan:
         offset_ns = log_ns - round(first * 1e9)
         last = max(first, (bag.end_ns - offset_ns) * 1e-9)  # the end's receive time on the stamps' clock
         return BagSpan(path, first, last, bag.message_count, bag.sample_rate())
+
+
+def scan_or_why(path: Path, facility: Facility) -> BagSpan | str:
+    """`scan_bag`, with a bag that cannot be read as the one line why (a worker's task: a user's bad bag is a
+    result, not a failure in the engine's logs)."""
+    try:
+        return scan_bag(path, facility)
+    except IsolationMonitorError as exc:
+        return str(exc)
 
 
 @dataclass(frozen=True)
