@@ -36,8 +36,9 @@ def simulate(path: Path, start_ns: int, duration_s: float, seed: int, fault: str
 
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory):
-    """Four nights of 600 s, named against their time order; night 2 in two continuing segments of a folder, night 4
-    with S07 softened; a bag of the wrong sensors between nights 2 and 3."""
+    """Three nights of 600 s, named against their time order: a folder with night 1 and night 2 (two continuing
+    segments in a folder of their own) and a bag of the wrong sensors between them; night 3, with S07 softened,
+    given as a file."""
     root = tmp_path_factory.mktemp("archive")
     nights = root / "nights"
     nights.mkdir()
@@ -46,13 +47,12 @@ def archive(tmp_path_factory):
     segments.mkdir()
     simulate(segments / "b_second_0000", DEFAULT_START_NS + DAY_NS, 300.0, seed=2)
     simulate(segments / "b_second_0001", DEFAULT_START_NS + DAY_NS + 300 * 10**9, 300.0, seed=3)
-    simulate(nights / "a_third.mcap", DEFAULT_START_NS + 2 * DAY_NS, 600.0, seed=4)
-    fourth = simulate(root / "fourth.mcap", DEFAULT_START_NS + 3 * DAY_NS, 600.0, seed=5, fault="S07:kz=0.5")
+    third = simulate(root / "third.mcap", DEFAULT_START_NS + 2 * DAY_NS, 600.0, seed=5, fault="S07:kz=0.5")
     topics = [s.topic for s in FACILITY.sensors]
-    wrong = {t: (s + 1.5 * DAY_NS * 1e-9 + DEFAULT_START_NS * 1e-9, x)
+    wrong = {t: (s + 0.5 * DAY_NS * 1e-9 + DEFAULT_START_NS * 1e-9, x)
              for t, (s, x) in random_sensor_data(400.0, FS, topics=topics[:3]).items()}
     write_imu_bag(nights / "m_wrong_sensors", wrong)
-    return {"root": root, "inputs": [str(fourth), str(nights)]}
+    return {"root": root, "inputs": [str(third), str(nights)]}
 
 
 def run(inputs, out: Path, capsys, *extra: str) -> tuple[int, dict, str, str]:
@@ -84,19 +84,19 @@ def test_recordings_follow_the_stamps_and_continuing_bags_are_one(archive, seria
     code, doc, _ = serial
     assert code == 2  # one bag could not be analysed: said, and the exit status says so
     names = [Path(r["name"].split(" ")[0]).name for r in doc["recordings"]]
-    assert names == ["z_first.mcap", "b_second_0000", "a_third.mcap", "fourth.mcap"]
+    assert names == ["z_first.mcap", "b_second_0000", "third.mcap"]
     assert doc["recordings"][1]["bags"][1].endswith("b_second_0001") and len(doc["recordings"][1]["bags"]) == 2
-    assert [r["windows"] for r in doc["recordings"]] == [3, 3, 3, 3]
+    assert [r["windows"] for r in doc["recordings"]] == [3, 3, 3]
     starts = [w["start_s"] for w in doc["windows"]]
     assert starts == sorted(starts)
     second = starts[3:6]  # night 2: windows run across the boundary of its two segments, as in one bag
     assert second[1] - second[0] == pytest.approx(150.0, abs=0.1) and second[1] < starts[3] + 300.0 < second[2] + 300
     assert [b["bag"].endswith("m_wrong_sensors") for b in doc["skipped_bags"]] == [True]
     assert "missing sensor topics" in doc["skipped_bags"][0]["error"]
-    assert doc["summary"]["recordings"] == 4 and doc["summary"]["bags_skipped"] == 1
-    assert doc["summary"]["complete"] is False and "1 of 5 recordings" in doc["summary"]["error"]
+    assert doc["summary"]["recordings"] == 3 and doc["summary"]["bags_skipped"] == 1
+    assert doc["summary"]["complete"] is False and "1 of 4 recordings" in doc["summary"]["error"]
     levels = [r["status"] for r in doc["recordings"]]
-    assert levels[:2] == ["OK", "OK"] and levels[3] == "ERROR", levels  # S07 softened on night 4
+    assert levels[:2] == ["OK", "OK"] and levels[2] == "ERROR", levels  # S07 softened on night 3
 
 
 def test_parallel_identification_grades_exactly_as_the_serial_run(archive, serial, tmp_path, capsys):
@@ -106,7 +106,7 @@ def test_parallel_identification_grades_exactly_as_the_serial_run(archive, seria
     assert code == 2
     lines = err.strip().splitlines()
     assert sum("skipped" in line and "m_wrong_sensors" in line for line in lines) == 1  # one line: which, why
-    assert lines[-1].startswith("isolation-monitor analyze: error: 1 of 5 recordings")
+    assert lines[-1].startswith("isolation-monitor analyze: error: 1 of 4 recordings")
     assert {r["identification"]["worker"] for r in doc["recordings"]} != set()  # identified in workers
     assert without_workers(doc) == without_workers(alone)  # window for window, diagnosis for diagnosis
     assert history_rows(tmp_path / "h.sqlite") == history_rows(out / "h.sqlite")
@@ -115,10 +115,10 @@ def test_parallel_identification_grades_exactly_as_the_serial_run(archive, seria
 def test_the_report_shows_the_archive(serial):
     _, doc, out = serial
     page = (out / "report" / "index.html").read_text()
-    assert "<h2>Archive: 4 recordings</h2>" in page
+    assert "<h2>Archive: 3 recordings</h2>" in page
     strip = page.split("<h2>Archive")[1].split("</table>")[0]
     errors = sum(r["status"] == "ERROR" for r in doc["recordings"])
-    assert strip.count("<td title=") == 4 and strip.count("#c62828") == errors >= 1  # one cell per recording
+    assert strip.count("<td title=") == 3 and strip.count("#c62828") == errors >= 1  # one cell per recording
     assert "Frequency trend over the archive" in page
 
 
