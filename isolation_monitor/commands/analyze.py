@@ -171,6 +171,7 @@ def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfi
                 yield from windows(bag, stream, offset_ns=facts.offset_ns, on_progress=count)
             finally:
                 facts.stream = stream.counts
+                facts.notes += bag.notes()
 
 
 @dataclass(frozen=True)
@@ -395,9 +396,11 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core import limits
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
+    from ..interrupts import describe
     from ..io.analysis import Analysis, format_recording, format_window, named
     from ..io.archive import dask_executor
     from ..io.config import default_facility_path, load_facility
@@ -406,10 +409,12 @@ def run(args: argparse.Namespace) -> int:
 
     facility = load_facility(args.facility or default_facility_path())
     model = RigidBodyModel.from_facility(facility)
+    for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
+                                 limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
+        if value is not None:
+            limit.check(value, option)  # the ranges the nodes' parameters have (core/limits.py)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
     thresholds = thresholds_from(args.threshold, option="--threshold")
@@ -454,8 +459,8 @@ def run(args: argparse.Namespace) -> int:
                 false_alarm_days=args.false_alarm_days, jobs=jobs, executor=executor)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
-    except KeyboardInterrupt as exc:
-        failure, result.error = exc, "interrupted"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM from `timeout` (isolation_monitor.interrupts)
+        failure, result.error = exc, describe(exc)
     finally:
         if out_bag is not None:
             out_bag.close()
@@ -470,6 +475,8 @@ def run(args: argparse.Namespace) -> int:
         result.error = str(failure)
     if result.records or failure is None:
         _write_outputs(args, result, model)
+    for warning in result.warnings:
+        print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
     if failure is not None:
         raise failure
     return 0

@@ -48,6 +48,7 @@ class RecordingResult:
     wall_s: float = math.nan  # identification in the worker
     cpu_s: float = math.nan
     peak_rss_mb: float = math.nan  # the worker's peak resident memory so far
+    notes: list[str] = field(default_factory=list)  # what reading it found odd but lost nothing over
 
     @classmethod
     def of(cls, recording: Recording) -> RecordingResult:
@@ -102,6 +103,7 @@ class Analysis:
     diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
     stream: StreamCounts | None = None  # what the stream did with the samples
+    warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
     recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded
     skipped_bags: list[tuple[str, str]] = field(default_factory=list)  # (bag, why) of bags that could not be read
     current: RecordingResult | None = None  # the recording being graded
@@ -126,6 +128,9 @@ class Analysis:
         self.stream = None
         for r in done:
             self.stream = _add_counts(self.stream, r.stream)
+        archive = len(done) > 1 or self.planned > 1
+        self.warnings = [f"{r.name}: {n}" if archive and not n.startswith(r.bags[0]) else n
+                         for r in done for n in r.notes]
 
     @property
     def failed(self) -> list[tuple[str, str]]:
@@ -155,7 +160,7 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         "isolation_ok_windows": summary.isolation_ok_windows, "isolation_ok": summary.isolation_ok, "modes": modes,
         "sample_rate_hz": _num(result.sample_rate_hz), "duration_s": _num(result.duration_s),
         "storage": result.storage, "messages_read": result.messages, "complete": result.error is None,
-        "error": result.error}
+        "error": result.error, "warnings": result.warnings}
     if result.stream is not None:
         out.update(late_samples=result.stream.late_samples, duplicate_samples=result.stream.duplicate_samples,
                    gaps=result.stream.gaps)

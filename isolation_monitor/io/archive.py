@@ -89,9 +89,7 @@ def scan_bag(path: Path, facility: Facility) -> BagSpan:
     """Open a bag and read where its data lie (its first messages and its end); BagError if it cannot be read as a
     recording of the facility."""
     with ImuBag(path, facility) as bag:
-        log_ns, first = bag.first_message()
-        offset_ns = log_ns - round(first * 1e9)
-        last = max(first, (bag.end_ns - offset_ns) * 1e-9)  # the end's receive time on the stamps' clock
+        first, last = bag.stamp_span()
         return BagSpan(path, first, last, bag.message_count, bag.sample_rate())
 
 
@@ -162,8 +160,11 @@ def default_jobs() -> int:
 
 def _worker_init() -> None:
     """In a worker process: Ctrl-C at a terminal reaches the whole process group, but stopping is the client's to
-    decide (it cancels what is queued and ends the workers)."""
+    decide (it cancels what is queued and ends the workers); a client that died (SIGKILL) takes the worker along."""
+    from ..core.oma.worker import exit_with_parent
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
 
 
 # What every worker imports: loaded once in the fork server, so a worker starts in milliseconds, not seconds.

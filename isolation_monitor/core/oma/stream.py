@@ -32,10 +32,12 @@ class StreamCounts:
     windows: int  # windows identified (assessed or not)
     skipped: int  # windows the shaker policy did not hand on
     dropped_rows: int  # rows dropped because identification could not keep up (max_backlog_s) or its worker died
+    # twice on them (PipelineWorker.lost_rows)
     late_samples: int  # samples older than the rows already released (the aligner's delay budget was exceeded)
     duplicate_samples: int  # second samples in an occupied grid slot
     gaps: int  # gaps longer than a window: the pipeline restarted after each
     pending_rows: int  # rows handed to identification and not yet identified
+    worker_restarts: int = 0  # identification workers that died and were started again on their unfinished rows
 
 
 def split_at_gaps(chunk: Sequence[SensorChunk], newest: float, gap_s: float) -> list[list[SensorChunk]]:
@@ -60,14 +62,15 @@ class WindowStream:
     `kind` / `max_pending`: the `PipelineWorker`'s; `max_delay_s`: the aligner's delay budget (data time to wait
     for a late sensor); `max_backlog_s`: rows arriving while this much data waits for identification are dropped
     and counted (None: never drop, `submit` waits instead when `max_pending` is reached). `on_skipped` is called
-    with each window the policy does not assess. Use from one thread, except `set_running` / `set_phase` /
-    `set_policy`, which any thread may call.
+    with each window the policy does not assess. `restart` (live use): a worker that died is started again on the
+    rows it had not finished (`PipelineWorker`), so no window is lost. Use from one thread, except `set_running` /
+    `set_phase` / `set_policy`, which any thread may call.
     """
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig | None = None, *,
                  kind: str = "thread", max_pending: int = 0, max_delay_s: float = 1.0, shaker_policy: str = "tag",
                  max_backlog_s: float | None = None,
-                 on_skipped: Callable[[WindowResult], None] | None = None) -> None:
+                 on_skipped: Callable[[WindowResult], None] | None = None, restart: bool = False) -> None:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
@@ -81,7 +84,8 @@ class WindowStream:
         self._shaker = ShakerLog(shaker_policy)
         self._shaker_lock = threading.Lock()
         self._aligner = self._new_aligner()
-        self._worker = PipelineWorker(model, self.fs, self.config, kind=kind, max_pending=max_pending)
+        self._worker = PipelineWorker(model, self.fs, self.config, kind=kind, max_pending=max_pending,
+                                      restart=restart)
         self.newest_s = -math.inf  # the newest finite stamp seen
         self._late = self._duplicates = 0  # of the aligners replaced at gaps
         self._windows = self._skipped = self._dropped = self._gaps = 0
@@ -175,15 +179,10 @@ class WindowStream:
         return list(self._tagged(self._worker.ready()))
 
     def poll(self) -> tuple[list[WindowResult], list[str]]:
-        """Windows finished so far and the errors met meanwhile as one-line messages, never raising (live use). A
-        worker process that died (could not start, was killed) is replaced by a thread; its rows are counted
-        as dropped."""
+        """Windows finished so far and the errors met meanwhile as one-line messages, never raising (live use). With
+        `restart`, a worker that died (could not start, was killed) is started again on its unfinished rows, and
+        one of the messages says so."""
         windows, errors = self._worker.poll()
-        if not self._worker.alive:
-            errors.append(f"identification worker stopped (exit code {self._worker.exitcode}); "
-                          f"{self._worker.pending_rows} rows lost; continuing in a thread")
-            self._dropped += self._worker.pending_rows
-            self._worker = PipelineWorker(self.model, self.fs, self.config, kind="thread")
         return list(self._tagged(windows)), errors
 
     def finish(self) -> Iterator[WindowResult]:
@@ -201,7 +200,8 @@ class WindowStream:
 
     @property
     def counts(self) -> StreamCounts:
-        return StreamCounts(windows=self._windows, skipped=self._skipped, dropped_rows=self._dropped,
+        return StreamCounts(windows=self._windows, skipped=self._skipped,
+                            dropped_rows=self._dropped + self._worker.lost_rows,
                             late_samples=self._late + self._aligner.late,
                             duplicate_samples=self._duplicates + self._aligner.duplicates, gaps=self._gaps,
-                            pending_rows=self._worker.pending_rows)
+                            pending_rows=self._worker.pending_rows, worker_restarts=self._worker.restarts)
