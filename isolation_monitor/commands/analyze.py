@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from ..core.model.facility import Facility
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.assess import Thresholds
-    from ..core.monitor.service import Graded, HistoryStore, MonitorService
+    from ..core.monitor.service import Graded, HistoryStore, MonitorService, Series
     from ..core.oma.pipeline import PipelineConfig
     from ..core.oma.stream import WindowStream
     from ..core.results import WindowResult
@@ -136,6 +136,26 @@ def expected_windows(duration_s: float, config: PipelineConfig) -> int:
     return max(int((duration_s - config.window_s) // step) + 1, 0)
 
 
+def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, rate_hz: float | None = None,
+                shaker_policy: str = "tag") -> tuple[WindowStream, float, int, float]:
+    """Check an open bag against the facility and its length against a window, and set up the `WindowStream`
+    its samples go through; returns the stream, the sample rate, the bag-time offset of the header stamps (ns) and
+    the first stamp (s). `analyze` and `calibrate` read recordings through this."""
+    from ..core.oma.stream import WindowStream
+
+    bag.check_describes(model.facility)
+    if bag.duration_s < config.window_s:
+        raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
+                        f"analysis window (use --window)")
+    fs = rate_hz or bag.sample_rate()
+    log_ns, first_stamp_s = bag.first_message()
+    # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
+    # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
+    stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
+                          max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
+    return stream, fs, log_ns - round(first_stamp_s * 1e9), first_stamp_s
+
+
 # -- identification of one recording (in this process or in a worker) -----------------------------------------------
 def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, facts: RecordingResult, *,
              rate_hz: float | None = None, shaker_policy: str = "tag",
@@ -143,23 +163,13 @@ def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfi
     """The windows of one recording (bags that continue each other, read as one stream), identified as they are
     done; `facts` is filled in meanwhile (storage, rate, duration, offset, messages, stream counts). Raises on bad
     input after yielding every window finished before. What a worker runs, and what a serial run streams."""
-    from ..core.oma.stream import WindowStream
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
 
     with ImuBag(paths, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
-        bag.check_describes(model.facility)
         facts.storage, facts.duration_s = bag.storage, bag.duration_s
-        if bag.duration_s < config.window_s:
-            raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
-                            f"analysis window (use --window)")
-        facts.sample_rate_hz = fs = rate_hz or bag.sample_rate()
-        log_ns, facts.first_stamp_s = bag.first_message()
-        facts.offset_ns = log_ns - round(facts.first_stamp_s * 1e9)
-        # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
-        # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
-        stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
-                              max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
+        stream, facts.sample_rate_hz, facts.offset_ns, facts.first_stamp_s = open_stream(
+            bag, model, config, rate_hz=rate_hz, shaker_policy=shaker_policy)
 
         def count(n: int) -> None:
             facts.messages += n
@@ -292,7 +302,7 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
     inputs = [bags] if isinstance(bags, (str, Path)) else list(bags)
     paths = find_bags(inputs)
     skip = on_skip or (lambda name, why: None)
-    pool, own, bar, finished = executor, False, None, False
+    pool, own, bar, finished, service = executor, False, None, False, None
     try:
         failures: list[tuple[str, str]] = []
 
@@ -311,11 +321,14 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         if executor is None and jobs > 1 and len(recs) > 1:
             pool, own = process_pool(min(jobs, len(recs))), True
         expected = sum(expected_windows(r.duration_s, config) for r in recs)
+        series = recording_series(recs[0], model, config, rate_hz)
+        # windows this run can build on: the archive's, and the history's of the same series before it
+        before = history.count(series, before_s=recs[0].first_s) if history else 0
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected + (len(history) if history else 0))
+            expected_windows=expected + before)
         service = MonitorService(model, thresholds, diagnosis, history)
-        result.restored_windows = service.restore()
+        service.restore(series, before_s=recs[0].first_s)
         bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
         tasks = [IdentifyTask(r, model.facility, config, rate_hz, shaker_policy) for r in recs]
@@ -339,6 +352,9 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
     finally:
         if bar is not None:
             bar.close()
+        if service is not None:
+            result.restored_windows = service.restored
+            result.history_added, result.history_known = service.history_added, service.history_known
         if own and pool is not None:
             stop(pool, at_once=not finished)
     if not result.records:
@@ -346,6 +362,16 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         raise DataError(f"{where}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def recording_series(recording: Recording, model: RigidBodyModel, config: PipelineConfig,
+                     rate_hz: float | None = None) -> Series:
+    """The history series a recording's windows go to (facility values, identification settings and rate), known
+    from its scan, before identifying it."""
+    from ..core.monitor.service import facility_digest
+    from ..core.oma.pipeline import pipeline_id
+
+    return facility_digest(model.facility), pipeline_id(rate_hz or recording.bags[0].sample_rate_hz, config)
 
 
 def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]]], service: MonitorService,
@@ -484,7 +510,14 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_archive, format_effectiveness, format_summary
+    from ..io.analysis import (
+        document,
+        format_archive,
+        format_data,
+        format_effectiveness,
+        format_history,
+        format_summary,
+    )
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -496,8 +529,13 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        if data := format_data(result.stream, result.sample_rate_hz):
+            print(data)
         if result.planned > 1 or result.skipped_bags:
             print(format_archive(result))
+        if args.history:
+            print(format_history(result, args.history))
+        print(f"model: {model.facility.describe_model()}")
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:
