@@ -5,14 +5,17 @@ night) is analysed by `commands.analyze.analyze` serially (--jobs 1), with worke
 local Dask cluster (2 worker processes of 1 thread), alternating, --repeat times. Printed: wall time of each (median)
 and the speed-ups, whether every run graded exactly the serial run's windows (the --json document, window for
 window), the peak resident memory of each worker and of the client, and the machine's load meanwhile (the machine
-is shared: the ratios are steadier than the times). The recordings are simulated once into --cache (CPU-heavy:
-use a modest rate) and reused.
+is shared: the ratios are steadier than the times). Then resumable runs with --history: a run into a fresh
+history, the same run again (every recording already in it: skipped), and a run interrupted half-way then rerun;
+printed: their times against the first and whether the resumed history holds the uninterrupted one's rows.
+The recordings are simulated once into --cache (CPU-heavy: use a modest rate) and reused.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import contextlib
 import json
 import os
 import resource
@@ -29,6 +32,7 @@ from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.analysis import Analysis, document
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, sidecar_path, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.io.history import History
 
 DAY_NS = 86_400 * 10**9
 
@@ -100,6 +104,38 @@ def run(paths: list[Path], model: RigidBodyModel, jobs: int, executor: cf.Execut
             "workers": workers, "identify_cpu": sum(r.cpu_s for r in result.recordings if r.worker is not None)}
 
 
+def resumed(paths: list[Path], model: RigidBodyModel, jobs: int, folder: Path) -> dict:
+    """--history runs: into a fresh history, the same again, and interrupted after half the windows then rerun."""
+    def timed(history: Path, stop_after: int | None = None) -> float:
+        seen = 0
+
+        def on_window(_graded: object) -> None:
+            nonlocal seen
+            seen += 1
+            if stop_after is not None and seen >= stop_after:
+                raise KeyboardInterrupt  # what Ctrl-C does, at a known window
+
+        t0 = time.perf_counter()
+        with History(history, model.facility.name) as h, contextlib.suppress(KeyboardInterrupt):
+            analyze([str(p) for p in paths], model, PipelineConfig(), Analysis(model.facility.name, "archive"),
+                    reference="auto", history=h, jobs=jobs, on_window=on_window)
+        return time.perf_counter() - t0
+
+    def rows(history: Path) -> tuple[list, list]:
+        with History(history, model.facility.name) as h:
+            return h.documents(), h.diagnoses()
+
+    for name in ("full", "cut"):
+        (folder / f"{name}.sqlite").unlink(missing_ok=True)
+    full = timed(folder / "full.sqlite")
+    again = timed(folder / "full.sqlite")
+    windows = len(rows(folder / "full.sqlite")[0])
+    cut = timed(folder / "cut.sqlite", stop_after=windows // 2)
+    rest = timed(folder / "cut.sqlite")
+    return {"full": full, "again": again, "cut": cut, "rest": rest, "windows": windows,
+            "same": rows(folder / "cut.sqlite") == rows(folder / "full.sqlite")}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true", help="8 recordings of 20 min, 1 repeat (a few minutes)")
@@ -151,7 +187,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{n * duration / wall['jobs']:.0f}x; machine: {os.cpu_count()} cores")
     identical = all(r["doc"] == ref["doc"] for v in runs.values() for r in v)
     print("parallel == serial: identical" if identical else "parallel == serial: DIFFERENT RESULTS")
-    return 0 if identical else 1
+    r = resumed(paths, model, args.jobs, args.cache)
+    print(f"--history, --jobs {args.jobs}: first run {r['full']:.1f} s ({r['windows']} windows stored); the same run "
+          f"again {r['again']:.1f} s ({r['again'] / r['full']:.3f} of it: every recording already in the history); "
+          f"interrupted after half the windows {r['cut']:.1f} s + rerun {r['rest']:.1f} s "
+          f"({(r['cut'] + r['rest']) / r['full']:.2f} of one run); history rows "
+          f"{'== uninterrupted run' if r['same'] else 'DIFFER from the uninterrupted run'}")
+    return 0 if identical and r["same"] else 1
 
 
 if __name__ == "__main__":

@@ -1,11 +1,15 @@
 """isolation-monitor analyze over an archive: bags and folders in the order of their header stamps, recordings
 identified in worker processes (and on a real Dask LocalCluster) graded exactly as one process grades them, a bad
-recording reported and skipped, the report's archive view."""
+recording reported and skipped, the report's archive view, a rerun going on where the --history ends."""
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +136,53 @@ def test_identification_on_a_dask_local_cluster_grades_as_the_serial_run(archive
     assert code == 2
     assert len({r["identification"]["worker"] for r in doc["recordings"]}) >= 1
     assert without_workers(doc) == without_workers(alone)
+
+
+def test_a_rerun_skips_the_recordings_already_in_the_history(archive, serial, tmp_path, capsys):
+    """Run twice: the second run says once per recording that the history holds it, reads no sensor message and
+    adds nothing; the bad bag is still reported."""
+    _, _, out = serial
+    shutil.copy(out / "h.sqlite", tmp_path / "h.sqlite")
+    code, doc, _, err = run(archive["inputs"], tmp_path / "again.json", capsys, "--jobs", "2", "--history",
+                            str(tmp_path / "h.sqlite"))
+    assert code == 2 and "m_wrong_sensors" in err
+    assert err.count("already in the history (3 windows") == 3
+    assert doc["summary"]["recordings_in_history"] == 3 and len(doc["recordings_in_history"]) == 3
+    assert doc["summary"]["messages_read"] == 0 and doc["windows"] == [] and doc["recordings"] == []
+    assert history_rows(tmp_path / "h.sqlite") == history_rows(out / "h.sqlite")
+
+
+def test_an_interrupted_run_resumes_to_the_history_of_one_uninterrupted_run(archive, serial, tmp_path):
+    """SIGINT to the command half-way through night 2, then the same command again (on worker processes): the
+    rerun skips night 1, adds only the windows night 2 still lacks, and the history holds the same rows as one
+    uninterrupted run's."""
+    _, _, out = serial
+    history = tmp_path / "h.sqlite"
+    command = [sys.executable, "-m", "isolation_monitor.cli", "analyze", *archive["inputs"], *WINDOW, "--history",
+               str(history)]
+    proc = subprocess.Popen([*command, "--jobs", "1", "--json", str(tmp_path / "cut.json")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        second = False
+        for line in proc.stdout:
+            second = second or line.startswith("recording 2/3")
+            if second and line.startswith("window"):  # night 2's first window is in the history
+                proc.send_signal(signal.SIGINT)
+                break
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    cut = len(history_rows(history)[0])
+    assert 4 <= cut < 9
+    again = subprocess.run([*command, "--jobs", "2", "--json", str(tmp_path / "rest.json"), "--quiet"],
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2, again.stderr  # the bad bag, still
+    assert again.stderr.count("already in the history (") == 1 + (cut == 6)
+    doc = json.loads((tmp_path / "rest.json").read_text())
+    assert doc["summary"]["history_windows_added"] == 9 - cut
+    assert history_rows(history) == history_rows(out / "h.sqlite")
 
 
 def test_bags_are_grouped_by_their_stamps_not_their_names(tmp_path):

@@ -85,7 +85,7 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     result = Analysis(facility=MODEL.facility.name, bag="b", records=records)
     doc = json.loads(json.dumps(document(result, MODEL)))
     assert set(doc) == {"facility", "model", "bag", "windows", "summary", "effectiveness", "recordings",
-                        "skipped_bags"}
+                        "skipped_bags", "recordings_in_history"}
     assert doc["model"]["kind"] == "design"
     w = doc["windows"][0]
     # the keys of the first --json version are kept (window schema 2 adds some: docs/schema.md)

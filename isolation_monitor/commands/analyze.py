@@ -316,19 +316,31 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
         result.skipped_bags, result.planned = list(failures), len(recs)
         single = len(recs) == 1 and not failures
+        expected = sum(expected_windows(r.duration_s, config) for r in recs)
+        series = recording_series(recs[0], model, config, rate_hz)
+        # windows this run can build on: the archive's, and the history's of the same series before it (the whole
+        # archive's, also on a rerun that skips recordings already in the history: the same diagnosis settings)
+        first_s = recs[0].first_s
+        before = history.count(series, before_s=first_s) if history else 0
+        resumes: dict[int, tuple[Series, float]] = {}  # index of a recording to analyse: where to resume from
+        if history is not None and len(recs) > 1:  # a rerun of an archive goes on where the history ends
+            todo = _not_in_history(recs, history, model, config, rate_hz, result, skip)
+            kept, resumes_seen = {id(r) for r in todo}, []
+            for k, r in enumerate(recs):  # after a recording skipped, the diagnosis resumes from the history
+                if id(r) in kept:
+                    if k and id(recs[k - 1]) not in kept:
+                        resumes[len(resumes_seen)] = (recording_series(r, model, config, rate_hz), r.first_s)
+                    resumes_seen.append(r)
+            recs = todo
         if jobs is None:  # workers take seconds to start: worth it for a large archive only
             jobs = default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
         if executor is None and jobs > 1 and len(recs) > 1:
             pool, own = process_pool(min(jobs, len(recs))), True
-        expected = sum(expected_windows(r.duration_s, config) for r in recs)
-        series = recording_series(recs[0], model, config, rate_hz)
-        # windows this run can build on: the archive's, and the history's of the same series before it
-        before = history.count(series, before_s=recs[0].first_s) if history else 0
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
             expected_windows=expected + before)
         service = MonitorService(model, thresholds, diagnosis, history)
-        service.restore(series, before_s=recs[0].first_s)
+        service.restore(series, before_s=first_s)
         bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
         tasks = [IdentifyTask(r, model.facility, config, rate_hz, shaker_policy) for r in recs]
@@ -345,7 +357,7 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
                     for done in in_order(identify_recording, tasks, pool, ahead=ahead,
                                          on_done=lambda i: bar.update(recs[i].messages)))
         with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
-            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single):
+            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single, resumes):
                 if facts.error is not None:
                     skip(facts.name, facts.error)
         finished = True
@@ -357,7 +369,7 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             result.history_added, result.history_known = service.history_added, service.history_known
         if own and pool is not None:
             stop(pool, at_once=not finished)
-    if not result.records:
+    if not result.records and not (result.in_history and not result.recordings):
         where = inputs[0] if single else f"{len(result.recordings)} recordings"
         raise DataError(f"{where}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
@@ -374,12 +386,45 @@ def recording_series(recording: Recording, model: RigidBodyModel, config: Pipeli
     return facility_digest(model.facility), pipeline_id(rate_hz or recording.bags[0].sample_rate_hz, config)
 
 
+def _not_in_history(recs: list[Recording], history: HistoryStore, model: RigidBodyModel, config: PipelineConfig,
+                    rate_hz: float | None, result: Analysis, on_skip: Callable[[str, str], None]) -> list[Recording]:
+    """The recordings the history does not hold whole yet (the others reported, one line each, and kept in
+    `result.in_history`). Held whole: its stored windows of its series leave less than a window step of its span
+    uncovered, less half a sample (the tail a complete run leaves is at most a step less one sample; a run
+    interrupted before its last window leaves at least that step less one sample more). Windows overlapping by half
+    or more hide a missing window inside; a run only ever stores a prefix of a recording, so none is missing."""
+    from ..io.analysis import RecordingResult
+
+    step = config.window_s * (1.0 - config.overlap)
+    todo = []
+    for rec in recs:
+        series = recording_series(rec, model, config, rate_hz)
+        fs = rate_hz or rec.bags[0].sample_rate_hz
+        span = rec.last_s - rec.first_s
+        uncovered = (1.0 - history.coverage(series, rec.first_s, rec.last_s)) * span
+        if span > 0 and uncovered < step - 1.5 / fs:
+            facts = RecordingResult.of(rec)
+            facts.windows = history.count(series, before_s=rec.last_s) - history.count(
+                series, before_s=rec.first_s - 0.5 * step)
+            result.in_history.append(facts)
+            on_skip(rec.name, f"already in the history ({facts.windows} windows of these facility values and "
+                              f"settings)")
+        else:
+            todo.append(rec)
+    return todo
+
+
 def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]]], service: MonitorService,
                     result: Analysis, on_window: Callable[[Graded], None] | None,
                     on_recording: Callable[[RecordingResult], None] | None,
-                    single: bool) -> Iterator[RecordingResult]:
-    """Grade each recording's windows in turn with the one service; yields each recording when it is done."""
-    for facts, found in runs:
+                    single: bool, resumes: dict[int, tuple[Series, float]] | None = None
+                    ) -> Iterator[RecordingResult]:
+    """Grade each recording's windows in turn with the one service; yields each recording when it is done. Before
+    the recordings of `resumes` (their index: their series and first stamp) the diagnosis resumes from the history
+    (the recording before was skipped: already in it)."""
+    for i, (facts, found) in enumerate(runs):
+        if resumes and i in resumes:
+            service.restore(*resumes[i])
         result.start_recording(facts)
         if on_recording is not None:
             on_recording(facts)
@@ -495,11 +540,11 @@ def run(args: argparse.Namespace) -> int:
         if close is not None:
             close()
     if failure is None and result.failed:  # an archive with bad recordings: the others are all there
-        n, total = len(result.failed), len(result.recordings) + len(result.skipped_bags)
+        n, total = len(result.failed), len(result.recordings) + len(result.in_history) + len(result.skipped_bags)
         failure = DataError(f"{n} of {total} recordings could not be analysed whole (listed above); "
                             f"the results hold the others")
         result.error = str(failure)
-    if result.records or failure is None:
+    if result.records or result.in_history or failure is None:
         _write_outputs(args, result, model)
     for warning in result.warnings:
         print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
@@ -527,8 +572,9 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         json.dump(doc, sys.stdout, indent=1)
         print()
     else:
-        print(format_summary(summary, result.facility, result.bag, last))
-        print(format_effectiveness(doc["effectiveness"]))
+        if result.records:  # else a rerun with nothing new: its archive lines say so
+            print(format_summary(summary, result.facility, result.bag, last))
+            print(format_effectiveness(doc["effectiveness"]))
         if data := format_data(result.stream, result.sample_rate_hz):
             print(data)
         if result.planned > 1 or result.skipped_bags:

@@ -120,7 +120,8 @@ class Analysis:
     recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded
     skipped_bags: list[tuple[str, str]] = field(default_factory=list)  # (bag, why) of bags that could not be read
     current: RecordingResult | None = None  # the recording being graded
-    planned: int = 0  # recordings found (in `recordings` once graded)
+    planned: int = 0  # recordings found (in `recordings` once graded, or in `in_history`)
+    in_history: list[RecordingResult] = field(default_factory=list)  # skipped: --history holds them whole
 
     def start_recording(self, recording: RecordingResult) -> None:
         """The windows kept from now on are `recording`'s."""
@@ -188,7 +189,8 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
                    history_windows_restored=result.restored_windows, history_windows_added=result.history_added,
                    history_windows_already=result.history_known)
     out.update(recordings=len(result.recordings), recordings_failed=sum(r.error is not None for r in result.recordings),
-               recordings_found=result.planned, bags_skipped=len(result.skipped_bags))
+               recordings_found=result.planned, bags_skipped=len(result.skipped_bags),
+               recordings_in_history=len(result.in_history))
     return out
 
 
@@ -214,6 +216,9 @@ def document(result: Analysis, model: RigidBodyModel) -> dict[str, Any]:
         doc["diagnosis"] = result.diagnoses[-1].to_dict()
     doc["recordings"] = [r.to_dict(result) for r in result.recordings]
     doc["skipped_bags"] = [{"bag": b, "error": why} for b, why in result.skipped_bags]
+    doc["recordings_in_history"] = [{"name": r.name, "bags": list(r.bags), "first_stamp_s": _num(r.first_stamp_s),
+                                     "last_stamp_s": _num(r.last_stamp_s), "windows_stored": r.windows}
+                                    for r in result.in_history]
     return doc
 
 
@@ -258,9 +263,13 @@ def format_archive(result: Analysis) -> str:
     recs = result.recordings
     graded = [r for r in recs if r.windows]
     ok = sum(recording_level(r.records(result)) == Level.OK for r in graded)
-    span = f"{utc(recs[0].first_stamp_s)} to {utc(max(r.last_stamp_s for r in recs))}" if recs else "none"
-    lines = [f"archive: {len(recs)} recordings, {span}, {result.duration_s / 3600:.1f} h of data, "
+    seen = [*recs, *result.in_history]
+    span = f"{utc(min(r.first_stamp_s for r in seen))} to {utc(max(r.last_stamp_s for r in seen))}" if seen else "none"
+    hours = result.duration_s / 3600 if math.isfinite(result.duration_s) else 0.0
+    lines = [f"archive: {len(recs)} recordings analysed, {span}, {hours:.1f} h of data, "
              f"{len(result.records)} windows; OK in {ok} of {len(graded)} recordings with windows"]
+    if result.in_history:
+        lines.append(f"  {len(result.in_history)} recordings already in the history, not analysed again")
     lines += [f"  not analysed whole: {named(name, why)}" for name, why in result.failed]
     return "\n".join(lines)
 

@@ -314,6 +314,10 @@ class HistoryFile:
         with History(self.path, self.facility) as h:
             return h.count(series, before_s)
 
+    def coverage(self, series: Series, start_s: float, end_s: float) -> float:
+        with History(self.path, self.facility) as h:
+            return h.coverage(series, start_s, end_s)
+
     @property
     def baseline_after_s(self) -> float | None:
         with History(self.path, self.facility) as h:
