@@ -85,7 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "enough windows for the baseline")
     parser.add_argument("--history", metavar="FILE", help="SQLite file of past windows and diagnoses (created if "
                         "missing; one per facility): the diagnosis resumes its baseline and trend charts from it and "
-                        "adds this run's windows (default: none, each run starts afresh)")
+                        "adds this run's windows (default: none, each run starts afresh); over an archive, "
+                        "recordings it already holds whole are skipped, so an interrupted run goes on where it "
+                        "stopped")
     parser.add_argument("--false-alarm-days", type=float, default=365.0, metavar="D", help="the diagnosis' alarm "
                         "limits allow one false alarm per D days of continuous windows (default 365)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary, no per-window table")
@@ -325,12 +327,12 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         resumes: dict[int, tuple[Series, float]] = {}  # index of a recording to analyse: where to resume from
         if history is not None and len(recs) > 1:  # a rerun of an archive goes on where the history ends
             todo = _not_in_history(recs, history, model, config, rate_hz, result, skip)
-            kept, resumes_seen = {id(r) for r in todo}, []
+            kept, n = {id(r) for r in todo}, 0
             for k, r in enumerate(recs):  # after a recording skipped, the diagnosis resumes from the history
                 if id(r) in kept:
                     if k and id(recs[k - 1]) not in kept:
-                        resumes[len(resumes_seen)] = (recording_series(r, model, config, rate_hz), r.first_s)
-                    resumes_seen.append(r)
+                        resumes[n] = (recording_series(r, model, config, rate_hz), r.first_s)
+                    n += 1
             recs = todo
         if jobs is None:  # workers take seconds to start: worth it for a large archive only
             jobs = default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
@@ -389,10 +391,10 @@ def recording_series(recording: Recording, model: RigidBodyModel, config: Pipeli
 def _not_in_history(recs: list[Recording], history: HistoryStore, model: RigidBodyModel, config: PipelineConfig,
                     rate_hz: float | None, result: Analysis, on_skip: Callable[[str, str], None]) -> list[Recording]:
     """The recordings the history does not hold whole yet (the others reported, one line each, and kept in
-    `result.in_history`). Held whole: its stored windows of its series leave less than a window step of its span
-    uncovered, less half a sample (the tail a complete run leaves is at most a step less one sample; a run
-    interrupted before its last window leaves at least that step less one sample more). Windows overlapping by half
-    or more hide a missing window inside; a run only ever stores a prefix of a recording, so none is missing."""
+    `result.in_history`). Held whole: the stored windows of its series leave less than a window step less 1.5
+    samples of its span uncovered (a complete run leaves at most a step less 2 samples at the tail, a run cut
+    before a window at least a step less 1). Windows overlapping by half or more would hide a missing window inside;
+    a run only ever stores a prefix of a recording, so none is missing."""
     from ..io.analysis import RecordingResult
 
     step = config.window_s * (1.0 - config.overlap)
