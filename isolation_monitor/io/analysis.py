@@ -7,18 +7,93 @@ statistics are core/monitor/summary.py's.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from datetime import datetime, timezone
+from typing import TYPE_CHECKING, Any
 
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.effectiveness import effectiveness_summary
 from ..core.monitor.service import Graded
-from ..core.monitor.summary import GradingSummary, Record, mode_level, paired, summarise
+from ..core.monitor.summary import GradingSummary, Record, isolation_level, mode_level, paired, summarise
 from ..core.oma.stream import DROP_REASONS, StreamCounts
 from ..core.results import Level
 from ..status_names import ISOLATION_STATUS_NAME
 from .schema import graded_to_dict
+
+if TYPE_CHECKING:
+    from .archive import Recording
+
+
+@dataclass
+class RecordingResult:
+    """One recording of an analysis (bags that continue each other): where its data lie, how reading and
+    identification went (filled in by whoever identified it: this process or a worker), and its graded windows
+    (`Analysis.records[first_window:first_window + windows]`)."""
+
+    name: str
+    bags: tuple[str, ...]
+    first_stamp_s: float = math.nan
+    last_stamp_s: float = math.nan
+    storage: str = ""
+    sample_rate_hz: float = math.nan
+    duration_s: float = math.nan
+    offset_ns: int = 0
+    messages: int = 0  # sensor messages read
+    stream: StreamCounts | None = None
+    error: str | None = None  # what stopped it (the windows before are kept)
+    first_window: int = 0
+    windows: int = 0
+    worker: str | None = None  # host:pid of the worker process that identified it (None: this process)
+    wall_s: float = math.nan  # identification in the worker
+    cpu_s: float = math.nan
+    peak_rss_mb: float = math.nan  # the worker's peak resident memory so far
+    notes: list[str] = field(default_factory=list)  # what reading it found odd but lost nothing over
+
+    @classmethod
+    def of(cls, recording: Recording) -> RecordingResult:
+        return cls(recording.name, tuple(str(p) for p in recording.paths), recording.first_s, recording.last_s)
+
+    def records(self, analysis: Analysis) -> list[Record]:
+        return analysis.records[self.first_window:self.first_window + self.windows]
+
+    def to_dict(self, analysis: Analysis) -> dict[str, Any]:
+        """The --json "recordings" entry: the recording, its windows' worst isolation level and how it went."""
+        records = self.records(analysis)
+        out: dict[str, Any] = {
+            "name": self.name, "bags": list(self.bags), "first_stamp_s": _num(self.first_stamp_s),
+            "last_stamp_s": _num(self.last_stamp_s), "duration_s": _num(self.duration_s), "storage": self.storage,
+            "sample_rate_hz": _num(self.sample_rate_hz), "messages_read": self.messages, "windows": self.windows,
+            "status": recording_level(records).name,
+            "isolation_ok_windows": sum(bool(a.isolation_ok) for _, a in records),
+            "complete": self.error is None, "error": self.error}
+        if self.worker is not None:
+            out["identification"] = {"worker": self.worker, "wall_s": _num(self.wall_s), "cpu_s": _num(self.cpu_s),
+                                     "peak_rss_mb": _num(self.peak_rss_mb)}
+        return out
+
+
+def recording_level(records: Sequence[Record]) -> Level:
+    """The worst isolation level of a recording's windows (STALE without any)."""
+    return max((isolation_level(a) for _, a in records), default=Level.STALE)
+
+
+def _add_counts(a: StreamCounts | None, b: StreamCounts | None) -> StreamCounts | None:
+    """Two streams' counts together (the archive's)."""
+    if a is None or b is None:
+        return a or b
+    dropped: Counter[tuple[str, str]] = Counter()
+    missing: Counter[str] = Counter()
+    for s, r, n in (*a.samples_dropped, *b.samples_dropped):
+        dropped[s, r] += n
+    for s, n in (*a.missing_samples, *b.missing_samples):
+        missing[s] += n
+    keyed = {"samples_dropped": tuple((s, r, n) for (s, r), n in dropped.items()),
+             "missing_samples": tuple(missing.items())}
+    return StreamCounts(**{f.name: keyed[f.name] if f.name in keyed else getattr(a, f.name) + getattr(b, f.name)
+                           for f in fields(StreamCounts)})
 
 
 @dataclass
@@ -42,6 +117,39 @@ class Analysis:
     history_known: int = 0  # windows not stored: the same data was already in --history
     stream: StreamCounts | None = None  # what the stream did with the samples
     warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
+    recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded
+    skipped_bags: list[tuple[str, str]] = field(default_factory=list)  # (bag, why) of bags that could not be read
+    current: RecordingResult | None = None  # the recording being graded
+    planned: int = 0  # recordings found (in `recordings` once graded, or in `in_history`)
+    in_history: list[RecordingResult] = field(default_factory=list)  # skipped: --history holds them whole
+
+    def start_recording(self, recording: RecordingResult) -> None:
+        """The windows kept from now on are `recording`'s."""
+        recording.first_window = len(self.records)
+        self.recordings.append(recording)
+        self.current = recording
+
+    def end_recording(self, recording: RecordingResult) -> None:
+        """`recording` is done (or stopped): the run's totals include it."""
+        recording.windows = len(self.records) - recording.first_window
+        done = self.recordings
+        self.storage = "+".join(sorted({s for r in done for s in r.storage.split("+") if s}))
+        self.duration_s = sum(r.duration_s for r in done if math.isfinite(r.duration_s)) if done else math.nan
+        self.messages = sum(r.messages for r in done)
+        first = done[0]
+        self.sample_rate_hz, self.first_stamp_s, self.offset_ns = first.sample_rate_hz, first.first_stamp_s, \
+            first.offset_ns
+        self.stream = None
+        for r in done:
+            self.stream = _add_counts(self.stream, r.stream)
+        archive = len(done) > 1 or self.planned > 1
+        self.warnings = [f"{r.name}: {n}" if archive and not n.startswith(r.bags[0]) else n
+                         for r in done for n in r.notes]
+
+    @property
+    def failed(self) -> list[tuple[str, str]]:
+        """(bag or recording, why) of everything that could not be analysed whole, in time order."""
+        return [*self.skipped_bags, *((r.name, r.error) for r in self.recordings if r.error is not None)]
 
     def keep(self, graded: Graded) -> None:
         """Record a graded window without its stabilisation data (memory stays small however long the bag), except
@@ -80,6 +188,9 @@ def summary_dict(result: Analysis, summary: GradingSummary) -> dict[str, Any]:
         out.update(diagnosis_kinds=summary.diagnosis_kinds, diagnosis_reference=summary.diagnosis_reference,
                    history_windows_restored=result.restored_windows, history_windows_added=result.history_added,
                    history_windows_already=result.history_known)
+    out.update(recordings=len(result.recordings), recordings_failed=sum(r.error is not None for r in result.recordings),
+               recordings_found=result.planned, bags_skipped=len(result.skipped_bags),
+               recordings_in_history=len(result.in_history))
     return out
 
 
@@ -103,6 +214,11 @@ def document(result: Analysis, model: RigidBodyModel) -> dict[str, Any]:
            "effectiveness": effectiveness_summary(model, [w for w, _ in result.records])}
     if result.diagnoses:
         doc["diagnosis"] = result.diagnoses[-1].to_dict()
+    doc["recordings"] = [r.to_dict(result) for r in result.recordings]
+    doc["skipped_bags"] = [{"bag": b, "error": why} for b, why in result.skipped_bags]
+    doc["recordings_in_history"] = [{"name": r.name, "bags": list(r.bags), "first_stamp_s": _num(r.first_stamp_s),
+                                     "last_stamp_s": _num(r.last_stamp_s), "windows_stored": r.windows}
+                                    for r in result.in_history]
     return doc
 
 
@@ -129,6 +245,38 @@ def format_window(graded: Graded | Record, t0: float = 0.0) -> str:
     if isinstance(graded, Graded) and graded.diagnosis is not None:
         lines.append(f"  {format_diagnosis(graded.diagnosis)}")
     return "\n".join(lines)
+
+
+def utc(t: float) -> str:
+    """A header stamp (s since 1970) as a UTC date and time."""
+    return datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC") if math.isfinite(t) else "?"
+
+
+def format_recording(r: RecordingResult, index: int, total: int) -> str:
+    """The line above a recording's windows in an archive: which, from when, how long."""
+    length = r.last_stamp_s - r.first_stamp_s
+    return f"recording {index}/{total}: {r.name}, from {utc(r.first_stamp_s)}, {length:.1f} s"
+
+
+def format_archive(result: Analysis) -> str:
+    """The archive's lines of the summary: its recordings and span, and each one not analysed whole."""
+    recs = result.recordings
+    graded = [r for r in recs if r.windows]
+    ok = sum(recording_level(r.records(result)) == Level.OK for r in graded)
+    seen = [*recs, *result.in_history]
+    span = f"{utc(min(r.first_stamp_s for r in seen))} to {utc(max(r.last_stamp_s for r in seen))}" if seen else "none"
+    hours = result.duration_s / 3600 if math.isfinite(result.duration_s) else 0.0
+    lines = [f"archive: {len(recs)} recordings analysed, {span}, {hours:.1f} h of data, "
+             f"{len(result.records)} windows; OK in {ok} of {len(graded)} recordings with windows"]
+    if result.in_history:
+        lines.append(f"  {len(result.in_history)} recordings already in the history, not analysed again")
+    lines += [f"  not analysed whole: {named(name, why)}" for name, why in result.failed]
+    return "\n".join(lines)
+
+
+def named(name: str, why: str) -> str:
+    """'bag: why', once: bag errors start with the bag already."""
+    return why if why.startswith(name) else f"{name}: {why}"
 
 
 def format_diagnosis(d: Diagnosis) -> str:
