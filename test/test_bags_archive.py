@@ -24,6 +24,7 @@ from isolation_monitor.io.archive import find_bags, recordings, scan_bag
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.history import History
+from isolation_monitor.topics import absolute
 
 FACILITY = load_facility(default_facility_path())
 MODEL = RigidBodyModel.from_facility(FACILITY)
@@ -52,7 +53,7 @@ def archive(tmp_path_factory):
     simulate(segments / "b_second_0000", DEFAULT_START_NS + DAY_NS, 300.0, seed=2)
     simulate(segments / "b_second_0001", DEFAULT_START_NS + DAY_NS + 300 * 10**9, 300.0, seed=3)
     third = simulate(root / "third.mcap", DEFAULT_START_NS + 2 * DAY_NS, 600.0, seed=5, fault="S07:kz=0.5")
-    topics = [s.topic for s in FACILITY.sensors]
+    topics = [absolute(s.topic) for s in FACILITY.sensors]  # as bags store them
     wrong = {t: (s + 0.5 * DAY_NS * 1e-9 + DEFAULT_START_NS * 1e-9, x)
              for t, (s, x) in random_sensor_data(400.0, FS, topics=topics[:3]).items()}
     write_imu_bag(nights / "m_wrong_sensors", wrong)
