@@ -115,18 +115,17 @@ _TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 def topic_problem(name: str) -> str | None:
-    """Why `name` is not a fully qualified ROS 2 topic name (one phrase), or None. The rules of rmw's
-    validate_full_topic_name: starts with '/', tokens of ASCII letters, digits and '_' not starting with a digit,
-    no empty token ('//' or a trailing '/'), at most 247 characters."""
+    """Why `name` is not a ROS 2 topic name (one phrase), or None: absolute (`/a/b`) or relative to the node's
+    namespace (`a/b`), and then the rules of rmw's validate_full_topic_name: tokens of ASCII letters, digits and
+    '_' not starting with a digit, no empty token ('//' or a trailing '/'), at most 247 characters."""
     if not isinstance(name, str) or not name:
-        return "must be a non-empty topic name such as /a/b"
-    if not name.startswith("/"):
-        return "must be absolute (start with '/')"
-    if len(name) > MAX_TOPIC_CHARS:
-        return f"is {len(name)} characters long, more than the {MAX_TOPIC_CHARS} ROS allows"
-    if name == "/":
+        return "must be a non-empty topic name such as a/b or /a/b"
+    full = name if name.startswith("/") else "/" + name
+    if len(full) > MAX_TOPIC_CHARS:
+        return f"is {len(full)} characters long, more than the {MAX_TOPIC_CHARS} ROS allows"
+    if full == "/":
         return "must name a topic, not only '/'"
-    for token in name[1:].split("/"):
+    for token in full[1:].split("/"):
         if not token:
             return "must not contain '//' or end with '/'"
         if not _TOKEN.fullmatch(token):
