@@ -36,6 +36,8 @@ ROSDEP_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "pyth
                # that the backports.zstd that rosbags itself depends on
                "compression": "python3-rosbags-pip", "backports": "python3-rosbags-pip"}
 LAUNCH_FILE = ROOT / "launch" / "isolation_monitor.launch.py"
+# imported only for an optional feature (setup.py extras_require: `analyze --scheduler` on a Dask cluster)
+OPTIONAL = {"distributed"}
 
 
 def imported(paths) -> set[str]:
@@ -70,7 +72,7 @@ def test_package_xml_depends_on_exactly_what_the_code_imports_and_launches():
     root = ET.parse(ROOT / "package.xml").getroot()
     code = imported([*glob(str(ROOT / "isolation_monitor" / "**" / "*.py"), recursive=True), LAUNCH_FILE])
     launched = {launch_constants()["AGGREGATOR"][0]}
-    need = {ROSDEP_KEYS.get(m, m) for m in code} | launched
+    need = {ROSDEP_KEYS.get(m, m) for m in code if m not in OPTIONAL} | launched
     assert {e.text for e in root.findall("exec_depend")} == need
     tests = {ROSDEP_KEYS.get(m, m) for m in imported(glob(str(ROOT / "test" / "*.py")))}
     assert tests <= need | {e.text for e in root.findall("test_depend")}
