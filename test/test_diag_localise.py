@@ -29,7 +29,7 @@ def test_exact_single_support_change_is_recovered(localiser, model):
     assert best.theta[0] == pytest.approx(-0.3, abs=2e-3)
     assert best.chi2 < 1e-3
     assert best.interval[0, 0] < -0.3 < best.interval[0, 1]
-    assert best.probability > 0.99
+    assert best.probability > 0.98  # the rest on two-support changes that nest it (a second part ≈ 0)
 
 
 def test_probabilities_sum_to_one_and_are_sorted(localiser, model):
@@ -79,11 +79,35 @@ def test_uniform_mass_change_is_a_payload(localiser, model):
     assert best.theta[0] == pytest.approx(0.04, abs=0.01)
 
 
-def test_two_supports_need_the_sparse_fallback(localiser, model):
+def test_two_supports_are_one_hypothesis_among_all(localiser, model):
     changed = scaled_support(scaled_support(model, "S03", "z", 0.6), "S18", "z", 0.6)
     obs, ref = observe(localiser, changed, 0.0005, 0.005)
     fits = localiser.fit_all(obs, ref)
-    pair = localiser.fit_pair(obs, ref, fits)
-    assert pair is not None and set(pair.names) == {"S03", "S18"}
-    assert pair.chi2 < 0.01 * fits[0].chi2
-    assert np.allclose(pair.theta, -0.4, atol=0.02)
+    best = fits[0]
+    assert set(best.names) == {"S03", "S18"} and best.axis == "z,z" and len(best.groups) == 2
+    single = next(f for f in fits if len(f.groups) == 1)
+    assert best.chi2 < 0.01 * single.chi2
+    assert np.allclose(best.theta, -0.4, atol=0.02)
+    assert np.all(best.interval[:, 0] < best.theta) and np.all(best.theta < best.interval[:, 1])
+    assert best.probability > 0.99 and best.log_occam < 0
+
+
+def test_a_pair_must_earn_its_second_parameter(localiser, model):
+    # One support changed, noise as stated (shapes within the sensor map's range): the two-support hypotheses that
+    # nest it fit as well or a little better, but cost an Occam factor and a smaller prior, so they never lead.
+    fam = localiser.family
+    pr, pd = fam.predict(*(m - m0 for m, m0 in ((scaled_support(model, "S07", "z", 0.75).K, fam.K0),
+                                                 (model.M, fam.M0))), 1.0)
+    ref = ModalReference(fam.f0, np.zeros(6), fam.s0, np.zeros(6))
+    pair_mass = []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        f = fam.f0 * (1 + pr) * (1 + 0.003 * rng.standard_normal(6))
+        s = fam.s0 + pd + 0.03 * rng.standard_normal((6, localiser.rank)) @ localiser.basis.T
+        s /= np.linalg.norm(s, axis=1, keepdims=True)
+        fits = localiser.fit_all(ModalObservation(f, 0.003 * f, s, np.full(6, 0.03)), ref)
+        assert len(fits[0].groups) == 1 and fits[0].family == "support"
+        pair_mass.append(sum(f.probability for f in fits if len(f.groups) == 2))
+    assert np.mean(pair_mass) < 0.1
+    pairs = localiser.fit_pairs(ModalObservation(f, 0.003 * f, s, np.full(6, 0.03)), ref, n=2)
+    assert len(pairs) >= 2 and all(p.dof == fits[0].dof - 1 and p.log_occam < 0 for p in pairs)

@@ -51,7 +51,6 @@ class DiagnosisConfig:
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
-    pair_fallback_sigma: float = 4.0  # a best single-support fit this many σ above its dof tries two supports
     error_min_probability: float = 0.5  # a support change is an ERROR only when at least this probable
     # Windows back to test with the likelihood ratio of frequencies and shapes; () = charts only; not 1
     # (docs/diagnosis.md, "Settings").
@@ -61,8 +60,7 @@ class DiagnosisConfig:
 
     def __post_init__(self) -> None:
         positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "gross_z",
-                    "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation",
-                    "pair_fallback_sigma")
+                    "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"diagnosis {name} must be positive, got {getattr(self, name)}")
@@ -150,6 +148,7 @@ class Diagnoser:
         self.recent: deque[RecentWindow] = deque(maxlen=self.config.max_windows)
         self.status: TrendStatus | None = None
         self.glr = 0.0
+        self.gross_run = 0  # consecutive windows (the latest included) that were each a gross change
 
     def rebaseline(self) -> None:
         """Accept the present state as the new normal (after a repair or an intended change): learn anew."""
@@ -158,6 +157,7 @@ class Diagnoser:
         self.recent.clear()
         self.status = None
         self.glr, self.glr_span = 0.0, 0
+        self.gross_run = 0
 
     @property
     def glr_limit(self) -> float:
@@ -270,6 +270,7 @@ class Diagnoser:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > cfg.model_tolerance_pct)
         z_now = self.status.z if charted and self.status is not None else np.full(self.n_modes, np.nan)
         self.recent.append(RecentWindow(t, obs, z_now))
+        self.gross_run = self.gross_run + 1 if gross else 0
         glr = self._likelihood_ratio(ref) if charted else 0.0
         alarmed = gross or glr > self.glr_limit or (self.status is not None and self.status.any_alarm)
         if alarmed:
@@ -320,7 +321,8 @@ class Diagnoser:
         if not (seen.gross or charts or glr or not limit_ok):
             return replace(base, message="no change against the " + ref.source)
         if seen.gross:
-            observations = [obs]
+            # A gross change is localised on the windows since it appeared (each of them gross).
+            observations = [r.observation for r in list(self.recent)[-min(self.gross_run, len(self.recent)):]]
         else:
             # The longer of the charts' change-point set and the likelihood ratio's best span.
             since = self._since_onset(status) if charts else []
@@ -347,7 +349,8 @@ class Diagnoser:
         return picked or [self.recent[-1].observation]
 
     def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis) -> Diagnosis:
-        """Fit every hypothesis to the combined observation and word the most probable change."""
+        """Fit every hypothesis (one-parameter changes and two supports together) to the combined observation and
+        word the most probable change, naming the runner-up when it is not negligible."""
         cfg = self.config
         fits = self.localiser.fit_all(obs, ref)
         dof = max(self.localiser.dof(obs), 1)
@@ -356,58 +359,76 @@ class Diagnoser:
             return replace(base, level=Level.WARN, message="change suspected but no mode could be paired")
         best = fits[0]
         kind = best.family
-        same = [f for f in fits if f.family == kind]
-        changes = [self._change(f) for f in same[:5] if f.probability >= 0.01 or f is best]
+        if len(best.groups) > 1:
+            changes = self._changes(best)
+        else:
+            same = [f for f in fits if f.family == kind and len(f.groups) == 1]
+            changes = [c for f in same[:5] if f.probability >= 0.01 or f is best for c in self._changes(f)]
         residual = best.chi2 / dof
-        if kind == "support" and best.chi2 > dof + cfg.pair_fallback_sigma * np.sqrt(2 * dof):
-            pair = self.localiser.fit_pair(obs, ref, same)
-            if pair is not None and best.chi2 - pair.chi2 > cfg.min_delta_chi2:
-                p = float(1.0 / (1.0 + np.exp(-(best.chi2 - pair.chi2 - cfg.min_delta_chi2) / 2)))
-                changes = [SupportChange(n, a, 100 * th, (100 * iv[0], 100 * iv[1]), p, "support")
-                           for n, a, th, iv in zip(pair.names, pair.axis.split(","), pair.theta, pair.interval,
-                                                   strict=True)]
-                residual = pair.chi2 / dof
+        runner = fits[1] if len(fits) > 1 and fits[1].probability >= 0.05 else None
+        others = f"; next {self._short(runner)} (p={runner.probability:.2f})" if runner is not None else ""
         top = changes[0]
         conclusive = null - best.chi2 >= cfg.min_delta_chi2
-        where = f"{top.name} {top.axis}" + (f" (or {', '.join(top.equivalent)})" if top.equivalent else "")
-        text = f"{top.change_pct:+.1f} % (95 %: {top.interval_pct[0]:+.1f} … {top.interval_pct[1]:+.1f} %)"
         payload = None
         if kind == "bridge":
             level = Level.ERROR
-            message = f"bridge {where}: adds {text} of the total {top.axis} stiffness; isolation short-circuited"
+            message = (f"bridge {self._where(top)}: adds {self._amount(top)} of the total {top.axis} stiffness; "
+                       f"isolation short-circuited")
         elif kind == "payload":
             level = Level.WARN
             payload, changes = top, []
-            message = f"payload change ({top.name}): mass {text}; update the model's payload"
+            message = f"payload change ({top.name}): mass {self._amount(top)}; update the model's payload"
         else:
-            big = abs(top.change_pct) >= cfg.error_change_pct and top.probability >= cfg.error_min_probability
+            big = (max(abs(c.change_pct) for c in changes) >= cfg.error_change_pct
+                   and top.probability >= cfg.error_min_probability)
             level = Level.ERROR if big else Level.WARN
-            others = "" if len(changes) < 2 or changes[1].probability < 0.05 else f"; next {changes[1].name}"
-            message = f"support {where} stiffness {text}, p={top.probability:.2f}{others}"
+            if len(best.groups) > 1:
+                parts = " and ".join(f"{self._where(c)} stiffness {self._amount(c)}" for c in changes)
+                message = f"two supports: {parts}, p={top.probability:.2f}{others}"
+            else:
+                message = f"support {self._where(top)} stiffness {self._amount(top)}, p={top.probability:.2f}{others}"
+        if kind != "support" and others:
+            message += others
         if not conclusive:
             message = "change detected, location uncertain; best guess: " + message
         if not base.frequency_limit_ok:
             level = Level.ERROR
             message += f"; a mode at {base.max_frequency_hz:.2f} Hz is above the limit"
         isolation_ok = kind != "bridge" and base.frequency_limit_ok and level != Level.ERROR
-        updated = self._updated_model(best)
-        worst = predicted_isolation(updated).worst_db if updated is not None else float("nan")
+        worst = predicted_isolation(self._updated_model(best)).worst_db
         return replace(base, kind=kind, level=level, message=message, supports=tuple(changes), residual=residual,
                        null_residual=null / dof, payload=payload, isolation_ok=isolation_ok,
                        transmissibility_worst_db=worst)
 
-    def _updated_model(self, fit: Fit) -> RigidBodyModel | None:
-        """The model with the best single change applied (for its predicted isolation)."""
-        for g in self.localiser.groups:
-            h = g[0]
-            if h.family == fit.family and h.name == fit.names[0] and h.axis == fit.axis:
-                theta = float(fit.theta[0])
-                return replace(self.model, K=self.model.K + theta * h.d_k, M=self.model.M + theta * h.d_m)
-        return None
+    def _updated_model(self, fit: Fit) -> RigidBodyModel:
+        """The model with the fit's change applied (for its predicted isolation)."""
+        d_k = sum((float(t) * self.localiser.groups[k][0].d_k for k, t in zip(fit.groups, fit.theta, strict=True)),
+                  np.zeros((6, 6)))
+        d_m = sum((float(t) * self.localiser.groups[k][0].d_m for k, t in zip(fit.groups, fit.theta, strict=True)),
+                  np.zeros((6, 6)))
+        return replace(self.model, K=self.model.K + d_k, M=self.model.M + d_m)
 
     @staticmethod
-    def _change(f: Fit) -> SupportChange:
-        loc = None if f.location is None else tuple(float(x) for x in f.location)
-        return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
-                             (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
-                             f.names[1:], loc)
+    def _where(c: SupportChange) -> str:
+        return f"{c.name} {c.axis}" + (f" (or {', '.join(c.equivalent)})" if c.equivalent else "")
+
+    @staticmethod
+    def _amount(c: SupportChange) -> str:
+        return f"{c.change_pct:+.1f} % (95 %: {c.interval_pct[0]:+.1f} … {c.interval_pct[1]:+.1f} %)"
+
+    def _short(self, f: Fit) -> str:
+        """A fit in a few words, for "next ..."."""
+        parts = " + ".join(f"{self.localiser.groups[k][0].name} {self.localiser.groups[k][0].axis}" for k in f.groups)
+        return parts if f.family == "support" else f"{f.family} {parts}"
+
+    def _changes(self, f: Fit) -> list[SupportChange]:
+        """One entry per part of the fit (two for two supports together), each with the fit's probability."""
+        out = []
+        for i, k in enumerate(f.groups):
+            g = self.localiser.groups[k]
+            loc = g[0].location
+            out.append(SupportChange(g[0].name, g[0].axis, 100 * float(f.theta[i]),
+                                     (100 * float(f.interval[i, 0]), 100 * float(f.interval[i, 1])), f.probability,
+                                     f.family, tuple(m.name for m in g[1:]),
+                                     (float(loc[0]), float(loc[1]), float(loc[2]))))
+        return out

@@ -21,6 +21,7 @@ from ..modal import align_signs, track_modes, unit_shapes
 from ..model.rigid_body import RigidBodyModel, rigid_map
 
 AXES = ("x", "y", "z")
+ALL_AXES = "xyz"  # a support hypothesis scaling its stiffness on every axis at once
 FAMILIES = ("support", "bridge", "payload")
 
 
@@ -42,21 +43,44 @@ class Hypothesis:
 
 
 class ModelFamily:
-    """The reference model and the modal predictions of any K₀ + θ ΔK, M₀ + θ ΔM, tracked to its modes."""
+    """The reference model and the modal predictions of any K₀ + θ ΔK, M₀ + θ ΔM (damping unchanged), tracked to
+    its modes.
+
+    The modes are those identification measures: complex modes of Eq. 11, natural frequency |λ|/2π, shapes
+    real-normalised (`RigidBodyModel.damped_modes`). With non-proportional damping (separate dampers, 5-20 %)
+    they differ from the undamped modes, and so do their changes: close modes mix through the damping.
+    """
 
     def __init__(self, model: RigidBodyModel) -> None:
         self.model = model
         self.H = model.sensor_map()
         self.K0 = model.K
         self.M0 = model.M
-        w2, phi = scipy.linalg.eigh(self.K0, self.M0)
-        self.f0 = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
+        self.C0 = model.C
+        f, phi = self.modes(self.K0, self.M0)
+        self.f0 = f
         self.s0 = unit_shapes(phi, self.H)
+
+    def modes(self, k: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Natural frequencies (6,) and real-normalised q-shapes (6, 6) (columns), by frequency; the undamped
+        modes when the damping leaves fewer than six oscillating ones."""
+        if np.any(self.C0):
+            minv = np.linalg.inv(m)
+            a = np.block([[np.zeros((6, 6)), np.eye(6)], [-minv @ k, -minv @ self.C0]])
+            lam, vec = np.linalg.eig(a)
+            keep = np.nonzero(lam.imag > 1e-9 * np.abs(lam).max())[0]
+            if keep.size == 6:
+                keep = keep[np.argsort(np.abs(lam[keep]))]
+                z = vec[:6, keep]
+                # complex_to_real per column: the phase that maximises the mass-weighted real part.
+                z = z * np.exp(-0.5j * np.angle(np.einsum("in,ij,jn->n", z, m, z)))[None, :]
+                return np.abs(lam[keep]) / (2 * np.pi), np.real(z)
+        w2, phi = scipy.linalg.eigh(k, m)
+        return np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi), phi
 
     def predict(self, d_k: np.ndarray, d_m: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
         """Relative frequency changes (n,) and shape changes (n, 3·ns) of the reference modes at θ."""
-        w2, phi = scipy.linalg.eigh(self.K0 + theta * d_k, self.M0 + theta * d_m)
-        f = np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
+        f, phi = self.modes(self.K0 + theta * d_k, self.M0 + theta * d_m)
         s = unit_shapes(phi, self.H)
         # Track modes by shape (and frequency as a tie-breaker): close modes may swap order as θ grows.
         col = track_modes(self.f0, self.s0, f, s)
@@ -65,17 +89,22 @@ class ModelFamily:
 
 
 def support_hypotheses(model: RigidBodyModel, bounds: tuple[float, float] = (-0.95, 0.1)) -> list[Hypothesis]:
-    """A stiffness change of one support on one of its own axes (θ = Δk/k)."""
+    """A stiffness change of one support on one of its own axes, or on all of them together (axis `ALL_AXES`:
+    a spring package that lost some of its springs or aged scales every direction alike); θ = Δk/k."""
     cg = model.mass_properties.cg
     out = []
     for s in model.facility.supports:
         t = rigid_map(s.position - cg)
+        parts = []
         for a in range(3):
             if s.stiffness[a] <= 0:
                 continue
             e = t.T @ s.rotation[:, a]
-            out.append(Hypothesis("support", s.name, AXES[a], s.stiffness[a] * np.outer(e, e), np.zeros((6, 6)),
-                                  bounds, s.position.copy()))
+            parts.append(s.stiffness[a] * np.outer(e, e))
+            out.append(Hypothesis("support", s.name, AXES[a], parts[-1], np.zeros((6, 6)), bounds, s.position.copy()))
+        if len(parts) > 1:
+            out.append(Hypothesis("support", s.name, ALL_AXES, np.sum(parts, axis=0), np.zeros((6, 6)), bounds,
+                                  s.position.copy()))
     return out
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -55,17 +55,24 @@ class ModalReference:
 
 @dataclass(frozen=True)
 class Fit:
-    """The best 1-parameter (or few-parameter) fit of one hypothesis group."""
+    """The best fit of one hypothesis: a one-parameter group, or two support groups changing together.
+
+    `groups` indexes `Localiser.groups`, one per parameter; `log_occam` is the log of the Laplace Occam factor
+    (the parameters' posterior volume over their prior volume, ≤ 0) that the posterior probability includes.
+    """
 
     family: str
-    names: tuple[str, ...]  # the group: members the data cannot tell apart, first = representative
-    axis: str
+    names: tuple[str, ...]  # one group: its members the data cannot tell apart, first = representative; a pair:
+    # one representative per part
+    axis: str  # a pair: "axis_a,axis_b"
     theta: np.ndarray  # (n_params,)
-    interval: np.ndarray  # (n_params, 2) 95 % profile interval
+    interval: np.ndarray  # (n_params, 2) 95 % interval
     chi2: float
     dof: int
     probability: float = float("nan")
     location: np.ndarray | None = None
+    groups: tuple[int, ...] = ()
+    log_occam: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -87,13 +94,21 @@ class Residuals:
 
 
 class Localiser:
-    """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first."""
+    """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first.
+
+    Priors: `family_prior` per family (support 0.6, bridge 0.2, payload 0.2), shared evenly by the family's
+    member hypotheses; of the support family's share, `two_support_prior` is on two supports changing together,
+    shared evenly by every pair of member hypotheses in different groups.
+    """
 
     def __init__(self, model: RigidBodyModel, *, families: Sequence[str] = FAMILIES,
-                 family_prior: dict[str, float] | None = None, grid: int = 29) -> None:
+                 family_prior: dict[str, float] | None = None, two_support_prior: float = 0.25,
+                 grid: int = 29) -> None:
         unknown = set(families) - set(FAMILIES)
         if unknown:
             raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
+        if not 0 <= two_support_prior < 1:
+            raise ConfigError(f"two_support_prior must be in [0, 1), got {two_support_prior}")
         self.family = ModelFamily(model)
         self.rank = int(np.linalg.matrix_rank(self.family.H))
         # Orthonormal basis of the sensor map's range: rigid-body shapes and their errors live there.
@@ -103,8 +118,16 @@ class Localiser:
         prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
         counts = {fam: sum(len(g) for g in self.groups if g[0].family == fam) for fam in families}
         # Each member hypothesis has an equal share of its family's prior; a group carries the sum of its members'.
-        self.log_prior = np.log(np.array([prior.get(g[0].family, 0.0) * len(g) / counts[g[0].family]
+        share = {fam: prior.get(fam, 0.0) * (1.0 - two_support_prior if fam == "support" else 1.0) for fam in families}
+        self.log_prior = np.log(np.array([share[g[0].family] * len(g) / counts[g[0].family]
                                           for g in self.groups]) + 1e-300)
+        self.width = np.array([g[0].bounds[1] - g[0].bounds[0] for g in self.groups])
+        # Two supports: every pair of member hypotheses in different groups (a pair within one group is the
+        # group's own one-parameter change) has an equal share.
+        self.supports = [k for k, g in enumerate(self.groups) if g[0].family == "support"]
+        sizes = np.array([len(self.groups[k]) for k in self.supports], float)
+        n_pairs = (sizes.sum() ** 2 - np.sum(sizes**2)) / 2
+        self.pair_prior = prior.get("support", 0.0) * two_support_prior / n_pairs if n_pairs else 0.0
         # Predictions on a fixed θ grid per group do not depend on the data: computed once.
         self._grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in self.groups]
         self._pred = []
@@ -191,32 +214,71 @@ class Localiser:
             out[1] = scipy.optimize.brentq(f, theta, right.min(), xtol=1e-5)
         return out
 
-    def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8) -> list[Fit]:
-        """Every hypothesis group fitted on its grid, the `refine` best refined with intervals; posterior
-        probabilities over the groups; most probable first."""
+    def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8, pairs: int = 3) -> list[Fit]:
+        """Every hypothesis group fitted on its grid, the `refine` best refined with intervals, and the `pairs`
+        most promising two-support changes (`fit_pairs`); posterior probabilities over all of them (likelihood
+        times prior times the Laplace Occam factor, so a two-parameter change must earn its extra parameter);
+        most probable first."""
         data = self.residuals(obs, ref)
         if not data.n_seen:
             return []
         dof = self.dof(obs)
         coarse = [self._grid_chi2(k, data) for k in range(len(self.groups))]
-        order = np.argsort([c.min() for c in coarse])
+        # Ranked by the grid's parabolic minimum (precise data vary faster than the grid step); the `refine` best
+        # and the two best of every family are refined, so no family is judged on its grid alone.
+        order = np.argsort([self._parabolic_min(self._grids[k], c) for k, c in enumerate(coarse)])
+        chosen = set(order[:refine].tolist())
+        for fam in {g[0].family for g in self.groups}:
+            chosen.update([int(k) for k in order if self.groups[k][0].family == fam][:2])
         fits = []
-        for rank, k in enumerate(order):
+        for k in order:
             g = self.groups[k]
             h = g[0]
-            if rank < refine:
+            if k in chosen:
                 theta, chi2, interval = self.fit_one(int(k), data)
+                occam = self._single_occam(int(k), data, theta, chi2)
             else:
                 i = int(np.argmin(coarse[k]))
                 theta, chi2, interval = float(self._grids[k][i]), float(coarse[k][i]), np.array(h.bounds, float)
+                occam = np.nan
             fits.append(Fit(h.family, tuple(m.name for m in g), h.axis, np.array([theta]), interval[None, :], chi2,
-                            dof - 1, location=h.location))
-        logp = self.log_prior - 0.5 * np.array([f.chi2 for f in fits])
+                            dof - 1, location=h.location, groups=(int(k),), log_occam=occam))
+        # A group not refined has no trustworthy curvature: it gets the least favourable factor of the refined.
+        least = min((f.log_occam for f in fits if np.isfinite(f.log_occam)), default=0.0)
+        fits = [f if np.isfinite(f.log_occam) else replace(f, log_occam=least) for f in fits]
+        top = min(fits, key=lambda f: f.chi2 - 2 * self.log_prior[f.groups[0]])
+        fits += self._fit_pairs(data, dof, pairs, top.chi2, float(self.log_prior[top.groups[0]]))
+        prior = np.array([self.log_prior[f.groups[0]] if len(f.groups) == 1 else self._pair_log_prior(*f.groups)
+                          for f in fits])
+        logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
         p = np.exp(logp - logp.max())
         p /= p.sum()
-        fits = [Fit(f.family, f.names, f.axis, f.theta, f.interval, f.chi2, f.dof, float(pi), f.location)
-                for f, pi in zip(fits, p, strict=True)]
+        fits = [replace(f, probability=float(pi)) for f, pi in zip(fits, p, strict=True)]
         return sorted(fits, key=lambda f: -f.probability)
+
+    @staticmethod
+    def _parabolic_min(grid: np.ndarray, vals: np.ndarray) -> float:
+        """The minimum of the parabola through the grid's lowest point and its neighbours (at most that point's
+        value, at least 0)."""
+        i = int(np.argmin(vals))
+        if i == 0 or i == len(vals) - 1:
+            return float(vals[i])
+        (x0, x1, x2), (y0, y1, y2) = grid[i - 1:i + 2], vals[i - 1:i + 2]
+        # Divided differences: y = y1 + b (x − x1) + a (x − x1)², minimum y1 − b² / 4a.
+        a = ((y2 - y1) / (x2 - x1) - (y1 - y0) / (x1 - x0)) / (x2 - x0)
+        b = (y2 - y1) / (x2 - x1) - a * (x2 - x1)
+        return float(min(y1, max(y1 - b * b / (4 * a), 0.0))) if a > 0 else float(y1)
+
+    def _single_occam(self, k: int, data: Residuals, theta: float, chi2: float) -> float:
+        """log of the Laplace Occam factor √(2π) σ_θ / width of group k's parameter (σ_θ from the χ² curvature
+        at its best θ), at most 0 (a parameter the data do not constrain costs nothing)."""
+        h = self.groups[k][0]
+        step = 1e-3 * self.width[k]
+        curv = (self.chi2(h.d_k, h.d_m, theta + step, data) + self.chi2(h.d_k, h.d_m, theta - step, data)
+                - 2 * chi2) / step**2
+        if not curv > 0:
+            return 0.0
+        return min(0.0, float(np.log(np.sqrt(2 * np.pi * 2.0 / curv) / self.width[k])))
 
     def likelihood_ratio(self, obs: ModalObservation, ref: ModalReference) -> float:
         """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
@@ -243,51 +305,172 @@ class Localiser:
             out.append(max(float(null - c.min()), 0.0))
         return out
 
-    def fit_pair(self, obs: ModalObservation, ref: ModalReference, candidates: Sequence[Fit], leaders: int = 3,
-                 ) -> Fit | None:
-        """Sparse fallback: the best two-support change, pairing each of the `leaders` best single-support fits
-        with every other support group (a greedy, matching-pursuit style search on the nonlinear model)."""
+    def _whitened(self, data: Residuals, groups: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The observed changes and the groups' grid predictions as whitened vectors (χ² = squared distance):
+        (m,) and (groups, grid points, m); shapes in the orthonormal basis of the sensor map's range."""
+        seen = data.seen
+        r = data.r[seen] / data.sr[seen]
+        pr = self._all_r[list(groups)][:, :, seen] / data.sr[seen]
+        d, pd = data.d[seen], self._all_d[list(groups)][:, :, seen]
+        if data.metric is not None:
+            d, pd = np.einsum("nc,ncm->nm", d, data.metric), np.einsum("gtnc,ncm->gtnm", pd, data.metric)
+        else:
+            d, pd = d @ self.basis, pd @ self.basis
+        d, pd = d / data.sd[seen, None], pd / data.sd[seen, None]
+        u = np.concatenate([r, d.ravel()])
+        return u, np.concatenate([pr, pd.reshape(*pd.shape[:2], -1)], axis=2)
+
+    def _pair_log_prior(self, ka: int, kb: int) -> float:
+        return float(np.log(self.pair_prior * len(self.groups[ka]) * len(self.groups[kb])))
+
+    def fit_pairs(self, obs: ModalObservation, ref: ModalReference, n: int = 3) -> list[Fit]:
+        """The `n` most promising changes of two support groups together, fitted (see `fit_all`), whatever the
+        one-parameter fits."""
         data = self.residuals(obs, ref)
-        supports = [g[0] for g in self.groups if g[0].family == "support"]
-        by_name = {(h.name, h.axis): h for h in supports}
-        lead = [by_name[(f.names[0], f.axis)] for f in candidates if f.family == "support"][:leaders]
-        best: Fit | None = None
-        tried: set[frozenset] = set()
-        for a, fa in zip(lead, [f for f in candidates if f.family == "support"], strict=False):
-            for b in supports:
-                key = frozenset(((a.name, a.axis), (b.name, b.axis)))
-                if b is a or key in tried:
-                    continue
-                tried.add(key)
+        return self._fit_pairs(data, self.dof(obs), n, np.inf, -np.inf) if data.n_seen else []
 
-                def c2(x: np.ndarray, a: Hypothesis = a, b: Hypothesis = b) -> float:
-                    return self.chi2(x[0] * a.d_k + x[1] * b.d_k, np.zeros((6, 6)), 1.0, data)
+    def _fit_pairs(self, data: Residuals, dof: int, n: int, single_chi2: float, single_log_prior: float) -> list[Fit]:
+        """Two support groups changing together: every pair screened two ways (`_additive_screen`,
+        `_eigen_screen`), the `n` best of each by prior and screened χ² fitted with the full nonlinear model
+        (L-BFGS-B), each with its curvature interval and Occam factor.
 
-                bounds = [a.bounds, b.bounds]
-                x0 = np.array([float(fa.theta[0]), -0.05])
-                res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
-                if best is None or res.fun < best.chi2:
-                    best = Fit("support", (a.name, b.name), f"{a.axis},{b.axis}", res.x, np.zeros((2, 2)),
-                               float(res.fun), self.dof(obs) - 2)
-                    best_c2, best_bounds = c2, bounds
-        if best is None:
+        A candidate is fitted only when its screened χ², or the exact one at its screened start, is below the best
+        one-parameter fit's (`single_chi2`, prior `single_log_prior`) by at least half of what the pair's lower
+        prior costs it: the others could not become probable (the Occam factor of their second parameter costs
+        them more again), and fitting them would only take time."""
+        sup = self.supports
+        if n <= 0 or len(sup) < 2 or self.pair_prior <= 0:
+            return []
+        size = np.array([len(self.groups[k]) for k in sup], float)
+        log_prior = np.log(self.pair_prior * np.outer(size, size))
+        upper = np.triu(np.ones((len(sup), len(sup)), bool), 1)
+        single, screens = self._additive_screen(data)
+        screens.append(self._eigen_screen(data))
+        # Each screen's `n` best, by prior and screened χ²: pair -> (lowest screened χ², start points).
+        found: dict[tuple[int, int], tuple[float, list[np.ndarray]]] = {}
+        for chi2, start in screens:
+            score = np.where(upper, chi2 / 2 - log_prior, np.inf)
+            for flat_i in np.argsort(score, axis=None)[:n]:
+                a, b = (int(i) for i in np.unravel_index(flat_i, score.shape))
+                if np.isfinite(score[a, b]):
+                    low, starts = found.get((a, b), (np.inf, []))
+                    found[(a, b)] = (min(low, float(chi2[a, b])), [*starts, start[a, b]])
+        out = []
+        for (a, b), (low, starts) in found.items():
+            gate = single_chi2 - (single_log_prior - log_prior[a, b])
+            # The part that explains more on its own first.
+            first = single[a] <= single[b]
+            ka, kb = (sup[a], sup[b]) if first else (sup[b], sup[a])
+            fit = self._fit_pair(data, dof, ka, kb, [x if first else x[::-1] for x in starts],
+                                 np.inf if low < gate else gate)
+            if fit is not None:
+                out.append(fit)
+        return out
+
+    def _additive_screen(self, data: Residuals) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """Every pair of support groups on both θ grids with their predicted changes added (exact to first
+        order, vectorised over all pairs): each group's best χ² alone (groups,), and the screen's χ² (groups,
+        groups) with the θ pair at its minimum (groups, groups, 2)."""
+        sup = self.supports
+        u, pred = self._whitened(data, sup)
+        width = pred.shape[1]
+        flat = pred.reshape(-1, pred.shape[2])
+        alone = np.sum((u - pred) ** 2, axis=2)  # (groups, grid)
+        extra = (np.sum(flat**2, axis=1) - 2 * flat @ u).reshape(len(sup), width)  # what adding a group costs
+        best = np.full((len(sup), len(sup)), np.inf)
+        start = np.zeros((len(sup), len(sup), 2))
+        grids = np.array([np.concatenate([g, np.repeat(g[-1:], width - len(g))])
+                          for g in (self._grids[k] for k in sup)])
+        for a in range(len(sup) - 1):
+            # ‖u − p_a − p_b‖² = ‖u − p_a‖² + ‖p_b‖² − 2 u·p_b + 2 p_a·p_b over both grids at once.
+            rest = len(sup) - a - 1
+            c = (alone[a][:, None, None] + extra[None, a + 1:]
+                 + 2 * (pred[a] @ flat[(a + 1) * width:].T).reshape(width, rest, width))
+            idx = np.argmin(c.transpose(1, 0, 2).reshape(rest, -1), axis=1)
+            ia, ib = np.unravel_index(idx, (width, width))
+            best[a, a + 1:] = c[ia, np.arange(rest), ib]
+            start[a, a + 1:] = np.column_stack([grids[a, ia], grids[np.arange(a + 1, len(sup)), ib]])
+        return alone.min(axis=1), [(best, start)]
+
+    def _eigen_screen(self, data: Residuals) -> tuple[np.ndarray, np.ndarray]:
+        """Every pair of support groups by the eigen-equation residual: each seen mode, with its observed
+        frequency and shape carried onto the model (λ, φ), satisfies (K₀ + θ_a ΔK_a + θ_b ΔK_b − λ M₀) φ = 0,
+        which is linear in θ and exact however large the change, so a weighted linear least squares per pair
+        (all pairs at once) ranks the pairs even where the additive screen's χ² is poor. Returns the residual
+        (groups, groups), scaled as a χ², and the θ pair (groups, groups, 2), clipped to the bounds."""
+        fam = self.family
+        sup = self.supports
+        seen = data.seen
+        lam = (2 * np.pi * fam.f0[seen] * (1 + data.r[seen])) ** 2
+        shapes = fam.s0[seen] + data.d[seen]
+        hinv = np.linalg.pinv(fam.H)
+        phi = shapes @ hinv.T  # (seen, 6) q-shapes, mass-normalised below
+        scale = 1.0 / np.sqrt(np.einsum("ni,ij,nj->n", phi, fam.M0, phi))
+        phi *= scale[:, None]
+        proj = self.basis @ self.basis.T
+        rows_u, rows_g = [], []
+        for i in range(len(lam)):
+            a = fam.K0 - lam[i] * fam.M0
+            mphi = fam.M0 @ phi[i]
+            # The equation's error from the frequency's and the shape's (in the sensor map's range) errors.
+            sl = 2 * lam[i] * data.sr[seen][i]
+            ah = scale[i] * a @ hinv @ proj
+            cov = sl**2 * np.outer(mphi, mphi) + data.sd[seen][i] ** 2 * ah @ ah.T
+            val, vec = np.linalg.eigh(cov)
+            w = (vec / np.sqrt(np.maximum(val, 1e-12 * val.max()))).T
+            rows_u.append(w @ (-a @ phi[i]))
+            rows_g.append(np.array([w @ (self.groups[k][0].d_k @ phi[i]) for k in sup]))
+        u = np.concatenate(rows_u)
+        g = np.concatenate(rows_g, axis=1).T  # (equations, groups)
+        q, v = g.T @ g, g.T @ u
+        qa, qb, qab = np.diag(q)[:, None], np.diag(q)[None, :], q
+        det = qa * qb - qab**2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ta = (qb * v[:, None] - qab * v[None, :]) / det
+            tb = (qa * v[None, :] - qab * v[:, None]) / det
+        lo = np.array([self.groups[k][0].bounds[0] for k in sup])
+        hi = np.array([self.groups[k][0].bounds[1] for k in sup])
+        ta = np.clip(np.nan_to_num(ta), lo[:, None], hi[:, None])
+        tb = np.clip(np.nan_to_num(tb), lo[None, :], hi[None, :])
+        resid = u @ u - 2 * (ta * v[:, None] + tb * v[None, :]) + ta**2 * qa + tb**2 * qb + 2 * ta * tb * qab
+        return resid, np.stack([ta, tb], axis=2)
+
+    def _fit_pair(self, data: Residuals, dof: int, ka: int, kb: int, starts: Sequence[np.ndarray],
+                  gate: float = np.inf) -> Fit | None:
+        """Two support groups changing together, fitted from the best of the θ pairs `starts`; the fit's parts in
+        the order given. None when the χ² at that start is not below `gate`."""
+        ha, hb = self.groups[ka][0], self.groups[kb][0]
+
+        def c2(x: np.ndarray) -> float:
+            return self.chi2(x[0] * ha.d_k + x[1] * hb.d_k, x[0] * ha.d_m + x[1] * hb.d_m, 1.0, data)
+
+        bounds = [ha.bounds, hb.bounds]
+        c0, x0 = min(((c2(x), x) for x in starts), key=lambda cx: cx[0])
+        if not c0 < gate:
             return None
-        interval = self._pair_interval(best_c2, best.theta, best_bounds, best.chi2)
-        return replace(best, interval=interval)
+        res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
+        x, chi2 = (res.x, float(res.fun)) if res.fun < c0 else (x0, c0)
+        w = np.array([self.width[ka], self.width[kb]])
+        cov = self._pair_covariance(c2, x, w)
+        sd = np.sqrt(np.diag(cov))
+        lo = np.maximum(x - 1.96 * sd, [b[0] for b in bounds])
+        hi = np.minimum(x + 1.96 * sd, [b[1] for b in bounds])
+        occam = min(0.0, float(np.log(2 * np.pi * np.sqrt(np.linalg.det(cov)) / np.prod(w))))
+        return Fit("support", (ha.name, hb.name), f"{ha.axis},{hb.axis}", x, np.column_stack([lo, hi]), chi2,
+                   dof - 2, groups=(ka, kb), log_occam=occam)
 
     @staticmethod
-    def _pair_interval(c2, x: np.ndarray, bounds: list, best: float) -> np.ndarray:
+    def _pair_covariance(c2: Callable[[np.ndarray], float], x: np.ndarray, width: np.ndarray) -> np.ndarray:
+        """Covariance 2 H⁻¹ of a two-parameter fit from the χ² Hessian H (finite differences, in units of the
+        parameters' widths); a direction the data do not constrain (curvature ≤ that of a σ = width / √(2π)) is
+        taken as that wide."""
         h = 1e-3
         hess = np.zeros((2, 2))
         for i in range(2):
             for j in range(2):
-                ei, ej = np.eye(2)[i] * h, np.eye(2)[j] * h
+                ei, ej = np.eye(2)[i] * h * width[i], np.eye(2)[j] * h * width[j]
                 hess[i, j] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej) + c2(x - ei - ej)) / (4 * h * h)
-        try:
-            cov = 2.0 * np.linalg.inv(hess)
-            sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        except np.linalg.LinAlgError:
-            sd = np.full(2, np.inf)
-        lo = np.maximum(x - 1.96 * sd, [b[0] for b in bounds])
-        hi = np.minimum(x + 1.96 * sd, [b[1] for b in bounds])
-        return np.column_stack([lo, hi])
+        val, vec = np.linalg.eigh(hess)
+        val = np.maximum(val, 2 * 2 * np.pi)  # unit-width σ² = 2 / curvature ≤ 1 / (2π)
+        scaled = 2.0 * (vec / val) @ vec.T
+        return scaled * np.outer(width, width)
