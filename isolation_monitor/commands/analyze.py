@@ -146,6 +146,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
             expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
         service = MonitorService(model, thresholds, diagnosis, history)
+        result.thresholds = service.thresholds
+        result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
         result.restored_windows = service.restore()
         # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
         # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
@@ -195,11 +197,13 @@ def run(args: argparse.Namespace) -> int:
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
     from ..io.analysis import Analysis, format_window
-    from ..io.config import default_facility_path, load_facility
+    from ..io.config import default_facility_path, file_sha256, load_facility
     from ..io.history import History
     from ..io.results_bag import ResultsBag
 
-    facility = load_facility(args.facility or default_facility_path())
+    facility_file = args.facility or default_facility_path()
+    facility = load_facility(facility_file)
+    sha256 = file_sha256(facility_file)  # read now: the file the model came from, even if edited meanwhile
     model = RigidBodyModel.from_facility(facility)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
@@ -210,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     _prepare_output_folders(args)
-    result = Analysis(facility=facility.name, bag=str(args.bag))
+    result = Analysis(facility=facility.name, bag=str(args.bag), facility_file=str(facility_file),
+                      facility_sha256=sha256)
     out_bag = None
 
     def on_window(graded: Graded) -> None:
@@ -240,13 +245,14 @@ def run(args: argparse.Namespace) -> int:
         if history is not None:
             history.close()
     if result.records or failure is None:
-        _write_outputs(args, result, model)
+        _write_outputs(args, result, model, config)
     if failure is not None:
         raise failure
     return 0
 
 
-def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
+def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel, config: PipelineConfig,
+                   ) -> None:
     from ..core.monitor.summary import summarise
     from ..io.analysis import document, format_effectiveness, format_summary
     from ..io.report import write_report
@@ -264,7 +270,14 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
+        settings = [("window (s)", f"{config.window_s:g}"), ("overlap", f"{config.overlap:g}"),
+                    ("sample rate (Hz)", f"{result.sample_rate_hz:g}"), ("shaker policy", args.shaker_policy),
+                    ("diagnosis reference (asked)", args.reference),
+                    ("history", args.history or "none")]
         page = write_report(args.report, result.records, model, bag=result.bag, summary=summary, notes=notes,
-                            t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses)
+                            t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses,
+                            thresholds=result.thresholds, diagnosis_config=result.diagnosis_config,
+                            facility_file=result.facility_file, facility_sha256=result.facility_sha256,
+                            settings=settings)
         if args.json != "-":
             print(f"report: {page}")

@@ -11,6 +11,8 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from ..core.model.rigid_body import RigidBodyModel
+from ..core.monitor.assess import Thresholds
+from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.effectiveness import effectiveness_summary
 from ..core.monitor.service import Graded
@@ -37,6 +39,10 @@ class Analysis:
     diagnoses: list[Diagnosis] = field(default_factory=list)  # one per record (empty: not diagnosed)
     restored_windows: int = 0  # windows replayed from --history before this recording
     stream: StreamCounts | None = None  # what the stream did with the samples
+    thresholds: Thresholds | None = None  # what the windows were graded with
+    diagnosis_config: DiagnosisConfig | None = None  # ... and diagnosed with (None: not diagnosed)
+    facility_file: str = ""  # the facility file analysed against and its SHA-256 (hex)
+    facility_sha256: str = ""
 
     def keep(self, graded: Graded) -> None:
         """Record a graded window without its stabilisation data (memory stays small however long the bag), except

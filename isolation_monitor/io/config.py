@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections.abc import Hashable
 from pathlib import Path
@@ -78,6 +79,16 @@ def load_yaml(path: str | Path, what: str = "file") -> object:
         raise FacilityError(f"not valid YAML: {problem}", source=str(p), key=where) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FacilityError(f"cannot read: {exc}", source=str(p)) from None
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes (hex), as `sha256sum` prints it: names exactly which file a result came
+    from."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def load_facility(path: str | Path) -> Facility:
