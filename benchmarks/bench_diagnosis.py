@@ -6,20 +6,27 @@ times 1.5 (clipped to 0.2-0.4 %), unit shapes 0.05 per direction, lag-1 correlat
 modes missing, and an excitation level varying over the day that scales the scatter (0.7-1.4x).
 Each seed: 6 h baseline learning + 24 h healthy monitoring, then the fault.
 
+Two supports at once: the documented example (S01 and S02, the -x corner supports, at x0.2 on every axis) after
+the same learning, and, with --generated N, N facilities of core/sim/generator.py (kinds in turn; synthetic modes
+of their damped modes, 5 h learning, 1 h of fault): two supports x0.5 on all axes and on z, one support x0.6 on
+all axes and x0.7 on z, a 3 % uniform payload, healthy.
+
 With --sim the same questions are asked of simulated data run through the real identification: Simulator
 (core/sim/simulate.py, fault specs of core/sim/faults.py) at 20 Hz -> ModalPipeline (600 s windows, 50 % overlap) ->
 Diagnoser (as the drivers configure it, `diagnosis_config("baseline")`); the ambient excitation level is drawn
 per seed (0.5-2x the default); seeds are independent and run in --jobs processes. Usage:
-    python benchmarks/bench_diagnosis.py [--quick] [--seeds N]
+    python benchmarks/bench_diagnosis.py [--quick] [--seeds N] [--generated N]
         [--sim [--sim-seeds N] [--full-seeds N] [--healthy-h H] [--small-h H] [--jobs N]]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
@@ -28,10 +35,12 @@ from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.diagnoser import Diagnoser
 from isolation_monitor.core.monitor.localise import Localiser
 from isolation_monitor.core.monitor.service import diagnosis_config
+from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.oma.pipeline import ModalPipeline
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, WindowResult
 from isolation_monitor.core.sim.excitation import AmbientLoad, Excitation, GroundMotion
-from isolation_monitor.core.sim.faults import parse_faults
+from isolation_monitor.core.sim.faults import apply_structural, parse_faults
+from isolation_monitor.core.sim.generator import KINDS, generate_facility
 from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.testing import scaled_support, synthetic_windows
@@ -85,6 +94,69 @@ def run_seed(model: RigidBodyModel, faulty: RigidBodyModel, seed: int, fault_h: 
             out["named_s"] = dt
         out["last"] = dg
     return out
+
+
+def faulted(model: RigidBodyModel, specs: list[str]) -> RigidBodyModel:
+    """The model after structural fault specs (core/sim/faults.py), e.g. ["S01:k=0.2", "S02:k=0.2"]."""
+    return RigidBodyModel.from_facility(apply_structural(model.facility, parse_faults(specs, model.facility)))
+
+
+def names_both(d, truth: set[str]) -> bool:
+    """A two-support diagnosis naming exactly the true supports (or places the data cannot tell from them)."""
+    named = {n for c in d.supports[:2] for n in (c.name, *c.equivalent)}
+    return d.kind == "support" and len(d.supports) >= 2 and d.supports[0].probability == d.supports[1].probability \
+        and truth <= named
+
+
+def names_one(d, truth: str) -> bool:
+    """A one-support diagnosis whose most probable support is the true one (or one the data cannot tell from it)."""
+    two = len(d.supports) >= 2 and d.supports[0].probability == d.supports[1].probability
+    return d.kind == "support" and not two and truth in (d.supports[0].name, *d.supports[0].equivalent)
+
+
+def run_generated(n: int) -> None:
+    """Two-support, one-support, payload and healthy cases on `n` generated facilities (synthetic modes)."""
+    t0 = time.perf_counter()
+    tally: dict[str, list[int]] = {}
+    for i in range(n):
+        g = generate_facility(500 + i, KINDS[i % len(KINDS)])
+        model = RigidBodyModel.from_facility(g.facility)
+        loc = Localiser(model)
+        names = [s.name for s in g.facility.supports if np.all(s.stiffness > 0)]
+        rng = np.random.default_rng(i)
+        a, b = rng.choice(len(names), 2, replace=False)
+        c = names[int(rng.integers(len(names)))]
+        learnt = Diagnoser(model, replace(diagnosis_config("baseline"), baseline=BaselineConfig(min_windows=48)), loc)
+        wr = np.random.default_rng(100 + i)
+        for w in synthetic_windows(model, STEP_S * np.arange(1, 61), wr):
+            learnt.update(w)
+        heavier = RigidBodyModel(g.facility, model.mass_properties, model.M * 1.03, model.K, model.C)
+        two = {names[a], names[b]}
+        cases = [("two supports x0.5, all axes", faulted(model, [f"{names[a]}:k=0.5", f"{names[b]}:k=0.5"]), two),
+                 ("two supports x0.5, z", faulted(model, [f"{names[a]}:kz=0.5", f"{names[b]}:kz=0.5"]), two),
+                 ("one support x0.6, all axes", faulted(model, [f"{c}:k=0.6"]), {c}),
+                 ("one support x0.7, z", faulted(model, [f"{c}:kz=0.7"]), {c}),
+                 ("payload +3 % uniform", heavier, set()), ("healthy", model, set())]
+        for label, truth_model, truth in cases:
+            d = copy.deepcopy(learnt)
+            d.localiser = loc
+            out = [d.update(w) for w in synthetic_windows(truth_model, STEP_S * np.arange(61, 73), wr)]
+            seen = label == "healthy" or any(x.kind != "none" for x in out)
+            if label == "healthy":
+                ok = all(x.kind == "none" for x in out)
+            elif label.startswith("payload"):
+                ok = out[-1].kind == "payload"
+            else:
+                ok = names_both(out[-1], truth) if len(truth) == 2 else names_one(out[-1], c)
+            t = tally.setdefault(label, [0, 0, 0])
+            t[0] += 1
+            t[1] += seen
+            t[2] += ok
+    print(f"generated facilities ({n}, kinds {', '.join(KINDS[:min(n, len(KINDS))])}; 1 h after a learnt baseline):")
+    for label, (total, seen, ok) in tally.items():
+        what = "nothing diagnosed in" if label == "healthy" else f"detected {seen}/{total}, named"
+        print(f"  {label}: {what} {ok}/{total}")
+    print(f"  {time.perf_counter() - t0:.0f} s")
 
 
 def sim_windows(model: RigidBodyModel, hours: float, seed: int, faults: tuple[str, ...] = (), t0: float = 0.0,
@@ -212,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--healthy-h", type=float, default=24.0, help="monitored healthy hours per full --sim seed")
     ap.add_argument("--small-h", type=float, default=12.0, help="hours of the 10 %% fault per full seed (0: skip)")
     ap.add_argument("--jobs", type=int, default=2, help="processes for --sim (default 2; the seeds are independent)")
+    ap.add_argument("--generated", type=int, default=0, metavar="N",
+                    help="also run two-support, one-support, payload and healthy cases on N generated facilities")
     args = ap.parse_args(argv)
     seeds = args.seeds or (3 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
@@ -239,6 +313,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"    estimated change after {hours} h: median {np.median(ch):+.1f} % (truth {truth:+.0f} %), "
               f"95 % interval holds the truth in {cover * 100:.0f} % of seeds")
     print(f"healthy: {healthy_total} windows at WARN/ERROR in {2 * seeds} x 30 h (6 h learning + 24 h monitored)")
+    # Two supports at once: the documented two-corner example, every axis of S01 and S02 at x0.2.
+    corners = faulted(model, ["S01:k=0.2", "S02:k=0.2"])
+    res = [run_seed(model, corners, 3000 + s, 2.0 if args.quick else 4.0, sigma, None) for s in range(seeds)]
+    both = [names_both(r["last"], {"S01", "S02"}) for r in res]
+    print(f"two corner supports S01 + S02 x0.2 (all axes): detected in the first window in "
+          f"{np.mean([r['detect_s'] is not None and r['detect_s'] <= STEP_S for r in res]) * 100:.0f} % of seeds, "
+          f"named as both at the end in {np.mean(both) * 100:.0f} %; last: {res[0]['last'].message}")
     # Bridges: 20 % of one direction's total stiffness at the block's +x end, spring level, and at -y side top.
     for point, axis, label in (([4.4, 0.0, 2.5], 0, "x at +x end"), ([0.0, -2.2, 4.0], 1, "y at -y side")):
         res = [run_seed(model, bridged(model, np.array(point), axis, 0.2), 1000 + s, 0.25, sigma, None)
@@ -264,6 +345,8 @@ def main(argv: list[str] | None = None) -> int:
                                    shape_std=0.2 if used else 0.05, quality=q)
             kinds += [d.update(w).kind for w in ws]
         print(f"sensor A3 {reason}: kinds reported {sorted(set(kinds))} over {len(kinds)} windows")
+    if args.generated:
+        run_generated(args.generated)
     print(f"total {time.perf_counter() - t0:.1f} s")
     return 0
 
