@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.localise import ModalObservation, ModalReference
+from isolation_monitor.core.monitor.localise import ModalObservation, ModalReference, pair_uncertainty
 from isolation_monitor.testing import scaled_support
 
 
@@ -111,3 +111,54 @@ def test_a_pair_must_earn_its_second_parameter(localiser, model):
     assert np.mean(pair_mass) < 0.1
     pairs = localiser.fit_pairs(ModalObservation(f, 0.003 * f, s, np.full(6, 0.03)), ref, n=2)
     assert len(pairs) >= 2 and all(p.dof == fits[0].dof - 1 and p.log_occam < 0 for p in pairs)
+
+
+BOUNDS = np.array([[-0.95, 0.1], [-0.95, 0.1]])
+
+
+@pytest.mark.parametrize("name, c2, x", [
+    ("flat valley", lambda x: 1e4 * (x[0] + x[1] + 0.6) ** 2, np.array([-0.3, -0.3])),
+    ("saddle", lambda x: 1e3 * ((x[0] + 0.3) ** 2 - (x[1] + 0.3) ** 2), np.array([-0.3, -0.3])),
+    ("nothing", lambda x: 5.0, np.array([-0.3, -0.3])),
+])
+def test_a_pair_the_data_do_not_pin_down_gets_its_whole_range(name, c2, x):
+    # A Hessian that is singular or indefinite once gave zero-width intervals (variances clipped to 0).
+    interval, occam, identified = pair_uncertainty(c2, x, BOUNDS)
+    assert not identified and occam <= 0
+    assert np.all(interval[:, 1] > interval[:, 0])
+    # The parts along the unconstrained direction: both in a valley or with no data, the second at the saddle.
+    assert np.allclose(interval, BOUNDS) if name != "saddle" else np.allclose(interval[1], BOUNDS[1])
+
+
+def test_a_well_posed_pair_has_its_curvature_interval():
+    sd = np.array([0.02, 0.05])
+    interval, occam, identified = pair_uncertainty(lambda x: np.sum(((x + 0.4) / sd) ** 2), np.array([-0.4, -0.4]),
+                                                   BOUNDS)
+    assert identified and occam < 0
+    assert interval == pytest.approx(np.column_stack([-0.4 - 1.96 * sd, -0.4 + 1.96 * sd]), rel=1e-3)
+
+
+def test_a_pair_held_by_its_bound_is_not_identified_but_keeps_a_width():
+    interval, _, identified = pair_uncertainty(lambda x: 1e3 * np.sum((x - [-0.4, 0.3]) ** 2),
+                                               np.array([-0.4, 0.1]), BOUNDS)
+    assert not identified
+    assert interval[1, 0] < 0.1 == interval[1, 1]
+
+
+def test_pairs_one_frequency_cannot_split_never_become_a_diagnosis(localiser, model):
+    # Only one mode seen, shapes uninformative: no two-support split is identifiable, so no pair gets probability,
+    # and every pair's interval still has a width.
+    fam = localiser.family
+    changed = scaled_support(scaled_support(model, "S01", "z", 0.7), "S02", "z", 0.7)
+    pr, pd = fam.predict(changed.K - fam.K0, changed.M - fam.M0, 1.0)
+    f = fam.f0 * (1 + pr)
+    f[1:] = np.nan
+    s = (fam.s0 + pd) / np.linalg.norm(fam.s0 + pd, axis=1, keepdims=True)
+    obs = ModalObservation(f, 0.002 * fam.f0, s, np.full(6, 1e3))
+    ref = ModalReference(fam.f0, np.zeros(6), fam.s0, np.zeros(6))
+    pairs = localiser.fit_pairs(obs, ref, n=3)
+    assert pairs and not any(p.identified for p in pairs)
+    assert all(np.all(p.interval[:, 1] - p.interval[:, 0] > 0.05) for p in pairs)
+    fits = localiser.fit_all(obs, ref)
+    assert len(fits[0].groups) == 1
+    assert sum(f.probability for f in fits if len(f.groups) == 2) == 0.0

@@ -368,7 +368,7 @@ class Diagnoser:
         runner = fits[1] if len(fits) > 1 and fits[1].probability >= 0.05 else None
         others = f"; next {self._short(runner)} (p={runner.probability:.2f})" if runner is not None else ""
         top = changes[0]
-        conclusive = null - best.chi2 >= cfg.min_delta_chi2
+        conclusive = null - best.chi2 >= cfg.min_delta_chi2 and best.identified
         payload = None
         if kind == "bridge":
             level = Level.ERROR

@@ -73,6 +73,7 @@ class Fit:
     location: np.ndarray | None = None
     groups: tuple[int, ...] = ()
     log_occam: float = 0.0
+    identified: bool = True  # False: a pair the data do not pin down (see `pair_uncertainty`); never ranked
 
 
 @dataclass(frozen=True)
@@ -217,8 +218,8 @@ class Localiser:
     def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8, pairs: int = 3) -> list[Fit]:
         """Every hypothesis group fitted on its grid, the `refine` best refined with intervals, and the `pairs`
         most promising two-support changes (`fit_pairs`); posterior probabilities over all of them (likelihood
-        times prior times the Laplace Occam factor, so a two-parameter change must earn its extra parameter);
-        most probable first."""
+        times prior times the Laplace Occam factor, so a two-parameter change must earn its extra parameter; a pair
+        the data do not pin down, `pair_uncertainty`, gets 0); most probable first."""
         data = self.residuals(obs, ref)
         if not data.n_seen:
             return []
@@ -251,6 +252,8 @@ class Localiser:
         prior = np.array([self.log_prior[f.groups[0]] if len(f.groups) == 1 else self._pair_log_prior(*f.groups)
                           for f in fits])
         logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
+        # A pair the data do not pin down has no valid evidence (and its extra parameter no support): probability 0.
+        logp = np.where([f.identified for f in fits], logp, -np.inf)
         p = np.exp(logp - logp.max())
         p /= p.sum()
         fits = [replace(f, probability=float(pi)) for f, pi in zip(fits, p, strict=True)]
@@ -450,27 +453,41 @@ class Localiser:
             return None
         res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
         x, chi2 = (res.x, float(res.fun)) if res.fun < c0 else (x0, c0)
-        w = np.array([self.width[ka], self.width[kb]])
-        cov = self._pair_covariance(c2, x, w)
-        sd = np.sqrt(np.diag(cov))
-        lo = np.maximum(x - 1.96 * sd, [b[0] for b in bounds])
-        hi = np.minimum(x + 1.96 * sd, [b[1] for b in bounds])
-        occam = min(0.0, float(np.log(2 * np.pi * np.sqrt(np.linalg.det(cov)) / np.prod(w))))
-        return Fit("support", (ha.name, hb.name), f"{ha.axis},{hb.axis}", x, np.column_stack([lo, hi]), chi2,
-                   dof - 2, groups=(ka, kb), log_occam=occam)
+        interval, occam, identified = pair_uncertainty(c2, x, np.array(bounds, float))
+        return Fit("support", (ha.name, hb.name), f"{ha.axis},{hb.axis}", x, interval, chi2, dof - 2,
+                   groups=(ka, kb), log_occam=occam, identified=identified)
 
-    @staticmethod
-    def _pair_covariance(c2: Callable[[np.ndarray], float], x: np.ndarray, width: np.ndarray) -> np.ndarray:
-        """Covariance 2 H⁻¹ of a two-parameter fit from the χ² Hessian H (finite differences, in units of the
-        parameters' widths); a direction the data do not constrain (curvature ≤ that of a σ = width / √(2π)) is
-        taken as that wide."""
-        h = 1e-3
-        hess = np.zeros((2, 2))
-        for i in range(2):
-            for j in range(2):
-                ei, ej = np.eye(2)[i] * h * width[i], np.eye(2)[j] * h * width[j]
-                hess[i, j] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej) + c2(x - ei - ej)) / (4 * h * h)
-        val, vec = np.linalg.eigh(hess)
-        val = np.maximum(val, 2 * 2 * np.pi)  # unit-width σ² = 2 / curvature ≤ 1 / (2π)
-        scaled = 2.0 * (vec / val) @ vec.T
-        return scaled * np.outer(width, width)
+
+# A direction of a two-parameter fit is constrained by the data when its χ² curvature (in units of the parameters'
+# widths) exceeds that of a Gaussian as wide as the prior: σ² = 2 / curvature < 1 / (2π).
+PRIOR_CURVATURE = 4 * np.pi
+AT_BOUND = 1e-6  # a part this close to its bound (fraction of its width) is held there by the bound, not the data
+
+
+def pair_uncertainty(c2: Callable[[np.ndarray], float], x: np.ndarray, bounds: np.ndarray,
+                     ) -> tuple[np.ndarray, float, bool]:
+    """The 95 % intervals (2, 2), log Occam factor and identifiability of a two-parameter fit at `x` within
+    `bounds` (2, 2), from the χ² Hessian H (finite differences, covariance 2 H⁻¹).
+
+    Identified only when H is positive definite with every curvature above the prior's (`PRIOR_CURVATURE`) and
+    no part sits at its bound: otherwise the data do not pin the change down (a flat or saddle direction, or an
+    estimate held by the search range), the Laplace approximation behind the Occam factor does not hold, and each
+    part along an unconstrained direction gets its whole range as its interval. An interval never has zero width."""
+    width = bounds[:, 1] - bounds[:, 0]
+    h = 1e-3
+    hess = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            ei, ej = np.eye(2)[i] * h * width[i], np.eye(2)[j] * h * width[j]
+            hess[i, j] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej) + c2(x - ei - ej)) / (4 * h * h)
+    val, vec = np.linalg.eigh(hess) if np.all(np.isfinite(hess)) else (np.zeros(2), np.eye(2))
+    loose = val <= PRIOR_CURVATURE
+    cov = 2.0 * (vec / np.maximum(val, PRIOR_CURVATURE)) @ vec.T * np.outer(width, width)
+    sd = np.sqrt(np.diag(cov))
+    lo = np.maximum(x - 1.96 * sd, bounds[:, 0])
+    hi = np.minimum(x + 1.96 * sd, bounds[:, 1])
+    free = np.any(np.abs(vec[:, loose]) > 0.1, axis=1)  # parts with a share in an unconstrained direction
+    lo, hi = np.where(free, bounds[:, 0], lo), np.where(free, bounds[:, 1], hi)
+    pinned = np.any(np.minimum(x - bounds[:, 0], bounds[:, 1] - x) <= AT_BOUND * width)
+    occam = min(0.0, float(np.log(2 * np.pi * np.sqrt(np.linalg.det(cov)) / np.prod(width))))
+    return np.column_stack([lo, hi]), occam, not (loose.any() or pinned)
