@@ -119,6 +119,26 @@ def expected_windows(duration_s: float, config: PipelineConfig) -> int:
     return max(int((duration_s - config.window_s) // step) + 1, 0)
 
 
+def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, rate_hz: float | None = None,
+                shaker_policy: str = "tag") -> tuple[WindowStream, float, int, float]:
+    """Check an open bag against the facility and its length against a window, and set up the `WindowStream`
+    its samples go through; returns the stream, the sample rate, the bag-time offset of the header stamps (ns) and
+    the first stamp (s). `analyze` and `calibrate` read recordings through this."""
+    from ..core.oma.stream import WindowStream
+
+    bag.check_describes(model.facility)
+    if bag.duration_s < config.window_s:
+        raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
+                        f"analysis window (use --window)")
+    fs = rate_hz or bag.sample_rate()
+    log_ns, first_stamp_s = bag.first_message()
+    # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
+    # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
+    stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
+                          max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
+    return stream, fs, log_ns - round(first_stamp_s * 1e9), first_stamp_s
+
+
 def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig, result: Analysis, *,
             on_window: Callable[[Graded], None] | None = None, progress: bool = False,
             shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
@@ -128,31 +148,25 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     every finished window in `result`. With a `reference` ('auto', 'model', 'baseline') each window is also
     diagnosed (resuming from and adding to `history` if given; 'auto' picks the model when the recording plus the
     history hold too few windows to learn a baseline); None: assessment only."""
-    from ..core.monitor.service import MonitorService, diagnosis_config
-    from ..core.oma.stream import WindowStream
+    from ..core.monitor.service import MonitorService, diagnosis_config, facility_digest
+    from ..core.oma.pipeline import pipeline_id
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
 
     with ImuBag(bag_path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
-        bag.check_describes(model.facility)
         result.storage, result.duration_s = bag.storage, bag.duration_s
-        if bag.duration_s < config.window_s:
-            raise DataError(f"{bag_path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
-                            f"analysis window (use --window)")
-        result.sample_rate_hz = fs = rate_hz or bag.sample_rate()
-        log_ns, result.first_stamp_s = bag.first_message()
-        result.offset_ns = log_ns - round(result.first_stamp_s * 1e9)
+        stream, result.sample_rate_hz, result.offset_ns, result.first_stamp_s = open_stream(
+            bag, model, config, rate_hz=rate_hz, shaker_policy=shaker_policy)
+        series = (facility_digest(model.facility), pipeline_id(result.sample_rate_hz, config))
+        # windows this run can build on: the recording's, and the history's of the same series before it
+        before = history.count(series, before_s=result.first_stamp_s) if history else 0
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
+            expected_windows=expected_windows(bag.duration_s, config) + before)
         service = MonitorService(model, thresholds, diagnosis, history)
         result.thresholds = service.thresholds
         result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
-        result.restored_windows = service.restore()
-        # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
-        # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
-        stream = WindowStream(model, fs, config, kind="thread", max_pending=4, shaker_policy=shaker_policy,
-                              max_delay_s=bag.chunk_messages / (bag.n_sensors * fs) + 1.0)
+        service.restore(series, before_s=result.first_stamp_s)
         bar = tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
 
@@ -172,6 +186,9 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             finally:
                 bar.close()
                 result.stream = stream.counts
+                result.restored_windows = service.restored
+                result.history_added, result.history_known = service.history_added, service.history_known
+                result.warnings = bag.notes()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
@@ -193,9 +210,11 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..core import limits
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
+    from ..interrupts import describe
     from ..io.analysis import Analysis, format_window
     from ..io.config import default_facility_path, file_sha256, load_facility
     from ..io.history import History
@@ -205,10 +224,12 @@ def run(args: argparse.Namespace) -> int:
     facility = load_facility(facility_file)
     sha256 = file_sha256(facility_file)  # read now: the file the model came from, even if edited meanwhile
     model = RigidBodyModel.from_facility(facility)
+    for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
+                                 limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
+        if value is not None:
+            limit.check(value, option)  # the ranges the nodes' parameters have (core/limits.py)
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
     thresholds = thresholds_from(args.threshold, option="--threshold")
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
@@ -237,8 +258,8 @@ def run(args: argparse.Namespace) -> int:
                 reference=args.reference, history=history, false_alarm_days=args.false_alarm_days)
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
-    except KeyboardInterrupt as exc:
-        failure, result.error = exc, "interrupted"
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM from `timeout` (isolation_monitor.interrupts)
+        failure, result.error = exc, describe(exc)
     finally:
         if out_bag is not None:
             out_bag.close()
@@ -246,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
             history.close()
     if result.records or failure is None:
         _write_outputs(args, result, model, config)
+    for warning in result.warnings:
+        print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
     if failure is not None:
         raise failure
     return 0
@@ -254,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel, config: PipelineConfig,
                    ) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_effectiveness, format_summary
+    from ..io.analysis import document, format_data, format_effectiveness, format_history, format_summary
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -266,6 +289,11 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        if data := format_data(result.stream, result.sample_rate_hz):
+            print(data)
+        if args.history:
+            print(format_history(result, args.history))
+        print(f"model: {model.facility.describe_model()}")
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:

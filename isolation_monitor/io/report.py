@@ -118,6 +118,14 @@ def _save(fig, path: Path) -> bytes:
     return data
 
 
+def figure_html(figures: Sequence[tuple[str, str, bytes]]) -> list[str]:
+    """(file name, caption, PNG) figures as HTML sections: embedded, with a link to the file beside the page."""
+    e = html.escape
+    return [f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,"
+            f"{base64.b64encode(data).decode()}'><p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>"
+            for name, caption, data in figures]
+
+
 # --- figures --------------------------------------------------------------------------------------------------
 def stabilisation_figure(window: WindowResult, model: RigidBodyModel, path: Path, t0: float = 0.0) -> bytes:
     """Poles against model order (stable ones filled), predicted frequencies as dashed lines."""
@@ -655,6 +663,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              "margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;font-size:13px}th{background:#eee}"
              "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}</style></head><body>",
              f"<h1>Isolation monitor report: {e(fac.name)}</h1>",
+             f"<p>Model: {e(fac.describe_model())}.</p>",
              f"<p>Bag <code>{e(bag)}</code>; {len(records)} windows analysed. "
              f"Overall: <b>{e(summary.status.name)}</b>; isolation OK in "
              f"{summary.isolation_ok_windows} of {len(records)} windows.</p>"]
@@ -674,10 +683,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
                      f"<td>{m.windows_found}</td>{_level_cell(m.worst_level)}</tr>")
     parts.append("</table>")
     parts += _mac_note(records, model, th)
-    for name, caption, data in figures:
-        b64 = base64.b64encode(data).decode()
-        parts.append(f"<h2>{e(caption)}</h2><img alt='{e(caption)}' src='data:image/png;base64,{b64}'>"
-                     f"<p><small>also as <a href='{e(name)}'>{e(name)}</a></small></p>")
+    parts += figure_html(figures)
     parts.append(f"<h2>Windows</h2><table><tr><th>start{' (UTC)' if axis.absolute else ''}</th>"
                  f"<th>end{' (UTC)' if axis.absolute else ''}</th><th>mode</th><th>predicted (Hz)"
                  "</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC (graded)</th><th>damping (%)</th>"
