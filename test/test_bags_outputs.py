@@ -117,3 +117,38 @@ def test_report_page_is_self_contained_with_all_figures(tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert text.count("data:image/png;base64,") == 6
     assert "surge" in text and "ERROR" in text
+
+
+def test_report_says_since_when_in_utc_with_its_provenance(tmp_path):
+    # A recording stamped in Unix time (2026-01-01 00:00 UTC on): the page gives UTC times, the window of the
+    # estimated change point, when it was made, the facility file with its SHA-256 and the thresholds.
+    from datetime import datetime, timezone
+
+    from isolation_monitor.core.monitor.assess import Thresholds
+    from isolation_monitor.core.monitor.diagnosis import Diagnosis, SupportChange
+    from isolation_monitor.core.results import Level
+    from isolation_monitor.io.config import file_sha256
+
+    t0 = datetime(2026, 1, 1, tzinfo=timezone.utc).timestamp()
+    records = []
+    for w, _ in known_records():
+        shifted = WindowResult(w.start_s + t0, w.end_s + t0, w.modes, w.quality, w.stabilisation)
+        records.append((shifted, assess(MODEL, shifted)))
+    change = SupportChange("S07", "z", -24.8, (-27.0, -22.7), 0.97)
+    z = {"z": (0.0,) * 6, "alarm": (False,) * 6}
+    diagnoses = [Diagnosis("none", Level.OK, "no change", w.end_s, **z) if k < 3 else
+                 Diagnosis("support", Level.ERROR, "support S07 z", w.end_s, supports=(change,),
+                           since_s=records[3][0].end_s, n_windows=k - 2, **z) for k, (w, _) in enumerate(records)]
+    facility_file = default_facility_path()
+    page = write_report(tmp_path / "r", records, MODEL, bag="b", summary=summarise(MODEL, records),
+                        diagnoses=diagnoses, thresholds=Thresholds(), facility_file=str(facility_file),
+                        facility_sha256=file_sha256(facility_file), settings=[("window (s)", "60")],
+                        generated=datetime(2026, 1, 2, 8, 30, tzinfo=timezone.utc))
+    text = page.read_text()
+    # Window 4 spans 190-250 s after t0: the change point's window, and the diagnosis has stood 3 windows.
+    assert "window 2026-01-01 00:03:10 UTC – 2026-01-01 00:04:10 UTC" in text
+    assert "stood for 3 window(s)" in text
+    assert "Report generated 2026-01-02 08:30:00 UTC" in text
+    assert file_sha256(facility_file) in text and len(file_sha256(facility_file)) == 64
+    assert "frequency_warn_pct" in text and "window (s)" in text
+    assert " s</td>" not in text  # no times relative to the recording's start once stamps are Unix time

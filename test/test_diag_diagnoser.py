@@ -34,6 +34,7 @@ def test_healthy_windows_raise_nothing(model, localiser):
     results += [d.update(w) for w in synthetic_windows(model, later(150), rng, level=level)]
     assert {r.level for r in results} == {Level.OK}
     assert {r.kind for r in results} == {"none"}
+    assert all(np.isnan(r.since_s) for r in results)  # no change, so no "since when"
     assert results[-1].reference == "baseline"
 
 
@@ -51,6 +52,9 @@ def test_softened_support_is_found_and_named(model, localiser):
     assert top.change_pct == pytest.approx(-30, abs=5)
     assert 1 < top.interval_pct[1] - top.interval_pct[0] < 10
     assert last.level == Level.ERROR and not last.isolation_ok
+    # Since when: the first softened window ends at 61 steps; the estimated change point is within two of it.
+    assert abs(last.since_s - 61 * STEP) <= 2 * STEP
+    assert last.to_dict()["since_s"] == pytest.approx(last.since_s)
 
 
 def test_bridge_is_an_error_in_the_first_window(model, localiser):

@@ -325,27 +325,18 @@ def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
     return _save(fig, path)
 
 
-def _diagnosis_section(diagnoses: Sequence[Diagnosis], axis: TimeAxis, starts: Sequence[float] = ()) -> list[str]:
-    """The last diagnosis in words, since when it stands (`starts`: each diagnosed window's start, when known),
-    its most likely places of change, and how the windows were diagnosed."""
+def _diagnosis_section(diagnoses: Sequence[Diagnosis], axis: TimeAxis,
+                       windows: Sequence[tuple[float, float]] = ()) -> list[str]:
+    """The last diagnosis in words, since when it stands (`windows`: the analysed windows' (start, end), to name
+    the window of the estimated change point), its most likely places of change, and how the windows were
+    diagnosed."""
     e = html.escape
     d = diagnoses[-1]
     kinds = [x.kind for x in diagnoses]
     counts = ", ".join(f"{k}: {kinds.count(k)}" for k in dict.fromkeys(kinds))
     parts = ["<h2>Diagnosis</h2><table><tr><th>level</th><th>diagnosis (last window)</th></tr>",
              f"<tr>{_level_cell(d.level)}<td>{e(d.message)}</td></tr></table>"]
-    changed = [x for x in diagnoses if x.kind != "none"]
-    if changed:
-        run = 1
-        while run < len(diagnoses) and diagnoses[-run - 1].kind == d.kind:
-            run += 1
-        since = diagnoses[-run]
-        first = next(i for i, x in enumerate(diagnoses) if x.kind != "none")
-        begun = (f" (its data began {e(axis.text(starts[first]))}: the change is in the recording from then at "
-                 f"the latest)") if len(starts) == len(diagnoses) else ""
-        parts.append(f"<p><b>Since when:</b> the first window diagnosed as changed ({e(changed[0].kind)}) ended "
-                     f"{e(axis.text(changed[0].time_s))}{begun}; the present diagnosis ({e(d.kind)}) has stood "
-                     f"since the window ending {e(axis.text(since.time_s))}, {run} window(s) so far.</p>")
+    parts += _since_when(diagnoses, axis, windows)
     parts.append(f"<p>Compared with the {e(d.reference)}; {d.n_windows} window(s) combined; residual "
                  f"(χ²/dof) {_fmt(d.residual, '.2f')} against {_fmt(d.null_residual, '.2f')} for no change; "
                  f"isolation OK: {'yes' if d.isolation_ok else '<b>no</b>'}. Windows by diagnosis: {e(counts)}.</p>")
@@ -366,6 +357,31 @@ def _diagnosis_section(diagnoses: Sequence[Diagnosis], axis: TimeAxis, starts: S
     if d.sensors:
         parts.append("<p>Faulty sensors: " + e(", ".join(f"{s.name} ({s.reason})" for s in d.sensors)) + "</p>")
     return parts
+
+
+def _since_when(diagnoses: Sequence[Diagnosis], axis: TimeAxis, windows: Sequence[tuple[float, float]]) -> list[str]:
+    """"Since when?" in words: the estimated change point of the last diagnosis (`Diagnosis.since_s`, with its
+    window's start when it is one of `windows`), how long the present diagnosis has stood, and the first window of
+    the recording diagnosed as changed. Nothing when the last window found no change."""
+    e = html.escape
+    d = diagnoses[-1]
+    if d.kind == "none":
+        return []
+    run = 1
+    while run < len(diagnoses) and diagnoses[-run - 1].kind == d.kind:
+        run += 1
+    first = next(x for x in diagnoses if x.kind != "none")
+    text = "<p><b>Since when:</b> "
+    if math.isfinite(d.since_s):
+        start = next((s for s, end in windows if abs(end - d.since_s) < 1e-6), None)
+        where = (f"{e(axis.text(start))} – {e(axis.text(d.since_s))}" if start is not None
+                 else f"ending {e(axis.text(d.since_s))}")
+        text += (f"the change is estimated to have happened in the window {where} (the {d.n_windows} window(s) "
+                 f"from it are combined in this diagnosis). ")
+    text += (f"The present diagnosis ({e(d.kind)}) has stood for {run} window(s), since the window ending "
+             f"{e(axis.text(diagnoses[-run].time_s))}; the first window of this recording diagnosed as changed "
+             f"({e(first.kind)}) ended {e(axis.text(first.time_s))}.</p>")
+    return [text]
 
 
 def _mac_note(records: Sequence[Record], model: RigidBodyModel, thresholds: Thresholds) -> list[str]:
@@ -671,7 +687,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
                          facility_sha256, th, diagnosis_config, settings)
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
     if diagnoses:
-        parts += _diagnosis_section(diagnoses, axis, [w.start_s for w, _ in records])
+        parts += _diagnosis_section(diagnoses, axis, [(w.start_s, w.end_s) for w, _ in records])
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "
                  "(Hz)</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping predicted (%)</th>"
                  "<th>damping identified (%)</th><th>found in windows</th><th>worst status</th></tr>")

@@ -321,19 +321,22 @@ class Diagnoser:
             return replace(base, message="no change against the " + ref.source)
         if seen.gross:
             # A gross change is localised on the windows since it appeared (each of them gross).
-            observations = [r.observation for r in list(self.recent)[-min(self.gross_run, len(self.recent)):]]
+            picked = list(self.recent)[-min(self.gross_run, len(self.recent)):]
         else:
             # The longer of the charts' change-point set and the likelihood ratio's best span.
             since = self._since_onset(status) if charts else []
-            span = [r.observation for r in list(self.recent)[-self.glr_span:]] if glr else []
-            observations = max(since, span, key=len) or [obs]
-        return self._localise(self.combine(observations), ref, replace(base, n_windows=len(observations)))
+            span = list(self.recent)[-self.glr_span:] if glr else []
+            picked = max(since, span, key=len)
+        observations = [r.observation for r in picked] or [obs]
+        onset = picked[0].time_s if picked else base.time_s
+        return self._localise(self.combine(observations), ref,
+                              replace(base, n_windows=len(observations), since_s=onset))
 
-    def _since_onset(self, status: TrendStatus | None) -> list[ModalObservation]:
+    def _since_onset(self, status: TrendStatus | None) -> list[RecentWindow]:
         """The windows since the change: the most likely change point (a shift in the mean of the normalised
         deviations, all modes together) among the windows since the earliest alarmed chart's last zero."""
         if status is None or not status.any_alarm:
-            return [self.recent[-1].observation]
+            return [self.recent[-1]]
         onset = np.nanmin(np.where(status.alarm, status.onset_s, np.nan), initial=np.inf)
         times = np.array([r.time_s for r in self.recent])
         start = int(np.searchsorted(times, onset))
@@ -344,8 +347,7 @@ class Diagnoser:
             n = np.arange(len(z), 0, -1)[:, None]
             tau = int(np.argmax(np.sum(tail**2 / n, axis=1)))
             start += tau
-        picked = [r.observation for r in list(self.recent)[start:]]
-        return picked or [self.recent[-1].observation]
+        return list(self.recent)[start:] or [self.recent[-1]]
 
     def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis) -> Diagnosis:
         """Fit every hypothesis (one-parameter changes and two supports together) to the combined observation and

@@ -67,6 +67,8 @@ class Diagnosis:
     z: tuple[float, ...] = ()
     alarm: tuple[bool, ...] = ()
     transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
+    since_s: float = float("nan")  # end of the first window combined (the estimated change point lies in that
+    # window): "since when" the diagnosed change holds; NaN for no change or a sensor fault
 
     def to_dict(self) -> dict[str, Any]:
         def num(x: float) -> float | None:
@@ -80,7 +82,7 @@ class Diagnosis:
             "payload": self.payload.to_dict() if self.payload else None,
             "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
             "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
-            "transmissibility_worst_db": num(self.transmissibility_worst_db),
+            "transmissibility_worst_db": num(self.transmissibility_worst_db), "since_s": num(self.since_s),
             "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
                       for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
         }
