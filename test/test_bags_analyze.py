@@ -309,3 +309,17 @@ def test_a_recording_with_a_two_day_gap_is_analysed_on_both_sides(tmp_path, caps
     assert code == 0, err
     starts = [w["start_s"] for w in json.loads(out.read_text())["windows"]]
     assert len(starts) == 2 and starts[1] - starts[0] == pytest.approx(2 * 86400.0, abs=1.0)
+
+
+def test_two_softened_corner_supports_are_named_as_both(tmp_path, capsys):
+    # The documented example (issue 13): both -x corner supports at x0.2 on every axis were called a payload.
+    faults = [parse_fault(spec, FACILITY) for spec in ("S01:k=0.2", "S02:k=0.2")]
+    bag = write_sim_bag(tmp_path / "corners", apply_structural(FACILITY, faults), seed=6, duration_s=660.0)
+    doc = analyze_json(bag, tmp_path, capsys)
+    d = doc["diagnosis"]
+    assert d["kind"] == "support", d["message"]
+    top = [s for s in d["supports"] if s["probability"] == d["supports"][0]["probability"]][:2]
+    named = {n for s in top for n in (s["name"], *s["equivalent"])}
+    assert len(top) == 2 and {"S01", "S02"} <= named, d["message"]
+    assert all(s["change_pct"] < -50 and s["interval_pct"][1] > s["interval_pct"][0] for s in top)
+    assert d["since_s"] == pytest.approx(doc["windows"][0]["end_s"], abs=1.0)  # one window: the change is in it
