@@ -51,7 +51,8 @@ class DiagnosisConfig:
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
-    error_min_probability: float = 0.5  # a support change is an ERROR only when at least this probable
+    error_min_probability: float = 0.5  # a support change is an ERROR only when at least this probable (summed
+    # over the hypotheses that contain that support)
     # Windows back to test with the likelihood ratio of frequencies and shapes; () = charts only; not 1
     # (docs/diagnosis.md, "Settings").
     glr_spans: tuple[int, ...] = (2, 4, 8, 16, 24, 48, 96, 144)
@@ -380,8 +381,11 @@ class Diagnoser:
             payload, changes = top, []
             message = f"payload change ({top.name}): mass {self._amount(top)}; update the model's payload"
         else:
-            big = (max(abs(c.change_pct) for c in changes) >= cfg.error_change_pct
-                   and top.probability >= cfg.error_min_probability)
+            # ERROR for a large change of a support that is probable whichever hypothesis names it: its group's
+            # probability summed over every fit that contains it (a single change and the pairs with it).
+            big = any(abs(100 * float(t)) >= cfg.error_change_pct
+                      and sum(f.probability for f in fits if k in f.groups) >= cfg.error_min_probability
+                      for k, t in zip(best.groups, best.theta, strict=True))
             level = Level.ERROR if big else Level.WARN
             if len(best.groups) > 1:
                 parts = " and ".join(f"{self._where(c)} stiffness {self._amount(c)}" for c in changes)
