@@ -87,6 +87,11 @@ class WindowObservation:
     sensors: tuple[SuspectSensor, ...]
 
 
+# Two windows show one state while no mode's frequencies differ by more than this many σ (for independent
+# Gaussian errors one state is split in about 1 of 10⁵ window pairs).
+SAME_STATE_Z = 5.0
+
+
 @dataclass(frozen=True)
 class RecentWindow:
     """One charted window kept for localisation: its end time, observation and normalised deviations."""
@@ -328,10 +333,30 @@ class Diagnoser:
             since = self._since_onset(status) if charts else []
             span = list(self.recent)[-self.glr_span:] if glr else []
             picked = max(since, span, key=len)
+        picked = self._same_state(picked)
         observations = [r.observation for r in picked] or [obs]
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
                               replace(base, n_windows=len(observations), since_s=onset))
+
+    def _same_state(self, run: list[RecentWindow]) -> list[RecentWindow]:
+        """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the
+        newest by more than `SAME_STATE_Z` σ in some mode: a second change (a bridge after a payload) is localised
+        on its own windows, not mixed with the first's."""
+        if not run:
+            return []
+        _, calib = self.reference()
+        last = run[-1].observation
+        kept = [run[-1]]
+        for r in reversed(run[:-1]):
+            o = r.observation
+            sd = calib * np.hypot(o.frequency_std_hz, last.frequency_std_hz)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                dz = np.abs(o.frequency_hz - last.frequency_hz) / sd
+            if np.nanmax(np.where(np.isfinite(dz), dz, np.nan), initial=0.0) > SAME_STATE_Z:
+                break
+            kept.insert(0, r)
+        return kept
 
     def _since_onset(self, status: TrendStatus | None) -> list[RecentWindow]:
         """The windows since the change: the most likely change point (a shift in the mean of the normalised
