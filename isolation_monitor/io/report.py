@@ -14,6 +14,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
@@ -31,6 +32,7 @@ from ..core.monitor.diagnosis import Diagnosis, SupportChange
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult
 from ..status_names import MODE_STATUS_PREFIX, PREFIX
+from .analysis import RecordingResult, recording_level, utc
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
@@ -240,10 +242,24 @@ def _limit_lines(ax: Any, centre: float, warn_pct: float, error_pct: float, floo
                 ax.axhline(lo, color=colour, ls=ls, lw=1.1)
 
 
+def _time_axis(stamps: Sequence[float], t0: float, dates: bool) -> tuple[np.ndarray, list[slice]]:
+    """x values of stamps (s from `t0`, or UTC dates for an archive) and the runs to draw as lines: an archive's
+    recordings are joined only where their windows follow each other (gaps longer than 3 window steps break)."""
+    t = np.asarray(stamps, float)
+    if not dates:
+        return t - t0, [slice(0, len(t))]
+    step = np.diff(t)
+    typical = float(np.median(step)) if step.size else 0.0
+    breaks = [0, *(np.flatnonzero(step > 3 * typical) + 1).tolist(), len(t)]
+    x = (t * 1e6).astype("datetime64[us]")
+    return x, [slice(a, b) for a, b in itertools.pairwise(breaks)]
+
+
 def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: TimeAxis,
                  thresholds: Thresholds | None = None) -> bytes:
     """Per predicted mode: identified frequency or damping per window with a 2-σ band, the prediction, and the
-    WARN/ERROR limits the windows were graded with."""
+    WARN/ERROR limits the windows were graded with; on a UTC date axis when the stamps are Unix time (an
+    archive's recordings joined only where their windows follow each other)."""
     plt = _pyplot()
     th = thresholds or Thresholds()
     matches0 = records[0][1].matches
@@ -252,7 +268,7 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(12, 2.9 * rows), squeeze=False, sharex=True)
     centres = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records])
-    t = axis.values(centres)
+    t, runs = _time_axis(centres, axis.t0, axis.absolute)
     for k in range(n):
         ax = axes[k // cols][k % cols]
         m0 = matches0[k]
@@ -270,8 +286,11 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
             _limit_lines(ax, pred, th.frequency_warn_pct, th.frequency_error_pct)
         else:
             _limit_lines(ax, pred, th.damping_warn_pct, th.damping_error_pct, floor=0.0)
-        ax.fill_between(t, val - 2 * std, val + 2 * std, color="#1565c0", alpha=0.2, label="±2σ")
-        ax.plot(t, val, "o-", color="#1565c0", ms=4, label="identified")
+        for j, run in enumerate(runs):
+            ax.fill_between(t[run], (val - 2 * std)[run], (val + 2 * std)[run], color="#1565c0", alpha=0.2,
+                            label="±2σ" if j == 0 else None)
+            ax.plot(t[run], val[run], "o-", color="#1565c0", ms=4 if len(records) < 200 else 2.5,
+                    label="identified" if j == 0 else None)
         levels = [mode_level(a, k + 1) for _, a in records]
         bad = [r for r, lv in enumerate(levels) if lv >= Level.WARN and np.isfinite(val[r])]
         if bad:
@@ -302,19 +321,22 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
 
 def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
                    labels: Sequence[str] = ()) -> bytes:
-    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed)."""
+    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed); on
+    a UTC date axis when the stamps are Unix time."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
     ends = np.array([d.time_s for d in diagnoses])
-    t = axis.values(ends)
+    t, runs = _time_axis(ends, axis.t0, axis.absolute)
     for k in range(len(diagnoses[0].z)):
         z = np.array([d.z[k] for d in diagnoses], float)
         name = f"mode {k + 1} ({labels[k]})" if k < len(labels) else f"mode {k + 1}"
-        line, = ax.plot(t, z, "o-", ms=3, lw=1, label=name)
+        line = None
+        for run in runs:
+            line, = ax.plot(t[run], z[run], "o-", ms=3, lw=1, label=name if line is None else None,
+                            color=None if line is None else line.get_color())
         alarm = np.array([d.alarm[k] for d in diagnoses], bool)
-        if alarm.any():
-            ax.scatter([t[i] for i in np.nonzero(alarm)[0]], z[alarm], s=60, facecolors="none",
-                       edgecolors=line.get_color(), lw=1.5)
+        if alarm.any() and line is not None:
+            ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
     ax.axhline(0, color="#757575", lw=0.8)
     ax.set_xlabel(axis.label("window end", ends))
     axis.format(ax, ends)
@@ -553,6 +575,41 @@ def _status_matrix(records: Sequence[Record], axis: TimeAxis) -> list[str]:
     return rows
 
 
+def _archive_section(records: Sequence[Record], recordings: Sequence[RecordingResult]) -> list[str]:
+    """An archive's recordings: a status strip (one cell per recording, its windows' worst isolation level; grey
+    hatched: not analysed whole) and a table of them."""
+    e = html.escape
+    n_ok = sum(r.windows > 0 and _recording_level(records, r) == Level.OK for r in recordings)
+    first, last = recordings[0].first_stamp_s, max(r.last_stamp_s for r in recordings)
+    parts = [f"<h2>Archive: {len(recordings)} recordings</h2>",
+             f"<p>From {e(utc(first))} to {e(utc(last))}; {len(records)} windows; OK in {n_ok} of "
+             f"{sum(r.windows > 0 for r in recordings)} recordings with windows. One cell per recording, in time "
+             "order: the worst isolation status of its windows (hover for the recording).</p>",
+             "<table><tr>"]
+    for i, r in enumerate(recordings, 1):
+        level = _recording_level(records, r)
+        title = e(f"{i}: {r.name}, {utc(r.first_stamp_s)}, {r.windows} windows, {level.name}"
+                  + (f"; {r.error}" if r.error else ""), quote=True)
+        style = f"background:{LEVEL_COLOURS[level]}" if r.error is None else \
+            "background:repeating-linear-gradient(45deg,#bdbdbd,#bdbdbd 3px,#fff 3px,#fff 6px)"
+        parts.append(f"<td title=\"{title}\" style='{style};width:14px;height:22px;padding:0'></td>")
+    parts.append("</tr></table>")
+    parts.append("<table><tr><th>#</th><th>recording</th><th>start (UTC)</th><th>duration (s)</th><th>windows</th>"
+                 "<th>isolation OK</th><th>status</th><th>not analysed whole because</th></tr>")
+    for i, r in enumerate(recordings, 1):
+        graded = records[r.first_window:r.first_window + r.windows]
+        parts.append(f"<tr><td>{i}</td><td><code>{e(r.name)}</code></td><td>{e(utc(r.first_stamp_s))}</td>"
+                     f"<td>{_fmt(r.last_stamp_s - r.first_stamp_s, '.0f')}</td><td>{r.windows}</td>"
+                     f"<td>{sum(bool(a.isolation_ok) for _, a in graded)}</td>"
+                     f"{_level_cell(_recording_level(records, r))}<td>{e(r.error or '')}</td></tr>")
+    parts.append("</table>")
+    return parts
+
+
+def _recording_level(records: Sequence[Record], r: RecordingResult) -> Level:
+    return recording_level(records[r.first_window:r.first_window + r.windows])
+
+
 def effectiveness_figure(records: Sequence[Record], model: RigidBodyModel, path: Path) -> bytes:
     """Measured floor/block ratio vs frequency (median over the shaker-on windows, and over the ambient ones), the
     predicted force transmissibility (worst direction), the model's floor/block ratio when the facility has a
@@ -634,12 +691,15 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
                  shown: Record | None = None, diagnoses: Sequence[Diagnosis] = (),
                  thresholds: Thresholds | None = None, diagnosis_config: DiagnosisConfig | None = None,
                  facility_file: str | None = None, facility_sha256: str | None = None,
-                 settings: Sequence[tuple[str, str]] = (), generated: datetime | None = None) -> Path:
+                 settings: Sequence[tuple[str, str]] = (), generated: datetime | None = None,
+                 recordings: Sequence[RecordingResult] = ()) -> Path:
     """Write `out_dir/index.html` and its PNG figures; returns the page's path. `shown` is the window of the
     single-window figures with its stabilisation data (default: the record pairing most modes); `diagnoses` the
     windows' diagnoses (a diagnosis section and z-trend figure when given); `thresholds` and `diagnosis_config`
     what the windows were graded with (drawn on the trends and listed), `facility_file` and its
-    `facility_sha256`, `settings` other (name, value) pairs of the analysis, `generated` the page's date (now)."""
+    `facility_sha256`, `settings` other (name, value) pairs of the analysis, `generated` the page's date (now);
+    `recordings` an archive's (more than one: an archive section, and the trends over the whole span)."""
+    dates = len(recordings) > 1
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     th = thresholds or Thresholds()
@@ -657,10 +717,11 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              singular_value_figure(w, out / "singular_values.png")),
             ("mac.png", f"MAC matrix, predicted vs identified, {which}",
              mac_figure(w, a, model, out / "mac.png", th)),
-            ("frequency_trend.png", "Frequency trend, with the WARN/ERROR limits",
-             trend_figure(records, "frequency", out / "frequency_trend.png", axis, th)),
-            ("damping_trend.png", "Damping trend, with the WARN/ERROR limits",
-             trend_figure(records, "damping", out / "damping_trend.png", axis, th)),
+            ("frequency_trend.png", "Frequency trend" + (" over the archive" if dates else "")
+             + ", with the WARN/ERROR limits", trend_figure(records, "frequency", out / "frequency_trend.png", axis,
+                                                            th)),
+            ("damping_trend.png", "Damping trend" + (" over the archive" if dates else "")
+             + ", with the WARN/ERROR limits", trend_figure(records, "damping", out / "damping_trend.png", axis, th)),
             ("mode_shapes.png", f"Mode shapes, {which}" + ("; ringed: where the diagnosis puts the change"
                                                            if named else ""),
              mode_shape_figure(a, model, out / "mode_shapes.png", named)),
@@ -686,6 +747,8 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     parts += _provenance(records, model, axis, generated or datetime.now(timezone.utc), facility_file,
                          facility_sha256, th, diagnosis_config, settings)
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
+    if dates:
+        parts += _archive_section(records, recordings)
     if diagnoses:
         parts += _diagnosis_section(diagnoses, axis, [(w.start_s, w.end_s) for w, _ in records])
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "

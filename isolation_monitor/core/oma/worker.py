@@ -79,7 +79,7 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
     OpenBLAS runs on one thread meanwhile, whichever driver runs the worker: faster on few cores, and its threads
     sum in another order, which changes the identified values in their last digits."""
     if spawned:
-        _exit_with_parent()
+        exit_with_parent()
         # Ctrl-C at a terminal reaches the whole process group; stopping is the parent's to decide (it closes us).
         # SIGINT was blocked while we were forked (see PipelineWorker._start), so none is lost in a traceback.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -98,7 +98,7 @@ def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, o
     outbox.put(("end", None))
 
 
-def _exit_with_parent() -> None:
+def exit_with_parent() -> None:
     """In a spawned worker: end this process the moment the parent's end of its pipe closes (the parent died)."""
     parent = mp.parent_process()
     if parent is None or parent.sentinel is None:
