@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "analyze": "isolation_monitor.commands.analyze",
     "calibrate": "isolation_monitor.commands.calibrate",
     "up": "isolation_monitor.commands.up",
+    "interlock": "isolation_monitor.commands.interlock",
     "replay": "isolation_monitor.commands.replay",
     "record": "isolation_monitor.commands.record",
     "demo": "isolation_monitor.commands.demo",

@@ -39,11 +39,17 @@ def test_up_simulated_shows_statuses_and_stops_on_sigint():
     assert "Traceback" not in out, out
     assert "isolation_monitor: isolation" in out and "isolation_monitor: mode 1 (pitch)" in out
     assert "isolation_monitor: identifier" in out and "stopping" in out
+    # a simulation runs in its own namespace and says so
+    assert "isolation_monitor up /sim" in out and "SIMULATED" in out and "[simulated]" in out
 
 
-def test_up_bad_option_is_one_line_exit_2():
-    proc = subprocess.run([sys.executable, "-m", "isolation_monitor.cli", "up", "--simulate", "--speed", "0"],
+@pytest.mark.parametrize(("args", "start"), [
+    (["--simulate", "--speed", "0"], "isolation-monitor up: error: --speed"),
+    (["--simulate", "--namespace", "/"], "isolation-monitor up: error: --simulate never runs in the root"),
+])
+def test_up_bad_option_is_one_line_exit_2(args, start):
+    proc = subprocess.run([sys.executable, "-m", "isolation_monitor.cli", "up", *args],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert proc.stderr.strip().startswith("isolation-monitor up: error: --speed")
+    assert proc.stderr.strip().startswith(start)
     assert len(proc.stderr.strip().splitlines()) == 1
