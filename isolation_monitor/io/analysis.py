@@ -14,6 +14,8 @@ from datetime import datetime, timezone
 from typing import TYPE_CHECKING, Any
 
 from ..core.model.rigid_body import RigidBodyModel
+from ..core.monitor.assess import Thresholds
+from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.effectiveness import effectiveness_summary
 from ..core.monitor.service import Graded
@@ -122,6 +124,10 @@ class Analysis:
     current: RecordingResult | None = None  # the recording being graded
     planned: int = 0  # recordings found (in `recordings` once graded, or in `in_history`)
     in_history: list[RecordingResult] = field(default_factory=list)  # skipped: --history holds them whole
+    thresholds: Thresholds | None = None  # what the windows were graded with
+    diagnosis_config: DiagnosisConfig | None = None  # ... and diagnosed with (None: not diagnosed)
+    facility_file: str = ""  # the facility file analysed against and its SHA-256 (hex)
+    facility_sha256: str = ""
 
     def start_recording(self, recording: RecordingResult) -> None:
         """The windows kept from now on are `recording`'s."""
