@@ -1,12 +1,16 @@
-"""Identification benchmark: ModalPipeline vs PyOMA2's automatic SSI-cov on simulated reference-facility data.
+"""Identification benchmark: ModalPipeline vs PyOMA2's automatic SSI-cov, on the reference facility and on
+generated ones.
 
-Each seed is one 600 s window of the default simulation (ambient ground and force noise, 1 µg/√Hz sensors,
-4 triaxial sensors at 200 Hz). Prints detection, spurious modes, frequency/damping errors against their targets,
-MAC on sensor-point translations, 95 % interval coverage, time and peak memory per window, and the same figures
-for PyOMA2 (benchmarks/requirements.txt) on the same windows in the same run.
+Reference facility: each seed is one 600 s window of the default simulation (ambient ground and force noise,
+1 µg/√Hz sensors, 4 triaxial sensors at 200 Hz). Prints detection, spurious modes, frequency/damping errors
+against their targets, MAC on sensor-point translations, 95 % interval coverage, time and peak memory per window,
+and the same figures for PyOMA2 (benchmarks/requirements.txt) on the same windows in the same run.
+Generated facilities (core/sim/generator.py, seeds 1000...; benchmarks/generated_runs.py): one 600 s window per
+facility and simulation seed, ours and PyOMA2 on the same windows, issue 14's done-when figures for both and the
+grading of our windows (bench_breadth runs the same cases without PyOMA2).
 
-    .venv/bin/python benchmarks/bench_identify.py            # 24 seeds, with PyOMA2
-    .venv/bin/python benchmarks/bench_identify.py --quick    # 5 seeds (< 60 s)
+    nice -n 10 .venv/bin/python benchmarks/bench_identify.py --jobs 2   # 24 seeds + 30 facilities x 2 seeds
+    .venv/bin/python benchmarks/bench_identify.py --quick               # 5 seeds + 6 facilities x 1 (< 2 min)
 
 BLAS is pinned to one thread for both tools: the machine is shared, and multi-threaded BLAS on small
 matrices only adds contention.
@@ -22,6 +26,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse
 import logging
+import sys
 import time
 import tracemalloc
 import warnings
@@ -35,6 +40,17 @@ from isolation_monitor.core.oma.preprocess import decimation_factor
 from isolation_monitor.core.oma.ssi import mac
 from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.config import default_facility_path, load_facility
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from generated_runs import (
+    cases_for,
+    grading_figures,
+    identification_figures,
+    missed_resolvable,
+    run_cases,
+    speed_figures,
+)
 
 FS = 200.0
 WINDOW_S = 600.0
@@ -142,11 +158,47 @@ def fmt(a, pct=False):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="5 seeds instead of 24 (< 60 s)")
-    ap.add_argument("--seeds", type=int, default=None, help="number of seeds (windows)")
+    ap.add_argument("--quick", action="store_true", help="5 seeds, 6 generated facilities x 1 seed (< 2 min)")
+    ap.add_argument("--seeds", type=int, default=None, help="reference-facility seeds (windows), default 24")
+    ap.add_argument("--facilities", type=int, default=None, help="generated facilities (default 30; 0: none)")
+    ap.add_argument("--facility-seeds", type=int, default=None, help="simulation seeds per generated facility (2)")
+    ap.add_argument("--jobs", type=int, default=max(1, os.cpu_count() or 1), help="worker processes (generated)")
     ap.add_argument("--no-pyoma", action="store_true", help="skip the PyOMA2 comparison")
     args = ap.parse_args()
-    n_seeds = args.seeds or (5 if args.quick else 24)
+    n_seeds = 0 if args.seeds == 0 else args.seeds or (5 if args.quick else 24)
+    if n_seeds:
+        reference(args, n_seeds)
+    n_fac = args.facilities if args.facilities is not None else (6 if args.quick else 30)
+    if n_fac:
+        generated(args, n_fac, args.facility_seeds or (1 if args.quick else 2))
+
+
+def generated(args, n_fac: int, n_seeds: int) -> None:
+    """Generated facilities, ours and PyOMA2 on the same 600 s windows (worker processes)."""
+    pyoma = not args.no_pyoma
+    if pyoma:
+        try:
+            import pyoma2  # noqa: F401
+        except ImportError as exc:
+            print(f"PyOMA2 not installed ({exc}); pip install -r benchmarks/requirements.txt")
+            pyoma = False
+    results = run_cases(cases_for(n_fac, n_seeds, WINDOW_S, WINDOW_S, pyoma=pyoma, grade=True), args.jobs)
+    ours = [r for res in results for r in res.ours]
+    theirs = [r for res in results for r in res.pyoma]
+    windows = [w for res in results for w in res.windows]
+    print(f"\n=== {n_fac} generated healthy facilities x {n_seeds} seeds, one {WINDOW_S:.0f} s window each")
+    lines = identification_figures("ours", ours)
+    if theirs:
+        lines += identification_figures("PyOMA2 (same windows)", theirs)
+    for line in lines + grading_figures(windows) + speed_figures(windows) + missed_resolvable(ours):
+        print(line)
+    for res in results:
+        if res.error:
+            print(f"facility {res.case.facility_seed} seed {res.case.sim_seed}: {res.error}")
+
+
+def reference(args, n_seeds: int) -> None:
+    """The bundled reference facility, ours and PyOMA2 on the same windows (this process)."""
     warnings.filterwarnings("ignore")
     logging.disable(logging.WARNING)
 

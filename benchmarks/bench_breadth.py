@@ -1,0 +1,61 @@
+"""Breadth benchmark: identification and grading on healthy generated facilities (core/sim/generator.py).
+
+Facility seeds 1000, 1001, ... (classes drawn from the seed: random, heavy damping, close pairs, three sensors,
+rotated sensors), each simulated with its own rate, excitation and noise for a few simulation seeds; records cut
+into windows (50 % overlap) identified by `ModalPipeline` and graded by assessment + diagnosis as `analyze`
+grades a recording. Prints issue 14's done-when figures: modes found where the Au law says they are resolvable
+and overall, frequency errors against max(0.5 %, 2x Au) (2 % above 10 % damping), MAC of well-separated
+modes, and ERROR / interlock / diagnosis / WARN windows on these healthy blocks.
+
+    nice -n 10 .venv/bin/python benchmarks/bench_breadth.py --jobs 2           # 30 facilities x 2 seeds x 1800 s
+    .venv/bin/python benchmarks/bench_breadth.py --quick                       # 8 x 1 (< 2 min)
+    .venv/bin/python benchmarks/bench_breadth.py --duration 200 --window 60    # short windows on short records
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from generated_runs import (
+    cases_for,
+    grading_figures,
+    identification_figures,
+    missed_resolvable,
+    run_cases,
+    speed_figures,
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="8 facilities x 1 seed (< 2 min)")
+    ap.add_argument("--facilities", type=int, default=None, help="number of generated facilities (default 30)")
+    ap.add_argument("--seeds", type=int, default=None, help="simulation seeds per facility (default 2)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="record length per case, s (default 1800: 5 windows; --quick 600)")
+    ap.add_argument("--window", type=float, default=600.0, help="analysis window, s (default 600)")
+    ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
+    args = ap.parse_args()
+    n_fac = args.facilities or (8 if args.quick else 30)
+    n_seeds = args.seeds or (1 if args.quick else 2)
+    duration = args.duration or (600.0 if args.quick else 1800.0)
+    cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True)
+    results = run_cases(cases, args.jobs)
+    rows = [r for res in results for r in res.ours]
+    windows = [w for res in results for w in res.windows]
+    print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "
+          f"{args.window:g} s windows (50 % overlap): {len(windows)} windows")
+    for line in (identification_figures("ours", rows) + grading_figures(windows) + speed_figures(windows)
+                 + missed_resolvable(rows)):
+        print(line)
+    for res in results:
+        if res.error:
+            print(f"facility {res.case.facility_seed} seed {res.case.sim_seed}: {res.error}")
+
+
+if __name__ == "__main__":
+    main()
