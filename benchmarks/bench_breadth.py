@@ -27,6 +27,7 @@ from generated_runs import (
     missed_resolvable,
     run_cases,
     speed_figures,
+    spurious_figures,
 )
 
 
@@ -49,7 +50,8 @@ def main() -> None:
     windows = [w for res in results for w in res.windows]
     print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "
           f"{args.window:g} s windows (50 % overlap): {len(windows)} windows")
-    for line in (identification_figures("ours", rows) + grading_figures(windows) + speed_figures(windows)
+    for line in (identification_figures("ours", rows) + spurious_figures(windows) + grading_figures(windows)
+                 + speed_figures(windows)
                  + missed_resolvable(rows)):
         print(line)
     for res in results:

@@ -50,6 +50,7 @@ from generated_runs import (
     missed_resolvable,
     run_cases,
     speed_figures,
+    spurious_figures,
 )
 
 FS = 200.0
@@ -187,9 +188,9 @@ def generated(args, n_fac: int, n_seeds: int) -> None:
     theirs = [r for res in results for r in res.pyoma]
     windows = [w for res in results for w in res.windows]
     print(f"\n=== {n_fac} generated healthy facilities x {n_seeds} seeds, one {WINDOW_S:.0f} s window each")
-    lines = identification_figures("ours", ours)
+    lines = identification_figures("ours", ours) + spurious_figures(windows)
     if theirs:
-        lines += identification_figures("PyOMA2 (same windows)", theirs)
+        lines += identification_figures("PyOMA2 (same windows)", theirs) + spurious_figures(windows, pyoma=True)
     for line in lines + grading_figures(windows) + speed_figures(windows) + missed_resolvable(ours):
         print(line)
     for res in results:

@@ -67,6 +67,7 @@ class ModeRow:
     f_err: float = float("nan")  # relative
     z_err: float = float("nan")  # relative
     mac: float = float("nan")
+    f_std_rel: float = float("nan")  # the method's own 1-σ of the frequency, relative
     unresolved: bool = False  # reported by the method as present but not separable in this window
 
     @property
@@ -96,6 +97,8 @@ class WindowRow:
     diagnosis_level: int = 0
     causes: tuple[str, ...] = ()  # the statuses at that worst level, with their messages
     n_unresolved: int = 0
+    n_spurious: int = 0  # identified modes in the band matching no true one
+    pyoma_spurious: int = 0
 
 
 @dataclass
@@ -136,7 +139,7 @@ def match(truth_f: np.ndarray, truth_shapes: np.ndarray, id_f: np.ndarray, id_sh
 
 
 def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps, shapes, t_s: float,
-          unresolved_hz: tuple[float, ...] = ()) -> list[ModeRow]:
+          unresolved_hz: tuple[float, ...] = (), f_std=None) -> list[ModeRow]:
     """ModeRows of one window of one method (shapes in sensor channels, complex or real)."""
     tf = np.array([m.frequency_hz for m in truth])
     tz = np.array([m.damping_ratio for m in truth])
@@ -155,8 +158,10 @@ def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps
             rows.append(ModeRow(case.facility_seed, case.sim_seed, kind, window, i, tf[i], tz[i], au, nearest, False,
                                 unresolved=unres))
             continue
+        std = float(f_std[j]) / tf[i] if f_std is not None else float("nan")
         rows.append(ModeRow(case.facility_seed, case.sim_seed, kind, window, i, tf[i], tz[i], au, nearest, True,
-                            idf[j] / tf[i] - 1, damps[j] / tz[i] - 1, float(mac(ts[i][None], ids[j][None])[0, 0])))
+                            idf[j] / tf[i] - 1, damps[j] / tz[i] - 1, float(mac(ts[i][None], ids[j][None])[0, 0]),
+                            std))
     return rows
 
 
@@ -226,13 +231,15 @@ def run_case(case: Case) -> CaseResult:
             unresolved = tuple(float(u.frequency_hz) for u in getattr(w, "unresolved", ()))
             out.ours += score(case, g.kind, k, truth, h, [m.frequency_hz for m in w.modes],
                               [m.damping_ratio for m in w.modes], [h @ m.shape for m in w.modes], case.window_s,
-                              unresolved)
+                              unresolved, [m.frequency_std_hz for m in w.modes])
+            matched = sum(r.found for r in out.ours[-len(truth):])
             row = WindowRow(case.facility_seed, case.sim_seed, g.kind, k, len(w.modes), cpu,
-                            n_unresolved=len(unresolved))
+                            n_unresolved=len(unresolved), n_spurious=len(w.modes) - matched)
             if case.pyoma:
                 f, z, s, dc = run_pyoma(rec.data[rows], g.fs, q, (pipeline.low_hz, pipeline.flat_hz), h.shape[0])
                 out.pyoma += score(case, g.kind, k, truth, h, f, z, s, case.window_s)
-                row = replace(row, pyoma_cpu_s=dc)
+                matched = sum(r.found for r in out.pyoma[-len(truth):])
+                row = replace(row, pyoma_cpu_s=dc, pyoma_spurious=len(f) - matched)
             if grade is not None:
                 assessment, diagnosis = grade(w)
                 worst = max(s.level for s in assessment.statuses)
@@ -316,6 +323,10 @@ def identification_figures(name: str, rows: list[ModeRow]) -> list[str]:
         a = np.array(iso)
         lines.append(f"MAC, modes > 3 % from any other ({a.size} found): >= 0.9 in {_pct(np.mean(a >= 0.9))}, "
                      f"median {np.median(a):.3f}, 5th percentile {np.percentile(a, 5):.3f}")
+    zs = np.array([r.f_err / r.f_std_rel for r in rows if r.found and r.f_std_rel > 0])
+    if zs.size:
+        lines.append(f"95 % frequency intervals (±1.96 σ) hold the truth in {_pct(np.mean(np.abs(zs) <= 1.96))} of "
+                     f"{zs.size} found modes")
     z = np.array([r.z_err for r in rows if r.found])
     lines.append(f"damping error RMS (relative) {_rms(z):.2f}, median |error| {np.median(np.abs(z)):.2f}")
     by_kind: dict[str, list[bool]] = {}
@@ -359,6 +370,13 @@ def _cause(text: str) -> str:
     head = msg.split(" (")[0].split(";")[0]
     kind = "".join(ch for ch in head if not (ch.isdigit() or ch in ".+-%")).strip()
     return f"{name.split(' (')[0].rstrip('0123456789 ')}: {kind}"
+
+
+def spurious_figures(windows: list[WindowRow], pyoma: bool = False) -> list[str]:
+    """Identified modes that match no true mode, per window."""
+    n = np.array([w.pyoma_spurious if pyoma else w.n_spurious for w in windows])
+    who = "PyOMA2" if pyoma else "ours"
+    return [f"{who}: modes matching no true one: {n.sum()} in {np.count_nonzero(n)} of {n.size} windows"]
 
 
 def speed_figures(windows: list[WindowRow]) -> list[str]:

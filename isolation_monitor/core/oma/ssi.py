@@ -1,10 +1,16 @@
-"""Covariance-driven stochastic subspace identification (SSI-cov) with automatic pole selection.
+"""Covariance-driven stochastic subspace identification (SSI-cov) with automatic pole selection that holds for
+close and heavily damped modes.
 
 Output covariances are summed per time block, so the same sums give the window's Hankel matrix and its
 leave-one-block-out (jackknife) replicates, from which the 1-σ frequency and damping uncertainties follow.
-Poles over a range of model orders are checked for stability (frequency, damping, MAC) and grouped by
-hierarchical clustering on frequency distance + (1 − MAC); clusters present at enough orders are modes, and
-stable clusters with near-zero damping are harmonics (e.g. a shaker sine dwell), reported apart.
+The Hankel matrix is weighted by the inverse square roots of the past and future output covariances (canonical
+variate analysis, CVA): every mode then weighs by how coherently it is seen rather than by its power, which keeps
+heavily damped, weakly excited modes out of the noise subspace. Poles over a range of model orders are stable
+when the previous order has poles within frequency and damping tolerances scaled by the mode's bandwidth whose
+shapes span this pole's shape (the subspace of a close group, so shapes rotating within a pair from order to
+order stay stable). Stable poles within their bandwidths of each other form a group; the number of poles the
+group shows at most model orders is its number of modes, and its poles are split into that many modes by
+frequency at each order. Stable groups with near-zero damping are harmonics (e.g. a shaker sine dwell).
 """
 
 from __future__ import annotations
@@ -12,31 +18,40 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 import scipy.stats
-from scipy.cluster.hierarchy import fcluster, linkage
-from scipy.spatial.distance import squareform
+from scipy.optimize import linear_sum_assignment
 
 from ..errors import ConfigError, DataError
 from ..results import Stabilisation
 
+WEIGHTINGS = ("cva", "none")
+MIN_ORDERS = 5  # a group seen at fewer model orders than this (whatever their share) is chance, not a mode
+
 
 @dataclass(frozen=True)
 class SsiConfig:
-    """Model orders, stability tolerances and clustering thresholds; the defaults need no per-window tuning."""
+    """Hankel size, model orders, stability tolerances and grouping; the defaults need no per-window tuning."""
 
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
     periods: float = 1.0
-    column_factor: float = 1.5  # block columns per block row of the Hankel matrix
-    max_order: int = 30
+    column_factor: float = 1.0  # block columns per block row of the Hankel matrix
+    max_order: int = 40
     order_step: int = 2
     n_blocks: int = 12  # time blocks for the jackknife uncertainty
-    freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders
-    damping_tol: float = 0.25  # relative damping change allowed (plus 0.002 absolute)
-    mac_tol: float = 0.95
+    weighting: str = "cva"  # 'cva' (canonical variate analysis) or 'none' (plain SSI-cov)
+    regularisation: float = 1e-3  # added to the covariance Toeplitz matrices' diagonal, share of their mean
+    freq_tol: float = 0.01  # relative frequency change allowed between consecutive orders ...
+    freq_tol_damping: float = 0.2  # ... or this share of the damping ratio, whichever is larger
+    damping_tol: float = 0.25  # relative damping change allowed (plus damping_tol_abs)
+    damping_tol_abs: float = 0.005
+    subspace_tol: float = 0.9  # share of a pole's shape that the previous order's neighbours must span
+    group_distance: float = 1.0  # poles closer than this many max(1 %, ζ/2) (relative frequency) group together
+    min_fraction: float = 0.3  # share of the orders at which a group must appear
+    split_fraction: float = 0.3  # share of the orders at which a group must show k poles to be k modes
+    duplicate_mac: float = 0.9  # two modes of one group with shapes this alike are one mode split in two
     min_mpc: float = 0.0  # close modes get complex estimated shapes, so MPC rejects nothing by default
-    max_damping: float = 0.2
-    cluster_distance: float = 0.03  # |Δf|/f + (1 − MAC) below which poles belong together
-    min_cluster_fraction: float = 0.4  # share of the orders at which a cluster must appear
+    max_damping: float = 0.3
     harmonic_damping: float = 0.002  # stable poles less damped than this are harmonics, not modes
 
     def validate(self) -> None:
@@ -45,10 +60,16 @@ class SsiConfig:
             raise ConfigError("ssi: block_rows must be >= 0, order_step >= 1 and max_order >= 2")
         if self.n_blocks < 3:
             raise ConfigError(f"ssi.n_blocks must be >= 3 for the jackknife, got {self.n_blocks}")
-        for name in ("periods", "freq_tol", "damping_tol", "max_damping", "cluster_distance", "harmonic_damping"):
+        if self.weighting not in WEIGHTINGS:
+            raise ConfigError(f"ssi.weighting must be one of {', '.join(WEIGHTINGS)}, got {self.weighting!r}")
+        for name in ("periods", "column_factor", "freq_tol", "damping_tol", "max_damping", "group_distance",
+                     "harmonic_damping", "regularisation"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"ssi.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("mac_tol", "min_mpc", "min_cluster_fraction"):
+        for name in ("freq_tol_damping", "damping_tol_abs"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"ssi.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("subspace_tol", "min_mpc", "min_fraction", "split_fraction", "duplicate_mac"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"ssi.{name} must be in [0, 1], got {getattr(self, name)}")
 
@@ -64,7 +85,22 @@ class SsiMode:
     frequency_std_hz: float
     damping_std: float
     order: int
-    n_orders: int  # at how many model orders the cluster appeared
+    n_orders: int  # at how many model orders the mode appeared
+    group: int = 0  # index into SsiResult.groups: modes of one group were separated from each other
+
+
+@dataclass(frozen=True)
+class PoleGroup:
+    """Stable poles within their bandwidths of each other: the modes split from it, or none if it was too rare.
+
+    `support` is the share of the model orders at which the group showed `n_modes` poles (or, for one mode, any);
+    `max_poles` the most poles it showed at one order."""
+
+    frequency_hz: tuple[float, float]
+    damping_ratio: float  # median over the group's poles
+    n_modes: int
+    support: float
+    max_poles: int
 
 
 @dataclass(frozen=True)
@@ -72,6 +108,8 @@ class SsiResult:
     modes: tuple[SsiMode, ...]
     harmonics_hz: tuple[float, ...]
     stabilisation: Stabilisation
+    groups: tuple[PoleGroup, ...] = ()
+    block_rows: int = 0
 
 
 @dataclass(frozen=True)
@@ -97,6 +135,14 @@ def mpc(shapes: np.ndarray) -> np.ndarray:
     sxy = np.sum(re * im, axis=1)
     root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
     return (root / np.maximum(sxx + syy, 1e-300)) ** 2
+
+
+def subspace_share(shapes: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """Share of each row of `shapes` (m, nch) lying in the span of the rows of `basis` (k, nch), complex; for one
+    basis row it is the MAC."""
+    q, _ = np.linalg.qr(basis.T)
+    proj = np.sum(np.abs(np.conj(q.T) @ shapes.T) ** 2, axis=0)
+    return proj / np.maximum(np.sum(np.abs(shapes) ** 2, axis=1), 1e-300)
 
 
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
@@ -138,6 +184,16 @@ def hankel(cov: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return cov[idx].transpose(0, 2, 1, 3).reshape(rows * nch, cols * nch)
 
 
+def toeplitz(cov: np.ndarray, blocks: int, past: bool = False) -> np.ndarray:
+    """Block Toeplitz covariance of `blocks` consecutive outputs: [R_{i−j}] (future), or [R_{j−i}] (`past`)."""
+    nch = cov.shape[1]
+    lag = np.subtract.outer(np.arange(blocks), np.arange(blocks))
+    if past:
+        lag = -lag
+    full = np.where((lag >= 0)[:, :, None, None], cov[np.abs(lag)], np.swapaxes(cov[np.abs(lag)], 2, 3))
+    return full.transpose(0, 2, 1, 3).reshape(blocks * nch, blocks * nch)
+
+
 def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Left singular vectors and singular values of a wide matrix, from the eigen-decomposition of H Hᵀ."""
     w, u = np.linalg.eigh(h @ h.T)
@@ -145,27 +201,52 @@ def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u[:, order], np.sqrt(np.clip(w[order], 0, None))
 
 
+def observability(cov: np.ndarray, rows: int, cols: int, max_order: int,
+                  cfg: SsiConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(observability matrix O (rows·nch, max_order), right map R with O = H R, singular values).
+
+    CVA: H_w = L₊⁻¹ H L₋⁻ᵀ with T₊ = L₊L₊ᵀ, T₋ = L₋L₋ᵀ the future and past output covariances (regularised: the
+    anti-alias filter leaves the top of the analysis band empty); H_w = U S Vᵀ, O = L₊ U = H L₋⁻ᵀ V S⁻¹. A
+    jackknife replicate's O is its own Hankel matrix times the same R (no decomposition per replicate).
+    """
+    h = hankel(cov, rows, cols)
+    if cfg.weighting == "none":
+        u, s = left_svd(h)
+        right = h.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))
+        return u[:, :max_order], right, s
+    factors = []
+    for t in (toeplitz(cov, rows), toeplitz(cov, cols, past=True)):
+        t[np.diag_indices_from(t)] += cfg.regularisation * float(np.mean(np.diag(t)))
+        factors.append(np.linalg.cholesky(t))
+    lp, lm = factors
+    hw = scipy.linalg.solve_triangular(lm, scipy.linalg.solve_triangular(lp, h, lower=True).T, lower=True).T
+    u, s, vt = np.linalg.svd(hw, full_matrices=False)
+    right = scipy.linalg.solve_triangular(lm, vt[:max_order].T, lower=True, trans="T") / np.maximum(
+        s[:max_order], 1e-300)
+    return lp @ u[:, :max_order], right, s
+
+
 @dataclass(frozen=True)
 class _Realisation:
-    """Projections of the Hankel left singular vectors that give A at every order by a small solve."""
+    """Projections of the observability matrix that give A at every order by a small solve."""
 
-    gram: np.ndarray  # U_upᵀ U_up, (m, m)
-    shift: np.ndarray  # U_upᵀ U_down, (m, m)
-    out: np.ndarray  # first block row of U, (nch, m)
+    gram: np.ndarray  # O_upᵀ O_up, (m, m)
+    shift: np.ndarray  # O_upᵀ O_down, (m, m)
+    out: np.ndarray  # first block row of O, (nch, m)
 
 
-def realisation(u: np.ndarray, max_order: int, nch: int) -> _Realisation:
-    """Precompute what `poles_at_order` needs from the left singular vectors u for orders up to max_order."""
-    um = u[:, :max_order]
-    up, down = um[:-nch], um[nch:]
-    return _Realisation(gram=up.T @ up, shift=up.T @ down, out=um[:nch])
+def realisation(obs: np.ndarray, max_order: int, nch: int) -> _Realisation:
+    """Precompute what `poles_at_order` needs from the observability matrix for orders up to max_order."""
+    om = obs[:, :max_order]
+    up, down = om[:-nch], om[nch:]
+    return _Realisation(gram=up.T @ up, shift=up.T @ down, out=om[:nch])
 
 
 def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
     """Continuous-time poles and shapes of the order-n realisation.
 
-    In the basis of the first n singular vectors, A = (U_upᵀ U_up)⁻¹ U_upᵀ U_down (the least-squares shift
-    solution) and the shapes are U_1 ψ; scaling by the singular values changes neither.
+    In the basis of the first n columns of O, A = (O_upᵀ O_up)⁻¹ O_upᵀ O_down (the least-squares shift solution)
+    and the shapes are O_1 ψ.
     """
     a = np.linalg.solve(r.gram[:order, :order], r.shift[:order, :order])
     mu, psi = np.linalg.eig(a)
@@ -179,23 +260,122 @@ def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
 
 
 def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
-    """Which poles of `cur` have a partner at the previous order within the frequency/damping/MAC tolerances."""
-    if prev is None or prev.frequency.size == 0 or cur.frequency.size == 0:
-        return np.zeros(cur.frequency.size, bool)
+    """Which poles of `cur` have neighbours at the previous order (frequency and damping within tolerances that
+    scale with the damping) whose shapes span this pole's shape: the MAC for one neighbour, the subspace of a
+    close group for several."""
+    n = cur.frequency.size
+    if prev is None or prev.frequency.size == 0 or n == 0:
+        return np.zeros(n, bool)
+    z = np.abs(cur.damping)[:, None]
     df = np.abs(cur.frequency[:, None] - prev.frequency[None, :]) / cur.frequency[:, None]
-    dz = np.abs(cur.damping[:, None] - prev.damping[None, :])
-    ok = (df <= cfg.freq_tol) & (dz <= cfg.damping_tol * np.abs(cur.damping[:, None]) + 0.002)
-    ok &= mac(cur.shapes, prev.shapes) >= cfg.mac_tol
-    return ok.any(axis=1)
+    near = df <= np.maximum(cfg.freq_tol, cfg.freq_tol_damping * z)
+    near &= np.abs(cur.damping[:, None] - prev.damping[None, :]) <= cfg.damping_tol * z + cfg.damping_tol_abs
+    count = near.sum(axis=1)
+    out = np.zeros(n, bool)
+    one = count == 1
+    if one.any():
+        m = mac(cur.shapes[one], prev.shapes)
+        out[one] = m[near[one]] >= cfg.subspace_tol
+    for i in np.nonzero(count > 1)[0]:
+        out[i] = subspace_share(cur.shapes[i][None], prev.shapes[near[i]])[0] >= cfg.subspace_tol
+    return out
 
 
-def _match(ref_f: np.ndarray, ref_shapes: np.ndarray, poles: _Poles) -> np.ndarray:
-    """Per reference mode, the index of the closest pole (frequency distance + 1 − MAC), or -1 if none is."""
-    if poles.frequency.size == 0:
-        return np.full(ref_f.size, -1)
-    d = np.abs(poles.frequency[None, :] - ref_f[:, None]) / ref_f[:, None] + 1 - mac(ref_shapes, poles.shapes)
-    best = np.argmin(d, axis=1)
-    return np.where(d[np.arange(ref_f.size), best] < 0.1, best, -1)
+def _group_labels(freq: np.ndarray, damp: np.ndarray, cfg: SsiConfig) -> np.ndarray:
+    """Single-linkage groups in frequency: sorted neighbours closer than group_distance x max(1 %, ζ/2)
+    (relative) join. Returns a label per pole."""
+    order = np.argsort(freq)
+    f, z = freq[order], damp[order]
+    scale = np.maximum(0.01, 0.25 * (z[1:] + z[:-1]))
+    cut = (f[1:] - f[:-1]) / f[:-1] > cfg.group_distance * scale
+    labels = np.empty(freq.size, int)
+    labels[order] = np.concatenate([[0], np.cumsum(cut)])
+    return labels
+
+
+@dataclass(frozen=True)
+class _Split:
+    group: PoleGroup
+    tracks: tuple[np.ndarray, ...]  # per mode, candidate indices (one per model order), ascending frequency
+    rep_order: int  # the order whose poles give the shapes and the jackknife
+
+
+def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray,
+           n_orders: int, cfg: SsiConfig) -> _Split:
+    """Split one group into modes: k = the largest number of poles the group shows at split_fraction of the
+    orders or more (k poles with alike shapes are one mode split in two: k − 1); at every order with at least k
+    poles, the poles are assigned one-to-one to k frequency centres (the medians of the orders with exactly k
+    poles, then of the tracks)."""
+    per: dict[int, list[int]] = {}
+    for j in idx:
+        per.setdefault(int(order_of[j]), []).append(int(j))
+    counts = np.array([len(v) for v in per.values()])
+    span = (float(freq[idx].min()), float(freq[idx].max()))
+    z_med = float(np.median(damp[idx]))
+    k = 1 if counts.size >= max(cfg.min_fraction * n_orders, MIN_ORDERS) else 0
+    for kk in range(2, int(counts.max()) + 1):
+        if np.sum(counts >= kk) >= max(cfg.split_fraction * n_orders, MIN_ORDERS):
+            k = kk
+    while k >= 2:
+        exact = [o for o, v in per.items() if len(v) == k] or [o for o, v in per.items() if len(v) >= k]
+        rep = sorted(exact)[len(exact) // 2]
+        centres = np.sort(np.median([sorted(freq[per[o]])[:k] for o in exact], axis=0)) \
+            if all(len(per[o]) == k for o in exact) else np.sort(freq[per[rep]])[:k]
+        tracks = _tracks(per, k, centres, freq)
+        s = shapes[[int(t[np.argmin(np.abs(order_of[t] - rep))]) for t in tracks]]
+        m = mac(s, s)
+        if np.max(m[np.triu_indices(k, 1)]) < cfg.duplicate_mac:
+            break
+        k -= 1
+    if k == 0:
+        return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders, int(counts.max())), (), 0)
+    if k == 1:
+        med = float(np.median(freq[idx]))
+        tracks = [np.array([min(v, key=lambda j: abs(freq[j] - med)) for _, v in sorted(per.items())])]
+    used = sorted({int(order_of[j]) for j in tracks[0]})
+    rep = used[len(used) // 2]
+    if k >= 2:  # the shapes from the order where the modes are told apart best: their shapes least alike
+        at = {o: [int(t[order_of[t] == o][0]) for t in tracks] for o in used
+              if all(np.any(order_of[t] == o) for t in tracks)}
+        rep = min(at, key=lambda o: np.max(mac(shapes[at[o]], shapes[at[o]])[np.triu_indices(k, 1)]))
+    return _Split(PoleGroup(span, z_med, k, len(used) / n_orders, int(counts.max())), tuple(tracks), rep)
+
+
+def _tracks(per: dict[int, list[int]], k: int, centres: np.ndarray, freq: np.ndarray) -> list[np.ndarray]:
+    """Per centre, one pole per order (orders with at least k poles), assigned one-to-one on the relative
+    frequency distance; the centres move to the tracks' medians and the assignment is made once more."""
+    for _ in range(2):
+        tracks: list[list[int]] = [[] for _ in range(k)]
+        for _, v in sorted(per.items()):
+            if len(v) < k:
+                continue
+            cost = np.abs(np.log(freq[v][:, None] / centres[None, :]))
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows, cols, strict=True):
+                tracks[c].append(v[r])
+        centres = np.array([np.median(freq[t]) for t in tracks])
+    return [np.array(t) for t in tracks]
+
+
+def _drop_duplicates(chosen: list[tuple[int, np.ndarray, int]], freq: np.ndarray, damp: np.ndarray,
+                     shapes: np.ndarray, cfg: SsiConfig) -> list[tuple[int, np.ndarray, int]]:
+    """Drop a mode that repeats a better-supported one of another group: shapes alike (MAC > duplicate_mac) and
+    closer than max(2 %, 2ζ) (a noisy mode split over two groups). Two distinct modes cannot share a shape: they
+    are orthogonal in the mass metric, which on length-scaled rigid-body coordinates keeps their MAC well below."""
+    keep: list[tuple[int, np.ndarray, int]] = []
+    for item in sorted(chosen, key=lambda c: -len(c[1])):
+        g, tr, rep = item
+        f = np.median(freq[tr])
+        dup = any(gk != g and abs(f - np.median(freq[tk])) < max(0.02, 2 * np.median(damp[tk])) * np.median(freq[tk])
+                  and mac(shapes[rep][None], shapes[rk][None])[0, 0] > cfg.duplicate_mac for gk, tk, rk in keep)
+        if not dup:
+            keep.append(item)
+    return keep
+
+
+def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig) -> int:
+    """Block rows: `periods` of the lowest expected mode, and enough for the highest model order."""
+    return cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
@@ -207,7 +387,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     if not segments:
         raise DataError("no data segments to identify from")
     nch = segments[0].shape[1]
-    rows = cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
+    rows = hankel_rows(fs, lowest_hz, nch, cfg)
     total = sum(s.shape[0] for s in segments)
     if total < 10 * rows * cfg.n_blocks // 2 or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
@@ -215,10 +395,9 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
-    tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    h_full = hankel(tot_s / tot_c[:, None, None], rows, cols)
-    u, s = left_svd(h_full)
-    real = realisation(u, max_order, nch)
+    cov = sums.sum(axis=0) / counts.sum(axis=0)[:, None, None]
+    obs, right, s = observability(cov, rows, cols, max_order, cfg)
+    real = realisation(obs, max_order, nch)
     all_poles: list[_Poles] = []
     stable_flags = []
     prev = None
@@ -233,120 +412,73 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     shapes = np.concatenate([p.shapes for p in all_poles])
     stable = np.concatenate(stable_flags)
     stab = Stabilisation(orders=order_arr, frequency_hz=freq, damping_ratio=damp, stable=stable, singular_values=s)
-    cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq <= band_hz[1]) & (damp > -0.01)
+    # A pole whose half-power band reaches past the top of the band is shaped by the anti-alias filter there
+    # (and the filter's edge itself gives such poles): not a mode this band can estimate.
+    cand = np.nonzero(stable & (freq >= band_hz[0]) & (freq * (1 + damp) <= band_hz[1]) & (damp > -0.01)
                       & (damp < cfg.max_damping) & (mpc(shapes) >= cfg.min_mpc))[0]
-    clusters = _clusters(cand, freq, shapes, cfg)
-    accepted = []
+    splits = []
+    if cand.size:
+        labels = _group_labels(freq[cand], damp[cand], cfg)
+        for g in np.unique(labels):
+            splits.append(_split(cand[labels == g], order_arr, freq, damp, shapes, len(orders), cfg))
+    chosen: list[tuple[int, np.ndarray, int]] = []  # (group, track, representative pole)
     harmonics = []
-    for members in clusters:
-        members = _one_per_order(members, order_arr, freq)
-        if len(members) < cfg.min_cluster_fraction * len(orders):
-            continue
-        if np.median(damp[members]) < cfg.harmonic_damping:
-            harmonics.append(float(np.median(freq[members])))
-            continue
-        accepted.append(members)
-    modes_raw = _merge_duplicates(_representatives(accepted, order_arr), freq, damp, shapes)
-    cluster_of = {int(i): c for c in accepted for i in c}
-    right = h_full.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))  # V_n of the full Hankel
-    std = _jackknife(modes_raw, sums, counts, (rows, cols), right, nch, fs, order_arr, freq, shapes)
-    modes = []
-    for (rep, n_members), (sf, sz) in zip(modes_raw, std, strict=True):
-        members = cluster_of[rep]
-        # Frequency and damping: the cluster's median over the model orders; shape and σ: the common order.
-        modes.append(SsiMode(frequency_hz=float(np.median(freq[members])),
-                             damping_ratio=float(np.median(damp[members])), shape=shapes[rep],
-                             mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf, damping_std=sz,
-                             order=int(order_arr[rep]), n_orders=n_members))
+    for gi, sp in enumerate(splits):
+        for tr in sp.tracks:
+            if np.median(damp[tr]) < cfg.harmonic_damping:  # includes slightly negative: a sine's poles
+                harmonics.append(float(np.median(freq[tr])))
+                continue
+            chosen.append((gi, tr, int(tr[np.argmin(np.abs(order_arr[tr] - sp.rep_order))])))
+    chosen = _drop_duplicates(chosen, freq, damp, shapes, cfg)
+    std = _jackknife([rep for _, _, rep in chosen], sums, counts, (rows, cols), right, nch, fs, order_arr, freq,
+                     damp, shapes)
+    modes = [SsiMode(frequency_hz=float(np.median(freq[tr])), damping_ratio=float(np.median(damp[tr])),
+                     shape=shapes[rep], mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf,
+                     damping_std=sz, order=int(order_arr[rep]), n_orders=len(tr), group=gi)
+             for (gi, tr, rep), (sf, sz) in zip(chosen, std, strict=True)]
     modes.sort(key=lambda m: m.frequency_hz)
-    return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab)
+    return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
+                     groups=tuple(sp.group for sp in splits), block_rows=rows)
 
 
-def _clusters(cand: np.ndarray, freq: np.ndarray, shapes: np.ndarray, cfg: SsiConfig) -> list[np.ndarray]:
-    """Average-linkage clusters of the candidate poles on |Δf|/f + (1 − MAC)."""
-    if cand.size == 0:
-        return []
-    if cand.size == 1:
-        return [cand]
-    f = freq[cand]
-    d = np.abs(f[:, None] - f[None, :]) / np.maximum(f[:, None], f[None, :]) + 1 - mac(shapes[cand], shapes[cand])
-    d = np.clip(0.5 * (d + d.T), 0, None)
-    np.fill_diagonal(d, 0.0)
-    labels = fcluster(linkage(squareform(d, checks=False), method="average"), cfg.cluster_distance,
-                      criterion="distance")
-    return [cand[labels == k] for k in np.unique(labels)]
-
-
-def _representatives(clusters: list[np.ndarray], orders: np.ndarray) -> list[tuple[int, int]]:
-    """(pole, cluster size) per cluster, all at one common model order where the cluster has a pole
-    there (the order shared by most clusters, nearest the median), else at the cluster's own median order.
-    One common order keeps the jackknife to one realisation per replicate."""
-    if not clusters:
-        return []
-    all_orders = np.concatenate([orders[c] for c in clusters])
-    candidates = np.unique(all_orders)
-    shared = np.array([sum(o in orders[c] for c in clusters) for o in candidates])
-    best = candidates[shared == shared.max()]
-    common = int(best[np.argmin(np.abs(best - np.median(all_orders)))])
-    out = []
-    for c in clusters:
-        at = c[orders[c] == common]
-        rep = int(at[0]) if at.size else int(c[np.argsort(orders[c], kind="stable")[len(c) // 2]])
-        out.append((rep, len(c)))
-    return out
-
-
-def _one_per_order(members: np.ndarray, orders: np.ndarray, freq: np.ndarray) -> np.ndarray:
-    """Keep one pole per model order in a cluster: the one closest to the cluster's median frequency."""
-    med = np.median(freq[members])
-    best: dict[int, int] = {}
-    for i in members:
-        o = int(orders[i])
-        if o not in best or abs(freq[i] - med) < abs(freq[best[o]] - med):
-            best[o] = int(i)
-    return np.array(sorted(best.values()))
-
-
-def _merge_duplicates(modes: list[tuple[int, int]], freq: np.ndarray, damp: np.ndarray,
-                      shapes: np.ndarray) -> list[tuple[int, int]]:
-    """Drop a cluster that repeats a bigger one: MAC > 0.9 and closer in frequency than 2 % or than the
-    half-power bandwidth (a noisy mode split over two poles at high orders)."""
-    keep: list[tuple[int, int]] = []
-    for mode in sorted(modes, key=lambda m: -m[1]):
-        rep = mode[0]
-        dup = any(abs(freq[rep] - freq[r]) < max(0.02, 2 * damp[r]) * freq[r]
-                  and mac(shapes[rep][None], shapes[r][None])[0, 0] > 0.9 for r, _ in keep)
-        if not dup:
-            keep.append(mode)
-    return keep
-
-
-def _jackknife(modes: list[tuple[int, int]], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int],
-               right: np.ndarray, nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
+def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], right: np.ndarray,
+               nch: int, fs: float, orders: np.ndarray, freq: np.ndarray, damp: np.ndarray,
                shapes: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
 
-    A replicate's observability matrix is its Hankel matrix projected on the full estimate's right singular
-    vectors (O_b = H_b V_n): the replicate's own column space without a decomposition per replicate."""
-    if not modes:
+    A replicate's observability matrix is its Hankel matrix times the full estimate's right map (O_b = H_b R):
+    the replicate's own column space without a decomposition per replicate. At each order, the replicate's poles
+    are assigned to that order's modes one-to-one (close modes never share a replicate pole)."""
+    if not reps:
         return []
     nb = sums.shape[0]
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
-    needed = sorted({int(orders[rep]) for rep, _ in modes})
-    f_rep = np.full((len(modes), nb), np.nan)
-    z_rep = np.full((len(modes), nb), np.nan)
+    needed = sorted({int(orders[r]) for r in reps})
+    f_rep = np.full((len(reps), nb), np.nan)
+    z_rep = np.full((len(reps), nb), np.nan)
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
         real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
             p = poles_at_order(real, n, fs)
-            js = [j for j, (rep, _) in enumerate(modes) if int(orders[rep]) == n]
-            reps = [modes[j][0] for j in js]
-            for j, i in zip(js, _match(freq[reps], shapes[reps], p), strict=True):
-                if i >= 0:
-                    f_rep[j, b], z_rep[j, b] = p.frequency[i], p.damping[i]
+            js = [j for j, r in enumerate(reps) if int(orders[r]) == n]
+            for j, i in _assign([reps[j] for j in js], freq, damp, shapes, p).items():
+                f_rep[js[j], b], z_rep[js[j], b] = p.frequency[i], p.damping[i]
     widen: dict[int, float] = {}
-    return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(modes))]
+    return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(reps))]
+
+
+def _assign(reps: list[int], freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray, poles: _Poles) -> dict[int, int]:
+    """One-to-one assignment of a replicate's poles to the modes `reps` (indices into freq/damp/shapes) on
+    relative frequency distance (in units of max(2 %, ζ/2)) + 1 − MAC; pairs costing more than 1 are left out."""
+    if poles.frequency.size == 0 or not reps:
+        return {}
+    f0, z0 = freq[reps], damp[reps]
+    scale = np.maximum(0.02, 0.5 * np.abs(z0))[:, None]
+    cost = np.abs(poles.frequency[None, :] - f0[:, None]) / f0[:, None] / scale
+    cost = cost + 1.0 - mac(shapes[reps], poles.shapes)
+    rows, cols = linear_sum_assignment(cost)
+    return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1.0}
 
 
 def _jk_std(values: np.ndarray, widen: dict[int, float]) -> float:
