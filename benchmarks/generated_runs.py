@@ -192,17 +192,17 @@ def run_pyoma(data: np.ndarray, fs: float, q: int, band: tuple[float, float], nc
 
 
 def _grader(model: RigidBodyModel, config: PipelineConfig, n_windows: int):
-    """assess + Diagnoser + with_diagnosis, configured as `analyze` does for a recording this long."""
-    from isolation_monitor.core.monitor.assess import assess
-    from isolation_monitor.core.monitor.diagnose import diagnosis_config, with_diagnosis
-    from isolation_monitor.core.monitor.diagnosis import Diagnoser
+    """The drivers' grading chain (MonitorService: assess, diagnosis, effectiveness), configured as `analyze`
+    configures it for a recording of `n_windows` windows ('auto' reference)."""
+    from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 
     step = config.window_s * (1.0 - config.overlap)
-    diagnoser = Diagnoser(model, diagnosis_config("auto", window_step_s=step, expected_windows=n_windows))
+    service = MonitorService(model, diagnosis=diagnosis_config("auto", window_step_s=step,
+                                                               expected_windows=n_windows))
 
     def grade(window):
-        found = diagnoser.update(window)
-        return with_diagnosis(assess(model, window), found), found
+        graded = service.grade(window)
+        return graded.assessment, graded.diagnosis
 
     return grade
 
@@ -350,7 +350,7 @@ def grading_figures(windows: list[WindowRow]) -> list[str]:
     warn = [w for w in graded if w.level == Level.WARN]
     trips = [w for w in graded if not w.isolation_ok]
     diag = [w for w in graded if w.diagnosis != "none"]
-    lines = [f"--- grading (assessment + diagnosis, model reference as `analyze` picks for a short recording): "
+    lines = [f"--- grading (MonitorService: assessment + diagnosis, reference 'auto' as `analyze` picks it): "
              f"{n} windows",
              f"ERROR windows {len(err)} (target 0); interlock trips {len(trips)} (target 0); diagnoses other than "
              f"'none' {len(diag)} (target 0) {dict(Counter(w.diagnosis for w in diag))}; WARN windows {len(warn)} = "
