@@ -72,6 +72,18 @@ class Stabilisation:
 
 
 @dataclass(frozen=True)
+class UnresolvedModes:
+    """Predicted modes this window's data could not tell apart (or hardly saw): the stable poles near them formed
+    one group showing fewer modes than the model predicts there. Grading does not count them as missing."""
+
+    modes: tuple[int, ...]  # 1-based numbers of the predicted modes concerned
+    frequency_hz: tuple[float, float]  # where the window's stable poles lie (lowest, highest)
+    identified: int  # how many modes the window separated there
+    reason: str  # one line, e.g. "modes 4, 5 (0.4 % apart) seen as one mode at 1.901 Hz"
+    window_needed_s: float  # a window this long puts their frequencies' σ below a quarter of their spacing (Au law)
+
+
+@dataclass(frozen=True)
 class WindowResult:
     """Everything identification produced for one analysis window."""
 
@@ -83,6 +95,7 @@ class WindowResult:
     harmonics_hz: tuple[float, ...] = ()  # harmonic components found and kept out of the mode list
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
     isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded
+    unresolved: tuple[UnresolvedModes, ...] = ()  # predicted modes this window could not separate
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,15 @@ import numpy as np
 from ..core.errors import DataError
 from ..core.monitor.assess import Assessment
 from ..core.monitor.diagnosis import Diagnosis
-from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, MeasuredIsolation, Status, WindowResult
+from ..core.results import (
+    ChannelQuality,
+    DataQuality,
+    IdentifiedMode,
+    MeasuredIsolation,
+    Status,
+    UnresolvedModes,
+    WindowResult,
+)
 
 SCHEMA_VERSION = 2
 
@@ -65,6 +73,10 @@ def window_to_dict(window: WindowResult, sensor_map: np.ndarray | None = None, *
             "condition_number": _num(q.condition_number), "notes": list(q.notes),
         },
     }
+    if window.unresolved:
+        doc["unresolved"] = [{"modes": list(u.modes), "frequency_hz": [float(x) for x in u.frequency_hz],
+                              "identified": int(u.identified), "reason": u.reason,
+                              "window_needed_s": _num(u.window_needed_s)} for u in window.unresolved]
     if window.isolation is not None:
         doc["isolation"] = window.isolation.to_dict(spectrum=spectrum)
     return doc
@@ -94,10 +106,16 @@ def window_from_dict(doc: dict[str, Any]) -> tuple[WindowResult, np.ndarray | No
         with_shapes = bool(doc["modes"]) and all("sensor_shape" in m for m in doc["modes"])
         shapes = [m["sensor_shape"] for m in doc["modes"]] if with_shapes else None
         iso = doc.get("isolation")
+        unresolved = tuple(UnresolvedModes(modes=tuple(int(i) for i in u["modes"]),
+                                           frequency_hz=(float(u["frequency_hz"][0]), float(u["frequency_hz"][1])),
+                                           identified=int(u["identified"]), reason=str(u["reason"]),
+                                           window_needed_s=_float(u.get("window_needed_s")))
+                           for u in doc.get("unresolved", ()))
         window = WindowResult(start_s=float(doc["start_s"]), end_s=float(doc["end_s"]), modes=modes,
                               quality=quality, harmonics_hz=tuple(float(h) for h in doc.get("harmonics_hz", ())),
                               tags=tuple(doc.get("tags", ())),
-                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso))
+                              isolation=None if iso is None else MeasuredIsolation.from_dict(iso),
+                              unresolved=unresolved)
         if shapes is None:
             return window, None
         width = len(shapes[0])

@@ -19,10 +19,10 @@ import numpy as np
 from ..errors import ConfigError, DataError
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..monitor.effectiveness import isolation_band, window_isolation
-from ..results import DataQuality, IdentifiedMode, WindowResult
+from ..results import DataQuality, IdentifiedMode, UnresolvedModes, WindowResult
 from .efdd import efdd
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
-from .ssi import SsiConfig, SsiResult, ssi_cov
+from .ssi import PoleGroup, SsiConfig, SsiResult, ssi_cov
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,7 @@ class ModalPipeline:
         if not modes:
             raise ConfigError("the model has no oscillating rigid-body mode to identify")
         self.lowest_hz = min(m.frequency_hz for m in modes)
+        self.predicted_hz = np.array([m.frequency_hz for m in modes])
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
         # modes are looked for where the anti-alias low-pass is flat; it falls to zero at the band edge
@@ -184,8 +185,10 @@ class ModalPipeline:
         quality = prep.quality
         if self.config.cross_check and ssi.modes:
             quality = _with_notes(quality, *self._cross_check(prep.segments, prep.fs, ssi))
+        duration_s = sum(seg.shape[0] for seg in prep.segments) / prep.fs
         return WindowResult(start_s=start, end_s=end, modes=modes, quality=quality,
-                            stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz, isolation=iso)
+                            stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz, isolation=iso,
+                            unresolved=unresolved_modes(ssi, self.predicted_hz, duration_s))
 
     def _mode(self, f: float, zeta: float, shape_scaled: np.ndarray, scale: float, mpc: float, f_std: float,
               z_std: float) -> IdentifiedMode:
@@ -219,6 +222,64 @@ class ModalPipeline:
         if diffs:
             notes.insert(0, f"efdd cross-check: max |df| {100 * max(diffs):.2f} %")
         return notes
+
+
+# A predicted mode belongs to the nearest pole group within this share of the frequency (or the group's damping
+# ratio, if larger) of the group's poles: model and block may differ by a few per cent.
+UNRESOLVED_MARGIN = 0.03
+
+
+def unresolved_modes(ssi: SsiResult, predicted_hz: np.ndarray, duration_s: float) -> tuple[UnresolvedModes, ...]:
+    """Predicted modes that this window's pole groups did not separate: each predicted mode goes to the nearest
+    group of stable poles (within UNRESOLVED_MARGIN or the group's damping ratio); a group holding more predicted
+    modes than it showed modes gives one record. The window that would separate them is the Au law's: σ_f =
+    f·√(ζ/(2π f T)) below a quarter of their predicted spacing, ζ the group's damping (from the data)."""
+    groups = ssi.groups
+    if not groups:
+        return ()
+    owner: dict[int, list[int]] = {}
+    for i, f in enumerate(np.asarray(predicted_hz, float)):
+        best, dist = None, np.inf
+        for gi, g in enumerate(groups):
+            lo, hi = g.frequency_hz
+            margin = max(UNRESOLVED_MARGIN, g.damping_ratio)
+            d = max(lo / f - 1.0, f / hi - 1.0, 0.0)
+            if d <= margin and d < dist:
+                best, dist = gi, d
+        if best is not None:
+            owner.setdefault(best, []).append(i)
+    out = []
+    for gi, members in sorted(owner.items()):
+        g = groups[gi]
+        if len(members) <= g.n_modes:
+            continue
+        found = sorted(m.frequency_hz for m in ssi.modes if m.group == gi)
+        out.append(_unresolved_record(g, members, np.asarray(predicted_hz, float), found, duration_s))
+    return tuple(out)
+
+
+def _unresolved_record(g: PoleGroup, members: list[int], predicted_hz: np.ndarray, found: list[float],
+                       duration_s: float) -> UnresolvedModes:
+    """The record of one group with more predicted modes than it showed: reason and the window needed."""
+    names = ", ".join(str(i + 1) for i in members)
+    f = np.sort(predicted_hz[members])
+    lo, hi = g.frequency_hz
+    if len(members) < 2:
+        return UnresolvedModes(tuple(i + 1 for i in members), (lo, hi), 0,
+                               f"mode {names}: stable poles near {lo:.3f}-{hi:.3f} Hz at only {100 * g.support:.0f} % "
+                               f"of the model orders", float("nan"))
+    spacing = np.diff(f) / f[:-1]
+    k = int(np.argmin(spacing))
+    df = f[k + 1] - f[k]
+    zeta = max(g.damping_ratio, 1e-3)
+    needed = 16.0 * zeta * f[k] / (2 * np.pi * df * df) if df > 0 else float("inf")
+    seen = (f"seen as {len(found)} mode{'s' if len(found) != 1 else ''} at "
+            + ", ".join(f"{x:.3f}" for x in found) + " Hz" if found else
+            f"stable poles near {lo:.3f}-{hi:.3f} Hz at only {100 * g.support:.0f} % of the model orders")
+    why = (f"a window of {needed:.0f} s or more separates them (Au law, damping {100 * zeta:.1f} %)"
+           if needed > duration_s else "this window should separate them (Au law): weak excitation or noise")
+    return UnresolvedModes(tuple(i + 1 for i in members), (lo, hi), len(found),
+                           f"modes {names} ({100 * spacing[k]:.1f} % apart in the model) {seen}; {why}", needed)
 
 
 def _with_notes(quality: DataQuality, *notes: str) -> DataQuality:

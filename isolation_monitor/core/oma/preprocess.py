@@ -167,32 +167,99 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int,
 # Edge transients of the exact low-pass decay within a few cycles of its transition width (the cosine² edge's
 # impulse response falls as 1/t³): 4 / width seconds leave less than 1e-4 of an out-of-band step in the band.
 EDGE_CYCLES = 4.0
+# The first stage must keep what folds into the analysis band this far down (a shaker test's response lies
+# 30-60 dB above the ambient modes, so 100 dB leaves it 40 dB below them).
+FIRST_STAGE_DB = 100.0
+
+
+def stages(q: int) -> tuple[int, int]:
+    """(q1, q2) with q1·q2 = q: a cheap first stage q1 (the largest divisor of q with q1 >= 3 and q2 >= 2), or
+    (1, q) when q has none (then one exact low-pass at the input rate does everything)."""
+    for q1 in range(q // 2, 2, -1):
+        if q % q1 == 0:
+            return q1, q // q1
+    return 1, q
+
+
+def first_stage(q1: int, q2: int) -> tuple[np.ndarray, int]:
+    """Kernel of the first stage (a B-spline: the q1-point mean applied N times) and N. Its response has N-fold
+    zeros at every multiple of the intermediate rate fs/q1, so the bands that fold into the analysis band (within
+    fs/(q1·q2·2.5·...) of those multiples: the band edge is at most 1/(2 q2) of fs/q1) are FIRST_STAGE_DB down."""
+    eps = 1.0 / (2.5 * q2)  # the band edge relative to fs/q1 at most (decimation_factor: fs/q >= 2.5 band)
+    worst = np.sin(np.pi * eps) / (q1 * np.sin(np.pi * (1 - eps) / q1))
+    n = 2 * int(np.ceil(FIRST_STAGE_DB / (-40.0 * np.log10(worst))))  # even: a whole-sample delay
+    kernel = np.ones(1)
+    for _ in range(n):
+        kernel = np.convolve(kernel, np.ones(q1) / q1)
+    return kernel, n
+
+
+def _first_stage_gain(f: np.ndarray, fs: float, q1: int, n: int) -> np.ndarray:
+    """Amplitude response of the first stage at input-rate frequencies f (real, positive below fs/q1)."""
+    x = np.pi * np.asarray(f) / fs
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.where(x > 0, np.sin(q1 * x) / (q1 * np.sin(x)), 1.0)
+    return g ** n
+
+
+def _polyphase(row: np.ndarray, kernel: np.ndarray, q1: int, n_keep: int) -> np.ndarray:
+    """Centred FIR of a 1-D signal kept at every q1-th sample: out[j] = Σ_k kernel[k] row[j·q1 + k − D], D the
+    kernel's half length (the end values continued outside, so a constant such as gravity leaves no step),
+    j < n_keep. As M contiguous matrix-vector products (M·q1 >= kernel length), not one strided product per
+    output."""
+    half = (kernel.size - 1) // 2
+    m = -(-kernel.size // q1)
+    padded_h = np.zeros(m * q1)
+    padded_h[:kernel.size] = kernel
+    total = (n_keep + m - 1) * q1
+    xp = np.empty(total)
+    take = min(row.size, total - half)
+    xp[:half] = row[0]
+    xp[half:half + take] = row[:take]
+    xp[half + take:] = row[take - 1]
+    blocks = xp.reshape(-1, q1)
+    out = blocks[:n_keep] @ padded_h[:q1]
+    for i in range(1, m):
+        out += blocks[i:i + n_keep] @ padded_h[i * q1:(i + 1) * q1]
+    return out
 
 
 def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | None = None) -> np.ndarray:
     """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (n_out, channels).
 
-    One exact frequency-domain low-pass at the input rate: flat to `flat_hz` (default `band_hz`), cosine² to
-    zero at `band_hz` and zero above, so nothing from above the band edge is left to alias, however strong (a
-    shaker test's 5-2000 Hz response is 40-60 dB above the ambient modes). The filter is circular, so the
-    segment's ends ring with what lies out of band: EDGE_CYCLES / (band_hz − flat_hz) seconds are dropped at
-    each end. With q of `decimation_factor`, band_hz lies below the new Nyquist frequency.
+    Two stages when q allows (`stages`): a short B-spline FIR kept at every q1-th sample, which is FIRST_STAGE_DB
+    down wherever content would fold into the analysis band (and costs a few operations per input sample); then
+    one exact frequency-domain low-pass at the intermediate rate that also undoes the first stage's droop in the
+    band: flat to `flat_hz` (default `band_hz`), cosine² to zero at `band_hz` and zero above, so nothing from
+    above the band edge is left to alias, however strong (a shaker test's 5-2000 Hz response is 40-60 dB above
+    the ambient modes). The filter is circular, so the segment's ends ring with what lies out of band:
+    EDGE_CYCLES / (band_hz − flat_hz) seconds are dropped at each end. With q of `decimation_factor`, band_hz
+    lies below the new Nyquist frequency. Output sample i is at input sample i·q (no delay).
     """
     flat = band_hz if flat_hz is None else min(flat_hz, band_hz)
     n = x.shape[0]
     n_out = n // q
+    q1, q2 = stages(q)
+    kernel, order = first_stage(q1, q2) if q1 > 1 else (np.ones(1), 0)
+    fs1 = fs / q1
     k = scipy.fft.next_fast_len(n_out, real=True)
-    m = k * q
-    f = np.arange(k // 2 + 1) * fs / m
+    m = k * q2
+    f = np.arange(k // 2 + 1) * fs1 / m
     width = max(band_hz - flat, 1e-12)
     gain = np.where(f <= flat, 1.0, np.cos(0.5 * np.pi * np.clip((f - flat) / width, 0, 1)) ** 2) * (k / m)
     gain[f >= band_hz] = 0.0
+    if q1 > 1:
+        inband = f < band_hz
+        gain[inband] /= _first_stage_gain(f[inband], fs, q1, order)
     edge = min(int(np.ceil(EDGE_CYCLES / width * fs / q)), n_out // 4) if flat < band_hz else 0
-    tt = np.linspace(-1.0, 1.0, n)
+    n1 = min(n_out * q2, -(-n // q1))  # first-stage samples covering the input
+    tt = np.linspace(-1.0, 1.0, n1 if q1 > 1 else n)
     tt2 = max(float(tt @ tt), 1e-300)
     out = np.empty((n_out - 2 * edge, x.shape[1]))
-    for c in range(x.shape[1]):  # one channel at a time keeps the full-rate spectrum small
+    for c in range(x.shape[1]):  # one channel at a time keeps the full-rate work small
         row = x[:, c]
+        if q1 > 1:  # the FIR keeps a mean and a linear trend as they are: remove them at the lower rate
+            row = _polyphase(row, kernel, q1, n1)
         row = row - row.mean() - ((row @ tt) / tt2) * tt
         spec = scipy.fft.rfft(row, n=m)[: k // 2 + 1]
         out[:, c] = scipy.fft.irfft(spec * gain, n=k)[edge:n_out - edge]

@@ -27,6 +27,7 @@ from ..results import Stabilisation
 
 WEIGHTINGS = ("cva", "none")
 MIN_ORDERS = 5  # a group seen at fewer model orders than this (whatever their share) is chance, not a mode
+MIN_BLOCKS = 6  # fewest jackknife blocks (a window holding fewer is too short)
 
 
 @dataclass(frozen=True)
@@ -214,16 +215,26 @@ def observability(cov: np.ndarray, rows: int, cols: int, max_order: int,
         u, s = left_svd(h)
         right = h.T @ (u[:, :max_order] / np.maximum(s[:max_order], 1e-300))
         return u[:, :max_order], right, s
-    factors = []
-    for t in (toeplitz(cov, rows), toeplitz(cov, cols, past=True)):
-        t[np.diag_indices_from(t)] += cfg.regularisation * float(np.mean(np.diag(t)))
-        factors.append(np.linalg.cholesky(t))
-    lp, lm = factors
+    lp, lm = (_root(t, cfg.regularisation) for t in (toeplitz(cov, rows), toeplitz(cov, cols, past=True)))
     hw = scipy.linalg.solve_triangular(lm, scipy.linalg.solve_triangular(lp, h, lower=True).T, lower=True).T
     u, s, vt = np.linalg.svd(hw, full_matrices=False)
     right = scipy.linalg.solve_triangular(lm, vt[:max_order].T, lower=True, trans="T") / np.maximum(
         s[:max_order], 1e-300)
     return lp @ u[:, :max_order], right, s
+
+
+def _root(t: np.ndarray, regularisation: float) -> np.ndarray:
+    """The lower Cholesky factor L (L Lᵀ = T) of a covariance Toeplitz matrix with `regularisation` x its mean
+    diagonal added; when the sample covariances of a short record make T indefinite, of T with its eigenvalues
+    clipped to that floor."""
+    floor = regularisation * float(np.mean(np.diag(t)))
+    t = t.copy()
+    t[np.diag_indices_from(t)] += floor
+    try:
+        return np.linalg.cholesky(t)
+    except np.linalg.LinAlgError:
+        w, v = np.linalg.eigh(t)
+        return np.linalg.cholesky((v * np.maximum(w, floor)) @ v.T)
 
 
 @dataclass(frozen=True)
@@ -373,6 +384,17 @@ def _drop_duplicates(chosen: list[tuple[int, np.ndarray, int]], freq: np.ndarray
     return keep
 
 
+def au_law(frequency_hz: float, damping: float, duration_s: float) -> tuple[float, float]:
+    """1-σ of the frequency (Hz) and of the damping ratio that the best estimate from `duration_s` of ambient data
+    can have (Au 2017, uncertainty law, well-separated mode at high SNR): f·√(ζ/(2π f T)) and √(ζ/(2π f T)).
+
+    A jackknife over blocks shorter than the modes' decay times sees too little of the scatter (short windows);
+    no estimate is more certain than this, so it floors the reported uncertainties."""
+    z = max(abs(damping), 1e-4)
+    rel = float(np.sqrt(z / (2 * np.pi * max(frequency_hz, 1e-12) * max(duration_s, 1e-12))))
+    return frequency_hz * rel, rel
+
+
 def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig) -> int:
     """Block rows: `periods` of the lowest expected mode, and enough for the highest model order."""
     return cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
@@ -389,12 +411,15 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     nch = segments[0].shape[1]
     rows = hankel_rows(fs, lowest_hz, nch, cfg)
     total = sum(s.shape[0] for s in segments)
-    if total < 10 * rows * cfg.n_blocks // 2 or min(s.shape[0] for s in segments) <= 2 * rows:
+    # A jackknife block holds at least 5 block rows of samples: short windows get fewer blocks (the t factor and
+    # the Au-law floor widen their uncertainty accordingly).
+    n_blocks = min(cfg.n_blocks, total // (5 * rows))
+    if n_blocks < MIN_BLOCKS or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
     max_order = min(cfg.max_order, (rows - 1) * nch)
     orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
-    sums, counts = block_sums(segments, rows + cols, cfg.n_blocks)
+    sums, counts = block_sums(segments, rows + cols, n_blocks)
     cov = sums.sum(axis=0) / counts.sum(axis=0)[:, None, None]
     obs, right, s = observability(cov, rows, cols, max_order, cfg)
     real = realisation(obs, max_order, nch)
@@ -430,25 +455,46 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
                 continue
             chosen.append((gi, tr, int(tr[np.argmin(np.abs(order_arr[tr] - sp.rep_order))])))
     chosen = _drop_duplicates(chosen, freq, damp, shapes, cfg)
-    std = _jackknife([rep for _, _, rep in chosen], sums, counts, (rows, cols), right, nch, fs, order_arr, freq,
-                     damp, shapes)
-    modes = [SsiMode(frequency_hz=float(np.median(freq[tr])), damping_ratio=float(np.median(damp[tr])),
-                     shape=shapes[rep], mpc=float(mpc(shapes[rep][None, :])[0]), frequency_std_hz=sf,
-                     damping_std=sz, order=int(order_arr[rep]), n_orders=len(tr), group=gi)
-             for (gi, tr, rep), (sf, sz) in zip(chosen, std, strict=True)]
+    std = _jackknife(_jackknife_poles([tr for _, tr, _ in chosen], [rep for _, _, rep in chosen], order_arr),
+                     sums, counts, (rows, cols), right, nch, fs, order_arr, freq, damp)
+    duration_s = total / fs
+    modes = []
+    for (gi, tr, rep), (sf, sz) in zip(chosen, std, strict=True):
+        f, z = float(np.median(freq[tr])), float(np.median(damp[tr]))
+        f_floor, z_floor = au_law(f, z, duration_s)
+        modes.append(SsiMode(frequency_hz=f, damping_ratio=z, shape=shapes[rep], mpc=float(mpc(shapes[rep][None])[0]),
+                             frequency_std_hz=float(np.fmax(sf, f_floor)), damping_std=float(np.fmax(sz, z_floor)),
+                             order=int(order_arr[rep]), n_orders=len(tr), group=gi))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
                      groups=tuple(sp.group for sp in splits), block_rows=rows)
 
 
+def _jackknife_poles(tracks: list[np.ndarray], reps: list[int], orders: np.ndarray) -> list[int]:
+    """Per mode, the pole whose replicates give its uncertainty: at the one order most modes' tracks share (one
+    realisation per replicate), else the mode's own representative pole."""
+    if not tracks:
+        return []
+    candidates, shared = np.unique(np.concatenate([orders[t] for t in tracks]), return_counts=True)
+    best = candidates[shared == shared.max()]
+    common = int(best[np.argmin(np.abs(best - np.median(orders[reps])))])
+    out = []
+    for t, rep in zip(tracks, reps, strict=True):
+        at = t[orders[t] == common]
+        out.append(int(at[0]) if at.size else rep)
+    return out
+
+
 def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], right: np.ndarray,
-               nch: int, fs: float, orders: np.ndarray, freq: np.ndarray, damp: np.ndarray,
-               shapes: np.ndarray) -> list[tuple[float, float]]:
-    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at its own model order.
+               nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
+               damp: np.ndarray) -> list[tuple[float, float]]:
+    """1-σ jackknife (leave one time block out) of each mode's frequency and damping at the model order of its
+    pole `reps`.
 
     A replicate's observability matrix is its Hankel matrix times the full estimate's right map (O_b = H_b R):
-    the replicate's own column space without a decomposition per replicate. At each order, the replicate's poles
-    are assigned to that order's modes one-to-one (close modes never share a replicate pole)."""
+    the replicate's own column space without a decomposition per replicate. At each order the replicate's poles
+    (eigenvalues only) are assigned to that order's modes one-to-one on frequency and damping, so close modes
+    never share a replicate pole (their tracks are ordered by frequency too)."""
     if not reps:
         return []
     nb = sums.shape[0]
@@ -460,23 +506,32 @@ def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tupl
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
         real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
         for n in needed:
-            p = poles_at_order(real, n, fs)
+            f, z = _eigen_poles(real, n, fs)
             js = [j for j, r in enumerate(reps) if int(orders[r]) == n]
-            for j, i in _assign([reps[j] for j in js], freq, damp, shapes, p).items():
-                f_rep[js[j], b], z_rep[js[j], b] = p.frequency[i], p.damping[i]
+            for j, i in _assign(freq[[reps[j] for j in js]], damp[[reps[j] for j in js]], f, z).items():
+                f_rep[js[j], b], z_rep[js[j], b] = f[i], z[i]
     widen: dict[int, float] = {}
     return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(reps))]
 
 
-def _assign(reps: list[int], freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray, poles: _Poles) -> dict[int, int]:
-    """One-to-one assignment of a replicate's poles to the modes `reps` (indices into freq/damp/shapes) on
-    relative frequency distance (in units of max(2 %, ζ/2)) + 1 − MAC; pairs costing more than 1 are left out."""
-    if poles.frequency.size == 0 or not reps:
+def _eigen_poles(r: _Realisation, order: int, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frequencies (Hz) and damping ratios of the order-n realisation, from its eigenvalues alone."""
+    mu = np.linalg.eigvals(np.linalg.solve(r.gram[:order, :order], r.shift[:order, :order]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = np.log(mu.astype(complex)) * fs
+    lam = lam[np.isfinite(lam) & (lam.imag > 0)]
+    w = np.abs(lam)
+    return w / (2 * np.pi), -lam.real / w
+
+
+def _assign(f0: np.ndarray, z0: np.ndarray, f: np.ndarray, z: np.ndarray) -> dict[int, int]:
+    """One-to-one assignment of a replicate's poles (f, z) to the modes (f0, z0) on relative frequency distance in
+    units of max(2 %, ζ/2) plus relative damping distance; pairs costing more than 1 are left out."""
+    if f.size == 0 or f0.size == 0:
         return {}
-    f0, z0 = freq[reps], damp[reps]
     scale = np.maximum(0.02, 0.5 * np.abs(z0))[:, None]
-    cost = np.abs(poles.frequency[None, :] - f0[:, None]) / f0[:, None] / scale
-    cost = cost + 1.0 - mac(shapes[reps], poles.shapes)
+    cost = np.abs(f[None, :] - f0[:, None]) / f0[:, None] / scale
+    cost = cost + 0.5 * np.abs(z[None, :] - z0[:, None]) / np.maximum(np.abs(z0), 0.01)[:, None]
     rows, cols = linear_sum_assignment(cost)
     return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1.0}
 
