@@ -307,8 +307,9 @@ def _group_labels(freq: np.ndarray, damp: np.ndarray, cfg: SsiConfig) -> np.ndar
 @dataclass(frozen=True)
 class _Split:
     group: PoleGroup
-    tracks: tuple[np.ndarray, ...]  # per mode, candidate indices (one per model order), ascending frequency
+    tracks: tuple[np.ndarray, ...]  # per mode, candidate indices (one per model order, the upper half of them)
     rep_order: int  # the order whose poles give the shapes and the jackknife
+    n_orders: int  # at how many orders the group showed its modes
 
 
 def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray,
@@ -339,17 +340,23 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
             break
         k -= 1
     if k == 0:
-        return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders, int(counts.max())), (), 0)
+        return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders, int(counts.max())), (), 0, 0)
     if k == 1:
         med = float(np.median(freq[idx]))
         tracks = [np.array([min(v, key=lambda j: abs(freq[j] - med)) for _, v in sorted(per.items())])]
     used = sorted({int(order_of[j]) for j in tracks[0]})
-    rep = used[len(used) // 2]
+    # Estimates converge as the model order grows (heavily damped modes come out several per cent high at low
+    # orders): each mode's values come from the upper half of the orders at which the group shows it.
+    cut = used[len(used) // 2]
+    tracks = [t[order_of[t] >= cut] for t in tracks]
+    upper = [o for o in used if o >= cut]
+    rep = upper[len(upper) // 2]
     if k >= 2:  # the shapes from the order where the modes are told apart best: their shapes least alike
-        at = {o: [int(t[order_of[t] == o][0]) for t in tracks] for o in used
+        at = {o: [int(t[order_of[t] == o][0]) for t in tracks] for o in upper
               if all(np.any(order_of[t] == o) for t in tracks)}
         rep = min(at, key=lambda o: np.max(mac(shapes[at[o]], shapes[at[o]])[np.triu_indices(k, 1)]))
-    return _Split(PoleGroup(span, z_med, k, len(used) / n_orders, int(counts.max())), tuple(tracks), rep)
+    return _Split(PoleGroup(span, z_med, k, len(used) / n_orders, int(counts.max())), tuple(tracks), rep,
+                  len(used))
 
 
 def _tracks(per: dict[int, list[int]], k: int, centres: np.ndarray, freq: np.ndarray) -> list[np.ndarray]:
@@ -368,13 +375,13 @@ def _tracks(per: dict[int, list[int]], k: int, centres: np.ndarray, freq: np.nda
     return [np.array(t) for t in tracks]
 
 
-def _drop_duplicates(chosen: list[tuple[int, np.ndarray, int]], freq: np.ndarray, damp: np.ndarray,
-                     shapes: np.ndarray, cfg: SsiConfig) -> list[tuple[int, np.ndarray, int]]:
+def _drop_duplicates(chosen: list[tuple[int, np.ndarray, int]], support: list[int], freq: np.ndarray,
+                     damp: np.ndarray, shapes: np.ndarray, cfg: SsiConfig) -> list[tuple[int, np.ndarray, int]]:
     """Drop a mode that repeats a better-supported one of another group: shapes alike (MAC > duplicate_mac) and
     closer than max(2 %, 2ζ) (a noisy mode split over two groups). Two distinct modes cannot share a shape: they
     are orthogonal in the mass metric, which on length-scaled rigid-body coordinates keeps their MAC well below."""
     keep: list[tuple[int, np.ndarray, int]] = []
-    for item in sorted(chosen, key=lambda c: -len(c[1])):
+    for item in sorted(chosen, key=lambda c: -support[c[0]]):
         g, tr, rep = item
         f = np.median(freq[tr])
         dup = any(gk != g and abs(f - np.median(freq[tk])) < max(0.02, 2 * np.median(damp[tk])) * np.median(freq[tk])
@@ -454,7 +461,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
                 harmonics.append(float(np.median(freq[tr])))
                 continue
             chosen.append((gi, tr, int(tr[np.argmin(np.abs(order_arr[tr] - sp.rep_order))])))
-    chosen = _drop_duplicates(chosen, freq, damp, shapes, cfg)
+    chosen = _drop_duplicates(chosen, [sp.n_orders for sp in splits], freq, damp, shapes, cfg)
     std = _jackknife(_jackknife_poles([tr for _, tr, _ in chosen], [rep for _, _, rep in chosen], order_arr),
                      sums, counts, (rows, cols), right, nch, fs, order_arr, freq, damp)
     duration_s = total / fs
@@ -464,7 +471,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         f_floor, z_floor = au_law(f, z, duration_s)
         modes.append(SsiMode(frequency_hz=f, damping_ratio=z, shape=shapes[rep], mpc=float(mpc(shapes[rep][None])[0]),
                              frequency_std_hz=float(np.fmax(sf, f_floor)), damping_std=float(np.fmax(sz, z_floor)),
-                             order=int(order_arr[rep]), n_orders=len(tr), group=gi))
+                             order=int(order_arr[rep]), n_orders=splits[gi].n_orders, group=gi))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
                      groups=tuple(sp.group for sp in splits), block_rows=rows)
