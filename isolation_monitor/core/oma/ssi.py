@@ -23,6 +23,7 @@ import scipy.stats
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import ConfigError, DataError
+from ..modal import mac_matrix, subspace_share
 from ..results import Stabilisation
 
 WEIGHTINGS = ("cva", "none")
@@ -121,13 +122,6 @@ class _Poles:
     shapes: np.ndarray  # (n_poles, channels) complex
 
 
-def mac(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Modal assurance criterion between the rows of a (m, nch) and b (k, nch): (m, k) in [0, 1]."""
-    num = np.abs(np.conj(a) @ b.T) ** 2
-    den = np.outer(np.sum(np.abs(a) ** 2, axis=1), np.sum(np.abs(b) ** 2, axis=1))
-    return num / np.maximum(den, 1e-300)
-
-
 def mpc(shapes: np.ndarray) -> np.ndarray:
     """Modal phase collinearity of each row of a complex (m, nch) array: 1 for a real (mono-phase) shape."""
     re, im = shapes.real, shapes.imag
@@ -136,14 +130,6 @@ def mpc(shapes: np.ndarray) -> np.ndarray:
     sxy = np.sum(re * im, axis=1)
     root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
     return (root / np.maximum(sxx + syy, 1e-300)) ** 2
-
-
-def subspace_share(shapes: np.ndarray, basis: np.ndarray) -> np.ndarray:
-    """Share of each row of `shapes` (m, nch) lying in the span of the rows of `basis` (k, nch), complex; for one
-    basis row it is the MAC."""
-    q, _ = np.linalg.qr(basis.T)
-    proj = np.sum(np.abs(np.conj(q.T) @ shapes.T) ** 2, axis=0)
-    return proj / np.maximum(np.sum(np.abs(shapes) ** 2, axis=1), 1e-300)
 
 
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
@@ -285,7 +271,7 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     out = np.zeros(n, bool)
     one = count == 1
     if one.any():
-        m = mac(cur.shapes[one], prev.shapes)
+        m = mac_matrix(cur.shapes[one], prev.shapes)
         out[one] = m[near[one]] >= cfg.subspace_tol
     for i in np.nonzero(count > 1)[0]:
         out[i] = subspace_share(cur.shapes[i][None], prev.shapes[near[i]])[0] >= cfg.subspace_tol
@@ -335,7 +321,7 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
             if all(len(per[o]) == k for o in exact) else np.sort(freq[per[rep]])[:k]
         tracks = _tracks(per, k, centres, freq)
         s = shapes[[int(t[np.argmin(np.abs(order_of[t] - rep))]) for t in tracks]]
-        m = mac(s, s)
+        m = mac_matrix(s, s)
         if np.max(m[np.triu_indices(k, 1)]) < cfg.duplicate_mac:
             break
         k -= 1
@@ -354,7 +340,7 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
     if k >= 2:  # the shapes from the order where the modes are told apart best: their shapes least alike
         at = {o: [int(t[order_of[t] == o][0]) for t in tracks] for o in upper
               if all(np.any(order_of[t] == o) for t in tracks)}
-        rep = min(at, key=lambda o: np.max(mac(shapes[at[o]], shapes[at[o]])[np.triu_indices(k, 1)]))
+        rep = min(at, key=lambda o: np.max(mac_matrix(shapes[at[o]], shapes[at[o]])[np.triu_indices(k, 1)]))
     return _Split(PoleGroup(span, z_med, k, len(used) / n_orders, int(counts.max())), tuple(tracks), rep,
                   len(used))
 
@@ -385,7 +371,7 @@ def _drop_duplicates(chosen: list[tuple[int, np.ndarray, int]], support: list[in
         g, tr, rep = item
         f = np.median(freq[tr])
         dup = any(gk != g and abs(f - np.median(freq[tk])) < max(0.02, 2 * np.median(damp[tk])) * np.median(freq[tk])
-                  and mac(shapes[rep][None], shapes[rk][None])[0, 0] > cfg.duplicate_mac for gk, tk, rk in keep)
+                  and mac_matrix(shapes[rep][None], shapes[rk][None])[0, 0] > cfg.duplicate_mac for gk, tk, rk in keep)
         if not dup:
             keep.append(item)
     return keep
