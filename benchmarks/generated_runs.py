@@ -28,10 +28,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from isolation_monitor.core.modal import mac_matrix as mac
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.oma.preprocess import decimation_factor
-from isolation_monitor.core.modal import mac_matrix as mac
 from isolation_monitor.core.results import Level
 from isolation_monitor.core.sim.generator import generate_facility
 
