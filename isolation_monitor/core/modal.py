@@ -76,17 +76,24 @@ def align_signs(shapes: ArrayLike, to: ArrayLike) -> FloatArray:
     return out
 
 
-def close_groups(frequency_hz: ArrayLike, close_pct: float) -> list[tuple[int, ...]]:
-    """For each mode, the modes (itself included) chained to it by neighbours less than `close_pct` apart.
+def close_groups(frequency_hz: ArrayLike, close_pct: float,
+                 damping_ratio: ArrayLike | None = None) -> list[tuple[int, ...]]:
+    """For each mode, the modes (itself included) chained to it by neighbours less than `close_pct` apart or, with
+    `damping_ratio`, whose half-power bands overlap (f₂ − f₁ < ζ₁f₁ + ζ₂f₂: heavily damped modes); `close_pct`
+    0 groups nothing.
 
-    Nearly repeated modes (surge/sway of a symmetric block) are identified as any mix of their shapes; only the
-    subspace they span is meaningful.
+    Nearly repeated or overlapping modes (surge/sway of a symmetric block; two modes at 15 % damping 5 % apart)
+    are identified as any mix of their shapes; only the subspace they span is meaningful.
     """
     f = np.asarray(frequency_hz, float)
+    z = np.zeros(f.size) if damping_ratio is None else np.nan_to_num(np.asarray(damping_ratio, float))
     order = np.argsort(f)
     groups: list[list[int]] = []
     for i in order:
-        if groups and close_pct > 0 and 100.0 * (f[i] - f[groups[-1][-1]]) / f[groups[-1][-1]] < close_pct:
+        j = groups[-1][-1] if groups else -1
+        near = j >= 0 and close_pct > 0 and 100.0 * (f[i] - f[j]) / f[j] < close_pct
+        overlap = j >= 0 and close_pct > 0 and f[i] - f[j] < z[i] * f[i] + z[j] * f[j]
+        if near or overlap:
             groups[-1].append(int(i))
         else:
             groups.append([int(i)])
@@ -151,10 +158,12 @@ class Pair:
 
 
 def pair_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz: ArrayLike, shapes: ArrayLike,
-               gates: PairingGates = PairingGates(), weight: ArrayLike | None = None) -> list[Pair]:
+               gates: PairingGates = PairingGates(), weight: ArrayLike | None = None,
+               ref_damping: ArrayLike | None = None) -> list[Pair]:
     """The one pairing of candidate modes with reference modes: one-to-one, minimising Σ |Δf|/f / gate +
     (1 − MAC) / (1 − min_mac), never across the gates. Shapes are real rows; `weight` (e.g. the mass matrix) is
-    the inner product the MAC is taken in."""
+    the inner product the MAC is taken in; `ref_damping` lets overlapping reference modes share their subspace
+    (`close_groups`)."""
     ref_f = np.asarray(ref_frequency_hz, float).reshape(-1)
     f = np.asarray(frequency_hz, float).reshape(-1)
     if ref_f.size == 0 or f.size == 0:
@@ -165,7 +174,7 @@ def pair_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz:
         chol = scipy.linalg.cholesky(np.asarray(weight, float), lower=True)
         ref_s, s = ref_s @ chol, s @ chol  # aᵀ W b = (Lᵀa)ᵀ(Lᵀb)
     plain = mac_matrix(ref_s, s)
-    groups = close_groups(ref_f, gates.close_modes_pct)
+    groups = close_groups(ref_f, gates.close_modes_pct, ref_damping)
     mac = plain if all(len(g) == 1 for g in groups) else subspace_mac(ref_s, groups, s)
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = np.abs(f[None, :] - ref_f[:, None]) / ref_f[:, None]
@@ -194,4 +203,4 @@ def track_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz
 
 
 __all__ = ["FloatArray", "Pair", "PairingGates", "align_signs", "close_groups", "mac_matrix", "pair_modes",
-           "positive_largest", "subspace_mac", "track_modes", "unit_rows", "unit_shapes"]
+           "positive_largest", "subspace_mac", "subspace_share", "track_modes", "unit_rows", "unit_shapes"]

@@ -39,7 +39,7 @@ class Thresholds:
     gap_error_pct: float = 50.0  # ... and ERROR (a sensor not used by identification is always ERROR)
     max_frequency_hz: float = 0.0  # an identified mode above this means a bridged isolation; 0: the facility's
     bridge_max_std_pct: float = 3.0  # ... if its frequency is known this well (1-σ, % of f); a vaguer one: WARN
-    close_modes_pct: float = 3.0  # predicted modes closer than this share a shape subspace for the MAC; 0: off
+    close_modes_pct: float = 3.0  # predicted modes closer than this (or overlapping) share a shape subspace; 0: off
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -244,9 +244,10 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
         raise DataError(f"identified shapes have {id_shapes.shape[1]} sensor columns, predicted "
                         f"{ref.sensor_shapes.shape[1]}")
     id_f = np.array([m.frequency_hz for m in modes])
-    groups = close_groups(ref.frequency_hz, th.close_modes_pct)
+    groups = close_groups(ref.frequency_hz, th.close_modes_pct, ref.damping_ratio)
     pairs = {p.reference: (p.identified, p.mac)
-             for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th.pairing)}
+             for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th.pairing,
+                                 ref_damping=ref.damping_ratio)}
     matches = []
     for i, label in enumerate(ref.labels):
         fp, zp = float(ref.frequency_hz[i]), float(ref.damping_ratio[i])

@@ -11,7 +11,7 @@ import scipy.linalg
 import scipy.stats
 
 from ..errors import ConfigError
-from ..modal import PairingGates, align_signs, pair_modes, unit_shapes
+from ..modal import PairingGates, align_signs, close_groups, pair_modes, track_modes, unit_shapes
 from ..model.rigid_body import RigidBodyModel
 from ..results import DataQuality, Level, WindowResult
 from .diagnosis import Diagnosis, SupportChange, SuspectSensor
@@ -39,7 +39,8 @@ class DiagnosisConfig:
     model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference (0 in simulation)
     model_tolerance_pct: float = 5.0  # a deviation from the model this large is a change even without a baseline
     default_frequency_std_pct: float = 0.3  # used when a mode comes without frequency_std_hz
-    shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H
+    shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H ...
+    shape_std_window_s: float = 600.0  # ... in windows this long (a shorter window's shapes scatter √(this/T) more)
     gross_z: float = 8.0  # one window this far from the baseline is a change at once (bridges)
     pairing: PairingGates = field(default_factory=PairingGates)  # the assessment's (`Thresholds.pairing`)
     min_observed_mac: float = 0.5  # a paired mode whose MAC with its own reference shape is below this is unseen
@@ -60,7 +61,7 @@ class DiagnosisConfig:
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
-        positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "gross_z",
+        positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "shape_std_window_s", "gross_z",
                     "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation",
                     "pair_fallback_sigma")
         for name in positive:
@@ -120,6 +121,41 @@ def suspect_sensors(quality: DataQuality, residual_limit: float,
     return tuple(out)
 
 
+def damped_reference(model: RigidBodyModel, f0: np.ndarray, s0: np.ndarray,
+                     sensor_map: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The model's damped modes as the diagnosis' reference, in the order of the undamped modes `f0`, `s0` (unit
+    sensor-point shapes) that the hypotheses' predictions are tracked to: frequencies |λ|/2π, unit shapes of the
+    real-normalised complex modes (sign-aligned), per undamped mode the index of its damped mode, and the damping.
+
+    Identification measures the damped modes. With non-proportional damping two close modes' shapes rotate within
+    their pair (MAC 0.7 against the undamped ones for a 0.7 % pair at 3 % damping), which the undamped reference
+    would read as a change."""
+    damped = model.damped_modes()
+    if len(damped) != f0.size:
+        return f0, s0, np.arange(f0.size), np.zeros(f0.size)
+    fd = np.array([m.frequency_hz for m in damped])
+    sd = unit_shapes(np.array([m.shape for m in damped]).T, sensor_map)
+    index = track_modes(f0, s0, fd, sd)
+    return fd[index], align_signs(sd[index], s0), index, np.array([damped[i].damping_ratio for i in index])
+
+
+def close_mode_metric(frequency_hz: np.ndarray, shapes: np.ndarray, basis: np.ndarray, close_pct: float,
+                      damping_ratio: np.ndarray | None = None) -> np.ndarray:
+    """Per mode, the directions (columns, within the range `basis` of the sensor map) in which its shape change
+    is compared: all of them for a mode on its own, all but its close group's span for modes closer than
+    `close_pct` or overlapping (`core.modal.close_groups`: how the group's shapes share their span is not
+    observable, as in the assessment's MAC). Returns (modes, channels, rank), unused columns zero."""
+    rank = basis.shape[1]
+    out = np.zeros((frequency_hz.size, basis.shape[0], rank))
+    for i, g in enumerate(close_groups(frequency_hz, close_pct, damping_ratio)):
+        if len(g) == 1:
+            out[i] = basis
+            continue
+        keep = basis @ scipy.linalg.null_space((basis.T @ shapes[list(g)].T).T)
+        out[i, :, :keep.shape[1]] = keep
+    return out
+
+
 class Diagnoser:
     """Feed it every window; it keeps the baseline and charts and says what changed.
 
@@ -135,8 +171,11 @@ class Diagnoser:
         self.localiser = localiser or Localiser(model, families=self.config.families)
         fam = self.localiser.family
         self.n_modes = len(fam.f0)
-        self.model_reference = ModalReference(fam.f0, fam.f0 * self.config.model_uncertainty_pct / 100.0, fam.s0,
-                                              np.zeros(self.n_modes), "model")
+        f0, s0, self.predicted_index, self.predicted_damping = damped_reference(model, fam.f0, fam.s0, fam.H)
+        metric = close_mode_metric(f0, s0, self.localiser.basis, self.config.pairing.close_modes_pct,
+                                   self.predicted_damping)
+        self.model_reference = ModalReference(f0, f0 * self.config.model_uncertainty_pct / 100.0, s0,
+                                              np.zeros(self.n_modes), "model", metric)
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
@@ -190,12 +229,14 @@ class Diagnoser:
             out.append(metric)
         return np.array(out)
 
-    def shape_std(self, frequency_std_hz: np.ndarray) -> np.ndarray:
+    def shape_std(self, frequency_std_hz: np.ndarray, duration_s: float | None = None) -> np.ndarray:
         """Per-mode σ of one window's unit shape: the baseline's observed scatter, scaled by how this window's
         reported frequency σ compares with the baseline's typical one (both follow the excitation); else the
-        configured value."""
+        configured value, for windows shorter than `shape_std_window_s` times √(shape_std_window_s / duration)."""
         if self.config.use_model_reference or not self.baseline.ready:
-            return np.full(self.n_modes, self.config.shape_std)
+            cfg = self.config
+            longer = 1.0 if not duration_s or duration_s <= 0 else max(1.0, cfg.shape_std_window_s / duration_s)
+            return np.full(self.n_modes, cfg.shape_std * np.sqrt(longer))
         st = self.baseline.statistics()
         sd = st.window_shape_std * excitation_factor(frequency_std_hz, st.reported_std_hz)
         least = self.config.min_shape_std_fraction * self.config.shape_std
@@ -203,18 +244,23 @@ class Diagnoser:
 
     def pair(self, window: WindowResult, ref: ModalReference) -> ModalObservation:
         """The window's modes paired with the reference modes by the assessment's pairing (`core.modal.pair_modes`
-        with `config.pairing`); a pair whose own MAC is below `config.min_observed_mac` stays unseen."""
+        with `config.pairing`); a pair whose own MAC is below `config.min_observed_mac` stays unseen, and so do
+        the modes the window reports as not separated (`window.unresolved`): one mode standing for two would
+        read as a change of both."""
         n, c = self.n_modes, self.localiser.family.H.shape[0]
         cfg = self.config
         f = np.full(n, np.nan)
         sd = np.full(n, np.nan)
         shapes = np.full((n, c), np.nan)
         modes = [m for m in window.modes if np.isfinite(m.frequency_hz) and m.frequency_hz > 0]
+        unresolved = {int(np.nonzero(self.predicted_index == k - 1)[0][0]) for u in window.unresolved
+                      for k in u.modes if 0 < k <= n}
         if modes:
             s = unit_shapes(np.array([np.real(m.shape) for m in modes]).T, self.localiser.family.H)
             fid = np.array([m.frequency_hz for m in modes])
-            for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing):
-                if p.mode_mac < cfg.min_observed_mac:
+            for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing,
+                                ref_damping=self.predicted_damping):
+                if p.mode_mac < cfg.min_observed_mac or p.reference in unresolved:
                     continue
                 i, j = p.reference, p.identified
                 f[i] = fid[j]
@@ -225,7 +271,7 @@ class Diagnoser:
             # No window is trusted to be much more precise than the baseline's typical one (docs/diagnosis.md).
             least = cfg.min_std_fraction * self.baseline.statistics().reported_std_hz
             sd = np.where(np.isfinite(least), np.maximum(sd, least), sd)
-        return ModalObservation(f, sd, shapes, self.shape_std(sd), 1)
+        return ModalObservation(f, sd, shapes, self.shape_std(sd, float(window.end_s - window.start_s)), 1)
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
         """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""

@@ -454,7 +454,11 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     modes = []
     for (gi, tr, rep), (sf, sz) in zip(chosen, std, strict=True):
         f, z = float(np.median(freq[tr])), float(np.median(damp[tr]))
+        # Floors: the Au law (no estimate from this record can be more certain) and the estimate's spread over
+        # the model orders it was taken from (an estimate that depends on the arbitrary order is that uncertain;
+        # overlapping, heavily damped modes mostly).
         f_floor, z_floor = au_law(f, z, duration_s)
+        f_floor, z_floor = max(f_floor, float(np.std(freq[tr]))), max(z_floor, float(np.std(damp[tr])))
         modes.append(SsiMode(frequency_hz=f, damping_ratio=z, shape=shapes[rep], mpc=float(mpc(shapes[rep][None])[0]),
                              frequency_std_hz=float(np.fmax(sf, f_floor)), damping_std=float(np.fmax(sz, z_floor)),
                              order=int(order_arr[rep]), n_orders=splits[gi].n_orders, group=gi))
