@@ -70,10 +70,15 @@ deviation_monitor:
     mac_warn: 0.8
     # MAC below which a mode is ERROR
     mac_error: 0.5
+    # the MAC limits hold for windows this long; a shorter window's 1 - MAC limits grow as this / its length (its
+    # shapes scatter more), s (0: fixed limits)
+    mac_window_s: 600.0
     # damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)
     damping_warn_pct: 100.0
     # damping change above which a mode is ERROR, % (0: off)
     damping_error_pct: 0.0
+    # a damping change counts only if it is also this many 1-sigma of the window's own estimate (0: off)
+    damping_sigma: 4.0
     # level of a predicted mode not identified in a window: OK, WARN or ERROR
     missing_level: "WARN"
     # identified and predicted modes further apart than this are never paired, %

@@ -42,8 +42,12 @@ _THRESHOLD_HELP = {
                        "estimate (0: off)",
     "mac_warn": "MAC (on sensor-point shapes) below which a mode is WARN",
     "mac_error": "MAC below which a mode is ERROR",
+    "mac_window_s": "the MAC limits hold for windows this long; a shorter window's 1 - MAC limits grow as this / "
+                    "its length (its shapes scatter more), s (0: fixed limits)",
     "damping_warn_pct": "damping change |z_id - z_pred| / z_pred above which a mode is WARN, % (0: off)",
     "damping_error_pct": "damping change above which a mode is ERROR, % (0: off)",
+    "damping_sigma": "a damping change counts only if it is also this many 1-sigma of the window's own estimate "
+                     "(0: off)",
     "missing_level": "level of a predicted mode not identified in a window: OK, WARN or ERROR",
     "pair_max_deviation_pct": "identified and predicted modes further apart than this are never paired, %",
     "pair_min_mac": "identified and predicted modes whose MAC is below this are never paired",

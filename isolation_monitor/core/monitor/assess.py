@@ -18,7 +18,7 @@ from ...status_names import ISOLATION_STATUS_NAME, mode_status_name, sensor_stat
 from ..errors import ConfigError, DataError
 from ..modal import PairingGates, close_groups, pair_modes, track_modes
 from ..model.rigid_body import RigidBodyModel
-from ..results import IdentifiedMode, Level, Status, WindowResult
+from ..results import IdentifiedMode, Level, Status, UnresolvedModes, WindowResult
 
 
 @dataclass(frozen=True)
@@ -30,8 +30,10 @@ class Thresholds:
     frequency_sigma: float = 4.0  # ... provided the deviation is also this many 1-σ of the window's estimate; 0: off
     mac_warn: float = 0.8  # MAC below which a mode is WARN
     mac_error: float = 0.5  # ... and ERROR
+    mac_window_s: float = 600.0  # ... in windows this long; a shorter window's 1 − MAC limits grow as this / T; 0: off
     damping_warn_pct: float = 100.0  # |ζ_id − ζ_pred| / ζ_pred above which a mode is WARN
     damping_error_pct: float = 0.0  # ... and ERROR (off by default: operational damping estimates scatter)
+    damping_sigma: float = 4.0  # ... provided the change is also this many 1-σ of the window's estimate; 0: off
     missing_level: Level = Level.WARN  # level of a predicted mode with no identified partner
     pair_max_deviation_pct: float = 25.0  # modes further apart than this are never paired
     pair_min_mac: float = 0.3  # nor modes whose shapes agree less than this
@@ -178,13 +180,36 @@ def _frequency_level(m: Match, th: Thresholds) -> Level:
     return level
 
 
-def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int, ...]) -> Status:
+def _damping_level(m: Match, th: Thresholds) -> Level:
+    """Level of a damping change: beyond the % limits AND beyond damping_sigma of its own 1-σ (operational damping
+    estimates scatter by tens of per cent, the more the shorter the window)."""
+    level = _level_above(abs(m.damping_change_pct), th.damping_warn_pct, th.damping_error_pct)
+    std = m.identified.damping_std if m.identified is not None else float("nan")
+    buried = abs(m.damping_change_pct) / 100.0 * m.predicted_damping < th.damping_sigma * std
+    if level > Level.OK and th.damping_sigma > 0 and math.isfinite(std) and std > 0 and buried:
+        return Level.OK
+    return level
+
+
+def _mac_level(m: Match, th: Thresholds, duration_s: float) -> Level:
+    """Level of a MAC: below mac_warn / mac_error, whose distances from 1 widen by mac_window_s / T for a window
+    shorter than mac_window_s (a shape's error variance, and so 1 − MAC, grows as 1/T)."""
+    widen = max(1.0, th.mac_window_s / duration_s) if th.mac_window_s > 0 and duration_s > 0 else 1.0
+    return _level_below(m.mac, 1.0 - (1.0 - th.mac_warn) * widen, 1.0 - (1.0 - th.mac_error) * widen)
+
+
+def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int, ...], duration_s: float,
+                 unresolved: UnresolvedModes | None = None) -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
               "predicted damping ratio": _fmt(m.predicted_damping, 3)}
     if len(group) > 1:
         values["MAC on the shapes of modes"] = ",".join(str(i + 1) for i in group)
     if m.identified is None:
+        if unresolved is not None:  # the window could not tell it apart: not missing, and not a fault
+            values["window needed (s)"] = _fmt(unresolved.window_needed_s, 3)
+            return Status(name, Level.OK, f"not separated in this window: {unresolved.reason}", ref.hardware_id,
+                          values)
         return Status(name, th.missing_level, f"not identified (predicted {m.predicted_hz:.4g} Hz)",
                       ref.hardware_id, values)
     idm = m.identified
@@ -194,9 +219,8 @@ def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int
                    "identified damping ratio": _fmt(idm.damping_ratio, 3),
                    "damping change (%)": _fmt(m.damping_change_pct, 3)})
     checks = [(_frequency_level(m, th), f"frequency {m.deviation_pct:+.2f} % from predicted"),
-              (_level_below(m.mac, th.mac_warn, th.mac_error), f"MAC {m.mac:.2f}"),
-              (_level_above(abs(m.damping_change_pct), th.damping_warn_pct, th.damping_error_pct),
-               f"damping {m.damping_change_pct:+.0f} % from predicted")]
+              (_mac_level(m, th, duration_s), f"MAC {m.mac:.2f}"),
+              (_damping_level(m, th), f"damping {m.damping_change_pct:+.0f} % from predicted")]
     level = max(level for level, _ in checks)
     problems = [text for lv, text in checks if lv == level and lv > Level.OK]
     summary = f"{idm.frequency_hz:.4g} Hz ({m.deviation_pct:+.2f} %), MAC {m.mac:.2f}"
@@ -261,7 +285,10 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
     paired = {j for j, _ in pairs.values()}
     unpaired = tuple(m for j, m in enumerate(modes) if j not in paired)
 
-    mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1]) for m in matches]
+    unresolved = {k: u for u in window.unresolved for k in u.modes}
+    duration = float(window.end_s - window.start_s)
+    mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1], duration, unresolved.get(m.index))
+                     for m in matches]
     limit = th.max_frequency_hz or ref.max_frequency_hz
     above = sorted((m for m in modes if m.frequency_hz > limit), key=lambda m: m.frequency_hz)
     certain = [m for m in above if _is_certain(m, th.bridge_max_std_pct)]

@@ -12,6 +12,7 @@ floor-to-block ratio over the measurable part of the test band becomes `WindowRe
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -69,6 +70,7 @@ class ModalPipeline:
             raise ConfigError("the model has no oscillating rigid-body mode to identify")
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.predicted_hz = np.array([m.frequency_hz for m in modes])
+        self.predicted_damping = np.array([m.damping_ratio for m in modes])
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
         # modes are looked for where the anti-alias low-pass is flat; it falls to zero at the band edge
@@ -181,15 +183,17 @@ class ModalPipeline:
         except DataError as exc:
             quality = _with_notes(prep.quality, f"rejected: {exc}")
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
+        duration_s = sum(seg.shape[0] for seg in prep.segments) / prep.fs
+        unresolved, floors = unresolved_modes(ssi, self.predicted_hz, self.predicted_damping, duration_s)
         modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
-                                 m.frequency_std_hz, m.damping_std) for m in ssi.modes)
+                                 max(m.frequency_std_hz, floors.get(j, 0.0)), m.damping_std)
+                      for j, m in enumerate(ssi.modes))
         quality = prep.quality
         if self.config.cross_check and ssi.modes:
             quality = _with_notes(quality, *self._cross_check(prep.segments, prep.fs, ssi))
-        duration_s = sum(seg.shape[0] for seg in prep.segments) / prep.fs
         return WindowResult(start_s=start, end_s=end, modes=modes, quality=quality,
                             stabilisation=ssi.stabilisation, harmonics_hz=ssi.harmonics_hz, isolation=iso,
-                            unresolved=unresolved_modes(ssi, self.predicted_hz, duration_s))
+                            unresolved=unresolved)
 
     def _mode(self, f: float, zeta: float, shape_scaled: np.ndarray, scale: float, mpc: float, f_std: float,
               z_std: float) -> IdentifiedMode:
@@ -227,33 +231,87 @@ class ModalPipeline:
 UNRESOLVED_MARGIN = 0.03
 
 
-def unresolved_modes(ssi: SsiResult, predicted_hz: np.ndarray, duration_s: float) -> tuple[UnresolvedModes, ...]:
-    """Predicted modes that this window's pole groups did not separate: each predicted mode goes to the nearest
-    group of stable poles (within UNRESOLVED_MARGIN or the group's damping ratio); a group holding more predicted
-    modes than it showed modes gives one record. The window that would separate them is the Au law's: σ_f =
-    f·√(ζ/(2π f T)) below a quarter of their predicted spacing, ζ the group's damping (from the data)."""
-    groups = ssi.groups
-    if not groups:
-        return ()
+def window_needed_s(f1: float, f2: float, damping: float) -> float:
+    """The window for which the Au law, σ_f = f·√(ζ/(2π f T)), puts the σ of modes at f1 < f2 below a quarter of
+    their spacing: T = 16 ζ f1 / (2π (f2 − f1)²)."""
+    df = f2 - f1
+    return 16.0 * max(damping, 1e-3) * f1 / (2 * np.pi * df * df) if df > 0 else float("inf")
+
+
+def unresolved_modes(ssi: SsiResult, predicted_hz: np.ndarray, predicted_damping: np.ndarray,
+                     duration_s: float) -> tuple[tuple[UnresolvedModes, ...], dict[int, float]]:
+    """Predicted modes this window could not separate, and per identified mode (index into ssi.modes) the least
+    1-σ its frequency has when it stands for one of them.
+
+    Two reasons, from the data and from the window length: (1) each predicted mode goes to the nearest group of
+    stable poles (within UNRESOLVED_MARGIN or the group's damping ratio); a group holding more predicted modes
+    than it showed modes (or none: too few stable poles) gives a record; (2) predicted neighbours closer than 4
+    Au-law σ of this window (`window_needed_s` > its length) cannot be told apart whatever the data show. An
+    identified mode within the span of such modes may stand for either: its frequency is known to half that
+    span at best."""
+    f_pred = np.asarray(predicted_hz, float)
+    z_pred = np.asarray(predicted_damping, float)
     owner: dict[int, list[int]] = {}
-    for i, f in enumerate(np.asarray(predicted_hz, float)):
+    for i, f in enumerate(f_pred):
         best, dist = None, np.inf
-        for gi, g in enumerate(groups):
+        for gi, g in enumerate(ssi.groups):
             lo, hi = g.frequency_hz
-            margin = max(UNRESOLVED_MARGIN, g.damping_ratio)
             d = max(lo / f - 1.0, f / hi - 1.0, 0.0)
-            if d <= margin and d < dist:
+            if d <= max(UNRESOLVED_MARGIN, g.damping_ratio) and d < dist:
                 best, dist = gi, d
         if best is not None:
             owner.setdefault(best, []).append(i)
-    out = []
+    records: list[UnresolvedModes] = []
+    covered: set[int] = set()
     for gi, members in sorted(owner.items()):
-        g = groups[gi]
-        if len(members) <= g.n_modes:
+        g = ssi.groups[gi]
+        if len(members) > g.n_modes:
+            found = sorted(m.frequency_hz for m in ssi.modes if m.group == gi)
+            records.append(_unresolved_record(g, members, f_pred, found, duration_s))
+            covered.update(members)
+    for cluster in _au_clusters(f_pred, z_pred, duration_s):
+        if set(cluster) <= covered:
             continue
-        found = sorted(m.frequency_hz for m in ssi.modes if m.group == gi)
-        out.append(_unresolved_record(g, members, np.asarray(predicted_hz, float), found, duration_s))
-    return tuple(out)
+        f = f_pred[cluster]
+        lo, hi = float(f.min()), float(f.max())
+        found = sorted(m.frequency_hz for m in ssi.modes
+                       if lo * (1 - UNRESOLVED_MARGIN) <= m.frequency_hz <= hi * (1 + UNRESOLVED_MARGIN))
+        k = int(np.argmin(np.diff(f) / f[:-1]))
+        needed = window_needed_s(float(f[k]), float(f[k + 1]), float(max(z_pred[cluster[k]], z_pred[cluster[k + 1]])))
+        names = ", ".join(str(i + 1) for i in cluster)
+        seen = (", ".join(f"{x:.3f}" for x in found) + " Hz") if found else "none"
+        records.append(UnresolvedModes(tuple(i + 1 for i in cluster), (lo, hi), len(found),
+                                       f"modes {names} ({100 * (f[k + 1] / f[k] - 1):.1f} % apart in the model) "
+                                       f"cannot be told apart in a {duration_s:.0f} s window: a window of "
+                                       f"{needed:.0f} s or more separates them (Au law); identified here: {seen}",
+                                       needed))
+    floors: dict[int, float] = {}
+    for r in records:
+        f = f_pred[[k - 1 for k in r.modes]]
+        if f.size < 2:
+            continue
+        lo, hi = float(f.min()), float(f.max())
+        for j, m in enumerate(ssi.modes):
+            if lo * (1 - UNRESOLVED_MARGIN) <= m.frequency_hz <= hi * (1 + UNRESOLVED_MARGIN):
+                floors[j] = max(floors.get(j, 0.0), 0.5 * (hi - lo))
+    return tuple(records), floors
+
+
+def _au_clusters(f_pred: np.ndarray, z_pred: np.ndarray, duration_s: float) -> list[list[int]]:
+    """Predicted modes chained by neighbours that a window of `duration_s` cannot tell apart (Au law)."""
+    order = [int(i) for i in np.argsort(f_pred)]
+    clusters: list[list[int]] = []
+    run = [order[0]] if order else []
+    for a, b in itertools.pairwise(order):
+        if window_needed_s(float(f_pred[a]), float(f_pred[b]), float(max(z_pred[a], z_pred[b]))) > duration_s:
+            run.append(b)
+            continue
+        if len(run) > 1:
+            clusters.append(run)
+        run = [b]
+    if len(run) > 1:
+        clusters.append(run)
+    return clusters
 
 
 def _unresolved_record(g: PoleGroup, members: list[int], predicted_hz: np.ndarray, found: list[float],
@@ -268,9 +326,8 @@ def _unresolved_record(g: PoleGroup, members: list[int], predicted_hz: np.ndarra
                                f"of the model orders", float("nan"))
     spacing = np.diff(f) / f[:-1]
     k = int(np.argmin(spacing))
-    df = f[k + 1] - f[k]
     zeta = max(g.damping_ratio, 1e-3)
-    needed = 16.0 * zeta * f[k] / (2 * np.pi * df * df) if df > 0 else float("inf")
+    needed = window_needed_s(float(f[k]), float(f[k + 1]), zeta)
     seen = (f"seen as {len(found)} mode{'s' if len(found) != 1 else ''} at "
             + ", ".join(f"{x:.3f}" for x in found) + " Hz" if found else
             f"stable poles near {lo:.3f}-{hi:.3f} Hz at only {100 * g.support:.0f} % of the model orders")

@@ -459,8 +459,12 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         # overlapping, heavily damped modes mostly).
         f_floor, z_floor = au_law(f, z, duration_s)
         f_floor, z_floor = max(f_floor, float(np.std(freq[tr]))), max(z_floor, float(np.std(damp[tr])))
+        # Blocks not much longer than the mode's decay time 1/(2π ζ f) share part of their scatter with their
+        # neighbours, which the leave-one-block-out replicates do not see: widen by √(1 + 2 τ / block length).
+        widen = float(np.sqrt(1.0 + 2.0 * n_blocks / (2 * np.pi * max(z, 1e-3) * f * duration_s)))
         modes.append(SsiMode(frequency_hz=f, damping_ratio=z, shape=shapes[rep], mpc=float(mpc(shapes[rep][None])[0]),
-                             frequency_std_hz=float(np.fmax(sf, f_floor)), damping_std=float(np.fmax(sz, z_floor)),
+                             frequency_std_hz=float(np.fmax(widen * sf, f_floor)),
+                             damping_std=float(np.fmax(widen * sz, z_floor)),
                              order=int(order_arr[rep]), n_orders=splits[gi].n_orders, group=gi))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
