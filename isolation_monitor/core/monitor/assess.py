@@ -166,29 +166,32 @@ def _is_certain(m: IdentifiedMode, max_std_pct: float) -> bool:
     return max_std_pct <= 0 or not math.isfinite(std) or 100.0 * std / m.frequency_hz <= max_std_pct
 
 
-def _frequency_level(m: Match, th: Thresholds) -> Level:
-    """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its own 1-σ.
-
-    The σ condition keeps one noisy window (a short one, a weakly excited mode) from alarming, while a
-    precisely identified mode is flagged as soon as it leaves the % band.
-    """
-    level = _level_above(abs(m.deviation_pct), th.frequency_warn_pct, th.frequency_error_pct)
-    std = m.identified.frequency_std_hz if m.identified is not None else float("nan")
-    buried = abs(m.deviation_pct) / 100.0 * m.predicted_hz < th.frequency_sigma * std
-    if level > Level.OK and th.frequency_sigma > 0 and math.isfinite(std) and std > 0 and buried:
+def _significant_level(change_pct: float, warn_pct: float, error_pct: float, reference: float, std: float,
+                       sigma: float) -> Level:
+    """Level of a relative change: beyond the % limits AND beyond `sigma` of the window's own 1-σ `std` (in the
+    units of `reference`, of which the change is a percentage). The σ condition keeps one noisy window (a short
+    one, a weakly excited mode) from alarming, while a precisely identified mode is flagged as soon as it leaves
+    the % band."""
+    level = _level_above(abs(change_pct), warn_pct, error_pct)
+    buried = abs(change_pct) / 100.0 * reference < sigma * std
+    if level > Level.OK and sigma > 0 and math.isfinite(std) and std > 0 and buried:
         return Level.OK
     return level
+
+
+def _frequency_level(m: Match, th: Thresholds) -> Level:
+    """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its own 1-σ."""
+    std = m.identified.frequency_std_hz if m.identified is not None else float("nan")
+    return _significant_level(m.deviation_pct, th.frequency_warn_pct, th.frequency_error_pct, m.predicted_hz, std,
+                              th.frequency_sigma)
 
 
 def _damping_level(m: Match, th: Thresholds) -> Level:
     """Level of a damping change: beyond the % limits AND beyond damping_sigma of its own 1-σ (operational damping
     estimates scatter by tens of per cent, the more the shorter the window)."""
-    level = _level_above(abs(m.damping_change_pct), th.damping_warn_pct, th.damping_error_pct)
     std = m.identified.damping_std if m.identified is not None else float("nan")
-    buried = abs(m.damping_change_pct) / 100.0 * m.predicted_damping < th.damping_sigma * std
-    if level > Level.OK and th.damping_sigma > 0 and math.isfinite(std) and std > 0 and buried:
-        return Level.OK
-    return level
+    return _significant_level(m.damping_change_pct, th.damping_warn_pct, th.damping_error_pct, m.predicted_damping,
+                              std, th.damping_sigma)
 
 
 def _mac_level(m: Match, th: Thresholds, duration_s: float) -> Level:
