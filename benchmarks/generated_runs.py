@@ -139,7 +139,7 @@ def match(truth_f: np.ndarray, truth_shapes: np.ndarray, id_f: np.ndarray, id_sh
 
 
 def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps, shapes, t_s: float,
-          unresolved_hz: tuple[float, ...] = (), f_std=None) -> list[ModeRow]:
+          unresolved: frozenset[int] = frozenset(), f_std=None) -> list[ModeRow]:
     """ModeRows of one window of one method (shapes in sensor channels, complex or real)."""
     tf = np.array([m.frequency_hz for m in truth])
     tz = np.array([m.damping_ratio for m in truth])
@@ -153,7 +153,7 @@ def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps
         nearest = float(np.min(np.abs(others - tf[i])) / tf[i])
         au = math.sqrt(tz[i] / (2 * math.pi * tf[i] * t_s))
         j = pair[i]
-        unres = any(abs(u / tf[i] - 1) < FREQ_GATE for u in unresolved_hz)
+        unres = i + 1 in unresolved  # the window reported this (predicted = true) mode unresolved
         if j < 0:
             rows.append(ModeRow(case.facility_seed, case.sim_seed, kind, window, i, tf[i], tz[i], au, nearest, False,
                                 unresolved=unres))
@@ -228,7 +228,7 @@ def run_case(case: Case) -> CaseResult:
             c0 = time.process_time()
             w = pipeline.identify(rec.t[rows], rec.data[rows])
             cpu = time.process_time() - c0
-            unresolved = tuple(float(u.frequency_hz) for u in getattr(w, "unresolved", ()))
+            unresolved = frozenset(k for u in w.unresolved for k in u.modes)
             out.ours += score(case, g.kind, k, truth, h, [m.frequency_hz for m in w.modes],
                               [m.damping_ratio for m in w.modes], [h @ m.shape for m in w.modes], case.window_s,
                               unresolved, [m.frequency_std_hz for m in w.modes])
@@ -308,6 +308,9 @@ def identification_figures(name: str, rows: list[ModeRow]) -> list[str]:
             per_mode.setdefault((r.facility_seed, r.mode), []).append(r.found)
     short = sum(1 for v in per_mode.values() if np.mean(v) < 0.95)
     lines.append(f"resolvable (facility, mode) found in < 95 % of their windows: {short} of {len(per_mode)}")
+    missed = [r for r in rows if not r.found]
+    lines.append(f"modes not found: {len(missed)}, of them reported unresolved by the window: "
+                 f"{sum(r.unresolved for r in missed)}")
     light = [r for r in rows if r.found and r.zeta <= 0.10]
     heavy = [r for r in rows if r.found and r.zeta > 0.10]
     if light:

@@ -29,13 +29,14 @@ class PreprocessConfig:
     residual_drop: float = 0.35  # leave-one-out rigid-body residual ratio above which a sensor is not used
     residual_warn: float = 0.1  # ... above which a used sensor gets a warning
     residual_outlier_factor: float = 3.0  # and only when it is this many times the median of the others
+    residual_noise_factor: float = 4.0  # ... and its residual power this many times what sensor noise leaves
     max_condition: float = 1.0e3  # largest acceptable condition number of the (length-scaled) sensor map
     flat_fraction: float = 0.75  # the anti-alias low-pass is flat to this share of the band edge, zero from it
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that cannot work."""
         positive = ("min_segment_s", "clip_fraction", "stuck_fraction", "residual_drop", "residual_warn",
-                    "residual_outlier_factor", "max_condition")
+                    "residual_outlier_factor", "residual_noise_factor", "max_condition")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"preprocess.{name} must be > 0, got {getattr(self, name)}")
@@ -266,13 +267,19 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | 
     return out
 
 
-def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
+def _loo_residuals(cov: np.ndarray, h: np.ndarray,
+                   sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray, float]]:
     """Leave-one-sensor-out check from the in-band channel covariance `cov` (channels x channels).
 
     Fit q̈ to the other sensors and predict this one; per sensor: (residual ratio of its prediction, residual
-    ratio of the others' own fit, per-axis gain of the measurement on the prediction). Every sum of squares is
-    trace(W cov Wᵀ) for a linear map W, so no pass over the samples is needed. A faulty sensor is the one
-    whose removal leaves the rest consistent.
+    ratio of the others' own fit, per-axis gain of the measurement on the prediction, the prediction's residual
+    power over what sensor noise alone would leave). Every sum of squares is trace(W cov Wᵀ) for a linear map W,
+    so no pass over the samples is needed. A faulty sensor is the one whose removal leaves the rest consistent.
+
+    The noise part: the others' own fit leaves their noise outside the 6 rigid-body directions, σ² per channel
+    from its 3(n−1) − 6 degrees of freedom; noise alone leaves this sensor a residual of σ² (3 + ‖H_s H_o⁺‖²)
+    (its own and the others' propagated through the fit). A sensor that sees little rigid-body motion (near the
+    CG, say) has a large residual ratio from noise alone; that is no fault.
     """
     n_ch = cov.shape[0]
     out = {}
@@ -293,10 +300,16 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[i
         def ss(w: np.ndarray) -> np.ndarray:
             return np.einsum("ij,jk,ik->i", w, cov, w)
 
-        ratio = float(np.sqrt(ss(sel_own - pred).sum() / max(ss(pred).sum(), 1e-300)))
+        miss = ss(sel_own - pred).sum()
+        ratio = float(np.sqrt(miss / max(ss(pred).sum(), 1e-300)))
         rest = float(np.sqrt(ss(sel_oth - fit).sum() / max(ss(fit).sum(), 1e-300)))
         gain = np.einsum("ij,jk,ik->i", sel_own, cov, pred) / np.maximum(ss(pred), 1e-300)
-        out[s] = (ratio, rest, gain)
+        dof = len(others) - 6
+        excess = float("nan")
+        if dof > 0:
+            noise = ss(sel_oth - fit).sum() / dof * (3.0 + float(np.sum(pred[:, others] ** 2)))
+            excess = float(miss / max(noise, 1e-300))
+        out[s] = (ratio, rest, gain, excess)
     return out
 
 
@@ -371,11 +384,11 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
             res = _loo_residuals(cov, h_all, used)
             if not res:
                 break
-            residual.update({s: r for s, (r, _, _) in res.items()})
+            residual.update({s: r for s, (r, _, _, _) in res.items()})
             # The culprit is predicted worst relative to how well the others then agree among themselves.
             culprit = max(res, key=lambda s: res[s][0] / max(res[s][1], 1e-12))
-            ratio, rest, gain = res[culprit]
-            if ratio > cfg.residual_outlier_factor * rest:
+            ratio, rest, gain, excess = res[culprit]
+            if ratio > cfg.residual_outlier_factor * rest and not excess <= cfg.residual_noise_factor:
                 if ratio > cfg.residual_drop:
                     reasons[culprit] = _describe(ratio, gain)
                     used.remove(culprit)
