@@ -273,8 +273,21 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     if one.any():
         m = mac_matrix(cur.shapes[one], prev.shapes)
         out[one] = m[near[one]] >= cfg.subspace_tol
-    for i in np.nonzero(count > 1)[0]:
-        out[i] = subspace_share(cur.shapes[i][None], prev.shapes[near[i]])[0] >= cfg.subspace_tol
+    several = np.nonzero(count > 1)[0]
+    if several.size:
+        # share of s in span(P_N) = c_Nᴴ G_NN⁻¹ c_N / ‖s‖², with the previous shapes' Gram matrix G = P Pᴴ and
+        # their products c = P s̄ taken once per order (the span of a few neighbours, no QR per pole)
+        gram = np.conj(prev.shapes) @ prev.shapes.T
+        cross = np.conj(prev.shapes) @ cur.shapes[several].T
+        norm = np.sum(np.abs(cur.shapes[several]) ** 2, axis=1)
+        for k, i in enumerate(several):
+            nb = np.nonzero(near[i])[0]
+            c = cross[nb, k]
+            try:
+                share = float(np.real(np.conj(c) @ np.linalg.solve(gram[np.ix_(nb, nb)], c))) / max(norm[k], 1e-300)
+            except np.linalg.LinAlgError:  # neighbours with parallel shapes: their span is that of one of them
+                share = float(subspace_share(cur.shapes[i][None], prev.shapes[nb])[0])
+            out[i] = share >= cfg.subspace_tol
     return out
 
 
