@@ -253,14 +253,18 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | 
         inband = f < band_hz
         gain[inband] /= _first_stage_gain(f[inband], fs, q1, order)
     edge = min(int(np.ceil(EDGE_CYCLES / width * fs / q)), n_out // 4) if flat < band_hz else 0
-    n1 = min(n_out * q2, -(-n // q1))  # first-stage samples covering the input
-    tt = np.linspace(-1.0, 1.0, n1 if q1 > 1 else n)
+    if q1 > 1:  # all channels at once: the intermediate rate keeps the arrays small
+        n1 = min(n_out * q2, -(-n // q1))  # first-stage samples covering the input
+        y = np.array([_polyphase(x[:, c], kernel, q1, n1) for c in range(x.shape[1])])
+        tt = np.linspace(-1.0, 1.0, n1)  # the FIR keeps a mean and a linear trend: removed at the lower rate
+        y -= y.mean(axis=1, keepdims=True) + np.outer(y @ tt / max(float(tt @ tt), 1e-300), tt)
+        spec = scipy.fft.rfft(y, n=m, axis=1)[:, : k // 2 + 1]
+        return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, edge:n_out - edge].T.copy()
+    tt = np.linspace(-1.0, 1.0, n)
     tt2 = max(float(tt @ tt), 1e-300)
     out = np.empty((n_out - 2 * edge, x.shape[1]))
-    for c in range(x.shape[1]):  # one channel at a time keeps the full-rate work small
+    for c in range(x.shape[1]):  # one channel at a time keeps the full-rate spectrum small
         row = x[:, c]
-        if q1 > 1:  # the FIR keeps a mean and a linear trend as they are: remove them at the lower rate
-            row = _polyphase(row, kernel, q1, n1)
         row = row - row.mean() - ((row @ tt) / tt2) * tt
         spec = scipy.fft.rfft(row, n=m)[: k // 2 + 1]
         out[:, c] = scipy.fft.irfft(spec * gain, n=k)[edge:n_out - edge]

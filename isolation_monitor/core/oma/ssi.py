@@ -269,25 +269,36 @@ def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
     near &= np.abs(cur.damping[:, None] - prev.damping[None, :]) <= cfg.damping_tol * z + cfg.damping_tol_abs
     count = near.sum(axis=1)
     out = np.zeros(n, bool)
-    one = count == 1
-    if one.any():
-        m = mac_matrix(cur.shapes[one], prev.shapes)
-        out[one] = m[near[one]] >= cfg.subspace_tol
-    several = np.nonzero(count > 1)[0]
-    if several.size:
-        # share of s in span(P_N) = c_Nᴴ G_NN⁻¹ c_N / ‖s‖², with the previous shapes' Gram matrix G = P Pᴴ and
-        # their products c = P s̄ taken once per order (the span of a few neighbours, no QR per pole)
-        gram = np.conj(prev.shapes) @ prev.shapes.T
-        cross = np.conj(prev.shapes) @ cur.shapes[several].T
-        norm = np.sum(np.abs(cur.shapes[several]) ** 2, axis=1)
-        for k, i in enumerate(several):
-            nb = np.nonzero(near[i])[0]
-            c = cross[nb, k]
-            try:
-                share = float(np.real(np.conj(c) @ np.linalg.solve(gram[np.ix_(nb, nb)], c))) / max(norm[k], 1e-300)
-            except np.linalg.LinAlgError:  # neighbours with parallel shapes: their span is that of one of them
-                share = float(subspace_share(cur.shapes[i][None], prev.shapes[nb])[0])
-            out[i] = share >= cfg.subspace_tol
+    if not count.any():
+        return out
+    # share of s in span(P_N) = c_Nᴴ G_NN⁻¹ c_N / ‖s‖², with the previous shapes' Gram matrix G = P Pᴴ and their
+    # products c = P s̄ taken once per order; for one neighbour that is the MAC |c|² / (G ‖s‖²)
+    gram = np.conj(prev.shapes) @ prev.shapes.T
+    cross = np.conj(prev.shapes) @ cur.shapes.T
+    norm = np.maximum(np.sum(np.abs(cur.shapes) ** 2, axis=1), 1e-300)
+    one = np.nonzero(count == 1)[0]
+    if one.size:
+        j = np.argmax(near[one], axis=1)
+        share = np.abs(cross[j, one]) ** 2 / (np.maximum(np.real(gram[j, j]), 1e-300) * norm[one])
+        out[one] = share >= cfg.subspace_tol
+    two = np.nonzero(count == 2)[0]
+    if two.size:  # the 2 x 2 solve in closed form, all such poles at once
+        ja, jb = (np.nonzero(near[two])[1].reshape(-1, 2)).T
+        ga, gb, gab = np.real(gram[ja, ja]), np.real(gram[jb, jb]), gram[ja, jb]
+        ca, cb = cross[ja, two], cross[jb, two]
+        det = ga * gb - np.abs(gab) ** 2
+        quad = gb * np.abs(ca) ** 2 + ga * np.abs(cb) ** 2 - 2 * np.real(np.conj(ca) * gab * cb)
+        ok = det > 1e-12 * ga * gb
+        share2 = np.where(ok, quad / np.where(ok, det, 1.0), np.maximum(np.abs(ca) ** 2 / ga, np.abs(cb) ** 2 / gb))
+        out[two] = share2 / norm[two] >= cfg.subspace_tol
+    for i in np.nonzero(count > 2)[0]:
+        nb = np.nonzero(near[i])[0]
+        c = cross[nb, i]
+        try:
+            share_i = float(np.real(np.conj(c) @ np.linalg.solve(gram[np.ix_(nb, nb)], c))) / norm[i]
+        except np.linalg.LinAlgError:  # neighbours with parallel shapes: their span is that of one of them
+            share_i = float(subspace_share(cur.shapes[i][None], prev.shapes[nb])[0])
+        out[i] = share_i >= cfg.subspace_tol
     return out
 
 
@@ -363,8 +374,13 @@ def _tracks(per: dict[int, list[int]], k: int, centres: np.ndarray, freq: np.nda
     frequency distance; the centres move to the tracks' medians and the assignment is made once more."""
     for _ in range(2):
         tracks: list[list[int]] = [[] for _ in range(k)]
+        order_c = np.argsort(centres)
         for _, v in sorted(per.items()):
             if len(v) < k:
+                continue
+            if len(v) == k:  # on a line with a convex cost the optimal assignment keeps the order
+                for c, j in zip(order_c, sorted(v, key=lambda j: freq[j]), strict=True):
+                    tracks[c].append(j)
                 continue
             cost = np.abs(np.log(freq[v][:, None] / centres[None, :]))
             rows, cols = linear_sum_assignment(cost)
@@ -462,7 +478,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
             chosen.append((gi, tr, int(tr[np.argmin(np.abs(order_arr[tr] - sp.rep_order))])))
     chosen = _drop_duplicates(chosen, [sp.n_orders for sp in splits], freq, damp, shapes, cfg)
     std = _jackknife(_jackknife_poles([tr for _, tr, _ in chosen], [rep for _, _, rep in chosen], order_arr),
-                     sums, counts, (rows, cols), right, nch, fs, order_arr, freq, damp)
+                     sums, counts, (rows, cols), right, real, fs, order_arr, freq, damp)
     duration_s = total / fs
     modes = []
     for (gi, tr, rep), (sf, sz) in zip(chosen, std, strict=True):
@@ -500,54 +516,45 @@ def _jackknife_poles(tracks: list[np.ndarray], reps: list[int], orders: np.ndarr
 
 
 def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tuple[int, int], right: np.ndarray,
-               nch: int, fs: float, orders: np.ndarray, freq: np.ndarray,
+               real: _Realisation, fs: float, orders: np.ndarray, freq: np.ndarray,
                damp: np.ndarray) -> list[tuple[float, float]]:
     """1-σ jackknife (leave one time block out) of each mode's frequency and damping at the model order of its
     pole `reps`.
 
-    A replicate's observability matrix is its Hankel matrix times the full estimate's right map (O_b = H_b R):
-    the replicate's own column space without a decomposition per replicate. At each order the replicate's poles
-    (eigenvalues only) are assigned to that order's modes one-to-one on frequency and damping, so close modes
-    never share a replicate pole (their tracks are ordered by frequency too)."""
+    A replicate's observability matrix is its Hankel matrix times the full estimate's right map (O_b = H_b R),
+    so its state matrix A_b is in the full estimate's coordinates; each mode's eigenvalue then moves by the
+    first-order perturbation δμ = wᵢᴴ (A_b − A) vᵢ (left and right eigenvectors of A, wᵢᴴvᵢ = 1): no
+    decomposition and no pole matching per replicate, and close modes keep their own eigenvalue."""
     if not reps:
         return []
     nb = sums.shape[0]
+    nch = real.out.shape[0]
     tot_s, tot_c = sums.sum(axis=0), counts.sum(axis=0)
     needed = sorted({int(orders[r]) for r in reps})
     f_rep = np.full((len(reps), nb), np.nan)
     z_rep = np.full((len(reps), nb), np.nan)
+    base = {}
+    for n in needed:
+        a = np.linalg.solve(real.gram[:n, :n], real.shift[:n, :n])
+        mu, v = np.linalg.eig(a)
+        js = [j for j, r in enumerate(reps) if int(orders[r]) == n]
+        target = np.exp((-damp[[reps[j] for j in js]] + 1j * np.sqrt(np.clip(1 - damp[[reps[j] for j in js]] ** 2,
+                                                                               0, None)))
+                        * 2 * np.pi * freq[[reps[j] for j in js]] / fs)
+        idx = [int(np.argmin(np.abs(mu - t))) for t in target]
+        w = np.linalg.inv(v)
+        base[n] = (a, js, mu[idx], w[idx], v[:, idx])
     for b in range(nb):
         cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        real = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
-        for n in needed:
-            f, z = _eigen_poles(real, n, fs)
-            js = [j for j, r in enumerate(reps) if int(orders[r]) == n]
-            for j, i in _assign(freq[[reps[j] for j in js]], damp[[reps[j] for j in js]], f, z).items():
-                f_rep[js[j], b], z_rep[js[j], b] = f[i], z[i]
+        rb = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
+        for n, (a, js, mu, w, v) in base.items():
+            delta = np.linalg.solve(rb.gram[:n, :n], rb.shift[:n, :n]) - a
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = np.log((mu + np.einsum("ij,jk,ki->i", w, delta, v)).astype(complex)) * fs
+            f_rep[js, b] = np.abs(lam) / (2 * np.pi)
+            z_rep[js, b] = -lam.real / np.abs(lam)
     widen: dict[int, float] = {}
     return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(reps))]
-
-
-def _eigen_poles(r: _Realisation, order: int, fs: float) -> tuple[np.ndarray, np.ndarray]:
-    """Frequencies (Hz) and damping ratios of the order-n realisation, from its eigenvalues alone."""
-    mu = np.linalg.eigvals(np.linalg.solve(r.gram[:order, :order], r.shift[:order, :order]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = np.log(mu.astype(complex)) * fs
-    lam = lam[np.isfinite(lam) & (lam.imag > 0)]
-    w = np.abs(lam)
-    return w / (2 * np.pi), -lam.real / w
-
-
-def _assign(f0: np.ndarray, z0: np.ndarray, f: np.ndarray, z: np.ndarray) -> dict[int, int]:
-    """One-to-one assignment of a replicate's poles (f, z) to the modes (f0, z0) on relative frequency distance in
-    units of max(2 %, ζ/2) plus relative damping distance; pairs costing more than 1 are left out."""
-    if f.size == 0 or f0.size == 0:
-        return {}
-    scale = np.maximum(0.02, 0.5 * np.abs(z0))[:, None]
-    cost = np.abs(f[None, :] - f0[:, None]) / f0[:, None] / scale
-    cost = cost + 0.5 * np.abs(z[None, :] - z0[:, None]) / np.maximum(np.abs(z0), 0.01)[:, None]
-    rows, cols = linear_sum_assignment(cost)
-    return {int(r): int(c) for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1.0}
 
 
 def _jk_std(values: np.ndarray, widen: dict[int, float]) -> float:
