@@ -179,7 +179,8 @@ class ModalPipeline:
         if prep.rejected:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
-            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi)
+            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi,
+                          float(self.predicted_damping.max()))
         except DataError as exc:
             quality = _with_notes(prep.quality, f"rejected: {exc}")
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
