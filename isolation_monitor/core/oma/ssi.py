@@ -557,15 +557,21 @@ def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tupl
         idx = [int(np.argmin(np.abs(mu - t))) for t in target]
         w = np.linalg.inv(v)
         base[n] = (a, js, mu[idx], w[idx], v[:, idx])
-    for b in range(nb):
-        cov = (tot_s - sums[b]) / (tot_c - counts[b])[:, None, None]
-        rb = realisation(hankel(cov, *size) @ right[:, : needed[-1]], needed[-1], nch)
-        for n, (a, js, mu, w, v) in base.items():
-            delta = np.linalg.solve(rb.gram[:n, :n], rb.shift[:n, :n]) - a
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = np.log((mu + np.einsum("ij,jk,ki->i", w, delta, v)).astype(complex)) * fs
-            f_rep[js, b] = np.abs(lam) / (2 * np.pi)
-            z_rep[js, b] = -lam.real / np.abs(lam)
+    # all replicates at once: covariances (nb, lags, nch, nch), observability matrices (nb, rows·nch, n)
+    covs = (tot_s[None] - sums) / (tot_c[None] - counts)[:, :, None, None]
+    rows, cols = size
+    idx = np.add.outer(np.arange(rows), np.arange(cols)) + 1
+    hb = covs[:, idx].transpose(0, 1, 3, 2, 4).reshape(nb, rows * nch, cols * nch)
+    ob = hb @ right[:, : needed[-1]]
+    up, down = ob[:, :-nch], ob[:, nch:]
+    up_t = up.transpose(0, 2, 1)
+    gram, shift = up_t @ up, up_t @ down
+    for n, (a, js, mu, w, v) in base.items():
+        delta = np.linalg.solve(gram[:, :n, :n], shift[:, :n, :n]) - a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.log((mu[None] + np.einsum("ij,bjk,ki->bi", w, delta, v)).astype(complex)) * fs
+        f_rep[js] = (np.abs(lam) / (2 * np.pi)).T
+        z_rep[js] = (-lam.real / np.abs(lam)).T
     widen: dict[int, float] = {}
     return [(_jk_std(f_rep[j], widen), _jk_std(z_rep[j], widen)) for j in range(len(reps))]
 
