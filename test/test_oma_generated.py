@@ -114,3 +114,26 @@ def test_short_windows_widen_uncertainty_instead_of_alarming(model, fs):
         assert graded.isolation_ok and graded.diagnosis.kind == "none", graded.diagnosis.message
         assert max(s.level for s in graded.statuses) < Level.ERROR
         assert any(set(u.modes) == {4, 5} and u.window_needed_s > 60.0 for u in w.unresolved)
+
+
+@pytest.mark.parametrize(("window_s", "seed", "duration_s"), [(300.0, 4, 600.0), (60.0, 3, 300.0)],
+                         ids=["300s-seed4", "60s-seed3"])
+def test_short_windows_against_the_model_widen_the_shape_sigma(model, window_s, seed, duration_s):
+    """Healthy reference block, model reference, windows shorter than the 600 s the shape σ was measured on:
+    no diagnosis, no ERROR. 300 s seed 4 is the archived false alarm (ERROR "support S12 z stiffness −32.3 %",
+    likelihood ratio 48.6 > 33.8, with the shape σ fixed and the undamped reference); 60 s seed 3 is diagnosed
+    twice when only the shape σ stays fixed."""
+    rec = simulate(model, duration_s, 25.0, seed=seed)
+    windows = ModalPipeline(model, 25.0, PipelineConfig(window_s=window_s)).push(rec.t, rec.data)
+    service = MonitorService(model, diagnosis=diagnosis_config("auto", window_step_s=window_s / 2,
+                                                               expected_windows=len(windows)))
+    assert len(windows) == int((duration_s - window_s) // (window_s / 2)) + 1
+    diagnoser = service.diagnoser
+    assert diagnoser.config.use_model_reference
+    sigma = diagnoser.shape_std(np.full(diagnoser.n_modes, np.nan), window_s)
+    assert np.all(sigma > diagnoser.config.shape_std)  # wider than in the 600 s windows it was measured on
+    for w in windows:
+        graded = service.grade(w)
+        assert graded.diagnosis.kind == "none", f"{w.start_s:g} s: {graded.diagnosis.message}"
+        assert graded.isolation_ok and max(s.level for s in graded.statuses) < Level.ERROR
+        assert diagnoser.glr < 0.5 * diagnoser.glr_limit
