@@ -28,7 +28,7 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    return np.asarray(rz @ ry @ rx)
 
 
 @dataclass(frozen=True)
@@ -53,22 +53,23 @@ class Support:
 
     def stiffness_matrix(self) -> np.ndarray:
         """3x3 translational stiffness in facility axes."""
-        return self.rotation @ np.diag(self.stiffness) @ self.rotation.T
+        return np.asarray(self.rotation @ np.diag(self.stiffness) @ self.rotation.T)
 
     def damping_matrix(self) -> np.ndarray:
         """3x3 translational damping in facility axes."""
-        return self.rotation @ np.diag(self.damping) @ self.rotation.T
+        return np.asarray(self.rotation @ np.diag(self.damping) @ self.rotation.T)
 
 
 @dataclass(frozen=True)
 class Sensor:
     """A triaxial accelerometer (on the block, or on the floor for `floor_sensors`); `rotation` columns are its
-    x, y, z axes in facility axes."""
+    x, y, z axes in facility axes; `frame_id` the header.frame_id its messages carry ("": not declared)."""
 
     name: str
     topic: str
     position: np.ndarray
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    frame_id: str = ""
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class Foundation:
     def accelerance(self, frequency_hz: np.ndarray) -> np.ndarray:
         """Floor acceleration per unit force on the foundation, (n_f, 3) complex, m/s² per N, per axis."""
         w = 2 * np.pi * np.asarray(frequency_hz, float)[:, None]
-        return -w * w / (self.stiffness - w * w * self.mass + 1j * w * self.damping)
+        return np.asarray(-w * w / (self.stiffness - w * w * self.mass + 1j * w * self.damping))
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,24 @@ class Requirements:
     max_frequency_hz: float = 3.0
     transmissibility_db: float = -20.0
     test_band_hz: tuple[float, float] = (5.0, 2000.0)
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """Where a calibrated (as-built) facility file came from: when (`date`, ISO 8601 UTC), from which design file
+    and which recordings or modal table (written by `isolation-monitor calibrate`, the file's `calibration` key)."""
+
+    date: str
+    design: str = ""
+    recordings: tuple[str, ...] = ()
+    note: str = ""
+    frequency_std_pct: tuple[float, ...] = ()  # 1-σ of the calibrated model's frequencies, % (its modes in order)
+
+    def describe(self) -> str:
+        """One line for logs and reports: 'calibrated 2026-01-05T10:00:00Z from a.mcap, b.mcap (design d.yaml)'."""
+        src = f" from {', '.join(self.recordings)}" if self.recordings else ""
+        design = f" (design {self.design})" if self.design else ""
+        return f"calibrated {self.date}{src}{design}"
 
 
 @dataclass(frozen=True)
@@ -118,6 +137,18 @@ class Facility:
     source: str = "<facility>"
     floor_sensors: tuple[Sensor, ...] = ()  # accelerometers on the floor next to the block (not on the block)
     foundation: Foundation | None = None  # None: a rigid ground (floor sensors read the ground motion only)
+    calibration: CalibrationRecord | None = None  # set in an as-built file written by `calibrate`; None: design
+
+    @property
+    def model_kind(self) -> str:
+        """'calibrated' for an as-built file from `calibrate`, else 'design'."""
+        return "design" if self.calibration is None else "calibrated"
+
+    def describe_model(self) -> str:
+        """One line saying what the model is: 'design model (f.yaml)' or 'calibrated model: calibrated ... '."""
+        if self.calibration is None:
+            return f"design model ({self.source})"
+        return f"calibrated model ({self.source}), {self.calibration.describe()}"
 
     def support(self, name: str) -> Support:
         """The support called `name` (FacilityError if there is none)."""

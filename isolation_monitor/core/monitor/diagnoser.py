@@ -179,9 +179,8 @@ class Diagnoser:
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
-        # The likelihood-ratio detector (frequencies and shapes, every hypothesis, several spans) gets the same
-        # false-alarm rate as the charts: Bonferroni over hypothesis groups and spans, χ²₁ tail; against a learnt
-        # baseline times the inflation measured on healthy identified data (`glr_inflation`).
+        # The likelihood ratio gets the charts' false-alarm rate: χ²₁ tail, Bonferroni over hypothesis groups and
+        # spans; against a learnt baseline times `glr_inflation` (docs/diagnosis.md, "Limit").
         tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
         p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
         self.glr_nominal = float(scipy.stats.chi2.isf(p, 1))
@@ -453,7 +452,7 @@ class Diagnoser:
 
     @staticmethod
     def _change(f: Fit) -> SupportChange:
-        loc = None if f.location is None else tuple(float(x) for x in f.location)
+        loc = None if f.location is None else (float(f.location[0]), float(f.location[1]), float(f.location[2]))
         return SupportChange(f.names[0], f.axis, 100 * float(f.theta[0]),
                              (100 * float(f.interval[0, 0]), 100 * float(f.interval[0, 1])), f.probability, f.family,
                              f.names[1:], loc)

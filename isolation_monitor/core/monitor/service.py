@@ -26,16 +26,12 @@ from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
 from .interlock import ISOLATION_OK, InterlockState, not_ok
 from .localise import Localiser
+from .model_fit import calibrated_config, model_fit_diagnosis, with_model_value
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
-# Against the model (no learnt baseline, so no measured shape scatter to whiten with, see core/monitor/trend.py
-# shape_metric) a window's unit sensor-point shape is taken as this uncertain per direction, isotropically, and the
-# likelihood-ratio detector (frequencies and shapes) runs over these spans at its nominal limit. Measured with
-# Simulator -> ModalPipeline at 25 Hz, 600 s / 50 % windows: 73 healthy windows (two 3-h seeds and the bundled
-# bag) and the 3 sensor-fault windows gave no structural diagnosis; S07 kz x 0.75 was named (-26.6 %) in 8 of 11
-# windows of 1 h, the bundled S07 kz x 0.5 bag in all 3 windows (2 as S07), a 20 % x bridge in its only window.
-# With 0.05 the bundled healthy bag's ratio reached 37 (limit 32.5, a false WARN); with 0.07 at most 19.
+# Against the model (no learnt shape scatter): a unit shape's σ per direction and the likelihood-ratio spans,
+# measured as docs/diagnosis.md ("Integration", Reference) tells.
 MODEL_REFERENCE_SHAPE_STD = 0.07
 MODEL_REFERENCE_GLR_SPANS = (1, 2, 4, 8, 16, 24, 48, 96, 144)
 
@@ -231,10 +227,12 @@ class MonitorService:
         self.stale(WAITING)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
-        """A fresh Diagnoser with these settings (None: no diagnosis); `restore()` resumes it from the history."""
+        """A fresh Diagnoser with these settings (None: no diagnosis), trusting a calibrated model to its fit
+        (`model_fit.calibrated_config`); `restore()` resumes it from the history."""
         if config is None:
             self.diagnoser = None
             return
+        config = calibrated_config(config, self.model.facility)
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
         # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
         self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
@@ -291,10 +289,13 @@ class MonitorService:
             if self.diagnoser.config.pairing != self.thresholds.pairing:  # thresholds changed since
                 self.diagnoser.config = replace(self.diagnoser.config, pairing=self.thresholds.pairing)
             diagnosis = self.diagnoser.update(window)
+            against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
+            diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds, against_model)
             assessment = with_diagnosis(assessment, diagnosis)
         self.effectiveness.update(window)
-        assessment = replace(assessment, statuses=self.effectiveness.apply(assessment.statuses,
-                                                                           self.reference.hardware_id))
+        statuses = self.effectiveness.apply(assessment.statuses, self.reference.hardware_id)
+        assessment = replace(assessment, statuses=with_model_value(statuses, self.model.facility,
+                                                                   ISOLATION_STATUS_NAME))
         record = HistoryRecord(window, diagnosis)
         if self.history is not None:
             try:
@@ -330,6 +331,7 @@ class MonitorService:
         statuses = stale_statuses(self.reference, reason, self.statuses)
         if self.diagnoser is not None:
             statuses = with_stale_diagnosis(statuses, reason, self.statuses)
-        self.statuses = self.effectiveness.apply(statuses, self.reference.hardware_id,
-                                                 stale=reason if self.windows else None)
+        statuses = self.effectiveness.apply(statuses, self.reference.hardware_id,
+                                            stale=reason if self.windows else None)
+        self.statuses = with_model_value(statuses, self.model.facility, ISOLATION_STATUS_NAME)
         return self.statuses

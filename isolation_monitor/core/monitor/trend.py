@@ -157,7 +157,7 @@ class TrendMonitor:
 
 
 def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarray, scale: float,
-                 floor: float = 0.5, trim: float = 0.999) -> np.ndarray | None:
+                 floor: float = 0.5, trim: float = 0.999, min_windows: int | None = None) -> np.ndarray | None:
     """Whitening of one mode's unit-shape deviations, (channels, rank − 1), from healthy windows.
 
     `deviation` (windows, channels) are aligned unit shapes minus `mean_shape`, each already divided by its
@@ -167,20 +167,20 @@ def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarra
     window's factor: the tangent-space covariance (unit norm removes the `mean_shape` direction) in units of
     `scale`², trimmed once of windows beyond its `trim` χ² quantile (mis-paired modes), eigenvalues floored at
     `floor` × their mean (a direction seen barely varying in a few dozen windows is not trusted to be exact).
-    None when there are too few windows (fewer than 2 × rank)."""
+    None when there are too few windows (fewer than `min_windows`, default 2 × rank)."""
     rank = basis.shape[1]
-    if len(deviation) < 2 * rank or not scale > 0:
+    if len(deviation) < (2 * rank if min_windows is None else min_windows) or not scale > 0:
         return None
     u = basis.T @ mean_shape
     tangent = scipy.linalg.null_space(u[None, :] / np.linalg.norm(u))  # (rank, rank − 1)
     y = deviation @ basis @ tangent / scale
     cov = y.T @ y / (len(y) - 1)
     keep = np.einsum("ij,jk,ik->i", y, np.linalg.pinv(cov), y) <= scipy.stats.chi2.ppf(trim, rank - 1)
-    if np.sum(keep) >= 2 * rank:
+    if np.sum(keep) >= (2 * rank if min_windows is None else min_windows):
         cov = y[keep].T @ y[keep] / (np.sum(keep) - 1)
     w, v = np.linalg.eigh(cov)
     w = np.maximum(w, floor * max(float(np.mean(w)), 1e-300))
-    return basis @ tangent @ v / np.sqrt(w)
+    return np.asarray(basis @ tangent @ v / np.sqrt(w))
 
 
 @dataclass(frozen=True)
@@ -200,8 +200,10 @@ class BaselineStatistics:
     shape_metric: tuple[np.ndarray | None, ...] = ()
 
 
-@dataclass
-class _Entry:
+@dataclass(frozen=True)
+class BaselineEntry:
+    """One window the baseline holds: its end time, per-mode frequencies and their σ, unit shapes."""
+
     time_s: float
     frequency_hz: np.ndarray
     frequency_std_hz: np.ndarray
@@ -246,15 +248,15 @@ class Baseline:
     shape_basis: np.ndarray | None = None  # (channels, shape_rank) orthonormal basis of that space, for shape_metric
 
     def __post_init__(self) -> None:
-        self._pending: deque[_Entry] = deque()
-        self._kept: deque[_Entry] = deque(maxlen=self.config.max_windows)
+        self._pending: deque[BaselineEntry] = deque()
+        self._kept: deque[BaselineEntry] = deque(maxlen=self.config.max_windows)
         self._stats: BaselineStatistics | None = None
 
     def add(self, time_s: float, frequency_hz: np.ndarray, frequency_std_hz: np.ndarray, shape: np.ndarray,
             absorb: bool = True) -> None:
         """Offer an in-control window; it joins the baseline once `lag_windows` newer ones have arrived and
         `absorb` is true (the caller holds absorption while its charts are building up towards an alarm)."""
-        self._pending.append(_Entry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
+        self._pending.append(BaselineEntry(time_s, np.asarray(frequency_hz, float), np.asarray(frequency_std_hz, float),
                                     np.asarray(shape, float)))
         while len(self._pending) > self.config.max_windows:
             self._pending.popleft()
@@ -321,6 +323,6 @@ class Baseline:
             out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor))
         return tuple(out)
 
-    def entries(self) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
-        """The absorbed windows (time, frequencies, σ, shapes), oldest first, for persistence."""
-        return [(e.time_s, e.frequency_hz, e.frequency_std_hz, e.shape) for e in self._kept]
+    def entries(self) -> list[BaselineEntry]:
+        """The absorbed windows, oldest first."""
+        return list(self._kept)

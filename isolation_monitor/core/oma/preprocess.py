@@ -259,7 +259,7 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | 
         tt = np.linspace(-1.0, 1.0, n1)  # the FIR keeps a mean and a linear trend: removed at the lower rate
         y -= y.mean(axis=1, keepdims=True) + np.outer(y @ tt / max(float(tt @ tt), 1e-300), tt)
         spec = scipy.fft.rfft(y, n=m, axis=1)[:, : k // 2 + 1]
-        return scipy.fft.irfft(spec * gain, n=k, axis=1)[:, edge:n_out - edge].T.copy()
+        return np.asarray(scipy.fft.irfft(spec * gain, n=k, axis=1)[:, edge:n_out - edge].T.copy())
     tt = np.linspace(-1.0, 1.0, n)
     tt2 = max(float(tt @ tt), 1e-300)
     out = np.empty((n_out - 2 * edge, x.shape[1]))
@@ -302,7 +302,7 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray,
         fit = h[others] @ fit_q
 
         def ss(w: np.ndarray) -> np.ndarray:
-            return np.einsum("ij,jk,ik->i", w, cov, w)
+            return np.asarray(np.einsum("ij,jk,ik->i", w, cov, w))
 
         miss = ss(sel_own - pred).sum()
         ratio = float(np.sqrt(miss / max(ss(pred).sum(), 1e-300)))

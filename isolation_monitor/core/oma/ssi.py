@@ -131,7 +131,7 @@ def mpc(shapes: np.ndarray) -> np.ndarray:
     syy = np.sum(im * im, axis=1)
     sxy = np.sum(re * im, axis=1)
     root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
-    return (root / np.maximum(sxx + syy, 1e-300)) ** 2
+    return np.asarray((root / np.maximum(sxx + syy, 1e-300)) ** 2)
 
 
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:
@@ -167,10 +167,12 @@ def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) ->
 
 
 def hankel(cov: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """Block Hankel matrix [R_{i+j+1}] (`rows` x `cols` blocks) from covariances (lags, nch, nch)."""
-    nch = cov.shape[1]
+    """Block Hankel matrix [R_{i+j+1}] (`rows` x `cols` blocks) from covariances (..., lags, nch, nch), one per
+    leading index (jackknife replicates)."""
+    nch = cov.shape[-1]
     idx = np.add.outer(np.arange(rows), np.arange(cols)) + 1
-    return cov[idx].transpose(0, 2, 1, 3).reshape(rows * nch, cols * nch)
+    blocks = np.swapaxes(cov[..., idx, :, :], -3, -2)
+    return np.asarray(blocks.reshape(*cov.shape[:-3], rows * nch, cols * nch))
 
 
 def toeplitz(cov: np.ndarray, blocks: int, past: bool = False) -> np.ndarray:
@@ -180,7 +182,7 @@ def toeplitz(cov: np.ndarray, blocks: int, past: bool = False) -> np.ndarray:
     if past:
         lag = -lag
     full = np.where((lag >= 0)[:, :, None, None], cov[np.abs(lag)], np.swapaxes(cov[np.abs(lag)], 2, 3))
-    return full.transpose(0, 2, 1, 3).reshape(blocks * nch, blocks * nch)
+    return np.asarray(full.transpose(0, 2, 1, 3).reshape(blocks * nch, blocks * nch))
 
 
 def left_svd(h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -559,10 +561,7 @@ def _jackknife(reps: list[int], sums: np.ndarray, counts: np.ndarray, size: tupl
         base[n] = (a, js, mu[idx], w[idx], v[:, idx])
     # all replicates at once: covariances (nb, lags, nch, nch), observability matrices (nb, rows·nch, n)
     covs = (tot_s[None] - sums) / (tot_c[None] - counts)[:, :, None, None]
-    rows, cols = size
-    idx = np.add.outer(np.arange(rows), np.arange(cols)) + 1
-    hb = covs[:, idx].transpose(0, 1, 3, 2, 4).reshape(nb, rows * nch, cols * nch)
-    ob = hb @ right[:, : needed[-1]]
+    ob = hankel(covs, *size) @ right[:, : needed[-1]]
     up, down = ob[:, :-nch], ob[:, nch:]
     up_t = up.transpose(0, 2, 1)
     gram, shift = up_t @ up, up_t @ down
