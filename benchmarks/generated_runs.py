@@ -364,6 +364,9 @@ def grading_figures(windows: list[WindowRow]) -> list[str]:
             causes[_cause(c)] += 1
     if causes:
         lines.append("causes: " + "; ".join(f"{k} x{v}" for k, v in causes.most_common(8)))
+    for w in (err + warn)[:8]:  # where to look: facility, seed, window and the full messages
+        lines.append(f"  facility {w.facility_seed} ({w.kind}) seed {w.sim_seed} window {w.window}: "
+                     + " | ".join(w.causes))
     return lines
 
 

@@ -142,17 +142,27 @@ def damped_reference(model: RigidBodyModel, f0: np.ndarray, s0: np.ndarray,
 def close_mode_metric(frequency_hz: np.ndarray, shapes: np.ndarray, basis: np.ndarray, close_pct: float,
                       damping_ratio: np.ndarray | None = None) -> np.ndarray:
     """Per mode, the directions (columns, within the range `basis` of the sensor map) in which its shape change
-    is compared: all of them for a mode on its own, all but its close group's span for modes closer than
-    `close_pct` or overlapping (`core.modal.close_groups`: how the group's shapes share their span is not
-    observable, as in the assessment's MAC). Returns (modes, channels, rank), unused columns zero."""
+    is compared, weighted: all of them at weight 1 for a mode on its own; for modes closer than `close_pct` or
+    overlapping (`core.modal.close_groups`), the group's span at weight min(1, |f_i − f_j| / (ζ_i f_i + ζ_j f_j))
+    for the nearest partner j (how the group's shapes share their span is known only as well as the modes stand
+    apart from their half-power bands: not at all for repeated modes, fairly for roll/heave 2.5 % apart at 2 %),
+    and the rest at weight 1. Without damping the span is left out. Returns (modes, channels, rank)."""
     rank = basis.shape[1]
+    z = np.zeros(frequency_hz.size) if damping_ratio is None else np.nan_to_num(np.asarray(damping_ratio, float))
     out = np.zeros((frequency_hz.size, basis.shape[0], rank))
     for i, g in enumerate(close_groups(frequency_hz, close_pct, damping_ratio)):
         if len(g) == 1:
             out[i] = basis
             continue
-        keep = basis @ scipy.linalg.null_space((basis.T @ shapes[list(g)].T).T)
-        out[i, :, :keep.shape[1]] = keep
+        coords = basis.T @ shapes[list(g)].T
+        span, keep = scipy.linalg.orth(coords), scipy.linalg.null_space(coords.T)
+        weight = 1.0
+        for j in g:
+            band = z[i] * frequency_hz[i] + z[j] * frequency_hz[j]
+            if j != i:
+                weight = min(weight, abs(frequency_hz[i] - frequency_hz[j]) / band if band > 0 else 0.0)
+        cols = np.hstack([keep, weight * span])
+        out[i, :, :cols.shape[1]] = basis @ cols
     return out
 
 
