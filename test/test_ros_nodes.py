@@ -26,10 +26,11 @@ from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
 
 
-def window(model, scale=1.0, extra=(), end_s=60.0) -> str:
+def window(model, scale=1.0, extra=(), end_s=600.0) -> str:
+    """A 600 s window (the pipeline's default: the diagnosis widens shape σ for shorter ones) of exact modes."""
     modes = tuple(IdentifiedMode(m.frequency_hz * scale, m.damping_ratio, m.shape) for m in model.damped_modes())
     chans = tuple(ChannelQuality(s, True) for s in model.facility.sensor_names)
-    w = WindowResult(end_s - 60.0, end_s, modes + tuple(extra), DataQuality(channels=chans, n_samples=1200))
+    w = WindowResult(end_s - 600.0, end_s, modes + tuple(extra), DataQuality(channels=chans, n_samples=12000))
     return window_to_json(w, model.sensor_map())
 
 
@@ -141,7 +142,7 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert monitor.set_parameters([Parameter("diagnosis_reference", value="model")])[0].successful
         bridge = parse_fault("bridge:at=S20,kx=1e7", model.facility)  # +20 % of the total x stiffness
         pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])),
-                                       end_s=600.0)))
+                                       end_s=1200.0)))
         assert suite.wait_until(lambda: probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR, TIMEOUT)
         diag = probe.statuses["isolation_monitor: diagnosis"]
         assert diag.values["kind"] == "bridge" and diag.values["axis"] == "x", diag.message
