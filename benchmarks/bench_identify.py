@@ -52,6 +52,7 @@ from generated_runs import (
     speed_figures,
     spurious_figures,
 )
+from generated_runs import run_pyoma as pyoma_window
 
 FS = 200.0
 WINDOW_S = 600.0
@@ -120,28 +121,10 @@ def run_ours(pipeline, rec):
 
 
 def run_pyoma(rec, q, band):
-    """PyOMA2 1.x: detrend, decimate by q, SSI-cov (20 block rows, orders 2..40 step 2), hierarchical clustering."""
-    from pyoma2.algorithms import SSI
-    from pyoma2.algorithms.data.run_params import Clustering
-    from pyoma2.setup import SingleSetup
-
-    t0, c0 = time.perf_counter(), time.process_time()
-    setup = SingleSetup(rec.data.copy(), fs=FS)
-    setup.detrend_data()
-    setup.decimate_data(q=q)
-    alg = SSI(name="ssicov", method="cov", br=20, ordmin=2, ordmax=40, step=2)
-    setup.add_algorithms(alg)
-    setup.run_all()
-    alg.add_clustering(Clustering(name="auto", quick="hier_avg", freqlim=band))
-    alg.run_all_clustering()
-    dt, dc = time.perf_counter() - t0, time.process_time() - c0
-    cr = alg.result.clustering_results["auto"]
-    fn = np.atleast_1d(cr.Fn) if cr.Fn is not None else np.zeros(0)
-    xi = np.atleast_1d(cr.Xi) if cr.Xi is not None else np.zeros(0)
-    phi = np.atleast_2d(cr.Phi) if cr.Phi is not None and fn.size else np.zeros((12, 0))
-    if phi.shape[0] != 12:
-        phi = phi.T
-    return (dt, dc), (list(fn), list(xi), [phi[:, j] for j in range(fn.size)], None)
+    """PyOMA2 on one window (`generated_runs.run_pyoma`): ((wall s, CPU s), (frequencies, damping, shapes, None))."""
+    t0 = time.perf_counter()
+    f, z, s, dc = pyoma_window(rec.data, FS, q, band, rec.data.shape[1])
+    return (time.perf_counter() - t0, dc), (f, z, s, None)
 
 
 def peak_memory_mb(pipeline, rec):
