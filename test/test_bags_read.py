@@ -82,7 +82,8 @@ def test_round_trip_is_exact_and_chunks_are_bounded(tmp_path, storage):
         assert b.storage == storage
         assert b.message_count == 4 * 4000
         assert b.sample_rate() == pytest.approx(200.0, rel=1e-6)
-        assert b.duration_s == pytest.approx(20.0 + 3e-4, abs=1e-6)  # header stamps, plus one sample period
+        # header stamps (from the earliest first one to the median sensor's last one), plus one sample period
+        assert b.duration_s == pytest.approx(20.0 + 1.5e-4, abs=1e-6)
 
 
 def test_single_file_and_folder_of_segments(tmp_path):
@@ -205,11 +206,13 @@ def test_copied_bag_directory_without_metadata_opens_from_its_file(tmp_path):
     shutil.rmtree(bag)
 
 
-def test_sensors_on_different_clocks_are_refused(tmp_path):
+def test_a_sensor_on_another_clock_is_noted_and_the_timeline_taken_from_the_others(tmp_path):
     data = random_sensor_data(2.0, 50.0, seed=9)
-    t, xyz = data[FACILITY.sensors[2].topic]
-    data[FACILITY.sensors[2].topic] = (t + 1.7e9, xyz)  # A3 stamps Unix time, the others time since boot
+    t, xyz = data[FACILITY.sensors[0].topic]
+    data[FACILITY.sensors[0].topic] = (t + 1.7e9, xyz)  # A1 stamps Unix time, the others time since boot
     bag = write_imu_bag(tmp_path / "bag", data)
-    with ImuBag(bag, FACILITY) as b, pytest.raises(BagError, match=r"stamps of A3 start 1\.7e\+09 s after .*"
-                                                                   r"not synchronised"):
-        b.sample_rate()
+    with ImuBag(bag, FACILITY) as b:
+        assert b.sample_rate() == 50.0
+        assert b.first_message()[1] == pytest.approx(float(t[0]), abs=0.01)  # not A1's, though A1 comes first
+        (note,) = b.clock_notes
+        assert "A1 start +1.7e+09 s" in note and "not synchronised" in note

@@ -148,7 +148,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
     every finished window in `result`. With a `reference` ('auto', 'model', 'baseline') each window is also
     diagnosed (resuming from and adding to `history` if given; 'auto' picks the model when the recording plus the
     history hold too few windows to learn a baseline); None: assessment only."""
-    from ..core.monitor.service import MonitorService, diagnosis_config
+    from ..core.monitor.service import MonitorService, diagnosis_config, facility_digest
+    from ..core.oma.pipeline import pipeline_id
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
 
@@ -156,11 +157,14 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
         result.storage, result.duration_s = bag.storage, bag.duration_s
         stream, result.sample_rate_hz, result.offset_ns, result.first_stamp_s = open_stream(
             bag, model, config, rate_hz=rate_hz, shaker_policy=shaker_policy)
+        series = (facility_digest(model.facility), pipeline_id(result.sample_rate_hz, config))
+        # windows this run can build on: the recording's, and the history's of the same series before it
+        before = history.count(series, before_s=result.first_stamp_s) if history else 0
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected_windows(bag.duration_s, config) + (len(history) if history else 0))
+            expected_windows=expected_windows(bag.duration_s, config) + before)
         service = MonitorService(model, thresholds, diagnosis, history)
-        result.restored_windows = service.restore()
+        service.restore(series, before_s=result.first_stamp_s)
         bar = tqdm(total=bag.message_count, unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
 
@@ -180,6 +184,8 @@ def analyze(bag_path: str | Path, model: RigidBodyModel, config: PipelineConfig,
             finally:
                 bar.close()
                 result.stream = stream.counts
+                result.restored_windows = service.restored
+                result.history_added, result.history_known = service.history_added, service.history_known
                 result.warnings = bag.notes()
     if not result.records:
         raise DataError(f"{bag_path}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
@@ -265,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
     from ..core.monitor.summary import summarise
-    from ..io.analysis import document, format_effectiveness, format_summary
+    from ..io.analysis import document, format_data, format_effectiveness, format_history, format_summary
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -277,6 +283,10 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
     else:
         print(format_summary(summary, result.facility, result.bag, last))
         print(format_effectiveness(doc["effectiveness"]))
+        if data := format_data(result.stream, result.sample_rate_hz):
+            print(data)
+        if args.history:
+            print(format_history(result, args.history))
         print(f"model: {model.facility.describe_model()}")
         if args.json:
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")

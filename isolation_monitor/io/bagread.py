@@ -117,6 +117,8 @@ class ImuBag:
         self._probed: tuple[float, int, float] | None = None
         self.messages_read = 0
         self.verified = 0  # messages checked against full deserialisation
+        self.clock_notes: list[str] = []  # sensors whose header stamps are on another clock than the others'
+        self._off_clock: set[int] = set()
         self.salvaged: list[bagrepair.Salvage] = []  # truncated MCAP files read up to their cut
         self._salvage_dir: Path | None = None
         self.skipped: list[SkippedChunk] = []  # damaged stretches skipped while streaming
@@ -314,8 +316,14 @@ class ImuBag:
             if len(batch) >= 8 or start == self.start_ns:
                 break
             window *= 8
-        stamps = [self._deserialise(c, raw)[0] for c, _, raw in batch[-64:]]
-        return max((t for t in stamps if np.isfinite(t)), default=-np.inf)
+        # per sensor on the common clock its latest stamp, then the median over sensors: one wild stamp or a sensor
+        # on another clock does not stretch the recording to years
+        latest: dict[int, float] = {}
+        for c, _, raw in batch[-64:]:
+            sensor, t = self._sensor_of.get(id(c)), self._deserialise(c, raw)[0]
+            if sensor is not None and sensor not in self._off_clock and np.isfinite(t):
+                latest[sensor] = max(latest.get(sensor, -np.inf), t)
+        return float(np.median(list(latest.values()))) if latest else -np.inf
 
     def _salvage_text(self) -> str:
         cut = [sv for sv in self.salvaged if not sv.data_complete] or self.salvaged
@@ -344,7 +352,7 @@ class ImuBag:
     def notes(self) -> list[str]:
         """One line per oddity met while reading that lost nothing: a summary rebuilt by scanning, samples that
         are not finite (they count as missing), frame_ids that contradict the facility (see docs/bags.md)."""
-        out = list(self._open_notes)
+        out = [*self._open_notes, *self.clock_notes]
         out += [f"{sv.source.name}: summary section missing (cut at byte {sv.kept_bytes:,} of {sv.size_bytes:,}), "
                f"all its messages were read by scanning its records" for sv in self.salvaged if sv.data_complete]
         sensors = self.facility.all_sensors
@@ -377,7 +385,7 @@ class ImuBag:
                 why = f": bag is damaged at its start: {self._probe_error}" if self._probe_error else " (empty bag)"
                 raise BagError(f"{self.path}: no readable message on the facility's sensor topics{why}")
             chunks = self._decode_batch(batch, count=False)
-            self._check_clocks(chunks)
+            off = self._check_clocks(chunks)
             steps = np.concatenate([np.diff(np.sort(c.stamps)) for c in chunks])
             steps = steps[steps > 0]
             if not steps.size:
@@ -386,24 +394,34 @@ class ImuBag:
             # Stamps as float seconds near 1.7e9 s carry ~0.2 µs of rounding: snap to the integer rate sensors
             # use, or an hour at 200 Hz would drift by a sample on the aligner's grid.
             rate = float(round(rate)) if abs(rate - round(rate)) < 1e-3 * rate else rate
-            conn, ts, raw = batch[0]
+            # the recording's timeline from a sensor on the common clock (not one whose clock is off)
+            conn, ts, raw = next((m for m in batch if self._sensor_of.get(id(m[0])) not in off), batch[0])
             self._probed = (rate, int(ts), self._deserialise(conn, raw)[0])
-            self._first_stamp = min(float(np.nanmin(c.stamps)) for c in chunks if np.isfinite(c.stamps).any())
+            self._off_clock = off
+            self._first_stamp = min((float(np.nanmin(c.stamps)) for c in chunks
+                                     if np.isfinite(c.stamps).any() and c.sensor not in off), default=np.nan)
         return self._probed
 
-    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> None:
-        """The sensors' first header stamps must agree (a sensor on another clock would put its samples hours or
-        years away on the common grid, and the aligner would fill the gap with NaN rows)."""
+    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> set[int]:
+        """The sensors whose first header stamps lie more than `tolerance_s` away from those of most others: their
+        clock is off (a sensor stamping Unix time among sensors stamping time since boot). They are noted in
+        `clock_notes`, not refused: the stream's time rule sets their samples apart and counts them (docs/DESIGN.md),
+        and the others are analysed."""
         first = {}
         for c in chunks:
             if np.isfinite(c.stamps).any():
                 first[c.sensor] = min(first.get(c.sensor, np.inf), float(np.nanmin(c.stamps)))
-        if len(first) > 1:
-            lo, hi = min(first, key=first.get), max(first, key=first.get)
-            if first[hi] - first[lo] > tolerance_s:
-                names = [s.name for s in self.facility.all_sensors]
-                raise BagError(f"{self.path}: header stamps of {names[hi]} start {first[hi] - first[lo]:.6g} s after "
-                               f"those of {names[lo]}: the sensors' clocks are not synchronised")
+        if len(first) < 2:
+            return set()
+        agree = {s: sum(abs(t - u) <= tolerance_s for u in first.values()) for s, t in first.items()}
+        best = max(agree.values())
+        anchor = min(t for s, t in first.items() if agree[s] == best)  # the earliest stamp most sensors share
+        off = {s for s, t in first.items() if abs(t - anchor) > tolerance_s}
+        names = [s.name for s in self.facility.all_sensors]
+        self.clock_notes = [f"header stamps of {names[s]} start {first[s] - anchor:+.6g} s from those of the other "
+                            f"sensors: its clock is not synchronised; its samples are set apart (counted as "
+                            f"'stamp jump')" for s in sorted(off)]
+        return off
 
     def sample_rate(self) -> float:
         """The sensors' sample rate (Hz) from the median step of the first header stamps of each sensor."""
