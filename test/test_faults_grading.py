@@ -92,7 +92,7 @@ def test_all_sensors_missing_cannot_be_graded(model):
 def test_analyze_of_windows_too_short_to_identify_exits_0_and_says_so(tmp_path, capsys):
     bag = write_faulty_bag(tmp_path / "short", fs=50.0, duration_s=200.0)
     out = tmp_path / "short.json"
-    code = main(["analyze", str(bag), "--window", "60", "--json", str(out)])
+    code = main(["analyze", str(bag), "--window", "30", "--json", str(out)])  # 60 s identify since issue 14
     text = capsys.readouterr()
     assert code == 0 and "Traceback" not in text.err
     assert "CANNOT GRADE" in text.out and "could not be graded (isolation not OK in them)" in text.out
@@ -133,9 +133,9 @@ def test_deviation_monitor_publishes_stale_and_not_ok_for_a_window_without_modes
 
 def test_up_with_windows_too_short_to_identify_runs_on_and_stops_cleanly():
     """The issue's `up` at 60 s windows and 50 Hz exited 1 with a traceback; now it shows the windows as
-    'cannot grade' and stops with 0 after --duration."""
+    'cannot grade' and stops with 0 after --duration (30 s windows: 60 s ones identify since issue 14)."""
     cmd = [sys.executable, "-m", "isolation_monitor.cli", "up", "--simulate", "--speed", "10", "--rate", "50",
-           "--window", "60", "--use-sim-time", "--duration", "40"]
+           "--window", "30", "--use-sim-time", "--duration", "40"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=os.environ.copy())
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-3000:]

@@ -40,26 +40,36 @@ def degraded_bag(tmp_path_factory):
     return write_faulty_bag(tmp_path_factory.mktemp("degraded") / "s07", fs=FS, model=degraded_model())
 
 
+@pytest.fixture(scope="module")
+def degraded_long_bag(tmp_path_factory):
+    """1800 s: five windows of the pipeline's 600 s, in which the model reference names S07 kz x 0.5 (300 s windows
+    widen the shapes' σ by √2, and five of them do not)."""
+    return write_faulty_bag(tmp_path_factory.mktemp("degraded_long") / "s07", fs=FS, duration_s=1800.0,
+                            model=degraded_model())
+
+
 def run(bag, history_path, model, config=CONFIG, reference="auto") -> Analysis:
     with History(history_path, FACILITY.name) as h:
         return analyze(bag, model, config, Analysis(FACILITY.name, str(bag)), reference=reference, history=h)
 
 
-def test_rerunning_analyze_25_times_gives_the_first_runs_diagnosis(tmp_path, model, degraded_bag):
+def test_rerunning_analyze_25_times_gives_the_first_runs_diagnosis(tmp_path, model, degraded_long_bag):
     """The issue's loop: one recording analysed into one history again and again. Before, run 3 named a support
     and run 7 claimed '-16.6 % (95 %: -16.6 ... -16.6 %)' from 75 stored windows, 3 distinct."""
     path = tmp_path / "h.sqlite"
-    first = run(degraded_bag, path, model)
+    config = PipelineConfig(window_s=600.0)
+    series = (SERIES[0], pipeline_id(FS, config))
+    first = run(degraded_long_bag, path, model, config)
     d0 = first.diagnoses[-1]
     assert d0.kind == "support" and first.history_added == 5
     lo, hi = d0.supports[0].interval_pct
     assert hi - lo > 1.0
     for _ in range(24):
-        again = run(degraded_bag, path, model)
+        again = run(degraded_long_bag, path, model, config)
         assert (again.history_added, again.history_known, again.restored_windows) == (0, 5, 0)
         assert [d.to_dict() for d in again.diagnoses] == [d.to_dict() for d in first.diagnoses]
     with History(path, FACILITY.name) as h:
-        assert len(h) == 5 and len(h.diagnoses()) == 5 and h.count(SERIES) == 5
+        assert len(h) == 5 and len(h.diagnoses()) == 5 and h.count(series) == 5
 
 
 def test_the_same_recording_twice_adds_nothing_and_says_so(tmp_path, capsys, degraded_bag):
