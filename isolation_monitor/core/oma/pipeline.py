@@ -201,8 +201,7 @@ class ModalPipeline:
         if prep.rejected:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
-            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi,
-                          float(self.predicted_damping.max()))
+            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi)
         except (DataError, np.linalg.LinAlgError, FloatingPointError) as exc:
             # a numerical failure on strange data is this window's problem, never the stream's (the worker lives on)
             why = str(exc) if isinstance(exc, DataError) else f"identification failed ({type(exc).__name__}: {exc})"

@@ -38,9 +38,7 @@ class SsiConfig:
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
     periods: float = 1.0
     column_factor: float = 1.0  # block columns per block row of the Hankel matrix
-    max_order: int = 40  # heavily damped modes converge only at high orders ...
-    light_max_order: int = 34  # ... when no expected mode is damped more than light_damping, this is enough
-    light_damping: float = 0.06
+    max_order: int = 40
     order_step: int = 2
     n_blocks: int = 12  # time blocks for the jackknife uncertainty
     weighting: str = "cva"  # 'cva' (canonical variate analysis) or 'none' (plain SSI-cov)
@@ -60,8 +58,8 @@ class SsiConfig:
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that cannot work."""
-        if self.block_rows < 0 or self.order_step < 1 or min(self.max_order, self.light_max_order) < 2:
-            raise ConfigError("ssi: block_rows must be >= 0, order_step >= 1 and max_order, light_max_order >= 2")
+        if self.block_rows < 0 or self.order_step < 1 or self.max_order < 2:
+            raise ConfigError("ssi: block_rows must be >= 0, order_step >= 1 and max_order >= 2")
         if self.n_blocks < 3:
             raise ConfigError(f"ssi.n_blocks must be >= 3 for the jackknife, got {self.n_blocks}")
         if self.weighting not in WEIGHTINGS:
@@ -421,39 +419,28 @@ def au_law(frequency_hz: float, damping: float, duration_s: float) -> tuple[floa
     return frequency_hz * rel, rel
 
 
-def top_order(cfg: SsiConfig, expected_damping: float | None) -> int:
-    """The highest model order: `light_max_order` when the most damped expected mode is below `light_damping`
-    (a mode at 1.75 Hz and 17 % damping settles only from order 24 on; lightly damped ones long before 34),
-    else `max_order`."""
-    light = expected_damping is not None and expected_damping <= cfg.light_damping
-    return cfg.light_max_order if light else cfg.max_order
-
-
-def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig, max_order: int | None = None) -> int:
+def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig) -> int:
     """Block rows: `periods` of the lowest expected mode, and enough for the highest model order."""
-    top = cfg.max_order if max_order is None else max_order
-    return cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(top / nch)) + 1)
+    return cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
-            cfg: SsiConfig = SsiConfig(), expected_damping: float | None = None) -> SsiResult:
+            cfg: SsiConfig = SsiConfig()) -> SsiResult:
     """Identify the modes in `band_hz` from gap-free segments (each (n_k, nch)) sampled at `fs`.
 
-    `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0;
-    `expected_damping` (the most damped expected mode, None: unknown) the highest model order (`top_order`).
+    `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0.
     """
     if not segments:
         raise DataError("no data segments to identify from")
     nch = segments[0].shape[1]
-    top = top_order(cfg, expected_damping)
-    rows = hankel_rows(fs, lowest_hz, nch, cfg, top)
+    rows = hankel_rows(fs, lowest_hz, nch, cfg)
     total = sum(s.shape[0] for s in segments)
     # A jackknife block holds at least 5 block rows of samples: short windows get fewer blocks (the t factor and
     # the Au-law floor widen their uncertainty accordingly).
     n_blocks = min(cfg.n_blocks, total // (5 * rows))
     if n_blocks < MIN_BLOCKS or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
-    max_order = min(top, (rows - 1) * nch)
+    max_order = min(cfg.max_order, (rows - 1) * nch)
     orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, n_blocks)
