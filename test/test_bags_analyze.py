@@ -26,6 +26,7 @@ from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACILITY_PATH = default_facility_path()
@@ -43,7 +44,7 @@ def write_sim_bag(path: Path, facility, *, storage: str = "mcap", seed: int = 3,
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     encoders = [ImuEncoder(s.name.lower()) for s in facility.sensors]
     with Writer(path, version=9, storage_plugin=plugin) as writer:
-        conns = [writer.add_connection(s.topic, "sensor_msgs/msg/Imu", typestore=TYPESTORE)
+        conns = [writer.add_connection(absolute(s.topic), "sensor_msgs/msg/Imu", typestore=TYPESTORE)
                  for s in FACILITY.sensors]
         running = None
         if shaker_on_s is not None:
@@ -177,7 +178,7 @@ def test_damaged_chunk_is_skipped_and_the_windows_around_it_kept(bags, tmp_path,
 
 @pytest.mark.parametrize("case", ["missing", "wrong_type", "other_facility", "empty", "truncated", "short"])
 def test_bad_input_is_one_line_and_exit_2(case, tmp_path, capsys):
-    topics = [s.topic for s in FACILITY.sensors]
+    topics = [absolute(s.topic) for s in FACILITY.sensors]
     bag = tmp_path / "bag"
     expect = {"missing": r"missing sensor topics .*a4/imu \(A4\)", "wrong_type": r"has type std_msgs/msg/Empty",
               "other_facility": r"does not match this bag", "empty": r"empty bag",
@@ -309,3 +310,17 @@ def test_a_recording_with_a_two_day_gap_is_analysed_on_both_sides(tmp_path, caps
     assert code == 0, err
     starts = [w["start_s"] for w in json.loads(out.read_text())["windows"]]
     assert len(starts) == 2 and starts[1] - starts[0] == pytest.approx(2 * 86400.0, abs=1.0)
+
+
+def test_two_softened_corner_supports_are_named_as_both(tmp_path, capsys):
+    # The documented example (issue 13): both -x corner supports at x0.2 on every axis were called a payload.
+    faults = [parse_fault(spec, FACILITY) for spec in ("S01:k=0.2", "S02:k=0.2")]
+    bag = write_sim_bag(tmp_path / "corners", apply_structural(FACILITY, faults), seed=6, duration_s=660.0)
+    doc = analyze_json(bag, tmp_path, capsys)
+    d = doc["diagnosis"]
+    assert d["kind"] == "support", d["message"]
+    top = [s for s in d["supports"] if s["probability"] == d["supports"][0]["probability"]][:2]
+    named = {n for s in top for n in (s["name"], *s["equivalent"])}
+    assert len(top) == 2 and {"S01", "S02"} <= named, d["message"]
+    assert all(s["change_pct"] < -50 and s["interval_pct"][1] > s["interval_pct"][0] for s in top)
+    assert d["since_s"] == pytest.approx(doc["windows"][0]["end_s"], abs=1.0)  # one window: the change is in it

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 from tqdm import tqdm
 
 from ..core.errors import ConfigError, DataError, IsolationMonitorError
-from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
+from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, absolute
 
 if TYPE_CHECKING:
     from ..core.model.facility import Facility
@@ -110,7 +110,7 @@ def windows(bag: ImuBag, stream: WindowStream, *, offset_ns: int = 0,
             stream.add(chunk)
             for topic, ts, msg in bag.side_messages:
                 t = (ts - offset_ns) * 1e-9
-                if topic == SHAKER_RUNNING_TOPIC:
+                if topic == absolute(SHAKER_RUNNING_TOPIC):
                     stream.set_running(t, bool(msg.data))  # type: ignore[attr-defined]
                 else:
                     stream.set_phase(t, str(msg.data))  # type: ignore[attr-defined]
@@ -342,6 +342,8 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
             expected_windows=expected + before)
         service = MonitorService(model, thresholds, diagnosis, history)
+        result.thresholds = service.thresholds
+        result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
         service.restore(series, before_s=first_s)
         bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
@@ -476,11 +478,13 @@ def run(args: argparse.Namespace) -> int:
     from ..interrupts import describe
     from ..io.analysis import Analysis, format_recording, format_window, named
     from ..io.archive import dask_executor
-    from ..io.config import default_facility_path, load_facility
+    from ..io.config import default_facility_path, file_sha256, load_facility
     from ..io.history import History
     from ..io.results_bag import ResultsBag
 
-    facility = load_facility(args.facility or default_facility_path())
+    facility_file = args.facility or default_facility_path()
+    facility = load_facility(facility_file)
+    sha256 = file_sha256(facility_file)  # read now: the file the model came from, even if edited meanwhile
     model = RigidBodyModel.from_facility(facility)
     for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
                                  limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
@@ -495,7 +499,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     _prepare_output_folders(args)
-    result = Analysis(facility=facility.name, bag=", ".join(args.bags))
+    result = Analysis(facility=facility.name, bag=", ".join(args.bags), facility_file=str(facility_file),
+                      facility_sha256=sha256)
     out_bag = None
     tables = not args.quiet and args.json != "-"
 
@@ -547,7 +552,7 @@ def run(args: argparse.Namespace) -> int:
                             f"the results hold the others")
         result.error = str(failure)
     if result.records or result.in_history or failure is None:
-        _write_outputs(args, result, model)
+        _write_outputs(args, result, model, config)
     for warning in result.warnings:
         print(f"isolation-monitor analyze: warning: {warning}", file=sys.stderr)
     if failure is not None:
@@ -555,7 +560,8 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel) -> None:
+def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyModel, config: PipelineConfig,
+                   ) -> None:
     from ..core.monitor.summary import summarise
     from ..io.analysis import (
         document,
@@ -588,8 +594,14 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
             Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
     if args.report and result.records:
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
+        settings = [("window (s)", f"{config.window_s:g}"), ("overlap", f"{config.overlap:g}"),
+                    ("sample rate (Hz)", f"{result.sample_rate_hz:g}"), ("shaker policy", args.shaker_policy),
+                    ("diagnosis reference (asked)", args.reference),
+                    ("history", args.history or "none")]
         page = write_report(args.report, result.records, model, bag=result.bag, summary=summary, notes=notes,
                             t0=result.first_stamp_s, shown=result.shown, diagnoses=result.diagnoses,
-                            recordings=result.recordings)
+                            thresholds=result.thresholds, diagnosis_config=result.diagnosis_config,
+                            facility_file=result.facility_file, facility_sha256=result.facility_sha256,
+                            settings=settings, recordings=result.recordings)
         if args.json != "-":
             print(f"report: {page}")

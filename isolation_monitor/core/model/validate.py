@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ...topics import absolute
 from .. import limits as lim
 from ..errors import FacilityError
 from .facility import (
@@ -259,12 +260,12 @@ def _unique(p: _Parser, names: Sequence[str], key: str, what: str = "name") -> N
 
 def _distinct(p: _Parser, sensors: Sequence[Sensor], floor: Sequence[Sensor]) -> None:
     """A floor sensor shares neither name nor topic with a block sensor (data and topics are keyed by both)."""
-    for what in ("name", "topic"):
-        block = {getattr(s, what): i for i, s in enumerate(sensors)}
+    for what, key in (("name", lambda s: s.name), ("topic", lambda s: absolute(s.topic))):  # a/b is /a/b
+        block = {key(s): i for i, s in enumerate(sensors)}
         for i, s in enumerate(floor):
-            if getattr(s, what) in block:
+            if key(s) in block:
                 raise p.fail(f"floor_sensors[{i}].{what}", f"{what} {getattr(s, what)!r} is also that of "
-                                                           f"sensors[{block[getattr(s, what)]}] (on the block)")
+                                                           f"sensors[{block[key(s)]}] (on the block)")
 
 
 _MAX_ITEMS = {"bodies": lim.MAX_PARTS, "supports": lim.MAX_PARTS, "sensors": lim.MAX_SENSORS,
@@ -306,13 +307,13 @@ def facility_from_mapping(data: Any, source: str = "<facility>") -> Facility:
     bodies = _items(p, data, "bodies", _body)
     supports = _items(p, data, "supports", _support)
     sensors = _items(p, data, "sensors", _sensor)
-    _unique(p, [s.topic for s in sensors], "sensors", "topic")
+    _unique(p, [absolute(s.topic) for s in sensors], "sensors", "topic")
     floor: tuple[Sensor, ...] = ()
     if "floor_sensors" in data:
         raw = _counted(p, data, "floor_sensors")
         floor = tuple(_sensor(p, item, f"floor_sensors[{i}]") for i, item in enumerate(raw))
         _unique(p, [s.name for s in floor], "floor_sensors")
-        _unique(p, [s.topic for s in floor], "floor_sensors", "topic")
+        _unique(p, [absolute(s.topic) for s in floor], "floor_sensors", "topic")
         _distinct(p, sensors, floor)
     facility = Facility(
         name=name,
