@@ -76,6 +76,18 @@ class Stabilisation:
 
 
 @dataclass(frozen=True)
+class UnresolvedModes:
+    """Predicted modes this window's data could not tell apart (or hardly saw): the stable poles near them formed
+    one group showing fewer modes than the model predicts there. Grading does not count them as missing."""
+
+    modes: tuple[int, ...]  # 1-based numbers of the predicted modes concerned
+    frequency_hz: tuple[float, float]  # where the window's stable poles lie (lowest, highest)
+    identified: int  # how many modes the window separated there
+    reason: str  # one line, e.g. "modes 4, 5 (0.4 % apart) seen as one mode at 1.901 Hz"
+    window_needed_s: float  # a window this long puts their frequencies' σ below a quarter of their spacing (Au law)
+
+
+@dataclass(frozen=True)
 class WindowResult:
     """Everything identification produced for one analysis window."""
 
@@ -88,6 +100,7 @@ class WindowResult:
     tags: tuple[str, ...] = ()  # e.g. the shaker test phase during the window
     isolation: MeasuredIsolation | None = None  # floor-to-block ratio, when floor sensors were recorded
     step_s: float | None = None  # the stream's window step, window_s x (1 - overlap) (diagnosis calibration), s
+    unresolved: tuple[UnresolvedModes, ...] = ()  # predicted modes this window could not separate
     pipeline_id: str = ""  # digest of the identification settings (rate, PipelineConfig): part of the history key
 
 

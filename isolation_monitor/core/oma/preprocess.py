@@ -29,13 +29,14 @@ class PreprocessConfig:
     residual_drop: float = 0.35  # leave-one-out rigid-body residual ratio above which a sensor is not used
     residual_warn: float = 0.1  # ... above which a used sensor gets a warning
     residual_outlier_factor: float = 3.0  # and only when it is this many times the median of the others
+    residual_noise_factor: float = 4.0  # ... and its residual power this many times what sensor noise leaves
     max_condition: float = 1.0e3  # largest acceptable condition number of the (length-scaled) sensor map
     flat_fraction: float = 0.75  # the anti-alias low-pass is flat to this share of the band edge, zero from it
 
     def validate(self) -> None:
         """Raise ConfigError naming the first value that cannot work."""
         positive = ("min_segment_s", "clip_fraction", "stuck_fraction", "residual_drop", "residual_warn",
-                    "residual_outlier_factor", "max_condition")
+                    "residual_outlier_factor", "residual_noise_factor", "max_condition")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"preprocess.{name} must be > 0, got {getattr(self, name)}")
@@ -167,27 +168,98 @@ def fill_and_split(x: np.ndarray, max_fill: int, min_len: int,
 # Edge transients of the exact low-pass decay within a few cycles of its transition width (the cosine² edge's
 # impulse response falls as 1/t³): 4 / width seconds leave less than 1e-4 of an out-of-band step in the band.
 EDGE_CYCLES = 4.0
+# The first stage must keep what folds into the analysis band this far down (a shaker test's response lies
+# 30-60 dB above the ambient modes, so 100 dB leaves it 40 dB below them).
+FIRST_STAGE_DB = 100.0
+
+
+def stages(q: int) -> tuple[int, int]:
+    """(q1, q2) with q1·q2 = q: a cheap first stage q1 (the largest divisor of q with q1 >= 3 and q2 >= 2), or
+    (1, q) when q has none (then one exact low-pass at the input rate does everything)."""
+    for q1 in range(q // 2, 2, -1):
+        if q % q1 == 0:
+            return q1, q // q1
+    return 1, q
+
+
+def first_stage(q1: int, q2: int) -> tuple[np.ndarray, int]:
+    """Kernel of the first stage (a B-spline: the q1-point mean applied N times) and N. Its response has N-fold
+    zeros at every multiple of the intermediate rate fs/q1, so the bands that fold into the analysis band (within
+    fs/(q1·q2·2.5·...) of those multiples: the band edge is at most 1/(2 q2) of fs/q1) are FIRST_STAGE_DB down."""
+    eps = 1.0 / (2.5 * q2)  # the band edge relative to fs/q1 at most (decimation_factor: fs/q >= 2.5 band)
+    worst = np.sin(np.pi * eps) / (q1 * np.sin(np.pi * (1 - eps) / q1))
+    n = 2 * int(np.ceil(FIRST_STAGE_DB / (-40.0 * np.log10(worst))))  # even: a whole-sample delay
+    kernel = np.ones(1)
+    for _ in range(n):
+        kernel = np.convolve(kernel, np.ones(q1) / q1)
+    return kernel, n
+
+
+def _first_stage_gain(f: np.ndarray, fs: float, q1: int, n: int) -> np.ndarray:
+    """Amplitude response of the first stage at input-rate frequencies f (real, positive below fs/q1)."""
+    x = np.pi * np.asarray(f) / fs
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.where(x > 0, np.sin(q1 * x) / (q1 * np.sin(x)), 1.0)
+    return g ** n
+
+
+def _polyphase(row: np.ndarray, kernel: np.ndarray, q1: int, n_keep: int) -> np.ndarray:
+    """Centred FIR of a 1-D signal kept at every q1-th sample: out[j] = Σ_k kernel[k] row[j·q1 + k − D], D the
+    kernel's half length (the end values continued outside, so a constant such as gravity leaves no step),
+    j < n_keep. As M contiguous matrix-vector products (M·q1 >= kernel length), not one strided product per
+    output."""
+    half = (kernel.size - 1) // 2
+    m = -(-kernel.size // q1)
+    padded_h = np.zeros(m * q1)
+    padded_h[:kernel.size] = kernel
+    total = (n_keep + m - 1) * q1
+    xp = np.empty(total)
+    take = min(row.size, total - half)
+    xp[:half] = row[0]
+    xp[half:half + take] = row[:take]
+    xp[half + take:] = row[take - 1]
+    blocks = xp.reshape(-1, q1)
+    out = blocks[:n_keep] @ padded_h[:q1]
+    for i in range(1, m):
+        out += blocks[i:i + n_keep] @ padded_h[i * q1:(i + 1) * q1]
+    return out
 
 
 def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | None = None) -> np.ndarray:
     """Detrend x (samples, channels), low-pass it and keep every q-th sample. Returns (n_out, channels).
 
-    One exact frequency-domain low-pass at the input rate: flat to `flat_hz` (default `band_hz`), cosine² to
-    zero at `band_hz` and zero above, so nothing from above the band edge is left to alias, however strong (a
-    shaker test's 5-2000 Hz response is 40-60 dB above the ambient modes). The filter is circular, so the
-    segment's ends ring with what lies out of band: EDGE_CYCLES / (band_hz − flat_hz) seconds are dropped at
-    each end. With q of `decimation_factor`, band_hz lies below the new Nyquist frequency.
+    Two stages when q allows (`stages`): a short B-spline FIR kept at every q1-th sample, which is FIRST_STAGE_DB
+    down wherever content would fold into the analysis band (and costs a few operations per input sample); then
+    one exact frequency-domain low-pass at the intermediate rate that also undoes the first stage's droop in the
+    band: flat to `flat_hz` (default `band_hz`), cosine² to zero at `band_hz` and zero above, so nothing from
+    above the band edge is left to alias, however strong (a shaker test's 5-2000 Hz response is 40-60 dB above
+    the ambient modes). The filter is circular, so the segment's ends ring with what lies out of band:
+    EDGE_CYCLES / (band_hz − flat_hz) seconds are dropped at each end. With q of `decimation_factor`, band_hz
+    lies below the new Nyquist frequency. Output sample i is at input sample i·q (no delay).
     """
     flat = band_hz if flat_hz is None else min(flat_hz, band_hz)
     n = x.shape[0]
     n_out = n // q
+    q1, q2 = stages(q)
+    kernel, order = first_stage(q1, q2) if q1 > 1 else (np.ones(1), 0)
+    fs1 = fs / q1
     k = scipy.fft.next_fast_len(n_out, real=True)
-    m = k * q
-    f = np.arange(k // 2 + 1) * fs / m
+    m = k * q2
+    f = np.arange(k // 2 + 1) * fs1 / m
     width = max(band_hz - flat, 1e-12)
     gain = np.where(f <= flat, 1.0, np.cos(0.5 * np.pi * np.clip((f - flat) / width, 0, 1)) ** 2) * (k / m)
     gain[f >= band_hz] = 0.0
+    if q1 > 1:
+        inband = f < band_hz
+        gain[inband] /= _first_stage_gain(f[inband], fs, q1, order)
     edge = min(int(np.ceil(EDGE_CYCLES / width * fs / q)), n_out // 4) if flat < band_hz else 0
+    if q1 > 1:  # all channels at once: the intermediate rate keeps the arrays small
+        n1 = min(n_out * q2, -(-n // q1))  # first-stage samples covering the input
+        y = np.array([_polyphase(x[:, c], kernel, q1, n1) for c in range(x.shape[1])])
+        tt = np.linspace(-1.0, 1.0, n1)  # the FIR keeps a mean and a linear trend: removed at the lower rate
+        y -= y.mean(axis=1, keepdims=True) + np.outer(y @ tt / max(float(tt @ tt), 1e-300), tt)
+        spec = scipy.fft.rfft(y, n=m, axis=1)[:, : k // 2 + 1]
+        return np.asarray(scipy.fft.irfft(spec * gain, n=k, axis=1)[:, edge:n_out - edge].T.copy())
     tt = np.linspace(-1.0, 1.0, n)
     tt2 = max(float(tt @ tt), 1e-300)
     out = np.empty((n_out - 2 * edge, x.shape[1]))
@@ -199,13 +271,19 @@ def decimate(x: np.ndarray, q: int, fs: float, band_hz: float, flat_hz: float | 
     return out
 
 
-def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray]]:
+def _loo_residuals(cov: np.ndarray, h: np.ndarray,
+                   sensors: list[int]) -> dict[int, tuple[float, float, np.ndarray, float]]:
     """Leave-one-sensor-out check from the in-band channel covariance `cov` (channels x channels).
 
     Fit q̈ to the other sensors and predict this one; per sensor: (residual ratio of its prediction, residual
-    ratio of the others' own fit, per-axis gain of the measurement on the prediction). Every sum of squares is
-    trace(W cov Wᵀ) for a linear map W, so no pass over the samples is needed. A faulty sensor is the one
-    whose removal leaves the rest consistent.
+    ratio of the others' own fit, per-axis gain of the measurement on the prediction, the prediction's residual
+    power over what sensor noise alone would leave). Every sum of squares is trace(W cov Wᵀ) for a linear map W,
+    so no pass over the samples is needed. A faulty sensor is the one whose removal leaves the rest consistent.
+
+    The noise part: the others' own fit leaves their noise outside the 6 rigid-body directions, σ² per channel
+    from its 3(n−1) − 6 degrees of freedom; noise alone leaves this sensor a residual of σ² (3 + ‖H_s H_o⁺‖²)
+    (its own and the others' propagated through the fit). A sensor that sees little rigid-body motion (near the
+    CG, say) has a large residual ratio from noise alone; that is no fault.
     """
     n_ch = cov.shape[0]
     out = {}
@@ -226,10 +304,16 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray, sensors: list[int]) -> dict[i
         def ss(w: np.ndarray) -> np.ndarray:
             return np.asarray(np.einsum("ij,jk,ik->i", w, cov, w))
 
-        ratio = float(np.sqrt(ss(sel_own - pred).sum() / max(ss(pred).sum(), 1e-300)))
+        miss = ss(sel_own - pred).sum()
+        ratio = float(np.sqrt(miss / max(ss(pred).sum(), 1e-300)))
         rest = float(np.sqrt(ss(sel_oth - fit).sum() / max(ss(fit).sum(), 1e-300)))
         gain = np.einsum("ij,jk,ik->i", sel_own, cov, pred) / np.maximum(ss(pred), 1e-300)
-        out[s] = (ratio, rest, gain)
+        dof = len(others) - 6
+        excess = float("nan")
+        if dof > 0:
+            noise = ss(sel_oth - fit).sum() / dof * (3.0 + float(np.sum(pred[:, others] ** 2)))
+            excess = float(miss / max(noise, 1e-300))
+        out[s] = (ratio, rest, gain, excess)
     return out
 
 
@@ -304,11 +388,11 @@ def preprocess(data: np.ndarray, fs: float, sensor_map: np.ndarray, sensor_names
             res = _loo_residuals(cov, h_all, used)
             if not res:
                 break
-            residual.update({s: r for s, (r, _, _) in res.items()})
+            residual.update({s: r for s, (r, _, _, _) in res.items()})
             # The culprit is predicted worst relative to how well the others then agree among themselves.
             culprit = max(res, key=lambda s: res[s][0] / max(res[s][1], 1e-12))
-            ratio, rest, gain = res[culprit]
-            if ratio > cfg.residual_outlier_factor * rest:
+            ratio, rest, gain, excess = res[culprit]
+            if ratio > cfg.residual_outlier_factor * rest and not excess <= cfg.residual_noise_factor:
                 if ratio > cfg.residual_drop:
                     reasons[culprit] = _describe(ratio, gain)
                     used.remove(culprit)
