@@ -42,8 +42,8 @@ def simulate(path: Path, start_ns: int, duration_s: float, seed: int, fault: str
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory):
     """Three nights of 600 s, named against their time order: a folder with night 1 and night 2 (two continuing
-    segments in a folder of their own) and a bag of the wrong sensors between them; night 3, with S07 softened,
-    given as a file."""
+    segments in a folder of their own) and a bag of the wrong sensors between them; night 3, with a bridge across
+    S20 (+20 % of the x stiffness: frequency limits crossed in each 300 s window), given as a file."""
     root = tmp_path_factory.mktemp("archive")
     nights = root / "nights"
     nights.mkdir()
@@ -52,7 +52,7 @@ def archive(tmp_path_factory):
     segments.mkdir()
     simulate(segments / "b_second_0000", DEFAULT_START_NS + DAY_NS, 300.0, seed=2)
     simulate(segments / "b_second_0001", DEFAULT_START_NS + DAY_NS + 300 * 10**9, 300.0, seed=3)
-    third = simulate(root / "third.mcap", DEFAULT_START_NS + 2 * DAY_NS, 600.0, seed=5, fault="S07:kz=0.5")
+    third = simulate(root / "third.mcap", DEFAULT_START_NS + 2 * DAY_NS, 600.0, seed=5, fault="bridge:at=S20,kx=1e7")
     topics = [absolute(s.topic) for s in FACILITY.sensors]  # as bags store them
     wrong = {t: (s + 0.5 * DAY_NS * 1e-9 + DEFAULT_START_NS * 1e-9, x)
              for t, (s, x) in random_sensor_data(400.0, FS, topics=topics[:3]).items()}
@@ -101,7 +101,7 @@ def test_recordings_follow_the_stamps_and_continuing_bags_are_one(archive, seria
     assert doc["summary"]["recordings"] == 3 and doc["summary"]["bags_skipped"] == 1
     assert doc["summary"]["complete"] is False and "1 of 4 recordings" in doc["summary"]["error"]
     levels = [r["status"] for r in doc["recordings"]]
-    assert levels[:2] == ["OK", "OK"] and levels[2] == "ERROR", levels  # S07 softened on night 3
+    assert levels[:2] == ["OK", "OK"] and levels[2] == "ERROR", levels  # bridged on night 3
 
 
 def test_parallel_identification_grades_exactly_as_the_serial_run(archive, serial, tmp_path, capsys):
