@@ -91,6 +91,7 @@ class InterlockClient:
     def _on_value(self, msg: Any) -> None:
         with self._lock:
             self._value, self._received = bool(msg.data), self._clock()
+            self._alive = True  # a message is proof of life (a republished writer's lost event may come after it)
             self.messages += 1
 
     def _on_diagnostics(self, msg: Any) -> None:

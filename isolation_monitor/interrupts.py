@@ -85,3 +85,13 @@ def as_flag() -> Iterator[Callable[[], int | None]]:
         yield lambda: seen[0] if seen else None
     finally:
         restore(previous)
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Meanwhile a stop signal waits, and is raised as `Interrupted` when the block ends: what the block writes to
+    several outputs (a window to the JSON record and to the results bag) lands in all of them or in none."""
+    with as_flag() as stopped:
+        yield
+    if (sig := stopped()) is not None:
+        raise Interrupted(sig)

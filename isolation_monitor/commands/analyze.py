@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
+from .. import interrupts
 from ..core.errors import ConfigError, DataError, IsolationMonitorError
 from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, absolute
 
@@ -437,9 +438,10 @@ def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]
                 graded = service.grade(window)
                 for note in graded.notes:
                     tqdm.write(f"isolation-monitor analyze: warning: {note}", file=sys.stderr)
-                result.keep(graded)
-                if on_window is not None:
-                    on_window(graded)
+                with interrupts.deferred():  # a stop signal lands between windows: every output has the same ones
+                    result.keep(graded)
+                    if on_window is not None:
+                        on_window(graded)
         except IsolationMonitorError as exc:
             if single:
                 raise
