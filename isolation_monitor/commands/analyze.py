@@ -454,6 +454,11 @@ def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]
             facts.error = "interrupted"
             raise
         finally:
+            # a stop raised here (not inside the identification) must still join its worker thread at once: a
+            # thread left inside native FFT/LAPACK code aborts the interpreter at exit
+            close = getattr(found, "close", None)
+            if close is not None:
+                close()
             result.end_recording(facts)
         yield facts
 
