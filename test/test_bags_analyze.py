@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import re
 import signal
 import subprocess
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from faults import started, wait_for_line
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -214,19 +214,12 @@ def test_command_line_user_sees_one_line(tmp_path):
 
 def test_ctrl_c_keeps_the_finished_windows(bags, tmp_path):
     out = tmp_path / "interrupted.json"
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "isolation_monitor.cli", "analyze", str(bags["mcap"]),
-                             "--window", "100", "--overlap", "0", "--json", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    try:
-        for line in proc.stdout:
-            if line.startswith("window"):  # the first of twelve windows is done
-                proc.send_signal(signal.SIGINT)
-                break
+    cmd = [sys.executable, "-m", "isolation_monitor.cli", "analyze", str(bags["mcap"]), "--window", "100",
+           "--overlap", "0", "--json", str(out)]
+    with started(cmd) as proc:
+        assert wait_for_line(proc.stdout, "window", 60) is not None  # the first of twelve windows is done
+        proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     doc = json.loads(out.read_text())

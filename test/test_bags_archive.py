@@ -5,7 +5,6 @@ recording reported and skipped, the report's archive view, a rerun going on wher
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -14,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from faults import started, wait_for_line
 from test_bags_read import random_sensor_data, write_imu_bag
 
 from isolation_monitor.cli import main
@@ -161,19 +161,12 @@ def test_an_interrupted_run_resumes_to_the_history_of_one_uninterrupted_run(arch
     history = tmp_path / "h.sqlite"
     command = [sys.executable, "-m", "isolation_monitor.cli", "analyze", *archive["inputs"], *WINDOW, "--history",
                str(history)]
-    proc = subprocess.Popen([*command, "--jobs", "1", "--json", str(tmp_path / "cut.json")], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        second = False
-        for line in proc.stdout:
-            second = second or line.startswith("recording 2/3")
-            if second and line.startswith("window"):  # night 2's first window is in the history
-                proc.send_signal(signal.SIGINT)
-                break
+    with started([*command, "--jobs", "1", "--json", str(tmp_path / "cut.json")]) as proc:
+        # night 2's first window is in the history
+        assert wait_for_line(proc.stdout, "recording 2/3", 120) is not None
+        assert wait_for_line(proc.stdout, "window", 120) is not None
+        proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     assert proc.returncode == 130, err
     cut = len(history_rows(history)[0])
     assert 4 <= cut < 9

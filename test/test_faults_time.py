@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import pytest
 from fault_bags import T0, at, write_faulty_bag
+from test_oma_stream import run
 
 from isolation_monitor.cli import main
 from isolation_monitor.core.oma.align import SensorChunk, StreamAligner
@@ -72,15 +73,7 @@ CONFIG = PipelineConfig(window_s=300.0)
 
 def run_stream(model, chunks, **kw):
     stream = WindowStream(model, FS, CONFIG, **kw)
-    out = []
-    try:
-        for chunk in chunks:
-            stream.add(chunk)
-            out += stream.ready()
-        out += list(stream.finish())
-    finally:
-        stream.close()
-    return out, stream.counts
+    return run(stream, chunks), stream.counts
 
 
 def test_a_stalled_pump_and_a_lagging_sensor_lose_nothing(model, record):
