@@ -31,10 +31,6 @@ class Salvage:
     size_bytes: int
     data_complete: bool
 
-    @property
-    def kept_pct(self) -> float:
-        return 100.0 * self.kept_bytes / max(self.size_bytes, 1)
-
 
 def readable_prefix(path: Path) -> tuple[int, bool] | None:
     """(end of the last complete data record, whether the data section ended there) of an MCAP file; None if it
