@@ -117,26 +117,29 @@ class ParamSpec:
     high: float | None = None
     limit: Limit | None = None
 
-    def __post_init__(self) -> None:
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """The declared range (the limit's, else low/high), None without one."""
         if self.limit is not None:
-            object.__setattr__(self, "low", self.limit.low)
-            object.__setattr__(self, "high", self.limit.high)
+            return self.limit.low, self.limit.high
+        return None if self.low is None or self.high is None else (self.low, self.high)
 
     def refused(self, value: Any) -> str:
         """Why a start-up `value` was refused by the range, in the words of the rest of the suite."""
         why = self.limit.problem(value) if self.limit is not None else None
-        return f"{self.name} {why or f'must lie in [{self.low:g}, {self.high:g}], got {value!r}'}"
+        low, high = self.bounds or (float("nan"), float("nan"))
+        return f"{self.name} {why or f'must lie in [{low:g}, {high:g}], got {value!r}'}"
 
     def descriptor(self) -> ParameterDescriptor:
         d = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.low is not None and self.high is not None:
+        if self.bounds is not None:
+            low, high = self.bounds
             if isinstance(self.default, bool) or not isinstance(self.default, int | float):
                 raise TypeError(f"{self.name}: a range needs a numeric parameter")
             if isinstance(self.default, int):
-                d.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=0)]
+                d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
             else:
-                d.floating_point_range = [FloatingPointRange(from_value=float(self.low), to_value=float(self.high),
-                                                             step=0.0)]
+                d.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
         return d
 
 

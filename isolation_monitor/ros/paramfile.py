@@ -45,8 +45,8 @@ def _value(v: Any) -> str:
 
 def _entry(spec: ParamSpec) -> list[str]:
     text = spec.description
-    if spec.low is not None and spec.high is not None:
-        text += f" [{spec.low:g}, {spec.high:g}]"
+    if spec.bounds is not None:
+        text += " [{:g}, {:g}]".format(*spec.bounds)
     if spec.read_only:
         text += " (read-only)"
     lines = [f"    # {line}" for line in textwrap.wrap(text, 112)]
