@@ -113,10 +113,9 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     node names unique; `namespace` is where the nodes live (a NodeSpec's own wins).
     """
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from .ros.common import init_context
+    from .ros.common import init_context, new_executor
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
@@ -135,7 +134,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     stop = threading.Event()
     errors: list[BaseException] = []
     try:
-        executor = SingleThreadedExecutor(context=context)
+        executor = new_executor(context)
         for spec, cls, ns in zip(specs, classes, spaces, strict=True):
             declared = {p.name for p in cls.PARAMS} | ({"autostart"} if hasattr(cls, "start") else set())
             values = {k: v for k, v in (parameters or {}).items() if k in declared}

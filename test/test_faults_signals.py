@@ -156,3 +156,52 @@ def test_up_killed_leaves_no_orphan_worker_or_resource_tracker():
         for pid in tree:  # orphans are no longer below the dead parent: end them by the pids seen
             kill(pid)
     assert not left, left
+
+
+def test_a_stop_signal_inside_the_executor_constructor_is_raised_once_the_executor_is_whole():
+    """CI once saw `Executor.__del__ ... no attribute '_sigint_gc'` on stderr: SIGINT landed inside rclpy's
+    constructor (the node's start-up line was already out). A real SIGINT is raised at exactly that line here."""
+    import gc
+    import inspect
+    import sys
+
+    import rclpy
+    from rclpy import executors
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    from isolation_monitor import interrupts
+    from isolation_monitor.ros.common import new_executor
+
+    constructor = executors.Executor.__init__
+    source, first = inspect.getsourcelines(constructor)
+    target = first + next(i for i, text in enumerate(source) if "self._sigint_gc = " in text)
+    raised = []
+
+    def line_tracer(frame, event, arg):
+        if event == "line" and frame.f_lineno == target and not raised:
+            raised.append(target)
+            signal.raise_signal(signal.SIGINT)
+        return line_tracer
+
+    def tracer(frame, event, arg):
+        return line_tracer if frame.f_code is constructor.__code__ else None
+
+    unraisable: list[object] = []
+    previous_hook, sys.unraisablehook = sys.unraisablehook, unraisable.append
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    previous = interrupts.install()
+    try:
+        sys.settrace(tracer)
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                new_executor(context)
+        finally:
+            sys.settrace(None)
+        gc.collect()
+    finally:
+        interrupts.restore(previous)
+        sys.unraisablehook = previous_hook
+        context.try_shutdown()
+    assert raised and unraisable == []

@@ -48,12 +48,11 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise ConfigError(f"--{name} must be a positive number of seconds, got {v!r}")
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
     from ..bringup import normalise_namespace
     from ..interlock import STALE, InterlockClient
-    from ..ros.common import init_context
+    from ..ros.common import init_context, new_executor
 
     namespace = normalise_namespace(args.namespace)
     context = init_context(["isolation-monitor-interlock"], args.domain_id)
@@ -61,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         node = Node("isolation_monitor_interlock_reader", context=context, start_parameter_services=False)
         client = InterlockClient(node, namespace, deadline_s=args.deadline)
-        executor = SingleThreadedExecutor(context=context)
+        executor = new_executor(context)
         executor.add_node(node)
         end = time.monotonic() + args.wait
         while client.messages == 0 and time.monotonic() < end:

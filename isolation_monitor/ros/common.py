@@ -387,6 +387,13 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
     return context
 
 
+def new_executor(context: Context) -> SingleThreadedExecutor:
+    """A SingleThreadedExecutor built with stop signals held back: a Ctrl-C landing inside rclpy's constructor would
+    leave a half-built executor whose `__del__` prints a traceback; here it is raised once the executor is whole."""
+    with interrupts.deferred():
+        return SingleThreadedExecutor(context=context)
+
+
 def run_node(factory: Callable[..., Node], args: Sequence[str] | None = None) -> int:
     """Console-script body: init an explicit Context, build the node (and start it: configure, activate unless
     `autostart` is false), spin until Ctrl-C, end with the shutdown transition, shut down cleanly.
@@ -423,7 +430,7 @@ def _run_node(factory: Callable[..., Node], argv: list[str], name: str) -> int:
         except (IsolationMonitorError, ParameterException) as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
-        executor = SingleThreadedExecutor(context=context)
+        executor = new_executor(context)
         executor.add_node(node)
         try:
             while context.ok():  # short waits, so a signal's KeyboardInterrupt is raised promptly

@@ -92,8 +92,10 @@ def run_recorder(out_dir: str | Path, topics: dict[str, str], *, segment_s: floa
                  duration_s: float | None = None, on_status: Callable[[str], None] = print) -> SegmentedRecorder:
     """Subscribe raw to `topics` and record until Ctrl-C, SIGTERM or `duration_s`; always closes the open segment."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from .common import new_executor
 
     recorder = SegmentedRecorder(out_dir, topics, segment_s)
     context = rclpy.Context()
@@ -113,7 +115,7 @@ def run_recorder(out_dir: str | Path, topics: dict[str, str], *, segment_s: floa
             node.create_timer(1.0, recorder.rotate_if_due)
             on_status(f"recording {len(topics)} topics to {recorder.out_dir} in {segment_s:g} s segments "
                       f"(Ctrl-C stops)")
-            executor = SingleThreadedExecutor(context=context)
+            executor = new_executor(context)
             executor.add_node(node)
             end = None if duration_s is None else time.monotonic() + duration_s
             try:
