@@ -144,8 +144,9 @@ def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
         loaded = write_asbuilt(Path(tmp) / "asbuilt.yaml", cal, case.design_path, ["hour 1"])
         calibrated = RigidBodyModel.from_facility(loaded)
     mt, mc, md = model_modes(truth), model_modes(calibrated), model_modes(design_model)
-    err_cal = np.abs(mc.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, mc.frequency_hz, mc.shapes)]
-                     / mt.frequency_hz - 1) * 100
+    tracked = track_modes(mt.frequency_hz, mt.shapes, mc.frequency_hz, mc.shapes)
+    err_cal = np.abs(mc.frequency_hz[tracked] / mt.frequency_hz - 1) * 100
+    f_held = [bool(e <= 1.96 * sd) for e, sd in zip(err_cal, cal.frequency_std_pct[tracked], strict=True)]
     err_design = np.abs(md.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, md.frequency_hz, md.shapes)]
                         / mt.frequency_hz - 1) * 100
     measured = [i for i, f in enumerate(mc.frequency_hz[track_modes(mt.frequency_hz, mt.shapes, mc.frequency_hz,
@@ -161,7 +162,8 @@ def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
         (hold if p.is_factor else mass_hold).append(ok)
     out = {"case": case.label, "modes": len(data.modes), "design_err_pct": float(err_design.max()),
            "cal_err_pct": float(err_cal.max()), "cal_err_measured_pct": float(err_cal[measured].max()),
-           "hold": hold, "mass_hold": mass_hold, "birge": cal.birge, "t_identify": t_id, "t_calibrate": t_cal,
+           "hold": hold, "mass_hold": mass_hold, "f_held": f_held, "birge": cal.birge, "t_identify": t_id,
+           "t_calibrate": t_cal,
            "warnings": len(cal.warnings), "mass_kept": "unlisted mass" in by_name}
     if not full:
         return out
@@ -234,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{np.nanmax(err):.3f} %; worst over the modes measured {np.nanmax(err_m):.3f} %; worst of the "
           f"{len(five)} cases with 5-6 modes identified {max(five, default=float('nan')):.3f} % (design file: median "
           f"{np.median([r['design_err_pct'] for r in rows]):.2f} %)")
+    f_held = [h for r in rows for h in r["f_held"]]
+    print(f"  calibrated frequencies' 95 % intervals (the fit's own) hold the as-built truth: {sum(f_held)} of "
+          f"{len(f_held)} modes ({100 * np.mean(f_held):.1f} %)")
     print(f"  factors' 95 % intervals hold the truth: {100 * np.mean(hold):.1f} % of {len(hold)}; unlisted mass and "
           f"position: {100 * np.mean(mass) if mass else float('nan'):.1f} % of {len(mass)}")
     if full:

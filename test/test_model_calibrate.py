@@ -3,6 +3,8 @@ honest intervals, identifiability warnings and the refusals. Synthetic modal dat
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,8 @@ from isolation_monitor.core.model.calibrate import (
 from isolation_monitor.core.model.measured import CalibrationError, MeasuredMode, ModalData
 from isolation_monitor.core.model.parameters import ParameterSpecError, parameter_set
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.pooling import pool_windows
+from isolation_monitor.testing.synthetic import synthetic_windows
 
 MASS_SPEC = {"parameters": [{"stiffness": "all", "axes": ["x", "y"]}, {"stiffness": "quadrants", "axes": ["z"]},
                             {"damping": "all"}, {"unlisted_mass": {}}]}
@@ -143,12 +147,22 @@ def test_few_modes_give_a_partial_fit_with_warnings(model: RigidBodyModel) -> No
         calibrate(parameter_set(model.facility), ModalData((), ("nothing",)))
 
 
-def test_an_unlisted_mass_the_data_do_not_show_is_left_out(model: RigidBodyModel) -> None:
+def test_an_unlisted_mass_the_data_put_below_zero_is_left_out(model: RigidBodyModel) -> None:
     pset = parameter_set(model.facility, MASS_SPEC)
-    cal = calibrate(pset, measured(model, np.random.default_rng(2)))
+    cal = calibrate(pset, measured(model, np.random.default_rng(1)))  # the design's modes: no mass to find
     assert "unlisted mass" not in [e.name for e in cal.parameters]
     assert any("no unlisted mass found" in w for w in cal.warnings)
     assert "unlisted_mass" not in [b.name for b in cal.facility.bodies]
+
+
+def test_an_unlisted_mass_above_zero_but_not_significant_is_kept_and_said_so(model: RigidBodyModel) -> None:
+    """Leaving it out would bias the stiffness factors; the warning says plainly that it is no finding."""
+    pset = parameter_set(model.facility, MASS_SPEC)
+    cal = calibrate(pset, measured(model, np.random.default_rng(2)))
+    (m,) = [e for e in cal.parameters if e.kind == "unlisted_mass"]
+    assert m.value > 0 >= m.interval[0]
+    assert any("is not significant" in w and "kept at its best estimate" in w for w in cal.warnings)
+    assert "unlisted_mass" in [b.name for b in cal.facility.bodies]
 
 
 @pytest.mark.parametrize(("spec", "message"), [
@@ -176,3 +190,19 @@ def test_parameter_groups(model: RigidBodyModel) -> None:
     fac = pset.apply(np.array([np.log(1.1), 0.0, 0.0, 0.5]))
     shaker = next(b for b in fac.bodies if b.name == "shaker")
     assert shaker.mass == pytest.approx(44_000.0) and shaker.center[2] == pytest.approx(5.5)
+
+
+def test_windows_reporting_a_small_sigma_do_not_pull_the_pooled_frequency(model: RigidBodyModel) -> None:
+    """At 12-20 % damping SSI's reported σ follows its damping estimate, so a window reading high also reports a
+    small σ; inverse-variance weights then biased the pooled frequency by +1 % (bench_calibrate, rotated_sensors
+    s201). No window counts more than a typical one: the bias stays below half of that."""
+    f0 = np.array([m.frequency_hz for m in model.damped_modes()])
+    bias = []
+    for seed in range(5):
+        windows = synthetic_windows(model, 300.0 * np.arange(2, 13), np.random.default_rng(seed),
+                                    frequency_std_pct=1.0, p_missing=0.0)
+        windows = [replace(w, modes=tuple(replace(m, frequency_std_hz=m.frequency_std_hz * float(
+            np.exp(-1.5 * (m.frequency_hz / f0[i] - 1) / 0.01))) for i, m in enumerate(w.modes))) for w in windows]
+        pooled = pool_windows(model, windows, 0.5)
+        bias += [m.frequency_hz / f - 1 for m, f in zip(pooled.modes, f0, strict=True)]
+    assert float(np.mean(bias)) * 100 < 0.6  # inverse-variance weights: 1.2 %

@@ -382,14 +382,20 @@ def initial_pairing(design: ModelModes, data: ModalData, gates: PairingGates) ->
 def calibrate(pset: ParameterSet, data: ModalData, config: CalibrationConfig | None = None) -> Calibration:
     """Fit `pset` to the measured modes; CalibrationError when no mode pairs or the data determine nothing.
 
-    An unlisted mass the data put below zero (or its interval down to zero) is no finding: it is left out and the
-    rest refitted, with a warning."""
+    An unlisted mass the data put at or below zero is no finding: it is left out and the rest refitted, with a
+    warning. One above zero whose 95 % interval still reaches zero is kept, with a warning that it is not
+    significant: leaving it out would make the stiffness factors absorb it (measured in bench_calibrate: 3 of 18
+    as-built blocks then missed the 1 % frequency target, up to 1.6 %)."""
     cal = _calibrate(pset, data, config)
     if not pset.has("unlisted_mass"):
         return cal
     m = next(e for e in cal.parameters if e.kind == "unlisted_mass")
     if m.interval[0] > 0:
         return cal
+    if m.value > 0:
+        note = (f"unlisted mass {m.value:+.4g} kg is not significant (95 %: {m.interval[0]:+.4g} … "
+                f"{m.interval[1]:+.4g} kg): kept at its best estimate so the other parameters need not absorb it")
+        return replace(cal, warnings=(*cal.warnings, note))
     reduced = pset.without("unlisted_mass", "unlisted_position")
     if not len(reduced):
         raise CalibrationError(f"the data show no unlisted mass (fit {m.value:+.4g} kg, 95 %: {m.interval[0]:+.4g} … "

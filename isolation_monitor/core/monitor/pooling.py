@@ -2,11 +2,12 @@
 
 Every window's modes are paired with the model's (`modal.pair_modes`), then again with the pooled estimate (so a
 model that is off does not decide the pairing; modes the windows agree on but the design does not resemble are
-clustered over windows), and averaged per mode: frequencies weighted by their reported σ, damping ratios, unit
-sensor-point shapes. A pooled 1-σ is the larger of what the windows report and what their scatter shows, shrunk
-by the effective number of independent windows (overlapping windows share data), with a floor for what
-identification cannot average away (its bias; docs/calibrate.md). Shape errors are far from isotropic (close
-modes mix), so each mode's shape carries the whitening of its observed scatter (`trend.shape_metric`).
+clustered over windows), and averaged per mode: frequencies weighted by their reported σ (none more than a window
+with the median σ), damping ratios, unit sensor-point shapes. A pooled 1-σ is the larger of what the windows report
+and what their scatter shows, shrunk by the effective number of independent windows (overlapping windows share
+data), with a floor for what identification cannot average away (its bias; docs/calibrate.md). Shape errors are far
+from isotropic (close modes mix), so each mode's shape carries the whitening of its observed scatter
+(`trend.shape_metric`).
 """
 
 from __future__ import annotations
@@ -139,7 +140,9 @@ def _pooled(found: Sequence[Hit], like: FloatArray, infl: float, basis: FloatArr
     f = np.array([m.frequency_hz for m, _ in found])
     sd = np.array([m.frequency_std_hz if math.isfinite(m.frequency_std_hz) and m.frequency_std_hz > 0
                    else cfg.default_frequency_std_pct / 100 * m.frequency_hz for m, _ in found])
-    w = 1.0 / sd**2
+    # No window counts more than a typical one: a window's σ is itself an estimate, and the windows whose σ came
+    # out low would pull the mean their way (at 12-20 % damping by +1 % against 0.3 % for the plain mean).
+    w = 1.0 / np.maximum(sd, np.median(sd)) ** 2
     fm = float(np.sum(w * f) / w.sum())
     f_sd = math.sqrt(infl / w.sum())
     if n >= 3:
