@@ -6,8 +6,8 @@ unlisted mass; the as-built truth has every factor off by 5-25 % either way (ran
 1. 1 h of healthy as-built data (Simulator at 25 Hz for the reference, 50 Hz for generated blocks; their
    excitation and noise) identified with the design model (ModalPipeline, 600 s windows, 50 % overlap), pooled
    (core/monitor/pooling.py) and calibrated (core/model/calibrate.py); the as-built file written and read back;
-2. a second healthy hour (another seed) identified with the calibrated model and graded as `analyze` grades it
-   (assessment, diagnosis against the model): windows with any WARN/ERROR status are counted;
+2. a second healthy hour (another seed; --healthy-hours) identified with the calibrated model and graded as
+   `analyze` grades it (assessment, diagnosis against the model): windows with any WARN/ERROR status are counted;
 3. an hour after one support lost 30 % of its vertical stiffness, graded the same way: is that support the
    diagnosis' top-1 in the last window?
 Figures: calibrated frequencies vs truth (max error %), coverage of the factors' 95 % intervals, WARN/ERROR windows
@@ -125,7 +125,7 @@ def grade(model: RigidBodyModel, windows: list[WindowResult]) -> tuple[int, int,
     return bad, not_missing, diagnoses
 
 
-def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
+def run_case(kind: str, seed: int, full: bool, baseline: bool = False, healthy_h: float = 1.0) -> dict:
     rng = np.random.default_rng(1000 + seed)
     with tempfile.TemporaryDirectory() as tmp:
         case = make_case(kind, seed, Path(tmp))
@@ -167,9 +167,9 @@ def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
            "warnings": len(cal.warnings), "mass_kept": "unlisted mass" in by_name}
     if not full:
         return out
-    healthy_bad, healthy_model, _ = grade(calibrated, identify(calibrated, truth, case, seed + 500))
-    design_bad, _, _ = grade(design_model, identify(design_model, truth, case, seed + 500))
-    truth_bad, _, _ = grade(truth, identify(truth, truth, case, seed + 500))
+    healthy_bad, healthy_model, healthy = grade(calibrated, identify(calibrated, truth, case, seed + 500, healthy_h))
+    design_bad, _, _ = grade(design_model, identify(design_model, truth, case, seed + 500, healthy_h))
+    truth_bad, _, _ = grade(truth, identify(truth, truth, case, seed + 500, healthy_h))
     supports = [s for s in truth_fac.supports if s.stiffness[2] > 0]
     kz = np.array([s.stiffness[2] for s in supports])
     pick = supports[int(rng.choice(np.flatnonzero(kz >= np.median(kz))))] if kind != "reference" else \
@@ -181,7 +181,7 @@ def run_case(kind: str, seed: int, full: bool, baseline: bool = False) -> dict:
     fault_bad, _, diagnoses = grade(calibrated, identify(calibrated, faulted, case, seed + 900))
     last = diagnoses[-1]
     out.update(healthy_bad=healthy_bad, healthy_model=healthy_model, truth_bad=truth_bad,
-               healthy_windows=len(diagnoses), design_bad=design_bad, fault=pick.name,
+               healthy_windows=len(healthy), design_bad=design_bad, fault=pick.name,
                fault_named=named(last, pick.name), fault_diagnosis=last.message, fault_alarmed=fault_bad)
     if baseline:
         learn_bad, learn_windows, named_h = monitor(calibrated, truth, faulted, case, seed, pick.name)
@@ -197,13 +197,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--coverage-cases", type=int, default=12, help="extra cases, calibration only (default 12)")
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--no-continuous", action="store_true", help="skip the 6 h baseline + 2 h fault runs")
+    ap.add_argument("--healthy-hours", type=float, default=1.0,
+                    help="length of the second healthy recording graded with the calibrated file (default 1 h)")
     args = ap.parse_args(argv)
     if args.quick:
         args.reference, args.generated, args.coverage_cases = 1, 1, 0
     cont = not (args.quick or args.no_continuous)
-    jobs = [("reference", s, True, cont) for s in range(args.reference)]
-    jobs += [("generated", 100 + s, True, cont) for s in range(args.generated)]
-    jobs += [("reference" if s % 3 == 0 else "generated", 200 + s, False, False) for s in range(args.coverage_cases)]
+    h = args.healthy_hours
+    jobs = [("reference", s, True, cont, h) for s in range(args.reference)]
+    jobs += [("generated", 100 + s, True, cont, h) for s in range(args.generated)]
+    jobs += [("reference" if s % 3 == 0 else "generated", 200 + s, False, False, h)
+             for s in range(args.coverage_cases)]
     start = time.perf_counter()
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
@@ -243,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
           f"position: {100 * np.mean(mass) if mass else float('nan'):.1f} % of {len(mass)}")
     if full:
         n = sum(r["healthy_windows"] for r in full)
-        print(f"  second healthy hour with the calibrated file: {sum(r['healthy_bad'] for r in full)} WARN/ERROR "
+        print(f"  second healthy recording ({args.healthy_hours:g} h) with the calibrated file: "
+              f"{sum(r['healthy_bad'] for r in full)} WARN/ERROR "
               f"windows of {n}, {sum(r['healthy_model'] for r in full)} for more than a mode identification missed "
               f"(the true model's own file: {sum(r['truth_bad'] for r in full)}; the design file: "
               f"{sum(r['design_bad'] for r in full)})")

@@ -108,3 +108,22 @@ def test_a_window_claiming_too_small_a_sigma_is_not_a_change(model, localiser):
     median = d.baseline.statistics().reported_std_hz
     assert np.all(d.pair(overconfident, d.reference()[0]).frequency_std_hz >= 0.5 * median)
     assert d.update(overconfident).level == Level.OK
+
+
+def test_against_the_model_a_recording_after_the_change_is_tested_as_a_whole(model, localiser):
+    """`glr_all_windows` (the drivers' model reference): 11 windows of a block that changed before the recording
+    began are tested over all 11, not only the last 8; the limit pays for the one more span (Bonferroni)."""
+    from isolation_monitor.core.monitor.service import diagnosis_config
+
+    config = diagnosis_config("model")
+    assert config.glr_all_windows
+    faulty = scaled_support(model, "S07", "z", 0.85)
+    windows = synthetic_windows(faulty, STEP * np.arange(2, 13), np.random.default_rng(4), shape_std=0.03)
+    spans, limits = {}, {}
+    for whole in (True, False):
+        d = Diagnoser(model, replace(config, glr_all_windows=whole), localiser)
+        for w in windows:
+            d.update(w)
+        spans[whole], limits[whole] = d.glr_span, d.glr_limit
+    assert spans[True] == 11 and spans[False] <= 8
+    assert limits[False] < limits[True] < limits[False] + 1.0

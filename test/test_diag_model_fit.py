@@ -75,7 +75,11 @@ def test_statuses_say_which_model_and_a_calibrated_one_is_trusted_to_its_fit(mod
                                frequency_std_pct=(0.05, 0.31, 0.1, 0.1, 0.1, 0.1))
     calibrated = replace(model, facility=replace(model.facility, calibration=record))
     service = MonitorService(calibrated, diagnosis=diagnosis_config("model"), localiser=localiser)
-    assert service.diagnoser is not None and service.diagnoser.config.model_uncertainty_pct == pytest.approx(0.31)
+    assert service.diagnoser is not None
+    assert service.diagnoser.config.model_uncertainty_pct == pytest.approx((0.2, 0.31, 0.2, 0.2, 0.2, 0.2))
+    order = service.diagnoser.predicted_index  # the reference's modes in the damped modes' order
+    assert service.diagnoser.model_reference.frequency_std_hz == pytest.approx(
+        service.diagnoser.model_reference.frequency_hz * np.array([0.2, 0.31, 0.2, 0.2, 0.2, 0.2])[order] / 100)
     graded = service.grade(synthetic_windows(model, TIMES[:1], np.random.default_rng(1))[0])
     value = next(s for s in graded.statuses if s.name == ISOLATION_STATUS_NAME).values["model"]
     assert value == "calibrated 2026-01-05T10:00:00Z from commissioning.mcap (design design.yaml)"
@@ -83,4 +87,8 @@ def test_statuses_say_which_model_and_a_calibrated_one_is_trusted_to_its_fit(mod
     service = MonitorService(replace(model, facility=replace(model.facility, calibration=tight)),
                              diagnosis=diagnosis_config("model"), localiser=localiser)
     assert service.diagnoser is not None
-    assert service.diagnoser.config.model_uncertainty_pct == CALIBRATED_MODEL_FLOOR_PCT
+    assert service.diagnoser.config.model_uncertainty_pct == (CALIBRATED_MODEL_FLOOR_PCT,) * 6
+    short = replace(record, frequency_std_pct=(0.05, 0.31))  # not one per mode of this model: the largest for all
+    service = MonitorService(replace(model, facility=replace(model.facility, calibration=short)),
+                             diagnosis=diagnosis_config("model"), localiser=localiser)
+    assert service.diagnoser is not None and service.diagnoser.config.model_uncertainty_pct == pytest.approx(0.31)

@@ -36,7 +36,9 @@ class DiagnosisConfig:
     trend: TrendConfig = field(default_factory=TrendConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     use_model_reference: bool = False  # compare with the model itself (validated model, simulation) not a baseline
-    model_uncertainty_pct: float = 1.0  # 1-σ of the model's frequencies when it is the reference (0 in simulation)
+    # 1-σ of the model's frequencies when it is the reference (0 in simulation): one for all modes, or one per mode
+    # in the order of the model's damped modes (by frequency), as a calibration's fit gives them
+    model_uncertainty_pct: float | tuple[float, ...] = 1.0
     model_tolerance_pct: float = 5.0  # a deviation from the model this large is a change even without a baseline
     default_frequency_std_pct: float = 0.3  # used when a mode comes without frequency_std_hz
     shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H ...
@@ -58,6 +60,9 @@ class DiagnosisConfig:
     # (docs/diagnosis.md, "Settings").
     glr_spans: tuple[int, ...] = (2, 4, 8, 16, 24, 48, 96, 144)
     glr_inflation: float = 1.25  # against a learnt baseline: the χ²₁ Bonferroni limit times this (measured)
+    # Also test all the windows so far while they are fewer than the longest span: a recording that starts after
+    # the change (the drivers turn it on against the model, for short recordings; service.diagnosis_config)
+    glr_all_windows: bool = False
     families: tuple[str, ...] = FAMILIES
 
     def __post_init__(self) -> None:
@@ -72,6 +77,13 @@ class DiagnosisConfig:
                 raise ConfigError(f"diagnosis {name} must be in [0, 1], got {getattr(self, name)}")
         if self.max_windows < 1:
             raise ConfigError(f"diagnosis max_windows must be >= 1, got {self.max_windows}")
+        try:
+            pct = np.atleast_1d(np.asarray(self.model_uncertainty_pct, dtype=float))
+        except (TypeError, ValueError):
+            pct = np.array([np.nan])
+        if pct.ndim != 1 or pct.size == 0 or not np.all(np.isfinite(pct) & (pct >= 0)):
+            raise ConfigError(f"diagnosis model_uncertainty_pct must be a number >= 0 or one per mode, got "
+                              f"{self.model_uncertainty_pct!r}")
         unknown = set(self.families) - set(FAMILIES)
         if unknown or not self.families:
             raise ConfigError(f"diagnosis families must be some of {', '.join(FAMILIES)}, got {list(self.families)}")
@@ -188,14 +200,15 @@ class Diagnoser:
         f0, s0, self.predicted_index, self.predicted_damping = damped_reference(model, fam.f0, fam.s0, fam.H)
         metric = close_mode_metric(f0, s0, self.localiser.basis, self.config.pairing.close_modes_pct,
                                    self.predicted_damping)
-        self.model_reference = ModalReference(f0, f0 * self.config.model_uncertainty_pct / 100.0, s0,
+        self.model_reference = ModalReference(f0, f0 * self.model_uncertainty_pct / 100.0, s0,
                                               np.zeros(self.n_modes), "model", metric)
         corr = self.config.trend.window_correlation
         self.baseline = Baseline(self.n_modes, self.config.baseline, corr, self.localiser.rank, self.localiser.basis)
         self.trend = TrendMonitor(self.n_modes, self.config.trend)
         # The likelihood ratio gets the charts' false-alarm rate: χ²₁ tail, Bonferroni over hypothesis groups and
-        # spans; against a learnt baseline times `glr_inflation` (docs/diagnosis.md, "Limit").
-        tests = len(self.localiser.groups) * max(len(self.config.glr_spans), 1)
+        # spans (and all the windows so far, `glr_all_windows`); against a learnt baseline times `glr_inflation`
+        # (docs/diagnosis.md, "Limit").
+        tests = len(self.localiser.groups) * max(len(self.config.glr_spans) + self.config.glr_all_windows, 1)
         p = self.config.trend.window_step_s / (self.config.trend.false_alarm_days * 86400.0) / tests
         self.glr_nominal = float(scipy.stats.chi2.isf(p, 1))
         self.glr_span = 0
@@ -212,6 +225,19 @@ class Diagnoser:
         self.status = None
         self.glr, self.glr_span = 0.0, 0
         self.gross_run = 0
+
+    @property
+    def model_uncertainty_pct(self) -> np.ndarray:
+        """Per reference mode, the model's frequency 1-σ in %: the configured value, or the per-mode values (given
+        in the order of the damped modes) put in the reference's order."""
+        pct = np.atleast_1d(np.asarray(self.config.model_uncertainty_pct, dtype=float))
+        if pct.size == 1:
+            return np.full(self.n_modes, float(pct[0]))
+        if pct.size != self.n_modes:
+            raise ConfigError(f"diagnosis model_uncertainty_pct has {pct.size} values; the model has {self.n_modes} "
+                              f"modes")
+        out: np.ndarray = pct[self.predicted_index]
+        return out
 
     @property
     def glr_limit(self) -> float:
@@ -346,10 +372,13 @@ class Diagnoser:
         return WindowObservation(obs, self.status if charted else None, gross, suspects)
 
     def _likelihood_ratio(self, ref: ModalReference) -> float:
-        """Largest likelihood ratio of a change over the recent spans; remembers the span that gave it."""
+        """Largest likelihood ratio of a change over the recent spans (and, with `glr_all_windows`, over all the
+        windows so far while they are fewer than the longest span); remembers the span that gave it."""
         best, self.glr_span = 0.0, 0
         recent = [r.observation for r in self.recent]
         spans = [n for n in self.config.glr_spans if n <= len(recent)]
+        if self.config.glr_all_windows and spans and spans[-1] < len(recent) < max(self.config.glr_spans):
+            spans.append(len(recent))
         ratios = self.localiser.likelihood_ratios([self.combine(recent[-n:]) for n in spans], ref)
         for n, lr in zip(spans, ratios, strict=True):
             if lr > best:

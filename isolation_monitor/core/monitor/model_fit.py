@@ -15,10 +15,10 @@ from .assess import Assessment, Thresholds, _frequency_level
 from .diagnoser import DiagnosisConfig
 from .diagnosis import Diagnosis
 
-# A calibrated model is trusted to its fit's 1-σ but never better than this (twice the identification bias the
-# pooling floors at, core/monitor/pooling.py). Measured (bench_calibrate, 12 blocks): healthy hours graded against
-# the calibrated files gave no WARN/ERROR window beyond those the true model's own file gives (the calibrated
-# reference block's likelihood ratio stayed <= 4, limit 32.5), and a 30 % support loss was named in 8 of 12.
+# A calibrated model is trusted to its fit's 1-σ, mode by mode, but never better than this (twice the identification
+# bias the pooling floors at, core/monitor/pooling.py). Measured (bench_calibrate, 8 blocks, per-mode σ): 3 h of
+# healthy data graded against each calibrated file gave no WARN/ERROR window in 280, and a 30 % support loss was
+# named top-1 after 1 h in 7 of 8 (the miss: the fit was 0.9 % off on the mode the loss moved, within its σ 0.5 %).
 CALIBRATED_MODEL_FLOOR_PCT = 0.2
 MIN_MODES_OFF = 3  # "several modes": at least this many, and at least half of those paired
 MODEL_VALUE = "model"  # key of the isolation status' value saying which model it grades against
@@ -29,13 +29,15 @@ REPLACED_KINDS = ("none", "support", "payload")  # a bridge, a sensor fault or a
 SINGLE_CHANGE_FIT = 1.5
 
 
-def calibrated_config(config: DiagnosisConfig, facility: Facility) -> DiagnosisConfig:
-    """The diagnosis' trust in the model: for a calibrated facility its fit's largest frequency 1-σ (at least
-    `CALIBRATED_MODEL_FLOOR_PCT`) instead of the generic `model_uncertainty_pct` of a design model."""
+def calibrated_config(config: DiagnosisConfig, facility: Facility, n_modes: int) -> DiagnosisConfig:
+    """The diagnosis' trust in the model: for a calibrated facility its fit's frequency 1-σ mode by mode (each at
+    least `CALIBRATED_MODEL_FLOOR_PCT`) instead of the generic `model_uncertainty_pct` of a design model; the
+    largest of them for all modes when the record does not have one per mode of the model (`n_modes`)."""
     record = facility.calibration
     if record is None or not record.frequency_std_pct:
         return config
-    return replace(config, model_uncertainty_pct=max(CALIBRATED_MODEL_FLOOR_PCT, max(record.frequency_std_pct)))
+    pct = tuple(max(CALIBRATED_MODEL_FLOOR_PCT, float(x)) for x in record.frequency_std_pct)
+    return replace(config, model_uncertainty_pct=pct if len(pct) == n_modes else max(pct))
 
 
 def describe(facility: Facility) -> str:

@@ -145,7 +145,7 @@ def diagnosis_config(reference: str = "baseline", *, false_alarm_days: float = 3
     trend = replace(base.trend, false_alarm_days=float(false_alarm_days), window_step_s=float(window_step_s))
     if reference == "model":
         return replace(base, trend=trend, use_model_reference=True, shape_std=MODEL_REFERENCE_SHAPE_STD,
-                       glr_spans=MODEL_REFERENCE_GLR_SPANS)
+                       glr_spans=MODEL_REFERENCE_GLR_SPANS, glr_all_windows=True)
     return replace(base, trend=trend)
 
 
@@ -334,7 +334,7 @@ class MonitorService:
         if config is None:
             self.diagnoser = None
             return
-        config = calibrated_config(config, self.model.facility)
+        config = calibrated_config(config, self.model.facility, len(self.model.damped_modes()))
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
         # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
         self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
