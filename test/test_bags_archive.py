@@ -170,9 +170,11 @@ def test_an_interrupted_run_resumes_to_the_history_of_one_uninterrupted_run(arch
     assert proc.returncode == 130, err
     cut = len(history_rows(history)[0])
     assert 4 <= cut < 9
-    again = subprocess.run([*command, "--jobs", "2", "--json", str(tmp_path / "rest.json"), "--quiet"],
+    again = subprocess.run([*command, "--jobs", "2", "--json", str(tmp_path / "rest.json")],
                            capture_output=True, text=True, timeout=300)
     assert again.returncode == 2, again.stderr  # the bad bag, still
+    # night 1 is in the history: the rerun's first recording is still the archive's second
+    assert "recording 1/" not in again.stdout and f"recording {2 + (cut == 6)}/3" in again.stdout
     assert again.stderr.count("already in the history (") == 1 + (cut == 6)
     doc = json.loads((tmp_path / "rest.json").read_text())
     assert doc["summary"]["history_windows_added"] == 9 - cut

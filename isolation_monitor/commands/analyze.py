@@ -513,7 +513,7 @@ def run(args: argparse.Namespace) -> int:
 
     def on_recording(recording: RecordingResult) -> None:
         if tables and result.planned > 1:  # an archive: say where each recording starts
-            tqdm.write(format_recording(recording, len(result.recordings), result.planned), file=sys.stdout)
+            tqdm.write(format_recording(recording, result.position(recording), result.planned), file=sys.stdout)
 
     def on_window(graded: Graded) -> None:
         nonlocal out_bag

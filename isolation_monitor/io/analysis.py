@@ -152,6 +152,12 @@ class Analysis:
         self.warnings = [f"{r.name}: {n}" if archive and not n.startswith(r.bags[0]) else n
                          for r in done for n in r.notes]
 
+    def position(self, recording: RecordingResult) -> int:
+        """`recording`'s place (from 1) among the `planned` ones in time order, counting those the history already
+        held (a resumed run says 'recording 2/3' for the second night, not 'recording 1/3')."""
+        before = sum(r.first_stamp_s < recording.first_stamp_s for r in self.in_history)
+        return before + next((k + 1 for k, r in enumerate(self.recordings) if r is recording), len(self.recordings))
+
     @property
     def failed(self) -> list[tuple[str, str]]:
         """(bag or recording, why) of everything that could not be analysed whole, in time order."""
