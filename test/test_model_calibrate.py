@@ -206,3 +206,16 @@ def test_windows_reporting_a_small_sigma_do_not_pull_the_pooled_frequency(model:
         pooled = pool_windows(model, windows, 0.5)
         bias += [m.frequency_hz / f - 1 for m, f in zip(pooled.modes, f0, strict=True)]
     assert float(np.mean(bias)) * 100 < 0.6  # inverse-variance weights: 1.2 %
+
+
+def test_each_calibrated_frequency_comes_with_its_sigma_and_it_holds_the_truth(model: RigidBodyModel) -> None:
+    """The fit's σ per mode (what the monitor then trusts the model to) is the one `frequency_std_hz` gives,
+    printed with each mode, and the truth lies within 3 of it."""
+    truth = model_modes(model).frequency_hz
+    cal = calibrate(parameter_set(model.facility), measured(model, np.random.default_rng(7)))
+    fitted = model_modes(RigidBodyModel.from_facility(cal.facility)).frequency_hz
+    for r in cal.residuals:
+        i = int(np.argmin(np.abs(fitted - r.calibrated_hz)))
+        assert r.calibrated_std_hz == pytest.approx(cal.frequency_std_hz[i]) and r.calibrated_std_hz > 0
+        assert abs(r.calibrated_hz - truth[i]) < 3 * r.calibrated_std_hz
+        assert r.to_dict()["calibrated_std_hz"] == pytest.approx(r.calibrated_std_hz)

@@ -124,12 +124,13 @@ def format_calibration(cal: Calibration, data: ModalData) -> str:
     lines = [f"calibration of {cal.facility.name} on {', '.join(data.source)}: {len(cal.residuals)} modes"
              + (f" pooled over windows ({min(m.n_windows for m in data.modes)}-{max(m.n_windows for m in data.modes)}"
                 f" per mode)" if max(m.n_windows for m in data.modes) > 1 else ""),
-             f"  {'mode':<22} {'measured Hz':>16} {'design Hz':>10} {'dev %':>7} {'calibr. Hz':>10} {'dev %':>7}"
+             f"  {'mode':<22} {'measured Hz':>16} {'design Hz':>10} {'dev %':>7} {'calibrated Hz':>16} {'dev %':>7}"
              f" {'MAC des->cal':>13}"]
     for r in cal.residuals:
         mac = (f"{r.design_mac:5.3f}->{r.calibrated_mac:5.3f}" if np.isfinite(r.calibrated_mac) else "-")
         lines.append(f"  {r.index} {r.label:<20} {r.measured_hz:8.4f} ±{r.measured_std_hz:6.4f} {r.design_hz:10.4f} "
-                     f"{r.design_deviation_pct:+7.2f} {r.calibrated_hz:10.4f} {r.calibrated_deviation_pct:+7.2f} "
+                     f"{r.design_deviation_pct:+7.2f} {r.calibrated_hz:8.4f} ±{r.calibrated_std_hz:6.4f} "
+                     f"{r.calibrated_deviation_pct:+7.2f} "
                      f"{mac:>13}")
     lines.append(f"  {'parameter':<22} {'design':>10} {'calibrated':>11} {'95 % interval':>24} {'from data':>10}")
     for p, e in zip(cal.parameter_set.parameters, cal.parameters, strict=True):

@@ -102,12 +102,14 @@ def write_calibration_report(out_dir: str | Path, cal: Calibration, data: ModalD
              f"{cal.birge:.3g} calibrated ({cal.dof} degrees of freedom).</p>"]
     parts += [f"<p style='color:#ef6c00'>warning: {e(w)}</p>" for w in cal.warnings]
     parts.append("<h2>Modes</h2><table><tr><th>measured mode</th><th>measured (Hz)</th><th>σ (Hz)</th>"
-                 "<th>design (Hz)</th><th>deviation (%)</th><th>calibrated (Hz)</th><th>deviation (%)</th>"
+                 "<th>design (Hz)</th><th>deviation (%)</th><th>calibrated (Hz)</th><th>σ (Hz)</th>"
+                 "<th>deviation (%)</th>"
                  "<th>MAC design</th><th>MAC calibrated</th><th>damping measured / design / calibrated (%)</th></tr>")
     for r in cal.residuals:
         parts.append(f"<tr><td>{r.index} {e(r.label)}</td><td>{r.measured_hz:.4f}</td><td>{r.measured_std_hz:.4f}"
                      f"</td><td>{r.design_hz:.4f}</td><td>{r.design_deviation_pct:+.2f}</td>"
-                     f"<td>{r.calibrated_hz:.4f}</td><td>{r.calibrated_deviation_pct:+.2f}</td>"
+                     f"<td>{r.calibrated_hz:.4f}</td><td>{_f(r.calibrated_std_hz, '.4f')}</td>"
+                     f"<td>{r.calibrated_deviation_pct:+.2f}</td>"
                      f"<td>{_f(r.design_mac, '.3f')}</td><td>{_f(r.calibrated_mac, '.3f')}</td>"
                      f"<td>{_f(100 * r.measured_damping, '.2f')} / {_f(100 * r.design_damping, '.2f')} / "
                      f"{_f(100 * r.calibrated_damping, '.2f')}</td></tr>")

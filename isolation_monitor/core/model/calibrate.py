@@ -226,6 +226,7 @@ class ModeResidual:
     measured_damping: float
     design_damping: float
     calibrated_damping: float
+    calibrated_std_hz: float = float("nan")  # 1-σ of the calibrated frequency, from the fit's covariance
 
     @property
     def design_deviation_pct(self) -> float:
@@ -241,7 +242,8 @@ class ModeResidual:
 
         return {"index": self.index, "label": self.label, "measured_hz": self.measured_hz,
                 "measured_std_hz": num(self.measured_std_hz), "design_hz": self.design_hz,
-                "calibrated_hz": self.calibrated_hz, "design_deviation_pct": self.design_deviation_pct,
+                "calibrated_hz": self.calibrated_hz, "calibrated_std_hz": num(self.calibrated_std_hz),
+                "design_deviation_pct": self.design_deviation_pct,
                 "calibrated_deviation_pct": self.calibrated_deviation_pct, "design_mac": num(self.design_mac),
                 "calibrated_mac": num(self.calibrated_mac), "measured_damping": num(self.measured_damping),
                 "design_damping": num(self.design_damping), "calibrated_damping": num(self.calibrated_damping)}
@@ -545,6 +547,8 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
                         f"cannot explain the measured modes (another facility, a mode misidentified, or a change "
                         f"the --parameters do not cover); intervals are widened by √{chi2 / dof:.1f}")
     mm, idx = problem.modes_at(theta)
+    sens = sensitivities(mm, matrix_derivatives(pset, theta)).frequency
+    f_sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", sens, cov, sens), 0.0))
     d_idx = track_modes(problem.f, problem.targets, design.frequency_hz, design.shapes)
     residuals = []
     for k, m in enumerate(problem.data.modes):
@@ -554,9 +558,7 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
         residuals.append(ModeResidual(k + 1, mm.labels[i], m.frequency_hz, m.frequency_std_hz,
                                       float(design.frequency_hz[j]), float(mm.frequency_hz[i]), mac_d, mac_c,
                                       m.damping_ratio, float(design.damping_ratio[j]),
-                                      float(mm.damping_ratio[i])))
-    sens = sensitivities(mm, matrix_derivatives(pset, theta)).frequency
-    f_sd = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", sens, cov, sens), 0.0))
+                                      float(mm.damping_ratio[i]), float(f_sd[i])))
     return Calibration(pset.apply(theta), pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0,
                        chi2, dof, iterations, tuple(warnings), problem.data.source, f_sd)
 
