@@ -91,4 +91,21 @@ def test_statuses_say_which_model_and_a_calibrated_one_is_trusted_to_its_fit(mod
     short = replace(record, frequency_std_pct=(0.05, 0.31))  # not one per mode of this model: the largest for all
     service = MonitorService(replace(model, facility=replace(model.facility, calibration=short)),
                              diagnosis=diagnosis_config("model"), localiser=localiser)
-    assert service.diagnoser is not None and service.diagnoser.config.model_uncertainty_pct == pytest.approx(0.31)
+    assert service.diagnoser is not None and service.diagnoser.config.model_uncertainty_pct == pytest.approx((0.31,) * 6)
+
+
+def test_a_deviation_within_the_calibrated_models_own_sigma_is_no_finding(model: RigidBodyModel, localiser) -> None:
+    """One window reads every mode 1.5 % high with a 0.3 % σ: against the design (exact) that is a WARN (beyond
+    1 % and 4 σ); against a calibrated model known to 0.4 % per mode it is within 4 · hypot(0.3, 0.4) = 2 %."""
+    (window,) = synthetic_windows(model, TIMES[:1], np.random.default_rng(3), frequency_std_pct=0.0, p_missing=0.0)
+    window = replace(window, modes=tuple(replace(m, frequency_hz=m.frequency_hz * 1.015,
+                                                 frequency_std_hz=m.frequency_hz * 0.003) for m in window.modes))
+    record = CalibrationRecord("2026-01-05T10:00:00Z", "design.yaml", ("commissioning.mcap",),
+                               frequency_std_pct=(0.4,) * 6)
+    calibrated = replace(model, facility=replace(model.facility, calibration=record))
+    levels = {}
+    for name, m in (("design", model), ("calibrated", calibrated)):
+        graded = MonitorService(m, localiser=localiser).grade(window)
+        levels[name] = [s.level for s in graded.statuses if s.name.split(": ", 1)[-1].startswith("mode ")]
+    assert levels["design"] == [Level.WARN] * 6
+    assert levels["calibrated"] == [Level.OK] * 6

@@ -82,18 +82,23 @@ class PredictedModes:
     sensor_map: np.ndarray  # (3 * n_sensors, 6): maps an identified shape in q to the sensors
     max_frequency_hz: float
     hardware_id: str
+    # the predictions' own 1-σ in % per mode (a calibrated model's fit, `model_fit.calibrated_std_pct`); None: the
+    # design is compared with as it is drawn
+    frequency_std_pct: np.ndarray | None = None
 
     @classmethod
-    def from_model(cls, model: RigidBodyModel) -> PredictedModes:
+    def from_model(cls, model: RigidBodyModel, frequency_std_pct: Sequence[float] | None = None) -> PredictedModes:
         modes = model.damped_modes()
         h = model.sensor_map()
+        std = None if frequency_std_pct is None else np.broadcast_to(np.asarray(frequency_std_pct, float),
+                                                                      (len(modes),)).copy()
         return cls(labels=tuple(m.label for m in modes),
                    frequency_hz=np.array([m.frequency_hz for m in modes]),
                    damping_ratio=np.array([m.damping_ratio for m in modes]),
                    sensor_shapes=np.array([h @ m.shape for m in modes]).reshape(len(modes), h.shape[0]),
                    sensor_names=model.facility.sensor_names, sensor_map=h,
                    max_frequency_hz=model.facility.requirements.max_frequency_hz,
-                   hardware_id=model.facility.name)
+                   hardware_id=model.facility.name, frequency_std_pct=std)
 
     def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray,
                    sensor_shapes: np.ndarray) -> PredictedModes:
@@ -124,6 +129,7 @@ class Match:
     deviation_pct: float = float("nan")  # 100 (f_id − f_pred) / f_pred
     mac: float = float("nan")
     damping_change_pct: float = float("nan")  # 100 (ζ_id − ζ_pred) / ζ_pred
+    predicted_std_hz: float = 0.0  # the prediction's own 1-σ (a calibrated model's fit), 0 for a design
 
 
 @dataclass(frozen=True)
@@ -180,8 +186,11 @@ def _significant_level(change_pct: float, warn_pct: float, error_pct: float, ref
 
 
 def _frequency_level(m: Match, th: Thresholds) -> Level:
-    """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its own 1-σ."""
+    """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its 1-σ: the window's,
+    combined with the prediction's own where the model is a calibrated one (a deviation within what the fit
+    knows the model to is no finding)."""
     std = m.identified.frequency_std_hz if m.identified is not None else float("nan")
+    std = math.hypot(std, m.predicted_std_hz) if math.isfinite(std) else std
     return _significant_level(m.deviation_pct, th.frequency_warn_pct, th.frequency_error_pct, m.predicted_hz, std,
                               th.frequency_sigma)
 
@@ -289,7 +298,8 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
         j, mac = pairs[i]
         idm = modes[j]
         dz = 100.0 * (idm.damping_ratio - zp) / zp if zp > 0 else float("nan")
-        matches.append(Match(i + 1, label, fp, zp, idm, 100.0 * (idm.frequency_hz - fp) / fp, mac, dz))
+        std = 0.0 if ref.frequency_std_pct is None else float(ref.frequency_std_pct[i]) / 100.0 * fp
+        matches.append(Match(i + 1, label, fp, zp, idm, 100.0 * (idm.frequency_hz - fp) / fp, mac, dz, std))
     paired = {j for j, _ in pairs.values()}
     unpaired = tuple(m for j, m in enumerate(modes) if j not in paired)
 

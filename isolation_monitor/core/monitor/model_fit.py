@@ -29,15 +29,22 @@ REPLACED_KINDS = ("none", "support", "payload")  # a bridge, a sensor fault or a
 SINGLE_CHANGE_FIT = 1.5
 
 
-def calibrated_config(config: DiagnosisConfig, facility: Facility, n_modes: int) -> DiagnosisConfig:
-    """The diagnosis' trust in the model: for a calibrated facility its fit's frequency 1-σ mode by mode (each at
-    least `CALIBRATED_MODEL_FLOOR_PCT`) instead of the generic `model_uncertainty_pct` of a design model; the
-    largest of them for all modes when the record does not have one per mode of the model (`n_modes`)."""
+def calibrated_std_pct(facility: Facility, n_modes: int) -> tuple[float, ...] | None:
+    """How far a calibrated model is trusted, per damped mode (in their order): its fit's frequency 1-σ in %, each
+    at least `CALIBRATED_MODEL_FLOOR_PCT`; the largest of them for all modes when the record does not have one
+    per mode of the model (`n_modes`); None for a design model."""
     record = facility.calibration
     if record is None or not record.frequency_std_pct:
-        return config
+        return None
     pct = tuple(max(CALIBRATED_MODEL_FLOOR_PCT, float(x)) for x in record.frequency_std_pct)
-    return replace(config, model_uncertainty_pct=pct if len(pct) == n_modes else max(pct))
+    return pct if len(pct) == n_modes else (max(pct),) * n_modes
+
+
+def calibrated_config(config: DiagnosisConfig, facility: Facility, n_modes: int) -> DiagnosisConfig:
+    """The diagnosis' trust in the model: a calibrated one's `calibrated_std_pct` instead of the generic
+    `model_uncertainty_pct` of a design model."""
+    pct = calibrated_std_pct(facility, n_modes)
+    return config if pct is None else replace(config, model_uncertainty_pct=pct)
 
 
 def describe(facility: Facility) -> str:

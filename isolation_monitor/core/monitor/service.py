@@ -30,7 +30,7 @@ from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
 from .interlock import ISOLATION_OK, InterlockState, not_ok
 from .localise import Localiser
-from .model_fit import calibrated_config, model_fit_diagnosis, with_model_value
+from .model_fit import calibrated_config, calibrated_std_pct, model_fit_diagnosis, with_model_value
 
 REFERENCES = ("auto", "model", "baseline")
 WAITING = "waiting for the first identified window"
@@ -306,7 +306,8 @@ class MonitorService:
         self.model = model
         self.thresholds = thresholds or Thresholds()
         self.history = history
-        ref = PredictedModes.from_model(model)
+        # a calibrated model's predictions carry their fit's σ: a deviation within it is no finding (assessment)
+        ref = PredictedModes.from_model(model, calibrated_std_pct(model.facility, len(model.damped_modes())))
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
         self.facility_digest = facility_digest(model.facility)
