@@ -91,7 +91,8 @@ def test_statuses_say_which_model_and_a_calibrated_one_is_trusted_to_its_fit(mod
     short = replace(record, frequency_std_pct=(0.05, 0.31))  # not one per mode of this model: the largest for all
     service = MonitorService(replace(model, facility=replace(model.facility, calibration=short)),
                              diagnosis=diagnosis_config("model"), localiser=localiser)
-    assert service.diagnoser is not None and service.diagnoser.config.model_uncertainty_pct == pytest.approx((0.31,) * 6)
+    assert service.diagnoser is not None
+    assert service.diagnoser.config.model_uncertainty_pct == pytest.approx((0.31,) * 6)
 
 
 def test_a_deviation_within_the_calibrated_models_own_sigma_is_no_finding(model: RigidBodyModel, localiser) -> None:
