@@ -20,7 +20,6 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from isolation_monitor.commands.analyze import analyze
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.sim.simulate import Simulator
@@ -28,6 +27,7 @@ from isolation_monitor.io.analysis import Analysis
 from isolation_monitor.io.bagread import IMU_TYPE, bag_paths
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.offline import analyze
 
 
 def write_bag(path: Path, model: RigidBodyModel, duration_s: float, fs: float, storage: str) -> None:

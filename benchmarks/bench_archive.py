@@ -1,7 +1,7 @@
 """Archive analysis: many recordings identified in parallel and graded in time order (issue 16).
 
 An archive of nightly recordings (default 48 of 1 h, 4 sensors at 25 Hz, the bundled facility, one seed per
-night) is analysed by `commands.analyze.analyze` serially (--jobs 1), with worker processes (--jobs 2) and on a
+night) is analysed by `offline.analyze` serially (--jobs 1), with worker processes (--jobs 2) and on a
 local Dask cluster (2 worker processes of 1 thread), alternating, --repeat times. Printed: wall time of each (median)
 and the speed-ups, whether every run graded exactly the serial run's windows (the --json document, window for
 window), the peak resident memory of each worker and of the client, and the machine's load meanwhile (the machine
@@ -25,7 +25,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from isolation_monitor.commands.analyze import analyze
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.sim.simulate import Simulator
@@ -33,6 +32,7 @@ from isolation_monitor.io.analysis import Analysis, document
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, sidecar_path, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.history import History
+from isolation_monitor.offline import analyze
 
 DAY_NS = 86_400 * 10**9
 

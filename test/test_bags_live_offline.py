@@ -20,7 +20,6 @@ from rclpy.parameter import Parameter
 from rosbags.highlevel import AnyReader
 from std_msgs.msg import String
 
-from isolation_monitor.commands.analyze import analyze
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.service import Graded
 from isolation_monitor.core.oma.pipeline import PipelineConfig
@@ -31,6 +30,7 @@ from isolation_monitor.io.config import default_facility_path, load_facility, sh
 from isolation_monitor.io.history import History
 from isolation_monitor.io.layout import predicted_table
 from isolation_monitor.io.schema import window_to_dict, window_to_json
+from isolation_monitor.offline import analyze
 from isolation_monitor.ros.common import init_context
 from isolation_monitor.ros.convert import table_to_msg
 from isolation_monitor.ros.identifier_node import ModalIdentifierNode

@@ -14,7 +14,6 @@ import yaml
 from fault_bags import FACILITY, T0, write_faulty_bag
 
 from isolation_monitor.cli import main
-from isolation_monitor.commands.analyze import analyze
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config, facility_digest
 from isolation_monitor.core.oma.pipeline import PipelineConfig, pipeline_id
@@ -22,6 +21,7 @@ from isolation_monitor.io.analysis import Analysis
 from isolation_monitor.io.config import default_facility_path
 from isolation_monitor.io.history import LEGACY, History, HistoryFile
 from isolation_monitor.io.schema import window_to_dict
+from isolation_monitor.offline import analyze
 from isolation_monitor.testing import synthetic_windows
 
 FS = 25.0

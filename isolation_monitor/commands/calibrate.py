@@ -71,8 +71,8 @@ def recording_windows(path: str, model: RigidBodyModel, config: PipelineConfig, 
 
     from ..core.oma.worker import single_threaded_blas
     from ..io.bagread import ImuBag
+    from ..offline import open_stream, windows
     from ..topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC
-    from .analyze import open_stream, windows
 
     with ImuBag(path, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
         stream, _, offset_ns, _ = open_stream(bag, model, config, rate_hz=rate_hz)

@@ -168,7 +168,7 @@ def _worker_init() -> None:
 
 
 # What every worker imports: loaded once in the fork server, so a worker starts in milliseconds, not seconds.
-WORKER_MODULES = ("isolation_monitor.commands.analyze", "isolation_monitor.io.bagread", "isolation_monitor.io.archive",
+WORKER_MODULES = ("isolation_monitor.offline", "isolation_monitor.io.bagread", "isolation_monitor.io.archive",
                   "isolation_monitor.core.oma.stream", "isolation_monitor.core.oma.worker")
 
 
