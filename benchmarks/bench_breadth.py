@@ -20,15 +20,7 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from generated_runs import (
-    cases_for,
-    grading_figures,
-    identification_figures,
-    missed_resolvable,
-    run_cases,
-    speed_figures,
-    spurious_figures,
-)
+from generated_runs import cases_for, report, run_cases
 
 
 def main() -> None:
@@ -46,17 +38,11 @@ def main() -> None:
     duration = args.duration or (600.0 if args.quick else 1800.0)
     cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True)
     results = run_cases(cases, args.jobs)
-    rows = [r for res in results for r in res.ours]
-    windows = [w for res in results for w in res.windows]
+    windows = sum(len(res.windows) for res in results)
     print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "
-          f"{args.window:g} s windows (50 % overlap): {len(windows)} windows")
-    for line in (identification_figures("ours", rows) + spurious_figures(windows) + grading_figures(windows)
-                 + speed_figures(windows)
-                 + missed_resolvable(rows)):
+          f"{args.window:g} s windows (50 % overlap): {windows} windows")
+    for line in report(results):
         print(line)
-    for res in results:
-        if res.error:
-            print(f"facility {res.case.facility_seed} seed {res.case.sim_seed}: {res.error}")
 
 
 if __name__ == "__main__":

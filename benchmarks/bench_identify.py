@@ -43,15 +43,7 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from generated_runs import (
-    cases_for,
-    grading_figures,
-    identification_figures,
-    missed_resolvable,
-    run_cases,
-    speed_figures,
-    spurious_figures,
-)
+from generated_runs import cases_for, report, run_cases
 from generated_runs import run_pyoma as pyoma_window
 
 FS = 200.0
@@ -167,18 +159,9 @@ def generated(args, n_fac: int, n_seeds: int) -> None:
             print(f"PyOMA2 not installed ({exc}); pip install -r benchmarks/requirements.txt")
             pyoma = False
     results = run_cases(cases_for(n_fac, n_seeds, WINDOW_S, WINDOW_S, pyoma=pyoma, grade=True), args.jobs)
-    ours = [r for res in results for r in res.ours]
-    theirs = [r for res in results for r in res.pyoma]
-    windows = [w for res in results for w in res.windows]
     print(f"\n=== {n_fac} generated healthy facilities x {n_seeds} seeds, one {WINDOW_S:.0f} s window each")
-    lines = identification_figures("ours", ours) + spurious_figures(windows)
-    if theirs:
-        lines += identification_figures("PyOMA2 (same windows)", theirs) + spurious_figures(windows, pyoma=True)
-    for line in lines + grading_figures(windows) + speed_figures(windows) + missed_resolvable(ours):
+    for line in report(results):
         print(line)
-    for res in results:
-        if res.error:
-            print(f"facility {res.case.facility_seed} seed {res.case.sim_seed}: {res.error}")
 
 
 def reference(args, n_seeds: int) -> None:

@@ -405,3 +405,18 @@ def missed_resolvable(rows: list[ModeRow], most: int = 12) -> list[str]:
                    f"{r.f_hz:.3f} Hz, zeta {100 * r.zeta:.1f} %, nearest {100 * r.nearest_rel:.2f} %, "
                    f"Au {100 * r.au_rel:.2f} %{' (reported unresolved)' if r.unresolved else ''}")
     return out
+
+
+def report(results: list[CaseResult]) -> list[str]:
+    """Every figure of a run of generated cases, as bench_identify and bench_breadth print them: identification
+    (ours, and PyOMA2's when it ran alongside), spurious modes, grading, speed, the resolvable modes missed, and
+    the cases that crashed."""
+    ours = [r for res in results for r in res.ours]
+    theirs = [r for res in results for r in res.pyoma]
+    windows = [w for res in results for w in res.windows]
+    lines = identification_figures("ours", ours) + spurious_figures(windows)
+    if theirs:
+        lines += identification_figures("PyOMA2 (same windows)", theirs) + spurious_figures(windows, pyoma=True)
+    lines += grading_figures(windows) + speed_figures(windows) + missed_resolvable(ours)
+    return lines + [f"facility {res.case.facility_seed} seed {res.case.sim_seed}: {res.error}"
+                    for res in results if res.error]
