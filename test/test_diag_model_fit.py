@@ -110,3 +110,12 @@ def test_a_deviation_within_the_calibrated_models_own_sigma_is_no_finding(model:
         levels[name] = [s.level for s in graded.statuses if s.name.split(": ", 1)[-1].startswith("mode ")]
     assert levels["design"] == [Level.WARN] * 6
     assert levels["calibrated"] == [Level.OK] * 6
+
+
+def test_per_mode_trust_that_cannot_be_put_in_the_references_order_falls_back_to_the_largest(
+        model: RigidBodyModel, localiser) -> None:
+    from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
+
+    d = Diagnoser(model, DiagnosisConfig(use_model_reference=True, model_uncertainty_pct=(0.3, 0.5)), localiser)
+    ref = d.model_reference
+    assert ref.frequency_std_hz == pytest.approx(ref.frequency_hz * 0.005)

@@ -14,6 +14,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from ..topics import absolute
 from .errors import ConfigError
 
 
@@ -120,7 +121,7 @@ def topic_problem(name: str) -> str | None:
     '_' not starting with a digit, no empty token ('//' or a trailing '/'), at most 247 characters."""
     if not isinstance(name, str) or not name:
         return "must be a non-empty topic name such as a/b or /a/b"
-    full = name if name.startswith("/") else "/" + name
+    full = absolute(name)
     if len(full) > MAX_TOPIC_CHARS:
         return f"is {len(full)} characters long, more than the {MAX_TOPIC_CHARS} ROS allows"
     if full == "/":

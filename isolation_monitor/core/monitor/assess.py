@@ -87,18 +87,16 @@ class PredictedModes:
     frequency_std_pct: np.ndarray | None = None
 
     @classmethod
-    def from_model(cls, model: RigidBodyModel, frequency_std_pct: Sequence[float] | None = None) -> PredictedModes:
+    def from_model(cls, model: RigidBodyModel) -> PredictedModes:
         modes = model.damped_modes()
         h = model.sensor_map()
-        std = None if frequency_std_pct is None else np.broadcast_to(np.asarray(frequency_std_pct, float),
-                                                                      (len(modes),)).copy()
         return cls(labels=tuple(m.label for m in modes),
                    frequency_hz=np.array([m.frequency_hz for m in modes]),
                    damping_ratio=np.array([m.damping_ratio for m in modes]),
                    sensor_shapes=np.array([h @ m.shape for m in modes]).reshape(len(modes), h.shape[0]),
                    sensor_names=model.facility.sensor_names, sensor_map=h,
                    max_frequency_hz=model.facility.requirements.max_frequency_hz,
-                   hardware_id=model.facility.name, frequency_std_pct=std)
+                   hardware_id=model.facility.name)
 
     def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray,
                    sensor_shapes: np.ndarray) -> PredictedModes:

@@ -229,13 +229,11 @@ class Diagnoser:
     @property
     def model_uncertainty_pct(self) -> np.ndarray:
         """Per reference mode, the model's frequency 1-σ in %: the configured value, or the per-mode values (given
-        in the order of the damped modes) put in the reference's order."""
+        in the order of the damped modes) put in the reference's order; their largest for every mode when they
+        cannot be put in it (a heavily damped model with fewer oscillating modes than undamped ones)."""
         pct = np.atleast_1d(np.asarray(self.config.model_uncertainty_pct, dtype=float))
-        if pct.size == 1:
-            return np.full(self.n_modes, float(pct[0]))
-        if pct.size != self.n_modes:
-            raise ConfigError(f"diagnosis model_uncertainty_pct has {pct.size} values; the model has {self.n_modes} "
-                              f"modes")
+        if pct.size != self.n_modes or len(self.model.damped_modes()) != self.n_modes:
+            return np.full(self.n_modes, float(pct.max()))
         out: np.ndarray = pct[self.predicted_index]
         return out
 
@@ -390,7 +388,7 @@ class Diagnoser:
         """Process one window and diagnose: none, a support, a bridge, a payload change, or a sensor fault."""
         seen = self.observe(window)
         obs, status = seen.observation, seen.trend
-        ref, _ = self.reference()
+        ref, calib = self.reference()
         fmax = max((m.frequency_hz for m in window.modes if np.isfinite(m.frequency_hz)), default=float("nan"))
         limit = self.model.facility.requirements.max_frequency_hz
         limit_ok = not (np.isfinite(fmax) and fmax >= limit)
@@ -418,19 +416,18 @@ class Diagnoser:
             since = self._since_onset(status) if charts else []
             span = list(self.recent)[-self.glr_span:] if glr else []
             picked = max(since, span, key=len)
-        picked = self._same_state(picked)
+        picked = self._same_state(picked, calib)
         observations = [r.observation for r in picked] or [obs]
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
                               replace(base, n_windows=len(observations), since_s=onset))
 
-    def _same_state(self, run: list[RecentWindow]) -> list[RecentWindow]:
+    def _same_state(self, run: list[RecentWindow], calib: np.ndarray) -> list[RecentWindow]:
         """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the
         newest by more than `SAME_STATE_Z` σ in some mode: a second change (a bridge after a payload) is localised
         on its own windows, not mixed with the first's."""
         if not run:
             return []
-        _, calib = self.reference()
         last = run[-1].observation
         kept = [run[-1]]
         for r in reversed(run[:-1]):
@@ -440,8 +437,8 @@ class Diagnoser:
                 dz = np.abs(o.frequency_hz - last.frequency_hz) / sd
             if np.nanmax(np.where(np.isfinite(dz), dz, np.nan), initial=0.0) > SAME_STATE_Z:
                 break
-            kept.insert(0, r)
-        return kept
+            kept.append(r)
+        return kept[::-1]
 
     def _since_onset(self, status: TrendStatus | None) -> list[RecentWindow]:
         """The windows since the change: the most likely change point (a shift in the mean of the normalised

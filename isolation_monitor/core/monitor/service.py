@@ -307,7 +307,9 @@ class MonitorService:
         self.thresholds = thresholds or Thresholds()
         self.history = history
         # a calibrated model's predictions carry their fit's σ: a deviation within it is no finding (assessment)
-        ref = PredictedModes.from_model(model, calibrated_std_pct(model.facility, len(model.damped_modes())))
+        ref = PredictedModes.from_model(model)
+        trust = calibrated_std_pct(model.facility, ref.frequency_hz.size)
+        ref = ref if trust is None else replace(ref, frequency_std_pct=np.array(trust))
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
         self.effectiveness = EffectivenessTracker(model)
         self.facility_digest = facility_digest(model.facility)
@@ -335,7 +337,7 @@ class MonitorService:
         if config is None:
             self.diagnoser = None
             return
-        config = calibrated_config(config, self.model.facility, len(self.model.damped_modes()))
+        config = calibrated_config(config, self.model.facility, self.reference.frequency_hz.size)
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
         # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
         self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)

@@ -306,12 +306,13 @@ def _loo_residuals(cov: np.ndarray, h: np.ndarray,
 
         miss = ss(sel_own - pred).sum()
         ratio = float(np.sqrt(miss / max(ss(pred).sum(), 1e-300)))
-        rest = float(np.sqrt(ss(sel_oth - fit).sum() / max(ss(fit).sum(), 1e-300)))
+        rest_ss = ss(sel_oth - fit).sum()
+        rest = float(np.sqrt(rest_ss / max(ss(fit).sum(), 1e-300)))
         gain = np.einsum("ij,jk,ik->i", sel_own, cov, pred) / np.maximum(ss(pred), 1e-300)
         dof = len(others) - 6
         excess = float("nan")
         if dof > 0:
-            noise = ss(sel_oth - fit).sum() / dof * (3.0 + float(np.sum(pred[:, others] ** 2)))
+            noise = rest_ss / dof * (3.0 + float(np.sum(pred[:, others] ** 2)))
             excess = float(miss / max(noise, 1e-300))
         out[s] = (ratio, rest, gain, excess)
     return out

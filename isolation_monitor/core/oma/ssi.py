@@ -60,8 +60,8 @@ class SsiConfig:
         """Raise ConfigError naming the first value that cannot work."""
         if self.block_rows < 0 or self.order_step < 1 or self.max_order < 2:
             raise ConfigError("ssi: block_rows must be >= 0, order_step >= 1 and max_order >= 2")
-        if self.n_blocks < 3:
-            raise ConfigError(f"ssi.n_blocks must be >= 3 for the jackknife, got {self.n_blocks}")
+        if self.n_blocks < MIN_BLOCKS:
+            raise ConfigError(f"ssi.n_blocks must be >= {MIN_BLOCKS} for the jackknife, got {self.n_blocks}")
         if self.weighting not in WEIGHTINGS:
             raise ConfigError(f"ssi.weighting must be one of {', '.join(WEIGHTINGS)}, got {self.weighting!r}")
         for name in ("periods", "column_factor", "freq_tol", "damping_tol", "max_damping", "group_distance",
@@ -95,14 +95,12 @@ class SsiMode:
 class PoleGroup:
     """Stable poles within their bandwidths of each other: the modes split from it, or none if it was too rare.
 
-    `support` is the share of the model orders at which the group showed `n_modes` poles (or, for one mode, any);
-    `max_poles` the most poles it showed at one order."""
+    `support` is the share of the model orders at which the group showed `n_modes` poles (or, for one mode, any)."""
 
     frequency_hz: tuple[float, float]
     damping_ratio: float  # median over the group's poles
     n_modes: int
     support: float
-    max_poles: int
 
 
 @dataclass(frozen=True)
@@ -111,7 +109,6 @@ class SsiResult:
     harmonics_hz: tuple[float, ...]
     stabilisation: Stabilisation
     groups: tuple[PoleGroup, ...] = ()
-    block_rows: int = 0
 
 
 @dataclass(frozen=True)
@@ -352,7 +349,7 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
             break
         k -= 1
     if k == 0:
-        return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders, int(counts.max())), (), 0, 0)
+        return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders), (), 0, 0)
     if k == 1:
         med = float(np.median(freq[idx]))
         tracks = [np.array([min(v, key=lambda j: abs(freq[j] - med)) for _, v in sorted(per.items())])]
@@ -367,7 +364,7 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
         at = {o: [int(t[order_of[t] == o][0]) for t in tracks] for o in upper
               if all(np.any(order_of[t] == o) for t in tracks)}
         rep = min(at, key=lambda o: np.max(mac_matrix(shapes[at[o]], shapes[at[o]])[np.triu_indices(k, 1)]))
-    return _Split(PoleGroup(span, z_med, k, len(used) / n_orders, int(counts.max())), tuple(tracks), rep,
+    return _Split(PoleGroup(span, z_med, k, len(used) / n_orders), tuple(tracks), rep,
                   len(used))
 
 
@@ -499,7 +496,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
                              order=int(order_arr[rep]), n_orders=splits[gi].n_orders, group=gi))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
-                     groups=tuple(sp.group for sp in splits), block_rows=rows)
+                     groups=tuple(sp.group for sp in splits))
 
 
 def _jackknife_poles(tracks: list[np.ndarray], reps: list[int], orders: np.ndarray) -> list[int]:
