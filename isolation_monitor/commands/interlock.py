@@ -7,6 +7,8 @@ import math
 import sys
 import time
 
+from ..interlock import DEFAULT_DEADLINE_S, NOT_OK, OK, STALE
+
 HELP = "print the interlock state (isolation_ok) and exit 0 only when OK (1 not OK, 3 stale / no monitor)"
 DESCRIPTION = """\
 Subscribe to the deviation_monitor's isolation_ok as the interlock contract says a consumer must (docs/DESIGN.md):
@@ -22,13 +24,13 @@ Prints one line with the state, how old the last message is and the monitor's re
   isolation-monitor interlock --watch              # one line per change until Ctrl-C
 """
 
-EXIT = {"OK": 0, "NOT OK": 1, "STALE": 3}
+EXIT = {OK: 0, NOT_OK: 1, STALE: 3}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--namespace", default="/", metavar="NS", help="namespace of the monitor (default: /)")
-    parser.add_argument("--deadline", type=float, default=3.0, metavar="S",
-                        help="the monitor's interlock_deadline_s (default 3); a larger one never matches a "
+    parser.add_argument("--deadline", type=float, default=DEFAULT_DEADLINE_S, metavar="S",
+                        help="the monitor's interlock_deadline_s (default %(default)g); a larger one never matches a "
                              "monitor promising less")
     parser.add_argument("--wait", type=float, default=6.0, metavar="S",
                         help="wait up to S seconds for the first message (discovery can take 3 s; default 6)")
@@ -51,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.node import Node
 
     from ..bringup import normalise_namespace
-    from ..interlock import STALE, InterlockClient
+    from ..interlock import InterlockClient
     from ..ros.common import init_context, new_executor
 
     namespace = normalise_namespace(args.namespace)

@@ -87,6 +87,9 @@ class UnresolvedModes:
     window_needed_s: float  # a window this long puts their frequencies' σ below a quarter of their spacing (Au law)
 
 
+SIMULATED_TAG = "simulated"  # a window's tag when its data came from a simulation (the interlock refuses it)
+
+
 @dataclass(frozen=True)
 class WindowResult:
     """Everything identification produced for one analysis window."""

@@ -40,7 +40,7 @@ from ..core.oma.pipeline import PipelineConfig
 from ..core.oma.shaker import SHAKER_POLICIES
 from ..core.oma.stream import WindowStream
 from ..core.oma.worker import KINDS as WORKERS
-from ..core.results import Level, Status, WindowResult
+from ..core.results import SIMULATED_TAG, Level, Status, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
@@ -73,7 +73,6 @@ from .convert import diagnostic_array, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
 
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
-SIMULATED_TAG = "simulated"
 
 
 def pipeline_config(values: Mapping[str, Any]) -> PipelineConfig:

@@ -38,7 +38,8 @@ from ..core.monitor.assess import Thresholds
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.interlock import InterlockState, combine, input_condition, not_ok
 from ..core.monitor.service import MonitorService, diagnosis_config, thresholds_from
-from ..core.results import Level, Status
+from ..core.results import SIMULATED_TAG, Level, Status
+from ..interlock import DEFAULT_DEADLINE_S
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
 from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
@@ -58,8 +59,6 @@ from .common import (
 )
 from .convert import diagnostic_array, msg_to_table
 from .model_node import FACILITY_PARAM, facility_from_param
-
-SIMULATED_TAG = "simulated"  # the identifier's tag on windows of simulated data
 
 _THRESHOLD_HELP = {
     "frequency_warn_pct": "frequency deviation |f_id - f_pred| / f_pred above which a mode is WARN, %",
@@ -123,8 +122,9 @@ class DeviationMonitorNode(ShellNode):
                   limit=PERIOD_S),
         ParamSpec("interlock_period_s", 1.0, "period of the isolation_ok heartbeat (steady clock), s", low=0.05,
                   high=60.0, read_only=True),
-        ParamSpec("interlock_deadline_s", 3.0, "isolation_ok QoS deadline and liveliness lease: consumers treat "
-                  "the interlock as not OK when no message came for this long, s (at least 2 periods)", low=0.1,
+        ParamSpec("interlock_deadline_s", DEFAULT_DEADLINE_S, "isolation_ok QoS deadline and liveliness lease: "
+                  "consumers treat the interlock as not OK when no message came for this long, s (at least 2 "
+                  "periods)", low=0.1,
                   high=600.0, read_only=True),
         ParamSpec("input_timeout_s", 2.0, "the interlock is false when the identifier's status or its newest "
                   "sensor sample is older than this, s (0: not watched, for a monitor fed windows only)", low=0.0,

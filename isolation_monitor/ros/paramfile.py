@@ -58,12 +58,9 @@ def _entry(spec: ParamSpec) -> list[str]:
 
 
 def node_classes() -> tuple[type, ...]:
-    from .identifier_node import ModalIdentifierNode
-    from .model_node import RigidBodyModelNode
-    from .monitor_node import DeviationMonitorNode
-    from .simulator_node import SimulatorNode
+    from ..bringup import _node_class
 
-    return (RigidBodyModelNode, ModalIdentifierNode, DeviationMonitorNode, SimulatorNode)
+    return tuple(_node_class(kind) for kind in ("model", "identifier", "monitor", "simulator"))
 
 
 def render() -> str:

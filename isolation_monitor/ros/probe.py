@@ -34,7 +34,6 @@ class Probe(Node):
         self.diagnostics_count = 0
         self.diagnostics_stamp_s = float("nan")  # header stamp of the latest DiagnosticArray (node clock of sender)
         self.isolation_ok_history: list[bool] = []  # each change of the interlock (it is repeated periodically)
-        self.isolation_ok_count = 0  # messages received
         self.predicted: ModeTable | None = None
         self.predicted_count = 0
         self.identified: ModeTable | None = None
@@ -58,7 +57,6 @@ class Probe(Node):
 
     def _on_ok(self, msg: Bool) -> None:
         with self._lock:
-            self.isolation_ok_count += 1
             if not self.isolation_ok_history or self.isolation_ok_history[-1] != bool(msg.data):
                 self.isolation_ok_history.append(bool(msg.data))  # the values it took, in order
 
