@@ -139,13 +139,13 @@ def run(args: argparse.Namespace) -> int:
 
     def on_window(graded: Graded) -> None:
         nonlocal out_bag
-        rec = result.current
+        rec = result.recordings[-1]  # the recording being graded
         if args.out:
             if out_bag is None:
-                out_bag = ResultsBag(args.out, model, offset_ns=result.offset_ns)
-            out_bag.write_window(graded.window, graded.assessment, offset_ns=rec.offset_ns if rec else None)
+                out_bag = ResultsBag(args.out, model)
+            out_bag.write_window(graded.window, graded.assessment, offset_ns=rec.offset_ns)
         if tables:
-            tqdm.write(format_window(graded, rec.first_stamp_s if rec else result.first_stamp_s), file=sys.stdout)
+            tqdm.write(format_window(graded, rec.first_stamp_s), file=sys.stdout)
 
     def on_skip(name: str, why: str) -> None:
         tqdm.write(f"isolation-monitor analyze: skipped {named(name, why)}", file=sys.stderr)

@@ -109,7 +109,6 @@ class Analysis:
     duration_s: float = float("nan")
     storage: str = ""
     messages: int = 0
-    offset_ns: int = 0
     first_stamp_s: float = 0.0
     error: str | None = None
     shown: Record | None = None  # the window the report details, with stabilisation
@@ -121,7 +120,6 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
     recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded
     skipped_bags: list[tuple[str, str]] = field(default_factory=list)  # (bag, why) of bags that could not be read
-    current: RecordingResult | None = None  # the recording being graded
     planned: int = 0  # recordings found (in `recordings` once graded, or in `in_history`)
     in_history: list[RecordingResult] = field(default_factory=list)  # skipped: --history holds them whole
     thresholds: Thresholds | None = None  # what the windows were graded with
@@ -133,7 +131,6 @@ class Analysis:
         """The windows kept from now on are `recording`'s."""
         recording.first_window = len(self.records)
         self.recordings.append(recording)
-        self.current = recording
 
     def end_recording(self, recording: RecordingResult) -> None:
         """`recording` is done (or stopped): the run's totals include it."""
@@ -143,8 +140,7 @@ class Analysis:
         self.duration_s = sum(r.duration_s for r in done if math.isfinite(r.duration_s)) if done else math.nan
         self.messages = sum(r.messages for r in done)
         first = done[0]
-        self.sample_rate_hz, self.first_stamp_s, self.offset_ns = first.sample_rate_hz, first.first_stamp_s, \
-            first.offset_ns
+        self.sample_rate_hz, self.first_stamp_s = first.sample_rate_hz, first.first_stamp_s
         self.stream = None
         for r in done:
             self.stream = _add_counts(self.stream, r.stream)

@@ -52,11 +52,6 @@ def _since(t: float, t0: float, digits: int) -> str:
     return f"{round(t - t0, digits) + 0.0:.{digits}f}"
 
 
-def utc_text(t: float) -> str:
-    """A Unix time as `2026-01-01 00:10:00 UTC`."""
-    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
-
-
 @dataclass(frozen=True)
 class TimeAxis:
     """How the report writes and plots a time of the data's clock: UTC when the stamps are Unix time, else seconds
@@ -69,14 +64,20 @@ class TimeAxis:
         return self.t0 >= UNIX_TIME_FROM_S
 
     def text(self, t: float, digits: int = 0) -> str:
-        return utc_text(t) if self.absolute else f"{_since(t, self.t0, digits)} s"
+        return utc(t) if self.absolute else f"{_since(t, self.t0, digits)} s"
 
-    def values(self, t: np.ndarray) -> Any:
-        """Plot coordinates: datetimes (UTC) or seconds since t0."""
-        t = np.asarray(t, float)
-        if self.absolute:
-            return [datetime.fromtimestamp(x, tz=timezone.utc) for x in t]
-        return t - self.t0
+    def values(self, stamps: Sequence[float]) -> tuple[np.ndarray, list[slice]]:
+        """Plot coordinates of stamps (s from `t0`, or UTC dates) and the runs to draw as lines: an archive's
+        recordings are joined only where their windows follow each other (gaps longer than 3 window steps
+        break)."""
+        t = np.asarray(stamps, float)
+        if not self.absolute:
+            return t - self.t0, [slice(0, len(t))]
+        step = np.diff(t)
+        typical = float(np.median(step)) if step.size else 0.0
+        breaks = [0, *(np.flatnonzero(step > 3 * typical) + 1).tolist(), len(t)]
+        x = (t * 1e6).astype("datetime64[us]")
+        return x, [slice(a, b) for a, b in itertools.pairwise(breaks)]
 
     def short(self, t: float) -> str:
         """A compact form for table headers: `01-01 00:10` (UTC) or `600 s`."""
@@ -242,19 +243,6 @@ def _limit_lines(ax: Any, centre: float, warn_pct: float, error_pct: float, floo
                 ax.axhline(lo, color=colour, ls=ls, lw=1.1)
 
 
-def _time_axis(stamps: Sequence[float], t0: float, dates: bool) -> tuple[np.ndarray, list[slice]]:
-    """x values of stamps (s from `t0`, or UTC dates for an archive) and the runs to draw as lines: an archive's
-    recordings are joined only where their windows follow each other (gaps longer than 3 window steps break)."""
-    t = np.asarray(stamps, float)
-    if not dates:
-        return t - t0, [slice(0, len(t))]
-    step = np.diff(t)
-    typical = float(np.median(step)) if step.size else 0.0
-    breaks = [0, *(np.flatnonzero(step > 3 * typical) + 1).tolist(), len(t)]
-    x = (t * 1e6).astype("datetime64[us]")
-    return x, [slice(a, b) for a, b in itertools.pairwise(breaks)]
-
-
 def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: TimeAxis,
                  thresholds: Thresholds | None = None) -> bytes:
     """Per predicted mode: identified frequency or damping per window with a 2-σ band, the prediction, and the
@@ -268,7 +256,7 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(12, 2.9 * rows), squeeze=False, sharex=True)
     centres = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records])
-    t, runs = _time_axis(centres, axis.t0, axis.absolute)
+    t, runs = axis.values(centres)
     for k in range(n):
         ax = axes[k // cols][k % cols]
         m0 = matches0[k]
@@ -326,7 +314,7 @@ def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
     ends = np.array([d.time_s for d in diagnoses])
-    t, runs = _time_axis(ends, axis.t0, axis.absolute)
+    t, runs = axis.values(ends)
     for k in range(len(diagnoses[0].z)):
         z = np.array([d.z[k] for d in diagnoses], float)
         name = f"mode {k + 1} ({labels[k]})" if k < len(labels) else f"mode {k + 1}"
