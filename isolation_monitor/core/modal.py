@@ -48,7 +48,7 @@ def positive_largest(rows: ArrayLike) -> NDArray[np.generic]:
     idx = np.argmax(np.abs(flat), axis=1)
     sign = np.where(np.real(flat[np.arange(flat.shape[0]), idx]) >= 0, 1.0, -1.0)
     out = flat * sign[:, None]
-    return out.reshape(s.shape)
+    return np.asarray(out.reshape(s.shape))
 
 
 def unit_rows(rows: ArrayLike) -> FloatArray:

@@ -84,12 +84,12 @@ class Foundation:
     @property
     def damping(self) -> np.ndarray:
         """Viscous damping per axis, N·s/m: c = 2 ζ √(k m)."""
-        return 2.0 * self.damping_ratio * np.sqrt(self.stiffness * self.mass)
+        return np.asarray(2.0 * self.damping_ratio * np.sqrt(self.stiffness * self.mass), dtype=float)
 
     @property
     def natural_frequency_hz(self) -> np.ndarray:
         """Undamped natural frequency per axis, Hz."""
-        return np.sqrt(self.stiffness / self.mass) / (2 * np.pi)
+        return np.asarray(np.sqrt(self.stiffness / self.mass) / (2 * np.pi), dtype=float)
 
     def accelerance(self, frequency_hz: np.ndarray) -> np.ndarray:
         """Floor acceleration per unit force on the foundation, (n_f, 3) complex, m/s² per N, per axis."""

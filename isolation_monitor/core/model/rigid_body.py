@@ -141,7 +141,7 @@ def complex_to_real(shape: np.ndarray, weight: np.ndarray | None = None) -> np.n
     s = np.asarray(shape, complex)
     w = np.eye(s.size) if weight is None else np.asarray(weight, float)
     angle = 0.5 * np.angle(s @ w @ s)  # maximises Re(e^{-iα}s)ᵀ W Re(e^{-iα}s) over α
-    return np.real(s * np.exp(-1j * angle))
+    return np.asarray(np.real(s * np.exp(-1j * angle)), dtype=float)
 
 
 @dataclass(frozen=True)

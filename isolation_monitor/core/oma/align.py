@@ -107,7 +107,7 @@ class StreamAligner:
         return None if self._newest is None else self.origin_s + self._newest / self.fs
 
     def _grid(self, stamps: np.ndarray) -> np.ndarray:
-        return np.rint((stamps - self.origin_s) * self.fs).astype(np.int64)
+        return np.asarray(np.rint((stamps - self.origin_s) * self.fs), dtype=np.int64)
 
     def _ensure(self, rows: int) -> None:
         """Room for `rows` buffered rows from k0 on."""

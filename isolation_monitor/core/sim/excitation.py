@@ -166,7 +166,7 @@ class Shaker:
                              up - 2 * np.pi * hi / rate * np.expm1(-rate * np.maximum(r - leg, 0.0)))
             out = self.amplitude_n * np.sin(phase + cycles * 2 * up)
         else:
-            return np.zeros_like(tau)
+            return np.zeros(tau.shape)
         return np.where(self.active(t), out, 0.0)
 
 
