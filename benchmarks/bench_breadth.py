@@ -22,6 +22,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from generated_runs import cases_for, report, run_cases
 
+from isolation_monitor.core.sim.generator import KINDS
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,12 +33,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=None,
                     help="record length per case, s (default 1800: 5 windows; --quick 600)")
     ap.add_argument("--window", type=float, default=600.0, help="analysis window, s (default 600)")
+    ap.add_argument("--kinds", default=None,
+                    help="comma-separated generator classes to cycle through (e.g. nonproportional,near_pair; "
+                         "'all': every class); default: drawn from the seed")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
     args = ap.parse_args()
     n_fac = args.facilities or (8 if args.quick else 30)
     n_seeds = args.seeds or (1 if args.quick else 2)
     duration = args.duration or (600.0 if args.quick else 1800.0)
-    cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True)
+    kinds = None if args.kinds is None else KINDS if args.kinds == "all" else tuple(args.kinds.split(","))
+    cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True, kinds=kinds)
     results = run_cases(cases, args.jobs)
     windows = sum(len(res.windows) for res in results)
     print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "

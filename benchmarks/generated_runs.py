@@ -48,6 +48,7 @@ class Case:
     window_s: float = 600.0
     pyoma: bool = False
     grade: bool = True
+    kind: str | None = None  # forced generator class (None: drawn from the facility seed)
 
 
 @dataclass(frozen=True)
@@ -211,7 +212,7 @@ def run_case(case: Case) -> CaseResult:
     """Simulate, identify, compare with PyOMA2 and grade one case (runs in a worker process)."""
     warnings.filterwarnings("ignore")
     logging.disable(logging.WARNING)
-    g = generate_facility(case.facility_seed)
+    g = generate_facility(case.facility_seed, case.kind)
     out = CaseResult(case, g.describe())
     try:
         model, truth = g.model, g.truth
@@ -281,8 +282,10 @@ def _progress(show: bool, done: int, total: int, start: float, r: CaseResult) ->
 
 
 def cases_for(n_facilities: int, n_seeds: int, duration_s: float, window_s: float, pyoma: bool,
-              grade: bool) -> list[Case]:
-    return [Case(FACILITY_SEED0 + i, s, duration_s, window_s, pyoma, grade)
+              grade: bool, kinds: tuple[str, ...] | None = None) -> list[Case]:
+    """Facility seeds FACILITY_SEED0 + i, classes drawn from the seed or (with `kinds`) cycling through them."""
+    return [Case(FACILITY_SEED0 + i, s, duration_s, window_s, pyoma, grade,
+                 None if kinds is None else kinds[i % len(kinds)])
             for i in range(n_facilities) for s in range(n_seeds)]
 
 

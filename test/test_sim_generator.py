@@ -73,12 +73,38 @@ def test_each_class_hits_its_targets(kind):
             assert lo * 0.99 <= g.closest_spacing_pct <= hi * 1.01
             i = int(np.argmin(np.diff(f) / f[:-1]))
             assert z_lo <= z[i] <= z_hi and z_lo <= z[i + 1] <= z_hi
+        if kind == "nonproportional":  # dampers at a few corner supports only: every mode 10-25 %, complex
+            assert z.min() >= 0.10 and z.max() <= 0.25
+            damped = [s for s in g.facility.supports if np.any(s.damping > 0)]
+            assert 2 <= len(damped) <= 4 < len(g.facility.supports)
+            assert max(m.complexity for m in g.truth) > 1e-3
+        if kind == "near_pair":
+            assert 0.99 <= g.closest_spacing_pct <= 3.03
+            i = int(np.argmin(np.diff(f) / f[:-1]))
+            assert 0.014 <= z[i] <= 0.07 and 0.014 <= z[i + 1] <= 0.07
         if kind == "three_sensors":
             assert len(g.facility.sensors) == 3
         if kind == "rotated_sensors":
             rots = [s.rotation for s in g.facility.sensors]
             assert all(not np.allclose(r, np.eye(3)) for r in rots)
             assert any(abs(r[2, 2]) < 0.2 for r in rots)  # a sensor on a side face: its z lies horizontal
+
+
+def test_complexity_is_zero_for_proportional_damping_only():
+    """The damped modes' complexity index: 0 when C is a combination of M and K (real modes), and clearly above
+    it with dampers at the corners only; the state-space modes keep their complex shapes."""
+    g = generate_facility(1, "nonproportional")
+    m = g.model
+    proportional = RigidBodyModel(m.facility, m.mass_properties, m.M, m.K, 0.01 * m.K + 0.2 * m.M)
+    assert max(md.complexity for md in proportional.damped_modes()) < 1e-9
+    assert max(md.complexity for md in m.damped_modes()) > 1e-3
+    assert all(md.complex_shape is not None and np.iscomplexobj(md.complex_shape) for md in m.damped_modes())
+
+
+def test_drawn_classes_ignore_the_later_kinds():
+    """A seed without a kind draws from the first six classes only, so adding a class never changes the
+    facility an existing seed gives (other tests and benchmarks rely on them)."""
+    assert {generate_facility(s).kind for s in range(40)} <= set(KINDS[:6])
 
 
 def test_same_seed_same_facility_other_seed_other_facility():

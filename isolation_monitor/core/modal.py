@@ -40,6 +40,19 @@ def mac_matrix(a: ArrayLike, b: ArrayLike, weight: ArrayLike | None = None) -> F
     return out
 
 
+def mpc(shapes: ArrayLike) -> FloatArray:
+    """Modal phase collinearity of each row of a complex (m, n) array (or of one vector): 1 for a real
+    (mono-phase, classically damped) shape, towards 0 for a shape whose components move with spread phases."""
+    s = np.atleast_2d(np.asarray(shapes, complex))
+    re, im = s.real, s.imag
+    sxx = np.sum(re * re, axis=1)
+    syy = np.sum(im * im, axis=1)
+    sxy = np.sum(re * im, axis=1)
+    root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
+    out: FloatArray = (root / np.maximum(sxx + syy, 1e-300)) ** 2
+    return out
+
+
 def positive_largest(rows: ArrayLike) -> NDArray[np.generic]:
     """The sign convention of a mode shape (whose sign is arbitrary): each row (or a single vector) flipped so
     that its largest-magnitude component has a non-negative real part."""
@@ -202,5 +215,5 @@ def track_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz
     return out
 
 
-__all__ = ["FloatArray", "Pair", "PairingGates", "align_signs", "close_groups", "mac_matrix", "pair_modes",
+__all__ = ["FloatArray", "Pair", "PairingGates", "align_signs", "close_groups", "mac_matrix", "mpc", "pair_modes",
            "positive_largest", "subspace_mac", "subspace_share", "track_modes", "unit_rows", "unit_shapes"]

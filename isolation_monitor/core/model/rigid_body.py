@@ -15,7 +15,7 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ConfigError
-from ..modal import positive_largest
+from ..modal import mpc, positive_largest
 from .facility import Facility, Sensor
 
 DOF_NAMES = ("u", "v", "w", "theta_x", "theta_y", "theta_z")
@@ -79,6 +79,7 @@ class Mode:
     label: str
     energy: np.ndarray  # modal kinetic-energy fraction per generalised coordinate (sums to 1)
     complex_shape: np.ndarray | None = None
+    complexity: float = 0.0  # 1 − MPC of the mass-weighted complex shape: 0 for a real (classically damped) mode
 
     @property
     def damped_frequency_hz(self) -> float:
@@ -220,10 +221,14 @@ class RigidBodyModel:
     def damped_modes(self) -> list[Mode]:
         """Complex modes of Eq. 11: natural frequency |λ|/2π, damping ratio −Re λ/|λ|, sorted by frequency.
 
-        Over-damped (real) eigenvalues are not oscillating modes and are left out.
+        The state-space eigenproblem holds whatever the damper locations: with non-proportional damping (dampers
+        at some supports only) the shapes are complex (`complex_shape`, largest component 1) and `complexity` is
+        1 − MPC of the mass-weighted shape (Lᵀφ, M = L Lᵀ: coordinates of comparable energy). Over-damped (real)
+        eigenvalues are not oscillating modes and are left out.
         """
         a, _ = self.state_matrices()
         lam, vec = np.linalg.eig(a)
+        root = np.linalg.cholesky(self.M)
         keep = np.nonzero(lam.imag > 1e-9 * np.abs(lam).max())[0]
         keep = keep[np.argsort(np.abs(lam[keep]))]
         modes: list[Mode] = []
@@ -235,7 +240,8 @@ class RigidBodyModel:
             energy = energy_fractions(shape, self.M)
             modes.append(Mode(index=len(modes) + 1, frequency_hz=float(np.abs(lam[i]) / (2 * np.pi)),
                               damping_ratio=float(-lam[i].real / np.abs(lam[i])), shape=shape,
-                              label=mode_label(energy), energy=energy, complex_shape=cshape))
+                              label=mode_label(energy), energy=energy, complex_shape=cshape,
+                              complexity=float(1.0 - mpc(root.T @ cshape)[0])))
         return modes
 
     # ---------------------------------------------------------------------------------------------------

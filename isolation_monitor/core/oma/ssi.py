@@ -23,7 +23,7 @@ import scipy.stats
 from scipy.optimize import linear_sum_assignment
 
 from ..errors import ConfigError, DataError
-from ..modal import mac_matrix, subspace_share
+from ..modal import mac_matrix, mpc, subspace_share
 from ..results import Stabilisation
 
 WEIGHTINGS = ("cva", "none")
@@ -117,16 +117,6 @@ class _Poles:
     frequency: np.ndarray
     damping: np.ndarray
     shapes: np.ndarray  # (n_poles, channels) complex
-
-
-def mpc(shapes: np.ndarray) -> np.ndarray:
-    """Modal phase collinearity of each row of a complex (m, nch) array: 1 for a real (mono-phase) shape."""
-    re, im = shapes.real, shapes.imag
-    sxx = np.sum(re * re, axis=1)
-    syy = np.sum(im * im, axis=1)
-    sxy = np.sum(re * im, axis=1)
-    root = np.sqrt((sxx - syy) ** 2 + 4 * sxy * sxy)
-    return np.asarray((root / np.maximum(sxx + syy, 1e-300)) ** 2)
 
 
 def block_sums(segments: tuple[np.ndarray, ...], max_lag: int, n_blocks: int) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,11 @@ class label; `kind` forces a hard class for fixed-seed tests:
 - 'close_pair': two modes 0.3-1.0 % apart at 2-4 % damping;
 - 'close_damped': two modes 1.5-3 % apart at 5-8 % damping;
 - 'three_sensors': exactly three sensors;
-- 'rotated_sensors': every sensor rotated, at least one on a side face.
+- 'rotated_sensors': every sensor rotated, at least one on a side face;
+- 'nonproportional': dampers in 2-4 spring units at the corners of the layout only (as on the seed paper's
+  facility, whose four corner supports alone carry dampers), every mode 10-25 % damped: strongly
+  non-proportional damping, complex mode shapes;
+- 'near_pair': two modes 1-3 % apart at 2-6 % damping, dampers at 2-4 corner units only (non-proportional).
 
 Excitation is drawn at physical levels (ground 0.3-3 µm/s²/√Hz, ambient force scaled with the mass, torque with
 the size); a draw whose weakest mode would peak less than `MIN_MODAL_SNR_DB` above the sensor noise gets its
@@ -41,8 +45,12 @@ from ..model.validate import facility_from_mapping
 from .excitation import AmbientLoad, Excitation, GroundMotion
 from .simulate import SensorNoise, SimRecord, Simulator, simulate
 
-KINDS = ("random", "heavy_damping", "close_pair", "close_damped", "three_sensors", "rotated_sensors")
-_KIND_WEIGHTS = (0.4, 0.15, 0.15, 0.1, 0.1, 0.1)  # when no kind is forced
+KINDS = ("random", "heavy_damping", "close_pair", "close_damped", "three_sensors", "rotated_sensors",
+         "nonproportional", "near_pair")
+# When no kind is forced the class is drawn from the first six only, with these weights: a seed keeps the class
+# (and so the facility) it always had; the later kinds are drawn by asking for them.
+_DRAWN_KINDS = KINDS[:6]
+_KIND_WEIGHTS = (0.4, 0.15, 0.15, 0.1, 0.1, 0.1)
 SAMPLE_RATES_HZ = (50.0, 100.0, 125.0, 200.0, 250.0, 500.0, 1000.0)
 _RATE_WEIGHTS = (0.15, 0.25, 0.1, 0.25, 0.1, 0.1, 0.05)
 MIN_MODAL_SNR_DB = 15.0  # weakest mode's peak (mean over channels) above the sensor noise PSD
@@ -96,7 +104,7 @@ def generate_facility(seed: int, kind: str | None = None) -> GeneratedFacility:
     if kind is not None and kind not in KINDS:
         raise ConfigError(f"facility kind must be one of {', '.join(KINDS)}, got {kind!r}")
     if kind is None:
-        kind = str(np.random.default_rng(seed).choice(KINDS, p=_KIND_WEIGHTS))
+        kind = str(np.random.default_rng(seed).choice(_DRAWN_KINDS, p=_KIND_WEIGHTS))
     rng = np.random.default_rng([int(seed), KINDS.index(kind)])
     for _ in range(_ATTEMPTS):
         got = _attempt(rng, kind, int(seed))
@@ -214,6 +222,8 @@ def _on_perimeter(s: float, hx: float, hy: float) -> tuple[float, float]:
 
 def _supports(rng: np.random.Generator, block: _Block, kind: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Spring units (stiffness for a drawn heave frequency) and damper placements (unit damping, scaled later)."""
+    if kind in _CORNER_DAMPED:
+        return _corner_damped(rng, block, kind)
     separate = kind == "heavy_damping" or rng.random() < 0.5
     n_separate = int(rng.integers(4, 9)) if separate else 0
     n = int(rng.integers(4, 41 - n_separate))  # 4-40 units in all
@@ -250,6 +260,37 @@ def _supports(rng: np.random.Generator, block: _Block, kind: str) -> tuple[list[
             c = rng.uniform(0.6, 1.4)
             springs[i]["damping"] = [c * ratio, c * ratio, c]
     return springs, dampers
+
+
+_CORNER_DAMPED = ("nonproportional", "near_pair")
+
+
+def _corner_damped(rng: np.random.Generator, block: _Block,
+                   kind: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Spring units as for the other kinds, dampers (horizontal and vertical damping drawn apart) inside the 2-4
+    units nearest the footprint's corners only: damping far from proportional."""
+    n = int(rng.integers(4, 25))
+    pts = _layout(rng, n, block.lx, block.ly)
+    f_heave = rng.uniform(1.0, 3.0)
+    kv = block.mass * (2 * math.pi * f_heave) ** 2 * rng.dirichlet(np.full(n, 30.0))
+    h_ratio = rng.uniform(0.4, 2.0)
+    aniso = 0.03 if kind == "near_pair" else 0.15
+    springs = []
+    for i in range(n):
+        kx, ky = kv[i] * h_ratio * rng.uniform(1 - aniso, 1 + aniso, 2)
+        unit = {"name": f"S{i + 1:02d}", "position": _r([pts[i, 0], pts[i, 1], block.spring_z + rng.normal(0, 0.02)]),
+                "stiffness": _r([kx, ky, kv[i]])}
+        if rng.random() < 0.3:
+            unit["orientation_deg"] = _r([0.0, 0.0, rng.uniform(0, 360)])
+        springs.append(unit)
+    corners = [(sx * block.lx, sy * block.ly) for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    nearest = list(dict.fromkeys(int(np.argmin(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy))) for cx, cy in corners))
+    n_d = min(int(rng.integers(2, 5)), len(nearest))
+    ratio = _loguniform(rng, 0.3, 3.0)  # horizontal / vertical damping of a damper
+    for i in rng.permutation(nearest)[:n_d]:
+        c = rng.uniform(0.6, 1.4)
+        springs[int(i)]["damping"] = [c * ratio * rng.uniform(0.8, 1.2), c * ratio * rng.uniform(0.8, 1.2), c]
+    return springs, []
 
 
 def _sensors(rng: np.random.Generator, block: _Block, kind: str) -> list[dict[str, Any]]:
@@ -428,8 +469,10 @@ def _raised(ex: Excitation, factor: float) -> Excitation:
                       shaker=ex.shaker)
 
 
-_DAMPING = {"heavy_damping": (0.12, 0.18), "close_pair": (0.02, 0.04), "close_damped": (0.05, 0.08)}
-_SPACING = {"close_pair": (0.003, 0.010), "close_damped": (0.015, 0.030)}
+_DAMPING = {"heavy_damping": (0.12, 0.18), "close_pair": (0.02, 0.04), "close_damped": (0.05, 0.08),
+            "nonproportional": (0.13, 0.19), "near_pair": (0.02, 0.05)}
+_SPACING = {"close_pair": (0.003, 0.010), "close_damped": (0.015, 0.030), "near_pair": (0.010, 0.030)}
+_DAMPING_SPAN = {"nonproportional": (0.10, 0.25)}  # every mode's damping within this span
 
 
 def _attempt(rng: np.random.Generator, kind: str, seed: int) -> GeneratedFacility | None:
@@ -460,12 +503,13 @@ def _attempt(rng: np.random.Generator, kind: str, seed: int) -> GeneratedFacilit
     f, z = _modal(base.M, np.einsum("a,aij->ij", factors, k_axes), c_scale * base.C)
     if f.size != 6 or f.min() < 0.5 or f.max() > 8.0:
         return None
-    if z.min() < 0.005 or z.max() > 0.22 or (kind == "heavy_damping" and z.min() < 0.08):
+    z_lo, z_hi = _DAMPING_SPAN.get(kind, (0.08 if kind == "heavy_damping" else 0.005, 0.22))
+    if z.min() < z_lo or z.max() > z_hi:
         return None
     spacing = closest_spacing(f)
     if kind in _SPACING and not _SPACING[kind][0] * 0.99 <= spacing <= _SPACING[kind][1] * 1.01:
         return None
-    if kind in ("close_pair", "close_damped") and band is not None:
+    if kind in ("close_pair", "close_damped", "near_pair") and band is not None:
         lo, hi = band
         pair = int(np.argmin(np.diff(f) / f[:-1]))
         if not (lo * 0.7 <= z[pair:pair + 2].min() and z[pair:pair + 2].max() <= hi * 1.4):
