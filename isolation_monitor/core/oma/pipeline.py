@@ -80,6 +80,8 @@ class ModalPipeline:
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.predicted_hz = np.array([m.frequency_hz for m in modes])
         self.predicted_damping = np.array([m.damping_ratio for m in modes])
+        self.expected = tuple((float(f), float(z)) for f, z in zip(self.predicted_hz, self.predicted_damping,
+                                                                    strict=True))
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
         self.low_hz = config.low_factor * self.lowest_hz
         # modes are looked for where the anti-alias low-pass is flat; it falls to zero at the band edge
@@ -201,7 +203,8 @@ class ModalPipeline:
         if prep.rejected:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=prep.quality, isolation=iso)
         try:
-            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi)
+            ssi = ssi_cov(prep.segments, prep.fs, (self.low_hz, self.flat_hz), self.lowest_hz, self.config.ssi,
+                          self.expected)
         except (DataError, np.linalg.LinAlgError, FloatingPointError) as exc:
             # a numerical failure on strange data is this window's problem, never the stream's (the worker lives on)
             why = str(exc) if isinstance(exc, DataError) else f"identification failed ({type(exc).__name__}: {exc})"

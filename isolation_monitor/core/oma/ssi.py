@@ -29,6 +29,8 @@ from ..results import Stabilisation
 WEIGHTINGS = ("cva", "none")
 MIN_ORDERS = 5  # a group seen at fewer model orders than this (whatever their share) is chance, not a mode
 MIN_BLOCKS = 6  # fewest jackknife blocks (a window holding fewer is too short)
+PRIOR_ORDERS = 3  # fewest orders at which a group must show k poles to be k modes the model predicts there
+PRIOR_MARGIN = 0.03  # a predicted mode lies in a group within this share (or the group's damping) of its span
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,11 @@ class SsiConfig:
     group_distance: float = 1.0  # poles closer than this many max(1 %, ζ/2) (relative frequency) group together
     min_fraction: float = 0.3  # share of the orders at which a group must appear
     split_fraction: float = 0.3  # share of the orders at which a group must show k poles to be k modes
+    # ... or this share (and at least PRIOR_ORDERS orders) when the model predicts at least k modes in the group:
+    # heavily damped, overlapping modes show all their poles at fewer orders than well-separated ones
+    prior_fraction: float = 0.15
+    min_order: int = -1  # lowest model order; -1: 2 x the predicted modes in the band (fewer states cannot hold
+    # them all, and their poles, heavily damped ones several per cent off, only dilute the group shares)
     duplicate_mac: float = 0.9  # two modes of one group with shapes this alike are one mode split in two
     min_mpc: float = 0.0  # close modes get complex estimated shapes, so MPC rejects nothing by default
     max_damping: float = 0.3
@@ -71,7 +78,7 @@ class SsiConfig:
         for name in ("freq_tol_damping", "damping_tol_abs"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"ssi.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("subspace_tol", "min_mpc", "min_fraction", "split_fraction", "duplicate_mac"):
+        for name in ("subspace_tol", "min_mpc", "min_fraction", "split_fraction", "duplicate_mac", "prior_fraction"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"ssi.{name} must be in [0, 1], got {getattr(self, name)}")
 
@@ -312,20 +319,25 @@ class _Split:
 
 
 def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray,
-           n_orders: int, cfg: SsiConfig) -> _Split:
+           n_orders: int, cfg: SsiConfig, expected: int = 0) -> _Split:
     """Split one group into modes: k = the largest number of poles the group shows at split_fraction of the
-    orders or more (k poles with alike shapes are one mode split in two: k − 1); at every order with at least k
-    poles, the poles are assigned one-to-one to k frequency centres (the medians of the orders with exactly k
-    poles, then of the tracks)."""
+    orders or more (prior_fraction for k up to the `expected` modes the model predicts in the group; k poles with
+    alike shapes are one mode split in two: k − 1); at every order with at least k poles, the poles are assigned
+    one-to-one to k frequency centres (the medians of the orders with exactly k poles, then of the tracks)."""
     per: dict[int, list[int]] = {}
     for j in idx:
         per.setdefault(int(order_of[j]), []).append(int(j))
     counts = np.array([len(v) for v in per.values()])
     span = (float(freq[idx].min()), float(freq[idx].max()))
     z_med = float(np.median(damp[idx]))
-    k = 1 if counts.size >= max(cfg.min_fraction * n_orders, MIN_ORDERS) else 0
+    def needed(kk: int, share: float) -> float:
+        if kk <= expected:
+            return min(max(share * n_orders, MIN_ORDERS), max(cfg.prior_fraction * n_orders, PRIOR_ORDERS))
+        return max(share * n_orders, MIN_ORDERS)
+
+    k = 1 if counts.size >= needed(1, cfg.min_fraction) else 0
     for kk in range(2, int(counts.max()) + 1):
-        if np.sum(counts >= kk) >= max(cfg.split_fraction * n_orders, MIN_ORDERS):
+        if np.sum(counts >= kk) >= needed(kk, cfg.split_fraction):
             k = kk
     while k >= 2:
         exact = [o for o, v in per.items() if len(v) == k] or [o for o, v in per.items() if len(v) >= k]
@@ -412,10 +424,12 @@ def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig) -> int:
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
-            cfg: SsiConfig = SsiConfig()) -> SsiResult:
+            cfg: SsiConfig = SsiConfig(), expected: tuple[tuple[float, float], ...] = ()) -> SsiResult:
     """Identify the modes in `band_hz` from gap-free segments (each (n_k, nch)) sampled at `fs`.
 
     `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0.
+    `expected`: the model's predicted (frequency Hz, damping ratio) per mode, a prior on how many modes a group
+    of stable poles holds and on the lowest useful model order (none: the data alone decide).
     """
     if not segments:
         raise DataError("no data segments to identify from")
@@ -428,7 +442,10 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     if n_blocks < MIN_BLOCKS or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
     max_order = min(cfg.max_order, (rows - 1) * nch)
-    orders = list(range(cfg.order_step, max_order + 1, cfg.order_step))
+    in_band = [(f, z) for f, z in expected if band_hz[0] <= f <= band_hz[1]]
+    lowest_order = cfg.min_order if cfg.min_order >= 0 else 2 * len(in_band)
+    first = max(cfg.order_step, min(lowest_order, max_order // 2) // cfg.order_step * cfg.order_step)
+    orders = list(range(first, max_order + 1, cfg.order_step))
     cols = max(rows, int(np.ceil(cfg.column_factor * rows)))
     sums, counts = block_sums(segments, rows + cols, n_blocks)
     cov = sums.sum(axis=0) / counts.sum(axis=0)[:, None, None]
@@ -456,7 +473,11 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     if cand.size:
         labels = _group_labels(freq[cand], damp[cand], cfg)
         for g in np.unique(labels):
-            splits.append(_split(cand[labels == g], order_arr, freq, damp, shapes, len(orders), cfg))
+            members = cand[labels == g]
+            lo, hi = float(freq[members].min()), float(freq[members].max())
+            margin = max(PRIOR_MARGIN, float(np.median(damp[members])))
+            n_expected = sum(1 for f, _ in in_band if lo * (1 - margin) <= f <= hi * (1 + margin))
+            splits.append(_split(members, order_arr, freq, damp, shapes, len(orders), cfg, n_expected))
     chosen: list[tuple[int, np.ndarray, int]] = []  # (group, track, representative pole)
     harmonics = []
     for gi, sp in enumerate(splits):
