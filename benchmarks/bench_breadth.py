@@ -5,7 +5,8 @@ rotated sensors), each simulated with its own rate, excitation and noise for a f
 into windows (50 % overlap) identified by `ModalPipeline` and graded by assessment + diagnosis as `analyze`
 grades a recording. Prints issue 14's done-when figures: modes found where the Au law says they are resolvable
 and overall, frequency errors against max(0.5 %, 2x Au) (2 % above 10 % damping), MAC of well-separated
-modes, and ERROR / interlock / diagnosis / WARN windows on these healthy blocks.
+modes, and ERROR / interlock / diagnosis / WARN windows on these healthy blocks; and the same figures for an
+ideal analyst (the same SSI poles picked by the truth), so the gap to it is one number.
 
     nice -n 10 .venv/bin/python benchmarks/bench_breadth.py --jobs 2           # 30 facilities x 2 seeds x 1800 s
     .venv/bin/python benchmarks/bench_breadth.py --quick                       # 8 x 1 (< 2 min)
@@ -36,13 +37,15 @@ def main() -> None:
     ap.add_argument("--kinds", default=None,
                     help="comma-separated generator classes to cycle through (e.g. nonproportional,near_pair; "
                          "'all': every class); default: drawn from the seed")
+    ap.add_argument("--no-ideal", action="store_true", help="skip the ideal-analyst reference")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
     args = ap.parse_args()
     n_fac = args.facilities or (8 if args.quick else 30)
     n_seeds = args.seeds or (1 if args.quick else 2)
     duration = args.duration or (600.0 if args.quick else 1800.0)
     kinds = None if args.kinds is None else KINDS if args.kinds == "all" else tuple(args.kinds.split(","))
-    cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True, kinds=kinds)
+    cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True, kinds=kinds,
+                      ideal=not args.no_ideal)
     results = run_cases(cases, args.jobs)
     windows = sum(len(res.windows) for res in results)
     print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "

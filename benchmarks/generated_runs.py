@@ -31,7 +31,8 @@ from scipy.optimize import linear_sum_assignment
 from isolation_monitor.core.modal import mac_matrix as mac
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.oma.preprocess import decimation_factor
+from isolation_monitor.core.oma.preprocess import decimation_factor, preprocess
+from isolation_monitor.core.oma.ssi import ssi_cov
 from isolation_monitor.core.results import Level
 from isolation_monitor.core.sim.generator import generate_facility
 
@@ -49,6 +50,7 @@ class Case:
     pyoma: bool = False
     grade: bool = True
     kind: str | None = None  # forced generator class (None: drawn from the facility seed)
+    ideal: bool = False  # also run the ideal-analyst reference (ideal_analyst)
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,7 @@ class CaseResult:
     describe: str
     ours: list[ModeRow] = field(default_factory=list)
     pyoma: list[ModeRow] = field(default_factory=list)
+    ideal: list[ModeRow] = field(default_factory=list)  # the ideal analyst on the same SSI poles
     windows: list[WindowRow] = field(default_factory=list)
     error: str = ""
 
@@ -164,6 +167,45 @@ def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps
                             idf[j] / tf[i] - 1, damps[j] / tz[i] - 1, float(mac(ts[i][None], ids[j][None])[0, 0]),
                             std))
     return rows
+
+
+IDEAL_MAC = 0.8  # the ideal analyst takes a pole for a true mode only with at least this MAC with its shape
+
+
+def ideal_analyst(pipeline: ModalPipeline, data: np.ndarray, truth) -> tuple[list, list, list]:
+    """The reference an analyst who knows the truth reaches with our SSI: the same window, preprocessing, Hankel
+    matrix and model orders, but each true mode's poles picked by the truth (at every order the pole nearest its
+    frequency, within FREQ_GATE and with MAC >= IDEAL_MAC with its complex shape), its estimate the median over
+    the upper half of the orders where it was picked (at least 3). Returns (frequencies, damping, sensor shapes)
+    of the modes so found."""
+    cfg = pipeline.config
+    prep = preprocess(data, pipeline.fs, pipeline.sensor_map, pipeline.sensor_names, pipeline.band_hz,
+                      cfg.preprocess)
+    if prep.rejected:
+        return [], [], []
+    ssi = ssi_cov(prep.segments, prep.fs, (pipeline.low_hz, pipeline.flat_hz), pipeline.lowest_hz, cfg.ssi,
+                  pipeline.expected)
+    h = pipeline.sensor_map
+    freqs, damps, shapes = [], [], []
+    for m in truth:
+        ref = np.r_[m.complex_shape[:3], m.complex_shape[3:] * prep.scale]
+        picked = []
+        for p in ssi.poles:
+            if p.frequency.size == 0:
+                continue
+            d = np.abs(p.frequency / m.frequency_hz - 1)
+            d[mac(ref, p.shapes)[0] < IDEAL_MAC] = np.inf
+            j = int(np.argmin(d))
+            if d[j] <= FREQ_GATE:
+                picked.append((p.order, p.frequency[j], p.damping[j], p.shapes[j]))
+        if len(picked) < 3:
+            continue
+        upper = [x for x in picked if x[0] >= np.median([x[0] for x in picked])]
+        freqs.append(float(np.median([x[1] for x in upper])))
+        damps.append(float(np.median([x[2] for x in upper])))
+        s = upper[len(upper) // 2][3]
+        shapes.append(h @ np.r_[s[:3], s[3:] / prep.scale])
+    return freqs, damps, shapes
 
 
 def run_pyoma(data: np.ndarray, fs: float, q: int, band: tuple[float, float], nch: int):
@@ -233,6 +275,9 @@ def run_case(case: Case) -> CaseResult:
             out.ours += score(case, g.kind, k, truth, h, [m.frequency_hz for m in w.modes],
                               [m.damping_ratio for m in w.modes], [h @ m.shape for m in w.modes], case.window_s,
                               unresolved, [m.frequency_std_hz for m in w.modes])
+            if case.ideal:
+                f, z, s = ideal_analyst(pipeline, rec.data[rows], truth)
+                out.ideal += score(case, g.kind, k, truth, h, f, z, s, case.window_s)
             matched = sum(r.found for r in out.ours[-len(truth):])
             row = WindowRow(case.facility_seed, case.sim_seed, g.kind, k, len(w.modes), cpu,
                             n_unresolved=len(unresolved), n_spurious=len(w.modes) - matched)
@@ -282,10 +327,10 @@ def _progress(show: bool, done: int, total: int, start: float, r: CaseResult) ->
 
 
 def cases_for(n_facilities: int, n_seeds: int, duration_s: float, window_s: float, pyoma: bool,
-              grade: bool, kinds: tuple[str, ...] | None = None) -> list[Case]:
+              grade: bool, kinds: tuple[str, ...] | None = None, ideal: bool = False) -> list[Case]:
     """Facility seeds FACILITY_SEED0 + i, classes drawn from the seed or (with `kinds`) cycling through them."""
     return [Case(FACILITY_SEED0 + i, s, duration_s, window_s, pyoma, grade,
-                 None if kinds is None else kinds[i % len(kinds)])
+                 None if kinds is None else kinds[i % len(kinds)], ideal)
             for i in range(n_facilities) for s in range(n_seeds)]
 
 
@@ -341,6 +386,11 @@ def identification_figures(name: str, rows: list[ModeRow]) -> list[str]:
     lines.append("found by class: " + ", ".join(f"{k} {_pct(np.mean(v))} ({len(v)})"
                                                 for k, v in sorted(by_kind.items())))
     return lines
+
+
+def _found_resolvable(rows: list[ModeRow]) -> float:
+    res = [r.found for r in rows if r.resolvable]
+    return float(np.mean(res)) if res else float("nan")
 
 
 def _rms(x) -> float:
@@ -418,6 +468,12 @@ def report(results: list[CaseResult]) -> list[str]:
     theirs = [r for res in results for r in res.pyoma]
     windows = [w for res in results for w in res.windows]
     lines = identification_figures("ours", ours) + spurious_figures(windows)
+    ideal = [r for res in results for r in res.ideal]
+    if ideal:
+        lines += identification_figures("ideal analyst (our SSI poles, picked by the truth)", ideal)
+        lines.append(f"gap to the ideal analyst, modes found where resolvable: "
+                     f"{100 * (_found_resolvable(ideal) - _found_resolvable(ours)):+.1f} points (ours "
+                     f"{_pct(_found_resolvable(ours))}, ideal {_pct(_found_resolvable(ideal))})")
     if theirs:
         lines += identification_figures("PyOMA2 (same windows)", theirs) + spurious_figures(windows, pyoma=True)
     lines += grading_figures(windows) + speed_figures(windows) + missed_resolvable(ours)

@@ -17,17 +17,18 @@ import itertools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 from .. import limits
 from ..errors import ConfigError, DataError
-from ..modal import positive_largest
+from ..modal import mac_matrix, mpc, positive_largest, subspace_share
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..results import DataQuality, IdentifiedMode, UnresolvedModes, WindowResult
 from .align import MAX_ABS_ACCELERATION, clean_values
 from .efdd import EfddConfig, efdd
 from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
-from .ssi import PoleGroup, SsiConfig, SsiResult, ssi_cov
+from .ssi import PoleGroup, SsiConfig, SsiMode, SsiResult, ssi_cov
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,9 @@ class PipelineConfig:
     band_factor: float = 2.0  # analysis band edge = band_factor x the model's highest rigid-body mode
     band_hz: float | None = None  # explicit band edge (Hz) instead
     low_factor: float = 0.25  # modes below low_factor x the lowest model mode are not reported
+    # modes of one pole group (close pairs) whose shapes span this share of the predicted shapes of as many
+    # predicted modes there take, within that span, the predicted shapes' projections (prior_shapes)
+    prior_share: float = 0.9
     cross_check: bool = True  # run EFDD next to SSI and note disagreements
     cross_check_tolerance: float = 0.05  # relative SSI-EFDD frequency difference that is noted (gross errors)
     efdd: EfddConfig = field(default_factory=EfddConfig)
@@ -52,6 +56,8 @@ class PipelineConfig:
             raise ConfigError(f"band_factor must be > 1, got {self.band_factor}")
         if self.band_hz is not None and not self.band_hz > 0:
             raise ConfigError(f"band_hz must be > 0 Hz, got {self.band_hz}")
+        if not 0 <= self.prior_share <= 1:
+            raise ConfigError(f"prior_share must be in [0, 1], got {self.prior_share}")
         if not 0 < self.low_factor < 1:
             raise ConfigError(f"low_factor must be in (0, 1), got {self.low_factor}")
         self.preprocess.validate()
@@ -80,6 +86,8 @@ class ModalPipeline:
         self.lowest_hz = min(m.frequency_hz for m in modes)
         self.predicted_hz = np.array([m.frequency_hz for m in modes])
         self.predicted_damping = np.array([m.damping_ratio for m in modes])
+        self.predicted_shapes = np.array([np.asarray(m.complex_shape if m.complex_shape is not None else m.shape,
+                                                     complex) for m in modes])
         self.expected = tuple((float(f), float(z)) for f, z in zip(self.predicted_hz, self.predicted_damping,
                                                                     strict=True))
         self.band_hz = config.band_hz or config.band_factor * max(m.frequency_hz for m in modes)
@@ -212,6 +220,8 @@ class ModalPipeline:
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
         duration_s = sum(seg.shape[0] for seg in prep.segments) / prep.fs
         unresolved, floors = unresolved_modes(ssi, self.predicted_hz, self.predicted_damping, duration_s)
+        scaled = np.hstack([self.predicted_shapes[:, :3], self.predicted_shapes[:, 3:] * prep.scale])
+        ssi = replace(ssi, modes=prior_shapes(ssi.modes, self.predicted_hz, scaled, self.config.prior_share))
         modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
                                  max(m.frequency_std_hz, floors.get(j, 0.0)), m.damping_std)
                       for j, m in enumerate(ssi.modes))
@@ -362,6 +372,40 @@ def _unresolved_record(g: PoleGroup, members: list[int], predicted_hz: np.ndarra
            if needed > duration_s else "this window should separate them (Au law): weak excitation or noise")
     return UnresolvedModes(tuple(i + 1 for i in members), (lo, hi), len(found),
                            f"modes {names} ({100 * spacing[k]:.1f} % apart in the model) {seen}; {why}", needed)
+
+
+def prior_shapes(modes: tuple[SsiMode, ...], predicted_hz: np.ndarray, predicted_shapes: np.ndarray,
+                 min_share: float) -> tuple[SsiMode, ...]:
+    """Close modes separated from one pole group, with the predicted subspace as prior: the data fix the span of
+    the group's shapes well but their rotation within it poorly (the shapes of a pair 1-3 % apart mix from order
+    to order). Where a group's k >= 2 modes match k predicted modes (each within UNRESOLVED_MARGIN or the group's
+    damping of its frequency) whose shapes lie in the identified span (subspace share >= `min_share` each: the data
+    confirm the subspace), each identified mode takes the projection onto that span of the predicted shape it
+    resembles most (one-to-one on the MAC, never by order alone), so a pole never carries its neighbour's shape.
+    A subspace the data do not confirm (a changed block) keeps the data's shapes. `predicted_shapes`: complex
+    rows in the analysed (scaled) coordinates."""
+    out = list(modes)
+    for g in sorted({m.group for m in modes}):
+        idx = [i for i, m in enumerate(modes) if m.group == g]
+        if len(idx) < 2:
+            continue
+        lo = min(modes[i].frequency_hz for i in idx)
+        hi = max(modes[i].frequency_hz for i in idx)
+        margin = max(UNRESOLVED_MARGIN, float(np.median([modes[i].damping_ratio for i in idx])))
+        pred = [j for j, f in enumerate(predicted_hz) if lo * (1 - margin) <= f <= hi * (1 + margin)]
+        if len(pred) != len(idx):
+            continue
+        basis = np.array([modes[i].shape for i in idx])
+        share = subspace_share(predicted_shapes[pred], basis)
+        if np.min(share) < min_share:
+            continue
+        q, _ = np.linalg.qr(basis.T)
+        proj = (q @ (np.conj(q.T) @ predicted_shapes[pred].T)).T  # the predicted shapes' projections, rows
+        rows, cols = linear_sum_assignment(-mac_matrix(basis, proj))
+        for r, c in zip(rows, cols, strict=True):
+            m = modes[idx[r]]
+            out[idx[r]] = replace(m, shape=proj[c], mpc=float(mpc(proj[c][None])[0]))
+    return tuple(out)
 
 
 def _clean_rows(data: np.ndarray, sensor_names: tuple[str, ...]) -> tuple[np.ndarray, list[str]]:

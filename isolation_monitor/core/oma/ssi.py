@@ -116,10 +116,14 @@ class SsiResult:
     harmonics_hz: tuple[float, ...]
     stabilisation: Stabilisation
     groups: tuple[PoleGroup, ...] = ()
+    poles: tuple[Poles, ...] = ()  # per model order, every pole (what the stabilisation diagram shows, with shapes)
 
 
 @dataclass(frozen=True)
-class _Poles:
+class Poles:
+    """Every pole of one model order's realisation: frequencies (Hz), damping ratios, complex shapes (rows, in
+    the analysed channels)."""
+
     order: int
     frequency: np.ndarray
     damping: np.ndarray
@@ -235,7 +239,7 @@ def realisation(obs: np.ndarray, max_order: int, nch: int) -> _Realisation:
     return _Realisation(gram=up.T @ up, shift=up.T @ down, out=om[:nch])
 
 
-def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
+def poles_at_order(r: _Realisation, order: int, fs: float) -> Poles:
     """Continuous-time poles and shapes of the order-n realisation.
 
     In the basis of the first n columns of O, A = (O_upᵀ O_up)⁻¹ O_upᵀ O_down (the least-squares shift solution)
@@ -249,10 +253,10 @@ def poles_at_order(r: _Realisation, order: int, fs: float) -> _Poles:
     lam = lam[keep]
     w = np.abs(lam)
     shapes = (r.out[:, :order] @ psi[:, keep]).T
-    return _Poles(order=order, frequency=w / (2 * np.pi), damping=-lam.real / w, shapes=shapes)
+    return Poles(order=order, frequency=w / (2 * np.pi), damping=-lam.real / w, shapes=shapes)
 
 
-def _stable(cur: _Poles, prev: _Poles | None, cfg: SsiConfig) -> np.ndarray:
+def _stable(cur: Poles, prev: Poles | None, cfg: SsiConfig) -> np.ndarray:
     """Which poles of `cur` have neighbours at the previous order (frequency and damping within tolerances that
     scale with the damping) whose shapes span this pole's shape: the MAC for one neighbour, the subspace of a
     close group for several."""
@@ -451,7 +455,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     cov = sums.sum(axis=0) / counts.sum(axis=0)[:, None, None]
     obs, right, s = observability(cov, rows, cols, max_order, cfg)
     real = realisation(obs, max_order, nch)
-    all_poles: list[_Poles] = []
+    all_poles: list[Poles] = []
     stable_flags = []
     prev = None
     for n in orders:
@@ -507,7 +511,7 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
                              order=int(order_arr[rep]), n_orders=splits[gi].n_orders, group=gi))
     modes.sort(key=lambda m: m.frequency_hz)
     return SsiResult(modes=tuple(modes), harmonics_hz=tuple(sorted(harmonics)), stabilisation=stab,
-                     groups=tuple(sp.group for sp in splits))
+                     groups=tuple(sp.group for sp in splits), poles=tuple(all_poles))
 
 
 def _jackknife_poles(tracks: list[np.ndarray], reps: list[int], orders: np.ndarray) -> list[int]:
