@@ -1,32 +1,57 @@
 # Two commands do all set-up on a fresh machine: `make demo` and `make test`.
-# Both create .venv if it is missing and install the package (editable) with its dependencies.
+# Both create .venv if it is missing and install the package (editable) with its dependencies, at the versions
+# pinned in constraints-dev.txt (known to pass the suite together); `make refresh-pins` moves those pins.
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+PINS   := constraints-dev.txt
+# refresh-pins' scratch environment (never the working .venv)
+PINVENV := .venv-pins
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND ?= Agg
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test test-fast lint bench clean venv refresh-pins
 
 venv: $(STAMP)
 
-$(STAMP): setup.py requirements.txt requirements-dev.txt
+$(STAMP): setup.py requirements.txt requirements-dev.txt $(PINS)
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q -r requirements-dev.txt -e . 2>&1 | grep -v "^WARNING: Location" || true
+	$(PY) -m pip install -q -r requirements-dev.txt -c $(PINS) -e . 2>&1 | grep -v "^WARNING: Location" || true
 	@$(PY) -c "import rclpy, rosbags, numpy, scipy, yaml, isolation_monitor" || { echo "install failed"; exit 1; }
 	@touch $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m isolation_monitor.cli demo
 
-test: $(STAMP)
+lint: $(STAMP)
 	$(PY) -m ruff check isolation_monitor test benchmarks launch
 	$(PY) -m mypy
+
+# Everything: lint, types, the whole suite (DDS nodes and large bags included).
+test: lint
 	$(PY) -m pytest
+
+# The quick loop: no DDS nodes (`ros`), no large bags or long runs (`slow`); see pytest.ini for the markers.
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not ros and not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
 
+# Re-resolve the pins: a scratch venv from the ranges alone (requirements*.txt), the whole check in it (ruff, mypy,
+# pytest), and only if that passes is constraints-dev.txt rewritten (review and commit the diff).
+refresh-pins:
+	rm -rf $(PINVENV)
+	$(PYTHON) -m venv $(PINVENV)
+	$(PINVENV)/bin/python -m pip install -q -r requirements-dev.txt -e . 2>&1 | grep -v "^WARNING: Location" || true
+	$(PINVENV)/bin/python -m ruff check isolation_monitor test benchmarks launch
+	$(PINVENV)/bin/python -m mypy --cache-dir $(PINVENV)/.mypy_cache
+	$(PINVENV)/bin/python -m pytest -p no:cacheprovider
+	{ grep '^#' $(PINS); $(PINVENV)/bin/python -m pip freeze --exclude-editable | grep -v '^#'; } \
+		> $(PINS).new && mv $(PINS).new $(PINS)
+	rm -rf $(PINVENV)
+	@echo "constraints-dev.txt refreshed: review 'git diff $(PINS)', commit it; 'make test' then installs it"
+
 clean:
-	rm -rf $(VENV) build install log *.egg-info .pytest_cache .ruff_cache .mypy_cache
+	rm -rf $(VENV) $(PINVENV) build install log *.egg-info .pytest_cache .ruff_cache .mypy_cache
