@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-from test_model_common import block_mapping, frequencies, model_of, reference_mapping, write_yaml
+from model_builders import block_mapping, frequencies, model_of, reference_mapping, write_yaml
 
 from isolation_monitor.cli import main
 from isolation_monitor.core.model.paper import TABLE1

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_model_common import TWO_PI, block_mapping, facility_of, frequencies, model_of
+from model_builders import TWO_PI, block_mapping, facility_of, frequencies, model_of
 
 from isolation_monitor.core.model.facility import Body
 from isolation_monitor.core.model.rigid_body import (

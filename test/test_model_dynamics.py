@@ -4,8 +4,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from model_builders import TWO_PI, block_mapping, facility_of, frequencies, model_of, reference_mapping
 from scipy.signal import argrelmax
-from test_model_common import TWO_PI, block_mapping, facility_of, frequencies, model_of, reference_mapping
 
 from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel, complex_to_real

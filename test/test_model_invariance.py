@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_model_common import facility_of, frequencies, model_of, reference_mapping
+from model_builders import facility_of, frequencies, model_of, reference_mapping
 
 from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.facility import rotation_from_rpy

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_model_common import frequencies, model_of, reference_mapping
+from model_builders import frequencies, model_of, reference_mapping
 
 from isolation_monitor.core.model.paper import MATH_TOLERANCE, REFERENCE_FACILITY_NAME, TABLE1, math_frequencies_hz
 from isolation_monitor.io.config import default_facility_path, load_facility

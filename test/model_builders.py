@@ -1,4 +1,4 @@
-"""Builders shared by the model tests (no tests here): a box on four corner supports, written or parsed."""
+"""Builders shared by the model tests: a box on four corner supports, written or parsed (no tests here)."""
 
 from __future__ import annotations
 
