@@ -45,7 +45,9 @@ ROS_TESTS = frozenset({
     ("test_ros_params.py", "test_parameter_ranges_are_declared_for_ros2_param_describe"),
 })
 SLOW_MODULES: frozenset[str] = frozenset()
-SLOW_TESTS: frozenset[tuple[str, str]] = frozenset()
+SLOW_TESTS = frozenset({
+    ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+})
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m deselects

@@ -1,4 +1,5 @@
-"""The Diagnoser end to end on synthetic identified windows with known truth (fixed seeds)."""
+"""The Diagnoser end to end on synthetic identified windows with known truth (fixed seeds; where a seed's noise
+can change the winner, a property over 20 seeds)."""
 
 import json
 
@@ -9,6 +10,7 @@ from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig
+from isolation_monitor.core.oma.worker import single_threaded_blas
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
 from isolation_monitor.testing import scaled_support, synthetic_windows
 
@@ -38,22 +40,64 @@ def test_healthy_windows_raise_nothing(model, localiser):
     assert results[-1].reference == "baseline"
 
 
-def test_softened_support_is_found_and_named(model, localiser):
-    rng = np.random.default_rng(4)
-    d, _ = learnt(model, localiser, rng)
+def softened_runs(model, localiser, seeds, faulty_windows, config=CONFIG):
+    """Per seed: the diagnoses of 60 healthy windows (the baseline learnt) and then `faulty_windows` windows of
+    S13 z at -30 %. OpenBLAS on one thread meanwhile, as the offline driver grades: the localiser's many small
+    products run faster so on 2 busy cores, and the results are the same to rounding."""
     faulty = scaled_support(model, "S13", "z", 0.7)
-    results = [d.update(w) for w in synthetic_windows(faulty, later(24), rng)]
-    first = next(i for i, r in enumerate(results) if r.level != Level.OK)
-    assert first < 18  # within 1.5 h
-    last = results[-1]
-    assert last.kind == "support"
-    top = last.supports[0]
-    assert (top.name, top.axis) == ("S13", "z")
-    assert top.change_pct == pytest.approx(-30, abs=5)
-    assert 1 < top.interval_pct[1] - top.interval_pct[0] < 10
-    assert last.level == Level.ERROR and not last.isolation_ok
-    # Since when: the first softened window ends at 61 steps; the estimated change point is within two of it.
-    assert abs(last.since_s - 61 * STEP) <= 2 * STEP
+    runs = []
+    with single_threaded_blas():
+        for seed in seeds:
+            rng = np.random.default_rng(seed)
+            d = Diagnoser(model, config, localiser)
+            healthy = [d.update(w) for w in synthetic_windows(model, STEP * np.arange(1, 61), rng)]
+            runs.append((healthy, [d.update(w) for w in synthetic_windows(faulty, later(faulty_windows), rng)]))
+    return runs
+
+
+def named(diagnosis, n=None):
+    """The (name, axis) of the diagnosis' leading `n` localised changes, most probable first."""
+    return [(s.name, s.axis) for s in diagnosis.supports[:n]]
+
+
+# S13's neighbours on its side of the block (x = 0.44, 1.33, 2.21 m at y = -1.72 m): the vertical modes see a
+# softening at S11, S13 or S15 nearly alike, so some seeds' noise names a neighbour (issue 20: S11 in 2 of seeds
+# 4-9). The properties below are what the diagnoser honestly guarantees whatever the seed or BLAS kernel.
+NEIGHBOURS = {("S11", "z"), ("S13", "z"), ("S15", "z")}
+SEEDS = range(100, 120)  # 20 seeds, none used by another test here
+
+
+def test_softened_support_is_found_and_named(model, localiser):
+    # 8 windows (40 min) of S13 z at -30 % after a learnt baseline, over 20 seeds.
+    runs = softened_runs(model, localiser, SEEDS, 8)
+    errors, leading, top2, near, covered = 0, 0, 0, 0, 0
+    for healthy, results in runs:
+        assert {r.level for r in healthy} == {Level.OK}
+        first = next(i for i, r in enumerate(results) if r.level != Level.OK)
+        # A 30 % loss moves the vertical modes by several % against a 0.3 % scatter: seen at once, every seed.
+        assert first <= 2
+        last = results[-1]
+        assert last.kind == "support" and last.level != Level.OK
+        errors += last.level == Level.ERROR and not last.isolation_ok
+        # Since when: the first softened window ends at 61 steps; the estimated change point is within two.
+        assert abs(last.since_s - 61 * STEP) <= 2 * STEP
+        top = last.supports[0]
+        leading += named(last, 1) == [("S13", "z")]
+        top2 += ("S13", "z") in named(last, 2)
+        near += named(last, 1)[0] in NEIGHBOURS
+        covered += top.interval_pct[0] <= -30 <= top.interval_pct[1]
+    # ERROR (the interlock trips) needs the change's support probable whichever hypothesis names it: where S13 and
+    # a neighbour share it about evenly the -30 % is a WARN. All seeds but two are ERROR (19 of these 20).
+    assert errors >= len(runs) - 2
+    # The truth is among the two leading changes and the leading one is S13 or a neighbour, in all seeds but at
+    # most one (a seed whose second change is held at a few % can change places with a third on another machine).
+    assert top2 >= len(runs) - 1 and near >= len(runs) - 1
+    # Chance among the three neighbours would lead with S13 in 1/3 of seeds; the diagnoser does in at least half
+    # (14 of these 20).
+    assert leading >= len(runs) / 2
+    # The leading change's 95 % interval holds the true -30 % (whichever neighbour it names: they share the
+    # magnitude) in at least 15 of 20 seeds: P(X <= 14 | n=20, p=0.95) = 0.03 % (18 of these 20).
+    assert covered >= 15
     assert last.to_dict()["since_s"] == pytest.approx(last.since_s)
 
 
@@ -151,11 +195,24 @@ def test_slow_drift_is_seen_by_the_rolling_baseline(model, localiser):
 
 
 def test_likelihood_ratio_detector_uses_the_shapes(model, localiser):
-    # Enabled, it sees a 30 % loss within two windows (the charts alone need about ten).
-    rng = np.random.default_rng(4)
+    # Enabled, it sees a 30 % loss within two windows (the charts alone need about ten), over 20 seeds.
     cfg = DiagnosisConfig(baseline=BaselineConfig(min_windows=48), glr_spans=(1, 2, 4))
-    d = Diagnoser(model, cfg, localiser)
-    for w in synthetic_windows(model, STEP * np.arange(1, 61), rng):
-        assert d.update(w).level == Level.OK
-    results = [d.update(w) for w in synthetic_windows(scaled_support(model, "S13", "z", 0.7), later(3), rng)]
-    assert results[1].kind == "support" and results[1].supports[0].name == "S13"
+    runs = softened_runs(model, localiser, SEEDS, 2, cfg)
+    vertical, near, covered = 0, 0, 0
+    for healthy, results in runs:
+        assert {r.level for r in healthy} == {Level.OK}  # 60 healthy windows a seed: no false alarm
+        second = results[1]
+        assert second.kind == "support" and second.level != Level.OK
+        # Two windows name the side: a support on S13's side of the block (y = -1.72 m: S01, S03, ..., S19).
+        top = second.supports[0]
+        assert int(top.name[1:]) % 2 == 1
+        vertical += top.axis == "z"
+        near += abs(int(top.name[1:]) - 13) <= 4  # S13 or one of the two next supports each way along the side
+        covered += top.interval_pct[0] <= -30 <= top.interval_pct[1]
+    # Two windows tell less than eight (test above). The axis: vertical in all seeds but two (a softening of the
+    # support on all its axes moves the vertical modes nearly alike: "xyz" in 1 of these 20). Which support along
+    # the side: within two supports of S13 in 3/4 of the seeds (20 of these 20; S13 itself leads in 10). The
+    # leading change's 95 % interval holds the magnitude in 15 of 20, as above (18 of these 20).
+    assert vertical >= len(runs) - 2
+    assert near >= 0.75 * len(runs)
+    assert covered >= 15

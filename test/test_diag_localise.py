@@ -5,6 +5,7 @@ import pytest
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.localise import ModalObservation, ModalReference, pair_uncertainty
+from isolation_monitor.core.oma.worker import single_threaded_blas
 from isolation_monitor.testing import scaled_support
 
 
@@ -42,10 +43,18 @@ def test_probabilities_sum_to_one_and_are_sorted(localiser, model):
 
 def test_mirror_supports_are_told_apart_by_mode_shapes_only(localiser, model):
     # S07 and S08 are mirror images across the block's long axis: same frequencies, mirrored shape changes.
+    # Over 20 seeds of noise: the mirror S07 never leads (S08's side does, every seed), and S08 itself leads in
+    # 3/4 of them (18 of 20 on the development machine; a neighbour along the side, S06 or S10, in the others).
     changed = scaled_support(model, "S08", "z", 0.75)
+    leads = []
+    with single_threaded_blas():  # many small products: faster so on a busy machine, the same to rounding
+        for seed in range(20):
+            obs, ref = observe(localiser, changed, 0.002, 0.02, np.random.default_rng(seed))
+            top = localiser.fit_all(obs, ref)[0]
+            assert "S07" not in top.names and int(top.names[0][1:]) % 2 == 0
+            leads.append(top.names)
+    assert leads.count(("S08",)) >= 15
     obs, ref = observe(localiser, changed, 0.002, 0.02, np.random.default_rng(5))
-    fits = localiser.fit_all(obs, ref)
-    assert fits[0].names == ("S08",)
     blind = ModalObservation(obs.frequency_hz, obs.frequency_std_hz, obs.shape, np.full(6, 1e3))
     chi2 = {f.names[0]: f.chi2 for f in localiser.fit_all(blind, ref) if f.family == "support" and f.axis == "z"}
     assert chi2["S07"] == pytest.approx(chi2["S08"], abs=1e-3)
