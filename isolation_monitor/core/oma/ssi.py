@@ -30,7 +30,8 @@ WEIGHTINGS = ("cva", "none")
 MIN_ORDERS = 5  # a group seen at fewer model orders than this (whatever their share) is chance, not a mode
 MIN_BLOCKS = 6  # fewest jackknife blocks (a window holding fewer is too short)
 PRIOR_ORDERS = 3  # fewest orders at which a group must show k poles to be k modes the model predicts there
-PRIOR_MARGIN = 0.03  # a predicted mode lies in a group within this share (or the group's damping) of its span
+PRIOR_MARGIN = 0.03  # a predicted mode lies in a group within this share of its span (model and block differ
+# by a few per cent; a wider margin, e.g. the group's damping, let heavily damped noise groups borrow the prior)
 
 
 @dataclass(frozen=True)
@@ -56,8 +57,9 @@ class SsiConfig:
     # ... or this share (and at least PRIOR_ORDERS orders) when the model predicts at least k modes in the group:
     # heavily damped, overlapping modes show all their poles at fewer orders than well-separated ones
     prior_fraction: float = 0.15
-    min_order: int = -1  # lowest model order; -1: 2 x the predicted modes in the band (fewer states cannot hold
-    # them all, and their poles, heavily damped ones several per cent off, only dilute the group shares)
+    # lowest model order (0: order_step); -1: 2 x the predicted modes in the band (fewer states cannot hold them
+    # all). Not the default: fewer orders lower the count a group needs, which let heavily damped noise groups in
+    min_order: int = 0
     duplicate_mac: float = 0.9  # two modes of one group with shapes this alike are one mode split in two
     min_mpc: float = 0.0  # close modes get complex estimated shapes, so MPC rejects nothing by default
     max_damping: float = 0.3
@@ -323,17 +325,20 @@ class _Split:
 
 
 def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.ndarray, shapes: np.ndarray,
-           n_orders: int, cfg: SsiConfig, expected: int = 0) -> _Split:
+           n_orders: int, cfg: SsiConfig, expected_hz: tuple[float, ...] = ()) -> _Split:
     """Split one group into modes: k = the largest number of poles the group shows at split_fraction of the
-    orders or more (prior_fraction for k up to the `expected` modes the model predicts in the group; k poles with
-    alike shapes are one mode split in two: k − 1); at every order with at least k poles, the poles are assigned
-    one-to-one to k frequency centres (the medians of the orders with exactly k poles, then of the tracks)."""
+    orders or more (prior_fraction for k up to the modes the model predicts in the group, `expected_hz`, if then
+    every mode lies within PRIOR_MARGIN of a predicted one; k poles with alike shapes are one mode split in two:
+    k − 1); at every order with at least k poles, the poles are assigned one-to-one to k frequency centres (the
+    medians of the orders with exactly k poles, then of the tracks)."""
+    expected = len(expected_hz)
     per: dict[int, list[int]] = {}
     for j in idx:
         per.setdefault(int(order_of[j]), []).append(int(j))
     counts = np.array([len(v) for v in per.values()])
     span = (float(freq[idx].min()), float(freq[idx].max()))
     z_med = float(np.median(damp[idx]))
+
     def needed(kk: int, share: float) -> float:
         if kk <= expected:
             return min(max(share * n_orders, MIN_ORDERS), max(cfg.prior_fraction * n_orders, PRIOR_ORDERS))
@@ -343,6 +348,10 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
     for kk in range(2, int(counts.max()) + 1):
         if np.sum(counts >= kk) >= needed(kk, cfg.split_fraction):
             k = kk
+    k_data = 1 if counts.size >= max(cfg.min_fraction * n_orders, MIN_ORDERS) else 0
+    for kk in range(2, int(counts.max()) + 1):
+        if np.sum(counts >= kk) >= max(cfg.split_fraction * n_orders, MIN_ORDERS):
+            k_data = kk
     while k >= 2:
         exact = [o for o, v in per.items() if len(v) == k] or [o for o, v in per.items() if len(v) >= k]
         rep = sorted(exact)[len(exact) // 2]
@@ -351,9 +360,15 @@ def _split(idx: np.ndarray, order_of: np.ndarray, freq: np.ndarray, damp: np.nda
         tracks = _tracks(per, k, centres, freq)
         s = shapes[[int(t[np.argmin(np.abs(order_of[t] - rep))]) for t in tracks]]
         m = mac_matrix(s, s)
-        if np.max(m[np.triu_indices(k, 1)]) < cfg.duplicate_mac:
+        # more modes than the data alone show only where each lies where the model predicts one
+        borrowed = k > k_data and not all(
+            min(abs(float(np.median(freq[t])) / f - 1) for f in expected_hz) <= PRIOR_MARGIN for t in tracks)
+        if np.max(m[np.triu_indices(k, 1)]) < cfg.duplicate_mac and not borrowed:
             break
-        k -= 1
+        k = k_data if borrowed else k - 1
+    if k == 1 and k_data == 0 and not any(abs(float(np.median(freq[idx])) / f - 1) <= PRIOR_MARGIN
+                                          for f in expected_hz):
+        k = 0
     if k == 0:
         return _Split(PoleGroup(span, z_med, 0, counts.size / n_orders), (), 0, 0)
     if k == 1:
@@ -479,9 +494,8 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
         for g in np.unique(labels):
             members = cand[labels == g]
             lo, hi = float(freq[members].min()), float(freq[members].max())
-            margin = max(PRIOR_MARGIN, float(np.median(damp[members])))
-            n_expected = sum(1 for f, _ in in_band if lo * (1 - margin) <= f <= hi * (1 + margin))
-            splits.append(_split(members, order_arr, freq, damp, shapes, len(orders), cfg, n_expected))
+            near = tuple(f for f, _ in in_band if lo * (1 - PRIOR_MARGIN) <= f <= hi * (1 + PRIOR_MARGIN))
+            splits.append(_split(members, order_arr, freq, damp, shapes, len(orders), cfg, near))
     chosen: list[tuple[int, np.ndarray, int]] = []  # (group, track, representative pole)
     harmonics = []
     for gi, sp in enumerate(splits):
