@@ -4,6 +4,8 @@
 # the launch file (launch/isolation_monitor.launch.py), or bringup(params_file=FILE).
 # Keys are `/**/<node name>`: they apply in any namespace (a plain `<node name>:` key would only match a node in
 # the root namespace, and be silently ignored under `__ns:=/lab1`); `/**` applies to every node.
+# Precedence: the nodes apply every --params-file and -p in the order given, the last mention winning (so
+# `--params-file THIS_FILE -p payload_mass_kg:=1000.0` gives 1000.0); within one file a node key beats `/**`.
 # Doubles must be written with a decimal point (3.0, not 3): ROS refuses an integer for a double parameter.
 # Parameters marked (read-only) are fixed once the node runs; the others can be changed at run time
 # (`ros2 param set`, or set_parameters), and are validated first: a bad value is refused with its reason.

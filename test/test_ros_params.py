@@ -97,3 +97,84 @@ def test_parameter_ranges_are_declared_for_ros2_param_describe():
         assert ranges["interlock_deadline_s"].read_only
         assert ranges["rate_hz"].floating_point_range[0].to_value == RATE_HZ.high  # core/limits.py, as the CLI
         assert ranges["qos_depth"].integer_range[0].from_value == 0
+
+
+def _read_parameter(node_names: list[str], name: str, timeout_s: float = 30.0) -> dict[str, object]:
+    """`name` as each node (its own process) answers over DDS (rcl_interfaces/GetParameters)."""
+    import time
+
+    import rclpy
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import parameter_value_to_python
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("params_reader", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        out: dict[str, object] = {}
+        end = time.monotonic() + timeout_s
+        clients = {n: node.create_client(GetParameters, f"/{n}/get_parameters") for n in node_names}
+        for n, client in clients.items():
+            assert client.wait_for_service(timeout_sec=max(end - time.monotonic(), 0.1)), n
+            future = client.call_async(GetParameters.Request(names=[name]))
+            executor.spin_until_future_complete(future, timeout_sec=10.0)
+            out[n] = parameter_value_to_python(future.result().values[0])
+        executor.shutdown()
+        node.destroy_node()
+        return out
+    finally:
+        context.try_shutdown()
+
+
+def test_what_a_user_types_last_wins_a_file_and_p_in_both_orders(tmp_path):
+    """`rigid_body_model --ros-args --params-file config/isolation_monitor.params.yaml -p payload_mass_kg:=1000.0`
+    reads back 1000 (rcl alone lets the file's `/**/rigid_body_model` key beat `-p`); with a user's file given
+    after `-p`, the file's value wins. Real console-script processes, read back over DDS."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+
+    user = tmp_path / "user.yaml"
+    user.write_text("/**:\n  ros__parameters:\n    payload_mass_kg: 5.0\n")  # the nodes are renamed
+    script = shutil.which("rigid_body_model", path=str(Path(sys.executable).parent))
+    cases = {
+        "prec_file_then_p": (["--params-file", str(PARAMS_FILE), "-p", "payload_mass_kg:=1000.0"], 1000.0),
+        "prec_p_then_file": (["-p", "payload_mass_kg:=1000.0", "--params-file", str(user)], 5.0),
+        "prec_files_then_p": (["--params-file", str(PARAMS_FILE), "--params-file", str(user),
+                               "-p", "payload_mass_kg:=1000.0"], 1000.0),
+        "prec_p_then_p": (["-p", "payload_mass_kg:=5.0", "-p", "payload_mass_kg:=1000.0"], 1000.0),
+    }
+    base = [script] if script else [sys.executable, "-m", "isolation_monitor.ros.model_node"]
+    procs = [subprocess.Popen([*base, "--ros-args", "-r", f"__node:={name}", *args], stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
+             for name, (args, _) in cases.items()]
+    try:
+        got = _read_parameter(list(cases), "payload_mass_kg")
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            p.communicate(timeout=15)
+    assert got == {name: want for name, (_, want) in cases.items()}
+
+
+def test_ordered_overrides_follow_the_command_line_and_key_specificity(tmp_path):
+    """Within a file the more specific key wins (as in rcl); across the command line the last mention wins."""
+    from isolation_monitor.ros.paramfile import ordered_overrides
+
+    f = tmp_path / "f.yaml"
+    f.write_text("/lab1/deviation_monitor:\n  ros__parameters:\n    mac_warn: 0.7\n"
+                 "/**:\n  ros__parameters:\n    mac_warn: 0.9\n    use_sim_time: true\n"
+                 "/**/deviation_monitor:\n  ros__parameters:\n    mac_warn: 0.8\n    mac_error: 0.5\n"
+                 "/lab2/*:\n  ros__parameters:\n    mac_error: 0.1\n")
+    args = ["x", "--ros-args", "-p", "mac_error:=0.6", "--params-file", str(f), "--"]
+    assert ordered_overrides(args, "/lab1/deviation_monitor") == {"mac_warn": 0.7, "mac_error": 0.5,
+                                                                  "use_sim_time": True}
+    assert ordered_overrides(args, "/lab2/deviation_monitor")["mac_error"] == 0.1
+    assert ordered_overrides(args, "/deviation_monitor")["mac_warn"] == 0.8
+    assert ordered_overrides([*args, "--ros-args", "-p", "mac_warn:=0.85"], "/deviation_monitor")["mac_warn"] == 0.85

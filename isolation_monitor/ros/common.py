@@ -200,6 +200,7 @@ class ShellNode(LifecycleNode):
         self.active = False
         self.error: str | None = None  # why the latest transition failed
         super().__init__(name, context=context, parameter_overrides=list(parameter_overrides or ()), **kwargs)
+        self._order_overrides(context, kwargs.get("cli_args") or (), parameter_overrides or ())
         for spec in (*self.PARAMS, AUTOSTART):
             try:
                 self.declare_parameter(spec.name, spec.default, spec.descriptor())
@@ -213,6 +214,27 @@ class ShellNode(LifecycleNode):
             self.create_service(Trigger, "~/reload_facility", self._on_reload)
 
     # -- parameters ----------------------------------------------------------------------------------------
+    def _order_overrides(self, context: Context | None, cli_args: Sequence[str],
+                         explicit: Sequence[Parameter]) -> None:
+        """Replace rcl's merge of parameter files and `-p` values by their command-line order, the last mention
+        winning (ros/paramfile.py says why); values passed from Python stay on top."""
+        from .paramfile import context_args, ordered_overrides
+
+        args = [*context_args(context), *cli_args]
+        if not args:
+            return
+        given = {p.name for p in explicit}
+        for name, value in ordered_overrides(args, self.get_fully_qualified_name()).items():
+            if name in given or (isinstance(value, list) and not value):
+                continue
+            try:
+                param = Parameter(name, value=value)
+            except TypeError:  # a value ROS has no type for: rcl's own reading stands
+                continue
+            if name == "use_sim_time":  # declared by rclpy's Node itself, from rcl's merge
+                self.set_parameters([param])
+            self._parameter_overrides[name] = param
+
     def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
         """Current values of this node's parameters, with `changes` applied on top."""
         values = {spec.name: self._value(spec) for spec in self.PARAMS}
@@ -384,6 +406,9 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
     except rclpy_implementation.RCLError as exc:
         detail = str(exc).split("Error:", 1)[-1].split(", at ")[0].strip()
         raise ConfigError(f"ROS arguments {' '.join(args[1:])!r} refused: {detail}") from None
+    from .paramfile import remember_args
+
+    remember_args(context, args)  # so the managed nodes apply files and -p values in the order given
     return context
 
 
