@@ -110,6 +110,7 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
     """One run: the identifier in its own process (`params` replace the load-test parameters), fed `rate` Hz per
     sensor for `duration` s by a publisher process. `profile`: write a py-spy flame graph of the node there."""
     from isolation_monitor.bringup import bringup
+    from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME
 
     if params is None:
         params = (f"rate_hz:={rate:.1f}", "sensor_reliable:=true", f"qos_depth:={DEPTH}", f"window_s:={window_s:.1f}",
@@ -125,7 +126,7 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
             probe = suite.node("probe")
 
             def status():
-                return probe.statuses.get("isolation_monitor: identifier")
+                return probe.statuses.get(IDENTIFIER_STATUS_NAME)
 
             suite.wait_until(lambda: status() is not None, 30)
             time.sleep(2.0)

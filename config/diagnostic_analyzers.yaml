@@ -1,8 +1,9 @@
-# diagnostic_aggregator analyzers for the isolation_monitor statuses (launch/isolation_monitor.launch.py starts
-# the aggregator with this file): rqt_robot_monitor then shows them grouped under "Isolation monitor", each group
-# at its worst level. The regexes match the status names of docs/ros.md with or without a namespace prefix
-# (`lab1/isolation_monitor: mode 1 (pitch)`); every name matches exactly one group (test/test_package.py checks it
-# against the names the nodes publish). A group goes STALE when its statuses stop for `timeout` s.
+# diagnostic_aggregator analyzers for the isolation_monitor statuses, written by
+# `python -m isolation_monitor.ros.analyzers /` (ros/analyzers.py): one group per namespace, each matching
+# only its own namespace's statuses (`<ns>/deviation_monitor: <task>`, status_names.py), so rqt_robot_monitor shows
+# every facility (and a simulation) apart, each group at its worst level. A group goes STALE when its statuses stop
+# for `timeout` s. The launch file writes this for its `namespace` argument; `isolation-monitor up --analyzers FILE`
+# for its namespace.
 /**/analyzers:
   ros__parameters:
     path: Facility
@@ -13,25 +14,25 @@
         interlock:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Interlock
-          regex: ['(.*/)?isolation_monitor: interlock']
+          regex: ['^deviation_monitor: interlock$']
           timeout: 5.0
         isolation:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Isolation
-          regex: ['(.*/)?isolation_monitor: (isolation|diagnosis|isolation effectiveness)']
+          regex: ['^deviation_monitor: isolation$', '^deviation_monitor: diagnosis$', '^deviation_monitor: isolation effectiveness$']
           timeout: 5.0
         modes:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Modes
-          regex: ['(.*/)?isolation_monitor: mode .*']
+          regex: ['^deviation_monitor: mode .*$']
           timeout: 5.0
         sensors:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Sensors
-          regex: ['(.*/)?isolation_monitor: sensor .*']
+          regex: ['^deviation_monitor: sensor .*$']
           timeout: 5.0
         identifier:
           type: diagnostic_aggregator/GenericAnalyzer
           path: Identifier
-          regex: ['(.*/)?isolation_monitor: identifier']
+          regex: ['^modal_identifier: input$']
           timeout: 5.0

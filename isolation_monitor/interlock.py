@@ -7,7 +7,7 @@
 The rule, and nothing more: not OK unless a True arrived less than the deadline ago (this process' monotonic clock)
 from a publisher that is alive. No message yet, a missed deadline, lost liveliness, a monitor offering a QoS that
 does not match (e.g. an old latched-only one) read STALE; a fresh False reads NOT_OK with the monitor's reason (its
-`isolation_monitor: interlock` status on /diagnostics). `isolation-monitor interlock` is this class on the command
+`deviation_monitor: interlock` status on /diagnostics). `isolation-monitor interlock` is this class on the command
 line.
 """
 

@@ -6,13 +6,18 @@
 
 Each node starts unconfigured (autostart false); launch configures it, and activates it once configured. A node
 whose configure fails (a facility file with a mistake) stays unconfigured and says why in its log; the monitor's
-interlock is then absent, which a consumer reads as not OK. The diagnostic_aggregator groups the statuses
-(config/diagnostic_analyzers.yaml) for rqt_robot_monitor; start it once per graph (aggregator:=false for the
-second facility). test/test_package.py checks what this file names: executables, parameters, files.
+interlock is then absent, which a consumer reads as not OK. The diagnostic_aggregator groups this namespace's
+statuses for rqt_robot_monitor: its analyzers are generated for the `namespace` argument (ros/analyzers.py; the
+root namespace's is config/diagnostic_analyzers.yaml), so /lab1, /lab2 and /sim never share a group, and its
+outputs are remapped into the namespace (`<ns>/diagnostics_agg`, `<ns>/diagnostics_toplevel_state`), one
+aggregator per facility. test/test_package.py checks what this file names: executables, parameters, files.
 """
 
+import tempfile
+from pathlib import Path
+
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.conditions import IfCondition
 from launch.events import matches_action
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
@@ -26,12 +31,25 @@ PACKAGE = "isolation_monitor"
 # console scripts of this package, each run under its own name as a managed node
 MANAGED_NODES = ("rigid_body_model", "modal_identifier", "deviation_monitor")
 PARAMS_FILE = ("config", "isolation_monitor.params.yaml")
-ANALYZERS_FILE = ("config", "diagnostic_analyzers.yaml")
 AGGREGATOR = ("diagnostic_aggregator", "aggregator_node")  # package, executable
+AGGREGATOR_OUTPUTS = ("/diagnostics_agg", "/diagnostics_toplevel_state")  # remapped into the namespace
 
 
 def _transition(node: LifecycleNode, transition_id: int) -> EmitEvent:
     return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node), transition_id=transition_id))
+
+
+def _aggregator(context) -> list:
+    """The aggregator of this namespace: analyzers generated for it, outputs remapped into it."""
+    from isolation_monitor.bringup import normalise_namespace
+    from isolation_monitor.ros.analyzers import write
+
+    namespace = normalise_namespace(LaunchConfiguration("namespace").perform(context) or "/")
+    analyzers = write(Path(tempfile.mkdtemp(prefix="isolation_monitor_")) / "analyzers.yaml", [namespace])
+    ns = namespace.rstrip("/")
+    package, executable = AGGREGATOR
+    return [Node(package=package, executable=executable, namespace=namespace, output="screen",
+                 parameters=[str(analyzers)], remappings=[(topic, ns + topic) for topic in AGGREGATOR_OUTPUTS])]
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -60,8 +78,5 @@ def generate_launch_description() -> LaunchDescription:
                                                           entities=[_transition(node,
                                                                                 Transition.TRANSITION_ACTIVATE)]))
         actions += [node, activate, _transition(node, Transition.TRANSITION_CONFIGURE)]
-    package, executable = AGGREGATOR
-    actions.append(Node(package=package, executable=executable, namespace=namespace, output="screen",
-                        parameters=[PathJoinSubstitution([FindPackageShare(PACKAGE), *ANALYZERS_FILE])],
-                        condition=IfCondition(LaunchConfiguration("aggregator"))))
+    actions.append(OpaqueFunction(function=_aggregator, condition=IfCondition(LaunchConfiguration("aggregator"))))
     return LaunchDescription([*arguments, *actions])

@@ -26,6 +26,7 @@ from isolation_monitor.core.sim.simulate import Simulator
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.io.history import History
 from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME
 from isolation_monitor.topics import absolute
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -125,7 +126,7 @@ def test_healthy_bag_is_all_ok_and_results_bag_is_readable(healthy):
     assert [w["diagnosis"]["kind"] for w in doc["windows"]] == ["none"] * 3
     assert doc["diagnosis"] == doc["windows"][-1]["diagnosis"] and doc["diagnosis"]["reference"] == "model"
     assert doc["diagnosis"]["isolation_ok"] is True and doc["diagnosis"]["supports"] == []
-    assert [d["level"] for d in doc["windows"][-1]["diagnostics"] if d["name"] == "isolation_monitor: diagnosis"] \
+    assert [d["level"] for d in doc["windows"][-1]["diagnostics"] if d["name"] == DIAGNOSIS_STATUS_NAME] \
         == ["OK"]
     with AnyReader([out_bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

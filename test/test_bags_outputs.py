@@ -18,6 +18,7 @@ from isolation_monitor.io.layout import ModeTable
 from isolation_monitor.io.report import write_report
 from isolation_monitor.io.results_bag import ResultsBag
 from isolation_monitor.io.schema import window_from_json
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 
 MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
@@ -64,7 +65,7 @@ def test_results_bag_is_readable_on_the_input_timeline(tmp_path):
             elif conn.topic == "/diagnostics":
                 diag_times.append(t)
                 names = [s.name for s in msg.status]
-                assert "isolation_monitor: isolation" in names
+                assert ISOLATION_STATUS_NAME in names
                 assert msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 == pytest.approx(t * 1e-9 - 5.0)
             elif conn.topic == "/isolation_monitor/window":
                 windows.append(window_from_json(msg.data)[0])
@@ -97,8 +98,8 @@ def test_json_document_flags_the_shifted_mode_and_follows_the_schema():
     first, last = doc["windows"][0], doc["windows"][-1]
     assert all(d["level"] == "OK" for d in first["diagnostics"])
     bad = {d["name"] for d in last["diagnostics"] if d["level"] != "OK"}
-    assert any(n.startswith("isolation_monitor: mode 4 ") for n in bad)
-    assert not any(n.startswith(f"isolation_monitor: mode {i} ") for n in bad for i in (1, 2, 3, 5, 6))
+    assert any(n.startswith(MODE_STATUS_PREFIX + "4 ") for n in bad)
+    assert not any(n.startswith(f"{MODE_STATUS_PREFIX}{i} ") for n in bad for i in (1, 2, 3, 5, 6))
     shifted = next(m for m in last["modes"] if m["predicted_index"] == 4)
     assert shifted["deviation_pct"] == pytest.approx(-7.0, abs=0.5)
     s = doc["summary"]

@@ -15,7 +15,7 @@ from isolation_monitor.core.monitor.diagnosis import Diagnosis
 from isolation_monitor.core.monitor.model_fit import CALIBRATED_MODEL_FLOOR_PCT, model_fit_diagnosis
 from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.results import Level
-from isolation_monitor.status_names import ISOLATION_STATUS_NAME
+from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, ISOLATION_STATUS_NAME
 from isolation_monitor.testing import scaled_support, synthetic_windows
 
 TIMES = 300.0 * np.arange(2, 8)
@@ -41,7 +41,7 @@ def test_a_block_unlike_its_design_is_told_to_calibrate(model: RigidBodyModel, l
     assert "design model does not fit this facility" in last.message
     assert f"isolation-monitor calibrate RECORDING --facility {model.facility.source}" in last.message
     assert "no single support or payload change explains them" in last.message and not last.supports
-    status = next(s for s in graded[-1].statuses if s.name == "isolation_monitor: diagnosis")
+    status = next(s for s in graded[-1].statuses if s.name == DIAGNOSIS_STATUS_NAME)
     assert status.values["kind"] == "model"
 
 

@@ -13,7 +13,7 @@ from isolation_monitor.core.monitor.assess import assess
 from isolation_monitor.core.monitor.diagnosis import Diagnosis, SupportChange
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
+from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 
 MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
@@ -105,7 +105,7 @@ def test_service_grades_waits_goes_stale_and_reports_a_failed_store(localiser):
     graded = service.grade(healthy_window())
     assert graded.isolation_ok and graded.diagnosis.kind == "none" and graded.effectiveness.level == Level.OK
     assert [s.name for s in graded.statuses][-3:] == [DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME,
-                                                      "isolation_monitor: isolation"]
+                                                      ISOLATION_STATUS_NAME]
     assert graded.notes == ("window not stored in the history: disk full",)
     stale = service.stale("no identified window for 900 s")
     assert {s.level for s in stale} == {Level.STALE} and service.statuses == stale

@@ -24,7 +24,12 @@ from isolation_monitor.core.results import ChannelQuality, DataQuality, Level, W
 from isolation_monitor.core.sim.simulate import simulate
 from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
-from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
+from isolation_monitor.status_names import (
+    DIAGNOSIS_STATUS_NAME,
+    ISOLATION_STATUS_NAME,
+    MODE_STATUS_PREFIX,
+    sensor_status_name,
+)
 from isolation_monitor.testing import synthetic_windows
 from isolation_monitor.topics import WINDOW_TOPIC
 
@@ -51,7 +56,7 @@ def test_a_window_without_modes_cannot_be_graded(model, localiser, reference):
     st = by_name(graded.statuses)
     assert st[ISOLATION_STATUS_NAME].level == Level.STALE and "cannot grade" in st[ISOLATION_STATUS_NAME].message
     assert all(s.level == Level.STALE for n, s in st.items() if n.startswith(MODE_STATUS_PREFIX))
-    assert st["isolation_monitor: sensor A1"].level == Level.ERROR  # the data quality is still reported
+    assert st[sensor_status_name("A1")].level == Level.ERROR  # the data quality is still reported
     if reference is not None:
         assert st[DIAGNOSIS_STATUS_NAME].level in (Level.STALE, Level.ERROR)
     assert not service.interlock.ok and "cannot grade" in service.interlock.reason

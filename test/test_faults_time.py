@@ -21,6 +21,7 @@ from isolation_monitor.core.oma.align import SensorChunk, StreamAligner
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.oma.stream import CLOCK_BACK, DUPLICATE, STAMP_JUMP, WindowStream
 from isolation_monitor.core.sim.simulate import simulate
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME, sensor_status_name
 
 FS = 25.0
 WINDOW = ["--window", "300", "--overlap", "0.5"]  # 900 s recordings: windows at 50, 200, 350, 500, 650 s
@@ -206,7 +207,7 @@ def test_bag_with_one_sensor_hours_off_keeps_the_others_data(tmp_path, capsys):
     assert doc["summary"]["samples_dropped"] == [{"sensor": "A3", "reason": STAMP_JUMP, "samples": 600 * 25}]
     late = [w for w in doc["windows"] if w["start_s"] >= T0 + 300.0]
     for w in late:
-        a3 = next(st for st in w["diagnostics"] if st["name"] == "isolation_monitor: sensor A3")
+        a3 = next(st for st in w["diagnostics"] if st["name"] == sensor_status_name("A3"))
         assert a3["level"] == "ERROR" and "not used" in a3["message"]
         assert w["quality"]["dropped"][0]["sensor"] == "A3"
     assert "stamp jump (A3 15000)" in out
@@ -223,7 +224,7 @@ def test_bag_with_two_sensors_hours_off_cannot_be_graded_there(tmp_path, capsys)
     doc, _ = analyze_doc(bag, tmp_path, capsys)
     late = [w for w in doc["windows"] if w["start_s"] >= T0 + 300.0]
     assert late and all(w["isolation_ok"] is False for w in late)
-    iso = [next(st for st in w["diagnostics"] if st["name"] == "isolation_monitor: isolation") for w in late]
+    iso = [next(st for st in w["diagnostics"] if st["name"] == ISOLATION_STATUS_NAME) for w in late]
     assert all(st["level"] == "STALE" and "cannot grade" in st["message"] for st in iso)
     assert doc["summary"]["ungraded_windows"] >= len(late)
 

@@ -14,6 +14,7 @@ from isolation_monitor.core.oma.align import MAX_ABS_ACCELERATION, SensorChunk
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
 from isolation_monitor.core.oma.stream import VALUE_NOT_FINITE, VALUE_OUT_OF_RANGE, WindowStream
 from isolation_monitor.core.sim.simulate import simulate
+from isolation_monitor.status_names import sensor_status_name
 
 FS = 25.0
 CONFIG = PipelineConfig(window_s=300.0)
@@ -80,7 +81,7 @@ def test_a_sensor_gone_infinite_is_a_channel_fault_and_the_others_identify(model
     assert stream.counts.samples_dropped == (("A1", VALUE_NOT_FINITE, int(bad.sum())),)
     assert all(len(w.modes) >= 5 for w in windows)
     service = MonitorService(model)
-    a1 = [next(s for s in service.grade(w).statuses if s.name == "isolation_monitor: sensor A1") for w in windows]
+    a1 = [next(s for s in service.grade(w).statuses if s.name == sensor_status_name("A1")) for w in windows]
     assert a1[0].level.name == "ERROR" and "not used" in a1[0].message and "value not finite" in a1[0].message
     assert a1[0].values["samples dropped"] == str(int(bad.sum()))
 
@@ -107,7 +108,7 @@ def test_bag_with_inf_nan_and_1e200_is_analysed_with_every_value_accounted_for(t
         {"sensor": "A2", "reason": VALUE_NOT_FINITE, "samples": 1},
         {"sensor": "A4", "reason": VALUE_OUT_OF_RANGE, "samples": 1}]
     first = doc["windows"][0]
-    a4 = next(s for s in first["diagnostics"] if s["name"] == "isolation_monitor: sensor A4")
+    a4 = next(s for s in first["diagnostics"] if s["name"] == sensor_status_name("A4"))
     assert "value out of range" in a4["message"] and a4["values"]["samples dropped"] == "1"
     assert first["start_s"] == T0 and "value out of range (A4 1)" in text.out
     assert MAX_ABS_ACCELERATION < 1e200

@@ -9,6 +9,7 @@ from rosbags.highlevel import AnyReader
 
 from isolation_monitor.cli import main
 from isolation_monitor.io.config import default_facility_path, load_yaml, share_dir
+from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 
 FLOOR_FILE = share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml"
 
@@ -105,11 +106,11 @@ def test_analyze_json_reports_measured_and_predicted_effectiveness(shaker_bag, t
     assert summary["meets_requirement"] is True and summary["shaker_windows"] == 4
     assert doc["windows"][-1]["isolation"]["floor_sensors"] == ["F1", "F2"]
     # each window carries the status the deviation_monitor publishes, just before the isolation status
-    first, last = ([d for d in w["diagnostics"] if d["name"] == "isolation_monitor: isolation effectiveness"]
+    first, last = ([d for d in w["diagnostics"] if d["name"] == EFFECTIVENESS_STATUS_NAME]
                    for w in (doc["windows"][0], doc["windows"][-1]))
     assert first[0]["level"] == "OK" and "not graded" in first[0]["message"]
     assert last[0]["level"] == "OK" and "meets -20 dB" in last[0]["message"]
-    assert doc["windows"][-1]["diagnostics"][-1]["name"] == "isolation_monitor: isolation"
+    assert doc["windows"][-1]["diagnostics"][-1]["name"] == ISOLATION_STATUS_NAME
     page = (tmp_path / "rep" / "index.html").read_text()
     assert "Isolation effectiveness" in page and (tmp_path / "rep" / "effectiveness.png").is_file()
 

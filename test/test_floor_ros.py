@@ -17,7 +17,7 @@ from isolation_monitor.core.results import Level
 from isolation_monitor.io.config import load_facility, share_dir
 from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
-from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME
+from isolation_monitor.status_names import EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC
 
 FLOOR_FILE = str(share_dir() / "config" / "facilities" / "spacecraft_shaker_350t_floor.yaml")
@@ -45,7 +45,7 @@ def test_effectiveness_status_on_diagnostics_from_floor_topics():
         assert suite.wait_until(lambda: "ambient" in effectiveness().message, 10.0)
         st = effectiveness()
         assert st.level == Level.OK and "not graded" in st.message
-        assert st.hardware_id == probe.statuses["isolation_monitor: isolation"].hardware_id
+        assert st.hardware_id == probe.statuses[ISOLATION_STATUS_NAME].hardware_id
         assert st.values["floor sensors"] == "F1, F2" and float(st.values["ambient (dB)"]) > -20.0
         assert {"requirement (dB)", "predicted worst (dB)"} <= set(st.values)
         window = identifier.windows[-1]

@@ -96,31 +96,31 @@ def test_launch_file_names_only_what_exists():
         for name in consts["MANAGED_NODES"]:
             declared = {p.name for p in classes[name].PARAMS} | {"autostart", "use_sim_time"}
             assert keys <= declared, (name, keys - declared)
-    for rel in (consts["PARAMS_FILE"], consts["ANALYZERS_FILE"]):
+    for rel in (consts["PARAMS_FILE"], ("config", "diagnostic_analyzers.yaml")):
         path = ROOT.joinpath(*rel)
         assert path.is_file() and f"{rel[0]}/*.yaml" in (ROOT / "setup.py").read_text(), rel
     assert "launch/*.launch.py" in (ROOT / "setup.py").read_text()
 
 
-def test_analyzers_group_every_published_status_exactly_once(model):
-    """Each status name the nodes publish (plain and namespaced) falls into exactly one analyzer group."""
-    import re
-
+def test_analyzers_group_every_published_status_exactly_once_and_only_its_namespace(model):
+    """Each status name the nodes publish falls into exactly one group of its own namespace's analyzers, none of
+    another namespace's; the shipped file is the root namespace's, as generated."""
     import yaml
 
     from isolation_monitor import status_names as names
     from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
+    from isolation_monitor.ros.analyzers import group_key, groups_of, render
 
-    doc = yaml.safe_load((ROOT / "config" / "diagnostic_analyzers.yaml").read_text())
-    group = doc["/**/analyzers"]["ros__parameters"]["isolation_monitor"]
-    assert group["type"] == "diagnostic_aggregator/AnalyzerGroup"
-    patterns = {k: [re.compile(r) for r in a["regex"]] for k, a in group["analyzers"].items()}
-    assert all(a["type"] == "diagnostic_aggregator/GenericAnalyzer" for a in group["analyzers"].values())
+    assert (ROOT / "config" / "diagnostic_analyzers.yaml").read_text() == render(["/"])
+    doc = yaml.safe_load(render(["/", "/lab1", "/lab2", "/sim"]))
+    params = doc["/**/analyzers"]["ros__parameters"]
+    assert all(g["type"] == "diagnostic_aggregator/AnalyzerGroup" for k, g in params.items() if k != "path")
     published = [s.name for s in MonitorService(model, diagnosis=diagnosis_config("model")).statuses]
     published += [names.IDENTIFIER_STATUS_NAME, names.INTERLOCK_STATUS_NAME, names.EFFECTIVENESS_STATUS_NAME]
-    for name in {*published, *(f"lab1/{n}" for n in published)}:
-        hits = [k for k, res in patterns.items() if any(r.fullmatch(name) for r in res)]
-        assert len(hits) == 1, (name, hits)
+    for ns in ("/", "/lab1", "/lab2", "/sim"):
+        for name in published:
+            hits = groups_of(names.in_namespace(name, ns), params)
+            assert len(hits) == 1 and hits[0].split("/")[0] == group_key(ns), (ns, name, hits)
 
 
 @pytest.mark.parametrize(("name", "module", "func"), console_scripts())

@@ -12,7 +12,7 @@ from isolation_monitor.core.modal import mac_matrix
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.assess import PredictedModes, Thresholds, assess, stale_statuses
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
-from isolation_monitor.status_names import ISOLATION_STATUS_NAME
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME, mode_status_name, sensor_status_name
 
 
 def window_from_modes(model: RigidBodyModel, modes, scale=None, extra=(), channels=None) -> WindowResult:
@@ -31,8 +31,8 @@ def test_model_modes_assess_ok_with_stable_names(model):
     a = assess(model, window_from_modes(model, model.damped_modes()))
     assert a.isolation_ok
     names = [s.name for s in a.statuses]
-    assert names[0] == "isolation_monitor: mode 1 (pitch)"
-    assert "isolation_monitor: sensor A3" in names and names[-1] == ISOLATION_STATUS_NAME
+    assert names[0] == mode_status_name(1, "pitch")
+    assert sensor_status_name("A3") in names and names[-1] == ISOLATION_STATUS_NAME
     assert all(s.level == Level.OK for s in a.statuses)
     for m in a.matches:
         assert m.deviation_pct == pytest.approx(0.0, abs=1e-9)
@@ -69,7 +69,7 @@ def test_a_deviation_must_also_stand_out_from_its_own_uncertainty(model, std_hz,
     idm = list(window.modes)
     idm[1] = replace(idm[1], frequency_std_hz=std_hz)
     a = assess(model, replace(window, modes=tuple(idm)))
-    assert by_name(a)["isolation_monitor: mode 2 (roll)"].level == level
+    assert by_name(a)[mode_status_name(2, "roll")].level == level
     assert a.isolation_ok
 
 
@@ -77,7 +77,7 @@ def test_a_deviation_must_also_stand_out_from_its_own_uncertainty(model, std_hz,
                                                      (0.93, Level.ERROR, False)])
 def test_frequency_deviation_levels(model, factor, level, ok):
     a = assess(model, window_from_modes(model, model.damped_modes(), scale={1: factor}))
-    status = by_name(a)["isolation_monitor: mode 1 (pitch)"]
+    status = by_name(a)[mode_status_name(1, "pitch")]
     assert status.level == level
     assert float(status.values["frequency deviation (%)"]) == pytest.approx(100 * (factor - 1), rel=1e-3)
     assert a.isolation_ok is ok
@@ -106,15 +106,15 @@ def test_mode_above_limit_is_a_bridge(model):
     iso = by_name(a)[ISOLATION_STATUS_NAME]
     assert iso.level == Level.ERROR and "bridged" in iso.message
     assert not a.isolation_ok
-    assert by_name(a)["isolation_monitor: mode 1 (pitch)"].level == Level.WARN  # not found near 1.25 Hz
+    assert by_name(a)[mode_status_name(1, "pitch")].level == Level.WARN  # not found near 1.25 Hz
     assert a.unpaired and a.unpaired[0].frequency_hz == 4.5
 
 
 def test_missing_mode_uses_missing_level(model):
     modes = model.damped_modes()
     a = assess(model, window_from_modes(model, modes[:-1]), Thresholds(missing_level=Level.ERROR))
-    assert by_name(a)["isolation_monitor: mode 6 (yaw)"].level == Level.ERROR
-    assert "not identified" in by_name(a)["isolation_monitor: mode 6 (yaw)"].message
+    assert by_name(a)[mode_status_name(6, "yaw")].level == Level.ERROR
+    assert "not identified" in by_name(a)[mode_status_name(6, "yaw")].message
 
 
 def test_sensor_quality_statuses(model):
@@ -123,12 +123,12 @@ def test_sensor_quality_statuses(model):
              ChannelQuality(names[2], False, reason="dead"), ChannelQuality(names[3], True, reason="polarity"))
     a = assess(model, window_from_modes(model, model.damped_modes(), channels=chans))
     st = by_name(a)
-    assert st["isolation_monitor: sensor A1"].level == Level.OK
-    assert st["isolation_monitor: sensor A2"].level == Level.WARN
-    a3 = st["isolation_monitor: sensor A3"]
+    assert st[sensor_status_name("A1")].level == Level.OK
+    assert st[sensor_status_name("A2")].level == Level.WARN
+    a3 = st[sensor_status_name("A3")]
     assert a3.level == Level.ERROR and "dead" in a3.message
-    assert st["isolation_monitor: sensor A4"].level == Level.WARN
-    assert st["isolation_monitor: sensor A3"].hardware_id.endswith("/A3")
+    assert st[sensor_status_name("A4")].level == Level.WARN
+    assert st[sensor_status_name("A3")].hardware_id.endswith("/A3")
     assert a.isolation_ok  # a bad sensor is not a bad isolation
 
 
@@ -209,15 +209,15 @@ def test_mixed_shapes_of_close_modes_are_not_a_shape_error(model):
              replace(modes[4], shape=-np.sqrt(1 - c * c) * surge + c * sway)]
     w = window_from_modes(model, [*modes[:3], *mixed, modes[5]])
     plain = assess(model, w, Thresholds(close_modes_pct=0.0))
-    assert by_name(plain)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+    assert by_name(plain)[mode_status_name(4, "surge")].level > Level.OK
     a = assess(model, w)
-    st = by_name(a)["isolation_monitor: mode 4 (surge)"]
+    st = by_name(a)[mode_status_name(4, "surge")]
     assert st.level == Level.OK and st.values["MAC on the shapes of modes"] == "4,5"
     assert a.matches[3].mac == pytest.approx(1.0, abs=0.02)
     # a shape outside the pair's span is still caught
     odd = replace(modes[3], shape=modes[0].shape)
     b = assess(model, window_from_modes(model, [*modes[:3], odd, modes[4], modes[5]]))
-    assert by_name(b)["isolation_monitor: mode 4 (surge)"].level > Level.OK
+    assert by_name(b)[mode_status_name(4, "surge")].level > Level.OK
 
 
 def test_close_groups_chain_neighbours():

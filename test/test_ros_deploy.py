@@ -22,6 +22,7 @@ from isolation_monitor.core.sim.generator import generate_facility
 from isolation_monitor.interlock import NOT_OK, STALE, InterlockClient
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.ros.common import LATCHED_QOS
+from isolation_monitor.status_names import INTERLOCK_STATUS_NAME, ISOLATION_STATUS_NAME, sensor_status_name
 from isolation_monitor.topics import SIM_TRUTH_TOPIC, WINDOW_TOPIC, absolute
 
 TIMEOUT = 10.0  # discovery can take 3 s; the rest well under 1 s
@@ -166,7 +167,7 @@ def test_two_facilities_side_by_side_keep_their_statuses_apart(model, tmp_path):
                                    [m.frequency_hz for m in other_model.damped_modes()])
         lab1.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(model)))
         lab2.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(other_model, 0.9)))
-        iso = "isolation_monitor: isolation"
+        iso = ISOLATION_STATUS_NAME
 
         def graded() -> bool:
             return all(iso in p.statuses and p.statuses[iso].level != Level.STALE for p in (lab1, lab2))
@@ -180,7 +181,7 @@ def test_two_facilities_side_by_side_keep_their_statuses_apart(model, tmp_path):
         # on /diagnostics the namespace is in the status names; a root-namespace listener sees neither facility's
         assert not suite.node("root_probe").statuses
         assert len(lab2.statuses) >= 6 + len(other_model.facility.sensors)  # modes, sensors, ...: lab2's own
-        assert lab2.statuses["isolation_monitor: sensor A1"].hardware_id.startswith(other_model.facility.name)
+        assert lab2.statuses[sensor_status_name("A1")].hardware_id.startswith(other_model.facility.name)
 
 
 def test_a_simulation_never_reaches_the_production_interlock(model):
@@ -224,7 +225,7 @@ def test_a_simulation_never_reaches_the_production_interlock(model):
                 sim_probe, sim_monitor = simulated.node("probe"), simulated.node("monitor")
                 assert simulated.wait_until(lambda: sim_probe.isolation_ok is True, 60.0), sim_monitor.interlock
                 assert "simulated data" in sim_monitor.interlock.reason
-                iso = sim_probe.statuses["isolation_monitor: isolation"]
+                iso = sim_probe.statuses[ISOLATION_STATUS_NAME]
                 assert iso.values["simulated"] == "true" and iso.message.startswith("[simulated]")
                 assert "simulated" in simulated.node("identifier").windows[-1].tags
                 assert sensors.count_publishers("/clock") == 0  # the simulated time line stayed in /sim
@@ -249,7 +250,7 @@ def test_a_simulation_never_reaches_the_production_interlock(model):
             sensors.create_publisher(String, SIM_TRUTH_TOPIC, LATCHED_QOS).publish(String(data="{}"))
             monitor = prod.node("monitor")
             assert prod.wait_until(lambda: ident.simulated and "simulated data" in monitor.interlock.reason, 10.0)
-            assert prod.wait_until(lambda: prod.node("probe").statuses["isolation_monitor: interlock"]
+            assert prod.wait_until(lambda: prod.node("probe").statuses[INTERLOCK_STATUS_NAME]
                                    .values["simulated"] == "true", 5.0)
             assert prod.node("probe").isolation_ok_history == [False]
         finally:

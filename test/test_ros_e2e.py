@@ -15,6 +15,7 @@ pytest.importorskip("isolation_monitor.core.sim.faults", reason="needs the simul
 
 from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.results import Level
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME, mode_status_name, sensor_status_name
 
 RATE_HZ = 20.0
 WINDOW_S = 240.0
@@ -49,7 +50,7 @@ def run_chain(faults=(), mute=(), seed=5, worker="thread", suffix="") -> Outcome
         assert suite.wait_until(lambda: monitor.windows >= 1, WALL_TIMEOUT_S), (
             f"no window: simulated {simulator.sim_time_s:.0f} s, received {identifier.received.tolist()}, "
             f"errors {identifier.errors}")
-        iso = "isolation_monitor: isolation"
+        iso = ISOLATION_STATUS_NAME
         assert suite.wait_until(lambda: iso in probe.statuses and probe.statuses[iso].level != Level.STALE, 10.0)
         graded_ok = probe.statuses[iso].level < Level.ERROR
         assert suite.wait_until(lambda: probe.isolation_ok is graded_ok, 5.0)
@@ -78,7 +79,7 @@ def test_healthy_facility_all_ok_and_lossless():
     assert out.isolation_ok[-1] is True
     # nothing lost between the simulator and the identifier, nothing dropped inside it
     assert sum(out.received) == out.published and out.dropped == 0
-    dev = float(out.statuses["isolation_monitor: mode 1 (pitch)"].values["frequency deviation (%)"])
+    dev = float(out.statuses[mode_status_name(1, "pitch")].values["frequency deviation (%)"])
     assert abs(dev) < 2.0
     # use_sim_time: diagnostics are stamped on the simulator's /clock (which starts at 1000 s), not wall time
     assert 1000.0 + WINDOW_S <= out.diagnostics_stamp_s <= 1000.0 + WINDOW_S + 10.0
@@ -88,9 +89,9 @@ def test_degraded_supports_error_and_nan_sensor_does_not_stop_identification():
     out = run_chain(faults=("S01:k=0.2", "S02:k=0.2", "A2:nan=0.3,burst=2"), suffix="_degraded")
     lv = levels(out)
     assert lv["mode 1 (pitch)"] == Level.ERROR  # the model predicts -13.8 % for these supports
-    dev = float(out.statuses["isolation_monitor: mode 1 (pitch)"].values["frequency deviation (%)"])
+    dev = float(out.statuses[mode_status_name(1, "pitch")].values["frequency deviation (%)"])
     assert -18.0 < dev < -9.0
-    assert lv["sensor A2"] >= Level.WARN and "A2" in out.statuses["isolation_monitor: sensor A2"].hardware_id
+    assert lv["sensor A2"] >= Level.WARN and "A2" in out.statuses[sensor_status_name("A2")].hardware_id
     assert lv["sensor A1"] == Level.OK
     assert lv["isolation"] == Level.ERROR
     assert out.isolation_ok[-1] is False
@@ -99,7 +100,7 @@ def test_degraded_supports_error_and_nan_sensor_does_not_stop_identification():
 def test_bridge_opens_the_interlock_and_silent_sensor_is_reported():
     out = run_chain(faults=("bridge:at=S20,k=2e7",), mute=("A3",), suffix="_bridge")
     lv = levels(out)
-    iso = out.statuses["isolation_monitor: isolation"]
+    iso = out.statuses[ISOLATION_STATUS_NAME]
     assert iso.level == Level.ERROR
     assert out.isolation_ok[-1] is False
     assert lv["sensor A3"] >= Level.WARN  # silent: identified from A1, A2, A4 alone

@@ -15,6 +15,7 @@ from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import STATE_QOS, sensor_qos
+from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME
 
 RATE = 20.0
 WINDOW = 20.0
@@ -65,7 +66,7 @@ def test_identifier_status_reports_silent_sensors():
     params = {"rate_hz": RATE, "window_s": WINDOW, "worker": "thread", "silence_timeout_s": 0.5}
     with bringup([NodeSpec("identifier", parameters=params), "probe"], name_suffix="_silent") as suite:
         probe = suite.node("probe")
-        name = "isolation_monitor: identifier"
+        name = IDENTIFIER_STATUS_NAME
         assert suite.wait_until(lambda: name in probe.statuses, 10.0)
         st = probe.statuses[name]
         assert st.level == 1 and "A1" in st.message and st.values["A1 messages"] == "0"
@@ -97,7 +98,7 @@ def test_identifier_status_checks_the_stamp_rate(stamp_rate, warned):
         node, probe = suite.node("identifier"), suite.node("probe")
         pubs = [node.create_publisher(Imu, s.topic, sensor_qos(True, 1000)) for s in sensors]
         encoders = [ImuEncoder(s.name) for s in sensors]
-        name = "isolation_monitor: identifier"
+        name = IDENTIFIER_STATUS_NAME
         k = 0
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:

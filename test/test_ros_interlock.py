@@ -25,6 +25,7 @@ from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.interlock import NOT_OK, OK, STALE, InterlockClient, judge
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import LATCHED_QOS, init_context, sensor_qos
+from isolation_monitor.status_names import INTERLOCK_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC, absolute
 
 DISCOVERY_S = 20.0  # process start (imports, the diagnosis' hypotheses) + DDS discovery, on a busy machine
@@ -167,7 +168,7 @@ def test_a_monitor_starved_of_sensor_data_reads_not_ok_within_its_timeout(model)
             assert reason.startswith("no sensor data for"), reason
             monitor = suite.node("monitor")
             assert not monitor.interlock.ok and monitor.interlock.reason == reason
-            st = suite.node("probe").statuses["isolation_monitor: interlock"]
+            st = suite.node("probe").statuses[INTERLOCK_STATUS_NAME]
             assert st.values["isolation_ok"] == "false" and st.message == reason
         finally:
             stop.set()

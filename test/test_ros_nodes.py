@@ -23,6 +23,12 @@ from isolation_monitor.io.imu_cdr import ImuEncoder, decode, decode_many
 from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
+from isolation_monitor.status_names import (
+    DIAGNOSIS_STATUS_NAME,
+    ISOLATION_STATUS_NAME,
+    mode_status_name,
+    sensor_status_name,
+)
 
 TIMEOUT = 10.0  # discovery here can take 3 s; everything below normally takes well under 1 s
 
@@ -104,32 +110,32 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         probe, monitor = suite.node("probe"), suite.node("monitor")
         pub = monitor.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS)
         assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)  # nothing identified yet
-        assert suite.wait_until(lambda: probe.statuses.get("isolation_monitor: isolation") is not None, TIMEOUT)
-        assert probe.statuses["isolation_monitor: isolation"].level == Level.STALE
+        assert suite.wait_until(lambda: probe.statuses.get(ISOLATION_STATUS_NAME) is not None, TIMEOUT)
+        assert probe.statuses[ISOLATION_STATUS_NAME].level == Level.STALE
 
         pub.publish(String(data=window(model)))
         assert suite.wait_until(lambda: probe.isolation_ok is True, TIMEOUT)
         # isolation_ok and /diagnostics are separate topics: no order between them is guaranteed
-        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: isolation"].level == Level.OK, TIMEOUT)
+        assert suite.wait_until(lambda: probe.statuses[ISOLATION_STATUS_NAME].level == Level.OK, TIMEOUT)
         st = probe.statuses
-        assert st["isolation_monitor: mode 1 (pitch)"].level == Level.OK
-        assert st["isolation_monitor: mode 1 (pitch)"].hardware_id == model.facility.name
-        assert "frequency deviation (%)" in st["isolation_monitor: mode 1 (pitch)"].values
-        assert st["isolation_monitor: sensor A3"].level == Level.OK
-        diag = st["isolation_monitor: diagnosis"]
+        assert st[mode_status_name(1, "pitch")].level == Level.OK
+        assert st[mode_status_name(1, "pitch")].hardware_id == model.facility.name
+        assert "frequency deviation (%)" in st[mode_status_name(1, "pitch")].values
+        assert st[sensor_status_name("A3")].level == Level.OK
+        diag = st[DIAGNOSIS_STATUS_NAME]
         assert (diag.level, diag.values["kind"], diag.values["reference"]) == (Level.OK, "none", "model")
         assert diag.hardware_id == model.facility.name and "max frequency (Hz)" in diag.values
 
         bridged = IdentifiedMode(4.2, 0.02, model.damped_modes()[0].shape)
         pub.publish(String(data=window(model, extra=(bridged,))))
         assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
-        assert probe.statuses["isolation_monitor: isolation"].level == Level.ERROR
-        assert probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR
-        assert "above the limit" in probe.statuses["isolation_monitor: diagnosis"].message
+        assert probe.statuses[ISOLATION_STATUS_NAME].level == Level.ERROR
+        assert probe.statuses[DIAGNOSIS_STATUS_NAME].level == Level.ERROR
+        assert "above the limit" in probe.statuses[DIAGNOSIS_STATUS_NAME].message
 
         pub.publish(String(data=window(model, scale=1.03)))
         assert suite.wait_until(
-            lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.WARN, TIMEOUT)
+            lambda: probe.statuses[mode_status_name(1, "pitch")].level == Level.WARN, TIMEOUT)
         assert probe.isolation_ok is True
         # refused at run time, with the reason; the node goes on grading
         res = monitor.set_parameters([Parameter("frequency_error_pct", value=0.5)])[0]
@@ -137,13 +143,13 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert monitor.set_parameters([Parameter("frequency_warn_pct", value=5.0)])[0].successful
         pub.publish(String(data=window(model, scale=1.03)))
         assert suite.wait_until(
-            lambda: probe.statuses["isolation_monitor: mode 1 (pitch)"].level == Level.OK, TIMEOUT)
+            lambda: probe.statuses[mode_status_name(1, "pitch")].level == Level.OK, TIMEOUT)
         # no more windows: STALE and the interlock opens
-        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: isolation"].level == Level.STALE, TIMEOUT)
+        assert suite.wait_until(lambda: probe.statuses[ISOLATION_STATUS_NAME].level == Level.STALE, TIMEOUT)
         assert probe.isolation_ok is False
-        assert probe.statuses["isolation_monitor: mode 1 (pitch)"].values  # last values kept
-        assert probe.statuses["isolation_monitor: diagnosis"].level == Level.STALE
-        assert probe.statuses["isolation_monitor: diagnosis"].values["kind"] == "none"
+        assert probe.statuses[mode_status_name(1, "pitch")].values  # last values kept
+        assert probe.statuses[DIAGNOSIS_STATUS_NAME].level == Level.STALE
+        assert probe.statuses[DIAGNOSIS_STATUS_NAME].values["kind"] == "none"
 
         # against the model, a bridge that crosses no frequency limit opens the interlock through the diagnosis
         res = monitor.set_parameters([Parameter("diagnosis_reference", value="modal")])[0]
@@ -151,11 +157,11 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert monitor.set_parameters([Parameter("diagnosis_reference", value="model")])[0].successful
         bridge = parse_fault("bridge:at=S20,kx=1e7", model.facility)  # +20 % of the total x stiffness
         pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])))))
-        assert suite.wait_until(lambda: probe.statuses["isolation_monitor: diagnosis"].level == Level.ERROR, TIMEOUT)
-        diag = probe.statuses["isolation_monitor: diagnosis"]
+        assert suite.wait_until(lambda: probe.statuses[DIAGNOSIS_STATUS_NAME].level == Level.ERROR, TIMEOUT)
+        diag = probe.statuses[DIAGNOSIS_STATUS_NAME]
         assert diag.values["kind"] == "bridge" and diag.values["axis"] == "x", diag.message
         assert float(diag.values["change (%)"]) > 0  # added stiffness (its size mixes in the healthy windows before)
-        assert probe.statuses["isolation_monitor: isolation"].level == Level.ERROR
+        assert probe.statuses[ISOLATION_STATUS_NAME].level == Level.ERROR
         assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
     with History(history, model.facility.name) as stored:  # every graded window, with its diagnosis
         assert len(stored) == 5 and [d["kind"] for d in stored.diagnoses()][-1] == "bridge"

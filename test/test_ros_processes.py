@@ -20,6 +20,7 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.schema import window_to_json
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
+from isolation_monitor.status_names import mode_status_name
 
 DISCOVERY_S = 15.0  # process start (imports) + DDS discovery (up to 3 s here)
 PAYLOAD = (35000.0, [0.0, 0.0, 6.0])
@@ -79,7 +80,7 @@ def test_model_and_monitor_in_their_own_processes(processes):
         # the monitor may take the window before or after the predicted modes: republish until graded OK
         def graded_ok() -> bool:
             pub.publish(String(data=doc))
-            st = probe.statuses.get("isolation_monitor: mode 1 (pitch)")
+            st = probe.statuses.get(mode_status_name(1, "pitch"))
             return st is not None and st.level == Level.OK and probe.isolation_ok is True
         assert suite.wait_until(graded_ok, DISCOVERY_S, poll_s=0.5), probe.statuses
 
@@ -89,7 +90,7 @@ def test_model_and_monitor_in_their_own_processes(processes):
         pub.publish(String(data=worse))
         # isolation_ok and /diagnostics are separate topics: no order between them is guaranteed
         def graded_error() -> bool:
-            st = probe.statuses.get("isolation_monitor: mode 1 (pitch)")
+            st = probe.statuses.get(mode_status_name(1, "pitch"))
             return probe.isolation_ok is False and st is not None and st.level == Level.ERROR
         assert suite.wait_until(graded_error, DISCOVERY_S), probe.statuses
 

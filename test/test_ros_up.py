@@ -10,6 +10,8 @@ import threading
 
 import pytest
 
+from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME, ISOLATION_STATUS_NAME, mode_status_name
+
 pytest.importorskip("isolation_monitor.core.oma.pipeline", reason="needs the identification core")
 
 
@@ -24,7 +26,7 @@ def test_up_simulated_shows_statuses_and_stops_on_sigint():
         timer.start()
         for line in proc.stdout:
             seen.append(line)
-            if "isolation_monitor: identifier" in "".join(seen[-40:]) and "mode 1 (pitch)" in "".join(seen[-40:]):
+            if IDENTIFIER_STATUS_NAME in "".join(seen[-40:]) and "mode 1 (pitch)" in "".join(seen[-40:]):
                 break
         timer.cancel()
         assert proc.poll() is None, "".join(seen) + proc.communicate()[0]
@@ -37,8 +39,8 @@ def test_up_simulated_shows_statuses_and_stops_on_sigint():
             proc.communicate()
     assert proc.returncode == 0, out
     assert "Traceback" not in out, out
-    assert "isolation_monitor: isolation" in out and "isolation_monitor: mode 1 (pitch)" in out
-    assert "isolation_monitor: identifier" in out and "stopping" in out
+    assert ISOLATION_STATUS_NAME in out and mode_status_name(1, "pitch") in out
+    assert IDENTIFIER_STATUS_NAME in out and "stopping" in out
     # a simulation runs in its own namespace and says so
     assert "isolation_monitor up /sim" in out and "SIMULATED" in out and "[simulated]" in out
 

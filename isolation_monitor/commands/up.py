@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS domain id (default: env)")
     parser.add_argument("--namespace", default=None, metavar="NS",
                         help="ROS namespace of the nodes and their topics (default: / ; with --simulate: /sim)")
+    parser.add_argument("--analyzers", metavar="FILE",
+                        help="write diagnostic_aggregator analyzers for this namespace's statuses to FILE (for an "
+                             "aggregator on a ROS install: its groups match only this namespace)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
                         help="stop after this many wall seconds (default: run until Ctrl-C)")
 
@@ -131,6 +134,12 @@ def run(args: argparse.Namespace) -> int:
     from ..bringup import bringup
 
     params = {"facility_file": str(args.facility)} if args.facility else {}
+    if args.analyzers:
+        from ..ros.analyzers import write
+
+        path = write(args.analyzers, [namespace(args)])
+        print(f"isolation-monitor up: analyzers for {namespace(args)} written to {path} (ros2 run "
+              f"diagnostic_aggregator aggregator_node --ros-args --params-file {path})", file=sys.stderr)
     tty = sys.stdout.isatty()
     if args.simulate:
         from ..io.config import default_facility_path, load_facility

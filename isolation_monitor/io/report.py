@@ -31,7 +31,7 @@ from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis, SupportChange
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult
-from ..status_names import MODE_STATUS_PREFIX, PREFIX
+from ..status_names import MODE_STATUS_PREFIX, task_of
 from .analysis import RecordingResult, recording_level, utc
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
@@ -558,7 +558,7 @@ def _status_matrix(records: Sequence[Record], axis: TimeAxis) -> list[str]:
                 cells.append("<td>–</td>")
             else:
                 cells.append(_level_cell(st.level).replace("<td ", f"<td title='{e(st.message)}' ", 1))
-        rows.append(f"<tr><td>{e(name.removeprefix(PREFIX + ': '))}</td>{''.join(cells)}</tr>")
+        rows.append(f"<tr><td>{e(task_of(name))}</td>{''.join(cells)}</tr>")
     rows.append("</table>")
     return rows
 

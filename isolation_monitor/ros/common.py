@@ -183,9 +183,10 @@ def topic_names(values: Mapping[str, Any], *names: str) -> None:
 
 def status_prefix(node: Node) -> str:
     """What the statuses of a namespaced node carry before their name on /diagnostics ('lab1/'; '' in the root
-    namespace), as ros/diagnostics' updater prefixes them with the node's name."""
-    ns = node.get_namespace().strip("/")
-    return f"{ns}/" if ns else ""
+    namespace; `status_names.namespace_prefix`)."""
+    from ..status_names import namespace_prefix
+
+    return namespace_prefix(node.get_namespace())
 
 
 class ShellNode(LifecycleNode):

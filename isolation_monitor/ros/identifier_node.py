@@ -44,7 +44,7 @@ from ..core.results import SIMULATED_TAG, Level, Status, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
-from ..status_names import IDENTIFIER_STATUS_NAME
+from ..status_names import IDENTIFIER_NODE, IDENTIFIER_STATUS_NAME
 from ..topics import (
     DIAGNOSTICS_TOPIC,
     IDENTIFIED_TOPIC,
@@ -88,7 +88,7 @@ def reader_depth(values: Mapping[str, Any]) -> int:
 class ModalIdentifierNode(ShellNode):
     """Thin shell around core WindowStream with lossless, bounded-memory reception."""
 
-    DEFAULT_NAME = "modal_identifier"
+    DEFAULT_NAME = IDENTIFIER_NODE
     PARAMS = (
         replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",

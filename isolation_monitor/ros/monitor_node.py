@@ -3,14 +3,14 @@
 Subscribes to the identifier's window documents (io/schema.py) and the model's predicted modes, and grades each
 window with core.monitor.service.MonitorService, the object `analyze` runs (assessment; diagnosis: which support
 changed, a bridge, a payload change, a sensor fault; effectiveness; history). Publishes a DiagnosticArray every
-`diagnostics_period_s` (node clock, so sim time works). The `isolation_monitor: isolation effectiveness` status
+`diagnostics_period_s` (node clock, so sim time works). The `deviation_monitor: isolation effectiveness` status
 grades the measured floor-to-block ratio of the latest shaker-on window against the requirement.
 
 The interlock (docs/DESIGN.md, the contract): `isolation_ok` every `interlock_period_s` on the steady clock and at
 once on a change, with a deadline and liveliness lease of `interlock_deadline_s`; true only while active, graded
 OK and not stale (`MonitorService.interlock`), with sensor data flowing (the identifier's status, within
 `input_timeout_s`) and not simulated (unless `accept_simulated`), else false with the reason in the
-`isolation_monitor: interlock` status that accompanies every message. False once more before any orderly end.
+`deviation_monitor: interlock` status that accompanies every message. False once more before any orderly end.
 Services: `~/rebaseline` (accept the present state as the new normal) and `~/reload_facility`.
 """
 
@@ -42,7 +42,7 @@ from ..core.results import SIMULATED_TAG, Level, Status
 from ..interlock import DEFAULT_DEADLINE_S
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
-from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
+from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME, MONITOR_NODE
 from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .common import (
     DIAGNOSTICS_QOS,
@@ -112,7 +112,7 @@ def _threshold_specs() -> tuple[ParamSpec, ...]:
 class DeviationMonitorNode(ShellNode):
     """Thin shell around core MonitorService: windows in, statuses and the interlock out."""
 
-    DEFAULT_NAME = "deviation_monitor"
+    DEFAULT_NAME = MONITOR_NODE
     PARAMS = (
         FACILITY_PARAM,
         *_threshold_specs(),

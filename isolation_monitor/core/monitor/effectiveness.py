@@ -121,7 +121,7 @@ def meets_requirement(window: WindowResult, requirement_db: float) -> bool | Non
 
 def effectiveness_status(model: RigidBodyModel, latest: WindowResult | None, tested: WindowResult | None,
                          hardware_id: str, predicted: PredictedIsolation | None = None) -> Status:
-    """The `isolation_monitor: isolation effectiveness` status: WARN when the latest shaker-on window (`tested`)
+    """The `deviation_monitor: isolation effectiveness` status: WARN when the latest shaker-on window (`tested`)
     measured a band ratio above the requirement, else OK, saying whether the ratio is from a test, ambient only
     (`latest` without the shaker) or not measured; predicted worst transmissibility in the values."""
     fac = model.facility

@@ -3,7 +3,7 @@
 `MonitorService.grade(window)` is the one chain `analyze` and the deviation_monitor node share (assess -> Diagnoser
 -> the diagnosis status folded in -> the effectiveness status -> what to persist), so the two cannot grade a window
 differently. Also here: the drivers' shared choices (which reference the diagnosis compares with, the false-alarm
-rate, threshold values from NAME=VALUE text or from parameter values) and the `isolation_monitor: diagnosis`
+rate, threshold values from NAME=VALUE text or from parameter values) and the `deviation_monitor: diagnosis`
 status built from a `Diagnosis`. Pure core: no rclpy, no sqlite (the history is a `HistoryStore`).
 """
 

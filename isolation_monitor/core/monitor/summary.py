@@ -32,7 +32,7 @@ def mode_level(assessment: Assessment, index: int) -> Level:
 
 
 def isolation_level(assessment: Assessment) -> Level:
-    """The level of the window's `isolation_monitor: isolation` status."""
+    """The level of the window's `deviation_monitor: isolation` status."""
     return next(s.level for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
 
 
