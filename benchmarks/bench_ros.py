@@ -116,7 +116,7 @@ def run_rate(rate: float, duration: float, window_s: float, params: tuple[str, .
         params = (f"rate_hz:={rate:.1f}", "sensor_reliable:=true", f"qos_depth:={DEPTH}", f"window_s:={window_s:.1f}",
                   "worker:=process")
     args = [sys.executable, "-m", "isolation_monitor.ros.identifier_node", "--ros-args", "-r",
-            "__node:=bench_identifier"]
+            "__node:=bench_identifier", "-p", "autostart:=true"]
     for p in params:
         args += ["-p", p]
     ident = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -18,9 +18,9 @@
     # follow /clock instead of the system clock (every node; the simulator paces on the wall clock regardless and is
     # the clock source when its publish_clock is true)
     use_sim_time: false
-    # configure and activate at start-up (false: wait for a lifecycle manager or launch file to drive the transitions)
-    # (read-only)
-    autostart: true
+    # configure and activate at start-up; false (default): wait for a lifecycle manager or launch file to drive the
+    # transitions (up and bringup drive them themselves) (read-only)
+    # autostart: false   (not pinned here: up and bringup set it true)
 
 /**/rigid_body_model:
   ros__parameters:
@@ -166,8 +166,9 @@
     # faults: ["S07:kz=0.6", "A3:dead"]   (empty by default)
     # sensors that publish nothing at all (an unplugged cable), e.g. ['A3']
     # mute: ["A3"]   (empty by default)
-    # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
-    sensor_reliable: false
+    # publish sensors RELIABLE (REP-2003: sensor publishers reliable, so both reliable and best-effort subscribers
+    # match; false: the sensor-data best-effort QoS) (read-only)
+    sensor_reliable: true
     # history depth of the sensor publishers (0: the profile's default) [0, 100000] (read-only)
     qos_depth: 0
     # simulated seconds computed ahead per step of the core simulator, s [0.01, 60]

@@ -10,7 +10,8 @@ participant left behind, and it can be entered any number of times in one proces
 
 Nodes start in `namespace` (a NodeSpec may name its own), so suites of several facilities share one graph; a suite
 with a simulator in a namespace has `/clock` remapped into it, so its simulated time line reaches only its nodes.
-Managed nodes are configured and activated unless their parameter `autostart` is false.
+Managed nodes are configured and activated unless their parameter `autostart` is set false (by a NodeSpec,
+`parameters` or the params file; the parameter's own default is false: bringup drives its nodes itself).
 """
 
 from __future__ import annotations
@@ -116,6 +117,7 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
     from rclpy.parameter import Parameter
 
     from .ros.common import init_context, new_executor
+    from .ros.paramfile import ordered_overrides
 
     specs = [n if isinstance(n, NodeSpec) else NodeSpec(n) for n in nodes]
     classes = [_node_class(s.kind) for s in specs]
@@ -139,11 +141,14 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             declared = {p.name for p in cls.PARAMS} | ({"autostart"} if hasattr(cls, "start") else set())
             values = {k: v for k, v in (parameters or {}).items() if k in declared}
             values.update(spec.parameters)
+            name = (spec.name or cls.DEFAULT_NAME) + name_suffix
+            if hasattr(cls, "start") and "autostart" not in values \
+                    and "autostart" not in ordered_overrides(args, f"{ns.rstrip('/')}/{name}"):
+                values["autostart"] = True  # bringup drives its nodes itself (the parameter's default is false)
             # an empty list has no element type for ROS to infer; the typed default is empty anyway
             overrides = [Parameter(k, value=v) for k, v in values.items() if not (isinstance(v, list) and not v)]
             if use_sim_time and spec.kind not in ("simulator", "probe"):
                 overrides.append(Parameter("use_sim_time", value=True))
-            name = (spec.name or cls.DEFAULT_NAME) + name_suffix
             node_args = clock_remap(ns) if ns in simulated else []
             try:
                 node = cls(name, context=context, parameter_overrides=overrides, namespace=ns, cli_args=node_args)

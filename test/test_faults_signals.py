@@ -120,7 +120,7 @@ def test_node_stopped_during_start_up_prints_no_traceback(delay_s):
 
 def test_node_as_background_job_stops_on_sigint_and_on_sigterm():
     for sig in (signal.SIGINT, signal.SIGTERM):
-        with started(command("deviation_monitor"), background=True) as proc:
+        with started(command("deviation_monitor", "--ros-args", "-p", "autostart:=true"), background=True) as proc:
             assert wait_for_line(proc.stderr, "[WARN]", 60) is not None  # isolation_ok = false: it is up
             proc.send_signal(sig)
             _out, err = proc.communicate(timeout=60)

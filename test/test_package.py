@@ -78,6 +78,28 @@ def test_package_xml_depends_on_exactly_what_the_code_imports_and_launches():
     assert tests <= need | {e.text for e in root.findall("test_depend")}
 
 
+# the distribution (requirements.txt, the pip route) of each non-ROS module the code imports
+PIP_NAMES = {"numpy": "numpy", "scipy": "scipy", "yaml": "PyYAML", "matplotlib": "matplotlib", "tqdm": "tqdm",
+             "rosbags": "rosbags", "backports": "backports.zstd", "compression": None}  # None: standard library
+
+
+def test_requirements_declare_every_non_ros_package_the_code_imports():
+    """The pip route installs what the code imports: ROS packages come from ros-jazzy-* (package.xml), every other
+    import is in requirements.txt (backports.zstd too, though rosbags brings it today)."""
+    import re
+
+    ros = {e.text for e in ET.parse(ROOT / "package.xml").getroot().findall("exec_depend")}
+    code = imported(glob(str(ROOT / "isolation_monitor" / "**" / "*.py"), recursive=True)) - OPTIONAL
+    lines = [ln.split("#")[0].strip() for ln in (ROOT / "requirements.txt").read_text().splitlines()]
+    declared = {re.split(r"[\[<>=;! ]", ln, maxsplit=1)[0].lower() for ln in lines if ln}
+    for module in sorted(code):
+        if module in ros:
+            continue
+        assert module in PIP_NAMES, f"{module}: imported, neither a ROS package nor mapped to a distribution"
+        if PIP_NAMES[module] is not None:
+            assert PIP_NAMES[module].lower() in declared, module
+
+
 def test_launch_file_names_only_what_exists():
     from isolation_monitor.ros.paramfile import node_classes
 

@@ -34,7 +34,7 @@ DEADLINE_S = 3.0  # the monitor's default interlock_deadline_s
 
 def start_monitor(namespace: str, *params: str) -> subprocess.Popen:
     args = [sys.executable, "-m", "isolation_monitor.ros.monitor_node", "--ros-args", "-r", f"__ns:={namespace}",
-            "-p", "input_timeout_s:=0.0", "-p", "diagnosis_reference:=model"]
+            "-p", "input_timeout_s:=0.0", "-p", "diagnosis_reference:=model", "-p", "autostart:=true"]
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())

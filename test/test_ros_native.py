@@ -72,3 +72,58 @@ def test_a_simulated_error_never_turns_the_facility_group_red(model):
         assert not any(groups_of(n, params_ns) for n in seen if n not in mine), ns
         groups[ns] = max(seen[n][0] for n in mine if task_of(n) != "interlock")
     assert groups == {"/lab1": Level.OK, "/sim": Level.ERROR}
+
+
+def test_managed_nodes_wait_for_their_manager_unless_driven_and_sensors_publish_reliable():
+    """REP-2003 defaults over DDS: a console-script node without `autostart` stays unconfigured (a launch file or
+    lifecycle manager drives it), bringup drives its own; the simulator's sensor publishers are RELIABLE, so a
+    best-effort subscriber (the identifier's default) and a reliable one both match."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    import rclpy
+    from lifecycle_msgs.srv import GetState
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import ReliabilityPolicy
+    from sensor_msgs.msg import Imu
+
+    from isolation_monitor.ros.common import sensor_qos
+
+    proc = subprocess.Popen([sys.executable, "-m", "isolation_monitor.ros.model_node", "--ros-args", "-r",
+                             "__node:=rep2003_model"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=os.environ.copy())
+    try:
+        with bringup([NodeSpec("simulator", parameters={"rate_hz": 20.0}), "probe"], name_suffix="_rep",
+                     namespace="/rep") as suite:
+            sim = suite.node("simulator")
+            assert sim.lifecycle_state == "active"  # bringup drives it
+            probe = suite.node("probe")
+            topic = sim.resolve_topic_name(sim._facility.sensors[0].topic)
+            got = {"best_effort": 0, "reliable": 0}
+            for kind, reliable in (("best_effort", False), ("reliable", True)):
+                probe.create_subscription(Imu, topic, lambda _m, k=kind: got.__setitem__(k, got[k] + 1),
+                                          sensor_qos(reliable))
+            assert suite.wait_until(lambda: min(got.values()) > 0, TIMEOUT), got
+            (info,) = probe.get_publishers_info_by_topic(topic)
+            assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            context = rclpy.Context()
+            rclpy.init(context=context)
+            try:
+                node = rclpy.create_node("rep2003_client", context=context)
+                executor = SingleThreadedExecutor(context=context)
+                executor.add_node(node)
+                client = node.create_client(GetState, "/rep2003_model/get_state")
+                assert client.wait_for_service(timeout_sec=TIMEOUT)
+                future = client.call_async(GetState.Request())
+                executor.spin_until_future_complete(future, timeout_sec=10.0)
+                assert future.result().current_state.label == "unconfigured"
+                executor.shutdown()
+                node.destroy_node()
+            finally:
+                context.try_shutdown()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+    assert proc.returncode == 0 and "waiting for a lifecycle manager" in out, out

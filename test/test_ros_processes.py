@@ -27,7 +27,8 @@ PAYLOAD = (35000.0, [0.0, 0.0, 6.0])
 
 
 def start(module: str, name: str, *params: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__node:={name}"]
+    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__node:={name}",
+            "-p", "autostart:=true"]
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())

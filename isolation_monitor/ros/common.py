@@ -7,9 +7,10 @@ post-set callback applies accepted changes.
 
 Every shell is a managed node (`rclpy.lifecycle`): `configure` loads the facility and builds the core objects,
 `activate` creates subscriptions, publishers and timers, `deactivate` destroys them, `cleanup` releases the core
-objects. With the parameter `autostart` (default true) `start()` runs configure and activate at once, which is
-what `run_node`, `bringup` and `up` call; a launch file or lifecycle manager sets it false and drives the
-transitions through the node's lifecycle services. Nodes with a facility file also offer `~/reload_facility`
+objects. With the parameter `autostart` `start()` runs configure and activate at once; it is false by default
+(REP-2003-style managed nodes: a launch file or lifecycle manager drives the transitions through the node's
+lifecycle services), and `bringup` and `up`, which drive their nodes themselves, set it true unless told otherwise.
+Nodes with a facility file also offer `~/reload_facility`
 (std_srvs/Trigger): the file is checked, then the node is reconfigured (deactivate, cleanup, configure, activate).
 """
 
@@ -143,8 +144,9 @@ class ParamSpec:
         return d
 
 
-AUTOSTART = ParamSpec("autostart", True, "configure and activate at start-up (false: wait for a lifecycle "
-                      "manager or launch file to drive the transitions)", read_only=True)
+AUTOSTART = ParamSpec("autostart", False, "configure and activate at start-up; false (default): wait for a "
+                      "lifecycle manager or launch file to drive the transitions (up and bringup drive them "
+                      "themselves)", read_only=True)
 
 
 def require(condition: bool, message: str) -> None:
@@ -344,6 +346,8 @@ class ShellNode(LifecycleNode):
     def start(self) -> None:
         """Configure and activate if `autostart` (ConfigError with the reason when a transition fails)."""
         if not self.get_parameter("autostart").value:
+            self.get_logger().info(f"unconfigured: waiting for a lifecycle manager (ros2 lifecycle set "
+                                   f"{self.get_fully_qualified_name()} configure), or start with -p autostart:=true")
             return
         for what, trigger in (("configure", self.trigger_configure), ("activate", self.trigger_activate)):
             if trigger() != TransitionCallbackReturn.SUCCESS:

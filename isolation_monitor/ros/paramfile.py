@@ -86,6 +86,8 @@ def render() -> str:
     out = [HEADER, "/**:", "  ros__parameters:"]
     for spec in shared:
         out += _entry(spec)
+    # not pinned: up and bringup drive their nodes (autostart true), a launch file or lifecycle manager sets false
+    out[-1] = f"    # {AUTOSTART.name}: {_value(AUTOSTART.default)}   (not pinned here: up and bringup set it true)"
     for cls in node_classes():
         out += ["", f"/**/{cls.DEFAULT_NAME}:", "  ros__parameters:"]
         for spec in cls.PARAMS:

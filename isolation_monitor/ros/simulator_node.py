@@ -69,7 +69,8 @@ class SimulatorNode(ShellNode):
                   "fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']"),
         ParamSpec("mute", Parameter.Type.STRING_ARRAY,
                   "sensors that publish nothing at all (an unplugged cable), e.g. ['A3']"),
-        ParamSpec("sensor_reliable", False, "publish sensors RELIABLE instead of the sensor-data (best effort) QoS",
+        ParamSpec("sensor_reliable", True, "publish sensors RELIABLE (REP-2003: sensor publishers reliable, so "
+                  "both reliable and best-effort subscribers match; false: the sensor-data best-effort QoS)",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor publishers (0: the profile's default)",
                   read_only=True, limit=limits.QOS_DEPTH),
