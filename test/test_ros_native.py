@@ -127,3 +127,88 @@ def test_managed_nodes_wait_for_their_manager_unless_driven_and_sensors_publish_
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=15)
     assert proc.returncode == 0 and "waiting for a lifecycle manager" in out, out
+
+
+CLI = ["-m", "isolation_monitor.cli"]
+
+
+def _cli(*args: str, timeout: float = 120.0):
+    import os
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, *CLI, *args], capture_output=True, text=True, timeout=timeout,
+                          env=os.environ.copy())
+
+
+def test_record_in_a_namespace_keeps_diagnostics_interlock_latched_outputs_and_their_qos(tmp_path):
+    """With a simulated suite running in /rec (as `up --simulate` runs in /sim): `record OUT` at the root records
+    nothing and says where the topics are (exit 2, one line); `record OUT --namespace /rec --extra` records the
+    sensors, /diagnostics, isolation_ok and the model's latched predicted modes, with the offered QoS in
+    metadata.yaml and the MCAP channels; `replay` offers a latched topic latched again (a late joiner gets it)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy
+    from rosbags.highlevel import AnyReader
+    from std_msgs.msg import Float64MultiArray
+
+    from isolation_monitor.io.bagread import bag_paths
+    from isolation_monitor.topics import PREDICTED_TOPIC, absolute
+
+    specs = [NodeSpec("simulator", parameters={"rate_hz": 20.0}), "model",
+             NodeSpec("identifier", parameters={"rate_hz": 20.0, "window_s": 240.0, "worker": "thread"}),
+             NodeSpec("monitor", parameters={"accept_simulated": True, "diagnostics_period_s": 0.5})]
+    with bringup(specs, namespace="/rec", name_suffix="_rec") as suite:
+        assert suite.wait_until(lambda: suite.node("simulator").published > 0, TIMEOUT)
+        nothing = _cli("record", str(tmp_path / "root"), "--match-timeout", "3", "--duration", "30")
+        assert nothing.returncode == 2 and nothing.stderr.count("\n") == 1, nothing.stderr
+        assert "nothing to record" in nothing.stderr and "--namespace /rec" in nothing.stderr
+        rec = _cli("record", str(tmp_path / "rec"), "--namespace", "/rec", "--extra", "--duration", "12")
+        assert rec.returncode == 0, rec.stderr
+    (segment,) = bag_paths(tmp_path / "rec")
+    meta = (segment / "metadata.yaml").read_text()
+    predicted = absolute(PREDICTED_TOPIC, "/rec")
+    with AnyReader([segment]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    for topic in ("/rec/isolation_block/a1/imu", "/diagnostics", "/rec/isolation_monitor/isolation_ok", predicted):
+        assert counts.get(topic, 0) > 0, (topic, counts)
+        assert qos[topic], topic  # the publishers' offered QoS, stored
+    assert counts["/rec/isolation_block/a1/imu"] > 100
+    assert all(q.durability.name == "TRANSIENT_LOCAL" for q in qos[predicted])
+    assert any(q.deadline.sec == 3 for q in qos["/rec/isolation_monitor/isolation_ok"])  # the interlock's deadline
+    assert meta.count("offered_qos_profiles") >= 4 and "offered_qos_profiles: ''" not in meta
+    mcap = next(segment.glob("*.mcap")).read_bytes()
+    assert mcap.count(b"offered_qos_profiles") >= len(counts)  # MCAP channel metadata carries them too
+
+    player = subprocess.Popen([sys.executable, *CLI, "replay", str(segment), "--wait", "0"], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("late_joiner", context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        end = time.monotonic() + TIMEOUT
+        while not node.get_publishers_info_by_topic(predicted) and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        (info,) = node.get_publishers_info_by_topic(predicted)
+        assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        time.sleep(2.0)  # the replay has published it by now: only a latched topic still delivers it
+        got = []
+        node.create_subscription(Float64MultiArray, predicted, got.append, LATCHED_QOS)
+        while not got and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        assert got, "a late joiner receives the replayed latched predicted modes"
+        executor.shutdown()
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+        player.send_signal(signal.SIGINT)
+        player.communicate(timeout=60)

@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
@@ -15,6 +16,7 @@ from tqdm import tqdm
 
 from ..core.errors import ConfigError
 from ..interrupts import describe
+from ..io.bagqos import replay_values
 from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
 from ..topics import CLOCK_TOPIC
 from .record import message_class
@@ -35,10 +37,27 @@ class ReplayStats:
     span_s: float
 
 
-def _transient_local(conn: Connection) -> bool:
-    """Whether the recording's publisher offered TRANSIENT_LOCAL (latched topics such as sim_truth)."""
-    profiles = getattr(conn.ext, "offered_qos_profiles", None) or []
-    return any(getattr(getattr(q, "durability", None), "name", "") == "TRANSIENT_LOCAL" for q in profiles)
+def offered(conn: Connection) -> Any:
+    """The QoS profile to offer for a recorded connection: what its publishers offered (stored in the bag by
+    `record`, the results bag and simulated bags): a latched topic stays latched (TRANSIENT_LOCAL, its depth), a
+    deadline and liveliness lease are offered again (the interlock's consumers request them); RELIABLE, depth
+    WRITER_DEPTH otherwise (and for bags that stored no QoS)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import DurabilityPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    values = replay_values(getattr(conn.ext, "offered_qos_profiles", None) or [])
+    if values is None or not values.transient_local:
+        qos = QoSProfile(depth=WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+    else:
+        qos = QoSProfile(depth=values.depth, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    if values is not None and values.deadline_ns is not None:
+        qos.deadline = Duration(nanoseconds=values.deadline_ns)
+    if values is not None and values.lease_ns is not None:
+        qos.liveliness = LivelinessPolicy.AUTOMATIC
+        qos.liveliness_lease_duration = Duration(nanoseconds=values.lease_ns)
+    return qos
 
 
 def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: Sequence[str] | None = None,
@@ -46,7 +65,6 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
            on_status: Callable[[str], None] = print) -> ReplayStats:
     """Publish every message of the bag at bag time / rate; Ctrl-C stops. Returns what was published."""
     import rclpy
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
     if not rate > 0:
@@ -85,9 +103,7 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
                     raise
                 on_status(f"skipping {c.topic}: {exc}")
                 continue
-            durability = DurabilityPolicy.TRANSIENT_LOCAL if _transient_local(c) else DurabilityPolicy.VOLATILE
-            qos = QoSProfile(depth=WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
-            pubs[c.topic] = node.create_publisher(cls, c.topic, qos)
+            pubs[c.topic] = node.create_publisher(cls, c.topic, offered(c))
         conns = [c for c in conns if c.topic in pubs]
         if not conns:
             raise BagError(f"{path}: no topic of the bag has a message type available here")
