@@ -34,10 +34,12 @@ from .report_figures import (
 from .report_tables import (
     archive_section,
     diagnosis_section,
+    effectiveness_line,
     figure_html,
     level_cell,
     mac_note,
     provenance,
+    settings_table,
     status_matrix,
 )
 
@@ -88,7 +90,7 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
     if diagnoses:
         figures.append(("z_trend.png", "Diagnosis: normalised frequency deviation per window",
                         z_trend_figure(diagnoses, out / "z_trend.png", axis,
-                                       [m.label for m in model.damped_modes()])))
+                                       [m.label for m in model.damped_modes()], diagnosis_config)))
     fac = model.facility
     e = html.escape
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>isolation_monitor: {e(fac.name)}</title>",
@@ -101,12 +103,14 @@ def write_report(out_dir: str | Path, records: Sequence[Record], model: RigidBod
              f"Overall: <b>{e(summary.status.name)}</b>; isolation OK in "
              f"{summary.isolation_ok_windows} of {len(records)} windows.</p>"]
     parts += provenance(records, model, axis, generated or datetime.now(timezone.utc), facility_file,
-                         facility_sha256, th, diagnosis_config, settings)
+                        facility_sha256)
     parts += [f"<p style='color:#c62828'>{e(n)}</p>" for n in notes]
+    parts += effectiveness_line(model)
     if dates:
         parts += archive_section(records, recordings)
     if diagnoses:
         parts += diagnosis_section(diagnoses, axis, [(w.start_s, w.end_s) for w, _ in records])
+    parts += settings_table(model, th, diagnosis_config, settings)  # below the diagnosis, collapsed
     parts.append("<h2>Summary per predicted mode (median over windows)</h2><table><tr><th>mode</th><th>predicted "
                  "(Hz)</th><th>identified (Hz)</th><th>deviation (%)</th><th>MAC</th><th>damping predicted (%)</th>"
                  "<th>damping identified (%)</th><th>found in windows</th><th>worst status</th></tr>")

@@ -8,7 +8,8 @@ from __future__ import annotations
 import io
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -19,6 +20,7 @@ import numpy as np
 from ..core.modal import close_groups, mac_matrix
 from ..core.model.rigid_body import RigidBodyModel, rigid_map
 from ..core.monitor.assess import Assessment, Thresholds
+from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis, SupportChange
 from ..core.monitor.summary import Record, mode_level
 from ..core.results import Level, WindowResult
@@ -122,13 +124,32 @@ def _pyplot():
     return plt
 
 
+_KEPT: list[list[Any]] = []  # figures kept open for inspection (`kept_figures`)
+
+
 def _save(fig, path: Path) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    _pyplot().close(fig)
+    if _KEPT:
+        _KEPT[-1].append(fig)
+    else:
+        _pyplot().close(fig)
     data = buf.getvalue()
     path.write_bytes(data)
     return data
+
+
+@contextmanager
+def kept_figures() -> Iterator[list[Any]]:
+    """The figures drawn inside the block, kept open (their artists can be inspected), closed on exit."""
+    figs: list[Any] = []
+    _KEPT.append(figs)
+    try:
+        yield figs
+    finally:
+        _KEPT.remove(figs)
+        for fig in figs:
+            _pyplot().close(fig)
 
 
 def fmt(x: float | None, spec: str) -> str:
@@ -261,8 +282,8 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
     cols = 3
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(12, 2.9 * rows), squeeze=False, sharex=True)
-    centres = np.array([0.5 * (w.start_s + w.end_s) for w, _ in records])
-    t, runs = axis.values(centres)
+    ends = np.array([w.end_s for w, _ in records])  # one convention in every chart: the window's end
+    t, runs = axis.values(ends)
     for k in range(n):
         ax = axes[k // cols][k % cols]
         m0 = matches0[k]
@@ -281,7 +302,8 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
         else:
             _limit_lines(ax, pred, th.damping_warn_pct, th.damping_error_pct, floor=0.0)
         for j, run in enumerate(runs):
-            ax.fill_between(t[run], (val - 2 * std)[run], (val + 2 * std)[run], color="#1565c0", alpha=0.2,
+            low = val - 2 * std if quantity == "frequency" else np.maximum(val - 2 * std, 0.0)  # ζ ≥ 0
+            ax.fill_between(t[run], low[run], (val + 2 * std)[run], color="#1565c0", alpha=0.2,
                             label="±2σ" if j == 0 else None)
             ax.plot(t[run], val[run], "o-", color="#1565c0", ms=4 if len(records) < 200 else 2.5,
                     label="identified" if j == 0 else None)
@@ -293,13 +315,13 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
         ax.set_title(f"mode {m0.index} ({m0.label})", fontsize=10)
         ax.set_ylabel("frequency (Hz)" if quantity == "frequency" else "damping (%)")
         ax.grid(alpha=0.3)
-        axis.format(ax, centres)
+        axis.format(ax, ends)
         if k == 0:
             ax.legend(fontsize=7, loc="best")
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].set_visible(False)
     for ax in axes[-1]:
-        ax.set_xlabel(axis.label("window centre", centres))
+        ax.set_xlabel(axis.label("window end", ends))
     if quantity == "frequency":
         rule = (f"WARN beyond ±{th.frequency_warn_pct:g} %, ERROR beyond ±{th.frequency_error_pct:g} % of the "
                 f"prediction" + (f", each only when also beyond {th.frequency_sigma:g} σ of the window's estimate"
@@ -313,10 +335,25 @@ def trend_figure(records: Sequence[Record], quantity: str, path: Path, axis: Tim
     return _save(fig, path)
 
 
+def z_limits(n_modes: int, config: DiagnosisConfig | None = None) -> tuple[float, float]:
+    """The diagnosis' alarm limits on the per-window z (σ): a single window beyond `gross_z` is a change at once;
+    a sustained mean z beyond the second value makes the EWMA chart alarm (its limit L·σ_EWMA in steady state, in
+    z units: the chart runs on z / √(1 + 2ρ) for overlapping windows), from the same false-alarm rate
+    (`core.monitor.trend.TrendMonitor`). Without a learnt baseline's guard band."""
+    from ..core.monitor.trend import TrendMonitor
+
+    cfg = config or DiagnosisConfig()
+    trend = TrendMonitor(max(n_modes, 1), cfg.trend)
+    lam = cfg.trend.ewma_lambda
+    sustained = trend.ewma_limit * math.sqrt(lam / (2 - lam)) * math.sqrt(1 + 2 * cfg.trend.window_correlation)
+    return float(cfg.gross_z), float(sustained)
+
+
 def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
-                   labels: Sequence[str] = ()) -> bytes:
-    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window (alarms ringed); on
-    a UTC date axis when the stamps are Unix time."""
+                   labels: Sequence[str] = (), config: DiagnosisConfig | None = None) -> bytes:
+    """Per mode the diagnosis' normalised frequency deviation z = (f - f_ref) / σ per window end, its alarm
+    limits (`z_limits`: the single-window and the sustained-shift limit) and the chart alarms ringed; on a UTC
+    date axis when the stamps are Unix time."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 3.8))
     ends = np.array([d.time_s for d in diagnoses])
@@ -331,6 +368,15 @@ def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
         alarm = np.array([d.alarm[k] for d in diagnoses], bool)
         if alarm.any() and line is not None:
             ax.scatter(t[alarm], z[alarm], s=60, facecolors="none", edgecolors=line.get_color(), lw=1.5)
+    gross, sustained = z_limits(len(diagnoses[0].z), config)
+    for value, colour, ls, text in ((sustained, LEVEL_COLOURS[Level.WARN], "-.",
+                                     f"sustained-shift limit ±{sustained:.2g} σ (EWMA chart)"),
+                                    (gross, LEVEL_COLOURS[Level.ERROR], ":", f"single-window limit ±{gross:g} σ")):
+        ax.axhline(value, color=colour, ls=ls, lw=1.1, label=text)
+        ax.axhline(-value, color=colour, ls=ls, lw=1.1)
+    finite = np.abs(np.array([d.z for d in diagnoses], float))
+    top = max(float(np.nanmax(finite, initial=0.0)), gross) * 1.1
+    ax.set_ylim(-top, top)
     ax.axhline(0, color="#757575", lw=0.8)
     ax.set_xlabel(axis.label("window end", ends))
     axis.format(ax, ends)
@@ -385,6 +431,8 @@ def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path,
                       named: Sequence[tuple[str, np.ndarray, bool]] = ()) -> bytes:
     """A 3-D sketch per predicted mode: block at rest (grey), predicted shape (red), identified shape (blue), and
     the places the diagnosis names (`named_places`) ringed."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = _pyplot()
     cg = model.mass_properties.cg
     lo, hi = _block_box(model)
@@ -423,13 +471,17 @@ def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path,
         if match.identified is not None:
             text += f"\n{match.identified.frequency_hz:.3f} Hz identified, MAC {match.mac:.2f}"
         ax.set_title(f"mode {pm.index}: {pm.label}\n{text}", fontsize=9)
-        ax.set_box_aspect(tuple(np.maximum(hi - lo, 0.2 * size)))
-        ax.set_xlabel("x (m)", fontsize=7)
-        ax.set_ylabel("y (m)", fontsize=7)
-        ax.set_zlabel("z (m)", fontsize=7)
-        ax.tick_params(labelsize=6)
+        aspect = np.maximum(hi - lo, 0.2 * size)
+        ax.set_box_aspect(tuple(aspect), zoom=0.78)  # room for the axis labels inside the cell
         view = VIEWS[int(np.argmax(pm.energy))]
         ax.view_init(**view)
+        # few ticks on a short axis, so its labels do not run into each other; no label for an axis seen end-on
+        for axis3, name, extent in ((ax.xaxis, "x", aspect[0]), (ax.yaxis, "y", aspect[1]), (ax.zaxis, "z",
+                                                                                           aspect[2])):
+            axis3.set_major_locator(MaxNLocator(nbins=max(2, min(6, round(6 * extent / size)))))
+            if not (name == "z" and view["elev"] > 60):
+                axis3.set_label_text(f"{name} (m)", fontsize=7)
+        ax.tick_params(labelsize=6, pad=1)
         if view["elev"] > 60:
             ax.set_zticks([])
         if k == 0:

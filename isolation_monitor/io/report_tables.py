@@ -189,10 +189,9 @@ def recording_level_of(records: Sequence[Record], r: RecordingResult) -> Level:
 
 
 def provenance(records: Sequence[Record], model: RigidBodyModel, axis: TimeAxis, generated: datetime,
-                facility_file: str | None, facility_sha256: str | None, thresholds: Thresholds,
-                diagnosis: DiagnosisConfig | None, settings: Sequence[tuple[str, str]]) -> list[str]:
-    """When the page was made, what the recording spans, from which facility file, with which settings and
-    thresholds: what a reader needs to trust, repeat or compare it."""
+               facility_file: str | None, facility_sha256: str | None) -> list[str]:
+    """When the page was made, what the recording spans, from which facility file: what a reader needs to trust,
+    repeat or compare it (the settings are in `settings_table`)."""
     e = html.escape
     try:
         from importlib.metadata import version
@@ -208,16 +207,53 @@ def provenance(records: Sequence[Record], model: RigidBodyModel, axis: TimeAxis,
     digest = f", SHA-256 <code>{e(facility_sha256)}</code>" if facility_sha256 else ""
     parts = [f"<p>Report generated {e(generated.astimezone(timezone.utc).strftime('%Y-%m-%d %H:%M:%S UTC'))} by "
              f"{e(made_by)}. Recording: {span}. Facility file <code>{e(where)}</code>{digest}.</p>"]
-    rows = [*settings, *((f.name, _setting(getattr(thresholds, f.name))) for f in fields(thresholds))]
+    return parts
+
+
+# What a value of 0 means for the settings where it is not a plain number (core.monitor.assess.Thresholds: "a limit
+# of 0 disables that check"; max_frequency_hz 0 takes the facility's own requirement).
+ZERO_MEANS = {"max_frequency_hz": "0 = the facility's requirements.max_frequency_hz"}
+ZERO_OFF = "0 = off: this check is not made"
+
+
+def settings_table(model: RigidBodyModel, thresholds: Thresholds, diagnosis: DiagnosisConfig | None,
+                   settings: Sequence[tuple[str, str]]) -> list[str]:
+    """The analysis' settings and thresholds, collapsed (a reader opens it to repeat or compare the analysis);
+    each 0 says what it means."""
+    e = html.escape
+    rows = [(k, v, "") for k, v in settings]
+    for f in fields(thresholds):
+        value = getattr(thresholds, f.name)
+        meaning = ""
+        if isinstance(value, int | float) and not isinstance(value, bool) and value == 0:
+            meaning = ZERO_MEANS.get(f.name, ZERO_OFF)
+            if f.name == "max_frequency_hz":
+                meaning += f" ({model.facility.requirements.max_frequency_hz:g} Hz)"
+        rows.append((f.name, _setting(value), meaning))
     if diagnosis is not None:
-        rows += [(f"diagnosis {name}", _setting(getattr(diagnosis, name)))
+        rows += [(f"diagnosis {name}", _setting(getattr(diagnosis, name)), "")
                  for name in ("use_model_reference", "model_uncertainty_pct", "model_tolerance_pct", "gross_z",
                               "error_change_pct", "error_min_probability", "min_delta_chi2")]
-        rows.append(("diagnosis false_alarm_days", _setting(diagnosis.trend.false_alarm_days)))
-    parts.append("<details open><summary>Settings and thresholds of this analysis</summary><table><tr><th>name</th>"
-                 "<th>value</th></tr>" + "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td></tr>" for k, v in rows)
-                 + "</table></details>")
-    return parts
+        rows.append(("diagnosis false_alarm_days", _setting(diagnosis.trend.false_alarm_days), ""))
+    return ["<details id='settings'><summary>Settings and thresholds of this analysis (click to open)</summary>"
+            "<table><tr><th>name</th><th>value</th><th>meaning of the value</th></tr>"
+            + "".join(f"<tr><td>{e(k)}</td><td>{e(v)}</td><td>{e(m)}</td></tr>" for k, v, m in rows)
+            + "</table></details>"]
+
+
+def effectiveness_line(model: RigidBodyModel) -> list[str]:
+    """The model's verdict on the isolation requirement, worded as `isolation-monitor model` words it (OK / NOT
+    MET), so the page never says OK beside the model's NOT MET; measured values are in the status tables."""
+    from ..core.monitor.effectiveness import db_text, predicted_isolation
+
+    pred = predicted_isolation(model)
+    verdict = "OK" if pred.meets_requirement else "NOT MET"
+    colour = LEVEL_COLOURS[Level.OK if pred.meets_requirement else Level.WARN]
+    floor = ("measured by the floor sensors: see the effectiveness figure and statuses"
+             if model.facility.floor_sensors else "not measured (no floor sensors in the facility)")
+    return [f"<p id='effectiveness'>Isolation effectiveness (model): predicted worst force transmissibility "
+            f"{db_text(pred.worst_db)} dB at {pred.worst_frequency_hz:.3g} Hz against the requirement "
+            f"{pred.requirement_db:g} dB: <b style='color:{colour}'>{verdict}</b>; {floor}.</p>"]
 
 
 def _setting(value: object) -> str:

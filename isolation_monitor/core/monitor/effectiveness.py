@@ -119,6 +119,12 @@ def meets_requirement(window: WindowResult, requirement_db: float) -> bool | Non
     return window.isolation.band_db <= requirement_db
 
 
+def db_text(value_db: float) -> str:
+    """A level in dB as every output writes it (one decimal, from the value rounded as in `to_dict`), so the
+    status, `analyze` and `isolation-monitor model` show the same figure."""
+    return f"{round(value_db, 2):.1f}"
+
+
 def effectiveness_status(model: RigidBodyModel, latest: WindowResult | None, tested: WindowResult | None,
                          hardware_id: str, predicted: PredictedIsolation | None = None) -> Status:
     """The `deviation_monitor: isolation effectiveness` status: WARN when the latest shaker-on window (`tested`)
@@ -127,12 +133,14 @@ def effectiveness_status(model: RigidBodyModel, latest: WindowResult | None, tes
     fac = model.facility
     req = fac.requirements.transmissibility_db
     pred = predicted_isolation(model) if predicted is None else predicted
-    values = {"requirement (dB)": f"{req:g}", "predicted worst (dB)": f"{pred.worst_db:.1f}",
+    values = {"requirement (dB)": f"{req:g}", "predicted worst (dB)": db_text(pred.worst_db),
               "predicted worst at (Hz)": f"{pred.worst_frequency_hz:.3g}",
               "floor sensors": ", ".join(fac.floor_sensor_names) or "none"}
     if not fac.floor_sensors:
-        return Status(EFFECTIVENESS_STATUS_NAME, Level.OK, f"not measured (no floor sensors configured); predicted "
-                      f"worst {pred.worst_db:.1f} dB", hardware_id, values)
+        verdict = "OK" if pred.meets_requirement else "NOT MET"
+        return Status(EFFECTIVENESS_STATUS_NAME, Level.OK, f"not measured (no floor sensors configured); the model "
+                      f"predicts worst {db_text(pred.worst_db)} dB against {req:g} dB: {verdict}", hardware_id,
+                      values)
     level, parts = Level.OK, []
     if tested is not None and tested.isolation is not None:
         iso = tested.isolation
