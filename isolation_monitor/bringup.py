@@ -27,7 +27,7 @@ from typing import Any
 
 from .core.errors import ConfigError
 
-NODE_KINDS = ("simulator", "model", "identifier", "monitor", "probe")
+NODE_KINDS = ("simulator", "model", "identifier", "monitor", "probe", "markers")
 
 
 _NODE_MODULES = {
@@ -36,6 +36,7 @@ _NODE_MODULES = {
     "identifier": ("identifier_node", "ModalIdentifierNode"),
     "monitor": ("monitor_node", "DeviationMonitorNode"),
     "probe": ("probe", "Probe"),
+    "markers": ("markers", "GeometryMarkers"),
 }
 
 

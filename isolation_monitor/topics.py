@@ -25,3 +25,7 @@ def absolute(name: str, namespace: str = "/") -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
 
+
+
+MARKERS_TOPIC = "isolation_monitor/markers"  # visualization_msgs/MarkerArray in the block frame (ros/markers.py)
+TF_STATIC_TOPIC = "/tf_static"

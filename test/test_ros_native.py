@@ -212,3 +212,90 @@ def test_record_in_a_namespace_keeps_diagnostics_interlock_latched_outputs_and_t
         context.try_shutdown()
         player.send_signal(signal.SIGINT)
         player.communicate(timeout=60)
+
+
+def test_frames_and_markers_of_a_running_suite(model):
+    """The simulator's Imu carry each sensor's frame (`a1_imu`); the markers node publishes a latched MarkerArray in
+    `isolation_block` (a late joiner gets it): block outline, supports coloured by the diagnosis of its namespace,
+    sensors at their poses, predicted mode shapes animated; an identifier fed another sensor's frame notes it."""
+    import time
+
+    import numpy as np
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from sensor_msgs.msg import Imu
+    from visualization_msgs.msg import MarkerArray
+
+    from isolation_monitor.core.frames import BLOCK_FRAME, quaternion, sensor_frame
+    from isolation_monitor.io.imu_cdr import ImuEncoder
+    from isolation_monitor.ros.common import sensor_qos
+    from isolation_monitor.ros.markers import LEVEL_RGBA
+    from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, IDENTIFIER_STATUS_NAME
+    from isolation_monitor.topics import MARKERS_TOPIC
+
+    fac = model.facility
+    specs = [NodeSpec("simulator", parameters={"rate_hz": 20.0}, namespace="/frm"), NodeSpec("model", namespace="/frm"),
+             NodeSpec("markers", namespace="/frm"), NodeSpec("probe", namespace="/frm"),
+             NodeSpec("identifier", namespace="/frx", parameters={"rate_hz": 20.0, "window_s": 240.0,
+                                                                  "worker": "thread"}),
+             NodeSpec("probe", name="frx_probe", namespace="/frx")]
+    with bringup(specs, name_suffix="_frm") as suite:
+        probe = suite.node("/frm/isolation_monitor_probe_frm")
+        frames: list[str] = []
+        probe.create_subscription(Imu, fac.sensors[0].topic, lambda m: frames.append(m.header.frame_id),
+                                  sensor_qos())
+        assert suite.wait_until(lambda: len(frames) > 3, TIMEOUT)
+        assert set(frames) == {sensor_frame(fac.sensors[0])} == {"a1_imu"}
+        # the diagnosis names S07: its support turns ERROR red, the others OK green
+        diag = probe.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, DIAGNOSTICS_QOS)
+        status = DiagnosticStatus(level=bytes([2]), name=in_namespace(DIAGNOSIS_STATUS_NAME, "/frm"), message="S07",
+                                  hardware_id=fac.name, values=[KeyValue(key="kind", value="support"),
+                                                                KeyValue(key="where", value="S07")])
+        arrays: list[MarkerArray] = []
+        late = probe.create_subscription(MarkerArray, MARKERS_TOPIC, arrays.append, LATCHED_QOS)
+
+        def ready() -> bool:
+            diag.publish(DiagnosticArray(status=[status]))
+            if not arrays:
+                return False
+            last = {(m.ns, m.id): m for m in arrays[-1].markers}
+            s07 = next(m for (ns, _), m in last.items() if ns == "supports" and m.text == "S07")
+            return any(ns.startswith("predicted mode") for ns, _ in last) and \
+                abs(s07.color.r - LEVEL_RGBA[Level.ERROR][0]) < 1e-6
+        assert suite.wait_until(ready, TIMEOUT)
+        first = arrays[-1]
+        time.sleep(0.5)
+        assert suite.wait_until(lambda: arrays[-1] is not first, TIMEOUT)
+        # a late joiner gets the latched array at once
+        again: list[MarkerArray] = []
+        probe.destroy_subscription(late)
+        probe.create_subscription(MarkerArray, MARKERS_TOPIC, again.append, LATCHED_QOS)
+        assert suite.wait_until(lambda: bool(again), TIMEOUT)
+
+        # an identifier receiving A2's frame on A1's topic notes it
+        frx = suite.node("/frx/frx_probe_frm")
+        pub = frx.create_publisher(Imu, fac.sensors[0].topic, sensor_qos(True))
+        enc = ImuEncoder(sensor_frame(fac.sensors[1]))
+
+        def noted() -> bool:
+            for buf in enc.encode_many(np.array([1000.0 + time.monotonic()]), np.zeros((1, 3))):
+                pub.publish(buf)
+            st = frx.statuses.get(IDENTIFIER_STATUS_NAME)
+            return st is not None and "frame_id notes" in st.values
+        assert suite.wait_until(noted, TIMEOUT)
+        note = frx.statuses[IDENTIFIER_STATUS_NAME].values["frame_id notes"]
+        assert "A1" in note and "A2" in note and "a2_imu" in note
+    markers = {(m.ns, m.id): m for m in first.markers}
+    assert {m.header.frame_id for m in first.markers} == {BLOCK_FRAME}
+    assert len([k for k in markers if k[0] == "supports"]) == len(fac.supports)
+    supports = {m.text: m for (ns, _), m in markers.items() if ns == "supports"}
+    assert all(abs(m.color.g - LEVEL_RGBA[Level.OK][1]) < 1e-6 for name, m in supports.items() if name != "S07")
+    for i, s in enumerate(fac.all_sensors):
+        m = markers[("sensors", i)]
+        assert m.text == sensor_frame(s)
+        np.testing.assert_allclose([m.pose.position.x, m.pose.position.y, m.pose.position.z], s.position)
+        q = quaternion(s.rotation)
+        np.testing.assert_allclose([m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z,
+                                    m.pose.orientation.w], q, atol=1e-12)
+    modes = sorted(ns for ns, _ in markers if ns.startswith("predicted mode"))
+    assert modes == [f"predicted mode {k}" for k in range(1, 7)]
+    assert len(markers[("block", 0)].points) == 24  # 12 edges

@@ -108,7 +108,7 @@ def node_specs(args: argparse.Namespace) -> list:
         ident.update(sensor_reliable=True, qos_depth=1000)  # one process: best effort loses bursts
     monitor = {"accept_simulated": True} if args.simulate else {}
     specs += [NodeSpec("model"), NodeSpec("identifier", parameters=ident), NodeSpec("monitor", parameters=monitor),
-              NodeSpec("probe")]
+              NodeSpec("markers"), NodeSpec("probe")]  # markers: the geometry for RViz / Foxglove
     return specs
 
 

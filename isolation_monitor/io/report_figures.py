@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.frames import block_box, box_edges, displaced
 from ..core.modal import close_groups, mac_matrix
 from ..core.model.rigid_body import RigidBodyModel, rigid_map
 from ..core.monitor.assess import Assessment, Thresholds
@@ -387,25 +388,6 @@ def z_trend_figure(diagnoses: Sequence[Diagnosis], path: Path, axis: TimeAxis,
     return _save(fig, path)
 
 
-def _block_box(model: RigidBodyModel) -> tuple[np.ndarray, np.ndarray]:
-    """Corner ranges of a box sketching the block: spans supports and sensors, from the floor to the sensors."""
-    f = model.facility
-    pts = np.array([s.position for s in f.supports] + [s.position for s in f.sensors])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    lo = np.array([lo[0], lo[1], min(0.0, lo[2])])
-    return lo, hi
-
-
-def _edges(lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if np.sum(corners[a] != corners[b]) == 1]
-    return [(corners[a], corners[b]) for a, b in pairs]
-
-
-def _displace(points: np.ndarray, shape: np.ndarray, cg: np.ndarray, scale: float) -> np.ndarray:
-    return np.array([p + scale * (rigid_map(p - cg) @ shape) for p in points])
-
-
 def named_places(model: RigidBodyModel, diagnosis: Diagnosis | None) -> list[tuple[str, np.ndarray, bool]]:
     """Where the diagnosis puts the change, to mark in the sketches: (label, position, primary) per place; the
     places its most probable hypothesis names first (both supports of a two-support change), then those it
@@ -435,9 +417,9 @@ def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path,
 
     plt = _pyplot()
     cg = model.mass_properties.cg
-    lo, hi = _block_box(model)
+    lo, hi = block_box(model.facility)
     size = float(np.max(hi - lo))
-    edges = _edges(lo, hi)
+    edges = box_edges(lo, hi)
     pred = model.damped_modes()
     h = model.sensor_map()
     supports = np.array([s.position for s in model.facility.supports])
@@ -465,7 +447,7 @@ def mode_shape_figure(assessment: Assessment, model: RigidBodyModel, path: Path,
             corner_motion = max(np.linalg.norm(rigid_map(p - cg) @ shape) for a, b in edges for p in (a, b))
             scale = 0.2 * size / corner_motion if corner_motion > 0 else 0.0
             for n, (a, b) in enumerate(edges):
-                da, db = _displace(np.array([a, b]), shape, cg, scale)
+                da, db = displaced(np.array([a, b]), shape, cg, scale)
                 ax.plot(*np.c_[da, db], color=colour, ls=ls, lw=1.3, label=label if n == 0 else None)
         text = f"{pm.frequency_hz:.3f} Hz predicted"
         if match.identified is not None:

@@ -57,3 +57,13 @@ def diagnostic_array(statuses: Sequence[Status], stamp: Time, prefix: str = "",
     msg.header.stamp = stamp
     msg.status = [status_to_msg(s, prefix, simulated) for s in statuses]
     return msg
+
+
+def frame_id_of(raw: bytes) -> str | None:
+    """header.frame_id of a raw little-endian CDR message with a std_msgs/Header first (Imu), None if unreadable."""
+    if len(raw) < 16 or raw[1] != 1:
+        return None
+    n = int.from_bytes(raw[12:16], "little")
+    if n < 1 or 16 + n > len(raw):
+        return None
+    return bytes(raw[16:16 + n - 1]).decode("utf-8", "replace")

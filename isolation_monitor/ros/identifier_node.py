@@ -34,6 +34,7 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core import limits
+from ..core.frames import frame_problem
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.oma.align import SensorChunk
 from ..core.oma.pipeline import PipelineConfig
@@ -69,7 +70,7 @@ from .common import (
     topic_names,
     within,
 )
-from .convert import diagnostic_array, table_to_msg
+from .convert import diagnostic_array, frame_id_of, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
 
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
@@ -184,6 +185,8 @@ class ModalIdentifierNode(ShellNode):
         # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
         self._span = np.full((n, 3), np.nan)
         self._reported: dict[tuple[str, str], int] = {}  # samples dropped per (sensor, reason) at the last status
+        self._frames: dict[int, str] = {}  # the frame_id each sensor's messages carry (the latest seen)
+        self._frame_notes: dict[int, str] = {}  # frame_ids that contradict the convention (core/frames.py)
         self.pump_period_s = float(values["pump_period_s"])
         self.silence_timeout_s = float(values["silence_timeout_s"])
         self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
@@ -269,6 +272,7 @@ class ModalIdentifierNode(ShellNode):
             if not bufs:
                 continue
             stamps, xyz = decode_many(bufs)
+            self._check_frame(i, bufs[0])
             self.received[i] += len(bufs)
             self._last_wall[i] = now
             count, first, last = self._span[i]
@@ -297,6 +301,20 @@ class ModalIdentifierNode(ShellNode):
         self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s: "
                                + ", ".join(f"{m.frequency_hz:.3f} Hz" for m in sorted(w.modes,
                                                                                      key=lambda m: m.frequency_hz)))
+
+    def _check_frame(self, index: int, raw: bytes) -> None:
+        """The frame_id convention (core/frames.py) on one message per batch: a mismatch is noted in the status
+        and logged once (it does not change the samples or the level: cables or topics may be swapped)."""
+        frame = frame_id_of(raw)
+        if frame is None or self._frames.get(index) == frame:
+            return
+        self._frames[index] = frame
+        problem = frame_problem(index, frame, self.facility.all_sensors)
+        if problem is None:
+            self._frame_notes.pop(index, None)
+        elif self._frame_notes.get(index) != problem:
+            self._frame_notes[index] = problem
+            self.get_logger().warning(f"frame_id: {problem}")
 
     # -- own status ----------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
@@ -342,6 +360,11 @@ class ModalIdentifierNode(ShellNode):
             level = Level.WARN
             message += "; dropped since the last status: " + ", ".join(
                 f"{sensor} {n} ({reason})" for (sensor, reason), n in sorted(new_drops.items()))
+        for i, frame in self._frames.items():
+            values[f"{self.facility.all_sensors[i].name} frame_id"] = frame
+        if self._frame_notes:
+            values["frame_id notes"] = "; ".join(self._frame_notes[i] for i in sorted(self._frame_notes))
+            message += "; frame_id: " + values["frame_id notes"]
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)

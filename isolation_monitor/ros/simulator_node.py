@@ -29,6 +29,7 @@ from std_msgs.msg import String
 
 from ..core import limits
 from ..core.errors import ConfigError
+from ..core.frames import sensor_frame
 from ..core.model.rigid_body import RigidBodyModel
 from ..io.imu_cdr import ImuEncoder
 from ..topics import CLOCK_TOPIC, SIM_TRUTH_TOPIC
@@ -150,7 +151,7 @@ class SimulatorNode(ShellNode):
         if live:
             raise ConfigError(f"refusing to simulate: {live}; the facility's real sensors are live here. Run the "
                               f"simulation in its own namespace (--ros-args -r __ns:=/sim)")
-        self._encoders = [ImuEncoder(s.name) for s in self._facility.all_sensors]
+        self._encoders = [ImuEncoder(sensor_frame(s)) for s in self._facility.all_sensors]  # core/frames.py
         self._truth_pub = self.create_publisher(String, values["sim_truth_topic"], LATCHED_QOS)
         self._sim = None
         self._set(values, restart=True)
