@@ -48,8 +48,9 @@ def nodes(*specs: tuple[type, str, dict]) -> Iterator[list]:
     made: list = []
     try:
         for cls, name, params in specs:
-            made.append(cls(name, context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
-            made[-1].start()  # configure and activate (managed nodes)
+            made.append(cls(name, context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in
+                                                                     {"autostart": True, **params}.items()]))
+            made[-1].start()  # configure and activate (managed nodes; autostart is false by default)
         yield made
     finally:
         for node in made:

@@ -126,7 +126,7 @@ def test_a_gap_longer_than_a_window_restarts_identification():
 
     sensors = load_facility(default_facility_path()).sensors
     params = {"rate_hz": RATE, "window_s": WINDOW, "overlap": 0.0, "worker": "thread", "pump_period_s": 3600.0,
-              "qos_depth": 10}  # the test pumps
+              "qos_depth": 10, "autostart": True}  # the test pumps; start() configures
     ctx = init_context(["gap"])
     node = ModalIdentifierNode("identifier_gap_test", context=ctx,
                                parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
