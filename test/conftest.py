@@ -17,6 +17,7 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 ROS_MODULES = frozenset({
     "test_bags_live_offline.py", "test_bags_ros.py", "test_faults_live.py", "test_floor_ros.py",
     "test_ros_deploy.py", "test_ros_e2e.py", "test_ros_identifier.py", "test_ros_processes.py", "test_ros_up.py",
+    "test_ros_native.py",
 })
 ROS_TESTS = frozenset({
     ("test_faults_grading.py", "test_deviation_monitor_publishes_stale_and_not_ok_for_a_window_without_modes"),
@@ -43,6 +44,7 @@ ROS_TESTS = frozenset({
     ("test_ros_params.py", "test_monitor_refuses_each_kind_of_bad_value_and_keeps_its_old_one"),
     ("test_ros_params.py", "test_parameter_file_keys_apply_under_a_namespace"),
     ("test_ros_params.py", "test_parameter_ranges_are_declared_for_ros2_param_describe"),
+    ("test_ros_params.py", "test_what_a_user_types_last_wins_a_file_and_p_in_both_orders"),
 })
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
