@@ -5,9 +5,10 @@
     if reading.ok: ...                              # a True that arrived within the deadline, from a live monitor
 
 The rule, and nothing more: not OK unless a True arrived less than the deadline ago (this process' monotonic clock)
-from a publisher that is alive. No message yet, a missed deadline, lost liveliness, a monitor offering a QoS that
-does not match (e.g. an old latched-only one) read STALE; a fresh False reads NOT_OK with the monitor's reason (its
-`isolation_monitor: interlock` status on /diagnostics). `isolation-monitor interlock` is this class on the command
+from a publisher that is alive and the topic's only one. No message yet, a missed deadline, lost liveliness, a
+monitor offering a QoS that does not match (e.g. an old latched-only one) read STALE; a fresh False, or more than
+one publisher of the topic, reads NOT_OK with the reason (the monitor's `isolation_monitor: interlock` status on
+/diagnostics). `isolation-monitor interlock` is this class on the command
 line.
 """
 
@@ -41,9 +42,12 @@ class InterlockReading:
 
 
 def judge(value: bool | None, age_s: float | None, deadline_s: float, *, reason: str = "", alive: bool | None = None,
-          incompatible: bool = False, topic: str = ISOLATION_OK_TOPIC) -> InterlockReading:
+          incompatible: bool = False, topic: str = ISOLATION_OK_TOPIC, publishers: int | None = None,
+          ) -> InterlockReading:
     """The consumer's rule: the last value (None: none), its age on the consumer's clock, the deadline; `alive`
-    from liveliness events (None: no event), `incompatible` when a publisher's QoS did not match."""
+    from liveliness events (None: no event), `incompatible` when a publisher's QoS did not match, `publishers`
+    the number of publishers of the topic in the graph now (None: not known). More than one is never OK: the
+    value is whichever of them published last."""
     if incompatible and age_s is None:
         return InterlockReading(STALE, f"a publisher of {topic} offers an incompatible QoS (no deadline of at most "
                                        f"{deadline_s:g} s?): not a fail-safe interlock", None)
@@ -54,6 +58,9 @@ def judge(value: bool | None, age_s: float | None, deadline_s: float, *, reason:
                                        f"monitor stopped, killed or unreachable", age_s)
     if alive is False:
         return InterlockReading(STALE, f"the monitor publishing {topic} lost its liveliness", age_s)
+    if publishers is not None and publishers > 1:
+        return InterlockReading(NOT_OK, f"{publishers} publishers of {topic}: one interlock needs exactly one "
+                                        f"deviation monitor (the value is whichever published last)", age_s)
     if not value:
         return InterlockReading(NOT_OK, reason or "isolation_ok false", age_s)
     return InterlockReading(OK, reason or "isolation_ok true", age_s)
@@ -75,6 +82,7 @@ class InterlockClient:
         ns = namespace.strip("/")
         self._status_name = f"{ns}/{INTERLOCK_STATUS_NAME}" if ns else INTERLOCK_STATUS_NAME
         self._clock = clock
+        self._node = node
         self._lock = threading.Lock()
         self._value: bool | None = None
         self._received: float | None = None
@@ -122,7 +130,12 @@ class InterlockClient:
             incompatible = self._incompatible
         age = None if received is None else self._clock() - received
         return judge(value, age, self.deadline_s, reason=reason, alive=alive, incompatible=incompatible,
-                     topic=self.topic)
+                     topic=self.topic, publishers=self.publishers)
+
+    @property
+    def publishers(self) -> int:
+        """Publishers of the interlock topic in the graph now (discovery permitting)."""
+        return int(self._node.count_publishers(self.topic))
 
     @property
     def has_reason(self) -> bool:

@@ -211,6 +211,30 @@ class ShellNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._post_set)
         if any(s.name == "facility_file" for s in self.PARAMS):
             self.create_service(Trigger, "~/reload_facility", self._on_reload)
+        self._answer_every_lifecycle_request()
+
+    def _answer_every_lifecycle_request(self) -> None:
+        """rclpy's `~/change_state` raises RCLError out of the service callback on a transition the state does not
+        allow (configure an active node, activate an unconfigured one): the caller gets no answer and the exception
+        ends the executor's spin, so the node dies. Wrapped, such a request is answered `success: False` with a
+        log line saying why, and the node goes on in its state."""
+        service = getattr(self, "_service_change_state", None)
+        if service is None:  # built without the lifecycle communication interface
+            return
+        inner = service.callback
+
+        def answered(request: Any, response: Any) -> Any:
+            before = self.lifecycle_state
+            try:
+                return inner(request, response)
+            except rclpy_implementation.RCLError:
+                what = request.transition.label or f"transition id {request.transition.id}"
+                self.get_logger().warning(f"lifecycle request {what!r} refused: not a valid transition from the "
+                                          f"state {before!r}; the node stays {self.lifecycle_state}")
+                response.success = False
+                return response
+
+        service.callback = answered
 
     # -- parameters ----------------------------------------------------------------------------------------
     def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
@@ -232,6 +256,12 @@ class ShellNode(LifecycleNode):
         """Put accepted run-time changes into effect (called only while configured)."""
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "use_sim_time" and self.configured and p.value != self.get_parameter("use_sim_time").value:
+                why = (f"use_sim_time cannot change on a configured node (its timers, windows and statuses run on "
+                       f"the other time base); clean it up first or restart it with use_sim_time:={p.value}")
+                self.get_logger().warning(f"refused parameter change: {why}")
+                return SetParametersResult(successful=False, reason=why)
         mine = [p for p in params if p.name in {s.name for s in self.PARAMS}]
         if not mine:
             return SetParametersResult(successful=True)

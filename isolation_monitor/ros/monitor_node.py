@@ -155,6 +155,8 @@ class DeviationMonitorNode(ShellNode):
         self._state = not_ok("not configured")
         self._published: bool | None = None
         self._ending: str | None = None
+        self._graph = InterlockState(True, "")
+        self._duplicates: tuple[str, ...] = ()
         self.windows = 0
         self.diagnosis: Diagnosis | None = None  # the latest
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -241,6 +243,8 @@ class DeviationMonitorNode(ShellNode):
         self._ident_heard: float | None = None  # monotonic time the identifier's status last arrived
         self._ident_data_age: float | None = None
         self._last_beat: float | None = None
+        self._graph = InterlockState(True, "")  # one publisher of isolation_ok: this node's (checked every beat)
+        self._duplicates: tuple[str, ...] = ()  # node names held by more than one node in this namespace
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
         self.input_timeout_s = float(values["input_timeout_s"])
         self.accept_simulated = bool(values["accept_simulated"])
@@ -382,13 +386,37 @@ class DeviationMonitorNode(ShellNode):
         self._publish_diagnostics()
 
     def _heartbeat(self) -> None:
-        now = time.monotonic()
-        # after a stall of this thread the identifier's statuses may still wait in the queue: judge next beat
-        stalled = self._last_beat is not None and now - self._last_beat > 2 * self.period_s
-        self._last_beat = now
-        if not stalled:
-            self._state = self._interlock()
+        """Every beat judges the inputs as they are now: after a stall of this process (SIGSTOP, swapped out) the
+        state from before it is never sent again; an input that went quiet meanwhile reads not OK at once (a
+        status still queued from before the stall sets it right when it is taken, if it is fresh)."""
+        self._last_beat = time.monotonic()
+        self._check_graph()
+        self._state = self._interlock()
         self._publish_interlock()
+
+    def _check_graph(self) -> None:
+        """One interlock, one publisher: a second node publishing this isolation_ok (another monitor in the same
+        namespace, with other thresholds or another facility) makes the topic say whatever was published last, so
+        both monitors hold it false and say why. Node names held twice in this namespace are reported (a warning,
+        and the interlock status' `duplicate node names`): their services and parameters are ambiguous."""
+        topic = self._ok_pub.topic_name
+        infos = self.get_publishers_info_by_topic(topic)
+        if len(infos) > 1:
+            who = sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)
+            graph = not_ok(f"{len(infos)} publishers of {topic} ({', '.join(who)}): only one deviation monitor may "
+                           f"drive an interlock; stop the others")
+        else:
+            graph = InterlockState(True, "")
+        if graph.ok != self._graph.ok and not graph.ok:
+            self.get_logger().error(graph.reason)
+        self._graph = graph
+        ns = self.get_namespace()
+        names = [n for n, space in self.get_node_names_and_namespaces() if space == ns]
+        duplicates = tuple(sorted({n for n in names if names.count(n) > 1}))
+        if duplicates and duplicates != self._duplicates:
+            self.get_logger().warning(f"node name(s) held by more than one node in namespace {ns}: "
+                                      f"{', '.join(duplicates)} (their services and parameters are ambiguous)")
+        self._duplicates = duplicates
 
     def _interlock(self) -> InterlockState:
         """The interlock now: every condition of the contract, the first failing one gives the reason."""
@@ -403,7 +431,8 @@ class DeviationMonitorNode(ShellNode):
             simulated = not_ok("simulated data reached this monitor (windows tagged 'simulated'); a simulation's "
                                "own monitor sets accept_simulated")
         active = InterlockState(True, "") if self.active else not_ok("monitor inactive (lifecycle: not activated)")
-        state = combine(active, simulated, input_condition(heard, data, self.input_timeout_s), self.service.interlock)
+        state = combine(active, self._graph, simulated, input_condition(heard, data, self.input_timeout_s),
+                        self.service.interlock)
         if state.ok and self._simulated:
             return InterlockState(True, f"{state.reason} (simulated data)")
         return state
@@ -423,7 +452,8 @@ class DeviationMonitorNode(ShellNode):
         return Status(INTERLOCK_STATUS_NAME, Level.OK if self._state.ok else Level.ERROR, self._state.reason,
                       hardware, {"isolation_ok": str(self._state.ok).lower(), "reason": self._state.reason,
                                  "period (s)": f"{self.period_s:g}", "deadline (s)": f"{self.deadline_s:g}",
-                                 "simulated": str(self._simulated).lower()})
+                                 "simulated": str(self._simulated).lower(),
+                                 "duplicate node names": ", ".join(self._duplicates)})
 
     def _publish_interlock(self, wait: bool = False) -> None:
         """The reason (its status on /diagnostics), then the value; `wait`: until subscribers acknowledged it."""

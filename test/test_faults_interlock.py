@@ -1,0 +1,237 @@
+"""Fault campaign v2, the interlock over real DDS (docs/reliability.md, issue 24): two monitors on one isolation_ok,
+node names held twice, a monitor that stalls (SIGSTOP / SIGCONT) after its identifier, lifecycle requests the
+state does not allow. Monitors and identifiers run as their own processes where a signal must reach them; the
+consumer is `InterlockClient` (and `isolation-monitor interlock`) in this process."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool, String
+from test_ros_nodes import window
+
+from isolation_monitor.bringup import NodeSpec, bringup
+from isolation_monitor.interlock import NOT_OK, OK, InterlockClient, judge
+from isolation_monitor.io.imu_cdr import ImuEncoder
+from isolation_monitor.ros.common import LATCHED_QOS, init_context, interlock_qos, sensor_qos
+from isolation_monitor.status_names import INTERLOCK_STATUS_NAME
+from isolation_monitor.topics import ISOLATION_OK_TOPIC, WINDOW_TOPIC, absolute
+
+DISCOVERY_S = 25.0  # a process' start (rclpy, the diagnosis' hypotheses) and DDS discovery on a busy machine
+CLI = [sys.executable, "-m", "isolation_monitor.cli"]
+
+
+def node_process(module: str, namespace: str, *params: str) -> subprocess.Popen:
+    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__ns:={namespace}"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
+
+
+def ended(proc: subprocess.Popen) -> str:
+    if proc.poll() is None:
+        proc.kill()
+    return proc.communicate(timeout=30)[0]
+
+
+class Consumer:
+    """A shaker controller's side in this process: an InterlockClient and every isolation_ok value with its
+    arrival time, spun in a thread."""
+
+    def __init__(self, namespace: str) -> None:
+        self.context = init_context(["faults_interlock"])
+        self.node = Node("faults_interlock_consumer", context=self.context)
+        self.client = InterlockClient(self.node, namespace)
+        self.values: list[tuple[float, bool]] = []
+        self.node.create_subscription(Bool, absolute(ISOLATION_OK_TOPIC, namespace),
+                                      lambda m: self.values.append((time.monotonic(), bool(m.data))),
+                                      interlock_qos(3.0))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def wait(self, verdict: str, timeout_s: float, words: str = "") -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            r = self.client.reading()
+            if r.verdict == verdict and words in r.reason:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def test_two_monitors_on_one_interlock_hold_it_false_and_name_each_other(model):
+    """A second deviation_monitor (same name, stricter thresholds, its own process) in the namespace of a running
+    one: both say False with the reason, the client and the CLI read NOT OK, the duplicate name is reported; when
+    it goes, the first monitor's interlock comes back."""
+    ns = "/f2_two"
+    specs = [NodeSpec("monitor", parameters={"input_timeout_s": 0.0, "diagnosis_reference": "model"}),
+             NodeSpec("probe")]
+    with bringup(specs, namespace=ns) as suite:
+        monitor, probe = suite.node("monitor"), suite.node("probe")
+        client = InterlockClient(probe, ns)
+        probe.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(model)))
+        assert suite.wait_until(lambda: client.reading().ok, DISCOVERY_S), client.reading()
+        second = node_process("monitor_node", ns, "input_timeout_s:=0.0", "diagnosis_reference:=model",
+                              "frequency_warn_pct:=0.5", "frequency_error_pct:=0.6")
+        try:
+            assert suite.wait_until(lambda: "2 publishers" in monitor.interlock.reason, DISCOVERY_S), \
+                monitor.interlock
+            assert not monitor.interlock.ok and "only one deviation monitor" in monitor.interlock.reason
+            assert suite.wait_until(lambda: client.reading().verdict == NOT_OK, 5.0), client.reading()
+            assert "publishers" in client.reading().reason
+            st = probe.statuses[INTERLOCK_STATUS_NAME]
+            assert suite.wait_until(
+                lambda: probe.statuses[INTERLOCK_STATUS_NAME].values.get("duplicate node names")
+                == "deviation_monitor", 5.0), st
+            res = subprocess.run([*CLI, "interlock", "--namespace", ns], capture_output=True, text=True, timeout=60)
+            assert res.returncode == 1 and res.stdout.startswith("NOT OK") and "publishers" in res.stdout, res.stdout
+            second.send_signal(signal.SIGINT)
+            out = second.communicate(timeout=30)[0]
+            assert "publishers of" in out and "held by more than one node" in out, out
+            # alone again: the first monitor's interlock is true once the graph has forgotten the second
+            assert suite.wait_until(lambda: client.reading().ok, DISCOVERY_S), client.reading()
+        finally:
+            ended(second)
+            client.destroy(probe)
+
+
+def test_the_consumer_rule_refuses_more_than_one_publisher():
+    assert judge(True, 0.1, 3.0, publishers=1).verdict == OK
+    reading = judge(True, 0.1, 3.0, publishers=2)
+    assert reading.verdict == NOT_OK and "2 publishers" in reading.reason
+
+
+def test_a_monitor_resumed_after_a_stall_never_repeats_its_old_true(model):
+    """SIGSTOP the identifier, then the monitor 0.5 s later; SIGCONT the monitor only: every isolation_ok after
+    the CONT is False (its inputs are judged anew at every heartbeat); SIGCONT the identifier: OK again."""
+    ns = "/f2_stall"
+    ident = node_process("identifier_node", ns, "worker:=thread", "rate_hz:=50.0")
+    monitor = node_process("monitor_node", ns, "diagnosis_reference:=model")
+    consumer = Consumer(ns)
+    facility = model.facility
+    node = Node("f2_stall_sensors", context=consumer.context, namespace=ns)
+    pubs = [node.create_publisher(Imu, s.topic, sensor_qos(True, 100)) for s in facility.sensors]
+    encoders = [ImuEncoder(s.name) for s in facility.sensors]
+    stop = threading.Event()
+
+    def sensors() -> None:
+        k = 0
+        while not stop.wait(0.02):
+            for pub, enc in zip(pubs, encoders, strict=True):
+                pub.publish(enc.encode_one(100 + k // 50, (k % 50) * 20_000_000, 0.0, 0.0, 9.81))
+            k += 1
+
+    feeder = threading.Thread(target=sensors, daemon=True)
+    feeder.start()
+    try:
+        node.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(model)))
+        assert consumer.wait(OK, 2 * DISCOVERY_S), consumer.client.reading()
+        ident.send_signal(signal.SIGSTOP)
+        time.sleep(0.5)
+        monitor.send_signal(signal.SIGSTOP)
+        time.sleep(4.0)
+        resumed = time.monotonic()
+        monitor.send_signal(signal.SIGCONT)
+        time.sleep(3.0)
+        after = [v for t, v in consumer.values if t > resumed]
+        assert after and not any(after), after
+        assert consumer.client.reading().verdict != OK
+        assert "identifier" in consumer.client.reading().reason or "sensor data" in consumer.client.reading().reason
+        ident.send_signal(signal.SIGCONT)
+        assert consumer.wait(OK, 10.0), consumer.client.reading()
+    finally:
+        stop.set()
+        feeder.join(5.0)
+        for p in (ident, monitor):
+            if p.poll() is None:
+                p.send_signal(signal.SIGCONT)
+        for p in (ident, monitor):
+            ended(p)
+        node.destroy_node()
+        consumer.close()
+
+
+def _call(suite, node, srv_type, name, request, timeout_s=10.0):
+    client = node.create_client(srv_type, name)
+    try:
+        assert client.wait_for_service(timeout_sec=timeout_s), f"no service {name}"
+        future = client.call_async(request)
+        assert suite.wait_until(future.done, timeout_s), f"{name}: no response (the node died?)"
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+@pytest.mark.parametrize(("autostart", "transition", "state"), [
+    (True, Transition.TRANSITION_CONFIGURE, "active"),
+    (True, Transition.TRANSITION_ACTIVATE, "active"),
+    (False, Transition.TRANSITION_ACTIVATE, "unconfigured"),
+    (False, Transition.TRANSITION_DEACTIVATE, "unconfigured"),
+    (False, Transition.TRANSITION_CLEANUP, "unconfigured"),
+])
+def test_a_lifecycle_request_the_state_does_not_allow_is_answered_false_and_the_node_lives(
+        autostart, transition, state, capfd):
+    ns = f"/f2_lc_{int(autostart)}_{transition}"
+    specs = [NodeSpec("monitor", parameters={"input_timeout_s": 0.0, "diagnosis_reference": "model"}),
+             NodeSpec("probe")]
+    with bringup(specs, namespace=ns, parameters={"autostart": autostart}) as suite:
+        probe = suite.node("probe")
+        target = f"{ns}/deviation_monitor"
+        res = _call(suite, probe, ChangeState, f"{target}/change_state",
+                    ChangeState.Request(transition=Transition(id=transition)))
+        assert res.success is False
+        # the executor thread lives on: the node still answers, in its state
+        assert _call(suite, probe, GetState, f"{target}/get_state", GetState.Request()).current_state.label == state
+        if not autostart:  # a valid request after the refused one works
+            assert _call(suite, probe, ChangeState, f"{target}/change_state", ChangeState.Request(
+                transition=Transition(id=Transition.TRANSITION_CONFIGURE))).success
+    err = capfd.readouterr().err
+    assert "refused: not a valid transition from the state" in err, err
+
+
+def test_up_answers_an_invalid_lifecycle_request_and_keeps_running():
+    ns = "/f2_up_lc"
+    proc = subprocess.Popen([*CLI, "up", "--namespace", ns], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=os.environ.copy())
+    try:
+        with bringup(["probe"], namespace=ns, name_suffix="_up_lc") as suite:
+            probe = suite.node("probe")
+            target = f"{ns}/deviation_monitor"
+            res = _call(suite, probe, ChangeState, f"{target}/change_state",
+                        ChangeState.Request(transition=Transition(id=Transition.TRANSITION_CONFIGURE)),
+                        timeout_s=DISCOVERY_S)
+            assert res.success is False
+            assert _call(suite, probe, GetState, f"{target}/get_state", GetState.Request()).current_state.label \
+                == "active"
+            time.sleep(1.0)
+            assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=30)[0]
+        assert proc.returncode == 0 and "Traceback" not in out, out
+    finally:
+        ended(proc)
