@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 from tqdm import tqdm
 
 from . import interrupts
-from .core.errors import DataError, IsolationMonitorError
+from .core.errors import ConfigError, DataError, IsolationMonitorError
 from .topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, absolute
 
 if TYPE_CHECKING:
@@ -41,6 +41,9 @@ if TYPE_CHECKING:
 # Sensor messages an archive must hold before `--jobs`' default starts worker processes (a few seconds each, more
 # on a loaded machine); below, one process identifies the recordings one after the other.
 AUTO_PARALLEL_MESSAGES = 1_000_000
+# a --rate further than this share from the rate the header stamps advance at is refused (the identifier's status
+# warns at the same 5 %)
+RATE_TOLERANCE = 0.05
 
 
 def windows(bag: ImuBag, stream: WindowStream, *, offset_ns: int = 0,
@@ -90,10 +93,20 @@ def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, r
     from .core.oma.stream import WindowStream
 
     bag.check_describes(model.facility)
+    silent = bag.silent_sensors()
+    if len(model.facility.sensors) - len(silent) < 2:  # one triaxial sensor cannot observe six motions
+        heard = [s.name for s in model.facility.sensors if s.name not in silent]
+        raise DataError(f"{bag.path}: sensor(s) {', '.join(silent)} recorded no message (only "
+                        f"{', '.join(heard) or 'none'} did): at least two sensors are needed for the six rigid-body "
+                        f"modes")
     if bag.duration_s < config.window_s:
         raise DataError(f"{bag.path}: bag covers {bag.duration_s:.1f} s, shorter than one {config.window_s:g} s "
                         f"analysis window (use --window)")
-    fs = rate_hz or bag.sample_rate()
+    fs = bag.sample_rate()
+    if rate_hz is not None and abs(rate_hz - fs) > RATE_TOLERANCE * fs:
+        raise ConfigError(f"--rate {rate_hz:g} Hz disagrees with the {fs:g} Hz at which the header stamps of "
+                          f"{bag.path} advance; leave --rate out (measured) or give {fs:g}")
+    fs = rate_hz or fs
     log_ns, first_stamp_s = bag.first_message()
     # A chunk hands the aligner up to chunk_messages / n samples of each sensor at once (the live node: 0.1 s),
     # so its delay budget must span a chunk, or rows would be released before the other sensors filled them.
@@ -315,6 +328,7 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         if service is not None:
             result.restored_windows = service.restored
             result.history_added, result.history_known = service.history_added, service.history_known
+            result.history_failed = list(service.history_failed)
         if own and pool is not None:
             stop(pool, at_once=not finished)
     if not result.records and not (result.in_history and not result.recordings):

@@ -26,12 +26,15 @@ ValueFault = Callable[[int, np.ndarray, np.ndarray], np.ndarray]  # (sensor inde
 
 def write_faulty_bag(path: Path, *, fs: float = 25.0, duration_s: float = 900.0, seed: int = 3,
                      stamps: StampFault | None = None, values: ValueFault | None = None,
-                     facility: Facility = FACILITY, model: RigidBodyModel | None = None) -> Path:
+                     facility: Facility = FACILITY, model: RigidBodyModel | None = None, skip_s: float = 0.0,
+                     mute: tuple[int, ...] = (), storage: StoragePlugin = StoragePlugin.MCAP) -> Path:
     """A recording of `facility` (simulated response of `model`, default the facility's own) whose header stamps
-    and accelerations went through the faults; bag time stays the true time (what the recorder saw)."""
+    and accelerations went through the faults; bag time stays the true time (what the recorder saw). `skip_s`:
+    the simulation's first seconds are not written (a recorder started later on the same data); `mute`: sensors
+    (indices) whose topics are in the bag without a message (the recorder subscribed, the sensor never sent)."""
     model = model or RigidBodyModel.from_facility(facility)
     encoders = [ImuEncoder(s.name.lower()) for s in facility.sensors]
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+    with Writer(path, version=9, storage_plugin=storage) as writer:
         conns = [writer.add_connection(absolute(s.topic), "sensor_msgs/msg/Imu", typestore=TYPESTORE)
                  for s in facility.sensors]
         for chunk in Simulator(model, fs, seed=seed).chunks(duration_s, 60.0):
@@ -43,8 +46,11 @@ def write_faulty_bag(path: Path, *, fs: float = 25.0, duration_s: float = 900.0,
                 raws.append(encoders[k].encode_many(stamps(k, t.copy()) if stamps else t,
                                                     values(k, t, xyz.copy()) if values else xyz))
             for i, n in enumerate(ns):
+                if t[i] < T0 + skip_s - 1e-9:
+                    continue
                 for k, conn in enumerate(conns):
-                    writer.write(conn, n + k, raws[k][i])
+                    if k not in mute:
+                        writer.write(conn, n + k, raws[k][i])
     return path
 
 

@@ -87,10 +87,15 @@ def continuation(tmp_path, name: str, offset_s: float, seed: int):
     return write_faulty_bag(tmp_path / name, fs=FS, seed=seed, stamps=lambda k, t: t + offset_s)
 
 
+def later_part(tmp_path, name: str, start_s: float, duration_s: float, seed: int = 3):
+    """The same data as `write_faulty_bag(seed=seed)` from `start_s` on (a second recorder started later)."""
+    return write_faulty_bag(tmp_path / name, fs=FS, seed=seed, duration_s=start_s + duration_s, skip_s=start_s)
+
+
 def test_an_overlapping_recording_adds_only_its_new_windows(tmp_path, model):
     """A (50-950 s) then B (650-1550 s): B's first window is A's last data: not added; its later windows are, and
     B's diagnosis resumes from A's windows before it."""
-    a, b = continuation(tmp_path, "a", 0.0, 3), continuation(tmp_path, "b", 600.0, 4)
+    a, b = continuation(tmp_path, "a", 0.0, 3), later_part(tmp_path, "b", 600.0, 900.0)
     path = tmp_path / "h.sqlite"
     ra = run(a, path, model)
     rb = run(b, path, model)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -84,18 +83,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "the workers, and the bags at the same paths there); grading stays here")
 
 
-def _prepare_output_folders(args: argparse.Namespace) -> None:
-    """Create the folders the outputs go to before any reading, so a bad path fails at once, not after an hour."""
-    folders = [("--report", Path(args.report))] if args.report else []
-    folders += [(opt, Path(value).parent) for opt, value in (("--json", args.json), ("--out", args.out))
-                if value and value != "-"]
-    for opt, folder in folders:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ConfigError(f"{opt}: cannot create folder {folder}: {exc.strerror or exc}") from None
-        if not os.access(folder, os.W_OK):
-            raise ConfigError(f"{opt}: folder {folder} is not writable")
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output checked before any reading (io/outputs.py), so a bad path fails at once, not after an hour:
+    writable, a new path or a regular file, each its own (`--json X --out X`), none a recording or the history."""
+    from ..io.outputs import check_outputs
+
+    check_outputs((("--json", args.json), ("--out", args.out), ("--report", args.report),
+                   ("--history", args.history)), inputs=args.bags)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,9 +102,14 @@ def run(args: argparse.Namespace) -> int:
     from ..io.archive import dask_executor
     from ..io.config import default_facility_path, file_sha256, load_facility
     from ..io.history import History
+    from ..io.outputs import check_inputs
     from ..io.results_bag import ResultsBag
     from ..offline import analyze
 
+    check_inputs(args.bags)
+    if args.facility == "":
+        raise ConfigError("--facility: an empty path (an unset variable?); leave the option out for the bundled "
+                          "reference facility")
     facility_file = args.facility or default_facility_path()
     facility = load_facility(facility_file)
     sha256 = file_sha256(facility_file)  # read now: the file the model came from, even if edited meanwhile
@@ -127,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
-    _prepare_output_folders(args)
+    _check_outputs(args)
     result = Analysis(facility=facility.name, bag=", ".join(args.bags), facility_file=str(facility_file),
                       facility_sha256=sha256)
     out_bag = None
@@ -180,6 +179,10 @@ def run(args: argparse.Namespace) -> int:
         failure = DataError(f"{n} of {total} recordings could not be analysed whole (listed above); "
                             f"the results hold the others")
         result.error = str(failure)
+    if failure is None and result.history_failed:  # graded and in the outputs, but the history lacks them
+        failure = DataError(f"{len(result.history_failed)} window(s) not stored in the history "
+                            f"({result.history_failed[0]}); the other outputs hold them")
+        result.error = str(failure)
     if result.records or result.in_history or failure is None:
         _write_outputs(args, result, model, config)
     for warning in result.warnings:
@@ -200,6 +203,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
         format_history,
         format_summary,
     )
+    from ..io.outputs import write_text
     from ..io.report import write_report
 
     doc = document(result, model)
@@ -220,7 +224,7 @@ def _write_outputs(args: argparse.Namespace, result: Analysis, model: RigidBodyM
             print(format_history(result, args.history))
         print(f"model: {model.facility.describe_model()}")
         if args.json:
-            Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+            write_text(args.json, json.dumps(doc, indent=1), "--json")
     if args.report and result.records:
         notes = [f"analysis stopped early: {result.error}"] if result.error else []
         settings = [("window (s)", f"{config.window_s:g}"), ("overlap", f"{config.overlap:g}"),

@@ -102,19 +102,17 @@ def measured_modes(args: argparse.Namespace, model: RigidBodyModel, config: Pipe
 
 
 def _check_out(args: argparse.Namespace, design: Path) -> None:
+    """Every output checked before any reading (io/outputs.py): writable, a new path or a regular file (a symlink's
+    target is written), each its own, none the design file or a recording."""
+    from ..io.outputs import check_outputs, target
+
     out = Path(args.out)
-    if out.exists() and out.resolve() == design.resolve():
+    if target(out) == target(design):
         raise ConfigError(f"--out {args.out}: that is the design file; the design is never changed")
     if out.exists() and not args.force:
         raise ConfigError(f"--out {args.out}: file exists; choose another name or add --force")
-    for opt, folder in (("--out", out.parent), ("--report", Path(args.report) if args.report else None),
-                        ("--json", Path(args.json).parent if args.json and args.json != "-" else None)):
-        if folder is None:
-            continue
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ConfigError(f"{opt}: cannot create folder {folder}: {exc.strerror or exc}") from None
+    check_outputs((("--out", args.out), ("--report", args.report), ("--json", args.json)),
+                  inputs=[design, *args.recordings])
 
 
 def format_calibration(cal: Calibration, data: ModalData) -> str:
@@ -167,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
     from ..core.oma.pipeline import PipelineConfig
     from ..io.asbuilt import write_asbuilt
     from ..io.config import default_facility_path, load_facility, load_yaml
+    from ..io.outputs import check_inputs, write_text
 
+    check_inputs(args.recordings, "RECORDING")
+    if args.facility == "":
+        raise ConfigError("--facility: an empty path (an unset variable?); give the design facility file")
     design_path = Path(args.facility or default_facility_path())
     facility = load_facility(design_path)
     model = RigidBodyModel.from_facility(facility)
@@ -193,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         print(format_calibration(cal, data))
         print(f"wrote {args.out}: {loaded.describe_model()}")
         if args.json:
-            Path(args.json).write_text(json.dumps(doc, indent=1), encoding="utf-8")
+            write_text(args.json, json.dumps(doc, indent=1), "--json")
     if args.report:
         from ..io.calibration_report import write_calibration_report
 

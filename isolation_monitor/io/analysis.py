@@ -116,6 +116,7 @@ class Analysis:
     restored_windows: int = 0  # windows replayed from --history before this recording
     history_added: int = 0  # windows stored in --history
     history_known: int = 0  # windows not stored: the same data was already in --history
+    history_failed: list[str] = field(default_factory=list)  # why windows could not be stored in --history
     stream: StreamCounts | None = None  # what the stream did with the samples
     warnings: list[str] = field(default_factory=list)  # what the bag reader found odd but lost nothing over
     recordings: list[RecordingResult] = field(default_factory=list)  # in time order, as graded

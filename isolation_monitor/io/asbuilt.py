@@ -9,6 +9,7 @@ is read back before it is kept: it must give the calibrated model.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -207,7 +208,9 @@ def write_asbuilt(out: str | Path, cal: Calibration, design_path: str | Path, re
                   date: str | None = None) -> Facility:
     """Write the as-built file to `out` (never over the design file); read it back and check it gives the
     calibrated model (frequencies within 1e-5); returns the facility as loaded."""
-    out_path, design = Path(out), Path(design_path)
+    out_path, design = Path(os.path.realpath(out)), Path(design_path)  # a symlink: its target is written
+    if out_path.exists() and not out_path.is_file():
+        raise ConfigError(f"--out {out}: not a regular file; give a file path")
     if out_path.resolve() == design.resolve():
         raise ConfigError(f"--out {out}: that is the design file; the design is never changed, choose another name")
     stamp = date or datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")

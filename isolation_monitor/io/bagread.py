@@ -281,6 +281,12 @@ class ImuBag:
     def message_count(self) -> int:
         return sum(c.msgcount for cs in self.connections.values() for c in cs)
 
+    def silent_sensors(self) -> list[str]:
+        """Block sensors whose topic is in the bag without a single message (a recorder subscribed to it, the
+        sensor never published), by the bag's own counts."""
+        return [s.name for i, s in enumerate(self.facility.sensors)
+                if not sum(c.msgcount for c in self.connections.get(i, []))]
+
     @property
     def start_ns(self) -> int:
         return int(self.reader.start_time)
@@ -368,6 +374,9 @@ class ImuBag:
                        f"samples")
         for i, seen in sorted(self.frames.items()):
             out += _frame_notes(sensors, i, seen)
+        if silent := self.silent_sensors():
+            out.append(f"{', '.join(silent)}: no message in the recording (silent sensor(s)); identified from the "
+                       f"others")
         return out
 
     @property

@@ -23,9 +23,14 @@ recordings already in the history can be skipped before anything is read but the
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
+import os
 import sqlite3
+import stat
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
@@ -43,7 +48,7 @@ _TABLES = (
     "CREATE TABLE IF NOT EXISTS series (id INTEGER PRIMARY KEY, facility_digest TEXT NOT NULL, "
     "pipeline_id TEXT NOT NULL, UNIQUE (facility_digest, pipeline_id))",
     "CREATE TABLE IF NOT EXISTS windows (id INTEGER PRIMARY KEY, series INTEGER NOT NULL, start_s REAL NOT NULL, "
-    "end_s REAL NOT NULL, step_s REAL NOT NULL, doc TEXT NOT NULL)",
+    "end_s REAL NOT NULL, step_s REAL NOT NULL, doc TEXT NOT NULL, digest TEXT)",
     "CREATE INDEX IF NOT EXISTS windows_span ON windows (series, start_s)",
     "CREATE TABLE IF NOT EXISTS diagnoses (id INTEGER PRIMARY KEY, series INTEGER NOT NULL, time_s REAL NOT NULL, "
     "kind TEXT NOT NULL, level TEXT NOT NULL, message TEXT NOT NULL, json TEXT NOT NULL)",
@@ -76,6 +81,71 @@ def _doc(window: WindowResult) -> str:
     return json.dumps(window_to_dict(window), separators=(",", ":"))
 
 
+def _sig(x: float, digits: int = 6) -> str:
+    return "nan" if not np.isfinite(x) else f"{x:.{digits}g}"
+
+
+def content_digest(window: WindowResult) -> str:
+    """A digest of what a window's data gave (its identified modes' frequencies and damping to 6 significant
+    digits, its sample count, each channel's use and share of gaps): the same recording analysed again with the
+    same settings gives the same digest (its last bits may differ between machines, far within the rounding),
+    another recording whose stamps coincide (sensors stamping time since boot, a restarted clock) another."""
+    q = window.quality
+    parts = [[_sig(m.frequency_hz), _sig(m.damping_ratio)] for m in window.modes]
+    channels = [[c.sensor, bool(c.used), _sig(c.gap_fraction)] for c in q.channels]
+    text = json.dumps([parts, int(q.n_samples), channels], separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _check_ours(path: Path, facility: str) -> bool:
+    """Refuse, before anything is written, a file that is not a history of ours (a rosbag2 .db3, another
+    program's database, not SQLite at all, a device, a folder), another facility's history or a newer schema:
+    opened read-only, its tables and meta are looked at. Returns whether the file exists (False: a new history
+    will be created)."""
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        return False
+    except OSError as exc:
+        raise HistoryError(f"{path}: cannot use as a history: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(mode):
+        raise HistoryError(f"{path}: not a regular file; a history is an SQLite file")
+    if os.path.getsize(path) == 0:
+        return True  # an empty file (touched): becomes a history
+    ro = None
+    try:
+        # without a -wal beside it every page is in the file: read it as immutable, so that not even SQLite's
+        # -wal/-shm of a read-only connection to a WAL file are left behind
+        immutable = "&immutable=1" if not path.with_name(path.name + "-wal").exists() else ""
+        ro = sqlite3.connect(f"file:{quote(str(path.resolve()))}?mode=ro{immutable}", uri=True)
+        tables = sorted(r[0] for r in ro.execute("SELECT name FROM sqlite_master WHERE type='table'"))
+        meta = dict(ro.execute("SELECT key, value FROM meta").fetchall()) if "meta" in tables else {}
+    except sqlite3.Error as exc:
+        raise HistoryError(f"{path}: cannot use as a history ({exc}); nothing was written to it, use another "
+                           f"file") from None
+    finally:
+        if ro is not None:
+            ro.close()
+    if "schema" not in meta or "facility" not in meta:
+        shown = ", ".join(tables[:6]) + (", ..." if len(tables) > 6 else "") if tables else "none"
+        hint = " (a rosbag2 recording?)" if {"messages", "topics"} <= set(tables) else ""
+        raise HistoryError(f"{path}: an SQLite file but not a history of isolation_monitor (tables: {shown})"
+                           f"{hint}; nothing was written to it, use another file")
+    if meta["facility"] != facility:
+        raise HistoryError(f"{path}: history of facility {meta['facility']!r}, not {facility!r}; use another file")
+    if meta["schema"] not in ("1", "2", SCHEMA_VERSION):
+        raise HistoryError(f"{path}: history schema {meta['schema']}, this version reads {SCHEMA_VERSION} (and "
+                           f"converts 1 and 2)")
+    return True
+
+
+def _remove_new(path: Path) -> None:
+    """Remove what a failed first open created (the file and SQLite's journals)."""
+    for p in (path, *(path.with_name(path.name + s) for s in ("-journal", "-wal", "-shm"))):
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
 class History:
     """SQLite store of windows and diagnoses for one facility (a `core.monitor.service.HistoryStore`); use as a
     context manager. One connection, used from the thread that opened it."""
@@ -84,6 +154,15 @@ class History:
         self.path = Path(path)
         self.facility = facility
         self._series_ids: dict[Series, int] = {}
+        existed = _check_ours(self.path, facility)
+        try:
+            self._open(facility)
+        except BaseException:
+            if not existed:
+                _remove_new(self.path)
+            raise
+
+    def _open(self, facility: str) -> None:
         try:
             self.db = sqlite3.connect(self.path)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -102,6 +181,9 @@ class History:
             with self.db:
                 for statement in _TABLES:
                     self.db.execute(statement)
+                columns = {r[1] for r in self.db.execute("PRAGMA table_info(windows)")}
+                if "digest" not in columns:  # schema 3 before content digests: NULL, compared by span only
+                    self.db.execute("ALTER TABLE windows ADD COLUMN digest TEXT")
             if not meta:
                 with self.db:
                     self.db.executemany("INSERT INTO meta VALUES (?, ?)",
@@ -143,8 +225,9 @@ class History:
             for statement in _TABLES:
                 self.db.execute(statement)
             series = self._series_id(LEGACY)
-            self.db.executemany("INSERT INTO windows (series, start_s, end_s, step_s, doc) VALUES (?, ?, ?, ?, ?)",
-                                [(series, w.start_s, w.end_s, window_step(w), _doc(w))
+            self.db.executemany("INSERT INTO windows (series, start_s, end_s, step_s, doc, digest) VALUES "
+                                "(?, ?, ?, ?, ?, ?)",
+                                [(series, w.start_s, w.end_s, window_step(w), _doc(w), content_digest(w))
                                  for w in sorted(kept, key=lambda w: w.start_s)])
             self.db.executemany("INSERT INTO diagnoses (series, time_s, kind, level, message, json) VALUES "
                                 "(?, ?, ?, ?, ?, ?)", [(series, *d) for d in diagnoses])
@@ -189,19 +272,27 @@ class History:
     def add(self, window: WindowResult, diagnosis: Diagnosis | None = None, series: Series = ("", "")) -> str | None:
         """Store one window of `series` (and the diagnosis made after it), committed at once. Returns None when
         stored, else one line saying why not (the same data is already in the history). A window older than the
-        newest stored one is merged in time order."""
+        newest stored one is merged in time order. HistoryError when the span is stored with other content (its
+        digest, `content_digest`): other data whose stamps coincide is never taken for data already stored."""
         step = window_step(window)
+        digest = content_digest(window)
         try:
             with self.db:
                 sid = self._series_id(series)
-                same = self.db.execute("SELECT start_s, end_s FROM windows WHERE series = ? AND start_s > ? AND "
-                                       "start_s < ? LIMIT 1", (sid, window.start_s - 0.5 * step,
-                                                               window.start_s + 0.5 * step)).fetchone()
+                same = self.db.execute("SELECT start_s, end_s, digest FROM windows WHERE series = ? AND start_s > ? "
+                                       "AND start_s < ? LIMIT 1", (sid, window.start_s - 0.5 * step,
+                                                                   window.start_s + 0.5 * step)).fetchone()
+                if same is not None and same[2] is not None and same[2] != digest:
+                    raise HistoryError(
+                        f"{self.path}: window {window.start_s:.3f}-{window.end_s:.3f} s not stored: the history "
+                        f"holds {same[0]:.3f}-{same[1]:.3f} s (same facility and settings) with other content "
+                        f"(other identified modes): another recording whose stamps coincide (a clock that "
+                        f"restarted, time since boot?); use another --history file for it")
                 if same is not None:
                     return (f"window {window.start_s:.3f}-{window.end_s:.3f} s is already in the history (as "
                             f"{same[0]:.3f}-{same[1]:.3f} s, same facility and settings): not added again")
-                self.db.execute("INSERT INTO windows (series, start_s, end_s, step_s, doc) VALUES (?, ?, ?, ?, ?)",
-                                (sid, window.start_s, window.end_s, step, _doc(window)))
+                self.db.execute("INSERT INTO windows (series, start_s, end_s, step_s, doc, digest) VALUES "
+                                "(?, ?, ?, ?, ?, ?)", (sid, window.start_s, window.end_s, step, _doc(window), digest))
                 if diagnosis is not None:
                     self.db.execute("INSERT INTO diagnoses (series, time_s, kind, level, message, json) VALUES "
                                     "(?, ?, ?, ?, ?, ?)", (sid, diagnosis.time_s, diagnosis.kind,

@@ -72,6 +72,8 @@ from .common import (
 from .convert import diagnostic_array, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
 
+IMU_TYPE = "sensor_msgs/msg/Imu"  # what a sensor topic must carry (DDS never delivers another type to us)
+
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
 
@@ -332,7 +334,7 @@ class ModalIdentifierNode(ShellNode):
                     off_rate.append(f"{s.name} at {rate:.4g} Hz")
         level, message = Level.OK, "receiving all sensors"
         if silent:
-            level, message = Level.WARN, f"no messages from {', '.join(silent)}"
+            level, message = Level.WARN, f"no messages from {', '.join(silent)}{self._wrong_types(silent)}"
         if off_rate:
             level = Level.WARN
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
@@ -347,6 +349,21 @@ class ModalIdentifierNode(ShellNode):
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)
         self._diag_pub.publish(diagnostic_array([status], self.get_clock().now().to_msg(), status_prefix(self),
                                                 simulated=self.simulated))
+
+
+    def _wrong_types(self, silent: list[str]) -> str:
+        """What the graph says about silent sensors' topics: a publisher of another message type never delivers
+        (DDS matches by type), so it is named instead of leaving a bare 'no messages'."""
+        names = [s.name for s in self.facility.all_sensors]
+        found = []
+        for i, sub in enumerate(self._sensor_subs):
+            if i >= len(names) or names[i] not in silent:
+                continue
+            types = sorted({p.topic_type for p in self.get_publishers_info_by_topic(sub.topic_name)} - {IMU_TYPE})
+            if types:
+                found.append(f"{names[i]}'s topic {sub.topic_name} has a publisher of {', '.join(types)}, not "
+                             f"{IMU_TYPE}")
+        return f" ({'; '.join(found)})" if found else ""
 
 
 def _never(msg: bytes) -> None:

@@ -28,6 +28,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -43,7 +44,7 @@ from ..interlock import DEFAULT_DEADLINE_S
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
 from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
-from ..topics import DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
+from ..topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .common import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
@@ -53,6 +54,7 @@ from .common import (
     positive,
     require,
     run_node,
+    sensor_qos,
     status_prefix,
     topic_names,
     within,
@@ -243,6 +245,7 @@ class DeviationMonitorNode(ShellNode):
         self._ident_heard: float | None = None  # monotonic time the identifier's status last arrived
         self._ident_data_age: float | None = None
         self._last_beat: float | None = None
+        self._clock_heard: float | None = None  # monotonic time the last /clock message arrived (use_sim_time)
         self._graph = InterlockState(True, "")  # one publisher of isolation_ok: this node's (checked every beat)
         self._duplicates: tuple[str, ...] = ()  # node names held by more than one node in this namespace
         self.stale_timeout = Duration(seconds=values["stale_timeout_s"])
@@ -264,6 +267,9 @@ class DeviationMonitorNode(ShellNode):
             self.create_subscription(Float64MultiArray, values["predicted_topic"], self._on_predicted, LATCHED_QOS),
             self.create_subscription(DiagnosticArray, values["diagnostics_topic"], self._on_diagnostics,
                                      DIAGNOSTICS_QOS)]
+        if self.get_parameter("use_sim_time").value:  # which clock stopped, when it does: said by name
+            self._clock_heard = None
+            self._subs.append(self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, sensor_qos()))
         self._diag_timer = self.create_timer(values["diagnostics_period_s"], self._tick)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -375,6 +381,21 @@ class DeviationMonitorNode(ShellNode):
             self._simulated = self._simulated or values.get("simulated") == "true"
             self._update_interlock()
 
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self._clock_heard = time.monotonic()
+
+    def _clock_condition(self) -> InterlockState:
+        """Under use_sim_time the identifier's statuses and windows follow /clock: when its source (the simulator,
+        a replay) stops, the reason says so rather than blaming the identifier."""
+        if self._clock_heard is None or self.input_timeout_s <= 0:
+            return InterlockState(True, "")
+        age = time.monotonic() - self._clock_heard
+        if age > self.input_timeout_s:
+            return not_ok(f"the /clock source stopped: no message on {CLOCK_TOPIC} for {age:.1f} s (limit "
+                          f"{self.input_timeout_s:g} s; use_sim_time is set, so the identifier's statuses stopped "
+                          f"with it)")
+        return InterlockState(True, "")
+
     # -- outputs -------------------------------------------------------------------------------------------
     def _tick(self) -> None:
         now = self.get_clock().now()
@@ -431,8 +452,8 @@ class DeviationMonitorNode(ShellNode):
             simulated = not_ok("simulated data reached this monitor (windows tagged 'simulated'); a simulation's "
                                "own monitor sets accept_simulated")
         active = InterlockState(True, "") if self.active else not_ok("monitor inactive (lifecycle: not activated)")
-        state = combine(active, self._graph, simulated, input_condition(heard, data, self.input_timeout_s),
-                        self.service.interlock)
+        state = combine(active, self._graph, simulated, self._clock_condition(),
+                        input_condition(heard, data, self.input_timeout_s), self.service.interlock)
         if state.ok and self._simulated:
             return InterlockState(True, f"{state.reason} (simulated data)")
         return state

@@ -320,6 +320,7 @@ class MonitorService:
         self._checked = True  # the window after a restore was checked against what was replayed
         self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
         self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
+        self.history_failed: list[str] = []  # why windows could not be stored (a failed write, other content)
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
@@ -467,6 +468,7 @@ class MonitorService:
                 known = self.history.add(record.window, record.diagnosis, (self.facility_digest, window.pipeline_id))
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
                 notes.append(f"window not stored in the history: {exc}")
+                self.history_failed.append(str(exc))
             else:
                 if known:
                     self.history_known += 1
