@@ -235,3 +235,108 @@ def test_up_answers_an_invalid_lifecycle_request_and_keeps_running():
         assert proc.returncode == 0 and "Traceback" not in out, out
     finally:
         ended(proc)
+
+
+class Feeder:
+    """Sensor messages (and optionally /clock, 1 s of sim time per second) from a thread of this process, as a
+    driver and a simulator would publish them."""
+
+    def __init__(self, node, facility, clock: bool = False, wrong: str = "") -> None:
+        from rosgraph_msgs.msg import Clock
+
+        self.node = node
+        self.pubs = [node.create_publisher(String if s.name == wrong else Imu, s.topic, sensor_qos(True, 100))
+                     for s in facility.sensors]
+        self.encoders = [ImuEncoder(s.name) for s in facility.sensors]
+        self.clock = node.create_publisher(Clock, "/clock", 10) if clock else None
+        self.clock_on = threading.Event()
+        self.clock_on.set()
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        k = 0
+        while not self.stop.wait(0.02):
+            sec, nsec = 100 + k // 50, (k % 50) * 20_000_000
+            for pub, enc in zip(self.pubs, self.encoders, strict=True):
+                if pub.msg_type is String:
+                    pub.publish(String(data="not an Imu"))
+                else:
+                    pub.publish(enc.encode_one(sec, nsec, 0.0, 0.0, 9.81))
+            if self.clock is not None and self.clock_on.is_set():
+                msg = Clock()
+                msg.clock.sec, msg.clock.nanosec = sec, nsec
+                self.clock.publish(msg)
+            k += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5.0)
+
+
+def test_a_stopped_clock_source_is_named_as_the_reason(model):
+    """use_sim_time: the /clock source stops (sensors go on). Before: 'no status from the identifier'."""
+    ns = "/f2_clock"
+    specs = [NodeSpec("identifier", parameters={"worker": "thread", "rate_hz": 50.0}),
+             NodeSpec("monitor", parameters={"diagnosis_reference": "model"}), NodeSpec("probe")]
+    with bringup(specs, namespace=ns, use_sim_time=True) as suite:
+        node = Node("f2_clock_feeder", context=suite.context, namespace=ns)
+        suite.executor.add_node(node)
+        feeder = Feeder(node, model.facility, clock=True)
+        client = InterlockClient(node, ns)
+        try:
+            node.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(model)))
+            assert suite.wait_until(lambda: client.reading().ok, DISCOVERY_S), client.reading()
+            feeder.clock_on.clear()
+            assert suite.wait_until(lambda: client.reading().verdict == NOT_OK, 6.0), client.reading()
+            assert client.reading().reason.startswith("the /clock source stopped: no message on /clock for"), \
+                client.reading().reason
+            feeder.clock_on.set()
+            assert suite.wait_until(lambda: client.reading().ok, 10.0), client.reading()
+        finally:
+            feeder.close()
+            client.destroy(node)
+            suite.executor.remove_node(node)
+            node.destroy_node()
+
+
+def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
+    """A4's topic carries std_msgs/String. Before: 'no messages from A4'."""
+    ns = "/f2_type"
+    specs = [NodeSpec("identifier", parameters={"worker": "thread", "rate_hz": 50.0}), NodeSpec("probe")]
+    with bringup(specs, namespace=ns) as suite:
+        probe = suite.node("probe")
+        # another participant (a driver's process): DDS refuses two types on one topic inside one participant
+        context = init_context(["f2_type_driver"])
+        driver = Node("f2_type_driver", context=context, namespace=ns)
+        feeder = Feeder(driver, model.facility, wrong="A4")
+        try:
+            def message() -> str:
+                st = probe.statuses.get("isolation_monitor: identifier")
+                return "" if st is None else st.message
+
+            assert suite.wait_until(lambda: "has a publisher of std_msgs/msg/String" in message(), DISCOVERY_S), \
+                message()
+            assert message().startswith("no messages from A4 (A4's topic /f2_type/isolation_block/a4/imu has a "
+                                        "publisher of std_msgs/msg/String, not sensor_msgs/msg/Imu)"), message()
+        finally:
+            feeder.close()
+            driver.destroy_node()
+            context.try_shutdown()
+
+
+@pytest.mark.parametrize("kind", ["identifier", "monitor"])
+def test_use_sim_time_cannot_change_on_a_running_node(kind):
+    """Before: `use_sim_time=false` accepted on a running identifier (its timers and windows on the old base)."""
+    from rclpy.parameter import Parameter
+
+    params = {"worker": "thread"} if kind == "identifier" else {"input_timeout_s": 0.0}
+    with bringup([NodeSpec(kind, parameters=params)], namespace=f"/f2_simtime_{kind}", use_sim_time=True) as suite:
+        node = suite.node(kind)
+        result = node.set_parameters([Parameter("use_sim_time", value=False)])[0]
+        assert not result.successful and "use_sim_time cannot change on a configured node" in result.reason
+        assert node.get_parameter("use_sim_time").value is True
+        assert node.set_parameters([Parameter("use_sim_time", value=True)])[0].successful  # no change: fine
