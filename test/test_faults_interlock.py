@@ -33,7 +33,8 @@ CLI = [sys.executable, "-m", "isolation_monitor.cli"]
 
 
 def node_process(module: str, namespace: str, *params: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__ns:={namespace}"]
+    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__ns:={namespace}",
+            "-p", "autostart:=true"]  # a node started by hand waits for a lifecycle manager otherwise
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
