@@ -11,7 +11,8 @@ import numpy as np
 
 from ..core.model.calibrate import Calibration
 from ..core.model.measured import ModalData
-from .report import _pyplot, _save, figure_html
+from .report_figures import _pyplot, _save
+from .report_tables import figure_html
 
 
 def residual_figure(cal: Calibration, path: Path) -> bytes:
