@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from . import interrupts
 from .core.errors import DataError, IsolationMonitorError
+from .core.settings import RunSettings
 from .topics import SHAKER_PHASE_TOPIC, SHAKER_RUNNING_TOPIC, absolute
 
 if TYPE_CHECKING:
@@ -76,10 +77,9 @@ def windows(bag: ImuBag, stream: WindowStream, *, offset_ns: int = 0,
         raise damage
 
 
-def expected_windows(duration_s: float, config: PipelineConfig) -> int:
-    """How many windows a recording of `duration_s` gives (the 'auto' reference counts them)."""
-    step = config.window_s * (1.0 - config.overlap)
-    return max(int((duration_s - config.window_s) // step) + 1, 0)
+def run_settings(config: PipelineConfig, rate_hz: float | None, recording: Recording) -> RunSettings:
+    """A recording's window settings: `rate_hz`, or the rate its scan found."""
+    return RunSettings(config.window_s, config.overlap, rate_hz or recording.bags[0].sample_rate_hz)
 
 
 def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, rate_hz: float | None = None,
@@ -262,7 +262,8 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
         result.skipped_bags, result.planned = list(failures), len(recs)
         single = len(recs) == 1 and not failures
-        expected = sum(expected_windows(r.duration_s, config) for r in recs)
+        expected = sum(run_settings(config, rate_hz, r).expected_windows(r.duration_s) for r in recs)
+        step_s = run_settings(config, rate_hz, recs[0]).step_s  # the diagnosis' false-alarm calibration
         series = recording_series(recs[0], model, config, rate_hz)
         # windows this run can build on: the archive's, and the history's of the same series before it (the whole
         # archive's, also on a rerun that skips recordings already in the history: the same diagnosis settings)
@@ -283,7 +284,7 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         if executor is None and jobs > 1 and len(recs) > 1:
             pool, own = process_pool(min(jobs, len(recs))), True
         diagnosis = None if reference is None else diagnosis_config(
-            reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
+            reference, false_alarm_days=false_alarm_days, window_step_s=step_s,
             expected_windows=expected + before)
         service = MonitorService(model, thresholds, diagnosis, history)
         result.thresholds = service.thresholds
@@ -343,11 +344,11 @@ def _not_in_history(recs: list[Recording], history: HistoryStore, model: RigidBo
     a run only ever stores a prefix of a recording, so none is missing."""
     from .io.analysis import RecordingResult
 
-    step = config.window_s * (1.0 - config.overlap)
     todo = []
     for rec in recs:
         series = recording_series(rec, model, config, rate_hz)
         fs = rate_hz or rec.bags[0].sample_rate_hz
+        step = run_settings(config, rate_hz, rec).step_s
         span = rec.last_s - rec.first_s
         uncovered = (1.0 - history.coverage(series, rec.first_s, rec.last_s)) * span
         if span > 0 and uncovered < step - 1.5 / fs:

@@ -99,10 +99,10 @@ def _prepare_output_folders(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..core import limits
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.monitor.service import diagnosis_config, thresholds_from
     from ..core.oma.pipeline import PipelineConfig
+    from ..core.settings import check_options
     from ..interrupts import describe
     from ..io.analysis import Analysis, format_recording, format_window, named
     from ..io.archive import dask_executor
@@ -115,10 +115,8 @@ def run(args: argparse.Namespace) -> int:
     facility = load_facility(facility_file)
     sha256 = file_sha256(facility_file)  # read now: the file the model came from, even if edited meanwhile
     model = RigidBodyModel.from_facility(facility)
-    for option, value, limit in (("--window", args.window, limits.WINDOW_S), ("--overlap", args.overlap,
-                                 limits.OVERLAP), ("--rate", args.rate, limits.RATE_HZ)):
-        if value is not None:
-            limit.check(value, option)  # the ranges the nodes' parameters have (core/limits.py)
+    # the rules the nodes' parameters have (core/settings.py); the rate may still come from the recording
+    check_options(args.window, args.overlap, args.rate, ("--window", "--overlap", "--rate"))
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
     if args.jobs is not None and args.jobs < 1:

@@ -165,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
     from ..core.model.parameters import default_spec, parameter_set
     from ..core.model.rigid_body import RigidBodyModel
     from ..core.oma.pipeline import PipelineConfig
+    from ..core.settings import check_options
     from ..io.asbuilt import write_asbuilt
     from ..io.config import default_facility_path, load_facility, load_yaml
 
@@ -173,8 +174,7 @@ def run(args: argparse.Namespace) -> int:
     model = RigidBodyModel.from_facility(facility)
     spec = load_yaml(args.parameters, "parameters file") if args.parameters else None
     parameter_set(facility, spec, source=args.parameters or "default parameters")  # a bad file fails before reading
-    if args.rate is not None and not args.rate > 0:
-        raise ConfigError(f"--rate must be a positive number of Hz, got {args.rate}")
+    check_options(args.window, args.overlap, args.rate, ("--window", "--overlap", "--rate"))  # core/settings.py
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
     _check_out(args, design_path)

@@ -50,16 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> None:
-    from ..core import limits
     from ..core.errors import ConfigError
+    from ..core.settings import check_options
 
-    for name in ("speed", "rate", "window"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name} must be a positive number, got {v!r}")
-    for name, limit in (("rate", limits.RATE_HZ), ("window", limits.WINDOW_S)):
-        if getattr(args, name) is not None:
-            limit.check(getattr(args, name), f"--{name}")  # as the identifier's parameters (core/limits.py)
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ConfigError(f"--speed must be a positive number, got {args.speed!r}")
+    # as the identifier's parameters (core/settings.py), which check them again with the overlap
+    check_options(args.window, None, args.rate, ("--window", "--overlap", "--rate"))
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ConfigError(f"--duration must be >= 0 s, got {args.duration!r}")
     if (args.fault or args.speed != 1.0) and not args.simulate:

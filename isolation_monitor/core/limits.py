@@ -89,18 +89,13 @@ def check_buffer(rows: float, channels: int, what: str, hint: str) -> None:
                           f"{MAX_BUFFER_BYTES >> 20} MiB a buffer may take; {hint}")
 
 
-def check_stream(rate_hz: float, channels: int, *, window_s: float | None = None, max_delay_s: float | None = None,
+def check_stream(rate_hz: float, channels: int, *, max_delay_s: float | None = None,
                  backlog_s: float | None = None, names: dict[str, str] | None = None) -> None:
-    """The ranges of a sensor stream's settings and the buffers they imply for `channels` columns (3 per sensor):
-    the window, the aligner's delay budget (twice max_delay_s of rows), the identifier's backlog. `names` maps
-    'rate_hz', 'window_s', 'max_delay_s', 'backlog_s' to the option or parameter names the user knows."""
-    name = {"rate_hz": "rate_hz", "window_s": "window_s", "max_delay_s": "max_delay_s", "backlog_s": "max_backlog_s",
-            **(names or {})}
+    """The ranges of a live sensor stream's buffers for `channels` columns (3 per sensor): the aligner's delay
+    budget (twice max_delay_s of rows), the identifier's backlog (the window and its buffer: core/settings.py).
+    `names` maps 'rate_hz', 'max_delay_s', 'backlog_s' to the option or parameter names the user knows."""
+    name = {"rate_hz": "rate_hz", "max_delay_s": "max_delay_s", "backlog_s": "max_backlog_s", **(names or {})}
     rate = RATE_HZ.check(rate_hz, name["rate_hz"])
-    if window_s is not None:
-        window = WINDOW_S.check(window_s, name["window_s"])
-        check_buffer(window * rate, channels, f"a {window:g} s window at {rate:g} Hz",
-                     f"use a shorter {name['window_s']} or a lower {name['rate_hz']}")
     if max_delay_s is not None:
         delay = DELAY_S.check(max_delay_s, name["max_delay_s"])
         check_buffer(2 * math.ceil(delay * rate) + 64, channels, f"the aligner's buffer for {delay:g} s of delay",

@@ -41,6 +41,7 @@ from ..core.oma.shaker import SHAKER_POLICIES
 from ..core.oma.stream import WindowStream
 from ..core.oma.worker import KINDS as WORKERS
 from ..core.results import SIMULATED_TAG, Level, Status, WindowResult
+from ..core.settings import RunSettings
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
@@ -139,15 +140,11 @@ class ModalIdentifierNode(ShellNode):
 
     # -- parameters ----------------------------------------------------------------------------------------
     def validate(self, values: Mapping[str, Any]) -> None:
-        positive(values, "rate_hz", "window_s", "pump_period_s", "max_backlog_s", "silence_timeout_s", "max_delay_s",
-                 "reader_buffer_s")
-        require(0 <= values["overlap"] < 1, f"overlap must lie in [0, 1), got {values['overlap']}")
+        positive(values, "pump_period_s", "max_backlog_s", "silence_timeout_s", "max_delay_s", "reader_buffer_s")
         require(values["worker"] in WORKERS, f"worker must be one of {', '.join(WORKERS)}, got {values['worker']!r}")
         require(values["shaker_policy"] in SHAKER_POLICIES,
                 f"shaker_policy must be one of {', '.join(SHAKER_POLICIES)}, got {values['shaker_policy']!r}")
         require(values["qos_depth"] >= 0, f"qos_depth must be >= 0, got {values['qos_depth']}")
-        require(values["window_s"] * values["rate_hz"] >= 64,
-                f"window_s x rate_hz = {values['window_s'] * values['rate_hz']:g} samples; at least 64 are needed")
         require(values["pump_period_s"] * 4 <= values["reader_buffer_s"] or values["qos_depth"] > 0,
                 f"pump_period_s ({values['pump_period_s']:g} s) must be at most reader_buffer_s / 4 "
                 f"({values['reader_buffer_s'] / 4:g} s): the readers would overflow between two pumps")
@@ -156,10 +153,12 @@ class ModalIdentifierNode(ShellNode):
         within(values, limits.PERIOD_S, "pump_period_s", "silence_timeout_s")
         within(values, limits.QOS_DEPTH, "qos_depth")
         facility = facility_from_param(values["facility_file"])
+        # before anything is allocated: the window (rate, length, overlap, its buffer: core/settings.py, as the
+        # CLI's options), the aligner's delay budget and the backlog these values imply
+        RunSettings(values["window_s"], values["overlap"], values["rate_hz"], channels=3 * len(facility.all_sensors))
         pipeline_config(values)
-        # before anything is allocated: the window, the aligner's delay budget and the backlog these values imply
-        limits.check_stream(values["rate_hz"], 3 * len(facility.all_sensors), window_s=values["window_s"],
-                            max_delay_s=values["max_delay_s"], backlog_s=values["max_backlog_s"])
+        limits.check_stream(values["rate_hz"], 3 * len(facility.all_sensors), max_delay_s=values["max_delay_s"],
+                            backlog_s=values["max_backlog_s"])
 
     def apply(self, values: Mapping[str, Any], changed: set[str]) -> None:
         self.pump_period_s = float(values["pump_period_s"])

@@ -18,11 +18,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .. import limits
 from ..errors import ConfigError, DataError
 from ..modal import positive_largest
 from ..model.rigid_body import RigidBodyModel, complex_to_real
 from ..results import DataQuality, IdentifiedMode, UnresolvedModes, WindowResult
+from ..settings import RunSettings, check_window
 from .align import MAX_ABS_ACCELERATION, clean_values
 from .efdd import EfddConfig, efdd
 from .isolation import isolation_band, window_isolation
@@ -46,8 +46,7 @@ class PipelineConfig:
     ssi: SsiConfig = field(default_factory=SsiConfig)
 
     def __post_init__(self) -> None:
-        limits.WINDOW_S.check(self.window_s, "window_s")
-        limits.OVERLAP.check(self.overlap, "overlap")
+        check_window(self.window_s, self.overlap)
         if not self.band_factor > 1:
             raise ConfigError(f"band_factor must be > 1, got {self.band_factor}")
         if self.band_hz is not None and not self.band_hz > 0:
@@ -70,7 +69,9 @@ class ModalPipeline:
     """Identify the rigid-body modes of `model` from rows sampled at `fs` (see module docstring)."""
 
     def __init__(self, model: RigidBodyModel, fs: float, config: PipelineConfig = PipelineConfig()) -> None:
-        limits.RATE_HZ.check(fs, "fs")
+        # the rate, window and buffer, checked (core/settings.py) before anything is computed
+        self.settings = RunSettings(config.window_s, config.overlap, fs, channels=3 * len(model.facility.all_sensors),
+                                    labels=("window_s", "overlap", "fs"))
         self.model = model
         self.fs = float(fs)
         self.config = config
@@ -91,12 +92,8 @@ class ModalPipeline:
         self.floor_names = model.facility.floor_sensor_names
         self.n_floor_channels = 3 * len(self.floor_names)
         self.isolation_band = isolation_band(model.facility.requirements, self.fs)
-        self.window_n = round(config.window_s * self.fs)
-        self.hop_n = max(1, round(self.window_n * (1.0 - config.overlap)))
-        if self.window_n < 8:
-            raise ConfigError(f"window of {config.window_s} s at {fs} Hz has too few samples")
-        limits.check_buffer(self.window_n, self.n_channels + self.n_floor_channels,
-                            f"a {config.window_s:g} s window at {fs:g} Hz", "use a shorter window or a lower rate")
+        self.window_n = self.settings.window_n
+        self.hop_n = self.settings.hop_n
         self._buf = np.empty((self.window_n, self.n_channels))
         self._tbuf = np.empty(self.window_n)
         self._fbuf = np.empty((self.window_n, self.n_floor_channels))

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..model.rigid_body import RigidBodyModel
 from ..results import WindowResult
+from ..settings import RunSettings
 from . import align
 from .align import SensorChunk, StreamAligner
 from .pipeline import PipelineConfig, pipeline_id
@@ -153,7 +154,7 @@ class WindowStream:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
-        self.step_s = self.config.window_s * (1.0 - self.config.overlap)  # between window starts
+        self.step_s = RunSettings(self.config.window_s, self.config.overlap, self.fs).step_s  # between window starts
         self.pipeline_id = pipeline_id(self.fs, self.config)
         self.kind = kind
         self.sensor_names = tuple(s.name for s in model.facility.all_sensors)  # block, then floor sensors

@@ -32,6 +32,7 @@ import scipy.linalg  # noqa: F401 - loads scipy's OpenBLAS, so that single_threa
 from ..errors import IsolationMonitorError
 from ..model.rigid_body import RigidBodyModel
 from ..results import WindowResult
+from ..settings import RunSettings
 from .pipeline import ModalPipeline, PipelineConfig
 
 KINDS = ("process", "thread")
@@ -144,8 +145,7 @@ class PipelineWorker:
         self.kind = kind
         self.max_pending = max_pending
         self.restart = restart
-        window_n = round(config.window_s * fs)
-        self._hop_s = max(1, round(window_n * (1.0 - config.overlap))) / self.fs  # a window's start to the next's
+        self._hop_s = RunSettings(config.window_s, config.overlap, fs).step_s  # a window's start to the next's
         self._retained: list[tuple[np.ndarray, np.ndarray]] = []  # rows since the next window's start
         self._progress = True  # a window came out since the worker (re)started
         self._carried: list[tuple[str, Any]] = []  # results taken from a dead worker, not yet handed on
