@@ -47,6 +47,8 @@ ROS_TESTS = frozenset({
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+    ("test_diag_diagnoser.py", "test_slow_drift_is_seen_by_the_rolling_baseline"),  # 348 windows, one localised each
+    ("test_timebase.py", "test_an_archive_stamped_since_boot_shows_no_1970_date"),  # simulate + analyze x 2
 })
 
 

@@ -10,7 +10,6 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
-from datetime import datetime, timezone
 from typing import TYPE_CHECKING, Any
 
 from ..core.model.rigid_body import RigidBodyModel
@@ -22,6 +21,7 @@ from ..core.monitor.service import Graded
 from ..core.monitor.summary import GradingSummary, Record, isolation_level, mode_level, paired, summarise
 from ..core.oma.stream import DROP_REASONS, StreamCounts
 from ..core.results import Level
+from ..core.timebase import stamp_text
 from ..status_names import ISOLATION_STATUS_NAME
 from .schema import graded_to_dict
 
@@ -255,15 +255,10 @@ def format_window(graded: Graded | Record, t0: float = 0.0) -> str:
     return "\n".join(lines)
 
 
-def utc(t: float) -> str:
-    """A header stamp (s since 1970) as a UTC date and time."""
-    return datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC") if math.isfinite(t) else "?"
-
-
 def format_recording(r: RecordingResult, index: int, total: int) -> str:
     """The line above a recording's windows in an archive: which, from when, how long."""
     length = r.last_stamp_s - r.first_stamp_s
-    return f"recording {index}/{total}: {r.name}, from {utc(r.first_stamp_s)}, {length:.1f} s"
+    return f"recording {index}/{total}: {r.name}, from {stamp_text(r.first_stamp_s)}, {length:.1f} s"
 
 
 def format_archive(result: Analysis) -> str:
@@ -272,7 +267,8 @@ def format_archive(result: Analysis) -> str:
     graded = [r for r in recs if r.windows]
     ok = sum(recording_level(r.records(result)) == Level.OK for r in graded)
     seen = [*recs, *result.in_history]
-    span = f"{utc(min(r.first_stamp_s for r in seen))} to {utc(max(r.last_stamp_s for r in seen))}" if seen else "none"
+    span = (f"{stamp_text(min(r.first_stamp_s for r in seen))} to {stamp_text(max(r.last_stamp_s for r in seen))}"
+            if seen else "none")
     hours = result.duration_s / 3600 if math.isfinite(result.duration_s) else 0.0
     lines = [f"archive: {len(recs)} recordings analysed, {span}, {hours:.1f} h of data, "
              f"{len(result.records)} windows; OK in {ok} of {len(graded)} recordings with windows"]

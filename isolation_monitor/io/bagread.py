@@ -38,6 +38,7 @@ from rosbags.typesys import Stores, get_typestore
 from ..core.errors import DataError
 from ..core.model.facility import Facility
 from ..core.oma.align import SensorChunk
+from ..core.timebase import CLOCK_TOLERANCE_S, clock_outliers
 from ..topics import SIM_TRUTH_TOPIC, absolute
 from . import bagrepair
 from .imu_cdr import ImuLayout
@@ -409,7 +410,7 @@ class ImuBag:
                                      if np.isfinite(c.stamps).any() and c.sensor not in off), default=np.nan)
         return self._probed
 
-    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = 60.0) -> set[int]:
+    def _check_clocks(self, chunks: list[SensorChunk], tolerance_s: float = CLOCK_TOLERANCE_S) -> set[int]:
         """The sensors whose first header stamps lie more than `tolerance_s` away from those of most others: their
         clock is off (a sensor stamping Unix time among sensors stamping time since boot). They are noted in
         `clock_notes`, not refused: the stream's time rule sets their samples apart and counts them (docs/DESIGN.md),
@@ -418,12 +419,7 @@ class ImuBag:
         for c in chunks:
             if np.isfinite(c.stamps).any():
                 first[c.sensor] = min(first.get(c.sensor, np.inf), float(np.nanmin(c.stamps)))
-        if len(first) < 2:
-            return set()
-        agree = {s: sum(abs(t - u) <= tolerance_s for u in first.values()) for s, t in first.items()}
-        best = max(agree.values())
-        anchor = min(t for s, t in first.items() if agree[s] == best)  # the earliest stamp most sensors share
-        off = {s for s, t in first.items() if abs(t - anchor) > tolerance_s}
+        off, anchor = clock_outliers(first, tolerance_s)  # the time rule (core/timebase.py)
         names = [s.name for s in self.facility.all_sensors]
         self.clock_notes = [f"header stamps of {names[s]} start {first[s] - anchor:+.6g} s from those of the other "
                             f"sensors: its clock is not synchronised; its samples are set apart (counted as "

@@ -31,8 +31,9 @@ from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis, SupportChange
 from ..core.monitor.summary import GradingSummary, Record, mode_level, paired
 from ..core.results import Level, WindowResult
+from ..core.timebase import utc
 from ..status_names import MODE_STATUS_PREFIX, PREFIX
-from .analysis import RecordingResult, recording_level, utc
+from .analysis import RecordingResult, recording_level
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.

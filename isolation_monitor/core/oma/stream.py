@@ -36,14 +36,12 @@ import numpy as np
 from ..model.rigid_body import RigidBodyModel
 from ..results import WindowResult
 from ..settings import RunSettings
+from ..timebase import JUMP_S, QUORUM  # the time rule's one home
 from . import align
 from .align import SensorChunk, StreamAligner
 from .pipeline import PipelineConfig, pipeline_id
 from .shaker import ShakerLog
 from .worker import PipelineWorker
-
-JUMP_S = 1.0  # a sensor's stamps moving by more than this (s) from one sample to the next is a jump
-QUORUM = 2  # sensors that must agree before the data clock jumps (or, in a stream of one sensor, that one)
 
 STAMP_NOT_FINITE = "stamp not finite"
 STAMP_JUMP = "stamp jump"
