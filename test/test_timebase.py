@@ -34,4 +34,5 @@ def test_an_archive_stamped_since_boot_shows_no_1970_date(tmp_path, capsys):
     assert main(["analyze", *bags, "--window", "20", "--jobs", "1", "--report", str(report)]) == 0
     out = capsys.readouterr().out
     assert "recording 1/2" in out and "(data clock)" in out
-    assert "1970" not in out
+    html = (report / "index.html").read_text(encoding="utf-8")
+    assert "1970" not in out and "1970" not in html

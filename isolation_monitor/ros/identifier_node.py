@@ -34,6 +34,7 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
 from ..core import limits
+from ..core.frames import frame_problem
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.oma.align import SensorChunk
 from ..core.oma.pipeline import PipelineConfig
@@ -45,7 +46,7 @@ from ..core.settings import RunSettings
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
-from ..status_names import IDENTIFIER_STATUS_NAME
+from ..status_names import IDENTIFIER_NODE, IDENTIFIER_STATUS_NAME
 from ..topics import (
     DIAGNOSTICS_TOPIC,
     IDENTIFIED_TOPIC,
@@ -70,8 +71,10 @@ from .common import (
     topic_names,
     within,
 )
-from .convert import diagnostic_array, table_to_msg
+from .convert import diagnostic_array, frame_id_of, table_to_msg
 from .model_node import FACILITY_PARAM, facility_from_param
+
+IMU_TYPE = "sensor_msgs/msg/Imu"  # what a sensor topic must carry (DDS never delivers another type to us)
 
 RATE_TOLERANCE = 0.05  # a sensor whose stamps advance more than 5 % off rate_hz is reported (wrong rate_hz?)
 
@@ -89,7 +92,7 @@ def reader_depth(values: Mapping[str, Any]) -> int:
 class ModalIdentifierNode(ShellNode):
     """Thin shell around core WindowStream with lossless, bounded-memory reception."""
 
-    DEFAULT_NAME = "modal_identifier"
+    DEFAULT_NAME = IDENTIFIER_NODE
     PARAMS = (
         replace(FACILITY_PARAM, read_only=True),
         ParamSpec("rate_hz", 200.0, "nominal accelerometer rate, Hz (stamps are aligned onto this grid)",
@@ -183,6 +186,8 @@ class ModalIdentifierNode(ShellNode):
         # per sensor since the last status: messages, first and last stamp (the sensor's own rate, in data time)
         self._span = np.full((n, 3), np.nan)
         self._reported: dict[tuple[str, str], int] = {}  # samples dropped per (sensor, reason) at the last status
+        self._frames: dict[int, str] = {}  # the frame_id each sensor's messages carry (the latest seen)
+        self._frame_notes: dict[int, str] = {}  # frame_ids that contradict the convention (core/frames.py)
         self.pump_period_s = float(values["pump_period_s"])
         self.silence_timeout_s = float(values["silence_timeout_s"])
         self.stream = WindowStream(self.model, self.fs, pipeline_config(values), kind=values["worker"],
@@ -268,6 +273,7 @@ class ModalIdentifierNode(ShellNode):
             if not bufs:
                 continue
             stamps, xyz = decode_many(bufs)
+            self._check_frame(i, bufs[0])
             self.received[i] += len(bufs)
             self._last_wall[i] = now
             count, first, last = self._span[i]
@@ -296,6 +302,20 @@ class ModalIdentifierNode(ShellNode):
         self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s: "
                                + ", ".join(f"{m.frequency_hz:.3f} Hz" for m in sorted(w.modes,
                                                                                      key=lambda m: m.frequency_hz)))
+
+    def _check_frame(self, index: int, raw: bytes) -> None:
+        """The frame_id convention (core/frames.py) on one message per batch: a mismatch is noted in the status
+        and logged once (it does not change the samples or the level: cables or topics may be swapped)."""
+        frame = frame_id_of(raw)
+        if frame is None or self._frames.get(index) == frame:
+            return
+        self._frames[index] = frame
+        problem = frame_problem(index, frame, self.facility.all_sensors)
+        if problem is None:
+            self._frame_notes.pop(index, None)
+        elif self._frame_notes.get(index) != problem:
+            self._frame_notes[index] = problem
+            self.get_logger().warning(f"frame_id: {problem}")
 
     # -- own status ----------------------------------------------------------------------------------------
     def _publish_status(self) -> None:
@@ -331,7 +351,7 @@ class ModalIdentifierNode(ShellNode):
                     off_rate.append(f"{s.name} at {rate:.4g} Hz")
         level, message = Level.OK, "receiving all sensors"
         if silent:
-            level, message = Level.WARN, f"no messages from {', '.join(silent)}"
+            level, message = Level.WARN, f"no messages from {', '.join(silent)}{self._wrong_types(silent)}"
         if off_rate:
             level = Level.WARN
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
@@ -341,11 +361,31 @@ class ModalIdentifierNode(ShellNode):
             level = Level.WARN
             message += "; dropped since the last status: " + ", ".join(
                 f"{sensor} {n} ({reason})" for (sensor, reason), n in sorted(new_drops.items()))
+        for i, frame in self._frames.items():
+            values[f"{self.facility.all_sensors[i].name} frame_id"] = frame
+        if self._frame_notes:
+            values["frame_id notes"] = "; ".join(self._frame_notes[i] for i in sorted(self._frame_notes))
+            message += "; frame_id: " + values["frame_id notes"]
         if self.errors:
             message += f"; last error: {self.errors[-1]}"
         status = Status(IDENTIFIER_STATUS_NAME, level, message, self.facility.name, values)
         self._diag_pub.publish(diagnostic_array([status], self.get_clock().now().to_msg(), status_prefix(self),
                                                 simulated=self.simulated))
+
+
+    def _wrong_types(self, silent: list[str]) -> str:
+        """What the graph says about silent sensors' topics: a publisher of another message type never delivers
+        (DDS matches by type), so it is named instead of leaving a bare 'no messages'."""
+        names = [s.name for s in self.facility.all_sensors]
+        found = []
+        for i, sub in enumerate(self._sensor_subs):
+            if i >= len(names) or names[i] not in silent:
+                continue
+            types = sorted({p.topic_type for p in self.get_publishers_info_by_topic(sub.topic_name)} - {IMU_TYPE})
+            if types:
+                found.append(f"{names[i]}'s topic {sub.topic_name} has a publisher of {', '.join(types)}, not "
+                             f"{IMU_TYPE}")
+        return f" ({'; '.join(found)})" if found else ""
 
 
 def _never(msg: bytes) -> None:
