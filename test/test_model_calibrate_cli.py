@@ -121,7 +121,7 @@ def test_unidentifiable_parameters_are_refused(tmp_path: Path, capsys: pytest.Ca
     (["--parameters", "SPEC"], ("spec.yaml", "parameters[0].stiffness", "no support named 'S77'")),
     (["--out", "DESIGN"], ("that is the design file",)),
     (["--out", "EXISTS"], ("file exists", "--force")),
-    (["--rate", "-5"], ("--rate must be a positive",)),
+    (["--rate", "-5"], ("--rate must lie in (0, 20000] Hz", "got -5")),  # the rule of every driver (core/settings.py)
 ])
 def test_bad_options_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str],
                                   fragments: tuple[str, ...]) -> None:
