@@ -45,6 +45,14 @@ ROS_TESTS = frozenset({
     ("test_ros_params.py", "test_parameter_file_keys_apply_under_a_namespace"),
     ("test_ros_params.py", "test_parameter_ranges_are_declared_for_ros2_param_describe"),
     ("test_ros_params.py", "test_what_a_user_types_last_wins_a_file_and_p_in_both_orders"),
+    ("test_faults_interlock.py", "test_two_monitors_on_one_interlock_hold_it_false_and_name_each_other"),
+    ("test_faults_interlock.py", "test_a_monitor_resumed_after_a_stall_never_repeats_its_old_true"),
+    ("test_faults_interlock.py",
+     "test_a_lifecycle_request_the_state_does_not_allow_is_answered_false_and_the_node_lives"),
+    ("test_faults_interlock.py", "test_up_answers_an_invalid_lifecycle_request_and_keeps_running"),
+    ("test_faults_interlock.py", "test_a_stopped_clock_source_is_named_as_the_reason"),
+    ("test_faults_interlock.py", "test_a_wrong_message_type_on_a_live_sensor_topic_is_named"),
+    ("test_faults_interlock.py", "test_use_sim_time_cannot_change_on_a_running_node"),
 })
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
