@@ -15,7 +15,8 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 # runs. Whole modules by file name, single tests by (file, function name); test_suite_markers.py checks that
 # every name here still exists, so a renamed test cannot silently move into `make test-fast`.
 ROS_MODULES = frozenset({
-    "test_bags_live_offline.py", "test_bags_ros.py", "test_faults_live.py", "test_floor_ros.py",
+    "test_bags_live_offline.py", "test_bags_ros.py", "test_faults_interlock.py", "test_faults_live.py",
+    "test_floor_ros.py",
     "test_ros_deploy.py", "test_ros_e2e.py", "test_ros_identifier.py", "test_ros_processes.py", "test_ros_up.py",
 })
 ROS_TESTS = frozenset({
@@ -47,6 +48,18 @@ ROS_TESTS = frozenset({
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+    # whole analyses of a recording, some in their own process (file-size limits, a locked history)
+    *(("test_faults_outputs.py", name) for name in (
+        "test_another_recording_with_the_same_stamps_is_never_taken_for_stored_data",
+        "test_a_history_locked_by_another_writer_fails_the_run",
+        "test_a_full_disk_while_writing_the_history_fails_the_run",
+        "test_a_json_that_cannot_be_written_leaves_the_old_file_whole",
+        "test_calibrate_out_onto_a_symlink_writes_its_target",
+        "test_a_silent_sensor_beside_three_good_ones_is_a_warning_and_the_others_identify",
+        "test_a_new_history_in_a_new_folder_is_created",
+        "test_a_rate_within_the_tolerance_is_used",
+        "test_json_onto_a_symlink_writes_its_target_and_keeps_the_link",
+        "test_a_rate_the_stamps_deny_is_refused")),
 })
 
 

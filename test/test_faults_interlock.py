@@ -176,13 +176,19 @@ def test_a_monitor_resumed_after_a_stall_never_repeats_its_old_true(model):
         consumer.close()
 
 
-def _call(suite, node, srv_type, name, request, timeout_s=10.0):
+def _call(suite, node, srv_type, name, request, timeout_s=10.0, tries=3):
+    """A service call over DDS. A response can be lost while the server's reply writer has not yet matched this
+    client's reader (discovery, on a loaded machine): the request is sent again, up to `tries` times (the calls
+    made here are idempotent, or checked by get_state after)."""
     client = node.create_client(srv_type, name)
     try:
         assert client.wait_for_service(timeout_sec=timeout_s), f"no service {name}"
-        future = client.call_async(request)
-        assert suite.wait_until(future.done, timeout_s), f"{name}: no response (the node died?)"
-        return future.result()
+        for _ in range(tries):
+            future = client.call_async(request)
+            if suite.wait_until(future.done, timeout_s / 2):
+                return future.result()
+            client.remove_pending_request(future)
+        raise AssertionError(f"{name}: no response to {tries} requests (the node died?)")
     finally:
         node.destroy_client(client)
 
@@ -208,8 +214,10 @@ def test_a_lifecycle_request_the_state_does_not_allow_is_answered_false_and_the_
         # the executor thread lives on: the node still answers, in its state
         assert _call(suite, probe, GetState, f"{target}/get_state", GetState.Request()).current_state.label == state
         if not autostart:  # a valid request after the refused one works
-            assert _call(suite, probe, ChangeState, f"{target}/change_state", ChangeState.Request(
-                transition=Transition(id=Transition.TRANSITION_CONFIGURE))).success
+            _call(suite, probe, ChangeState, f"{target}/change_state", ChangeState.Request(
+                transition=Transition(id=Transition.TRANSITION_CONFIGURE)))
+            assert _call(suite, probe, GetState, f"{target}/get_state", GetState.Request()).current_state.label \
+                == "inactive"
     err = capfd.readouterr().err
     assert "refused: not a valid transition from the state" in err, err
 
@@ -318,10 +326,10 @@ def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
                 st = probe.statuses.get("isolation_monitor: identifier")
                 return "" if st is None else st.message
 
-            assert suite.wait_until(lambda: "has a publisher of std_msgs/msg/String" in message(), DISCOVERY_S), \
-                message()
-            assert message().startswith("no messages from A4 (A4's topic /f2_type/isolation_block/a4/imu has a "
-                                        "publisher of std_msgs/msg/String, not sensor_msgs/msg/Imu)"), message()
+            # once the three good sensors are discovered and deliver, only A4 is silent, with the reason
+            expect = ("no messages from A4 (A4's topic /f2_type/isolation_block/a4/imu has a publisher of "
+                      "std_msgs/msg/String, not sensor_msgs/msg/Imu)")
+            assert suite.wait_until(lambda: message().startswith(expect), DISCOVERY_S), message()
         finally:
             feeder.close()
             driver.destroy_node()

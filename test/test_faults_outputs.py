@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import resource
 import signal
 import sqlite3
@@ -165,11 +164,12 @@ def test_a_full_disk_while_writing_the_history_fails_the_run(bag, tmp_path):
     """Files may not grow past 40 kB (RLIMIT_FSIZE: what a full disk does to a write): the history's writes fail,
     the run's status is not 0 and says why (before: warnings, rc 0)."""
     history = tmp_path / "h.sqlite"
+    History(history, FACILITY.name).close()  # 36 kB: opened fine, then its write-ahead log hits the limit
     proc = subprocess.run(command("isolation-monitor", "analyze", str(bag), *WINDOW, "--history", str(history),
                                   "--quiet"), capture_output=True, text=True, env=ENV, timeout=180,
                           preexec_fn=_limit_file_size(40_000))
-    assert proc.returncode != 0 and "Traceback" not in proc.stderr, proc.stderr
-    assert "history" in proc.stderr and ("full" in proc.stderr or "too large" in proc.stderr.lower()), proc.stderr
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert "window(s) not stored in the history" in proc.stderr and "cannot store the window" in proc.stderr
 
 
 # -- output paths ---------------------------------------------------------------------------------------------------
@@ -247,15 +247,17 @@ def test_calibrate_out_onto_a_symlink_writes_its_target(tmp_path, bag):
 @pytest.mark.parametrize("argv", [
     ["--out", "/dev/full", "--force"],
     ["--out", "{tmp}/a.yaml", "--json", "{tmp}/a.yaml"],
-    ["--out", "{tmp}/a.yaml", "--report", "{tmp}/a.yaml/.."],
+    ["--out", "{tmp}/a.yaml", "--report", "{tmp}/notes.txt"],
 ])
 def test_calibrate_refuses_a_device_or_colliding_outputs_before_reading(capsys, tmp_path, bag, argv):
+    (tmp_path / "notes.txt").write_text("a file where the report folder should go")
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     t0 = time.monotonic()
     code = main(["calibrate", str(bag), *WINDOW, *argv, "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1, err
-    assert time.monotonic() - t0 < 5.0
+    assert "character device" in err or "the same file as" in err or "exists and is not a folder" in err, err
+    assert time.monotonic() - t0 < 5.0 and not (tmp_path / "a.yaml").exists()
     assert Path("/dev/full").is_char_device()
 
 
@@ -263,9 +265,9 @@ def test_calibrate_refuses_a_device_or_colliding_outputs_before_reading(capsys, 
 
 @pytest.mark.parametrize("argv", [["analyze", ""], ["analyze", "  "], ["calibrate", "", "--out", "x.yaml"],
                                   ["analyze", "BAG", "--facility", ""]])
-def test_an_empty_path_is_refused_not_read_as_the_current_folder(capsys, tmp_path, bag, argv):
+def test_an_empty_path_is_refused_not_read_as_the_current_folder(capsys, tmp_path, bag, argv, monkeypatch):
     argv = [str(bag) if a == "BAG" else a for a in argv]
-    os.chdir(tmp_path)
+    monkeypatch.chdir(tmp_path)
     code = main(argv)
     err = capsys.readouterr().err
     assert code == 2 and "an empty path (an unset variable?)" in err and err.count("\n") == 1, err

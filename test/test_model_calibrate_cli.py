@@ -136,7 +136,9 @@ def test_bad_options_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_a_table_and_bags_together_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    code, _, err = run(capsys, str(PAPER_TABLE), str(PAPER_TABLE), "--out", str(tmp_path / "a.yaml"))
+    second = tmp_path / PAPER_TABLE.name  # another file: the same path twice is refused as given twice
+    second.write_bytes(PAPER_TABLE.read_bytes())
+    code, _, err = run(capsys, str(PAPER_TABLE), str(second), "--out", str(tmp_path / "a.yaml"))
     one_line_error(code, err, "either one modal table or recordings")
 
 
