@@ -4,6 +4,8 @@
 # the launch file (launch/isolation_monitor.launch.py), or bringup(params_file=FILE).
 # Keys are `/**/<node name>`: they apply in any namespace (a plain `<node name>:` key would only match a node in
 # the root namespace, and be silently ignored under `__ns:=/lab1`); `/**` applies to every node.
+# Precedence: the nodes apply every --params-file and -p in the order given, the last mention winning (so
+# `--params-file THIS_FILE -p payload_mass_kg:=1000.0` gives 1000.0); within one file a node key beats `/**`.
 # Doubles must be written with a decimal point (3.0, not 3): ROS refuses an integer for a double parameter.
 # Parameters marked (read-only) are fixed once the node runs; the others can be changed at run time
 # (`ros2 param set`, or set_parameters), and are validated first: a bad value is refused with its reason.
@@ -16,9 +18,9 @@
     # follow /clock instead of the system clock (every node; the simulator paces on the wall clock regardless and is
     # the clock source when its publish_clock is true)
     use_sim_time: false
-    # configure and activate at start-up (false: wait for a lifecycle manager or launch file to drive the transitions)
-    # (read-only)
-    autostart: true
+    # configure and activate at start-up; false (default): wait for a lifecycle manager or launch file to drive the
+    # transitions (up and bringup drive them themselves) (read-only)
+    # autostart: false   (not pinned here: up and bringup set it true)
 
 /**/rigid_body_model:
   ros__parameters:
@@ -164,8 +166,9 @@
     # faults: ["S07:kz=0.6", "A3:dead"]   (empty by default)
     # sensors that publish nothing at all (an unplugged cable), e.g. ['A3']
     # mute: ["A3"]   (empty by default)
-    # publish sensors RELIABLE instead of the sensor-data (best effort) QoS (read-only)
-    sensor_reliable: false
+    # publish sensors RELIABLE (REP-2003: sensor publishers reliable, so both reliable and best-effort subscribers
+    # match; false: the sensor-data best-effort QoS) (read-only)
+    sensor_reliable: true
     # history depth of the sensor publishers (0: the profile's default) [0, 100000] (read-only)
     qos_depth: 0
     # simulated seconds computed ahead per step of the core simulator, s [0.01, 60]

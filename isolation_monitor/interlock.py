@@ -7,7 +7,7 @@
 The rule, and nothing more: not OK unless a True arrived less than the deadline ago (this process' monotonic clock)
 from a publisher that is alive and the topic's only one. No message yet, a missed deadline, lost liveliness, a
 monitor offering a QoS that does not match (e.g. an old latched-only one) read STALE; a fresh False, or more than
-one publisher of the topic, reads NOT_OK with the reason (the monitor's `isolation_monitor: interlock` status on
+one publisher of the topic, reads NOT_OK with the reason (the monitor's `deviation_monitor: interlock` status on
 /diagnostics). `isolation-monitor interlock` is this class on the command
 line.
 """

@@ -25,7 +25,7 @@ from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.interlock import NOT_OK, OK, InterlockClient, judge
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import LATCHED_QOS, init_context, interlock_qos, sensor_qos
-from isolation_monitor.status_names import INTERLOCK_STATUS_NAME
+from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
 from isolation_monitor.topics import ISOLATION_OK_TOPIC, WINDOW_TOPIC, absolute
 
 DISCOVERY_S = 25.0  # a process' start (rclpy, the diagnosis' hypotheses) and DDS discovery on a busy machine
@@ -33,7 +33,8 @@ CLI = [sys.executable, "-m", "isolation_monitor.cli"]
 
 
 def node_process(module: str, namespace: str, *params: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__ns:={namespace}"]
+    args = [sys.executable, "-m", f"isolation_monitor.ros.{module}", "--ros-args", "-r", f"__ns:={namespace}",
+            "-p", "autostart:=true"]  # a node started by hand waits for a lifecycle manager otherwise
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
@@ -323,7 +324,7 @@ def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
         feeder = Feeder(driver, model.facility, wrong="A4")
         try:
             def message() -> str:
-                st = probe.statuses.get("isolation_monitor: identifier")
+                st = probe.statuses.get(IDENTIFIER_STATUS_NAME)
                 return "" if st is None else st.message
 
             # once the three good sensors are discovered and deliver, only A4 is silent, with the reason
