@@ -3,6 +3,8 @@ assessment, stale statuses, persistence."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -119,4 +121,6 @@ def test_the_diagnosis_is_calibrated_for_the_windows_own_step(localiser):
     graded = service.grade(healthy_window(900.0, step_s=150.0))  # e.g. an identifier with 300 s windows
     assert graded.notes and "150 s" in graded.notes[0]
     assert service.diagnoser.config.trend.window_step_s == 150.0 and service.diagnoser.glr_limit > limit
-    assert service.diagnoser.config == diagnose.diagnosis_config("model", window_step_s=150.0)
+    # the diagnosis pairs with the assessment's gates (the service passes thresholds.pairing)
+    expected = replace(diagnose.diagnosis_config("model", window_step_s=150.0), pairing=service.thresholds.pairing)
+    assert service.diagnoser.config == expected

@@ -131,14 +131,20 @@ def subspace_mac(ref_shapes: ArrayLike, groups: list[tuple[int, ...]], shapes: A
 class PairingGates:
     """When an identified mode may be paired with a reference mode at all: within `max_deviation_pct` of its
     frequency and with a MAC of at least `min_mac`, taken on the shape subspace of reference modes closer than
-    `close_modes_pct` (0: every mode on its own shape)."""
+    `close_modes_pct` (0: every mode on its own shape).
+
+    `group_span_pct` > 0: a subspace MAC alone never admits a candidate. One whose MAC with the mode's own shape
+    is below `min_mac` pairs only when its frequency lies within the close group's span widened by this share:
+    after the rigid-body projection every pole's shape lies in the 6-DOF space, so a noise pole far from the group
+    has a high share in its subspace too (issue 21). 0 (the default for calibration and pooling): off."""
 
     max_deviation_pct: float = 25.0
     min_mac: float = 0.3
     close_modes_pct: float = 3.0
+    group_span_pct: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("max_deviation_pct", "close_modes_pct"):
+        for name in ("max_deviation_pct", "close_modes_pct", "group_span_pct"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"pairing {name} must be a finite number >= 0, got {value!r}")
@@ -159,11 +165,12 @@ class Pair:
 
 def pair_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz: ArrayLike, shapes: ArrayLike,
                gates: PairingGates = PairingGates(), weight: ArrayLike | None = None,
-               ref_damping: ArrayLike | None = None) -> list[Pair]:
+               ref_damping: ArrayLike | None = None, ref_range_hz: ArrayLike | None = None) -> list[Pair]:
     """The one pairing of candidate modes with reference modes: one-to-one, minimising Σ |Δf|/f / gate +
     (1 − MAC) / (1 − min_mac), never across the gates. Shapes are real rows; `weight` (e.g. the mass matrix) is
     the inner product the MAC is taken in; `ref_damping` lets overlapping reference modes share their subspace
-    (`close_groups`)."""
+    (`close_groups`); `ref_range_hz` (n_ref, 2), when given, is the frequency interval each reference mode can
+    physically reach (`core.monitor.assess.reachable_range`): a candidate outside it is no pairing."""
     ref_f = np.asarray(ref_frequency_hz, float).reshape(-1)
     f = np.asarray(frequency_hz, float).reshape(-1)
     if ref_f.size == 0 or f.size == 0:
@@ -175,13 +182,23 @@ def pair_modes(ref_frequency_hz: ArrayLike, ref_shapes: ArrayLike, frequency_hz:
         ref_s, s = ref_s @ chol, s @ chol  # aᵀ W b = (Lᵀa)ᵀ(Lᵀb)
     plain = mac_matrix(ref_s, s)
     groups = close_groups(ref_f, gates.close_modes_pct, ref_damping)
-    mac = plain if all(len(g) == 1 for g in groups) else subspace_mac(ref_s, groups, s)
+    grouped = not all(len(g) == 1 for g in groups)
+    mac = subspace_mac(ref_s, groups, s) if grouped else plain
     with np.errstate(invalid="ignore", divide="ignore"):
         rel = np.abs(f[None, :] - ref_f[:, None]) / ref_f[:, None]
     gate_f = max(gates.max_deviation_pct / 100.0, 1e-12)
     # the plain MAC orders partners inside a close group when the shapes are clean; the group's MAC gates
     cost = rel / gate_f + (1.0 - plain) / max(1.0 - gates.min_mac, 1e-12)
     forbidden = (rel > gate_f) | (mac < gates.min_mac) | ~np.isfinite(cost)
+    if grouped and gates.group_span_pct > 0:
+        widen = gates.group_span_pct / 100.0
+        lo = np.array([ref_f[list(g)].min() for g in groups]) * (1.0 - widen)
+        hi = np.array([ref_f[list(g)].max() for g in groups]) * (1.0 + widen)
+        outside = (f[None, :] < lo[:, None]) | (f[None, :] > hi[:, None])
+        forbidden |= (plain < gates.min_mac) & outside
+    if ref_range_hz is not None:
+        rng = np.asarray(ref_range_hz, float).reshape(ref_f.size, 2)
+        forbidden |= (f[None, :] < rng[:, :1]) | (f[None, :] > rng[:, 1:])
     rows, cols = linear_sum_assignment(np.where(forbidden, _FORBIDDEN, cost))
     return [Pair(int(i), int(j), float(mac[i, j]), float(plain[i, j]))
             for i, j in zip(rows, cols, strict=True) if not forbidden[i, j]]

@@ -19,6 +19,7 @@ from ..errors import ConfigError, DataError
 from ..modal import PairingGates, close_groups, pair_modes, track_modes
 from ..model.rigid_body import RigidBodyModel
 from ..results import IdentifiedMode, Level, Status, UnresolvedModes, WindowResult
+from .hypotheses import ModelFamily, payload_hypotheses, support_hypotheses
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,8 @@ class Thresholds:
     missing_level: Level = Level.WARN  # level of a predicted mode with no identified partner
     pair_max_deviation_pct: float = 25.0  # modes further apart than this are never paired
     pair_min_mac: float = 0.3  # nor modes whose shapes agree less than this
+    pair_group_span_pct: float = 3.0  # a close group's subspace MAC admits only within its span widened by this
+    pair_range_margin_pct: float = 5.0  # a mode pairs only within its physically reachable range widened by this
     gap_warn_pct: float = 5.0  # share of a sensor's samples missing above which the sensor is WARN
     gap_error_pct: float = 50.0  # ... and ERROR (a sensor not used by identification is always ERROR)
     max_frequency_hz: float = 0.0  # an identified mode above this means a bridged isolation; 0: the facility's
@@ -67,7 +70,8 @@ class Thresholds:
     @property
     def pairing(self) -> PairingGates:
         """The pairing gates these thresholds set (the diagnosis pairs with the same ones)."""
-        return PairingGates(self.pair_max_deviation_pct, self.pair_min_mac, self.close_modes_pct)
+        return PairingGates(self.pair_max_deviation_pct, self.pair_min_mac, self.close_modes_pct,
+                            self.pair_group_span_pct)
 
 
 @dataclass(frozen=True)
@@ -85,18 +89,23 @@ class PredictedModes:
     # the predictions' own 1-σ in % per mode (a calibrated model's fit, `model_fit.calibrated_std_pct`); None: the
     # design is compared with as it is drawn
     frequency_std_pct: np.ndarray | None = None
+    # (m, 2) the frequencies each mode can physically reach (`reachable_range`); None: not bounded
+    frequency_range_hz: np.ndarray | None = None
 
     @classmethod
-    def from_model(cls, model: RigidBodyModel) -> PredictedModes:
+    def from_model(cls, model: RigidBodyModel, bounded: bool = False) -> PredictedModes:
+        """The model's modes; `bounded`: with their physically reachable ranges (`reachable_range`, ~ms per
+        support), which the pairing then enforces."""
         modes = model.damped_modes()
         h = model.sensor_map()
-        return cls(labels=tuple(m.label for m in modes),
-                   frequency_hz=np.array([m.frequency_hz for m in modes]),
+        f = np.array([m.frequency_hz for m in modes])
+        return cls(labels=tuple(m.label for m in modes), frequency_hz=f,
                    damping_ratio=np.array([m.damping_ratio for m in modes]),
                    sensor_shapes=np.array([h @ m.shape for m in modes]).reshape(len(modes), h.shape[0]),
                    sensor_names=model.facility.sensor_names, sensor_map=h,
                    max_frequency_hz=model.facility.requirements.max_frequency_hz,
-                   hardware_id=model.facility.name)
+                   hardware_id=model.facility.name,
+                   frequency_range_hz=reachable_range(model, f) if bounded else None)
 
     def with_modes(self, frequency_hz: np.ndarray, damping_ratio: np.ndarray,
                    sensor_shapes: np.ndarray) -> PredictedModes:
@@ -111,8 +120,38 @@ class PredictedModes:
             raise DataError(f"predicted modes changed shape: {f.shape[0]} modes x {s.shape[-1]} sensor columns, "
                             f"expected {self.frequency_hz.size} x {self.sensor_shapes.shape[1]}")
         order = track_modes(self.frequency_hz, self.sensor_shapes, f, s)
+        rng = self.frequency_range_hz
+        if rng is not None:  # the same relative reach about the new frequencies
+            rng = rng * (f[order] / self.frequency_hz)[:, None]
         return replace(self, frequency_hz=f[order], damping_ratio=np.asarray(damping_ratio, float)[order],
-                       sensor_shapes=s[order])
+                       sensor_shapes=s[order], frequency_range_hz=rng)
+
+
+# A single physical change the range spans: one support's stiffness on one axis or on all, from a near-total loss
+# to a slight stiffening (the support hypotheses' bounds), or a point mass added on the block top (the payload
+# hypotheses' upper bound). Not spanned: a bridge (it is found above the frequency limit and by the diagnosis), a
+# uniform mass change (it moves every mode alike, which a single mode's shift is not) and mass taken away (only a
+# declared payload can leave: `update_predicted`); the diagnosis, which pairs without these ranges, still sees
+# them.
+def reachable_range(model: RigidBodyModel, frequency_hz: np.ndarray | None = None) -> np.ndarray:
+    """(m, 2) lowest and highest frequency each of the model's damped modes (by frequency) reaches under one
+    physical change of `hypotheses.support_hypotheses` or a point-mass payload, at their bounds (frequencies are
+    monotonic in a stiffness or a mass), each mode tracked by its shape."""
+    fam = ModelFamily(model)
+    f0 = fam.f0 if frequency_hz is None else np.asarray(frequency_hz, float)
+    lo, hi = f0.copy(), f0.copy()
+    hyps = support_hypotheses(model) + [h for h in payload_hypotheses(model) if h.name != "uniform"]
+    for h in hyps:
+        for theta in (h.bounds if h.family == "support" else (h.bounds[1],)):
+            try:
+                change = fam.predict(h.d_k, h.d_m, theta)
+            except (np.linalg.LinAlgError, ValueError):
+                continue
+            f = f0 * (1.0 + change.frequency)
+            ok = np.isfinite(f)
+            lo[ok] = np.minimum(lo[ok], f[ok])
+            hi[ok] = np.maximum(hi[ok], f[ok])
+    return np.column_stack([lo, hi])
 
 
 @dataclass(frozen=True)
@@ -209,7 +248,7 @@ def _mac_level(m: Match, th: Thresholds, duration_s: float) -> Level:
 
 
 def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int, ...], duration_s: float,
-                 unresolved: UnresolvedModes | None = None) -> Status:
+                 unresolved: UnresolvedModes | None = None, implausible: str = "") -> Status:
     name = mode_status_name(m.index, m.label)
     values = {"predicted frequency (Hz)": _fmt(m.predicted_hz, 5),
               "predicted damping ratio": _fmt(m.predicted_damping, 3)}
@@ -220,6 +259,10 @@ def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int
             values["window needed (s)"] = _fmt(unresolved.window_needed_s, 3)
             return Status(name, Level.OK, f"not separated in this window: {unresolved.reason}", ref.hardware_id,
                           values)
+        if implausible:  # a candidate no physical change explains: this window did not find the mode
+            values["implausible candidates"] = implausible
+            return Status(name, th.missing_level, f"not found in this window (predicted {m.predicted_hz:.4g} Hz; "
+                          f"not paired: {implausible})", ref.hardware_id, values)
         return Status(name, th.missing_level, f"not identified (predicted {m.predicted_hz:.4g} Hz)",
                       ref.hardware_id, values)
     idm = m.identified
@@ -268,6 +311,41 @@ def _sensor_statuses(window: WindowResult, ref: PredictedModes, th: Thresholds) 
     return out
 
 
+def _pairing_range(ref: PredictedModes, th: Thresholds) -> np.ndarray | None:
+    """The frequency interval each predicted mode may pair in: its reachable range widened by
+    `pair_range_margin_pct` (a design's own error against the built block) and, for a calibrated model, by
+    `frequency_sigma` of the fit's σ; None when unbounded."""
+    if ref.frequency_range_hz is None:
+        return None
+    m = np.full(ref.frequency_hz.size, th.pair_range_margin_pct / 100.0)
+    if ref.frequency_std_pct is not None:
+        m = m + th.frequency_sigma * np.asarray(ref.frequency_std_pct, float) / 100.0
+    rng = np.asarray(ref.frequency_range_hz, float)
+    return np.column_stack([rng[:, 0] * (1.0 - m), rng[:, 1] * (1.0 + m)])
+
+
+def _implausible(ref: PredictedModes, th: Thresholds, reach: np.ndarray, id_f: np.ndarray, id_shapes: np.ndarray,
+                 pairs: dict[int, tuple[int, float]]) -> dict[int, str]:
+    """Per unpaired predicted mode, the candidates the reachable range alone kept from pairing (one line), for
+    the status: the mode was not found in this window, and why that pole is not it."""
+    if id_f.size == 0:
+        return {}
+    free = [j for j in range(id_f.size) if j not in {j for j, _ in pairs.values()}]
+    if not free:
+        return {}
+    loose = {p.reference: p.identified for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f[free],
+                                                             id_shapes[free], th.pairing,
+                                                             ref_damping=ref.damping_ratio)}
+    out = {}
+    for i, j in loose.items():
+        if i in pairs:
+            continue
+        f = float(id_f[free[j]])
+        out[i] = (f"pole at {f:.4g} Hz ({100 * (f / ref.frequency_hz[i] - 1):+.1f} %) outside the "
+                  f"{reach[i, 0]:.4g}-{reach[i, 1]:.4g} Hz a physical change of the block can reach")
+    return out
+
+
 def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresholds: Thresholds | None = None,
            identified_sensor_shapes: np.ndarray | None = None) -> Assessment:
     """Pair, grade and summarise one window. Shapes at the sensors default to `sensor_map @ shape`."""
@@ -284,9 +362,10 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
                         f"{ref.sensor_shapes.shape[1]}")
     id_f = np.array([m.frequency_hz for m in modes])
     groups = close_groups(ref.frequency_hz, th.close_modes_pct, ref.damping_ratio)
+    reach = _pairing_range(ref, th)
     pairs = {p.reference: (p.identified, p.mac)
              for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th.pairing,
-                                 ref_damping=ref.damping_ratio)}
+                                 ref_damping=ref.damping_ratio, ref_range_hz=reach)}
     matches = []
     for i, label in enumerate(ref.labels):
         fp, zp = float(ref.frequency_hz[i]), float(ref.damping_ratio[i])
@@ -303,8 +382,9 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
 
     unresolved = {k: u for u in window.unresolved for k in u.modes}
     duration = float(window.end_s - window.start_s)
-    mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1], duration, unresolved.get(m.index))
-                     for m in matches]
+    implausible = _implausible(ref, th, reach, id_f, id_shapes, pairs) if reach is not None else {}
+    mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1], duration, unresolved.get(m.index),
+                                  implausible.get(m.index - 1, "")) for m in matches]
     limit = th.max_frequency_hz or ref.max_frequency_hz
     above = sorted((m for m in modes if m.frequency_hz > limit), key=lambda m: m.frequency_hz)
     certain = [m for m in above if _is_certain(m, th.bridge_max_std_pct)]

@@ -307,7 +307,8 @@ class MonitorService:
         self.thresholds = thresholds or Thresholds()
         self.history = history
         # a calibrated model's predictions carry their fit's σ: a deviation within it is no finding (assessment)
-        ref = PredictedModes.from_model(model)
+        # bounded: a candidate beyond what a physical change of the block can reach is never paired (issue 21)
+        ref = PredictedModes.from_model(model, bounded=True)
         trust = calibrated_std_pct(model.facility, ref.frequency_hz.size)
         ref = ref if trust is None else replace(ref, frequency_std_pct=np.array(trust))
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
