@@ -99,6 +99,12 @@
     pair_max_deviation_pct: 25.0
     # identified and predicted modes whose MAC is below this are never paired [0, 1]
     pair_min_mac: 0.3
+    # a pole whose own-shape MAC is below pair_min_mac pairs with a close group's mode only within the group's
+    # frequency span widened by this, % (0: the subspace MAC alone admits) [0, 100]
+    pair_group_span_pct: 3.0
+    # a pole pairs with a mode only within the frequencies one physical change of the block can reach, widened by this
+    # (the model's own error), % [0, 100]
+    pair_range_margin_pct: 5.0
     # share of a sensor's samples missing above which the sensor is WARN, % [0, 100]
     gap_warn_pct: 5.0
     # share of a sensor's samples missing above which the sensor is ERROR, % (a sensor rejected by identification is

@@ -76,6 +76,10 @@ _THRESHOLD_HELP = {
     "missing_level": "level of a predicted mode not identified in a window: OK, WARN or ERROR",
     "pair_max_deviation_pct": "identified and predicted modes further apart than this are never paired, %",
     "pair_min_mac": "identified and predicted modes whose MAC is below this are never paired",
+    "pair_group_span_pct": "a pole whose own-shape MAC is below pair_min_mac pairs with a close group's mode only "
+                           "within the group's frequency span widened by this, % (0: the subspace MAC alone admits)",
+    "pair_range_margin_pct": "a pole pairs with a mode only within the frequencies one physical change of the "
+                             "block can reach, widened by this (the model's own error), %",
     "gap_warn_pct": "share of a sensor's samples missing above which the sensor is WARN, %",
     "gap_error_pct": "share of a sensor's samples missing above which the sensor is ERROR, % (a sensor "
                      "rejected by identification is always ERROR)",
@@ -93,6 +97,7 @@ _THRESHOLD_RANGE = {
     "frequency_warn_pct": (0.0, 100.0), "frequency_error_pct": (0.0, 100.0), "frequency_sigma": (0.0, 100.0),
     "mac_warn": (0.0, 1.0), "mac_error": (0.0, 1.0), "damping_warn_pct": (0.0, 10000.0),
     "damping_error_pct": (0.0, 10000.0), "pair_max_deviation_pct": (0.0, 100.0), "pair_min_mac": (0.0, 1.0),
+    "pair_group_span_pct": (0.0, 100.0), "pair_range_margin_pct": (0.0, 100.0),
     "gap_warn_pct": (0.0, 100.0), "gap_error_pct": (0.0, 100.0), "max_frequency_hz": (0.0, 10000.0),
     "close_modes_pct": (0.0, 100.0), "bridge_max_std_pct": (0.0, 100.0),
 }

@@ -136,7 +136,8 @@ class PredictedModes:
 def reachable_range(model: RigidBodyModel, frequency_hz: np.ndarray | None = None) -> np.ndarray:
     """(m, 2) lowest and highest frequency each of the model's damped modes (by frequency) reaches under one
     physical change of `hypotheses.support_hypotheses` or a point-mass payload, at their bounds (frequencies are
-    monotonic in a stiffness or a mass), each mode tracked by its shape."""
+    monotonic in a stiffness or a mass), each mode tracked by its shape; the margin for the model's own error is
+    added where the range is used (`Thresholds.pair_range_margin_pct`)."""
     fam = ModelFamily(model)
     f0 = fam.f0 if frequency_hz is None else np.asarray(frequency_hz, float)
     lo, hi = f0.copy(), f0.copy()
@@ -149,8 +150,12 @@ def reachable_range(model: RigidBodyModel, frequency_hz: np.ndarray | None = Non
                 continue
             f = f0 * (1.0 + change.frequency)
             ok = np.isfinite(f)
-            lo[ok] = np.minimum(lo[ok], f[ok])
-            hi[ok] = np.maximum(hi[ok], f[ok])
+            # less stiffness or more mass only lowers a frequency, more stiffness only raises it (Rayleigh): a
+            # tracked mode that seems to move the other way swapped with a neighbour and bounds nothing
+            if theta < 0 or h.family == "payload":
+                lo[ok] = np.minimum(lo[ok], f[ok])
+            else:
+                hi[ok] = np.maximum(hi[ok], f[ok])
     return np.column_stack([lo, hi])
 
 
@@ -385,6 +390,16 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
     implausible = _implausible(ref, th, reach, id_f, id_shapes, pairs) if reach is not None else {}
     mode_statuses = [_mode_status(m, ref, th, groups[m.index - 1], duration, unresolved.get(m.index),
                                   implausible.get(m.index - 1, "")) for m in matches]
+    iso = isolation_status(mode_statuses, modes, window, ref, th, len(pairs))
+    statuses = (*mode_statuses, *_sensor_statuses(window, ref, th), iso)
+    return Assessment(tuple(matches), statuses, isolation_ok=iso.level < Level.ERROR, unpaired=unpaired)
+
+
+def isolation_status(mode_statuses: Sequence[Status], modes: Sequence[IdentifiedMode], window: WindowResult,
+                     ref: PredictedModes, th: Thresholds, n_paired: int) -> Status:
+    """The isolation status of a window from its mode statuses and identified modes: ERROR for a certain mode
+    above the frequency limit (a bridge) or a mode status at ERROR, WARN for an uncertain one above it, a
+    warning-range deviation or sensors that do not observe all six motions."""
     limit = th.max_frequency_hz or ref.max_frequency_hz
     above = sorted((m for m in modes if m.frequency_hz > limit), key=lambda m: m.frequency_hz)
     certain = [m for m in above if _is_certain(m, th.bridge_max_std_pct)]
@@ -409,13 +424,11 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
         level = max(level, Level.WARN)
         message += "; sensors do not observe all 6 motions"
     top = max((m.frequency_hz for m in modes), default=float("nan"))
-    iso = Status(ISOLATION_STATUS_NAME, level, message, ref.hardware_id, {
+    return Status(ISOLATION_STATUS_NAME, level, message, ref.hardware_id, {
         "highest identified frequency (Hz)": _fmt(top, 5), "frequency limit (Hz)": _fmt(limit, 4),
-        "modes identified": str(len(modes)), "modes paired": str(len(pairs)),
+        "modes identified": str(len(modes)), "modes paired": str(n_paired),
         "window start (s)": f"{window.start_s:.3f}", "window end (s)": f"{window.end_s:.3f}",
         "tags": ",".join(window.tags)})
-    statuses = (*mode_statuses, *_sensor_statuses(window, ref, th), iso)
-    return Assessment(tuple(matches), statuses, isolation_ok=level < Level.ERROR, unpaired=unpaired)
 
 
 def stale_statuses(ref: PredictedModes, reason: str, previous: Sequence[Status] = ()) -> tuple[Status, ...]:

@@ -28,7 +28,7 @@ from .assess import Assessment, PredictedModes, Thresholds, assess, stale_status
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
-from .interlock import ISOLATION_OK, InterlockState, not_ok
+from .interlock import ISOLATION_OK, ErrorConfirmation, InterlockState, not_ok
 from .localise import Localiser
 from .model_fit import calibrated_config, calibrated_std_pct, model_fit_diagnosis, with_model_value
 
@@ -326,6 +326,7 @@ class MonitorService:
         self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.confirmation = ErrorConfirmation()  # a mode ERROR stands only with a real change's evidence
         self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
         self.interlock: InterlockState = not_ok(WAITING)
@@ -431,6 +432,7 @@ class MonitorService:
         3·n_sensors): the identified shapes at the sensors if already known (default: from the model's map).
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
+        assessment = self.confirmation.apply(assessment, window, self.reference, self.thresholds, window_step(window))
         notes = self._follow_step(window.step_s)
         notes += self._resume_for(window)
         notes, self._pending = self._pending + notes, []
