@@ -16,7 +16,7 @@ only changed data): one support losing 30 % of its stiffness on every axis, the 
 bridge (20 % of the total horizontal stiffness from the block's +x end to the ground). Figures printed: healthy
 windows, ERROR windows, windows with isolation_ok false, WARN share and causes; the 30 % loss and the bridge: the
 window in which the interlock first falls; the 10 % loss: named top-1 within 4 h; CPU per window of identification
-+ grading. Each family's figures go to `--out` (JSON lines) as soon as it ends, so a cut run keeps what it did.
++ grading. Each family's figures so far go to `--out` (a folder) every hour of data, so a cut run keeps them.
 
     nice -n 10 .venv/bin/python benchmarks/bench_soak.py --jobs 2                 # 12 families x 48 h healthy
     .venv/bin/python benchmarks/bench_soak.py --quick                             # CI-sized (< 2 min)
@@ -189,24 +189,30 @@ def _row(g) -> dict:
 
 
 def run_family(fam: Family, baseline_h: float, healthy_h: float, fault_h: tuple[float, float, float],
-               sim_seed: int = 0) -> dict:
+               sim_seed: int = 0, progress: str | None = None) -> dict:
+    """One family: the baseline, each fault continued from it, then the healthy soak (longest last); with
+    `progress` (a file name) the figures so far are rewritten there every 12 windows, so a cut run keeps them."""
     warnings.filterwarnings("ignore")
     t_start = time.perf_counter()
     s = setup(fam)
     out: dict = {"family": fam.name, "kind": fam.kind, "seed": fam.seed, "fs": s.fs, "support": s.support,
-                 "describe": ""}
+                 "healthy": [], "done": False}
     model = s.design
     if fam.twist == "asbuilt":
         model = _calibrated(s, sim_seed)
         out["calibrated"] = True
     run = Runner(model, s)
+
+    def save() -> None:
+        out["cpu_identify_s"], out["cpu_grade_s"], out["windows"] = run.cpu_identify, run.cpu_grade, run.n
+        out["wall_s"] = time.perf_counter() - t_start
+        if progress:
+            Path(progress).write_text(json.dumps(out), encoding="utf-8")
+
     service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP_S))
-    base_rows = [_row(run.grade(service, w)) for w in run.windows(s.truth, baseline_h, 10 * sim_seed + 1, 0.0)]
+    out["baseline"] = [_row(run.grade(service, w)) for w in run.windows(s.truth, baseline_h, 10 * sim_seed + 1, 0.0)]
     t_change = baseline_h * HOUR
     learnt = copy.deepcopy(service)
-    out["baseline"] = base_rows
-    out["healthy"] = [_row(run.grade(service, w))
-                      for w in run.windows(s.truth, healthy_h, 10 * sim_seed + 2, t_change)] if healthy_h > 0 else []
     fac = s.truth.facility
     sup = fac.support(s.support)
     k_tot = np.sum([np.diag(x.stiffness_matrix()) for x in fac.supports], axis=0)
@@ -220,10 +226,14 @@ def run_family(fam: Family, baseline_h: float, healthy_h: float, fault_h: tuple[
         faulted = RigidBodyModel.from_facility(_apply(fac, spec))
         svc = copy.deepcopy(learnt)
         out[key] = [_row(run.grade(svc, w)) for w in run.windows(faulted, hours, 10 * sim_seed + 3, t_change)]
-    out["cpu_identify_s"] = run.cpu_identify
-    out["cpu_grade_s"] = run.cpu_grade
-    out["windows"] = run.n
-    out["wall_s"] = time.perf_counter() - t_start
+        save()
+    if healthy_h > 0:
+        for w in run.windows(s.truth, healthy_h, 10 * sim_seed + 2, t_change):
+            out["healthy"].append(_row(run.grade(service, w)))
+            if len(out["healthy"]) % 12 == 0:
+                save()
+    out["done"] = True
+    save()
     return out
 
 
@@ -314,8 +324,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fault-hours", type=float, nargs=3, default=None, metavar=("LOSS30", "LOSS10", "BRIDGE"),
                     help="hours after each fault (1 4.5 0.5)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
-    ap.add_argument("--out", type=Path, default=None, help="JSON lines file, one family per line as it ends")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="folder: each family's figures so far (rewritten every hour of data), a cut run keeps them")
+    ap.add_argument("--report", type=Path, default=None, help="only print the figures of an --out folder")
     args = ap.parse_args(argv)
+    if args.report:
+        results = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(args.report.glob("*.json"))]
+        print(f"bench_soak report of {args.report}: {len(results)} families, "
+              f"{sum(r['done'] for r in results)} complete")
+        for line in report(results, (0.0, 0.0, 0.0)):
+            print(line)
+        return 0
     fams = list(FAMILIES[:10] if args.quick else FAMILIES)[:args.families]
     baseline_h = args.baseline_hours if args.baseline_hours is not None else (1.0 if args.quick else 6.0)
     healthy_h = args.healthy_hours if args.healthy_hours is not None else (1.0 if args.quick else 48.0)
@@ -325,8 +344,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     results: list[dict] = []
     ctx = multiprocessing.get_context("spawn")
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=ctx) as pool:
-        futs = {pool.submit(run_family, f, baseline_h, healthy_h, fault_h): f for f in fams}
+        futs = {pool.submit(run_family, f, baseline_h, healthy_h, fault_h, 0,
+                            str(args.out / f"{f.seed}.json") if args.out else None): f for f in fams}
         for fut in as_completed(futs):
             try:
                 res = fut.result()
@@ -334,9 +356,6 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{futs[fut].name}: FAILED {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
                 continue
             results.append(res)
-            if args.out:
-                with args.out.open("a", encoding="utf-8") as fh:
-                    fh.write(json.dumps(res) + "\n")
             h = res["healthy"]
             print(f"[{time.perf_counter() - t0:6.0f} s] {res['family']}: {len(h)} healthy windows, ERROR "
                   f"{sum(r['level'] >= Level.ERROR for r in h)}, trips {sum(not r['ok'] for r in h)}",
