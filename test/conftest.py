@@ -49,6 +49,7 @@ ROS_TESTS = frozenset({
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+    ("test_diag_falsetrip.py", "test_a_support_loss_the_diagnosis_finds_still_trips_within_two_windows"),  # 2 x 82
 })
 
 

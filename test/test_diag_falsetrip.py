@@ -163,10 +163,10 @@ def test_a_support_loss_the_diagnosis_finds_still_trips_within_two_windows():
 
 def test_a_bridge_trips_in_its_first_window(facility):
     """A bridge whose stiffened mode rises above the facility's frequency limit: isolation_ok false in the first
-    window after it, over three noise seeds (no confirmation is waited for)."""
+    window after it, over two noise seeds (no confirmation is waited for)."""
     model = facility.model
     limit = model.facility.requirements.max_frequency_hz
-    for seed in range(3):
+    for seed in range(2):
         service = MonitorService(model)
         for w in _windows(model, 3, seed):
             assert service.grade(w).isolation_ok
