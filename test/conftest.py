@@ -72,6 +72,7 @@ SLOW_TESTS = frozenset({
         "test_a_rate_within_the_tolerance_is_used",
         "test_json_onto_a_symlink_writes_its_target_and_keeps_the_link",
         "test_a_rate_the_stamps_deny_is_refused")),
+    ("test_diag_falsetrip.py", "test_a_support_loss_the_diagnosis_finds_still_trips_within_two_windows"),  # 2 x 82
 })
 
 
