@@ -39,7 +39,7 @@ from ..core.errors import DataError
 from ..core.model.facility import Facility
 from ..core.oma.align import SensorChunk
 from ..topics import SIM_TRUTH_TOPIC, absolute
-from . import bagrepair
+from . import bagrepair, mcap_bulk
 from .imu_cdr import ImuLayout
 
 try:  # what rosbags decompresses MCAP chunks with
@@ -136,6 +136,9 @@ class ImuBag:
         self._first_stamp = np.nan
         self._probe_error: str | None = None
         self._open_notes: list[str] = []  # parts opened another way than asked (a bag file without its metadata)
+        self._bulk_conns: list[Connection] = []  # connections of the bulk chunk readers, by their number
+        self._bulk_sensor = np.zeros(0, np.int64)  # per bulk connection number: sensor index, -1 for a side topic
+        self._bulk_cid = np.zeros(0, np.int64)  # per bulk connection number: id() of the connection
 
     # --- opening and checks -------------------------------------------------------------------------------------
     def __enter__(self) -> ImuBag:
@@ -479,12 +482,179 @@ class ImuBag:
         Messages come reader by reader in storage order, not merged by time across readers (the aligner takes any
         order, and skipping rosbags' heap merge is a good part of the speed).
         """
-        side = bool(self.side_connections)
-        for batch in self._batches(self.chunk_messages, side=side, record=True):
-            yield self._decode_batch(batch)
+        yield from self.read(0)
         lost = self.lost()
         if lost:
             raise BagError(f"{self.path}: {lost}")
+
+    def read(self, first: int = 0, counted: range | None = None) -> Iterator[list[SensorChunk]]:
+        """The decoded chunks from chunk number `first` on (each of `chunk_messages` messages, sensor and side
+        topics, numbered as `chunks()` yields them from the start); only those numbered in `counted` (None: all)
+        add to the reading's tallies and side messages. An indexed MCAP recording starts there directly
+        (`seekable`); another is read from its start. What a worker reading its part of a recording calls; lost()
+        says afterwards what its counted chunks could not read."""
+        side = bool(self.side_connections)
+        readers = self._bulk_readers(side)
+        if readers is None:
+            for i, batch in enumerate(self._batches(self.chunk_messages, side=side, record=True)):
+                if i >= first:
+                    yield self._decode_batch(batch, count=counted is None or i in counted)
+            return
+        try:
+            for i, parts in enumerate(self._bulk_batches(readers, first, counted), start=first):
+                yield self._decode_parts(parts, count=counted is None or i in counted)
+        finally:
+            for r in readers:
+                r.close()
+
+    @property
+    def seekable(self) -> bool:
+        """Whether `read` starts at any chunk number without reading what comes before (indexed MCAP files)."""
+        return self._bulk_plan(bool(self.side_connections)) is not None
+
+    @property
+    def read_messages(self) -> int:
+        """Messages `chunks()` reads (sensor and side topics): `chunk_messages` per chunk number."""
+        return self.message_count + sum(c.msgcount for c in self.side_connections)
+
+    def _bulk_plan(self, side: bool) -> list[tuple[object, list[Connection]]] | None:
+        owners = self._owners(side)
+        if not owners or self.salvaged or not all(mcap_bulk.bulk_capable(o) for o, _ in owners):
+            return None
+        return owners
+
+    def _bulk_readers(self, side: bool) -> list[mcap_bulk.ChunkReader] | None:
+        """One bulk chunk reader per storage file (None when one of them is not an indexed MCAP file read in chunk
+        order); the connections of all of them numbered in `_bulk_conns`."""
+        owners = self._bulk_plan(side)
+        if owners is None:
+            return None
+        self._bulk_conns = [c for _, cs in owners for c in cs]
+        sensor = [self._sensor_of.get(id(c), -1) for c in self._bulk_conns]
+        self._bulk_sensor = np.array(sensor, np.int64)
+        self._bulk_cid = np.array([id(c) for c in self._bulk_conns], np.int64)
+        readers, k = [], 0
+        for owner, cs in owners:
+            readers.append(mcap_bulk.ChunkReader(owner, {c.id: k + j for j, c in enumerate(cs)}))  # type: ignore[arg-type]
+            k += len(cs)
+        return readers
+
+    def _bulk_batches(self, readers: list[mcap_bulk.ChunkReader], first: int, counted: range | None
+                      ) -> Iterator[list[mcap_bulk.Block]]:
+        """Blocks of exactly `chunk_messages` messages (the last one fewer) from chunk number `first` on; a chunk
+        that cannot be decompressed is skipped (noted in `skipped` when its chunk number is counted), as the
+        message-by-message path skips it."""
+        size = self.chunk_messages
+        start = mcap_bulk.locate([[r.wanted(c) for c in r.chunks()] for r in readers], first * size)
+        if start is None:
+            return
+        pending: list[mcap_bulk.Block] = []
+        have, number = 0, first
+        for f in range(start.file, len(readers)):
+            reader = readers[f]
+            for k, chunk in enumerate(reader.chunks()):
+                if f == start.file and k < start.chunk:
+                    continue
+                try:
+                    block = reader.read(chunk)
+                except Exception as exc:
+                    if not _is_damage(exc):
+                        raise
+                    if counted is None or number in counted:
+                        self.skipped.append(SkippedChunk(Path(str(reader.owner.path)), chunk.message_start_time,
+                                                         chunk.message_end_time, reader.wanted(chunk),
+                                                         describe_error(exc)))
+                    continue
+                if f == start.file and k == start.chunk and start.skip:
+                    block = block.part(start.skip, len(block))
+                pending.append(block)
+                have += len(block)
+                while have >= size:
+                    batch, need = [], size
+                    while need:
+                        b = pending[0]
+                        if len(b) <= need:
+                            batch.append(pending.pop(0))
+                            need -= len(b)
+                        else:
+                            batch.append(b.part(0, need))
+                            pending[0] = b.part(need, len(b))
+                            need = 0
+                    have -= size
+                    yield batch
+                    number += 1
+        if have:
+            yield pending
+
+    def _decode_parts(self, parts: list[mcap_bulk.Block], count: bool = True) -> list[SensorChunk]:
+        """`_decode_batch` for blocks of bulk-read chunks: the same chunks, decoded over whole blocks."""
+        stamps_l, xyz_l, done_l, cid_l = [], [], [], []
+        frames: list[tuple[int, int, str]] = []
+        names: dict[int, str] = {}
+        base = 0
+        for b in parts:
+            s, a, d, fr, nm = self._decode_block(b, count)
+            stamps_l.append(s)
+            xyz_l.append(a)
+            done_l.append(d)
+            cid_l.append(self._bulk_cid[b.conn])
+            frames += fr
+            names.update({base + i: v for i, v in nm.items()})
+            base += len(b)
+        stamps = np.concatenate(stamps_l) if stamps_l else np.zeros(0)
+        xyz = np.concatenate(xyz_l) if xyz_l else np.zeros((0, 3))
+        done = np.concatenate(done_l) if done_l else np.zeros(0, bool)
+        cids = np.concatenate(cid_l) if cid_l else np.zeros(0, np.int64)
+        edges = np.cumsum([0, *map(len, parts)])
+        out = []
+        for cid, sensor in self._sensor_of.items():
+            mask = cids == cid
+            if not mask.any():
+                continue
+            first = int(np.argmax(mask))
+            if done[first]:
+                p = int(np.searchsorted(edges, first, side="right")) - 1
+                b, i = parts[p], first - int(edges[p])
+                self._verify(self._bulk_conns[int(b.conn[i])], b.raw(i), stamps[first], xyz[first])
+            out.append(SensorChunk(sensor, stamps[mask], xyz[mask]))
+        if count:
+            self.messages_read += int((self._bulk_sensor[np.concatenate([b.conn for b in parts])] >= 0).sum()) \
+                if parts else 0
+            self._tally(out, cids, frames, names)
+        return out
+
+    def _decode_block(self, b: mcap_bulk.Block, count: bool) -> tuple:
+        """(stamps, xyz, fast-decoded mask, frame tallies, frame names of the slow ones) of one block; its side
+        messages deserialised into `side_messages` when `count`."""
+        n = len(b)
+        sensor = self._bulk_sensor[b.conn]
+        is_sensor = sensor >= 0
+        if count and not is_sensor.all():
+            for i in np.flatnonzero(~is_sensor).tolist():
+                self._side_message(self._bulk_conns[int(b.conn[i])], int(b.log_ns[i]), b.raw(i))
+        stamps = np.full(n, np.nan)
+        xyz = np.full((n, 3), np.nan)
+        done = np.zeros(n, bool)
+        frames: list[tuple[int, int, str]] = []
+        for length in np.unique(b.lengths[is_sensor]).tolist():
+            idx = np.flatnonzero((b.lengths == length) & is_sensor)
+            layout = ImuLayout.of(b.raw(int(idx[0])))
+            if layout is None:
+                continue
+            head = mcap_bulk.gather(b, idx, 0, 16 + max(layout.frame_len - 1, 0))
+            same = (np.ascontiguousarray(head[:, 12:16]).view("<u4")[:, 0] == layout.frame_len) & (head[:, 1] == 1)
+            sec = np.ascontiguousarray(head[:, 4:8]).view("<i4")[:, 0]
+            nsec = np.ascontiguousarray(head[:, 8:12]).view("<u4")[:, 0]
+            acc = np.ascontiguousarray(mcap_bulk.gather(b, idx, layout.accel_offset, 24)).view("<f8")
+            ok = idx[same]
+            stamps[ok], xyz[ok], done[ok] = (sec + nsec * 1e-9)[same], acc[same], True
+            if count:
+                frames += _frame_ids(head[same], self._bulk_cid[b.conn[ok]], layout.frame_len, list(self._sensor_of))
+        names: dict[int, str] = {}
+        for i in np.flatnonzero(is_sensor & ~done).tolist():
+            stamps[i], xyz[i], names[i] = self._deserialise(self._bulk_conns[int(b.conn[i])], b.raw(i),
+                                                            with_frame=True)
+        return stamps, xyz, done, frames, names
 
     def _owners(self, side: bool) -> list[tuple[object, list[Connection]]]:
         """Each storage reader (in bag path order) with its sensor (and side) connections."""

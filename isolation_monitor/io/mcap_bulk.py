@@ -1,0 +1,172 @@
+"""MCAP chunks read and their Imu messages decoded in bulk: numpy over a whole chunk, no Python step per message.
+
+rosbags iterates an MCAP file one message at a time (a Python generator, a tuple and a bytes object each); at
+4 sensors x 50 Hz for a year that is most of the analysis' cost. Here each chunk of an indexed file is read with one
+`pread`, decompressed by rosbags' own `decompress` (the same checks, the same errors), its records located by
+walking their lengths in strides (a chunk of one record size is a handful of numpy operations) and the messages of
+the wanted channels put in rosbags' order (chunks in time order, messages stably sorted by log time inside each).
+`sensor_msgs/Imu` is then decoded at fixed CDR offsets (`imu_cdr.ImuLayout`) for the whole chunk at once.
+
+Only files rosbags would read in chunk order qualify (`bulk_capable`: an indexed MCAP whose chunks follow each other
+in time); the others are read by rosbags message by message, as before. The chunk index also gives each chunk's
+message counts per channel, so a reader can start at any message of the recording without decompressing what comes
+before it (`MessagePlan.locate`): what lets a worker read its own part of a long recording.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader, decompress
+
+_MESSAGE = 0x05
+_HEAD = 9  # opcode (1) + record length (8)
+_MSG_HEAD = 22  # channel id (2), sequence (4), log time (8), publish time (8)
+
+
+def bulk_capable(owner: object) -> bool:
+    """Whether an open storage reader is an indexed MCAP file rosbags would read chunk after chunk (each chunk's
+    messages before the next one's: their log times follow each other), with a known compression."""
+    if not isinstance(owner, McapReader) or not owner.chunks:
+        return False
+    chunks = owner.chunks
+    if any(c.compression not in DECOMPRESSORS for c in chunks):
+        return False
+    return all(a.chunk_start_offset < b.chunk_start_offset and a.message_end_time <= b.message_start_time
+               for a, b in itertools.pairwise(chunks))
+
+
+@dataclass
+class Block:
+    """The wanted messages of one decompressed chunk, in rosbags' order: the chunk's bytes, each message's data
+    offset and length in them, its connection (index into the reader's list) and log time (ns)."""
+
+    buf: np.ndarray  # uint8
+    offsets: np.ndarray  # int64
+    lengths: np.ndarray  # int64
+    conn: np.ndarray  # int64
+    log_ns: np.ndarray  # int64
+
+    def __len__(self) -> int:
+        return int(self.offsets.size)
+
+    def part(self, a: int, b: int) -> Block:
+        return Block(self.buf, self.offsets[a:b], self.lengths[a:b], self.conn[a:b], self.log_ns[a:b])
+
+    def raw(self, i: int) -> bytes:
+        o = int(self.offsets[i])
+        return self.buf[o:o + int(self.lengths[i])].tobytes()
+
+
+def record_starts(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start, opcode, length) of every record in a decompressed chunk. Records of one size follow each other in
+    long runs (a sensor's messages have one length): each run is checked in one numpy pass at its stride; a chunk
+    of mixed sizes costs a short step per change of size. OverflowError (as rosbags) when a length runs past the
+    chunk's end."""
+    n = buf.size
+    starts: list[np.ndarray] = []
+    pos, guess = 0, 64
+    while pos < n:
+        if pos + _HEAD > n:
+            raise OverflowError(f"record header cut at byte {pos} of a {n}-byte chunk")
+        length = int(buf[pos + 1:pos + _HEAD].view("<u8")[0])
+        stride = _HEAD + length
+        if pos + stride > n:
+            raise OverflowError(f"record of {length} bytes at byte {pos} runs past the chunk's end ({n} bytes)")
+        m = min((n - pos) // stride, guess)
+        at = pos + stride * np.arange(m, dtype=np.int64)
+        heads = buf[at[:, None] + np.arange(_HEAD)]
+        same = (heads[:, 0] == buf[pos]) & (np.ascontiguousarray(heads[:, 1:]).view("<u8")[:, 0] == length)
+        k = m if same.all() else int(np.argmin(same))
+        starts.append(at[:k])
+        pos += k * stride
+        guess = 4 * guess if k == m else 64
+    at = np.concatenate(starts) if starts else np.zeros(0, np.int64)
+    ops = buf[at] if at.size else np.zeros(0, np.uint8)
+    lengths = (np.ascontiguousarray(buf[at[:, None] + np.arange(1, _HEAD)]).view("<u8")[:, 0].astype(np.int64)
+               if at.size else np.zeros(0, np.int64))
+    return at, ops, lengths
+
+
+class ChunkReader:
+    """Reads the chunks of one indexed MCAP file (an open rosbags `McapReader`) with its own file descriptor."""
+
+    def __init__(self, owner: McapReader, channel_index: dict[int, int]) -> None:
+        self.owner = owner
+        self.channel_index = channel_index  # MCAP channel id -> index of the caller's connection
+        self._fd = os.open(str(owner.path), os.O_RDONLY)
+        ids = np.zeros(max([*channel_index, 0]) + 1, np.int64) - 1
+        for cid, k in channel_index.items():
+            ids[cid] = k
+        self._lookup = ids
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+    def wanted(self, chunk: object) -> int:
+        """Messages of the wanted channels in `chunk` (from the index: nothing decompressed)."""
+        counts = chunk.channel_count  # type: ignore[attr-defined]
+        return sum(counts.get(cid, 0) for cid in self.channel_index)
+
+    def chunks(self) -> list[object]:
+        """The chunks holding wanted messages, in order (rosbags' selection)."""
+        return [c for c in self.owner.chunks if self.wanted(c)]
+
+    def read(self, chunk: object) -> Block:
+        """The wanted messages of one chunk; what rosbags raises on a chunk it cannot decompress."""
+        c = chunk
+        head = _HEAD + 40 + len(c.compression)  # type: ignore[attr-defined]
+        data = os.pread(self._fd, head + c.compressed_size, c.chunk_start_offset)  # type: ignore[attr-defined]
+        crc = int.from_bytes(data[_HEAD + 24:_HEAD + 28], "little")
+        raw = decompress(data[head:], c.compression, c.uncompressed_size, crc)  # type: ignore[attr-defined]
+        buf = np.frombuffer(raw, np.uint8)
+        at, ops, lengths = record_starts(buf)
+        keep = ops == _MESSAGE
+        at, lengths = at[keep], lengths[keep]
+        if not at.size:
+            empty = np.zeros(0, np.int64)
+            return Block(buf, empty, empty, empty, empty)
+        fields = np.ascontiguousarray(buf[at[:, None] + np.arange(_HEAD, _HEAD + 14)])
+        channel = fields[:, 0:2].view("<u2")[:, 0].astype(np.int64)
+        log_ns = np.ascontiguousarray(fields[:, 6:14]).view("<i8")[:, 0]
+        inside = channel < self._lookup.size
+        conn = np.full(channel.size, -1, np.int64)
+        conn[inside] = self._lookup[channel[inside]]
+        sel = conn >= 0
+        at, lengths, conn, log_ns = at[sel], lengths[sel], conn[sel], log_ns[sel]
+        if log_ns.size > 1 and (np.diff(log_ns) < 0).any():  # rosbags sorts a chunk's messages by log time
+            order = np.argsort(log_ns, kind="stable")
+            at, lengths, conn, log_ns = at[order], lengths[order], conn[order], log_ns[order]
+        return Block(buf, at + _HEAD + _MSG_HEAD, lengths - _MSG_HEAD, conn, log_ns.astype(np.int64))
+
+
+@dataclass(frozen=True)
+class Position:
+    """Where message number `ordinal` (of the wanted ones, in reading order) lies: file, chunk, message in it."""
+
+    file: int
+    chunk: int
+    skip: int
+
+
+def locate(counts: Sequence[Sequence[int]], ordinal: int) -> Position | None:
+    """The position of the `ordinal`-th wanted message given each file's chunks' wanted-message counts; None past
+    the end."""
+    seen = 0
+    for f, chunks in enumerate(counts):
+        for k, n in enumerate(chunks):
+            if seen + n > ordinal:
+                return Position(f, k, ordinal - seen)
+            seen += n
+    return None
+
+
+def gather(block: Block, idx: np.ndarray, start: int, width: int) -> np.ndarray:
+    """Bytes [start, start + width) of the messages `idx` of a block, as an (n, width) uint8 array."""
+    return block.buf[(block.offsets[idx] + start)[:, None] + np.arange(width)]
