@@ -37,6 +37,7 @@ if TYPE_CHECKING:
     from .io.analysis import Analysis, RecordingResult
     from .io.archive import BagSpan, Done, Recording
     from .io.bagread import ImuBag
+    from .split import Splitting
 
 # Sensor messages an archive must hold before `--jobs`' default starts worker processes (a few seconds each, more
 # on a loaded machine); below, one process identifies the recordings one after the other.
@@ -105,14 +106,16 @@ def open_stream(bag: ImuBag, model: RigidBodyModel, config: PipelineConfig, *, r
 # -- identification of one recording (in this process or in a worker) -----------------------------------------------
 def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, facts: RecordingResult, *,
              rate_hz: float | None = None, shaker_policy: str = "tag",
-             on_progress: Callable[[int], None] | None = None) -> Iterator[WindowResult]:
+             on_progress: Callable[[int], None] | None = None, chunk_messages: int = 40_000
+             ) -> Iterator[WindowResult]:
     """The windows of one recording (bags that continue each other, read as one stream), identified as they are
     done; `facts` is filled in meanwhile (storage, rate, duration, offset, messages, stream counts). Raises on bad
     input after yielding every window finished before. What a worker runs, and what a serial run streams."""
     from .core.oma.worker import single_threaded_blas
     from .io.bagread import ImuBag
 
-    with ImuBag(paths, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)) as bag:
+    with ImuBag(paths, model.facility, side_topics=(SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC),
+                chunk_messages=chunk_messages) as bag:
         facts.storage, facts.duration_s = bag.storage, bag.duration_s
         stream, facts.sample_rate_hz, facts.offset_ns, facts.first_stamp_s = open_stream(
             bag, model, config, rate_hz=rate_hz, shaker_policy=shaker_policy)
@@ -224,8 +227,8 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             on_skip: Callable[[str, str], None] | None = None, progress: bool = False,
             shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
             reference: str | None = None, history: HistoryStore | None = None,
-            false_alarm_days: float = 365.0, jobs: int | None = 1, executor: cf.Executor | None = None
-            ) -> Analysis:
+            false_alarm_days: float = 365.0, jobs: int | None = 1, executor: cf.Executor | None = None,
+            splitting: Splitting | None = None) -> Analysis:
     """Run the analysis of one recording or an archive into `result` (appending records as windows are graded).
 
     The bags (and the bags in folders) are ordered by their header stamps and grouped into recordings
@@ -243,7 +246,8 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
     from .core.monitor.service import MonitorService, diagnosis_config
     from .core.oma.worker import single_threaded_blas
     from .io.analysis import RecordingResult
-    from .io.archive import default_jobs, find_bags, in_order, process_pool, recordings, stop
+    from .io.archive import default_jobs, find_bags, process_pool, recordings, stop
+    from .split import Splitting
 
     inputs = [bags] if isinstance(bags, (str, Path)) else list(bags)
     paths = find_bags(inputs)
@@ -280,8 +284,8 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
             recs = todo
         if jobs is None:  # workers take seconds to start: worth it for a large archive only
             jobs = default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
-        if executor is None and jobs > 1 and len(recs) > 1:
-            pool, own = process_pool(min(jobs, len(recs))), True
+        if executor is None and jobs > 1:
+            pool, own = process_pool(jobs), True
         diagnosis = None if reference is None else diagnosis_config(
             reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
             expected_windows=expected + before)
@@ -291,19 +295,17 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         service.restore(series, before_s=first_s)
         bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
-        tasks = [IdentifyTask(r, model.facility, config, rate_hz, shaker_policy) for r in recs]
-        if pool is None or len(recs) == 1:
+        split = splitting or Splitting()
+        if pool is None:
             def serial() -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
-                for task in tasks:
-                    facts = RecordingResult.of(task.recording)
-                    yield facts, identify(task.recording.paths, model, config, facts, rate_hz=rate_hz,
-                                          shaker_policy=shaker_policy, on_progress=bar.update)
+                for rec in recs:
+                    facts = RecordingResult.of(rec)
+                    yield facts, identify(rec.paths, model, config, facts, rate_hz=rate_hz,
+                                          shaker_policy=shaker_policy, on_progress=bar.update,
+                                          chunk_messages=split.chunk_messages)
             runs = serial()
         else:
-            ahead = jobs + 1  # the workers' tasks and one ready to start: results wait only for earlier ones
-            runs = (_remote(done, tasks[done.index])
-                    for done in in_order(identify_recording, tasks, pool, ahead=ahead,
-                                         on_done=lambda i: bar.update(recs[i].messages)))
+            runs = _in_parts(recs, model, config, rate_hz, shaker_policy, pool, max(jobs, 1), split, bar.update)
         with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
             for facts in _grade_in_order(runs, service, result, on_window, on_recording, single, resumes):
                 if facts.error is not None:
@@ -322,6 +324,59 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         raise DataError(f"{where}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
+              shaker_policy: str, pool: cf.Executor, jobs: int, splitting: Splitting,
+              on_progress: Callable[[int], None]) -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
+    """Each recording cut into parts (`split.plan`), every part of the archive identified on `pool` with at most
+    `jobs` + 1 in flight, each recording's windows handed on in time order once its boundaries check out."""
+    from .io.analysis import RecordingResult
+    from .io.archive import in_order
+    from .split import PartResult, StreamPart, identify_part, plan, windows_in_order
+
+    planned: list[list[StreamPart]] = []
+
+    def parts() -> Iterator[StreamPart]:
+        for rec in recs:
+            try:
+                got = plan(rec, model.facility, config, rate_hz, shaker_policy, jobs, splitting)
+            except IsolationMonitorError:  # the worker meets the same problem and reports it
+                got = [StreamPart(rec, model.facility, config, rate_hz, shaker_policy, splitting.chunk_messages, 0,
+                                  0, None, None)]
+            planned.append(got)
+            yield from got
+
+    def outcome(done: Done) -> PartResult:
+        if done.error is not None:
+            return PartResult(error=_why(done.error))
+        got: PartResult = done.result
+        return got
+
+    def run(spec: StreamPart) -> PartResult:
+        try:
+            got: PartResult = pool.submit(identify_part, spec).result()
+        except Exception as exc:  # the worker died
+            return PartResult(error=_why(exc))
+        return got
+
+    results = (outcome(d) for d in in_order(identify_part, parts(), pool, ahead=jobs + 1))
+    left = [0]  # results of the recording before that its windows did not need (an error ended it)
+    for i, rec in enumerate(recs):
+        for _ in range(left[0]):
+            next(results)
+        facts = RecordingResult.of(rec)
+        first = next(results)  # the recording is planned once its first part has been submitted
+        mine = planned[i]
+        left[0] = len(mine) - 1
+
+        def these(first: PartResult = first) -> Iterator[PartResult]:
+            yield first
+            while left[0]:
+                left[0] -= 1
+                yield next(results)
+
+        yield facts, windows_in_order(mine, these(), run, facts, on_progress)
 
 
 def recording_series(recording: Recording, model: RigidBodyModel, config: PipelineConfig,

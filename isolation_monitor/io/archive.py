@@ -168,7 +168,8 @@ def _worker_init() -> None:
 
 
 # What every worker imports: loaded once in the fork server, so a worker starts in milliseconds, not seconds.
-WORKER_MODULES = ("isolation_monitor.offline", "isolation_monitor.io.bagread", "isolation_monitor.io.archive",
+WORKER_MODULES = ("isolation_monitor.offline", "isolation_monitor.split", "isolation_monitor.io.bagread",
+                  "isolation_monitor.io.archive",
                   "isolation_monitor.core.oma.stream", "isolation_monitor.core.oma.worker")
 
 
@@ -222,20 +223,26 @@ class Done:
     error: BaseException | None = None
 
 
-def in_order(fn: Callable[[T], R], items: Sequence[T], executor: cf.Executor, *, ahead: int,
+def in_order(fn: Callable[[T], R], items: Iterable[T], executor: cf.Executor, *, ahead: int,
              on_done: Callable[[int], None] | None = None) -> Iterator[Done]:
     """`fn(item)` for each item on `executor`, yielded in the items' order as `Done` (an exception inside a task is
     its `error`, the others go on). At most `ahead` tasks are submitted and not yet yielded, so finished results
-    wait in memory only for the earlier ones. `on_done(index)` is called as each task finishes, in any order
-    (progress). On an exception of the caller's (Ctrl-C), queued tasks are cancelled."""
+    wait in memory only for the earlier ones; `items` is taken from as tasks are submitted (a generator may plan
+    the next ones meanwhile). `on_done(index)` is called as each task finishes, in any order (progress). On an
+    exception of the caller's (Ctrl-C), queued tasks are cancelled."""
     pending: deque[tuple[int, cf.Future[Any]]] = deque()
     reported: set[int] = set()
+    source = iter(items)
     nxt = 0
 
     def fill() -> None:
         nonlocal nxt
-        while nxt < len(items) and len(pending) < max(1, ahead):
-            pending.append((nxt, executor.submit(fn, items[nxt])))
+        while len(pending) < max(1, ahead):
+            try:
+                item = next(source)
+            except StopIteration:
+                return
+            pending.append((nxt, executor.submit(fn, item)))
             nxt += 1
 
     try:

@@ -507,6 +507,24 @@ class ImuBag:
             for r in readers:
                 r.close()
 
+    def tallies(self) -> dict[str, object]:
+        """What reading counted so far (picklable): a worker's part of a recording, added up by the client."""
+        return {"messages_read": self.messages_read, "verified": self.verified, "nonfinite": dict(self.nonfinite),
+                "frames": {i: dict(c) for i, c in self.frames.items()}, "stamp_range": tuple(self._stamp_range),
+                "skipped": list(self.skipped), "stopped": self.stopped}
+
+    def add_tallies(self, t: dict) -> None:
+        """Add another reading's `tallies()` of the same recording (another part of it) to this one's."""
+        self.messages_read += t.get("messages_read", 0)
+        self.verified += t.get("verified", 0)
+        self.nonfinite.update(t.get("nonfinite", {}))
+        for i, seen in t.get("frames", {}).items():
+            self.frames.setdefault(i, Counter()).update(seen)
+        lo, hi = t.get("stamp_range", (np.inf, -np.inf))
+        self._stamp_range = [min(self._stamp_range[0], lo), max(self._stamp_range[1], hi)]
+        self.skipped += t.get("skipped", [])
+        self.stopped = self.stopped or t.get("stopped")
+
     @property
     def seekable(self) -> bool:
         """Whether `read` starts at any chunk number without reading what comes before (indexed MCAP files)."""
@@ -517,27 +535,39 @@ class ImuBag:
         """Messages `chunks()` reads (sensor and side topics): `chunk_messages` per chunk number."""
         return self.message_count + sum(c.msgcount for c in self.side_connections)
 
-    def _bulk_plan(self, side: bool) -> list[tuple[object, list[Connection]]] | None:
+    def _bulk_plan(self, side: bool) -> list[tuple[object, dict[int, Connection]]] | None:
+        """Each storage file with its channels (MCAP channel id -> this reader's connection) when every one is an
+        indexed MCAP file read in chunk order (`mcap_bulk.bulk_capable`); else None."""
         owners = self._owners(side)
-        if not owners or self.salvaged or not all(mcap_bulk.bulk_capable(o) for o, _ in owners):
+        if not owners or self.salvaged:
             return None
-        return owners
+        files: list[tuple[object, dict[int, Connection]]] = []
+        for owner, conns in owners:
+            if getattr(owner, "compression_mode", None) == "message":
+                return None
+            storages = getattr(owner, "storages", None)
+            if storages is None:  # a storage file itself, or a reader of one
+                storage = getattr(owner, "storage", owner)
+                files.append((storage, {c.id: c for c in conns}))
+                continue
+            for storage in storages:  # a bag directory: its files, their channels matched as rosbags matches them
+                files.append((storage, {x.id: c for x in storage.connections for c in conns
+                                        if c.topic == x.topic and c.msgtype == x.msgtype and c.ext == x.ext
+                                        and (not x.digest or not c.digest or c.digest == x.digest)}))
+        return files if all(mcap_bulk.bulk_capable(f) for f, _ in files) else None
 
     def _bulk_readers(self, side: bool) -> list[mcap_bulk.ChunkReader] | None:
         """One bulk chunk reader per storage file (None when one of them is not an indexed MCAP file read in chunk
         order); the connections of all of them numbered in `_bulk_conns`."""
-        owners = self._bulk_plan(side)
-        if owners is None:
+        files = self._bulk_plan(side)
+        if files is None:
             return None
-        self._bulk_conns = [c for _, cs in owners for c in cs]
-        sensor = [self._sensor_of.get(id(c), -1) for c in self._bulk_conns]
-        self._bulk_sensor = np.array(sensor, np.int64)
+        self._bulk_conns = list({id(c): c for _, m in files for c in m.values()}.values())
+        number = {id(c): k for k, c in enumerate(self._bulk_conns)}
+        self._bulk_sensor = np.array([self._sensor_of.get(id(c), -1) for c in self._bulk_conns], np.int64)
         self._bulk_cid = np.array([id(c) for c in self._bulk_conns], np.int64)
-        readers, k = [], 0
-        for owner, cs in owners:
-            readers.append(mcap_bulk.ChunkReader(owner, {c.id: k + j for j, c in enumerate(cs)}))  # type: ignore[arg-type]
-            k += len(cs)
-        return readers
+        return [mcap_bulk.ChunkReader(f, {cid: number[id(c)] for cid, c in m.items()})  # type: ignore[arg-type]
+                for f, m in files]
 
     def _bulk_batches(self, readers: list[mcap_bulk.ChunkReader], first: int, counted: range | None
                       ) -> Iterator[list[mcap_bulk.Block]]:

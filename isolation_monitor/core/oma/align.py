@@ -106,6 +106,13 @@ class StreamAligner:
         """Grid time of the newest sample placed; None before any."""
         return None if self._newest is None else self.origin_s + self._newest / self.fs
 
+    def state(self) -> tuple[bytes, ...]:
+        """What decides the rows still to be released (for a digest): grid position, newest sample, whether any row
+        was released, the unreleased rows' values and which slots are filled."""
+        span = self._span()
+        head = repr((self._k0, self._newest, self._released_any, self.origin_s, self._delay)).encode()
+        return head, self._buf[:span].tobytes(), self._filled[:span].tobytes()
+
     def _grid(self, stamps: np.ndarray) -> np.ndarray:
         return np.asarray(np.rint((stamps - self.origin_s) * self.fs), dtype=np.int64)
 

@@ -24,6 +24,7 @@ window carries those of its time span (`DataQuality.dropped`) and the jumps and 
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 import threading
@@ -182,6 +183,11 @@ class WindowStream:
         self._back: dict[int, tuple[float, float]] = {}
         self._stepping = False  # stamps went back in the previous call of `add` (one step spans several calls)
         self._windows = self._skipped = self._dropped = self._gaps = self._jumps = self._steps = 0
+        self.restarts = 0  # times the pipeline and the time base restarted (gaps and steps longer than a window)
+        self._accept_k: int | None = None  # rows before this grid index are not identified (until a restart)
+        self.paused = False  # no row is identified at all (a part's warm-up), restarts or not
+        self._origin_k: int | None = None  # grid index of the first row identified since the last restart
+        self.hop_n = max(1, round(round(self.config.window_s * self.fs) * (1.0 - self.config.overlap)))
 
     def _new_aligner(self) -> StreamAligner:
         return StreamAligner(self.n_sensors, self.fs, max_delay_s=self.max_delay_s)
@@ -351,6 +357,8 @@ class WindowStream:
         """Release every row, restart the pipeline and the time base (a gap or a step longer than a window)."""
         self._submit(*self._aligner.flush())
         self._worker.reset()
+        self.restarts += 1
+        self._accept_k = self._origin_k = None
         self._missing += self._aligner.missing
         self._aligner = self._new_aligner()
         self.newest_s = -math.inf
@@ -380,13 +388,61 @@ class WindowStream:
         self._events.append((t, note))
 
     def _submit(self, t: np.ndarray, data: np.ndarray) -> None:
+        if self.paused:
+            return
+        if len(t) and self._accept_k is not None:
+            keep = np.rint(t * self.fs) >= self._accept_k
+            t, data = t[keep], data[keep]
         if not len(t):
             return
+        if self._origin_k is None:
+            self._origin_k = round(float(t[0]) * self.fs)
         if self.max_backlog_rows is not None and self._worker.pending_rows + len(t) > self.max_backlog_rows:
             self._dropped += len(t)  # identification cannot keep up: drop, count, report
             self._event(float(t[0]), f"{len(t)} rows ({len(t) / self.fs:.1f} s) dropped: identification too slow")
             return
         self._worker.submit(t, data)
+
+    # -- splitting one stream into parts identified apart --------------------------------------------------
+    def accept_from(self, k: int) -> None:
+        """Identify no row before grid index `k` (t = k / fs) until the next restart: the part of a recording that
+        starts its windows there (`cut`); the rows before belong to the windows of the part before."""
+        self._accept_k = int(k)
+
+    def cut(self, phase_k: int | None = None) -> int | None:
+        """Where the next part of this recording can start its windows: the first window start (grid index) of the
+        current pipeline at or after the first row not yet released, `phase_k` being one of its window starts
+        (default: its own first row). None while no row was released since the last restart, or without a phase."""
+        until = self._aligner.released_until_s
+        phase = self._origin_k if phase_k is None else int(phase_k)
+        if until is None or phase is None or not math.isfinite(self.newest_s):
+            return None
+        first = round(until * self.fs)
+        return phase + -((phase - first) // self.hop_n) * self.hop_n
+
+    def state_digest(self, cut_k: int) -> str:
+        """A digest of everything that decides the rows and the windows from `cut_k` on, given the same input from
+        here: the time rule's state (held samples, each sensor's newest stamp, a step in progress), the aligner's
+        unreleased rows, the drops and notes that windows from `cut_k` on will carry, the shaker states they see.
+        Two streams with the same digest at the same input position give the same windows from `cut_k` on: how a
+        part started a little earlier (a warm-up) is checked against the part before it, which ran through here."""
+        t_cut = cut_k / self.fs
+        h = hashlib.sha256()
+        h.update(repr((self.newest_s, self._stepping, self.fs, self.max_delay_s, cut_k)).encode())
+        h.update(self._last.tobytes())
+        for p in self._held:
+            h.update(repr((p.sensor, p.after, p.since, p.arrived)).encode())
+            h.update(p.stamps.tobytes())
+            h.update(p.xyz.tobytes())
+        for part in self._aligner.state():
+            h.update(part)
+        h.update(repr([e for e in self._log if max(e[0], e[1]) >= t_cut]).encode())
+        h.update(repr([e for e in self._events if e[0] >= t_cut]).encode())
+        with self._shaker_lock:
+            for log in (self._shaker.running, self._shaker.phase):
+                before = [e for e in log if e[0] < t_cut][-1:]
+                h.update(repr(before + [e for e in log if e[0] >= t_cut]).encode())
+        return h.hexdigest()
 
     def set_running(self, t: float, running: bool) -> None:
         """The shaker started or stopped at data time `t` (s)."""
