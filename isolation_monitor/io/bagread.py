@@ -1,8 +1,11 @@
-"""Streaming reader for rosbag2 recordings of a facility's accelerometers (MCAP or sqlite3).
+"""`ImuBag`: a rosbag2 recording of a facility's accelerometers (MCAP or sqlite3) streamed as decoded sensor chunks.
 
 A bag is a rosbag2 directory, a single `.mcap` / `.db3` file, or a directory of such (the closed segments that
-`isolation-monitor record` writes). Messages are read raw and `sensor_msgs/Imu` is decoded with numpy at fixed
-CDR offsets, checked against full deserialisation, so reading costs little more than rosbags' own iteration.
+`isolation-monitor record` writes). This module is the front end: opening and checking topics and types, the
+recording's facts on its header stamps (rate, span, clocks), streaming and the reading's tallies. Reading itself:
+indexed MCAP files chunk by chunk in bulk (`mcap_bulk`: one read and one numpy pass per chunk), other storage
+message by message through rosbags (`bagstorage`: opening, damage, skipped chunks); `sensor_msgs/Imu` is decoded at
+fixed CDR offsets (`imu_cdr`), checked against full deserialisation; the frame_id rule is `imu_frames`'.
 Memory stays bounded: data come out in chunks of at most `chunk_messages` messages. The facility's floor sensors
 are read too when the bag has their topics (optional: the block sensors alone define the identification); their
 chunks are numbered after the block sensors', in the order of `facility.all_sensors`.
@@ -21,55 +24,39 @@ import itertools
 import json
 import operator
 import os
-import sqlite3
-import struct
 import tempfile
 from collections import Counter
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
-from rosbags.rosbag2 import ReaderError
-from rosbags.typesys import Stores, get_typestore
 
 from ..core.errors import DataError
 from ..core.model.facility import Facility
 from ..core.oma.align import SensorChunk
 from ..topics import SIM_TRUTH_TOPIC, absolute
 from . import bagrepair, mcap_bulk
+from .bagstorage import (
+    DAMAGE_ERRORS,
+    SkippedChunk,
+    describe_error,
+    dir_storage,
+    is_damage,
+    open_reader,
+    skip_damaged_chunk,
+)
 from .imu_cdr import ImuLayout
+from .imu_frames import frame_ids, frame_notes
 
-try:  # what rosbags decompresses MCAP chunks with
-    from compression import zstd
-except ImportError:  # Python < 3.14
-    from backports import zstd
+__all__ = ["BAG_SUFFIXES", "DAMAGE_ERRORS", "IMU_TYPE", "BagError", "ImuBag", "SkippedChunk", "bag_paths",
+           "describe_error"]
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 _FIRST, _THIRD = operator.itemgetter(0), operator.itemgetter(2)
 BAG_SUFFIXES = (".mcap", ".db3")
-# What rosbags and its storage back-ends raise on damaged files (OverflowError: garbage inside an MCAP chunk).
-DAMAGE_ERRORS = (ReaderError, AnyReaderError, OverflowError, struct.error, sqlite3.DatabaseError, EOFError,
-                 KeyError, IndexError, UnicodeDecodeError, AssertionError, zstd.ZstdError)
 TAIL_MESSAGES = 4000  # messages read at the end of a recording for its last header stamps
-
-
-def _is_damage(exc: BaseException) -> bool:
-    """Whether reading raised because the file is damaged (lz4 reports a bad chunk as a bare RuntimeError)."""
-    return isinstance(exc, DAMAGE_ERRORS) or (type(exc) is RuntimeError and "LZ4" in str(exc))
-
-
-@dataclass(frozen=True)
-class SkippedChunk:
-    """A stretch of a recording that could not be read and was skipped: bag times (ns), messages it held."""
-
-    path: Path
-    start_ns: int
-    end_ns: int
-    messages: int
-    error: str
 
 
 class BagError(DataError):
@@ -143,7 +130,7 @@ class ImuBag:
     # --- opening and checks -------------------------------------------------------------------------------------
     def __enter__(self) -> ImuBag:
         try:
-            reader = _open_reader(self.paths)
+            reader = open_reader(self.paths)
         except DAMAGE_ERRORS as exc:
             reader = self._open_salvaged(exc)
         except FileNotFoundError as exc:
@@ -164,7 +151,7 @@ class ImuBag:
         paths = []
         for p in self.paths:
             try:
-                _open_reader([p]).close()
+                open_reader([p]).close()
                 paths.append(p)
                 continue
             except DAMAGE_ERRORS as exc:
@@ -176,7 +163,7 @@ class ImuBag:
                 raise refused from None
             if p.is_dir():
                 try:
-                    _open_reader(files).close()
+                    open_reader(files).close()
                     self._open_notes.append(f"{p.name}/metadata.yaml cannot be used ({describe_error(why)}): read "
                                             f"{files[0].name} directly")
                     paths.append(files[0])
@@ -187,7 +174,7 @@ class ImuBag:
                 raise refused from None
             paths.append(self._salvage(files[0], error))
         try:
-            return _open_reader(paths)
+            return open_reader(paths)
         except DAMAGE_ERRORS as exc:
             self.close()
             raise BagError(f"{self.path}: cannot open bag: {describe_error(error)}; its readable part is damaged "
@@ -320,7 +307,7 @@ class ImuBag:
             try:
                 batch = list(itertools.islice(self.reader.messages(connections=conns, start=start), TAIL_MESSAGES))
             except Exception as exc:  # a damaged end is met again while streaming, and reported there
-                if _is_damage(exc):
+                if is_damage(exc):
                     return -np.inf
                 raise
             if len(batch) >= 8 or start == self.start_ns:
@@ -370,12 +357,12 @@ class ImuBag:
             out.append(f"{sensors[i].name}: {k} message(s) with a NaN or infinite acceleration, counted as missing "
                        f"samples")
         for i, seen in sorted(self.frames.items()):
-            out += _frame_notes(sensors, i, seen)
+            out += frame_notes(sensors, i, seen)
         return out
 
     @property
     def storage(self) -> str:
-        kinds = {("mcap" if p.suffix == ".mcap" else "sqlite3" if p.suffix == ".db3" else _dir_storage(p))
+        kinds = {("mcap" if p.suffix == ".mcap" else "sqlite3" if p.suffix == ".db3" else dir_storage(p))
                  for p in self.paths}
         return "+".join(sorted(kinds))
 
@@ -571,50 +558,18 @@ class ImuBag:
 
     def _bulk_batches(self, readers: list[mcap_bulk.ChunkReader], first: int, counted: range | None
                       ) -> Iterator[list[mcap_bulk.Block]]:
-        """Blocks of exactly `chunk_messages` messages (the last one fewer) from chunk number `first` on; a chunk
-        that cannot be decompressed is skipped (noted in `skipped` when its chunk number is counted), as the
-        message-by-message path skips it."""
-        size = self.chunk_messages
-        start = mcap_bulk.locate([[r.wanted(c) for c in r.chunks()] for r in readers], first * size)
-        if start is None:
-            return
-        pending: list[mcap_bulk.Block] = []
-        have, number = 0, first
-        for f in range(start.file, len(readers)):
-            reader = readers[f]
-            for k, chunk in enumerate(reader.chunks()):
-                if f == start.file and k < start.chunk:
-                    continue
-                try:
-                    block = reader.read(chunk)
-                except Exception as exc:
-                    if not _is_damage(exc):
-                        raise
-                    if counted is None or number in counted:
-                        self.skipped.append(SkippedChunk(Path(str(reader.owner.path)), chunk.message_start_time,
-                                                         chunk.message_end_time, reader.wanted(chunk),
-                                                         describe_error(exc)))
-                    continue
-                if f == start.file and k == start.chunk and start.skip:
-                    block = block.part(start.skip, len(block))
-                pending.append(block)
-                have += len(block)
-                while have >= size:
-                    batch, need = [], size
-                    while need:
-                        b = pending[0]
-                        if len(b) <= need:
-                            batch.append(pending.pop(0))
-                            need -= len(b)
-                        else:
-                            batch.append(b.part(0, need))
-                            pending[0] = b.part(need, len(b))
-                            need = 0
-                    have -= size
-                    yield batch
-                    number += 1
-        if have:
-            yield pending
+        """Blocks of exactly `chunk_messages` messages from chunk number `first` on; a chunk that cannot be
+        decompressed is skipped (noted in `skipped` when its chunk number is counted), as the message-by-message
+        path skips it."""
+        def damaged(number: int, reader: mcap_bulk.ChunkReader, chunk: object, exc: Exception) -> None:
+            if not is_damage(exc):
+                raise exc
+            if counted is None or number in counted:
+                self.skipped.append(SkippedChunk(Path(str(reader.owner.path)), chunk.message_start_time,  # type: ignore[attr-defined]
+                                                 chunk.message_end_time, reader.wanted(chunk),  # type: ignore[attr-defined]
+                                                 describe_error(exc)))
+
+        return mcap_bulk.batches(readers, first, self.chunk_messages, damaged)
 
     def _decode_parts(self, parts: list[mcap_bulk.Block], count: bool = True) -> list[SensorChunk]:
         """`_decode_batch` for blocks of bulk-read chunks: the same chunks, decoded over whole blocks."""
@@ -656,30 +611,16 @@ class ImuBag:
     def _decode_block(self, b: mcap_bulk.Block, count: bool) -> tuple:
         """(stamps, xyz, fast-decoded mask, frame tallies, frame names of the slow ones) of one block; its side
         messages deserialised into `side_messages` when `count`."""
-        n = len(b)
         sensor = self._bulk_sensor[b.conn]
         is_sensor = sensor >= 0
         if count and not is_sensor.all():
             for i in np.flatnonzero(~is_sensor).tolist():
                 self._side_message(self._bulk_conns[int(b.conn[i])], int(b.log_ns[i]), b.raw(i))
-        stamps = np.full(n, np.nan)
-        xyz = np.full((n, 3), np.nan)
-        done = np.zeros(n, bool)
+        stamps, xyz, done, heads = mcap_bulk.decode_imu(b, is_sensor)
         frames: list[tuple[int, int, str]] = []
-        for length in np.unique(b.lengths[is_sensor]).tolist():
-            idx = np.flatnonzero((b.lengths == length) & is_sensor)
-            layout = ImuLayout.of(b.raw(int(idx[0])))
-            if layout is None:
-                continue
-            head = mcap_bulk.gather(b, idx, 0, 16 + max(layout.frame_len - 1, 0))
-            same = (np.ascontiguousarray(head[:, 12:16]).view("<u4")[:, 0] == layout.frame_len) & (head[:, 1] == 1)
-            sec = np.ascontiguousarray(head[:, 4:8]).view("<i4")[:, 0]
-            nsec = np.ascontiguousarray(head[:, 8:12]).view("<u4")[:, 0]
-            acc = np.ascontiguousarray(mcap_bulk.gather(b, idx, layout.accel_offset, 24)).view("<f8")
-            ok = idx[same]
-            stamps[ok], xyz[ok], done[ok] = (sec + nsec * 1e-9)[same], acc[same], True
-            if count:
-                frames += _frame_ids(head[same], self._bulk_cid[b.conn[ok]], layout.frame_len, list(self._sensor_of))
+        if count:
+            for head, ok, frame_len in heads:
+                frames += frame_ids(head, self._bulk_cid[b.conn[ok]], frame_len, list(self._sensor_of))
         names: dict[int, str] = {}
         for i in np.flatnonzero(is_sensor & ~done).tolist():
             stamps[i], xyz[i], names[i] = self._deserialise(self._bulk_conns[int(b.conn[i])], b.raw(i),
@@ -718,7 +659,7 @@ class ImuBag:
                         try:
                             batch.extend(itertools.islice(messages, size - len(batch)))  # keeps what came before
                         except Exception as exc:
-                            if not _is_damage(exc):
+                            if not is_damage(exc):
                                 raise
                             failure = exc
                         finally:
@@ -737,7 +678,7 @@ class ImuBag:
                     messages.close()  # type: ignore[attr-defined]
                 if failure is None:
                     break
-                skip = _skip_damaged_chunk(owner, conns, last)
+                skip = skip_damaged_chunk(owner, conns, last)
                 if skip is None:
                     text = describe_error(failure)
                     if record:
@@ -784,7 +725,7 @@ class ImuBag:
             ok = idx[same]
             stamps[ok], xyz[ok], done[ok] = s[same], a[same], True
             if count:
-                frames += _frame_ids(block[same], cids[ok], layout.frame_len, list(self._sensor_of))
+                frames += frame_ids(block[same], cids[ok], layout.frame_len, list(self._sensor_of))
         names: dict[int, str] = {}
         for i in np.flatnonzero(is_sensor & ~done).tolist():
             stamps[i], xyz[i], names[i] = self._deserialise(batch[i][0], raws[i], with_frame=True)
@@ -845,84 +786,3 @@ class ImuBag:
             raise BagError(f"{self.path}: Imu on {conn.topic} does not decode consistently at fixed offsets "
                            f"(stamp {stamp} vs {ref_t}); please report this bag")
         self.verified += 1
-
-
-def _open_reader(paths: Sequence[Path]) -> AnyReader:
-    reader = AnyReader(list(paths), default_typestore=get_typestore(Stores.ROS2_JAZZY))
-    reader.open()
-    return reader
-
-
-def _skip_damaged_chunk(owner: object, conns: Sequence[Connection], last_ns: int | None) \
-        -> tuple[int, int, int] | None:
-    """Drop the chunk that failed to decompress from the storage reader's chunk index and return its (first, last
-    bag time ns, messages of `conns`); None where the storage has no chunk index (sqlite3, a salvaged MCAP).
-
-    rosbags merges chunks in time order and decompresses one when its first time comes up, before any message of
-    that time from another chunk, so the failed one is the next chunk of these connections starting after
-    `last_ns`, the newest message read; reading again from just after `last_ns` without it loses nothing else.
-    """
-    chunks = getattr(owner, "chunks", None)
-    if not isinstance(chunks, list) or not chunks:
-        return None
-    ids = {c.id for c in conns}
-    later = [c for c in chunks if any(c.channel_count.get(i, 0) for i in ids)
-             and (last_ns is None or c.message_start_time > last_ns)]
-    if not later:
-        return None
-    bad = min(later, key=lambda c: c.message_start_time)
-    chunks.remove(bad)
-    return bad.message_start_time, bad.message_end_time, sum(bad.channel_count.get(i, 0) for i in ids)
-
-
-def _frame_ids(block: np.ndarray, cids: np.ndarray, frame_len: int, candidates: Sequence[int]) \
-        -> list[tuple[int, int, str]]:
-    """(connection id, messages, frame_id) of an (n, length) block of Imu messages with one frame_id length, whose
-    connections are `cids`, among `candidates` (a topic has one frame_id nearly always: one comparison each)."""
-    out: list[tuple[int, int, str]] = []
-    names = block[:, 16:16 + max(frame_len - 1, 0)]  # the characters, without the closing NUL
-    one = bool(cids.size) and bool((cids == cids[0]).all())
-    for cid in [int(cids[0])] if one else candidates:
-        part = names if one else names[cids == cid]
-        if not len(part):
-            continue
-        if (part == part[0]).all():
-            out.append((cid, len(part), part[0].tobytes().decode("utf-8", "replace")))
-        else:
-            rows, counts = np.unique(part, axis=0, return_counts=True)
-            out += [(cid, int(k), r.tobytes().decode("utf-8", "replace")) for r, k in zip(rows, counts, strict=True)]
-    return out
-
-
-def _frame_notes(sensors: Sequence, i: int, seen: Counter[str]) -> list[str]:
-    """The frame_id rule: a sensor that declares `frame_id` in the facility must carry it; one that does not must
-    carry one frame_id throughout, and not another sensor's name or declared frame (swapped cables or topics)."""
-    s = sensors[i]
-    where = f"{s.name} ({absolute(s.topic)})"
-    declared = getattr(s, "frame_id", "")
-    if declared:
-        return [f"{where}: frame_id {f!r} in {n} message(s), the facility says {declared!r}"
-                for f, n in seen.most_common() if f != declared]
-    out = []
-    if len(seen) > 1:
-        out.append(f"{where}: frame_id changes during the recording: "
-                   + ", ".join(f"{f!r} ({n})" for f, n in seen.most_common()))
-    for f in seen:
-        others = [o.name for j, o in enumerate(sensors) if j != i
-                  and (f.lower() == o.name.lower() or (getattr(o, "frame_id", "") or None) == f)]
-        if others:
-            out.append(f"{where}: carries frame_id {f!r}, which is sensor {others[0]}'s: swapped cables or topics?")
-    return out
-
-
-def _dir_storage(p: Path) -> str:
-    if any(p.glob("*.mcap")):
-        return "mcap"
-    return "sqlite3" if any(p.glob("*.db3")) else "unknown"
-
-
-def describe_error(exc: BaseException) -> str:
-    """One line naming the exception, for messages that end in a user-facing error."""
-    text = " ".join(str(exc).split()) or "no detail"
-    return f"{type(exc).__name__}: {text[:200]}"
-

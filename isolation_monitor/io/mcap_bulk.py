@@ -17,11 +17,13 @@ from __future__ import annotations
 
 import itertools
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader, decompress
+
+from .imu_cdr import ImuLayout
 
 _MESSAGE = 0x05
 _HEAD = 9  # opcode (1) + record length (8)
@@ -170,3 +172,71 @@ def locate(counts: Sequence[Sequence[int]], ordinal: int) -> Position | None:
 def gather(block: Block, idx: np.ndarray, start: int, width: int) -> np.ndarray:
     """Bytes [start, start + width) of the messages `idx` of a block, as an (n, width) uint8 array."""
     return block.buf[(block.offsets[idx] + start)[:, None] + np.arange(width)]
+
+
+def batches(readers: Sequence[ChunkReader], first: int, size: int,
+            on_damage: Callable[[int, ChunkReader, object, Exception], None]) -> Iterator[list[Block]]:
+    """Lists of blocks holding exactly `size` wanted messages each (the last one fewer), from message `first` x
+    `size` on, file after file, chunk after chunk. A chunk that cannot be read goes to `on_damage(batch number,
+    reader, chunk, error)` (which raises to stop) and is skipped. Only the chunks of one batch are in memory."""
+    start = locate([[r.wanted(c) for c in r.chunks()] for r in readers], first * size)
+    if start is None:
+        return
+    pending: list[Block] = []
+    have, number = 0, first
+    for f in range(start.file, len(readers)):
+        reader = readers[f]
+        for k, chunk in enumerate(reader.chunks()):
+            if f == start.file and k < start.chunk:
+                continue
+            try:
+                block = reader.read(chunk)
+            except Exception as exc:
+                on_damage(number, reader, chunk, exc)
+                continue
+            if f == start.file and k == start.chunk and start.skip:
+                block = block.part(start.skip, len(block))
+            pending.append(block)
+            have += len(block)
+            while have >= size:
+                batch, need = [], size
+                while need:
+                    b = pending[0]
+                    if len(b) <= need:
+                        batch.append(pending.pop(0))
+                        need -= len(b)
+                    else:
+                        batch.append(b.part(0, need))
+                        pending[0] = b.part(need, len(b))
+                        need = 0
+                have -= size
+                yield batch
+                number += 1
+    if have:
+        yield pending
+
+
+def decode_imu(b: Block, is_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                         list[tuple[np.ndarray, np.ndarray, int]]]:
+    """(stamps s, xyz, decoded mask, [(header bytes, their message indices, frame_id length)]) of a block's Imu
+    messages (`is_sensor`), at fixed CDR offsets per message length; messages of another layout are left undecoded
+    (the caller deserialises them). The header bytes (up to the end of the frame_id) give the frame ids."""
+    n = len(b)
+    stamps = np.full(n, np.nan)
+    xyz = np.full((n, 3), np.nan)
+    done = np.zeros(n, bool)
+    heads = []
+    for length in np.unique(b.lengths[is_sensor]).tolist():
+        idx = np.flatnonzero((b.lengths == length) & is_sensor)
+        layout = ImuLayout.of(b.raw(int(idx[0])))
+        if layout is None:
+            continue
+        head = gather(b, idx, 0, 16 + max(layout.frame_len - 1, 0))
+        same = (np.ascontiguousarray(head[:, 12:16]).view("<u4")[:, 0] == layout.frame_len) & (head[:, 1] == 1)
+        sec = np.ascontiguousarray(head[:, 4:8]).view("<i4")[:, 0]
+        nsec = np.ascontiguousarray(head[:, 8:12]).view("<u4")[:, 0]
+        acc = np.ascontiguousarray(gather(b, idx, layout.accel_offset, 24)).view("<f8")
+        ok = idx[same]
+        stamps[ok], xyz[ok], done[ok] = (sec + nsec * 1e-9)[same], acc[same], True  # as ImuLayout.decode
+        heads.append((head[same], ok, layout.frame_len))
+    return stamps, xyz, done, heads
