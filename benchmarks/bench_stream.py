@@ -60,8 +60,9 @@ def write_recording(folder: Path, model: RigidBodyModel, hours: float, fs: float
         path = folder / f"rec_{k:04d}"
         with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
             conns = [writer.add_connection(absolute(s.topic), IMU_TYPE, typestore=ts) for s in sensors]
-            for a in range(start, stop, hour):  # at most an hour of rows at a time
-                b = min(stop, a + hour - a % hour)
+            a = start
+            while a < stop:  # up to the next hour's start at a time
+                b = min(stop, (a // hour + 1) * hour)
                 idx = np.arange(a, b) % hour
                 t = T0_S + np.arange(a, b) / fs
                 ns = np.round(t * 1e9).astype(np.int64).tolist()
@@ -69,6 +70,7 @@ def write_recording(folder: Path, model: RigidBodyModel, hours: float, fs: float
                 for i, n in enumerate(ns):
                     for j, conn in enumerate(conns):
                         writer.write(conn, n + j, raws[j][i])
+                a = b
         paths.append(path)
         start, k = stop, k + 1
     done.write_text("ok\n")
@@ -76,15 +78,14 @@ def write_recording(folder: Path, model: RigidBodyModel, hours: float, fs: float
     return paths
 
 
-def iterate_raw(paths: list[Path], topics: set[str]) -> tuple[float, int]:
-    """Wall seconds rosbags needs to hand out every raw sensor message (one core), and how many."""
-    t0 = time.perf_counter()
-    n = 0
+def iterate_raw(paths: list[Path], topics: set[str]) -> tuple[float, float]:
+    """Wall and CPU seconds rosbags needs to hand out every raw sensor message (one core)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     with AnyReader(paths) as reader:
         conns = [c for c in reader.connections if c.topic in topics]
         for _ in reader.messages(connections=conns):
-            n += 1
-    return time.perf_counter() - t0, n
+            pass
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def run(paths: list[Path], model: RigidBodyModel, jobs: int, executor=None) -> dict:
@@ -98,6 +99,7 @@ def run(paths: list[Path], model: RigidBodyModel, jobs: int, executor=None) -> d
     return {"wall": wall, "cpu": cpu, "load": 0.5 * (load0 + os.getloadavg()[0]), "windows": len(result.records),
             "messages": result.messages, "doc": json.dumps(keep, sort_keys=True, default=str),
             "workers_mb": max((r.peak_rss_mb for r in result.recordings if r.worker), default=float("nan")),
+            "workers_cpu": sum(r.cpu_s for r in result.recordings if r.worker),
             "client_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
 
@@ -130,10 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     size_gb = sum(f.stat().st_size for p in paths for f in p.iterdir()) / 1e9
     topics = {absolute(s.topic) for s in model.facility.sensors}
     cluster = None if args.no_dask else _cluster(2)
-    raws, serial, jobs2, dask = [], [], [], []
+    raws, raw_cpu, serial, jobs2, dask = [], [], [], [], []
     try:
         for _ in range(args.repeat):
-            raws.append(iterate_raw(paths, topics)[0])
+            wall, cpu = iterate_raw(paths, topics)
+            raws.append(wall)
+            raw_cpu.append(cpu)
             serial.append(run(paths, model, 1))
             jobs2.append(run(paths, model, 2))
             if cluster is not None:
@@ -143,23 +147,28 @@ def main(argv: list[str] | None = None) -> int:
             with contextlib.suppress(Exception):
                 cluster[1].close()
                 cluster[0].close()
-    raw = statistics.median(raws)
+    raw, rcpu = statistics.median(raws), statistics.median(raw_cpu)
     s = statistics.median(r["wall"] for r in serial)
+    scpu = statistics.median(r["cpu"] for r in serial)
     data_s = hours * 3600.0
     print(f"recording: {hours:g} h continuous, 4 sensors at {args.rate:g} Hz, {serial[0]['messages']} messages, "
           f"{len(paths)} MCAP files of <= {file_mb:g} MB ({size_gb:.2f} GB), {serial[0]['windows']} windows of 600 s")
-    print(f"rosbags raw iteration (1 core): {raw:.1f} s ({serial[0]['messages'] / raw / 1e6:.2f} M msg/s)")
-    print(f"serial   : {s:.1f} s, CPU {statistics.median(r['cpu'] for r in serial):.1f} s, {data_s / s:.0f}x real "
-          f"time, analyze / raw {s / raw:.2f}, peak RSS {serial[0]['client_mb']:.0f} MB, load "
-          f"{serial[0]['load']:.1f}")
+    print(f"rosbags raw iteration (1 core): {raw:.1f} s wall, {rcpu:.1f} s CPU ({serial[0]['messages'] / rcpu / 1e6:.2f}"
+          f" M msg/s of CPU)")
+    print(f"serial   : {s:.1f} s wall, {scpu:.1f} s CPU, {data_s / s:.0f}x real time ({data_s / scpu:.0f}x per CPU "
+          f"second), analyze / raw {s / raw:.2f} wall, {scpu / rcpu:.2f} CPU, peak RSS {serial[0]['client_mb']:.0f} MB,"
+          f" load {serial[0]['load']:.1f}")
     for name, runs in (("--jobs 2", jobs2), ("dask 2x1", dask)):
         if not runs:
             continue
         w = statistics.median(r["wall"] for r in runs)
+        total = statistics.median(r["cpu"] + r["workers_cpu"] for r in runs)
         same = all(r["doc"] == serial[0]["doc"] for r in runs)
-        print(f"{name:9}: {w:.1f} s, speed-up {s / w:.2f}x, {data_s / w:.0f}x real time, analyze / raw {w / raw:.2f} "
-              f"(x 2 cores: {2 * w / raw:.2f}), results {'identical' if same else 'DIFFERENT'}, peak RSS per worker "
-              f"{runs[0]['workers_mb']:.0f} MB, client {runs[0]['client_mb']:.0f} MB, load {runs[0]['load']:.1f}")
+        print(f"{name:9}: {w:.1f} s wall, speed-up {s / w:.2f}x, {data_s / w:.0f}x real time, analyze / raw {w / raw:.2f}"
+              f" (x 2 cores: {2 * w / raw:.2f}); CPU client + workers {total:.1f} s = {total / scpu:.2f} x serial "
+              f"(2 free cores: speed-up <= {2 * scpu / total:.2f}x, x 2 cores / raw CPU >= {total / rcpu:.2f}); "
+              f"results {'identical' if same else 'DIFFERENT'}, peak RSS per worker {runs[0]['workers_mb']:.0f} MB, "
+              f"client {runs[0]['client_mb']:.0f} MB, load {runs[0]['load']:.1f}")
     return 0
 
 

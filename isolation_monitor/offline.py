@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import functools
-import os
-import socket
 import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
@@ -133,41 +131,6 @@ def identify(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfi
                 facts.notes += bag.notes()
 
 
-@dataclass(frozen=True)
-class IdentifyTask:
-    """What a worker needs to identify one recording (picklable: sent to worker processes or a Dask cluster)."""
-
-    recording: Recording
-    facility: Facility
-    config: PipelineConfig
-    rate_hz: float | None = None
-    shaker_policy: str = "tag"
-
-
-def identify_recording(task: IdentifyTask) -> tuple[RecordingResult, list[WindowResult]]:
-    """A worker's job: every window of one recording, and its facts (with the error that ended it, if any: the
-    windows before it are kept), how long it took and the worker's peak memory."""
-    import resource
-    import time
-
-    from .core.model.rigid_body import RigidBodyModel
-    from .io.analysis import RecordingResult
-
-    wall, cpu = time.perf_counter(), time.process_time()
-    facts = RecordingResult.of(task.recording)
-    found: list[WindowResult] = []
-    try:
-        model = RigidBodyModel.from_facility(task.facility)
-        found.extend(identify(task.recording.paths, model, task.config, facts, rate_hz=task.rate_hz,
-                              shaker_policy=task.shaker_policy))
-    except IsolationMonitorError as exc:
-        facts.error = str(exc)
-    facts.wall_s, facts.cpu_s = time.perf_counter() - wall, time.process_time() - cpu
-    facts.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: kB
-    facts.worker = f"{socket.gethostname()}:{os.getpid()}"
-    return facts, found
-
-
 # -- the archive: recordings in time order, identified anywhere, graded here ------------------------------------------
 def _scan(paths: Sequence[Path], facility: Facility, executor: cf.Executor | None, ahead: int,
           on_skip: Callable[[str, str], None]) -> list[BagSpan]:
@@ -202,25 +165,6 @@ def _why(exc: BaseException) -> str:
     return f"failed in its worker: {describe_error(exc)}"
 
 
-def _remote(done: Done, task: IdentifyTask) -> tuple[RecordingResult, Iterator[WindowResult]]:
-    """A worker's outcome as the serial run has it: its facts and its windows (then the error that ended it)."""
-    from .io.analysis import RecordingResult
-
-    if done.error is not None:
-        facts = RecordingResult.of(task.recording)
-        facts.error = _why(done.error)
-        found: list[WindowResult] = []
-    else:
-        facts, found = done.result
-
-    def replay() -> Iterator[WindowResult]:
-        yield from found
-        if facts.error is not None:
-            raise DataError(facts.error)
-
-    return facts, replay()
-
-
 def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, config: PipelineConfig,
             result: Analysis, *, on_window: Callable[[Graded], None] | None = None,
             on_recording: Callable[[RecordingResult], None] | None = None,
@@ -243,71 +187,27 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
     One recording: bad input raises (after keeping every finished window in `result`). Several: a recording that
     cannot be read or identified is reported (`on_skip(name, why)`, one line), kept in `result.recordings` with its
     error, and the others go on; DataError at the end when no window at all was graded."""
-    from .core.monitor.service import MonitorService, diagnosis_config
     from .core.oma.worker import single_threaded_blas
-    from .io.analysis import RecordingResult
-    from .io.archive import default_jobs, find_bags, process_pool, recordings, stop
+    from .io.archive import find_bags, process_pool, stop
     from .split import Splitting
 
     inputs = [bags] if isinstance(bags, (str, Path)) else list(bags)
     paths = find_bags(inputs)
     skip = on_skip or (lambda name, why: None)
-    pool, own, bar, finished, service = executor, False, None, False, None
+    pool, own, bar, finished, service, single = executor, False, None, False, None, False
     try:
-        failures: list[tuple[str, str]] = []
-
-        def skipped(name: str, why: str) -> None:
-            failures.append((name, why))
-            skip(name, why)
-
-        spans = _scan(paths, model.facility, executor, jobs or 1, skipped)
-        recs = recordings(spans, config.window_s)
-        if not recs:
-            raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
-        result.skipped_bags, result.planned = list(failures), len(recs)
-        single = len(recs) == 1 and not failures
-        expected = sum(expected_windows(r.duration_s, config) for r in recs)
-        series = recording_series(recs[0], model, config, rate_hz)
-        # windows this run can build on: the archive's, and the history's of the same series before it (the whole
-        # archive's, also on a rerun that skips recordings already in the history: the same diagnosis settings)
-        first_s = recs[0].first_s
-        before = history.count(series, before_s=first_s) if history else 0
-        resumes: dict[int, tuple[Series, float]] = {}  # index of a recording to analyse: where to resume from
-        if history is not None and len(recs) > 1:  # a rerun of an archive goes on where the history ends
-            todo = _not_in_history(recs, history, model, config, rate_hz, result, skip)
-            kept, n = {id(r) for r in todo}, 0
-            for k, r in enumerate(recs):  # after a recording skipped, the diagnosis resumes from the history
-                if id(r) in kept:
-                    if k and id(recs[k - 1]) not in kept:
-                        resumes[n] = (recording_series(r, model, config, rate_hz), r.first_s)
-                    n += 1
-            recs = todo
-        if jobs is None:  # workers take seconds to start: worth it for a large archive only
-            jobs = default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
+        archive = _archive(paths, model, config, rate_hz, history, executor, jobs or 1, result, skip)
+        single = archive.single
+        jobs = _jobs(jobs, archive.recs)
         if executor is None and jobs > 1:
             pool, own = process_pool(jobs), True
-        diagnosis = None if reference is None else diagnosis_config(
-            reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
-            expected_windows=expected + before)
-        service = MonitorService(model, thresholds, diagnosis, history)
-        result.thresholds = service.thresholds
-        result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
-        service.restore(series, before_s=first_s)
-        bar = tqdm(total=sum(r.messages for r in recs), unit="msg", unit_scale=True, desc="analyze",
+        service = _service(model, config, archive, thresholds, reference, false_alarm_days, history, result)
+        bar = tqdm(total=sum(r.messages for r in archive.recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if progress else True, leave=False, file=sys.stderr)
-        split = splitting or Splitting()
-        if pool is None:
-            def serial() -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
-                for rec in recs:
-                    facts = RecordingResult.of(rec)
-                    yield facts, identify(rec.paths, model, config, facts, rate_hz=rate_hz,
-                                          shaker_policy=shaker_policy, on_progress=bar.update,
-                                          chunk_messages=split.chunk_messages)
-            runs = serial()
-        else:
-            runs = _in_parts(recs, model, config, rate_hz, shaker_policy, pool, max(jobs, 1), split, bar.update)
+        runs = _identified(archive.recs, model, config, rate_hz, shaker_policy, pool, jobs,
+                           splitting or Splitting(), bar.update)
         with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
-            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single, resumes):
+            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single, archive.resumes):
                 if facts.error is not None:
                     skip(facts.name, facts.error)
         finished = True
@@ -324,6 +224,94 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         raise DataError(f"{where}: no complete {config.window_s:g} s window in {result.duration_s:.1f} s of data "
                         f"(gaps?); use a shorter --window")
     return result
+
+
+@dataclass
+class _Archive:
+    """The recordings to analyse, in time order, and what their grading builds on."""
+
+    recs: list[Recording]
+    single: bool  # one recording, every bag readable: bad input raises
+    expected: int  # windows of the whole archive and of the history's same series before it
+    series: Series  # the first recording's
+    first_s: float
+    resumes: dict[int, tuple[Series, float]]  # index of a recording to analyse: where the diagnosis resumes from
+
+
+def _archive(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
+             history: HistoryStore | None, executor: cf.Executor | None, jobs: int, result: Analysis,
+             skip: Callable[[str, str], None]) -> _Archive:
+    """Scan the bags (unreadable ones reported), group them into recordings and leave out those the history holds
+    whole already (a rerun goes on where the history ends)."""
+    from .io.archive import recordings
+
+    failures: list[tuple[str, str]] = []
+
+    def skipped(name: str, why: str) -> None:
+        failures.append((name, why))
+        skip(name, why)
+
+    recs = recordings(_scan(paths, model.facility, executor, jobs, skipped), config.window_s)
+    if not recs:
+        raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
+    result.skipped_bags, result.planned = list(failures), len(recs)
+    series = recording_series(recs[0], model, config, rate_hz)
+    # windows this run can build on: the archive's, and the history's of the same series before it (the whole
+    # archive's, also on a rerun that skips recordings already in the history: the same diagnosis settings)
+    expected = sum(expected_windows(r.duration_s, config) for r in recs)
+    expected += history.count(series, before_s=recs[0].first_s) if history else 0
+    plan = _Archive(recs, len(recs) == 1 and not failures, expected, series, recs[0].first_s, {})
+    if history is not None and len(recs) > 1:
+        todo = _not_in_history(recs, history, model, config, rate_hz, result, skip)
+        kept, n = {id(r) for r in todo}, 0
+        for k, r in enumerate(recs):  # after a recording skipped, the diagnosis resumes from the history
+            if id(r) in kept:
+                if k and id(recs[k - 1]) not in kept:
+                    plan.resumes[n] = (recording_series(r, model, config, rate_hz), r.first_s)
+                n += 1
+        plan.recs = todo
+    return plan
+
+
+def _jobs(jobs: int | None, recs: Sequence[Recording]) -> int:
+    """`jobs`, or for None the cores once the recordings hold `AUTO_PARALLEL_MESSAGES` (workers take seconds to start:
+    worth it for a large archive only)."""
+    from .io.archive import default_jobs
+
+    if jobs is None:
+        return default_jobs() if sum(r.messages for r in recs) >= AUTO_PARALLEL_MESSAGES else 1
+    return max(int(jobs), 1)
+
+
+def _service(model: RigidBodyModel, config: PipelineConfig, archive: _Archive, thresholds: Thresholds | None,
+             reference: str | None, false_alarm_days: float, history: HistoryStore | None, result: Analysis
+             ) -> MonitorService:
+    """The one grading service of the run, resumed from the history before the archive's first recording."""
+    from .core.monitor.service import MonitorService, diagnosis_config
+
+    diagnosis = None if reference is None else diagnosis_config(
+        reference, false_alarm_days=false_alarm_days, window_step_s=config.window_s * (1.0 - config.overlap),
+        expected_windows=archive.expected)
+    service = MonitorService(model, thresholds, diagnosis, history)
+    result.thresholds = service.thresholds
+    result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
+    service.restore(archive.series, before_s=archive.first_s)
+    return service
+
+
+def _identified(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
+                shaker_policy: str, pool: cf.Executor | None, jobs: int, splitting: Splitting,
+                on_progress: Callable[[int], None]) -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
+    """Each recording's facts and windows, in time order: streamed here without a pool, else in parts on it."""
+    from .io.analysis import RecordingResult
+
+    if pool is not None:
+        yield from _in_parts(recs, model, config, rate_hz, shaker_policy, pool, jobs, splitting, on_progress)
+        return
+    for rec in recs:
+        facts = RecordingResult.of(rec)
+        yield facts, identify(rec.paths, model, config, facts, rate_hz=rate_hz, shaker_policy=shaker_policy,
+                              on_progress=on_progress, chunk_messages=splitting.chunk_messages)
 
 
 def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
