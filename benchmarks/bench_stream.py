@@ -153,8 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     data_s = hours * 3600.0
     print(f"recording: {hours:g} h continuous, 4 sensors at {args.rate:g} Hz, {serial[0]['messages']} messages, "
           f"{len(paths)} MCAP files of <= {file_mb:g} MB ({size_gb:.2f} GB), {serial[0]['windows']} windows of 600 s")
-    print(f"rosbags raw iteration (1 core): {raw:.1f} s wall, {rcpu:.1f} s CPU ({serial[0]['messages'] / rcpu / 1e6:.2f}"
-          f" M msg/s of CPU)")
+    rate = serial[0]["messages"] / rcpu / 1e6
+    print(f"rosbags raw iteration (1 core): {raw:.1f} s wall, {rcpu:.1f} s CPU ({rate:.2f} M msg/s of CPU)")
     print(f"serial   : {s:.1f} s wall, {scpu:.1f} s CPU, {data_s / s:.0f}x real time ({data_s / scpu:.0f}x per CPU "
           f"second), analyze / raw {s / raw:.2f} wall, {scpu / rcpu:.2f} CPU, peak RSS {serial[0]['client_mb']:.0f} MB,"
           f" load {serial[0]['load']:.1f}")
@@ -164,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
         w = statistics.median(r["wall"] for r in runs)
         total = statistics.median(r["cpu"] + r["workers_cpu"] for r in runs)
         same = all(r["doc"] == serial[0]["doc"] for r in runs)
-        print(f"{name:9}: {w:.1f} s wall, speed-up {s / w:.2f}x, {data_s / w:.0f}x real time, analyze / raw {w / raw:.2f}"
-              f" (x 2 cores: {2 * w / raw:.2f}); CPU client + workers {total:.1f} s = {total / scpu:.2f} x serial "
+        print(f"{name:9}: {w:.1f} s wall, speed-up {s / w:.2f}x, {data_s / w:.0f}x real time, analyze / raw "
+              f"{w / raw:.2f} (x 2 cores: {2 * w / raw:.2f}); CPU client + workers {total:.1f} s = "
+              f"{total / scpu:.2f} x serial "
               f"(2 free cores: speed-up <= {2 * scpu / total:.2f}x, x 2 cores / raw CPU >= {total / rcpu:.2f}); "
               f"results {'identical' if same else 'DIFFERENT'}, peak RSS per worker {runs[0]['workers_mb']:.0f} MB, "
               f"client {runs[0]['client_mb']:.0f} MB, load {runs[0]['load']:.1f}")
