@@ -29,6 +29,7 @@ from std_msgs.msg import String
 
 from ..core import limits
 from ..core.errors import ConfigError
+from ..core.frames import sensor_frame
 from ..core.model.rigid_body import RigidBodyModel
 from ..io.imu_cdr import ImuEncoder
 from ..topics import CLOCK_TOPIC, SIM_TRUTH_TOPIC
@@ -69,7 +70,8 @@ class SimulatorNode(ShellNode):
                   "fault specs as for `isolation-monitor simulate --fault`, e.g. ['S07:kz=0.6']"),
         ParamSpec("mute", Parameter.Type.STRING_ARRAY,
                   "sensors that publish nothing at all (an unplugged cable), e.g. ['A3']"),
-        ParamSpec("sensor_reliable", False, "publish sensors RELIABLE instead of the sensor-data (best effort) QoS",
+        ParamSpec("sensor_reliable", True, "publish sensors RELIABLE (REP-2003: sensor publishers reliable, so "
+                  "both reliable and best-effort subscribers match; false: the sensor-data best-effort QoS)",
                   read_only=True),
         ParamSpec("qos_depth", 0, "history depth of the sensor publishers (0: the profile's default)",
                   read_only=True, limit=limits.QOS_DEPTH),
@@ -149,7 +151,7 @@ class SimulatorNode(ShellNode):
         if live:
             raise ConfigError(f"refusing to simulate: {live}; the facility's real sensors are live here. Run the "
                               f"simulation in its own namespace (--ros-args -r __ns:=/sim)")
-        self._encoders = [ImuEncoder(s.name) for s in self._facility.all_sensors]
+        self._encoders = [ImuEncoder(sensor_frame(s)) for s in self._facility.all_sensors]  # core/frames.py
         self._truth_pub = self.create_publisher(String, values["sim_truth_topic"], LATCHED_QOS)
         self._sim = None
         self._set(values, restart=True)
