@@ -4,11 +4,12 @@ A part is a run of the recording's chunks (`ImuBag.read` numbers them: `chunk_me
 run reads them). A worker reads its part itself (paths and chunk numbers travel, never samples), starting a few
 chunks early (a warm-up: the time rule, the aligner and the shaker states settle), identifies the rows from the
 part's first window start on (`WindowStream.accept_from`: a start of the serial run's window grid, at or after the
-first row not yet released when its first chunk comes) and goes on past its last chunk until the window starting
-where the next part starts has come. At each part boundary both sides digest the stream's state
-(`WindowStream.state_digest`): the part before, which ran through the boundary as the serial run does, and the
-part after, which started fresh. Equal digests and cut points mean equal windows from the cut on; the client
-checks them in order and grades the windows in time order, so the result is the serial one, window for window.
+first row not yet released when its first chunk comes) and goes on past its last chunk until it has the last window
+starting before the next part's cut (one window step before it: no window is identified twice). At each part
+boundary both sides digest the stream's state (`WindowStream.state_digest`): the part before, which ran through
+the boundary as the serial run does, and the part after, which started fresh. Equal digests and cut points mean
+equal windows from the cut on; the client checks them in order and grades the windows in time order, so the result
+is the serial one, window for window.
 A boundary that does not check out (a stamp jump inside the warm-up, a shaker state set long before, a pipeline
 restart that moved the window grid) is not trusted: that part runs again from the part before it (from its start,
 its windows already graded left out), which costs time and never correctness. Counts (samples dropped, gaps,
@@ -51,7 +52,7 @@ class Splitting:
     chunk_messages: int = 40_000
     min_chunks: int = 12
     parts_per_job: int = 4
-    warmup_chunks: int = 3
+    warmup_chunks: int = 2
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,9 @@ def _run(part: StreamPart, bag: Any, stream: Any, fs: float, offset_ns: int, out
             out.windows.append(w)
         else:
             out.skipped += 1
+        # the next window would start at the next part's cut: stop reading now, before its rows are complete (it is
+        # the next part's to identify)
+        done = cut_end is not None and k + stream.hop_n >= cut_end
 
     stream.on_skipped = lambda w: take(w, False)
     phase = round(bag.stamp_span()[0] * fs)
