@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -159,6 +160,160 @@ def run_generated(n: int) -> None:
     print(f"  {time.perf_counter() - t0:.0f} s")
 
 
+# -- --calibration: is the stated probability a frequency? ------------------------------------------------------
+P_BINS = (0.0, 0.5, 0.7, 0.9, 0.99, 1.0000001)
+
+
+def _members(d, localiser: Localiser) -> list[list[set[str]]]:
+    """The stated hypothesis of a support diagnosis as sets of places per part: the leading fit's parts (each
+    with the places the data cannot tell apart) and each alternative of the set ("S13 z", "S01 z + S02 z")."""
+    lead = [c for c in d.supports if np.isfinite(c.set_probability)]
+    out = [[{f"{n} {c.axis}" for n in (c.name, *c.equivalent)} for c in lead]]
+    groups = {f"{g[0].name} {g[0].axis}": {f"{h.name} {h.axis}" for h in g} for g in localiser.groups}
+    for alt in lead[0].alternatives if lead else ():
+        out.append([groups.get(part, {part}) for part in alt.split(" + ")])
+    return out
+
+
+def hit(d, truth: tuple[str, tuple[str, ...]], localiser: Localiser) -> bool:
+    """Whether the stated (leading) hypothesis holds the truth: the kind, and for supports every changed place
+    and nothing else (one of the set's hypotheses); bridges by axis."""
+    kind, places = truth
+    if d.kind != kind:
+        return False
+    if kind == "support":
+        return any(len(parts) == len(places) and all(any(p in part for part in parts) for p in places)
+                   for parts in _members(d, localiser))
+    if kind == "bridge":
+        return bool(d.supports) and d.supports[0].axis == places[0]
+    return True
+
+
+def support_model(model: RigidBodyModel, changes: dict[tuple[str, str], float]) -> RigidBodyModel:
+    """The model with the stiffness of (support, axis) scaled by the factor; axis 'xyz' scales all three."""
+    out = model
+    for (name, axis), factor in changes.items():
+        for a in ("x", "y", "z") if axis == "xyz" else (axis,):
+            out = scaled_support(out, name, a, factor)
+    return out
+
+
+def calibration_cases(model: RigidBodyModel, localiser: Localiser, rng: np.random.Generator, n: int) -> list:
+    """`n` seeded changes of one facility: (label, true model, truth, hours). Truth: (kind, places)."""
+    sup = [s.name for s in model.facility.supports if np.all(s.stiffness > 0)]
+    bridges = [g[0] for g in localiser.groups if g[0].family == "bridge"]
+    out = []
+    for i in range(n):
+        what = i % 8
+        hours = float(rng.choice([0.5, 1.0, 2.0, 4.0]))
+        if what in (0, 1, 2):  # one support, z or all axes
+            name = sup[int(rng.integers(len(sup)))]
+            axis = "z" if what < 2 else "xyz"
+            f = 1 - rng.uniform(0.1, 0.5)
+            out.append((f"one support {axis} {100 * (f - 1):+.0f} %", support_model(model, {(name, axis): f}),
+                        ("support", (f"{name} {axis}",)), hours))
+        elif what in (3, 4):  # two supports, z, moderate
+            a, b = (sup[int(j)] for j in rng.choice(len(sup), 2, replace=False))
+            fa, fb = 1 - rng.uniform(0.2, 0.3, 2)
+            out.append(("two supports z -20...-30 %", support_model(model, {(a, "z"): fa, (b, "z"): fb}),
+                        ("support", (f"{a} z", f"{b} z")), hours))
+        elif what == 5:
+            h = bridges[int(rng.integers(len(bridges)))]
+            frac = rng.uniform(0.1, 0.3)
+            bridged_model = RigidBodyModel(model.facility, model.mass_properties, model.M, model.K + frac * h.d_k,
+                                           model.C)
+            out.append(("bridge 10-30 %", bridged_model, ("bridge", (h.axis,)), min(hours, 0.5)))
+        elif what == 6:
+            frac = rng.uniform(0.02, 0.05)
+            heavier = RigidBodyModel(model.facility, model.mass_properties, model.M * (1 + frac), model.K, model.C)
+            out.append(("payload +2...5 %", heavier, ("payload", ("uniform",)), hours))
+        else:
+            out.append(("sensor fault", model, ("sensor", ()), 0.5))
+    return out
+
+
+def calibration_facility(index: int, n_cases: int, model_reference: bool) -> list[dict]:
+    """The cases of one facility (the reference one for index 0, else a generated one): a baseline learnt from
+    4 h of synthetic windows (or the model itself as reference), then each change for its hours; the last
+    window's diagnosis against its truth."""
+    if index == 0:
+        model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
+        label = "reference"
+    else:
+        g = generate_facility(700 + index, KINDS[index % len(KINDS)])
+        model = RigidBodyModel.from_facility(g.facility)
+        label = f"gen {700 + index} {g.kind} ({len(g.facility.supports)} sup)"
+    loc = Localiser(model)
+    sigma = noise_pct(model)
+    cfg = (replace(diagnosis_config("model"), model_uncertainty_pct=0.0) if model_reference
+           else replace(diagnosis_config("baseline"), baseline=BaselineConfig(min_windows=48)))
+    wr = np.random.default_rng(9000 + index)
+    learnt = Diagnoser(model, cfg, loc)
+    t_learn = STEP_S * np.arange(1, 1 if model_reference else 49)
+    for w in synthetic_windows(model, t_learn, wr, frequency_std_pct=sigma):
+        learnt.observe(w)
+    rows = []
+    for k, (what, truth_model, truth, hours) in enumerate(calibration_cases(model, loc, wr, n_cases)):
+        rng = np.random.default_rng(10_000 * index + k)
+        d = copy.deepcopy(learnt)
+        d.localiser = loc
+        t = (t_learn[-1] if t_learn.size else 0.0) + STEP_S * np.arange(1, int(hours * 3600 / STEP_S) + 1)
+        quality = None
+        if truth[0] == "sensor":
+            names = [s.name for s in model.facility.sensors]
+            bad = names[int(rng.integers(len(names)))]
+            quality = DataQuality(channels=tuple(ChannelQuality(n, n != bad, "dead" if n == bad else "")
+                                                 for n in names))
+        ws = synthetic_windows(truth_model, t, rng, frequency_std_pct=sigma, quality=quality or DataQuality())
+        for w in ws[:-1]:
+            d.observe(w)
+        dg = d.update(ws[-1])
+        single_big = (truth[0] == "support" and len(truth[1]) == 2 and dg.kind == "support"
+                      and len([c for c in dg.supports if np.isfinite(c.set_probability)]) == 1
+                      and dg.supports[0].change_pct < -80)
+        rows.append({"facility": label, "case": what, "p": dg.probability, "hit": hit(dg, truth, loc),
+                     "kind": dg.kind, "detected": dg.kind != "none", "single_big": single_big,
+                     "top_set": hit(dg, truth, loc) or any(
+                         truth[0] == "support" and len(truth[1]) == 1 and truth[1][0] in
+                         {f"{n} {c.axis}" for n in (c.name, *c.equivalent)} for c in dg.supports[:3]),
+                     "message": dg.message})
+    return rows
+
+
+def run_calibration(n_facilities: int, n_cases: int, jobs: int, model_reference: bool) -> list[dict]:
+    """Reliability of the stated probability over seeded cases on the reference and generated facilities."""
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=max(jobs, 1)) as pool:
+        parts = list(pool.map(calibration_facility, range(n_facilities), [n_cases] * n_facilities,
+                              [model_reference] * n_facilities))
+    rows = [r for part in parts for r in part]
+    ref = "the model (exact, no uncertainty)" if model_reference else "a learnt baseline (4 h)"
+    print(f"\ncalibration of the stated probability: {len(rows)} cases on {n_facilities} facilities against {ref}, "
+          f"{time.perf_counter() - t0:.0f} s")
+    stated = [r for r in rows if np.isfinite(r["p"])]
+    print("| stated p of the leading hypothesis | cases | mean stated p | hit rate | hit - p |")
+    print("| --- | --- | --- | --- | --- |")
+    for lo, hi in itertools.pairwise(P_BINS):
+        b = [r for r in stated if lo <= r["p"] < hi]
+        if b:
+            mp, hr = np.mean([r["p"] for r in b]), np.mean([r["hit"] for r in b])
+            print(f"| {lo:.2f}-{min(hi, 1.0):.2f} | {len(b)} | {mp:.3f} | {hr:.3f} | {100 * (hr - mp):+.1f} points |")
+    print("| case | cases | detected | top-1 (stated set) right | top-3 holds truth | mean stated p |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for case in sorted({r["case"].split(" -")[0].split(" +")[0] for r in rows}):
+        b = [r for r in rows if r["case"].split(" -")[0].split(" +")[0] == case]
+        ps = [r["p"] for r in b if np.isfinite(r["p"])]
+        print(f"| {case} | {len(b)} | {np.mean([r['detected'] for r in b]):.2f} | {np.mean([r['hit'] for r in b]):.2f} "
+              f"| {np.mean([r['top_set'] for r in b]):.2f} | {np.mean(ps) if ps else float('nan'):.2f} |")
+    for r in rows:
+        if not r["hit"] and np.isfinite(r["p"]):
+            print(f"  wrong: {r['facility']}, {r['case']}: p={r['p']:.2f} {r['message'][:200]}")
+    two = [r for r in rows if r["case"].startswith("two supports")]
+    print(f"two supports -20...-30 %: the pair leads in {sum(r['hit'] for r in two)}/{len(two)}; a single support "
+          f"beyond -80 % leads in {sum(r['single_big'] for r in two)}")
+    return rows
+
+
 def sim_windows(model: RigidBodyModel, hours: float, seed: int, faults: tuple[str, ...] = (), t0: float = 0.0,
                 scale: float = 1.0, fs: float = 20.0) -> list[WindowResult]:
     """Simulate `hours` of ambient data (optionally faulted) and identify it window by window."""
@@ -286,7 +441,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="processes for --sim (default 2; the seeds are independent)")
     ap.add_argument("--generated", type=int, default=0, metavar="N",
                     help="also run two-support, one-support, payload and healthy cases on N generated facilities")
+    ap.add_argument("--calibration", action="store_true",
+                    help="only the reliability of the stated probability: seeded changes on the reference and "
+                         "generated facilities (synthetic windows), stated p in bins against the hit rate")
+    ap.add_argument("--facilities", type=int, default=None,
+                    help="facilities for --calibration (default 12, quick 4; the first is the reference)")
+    ap.add_argument("--cases", type=int, default=None, help="cases per facility for --calibration (default 27, "
+                                                             "quick 16)")
+    ap.add_argument("--model-reference", action="store_true",
+                    help="--calibration against the model itself instead of a learnt baseline")
     args = ap.parse_args(argv)
+    if args.calibration:
+        n_fac = args.facilities or (4 if args.quick else 12)
+        n_cases = args.cases or (16 if args.quick else 27)
+        run_calibration(n_fac, n_cases, args.jobs, args.model_reference)
+        return 0
     seeds = args.seeds or (3 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
     if args.sim:

@@ -53,6 +53,9 @@ class DiagnosisConfig:
     absorb_glr_fraction: float = 0.5  # a window joins the baseline only while the GLR is below this x its limit
     error_change_pct: float = 20.0  # a support change at least this large is an ERROR, smaller ones WARN
     min_delta_chi2: float = 9.0  # χ² gain over "no change" below which the location is called uncertain
+    # Hypotheses whose predictions lie within this χ² of the leader's are one stated set ("S11 z or S13 z"),
+    # their probabilities summed (`Localiser.credible_set`)
+    max_separation_chi2: float = 9.0
     max_windows: int = 144  # windows combined at most for one localisation (12 h)
     error_min_probability: float = 0.5  # a support change is an ERROR only when at least this probable (summed
     # over the hypotheses that contain that support)
@@ -67,6 +70,7 @@ class DiagnosisConfig:
 
     def __post_init__(self) -> None:
         positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "shape_std_window_s", "gross_z",
+                    "max_separation_chi2",
                     "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -468,21 +472,29 @@ class Diagnoser:
             return replace(base, level=Level.WARN, message="change suspected but no mode could be paired")
         best = fits[0]
         kind = best.family
+        # The stated hypothesis: the leader and those the data cannot tell from it, with their summed probability.
+        members, set_p = self.localiser.credible_set(fits, obs, ref, cfg.max_separation_chi2)
+        alternatives = tuple(self._short(m, family=False) for m in members[1:])
+        lead = [replace(c, set_probability=set_p, alternatives=alternatives if i == 0 else ())
+                for i, c in enumerate(self._changes(best))]
         if len(best.groups) > 1:
-            changes = self._changes(best)
+            changes = lead
         else:
-            same = [f for f in fits if f.family == kind and len(f.groups) == 1]
-            changes = [c for f in same[:5] if f.probability >= 0.01 or f is best for c in self._changes(f)]
+            same = [f for f in fits[1:] if f.family == kind and len(f.groups) == 1]
+            changes = lead + [c for f in same[:4] if f.probability >= 0.01 for c in self._changes(f)]
         residual = best.chi2 / dof
-        runner = fits[1] if len(fits) > 1 and fits[1].probability >= 0.05 else None
+        named = {id(m) for m in members}
+        rest = [f for f in fits[1:] if id(f) not in named and not set(best.groups) < set(f.groups)]
+        runner = rest[0] if rest and rest[0].probability >= 0.05 else None
         others = f"; next {self._short(runner)} (p={runner.probability:.2f})" if runner is not None else ""
         top = changes[0]
         conclusive = null - best.chi2 >= cfg.min_delta_chi2 and best.identified
         payload = None
         if kind == "bridge":
             level = Level.ERROR
-            message = (f"bridge {self._where(top)}: adds {self._amount(top)} of the total {top.axis} stiffness; "
-                       f"isolation short-circuited")
+            alts = "".join(f" or {a}" for a in alternatives)
+            message = (f"bridge {self._where(top)}{alts}: adds {self._amount(top)} of the total {top.axis} "
+                       f"stiffness; isolation short-circuited")
         elif kind == "payload":
             level = Level.WARN
             payload, changes = top, []
@@ -494,11 +506,14 @@ class Diagnoser:
                       and sum(f.probability for f in fits if k in f.groups) >= cfg.error_min_probability
                       for k, t in zip(best.groups, best.theta, strict=True))
             level = Level.ERROR if big else Level.WARN
+            alts = "".join(f" or {a}" for a in alternatives)
             if len(best.groups) > 1:
                 parts = " and ".join(f"{self._where(c)} stiffness {self._amount(c)}" for c in changes)
-                message = f"two supports: {parts}, p={top.probability:.2f}{others}"
+                count = "two" if len(best.groups) == 2 else "three"
+                message = f"{count} supports: {parts}{alts}, p={set_p:.2f}{others}"
             else:
-                message = f"support {self._where(top)} stiffness {self._amount(top)}, p={top.probability:.2f}{others}"
+                message = (f"support {self._where(top)}{alts} stiffness {self._amount(top)}, p={set_p:.2f}"
+                           f"{others}")
         if kind != "support" and others:
             message += others
         if not conclusive:
@@ -528,10 +543,10 @@ class Diagnoser:
     def _amount(c: SupportChange) -> str:
         return f"{c.change_pct:+.1f} % (95 %: {c.interval_pct[0]:+.1f} … {c.interval_pct[1]:+.1f} %)"
 
-    def _short(self, f: Fit) -> str:
-        """A fit in a few words, for "next ..."."""
+    def _short(self, f: Fit, family: bool = True) -> str:
+        """A fit in a few words, for "next ..." and "or ..." (the family named unless a support or `family` off)."""
         parts = " + ".join(f"{self.localiser.groups[k][0].name} {self.localiser.groups[k][0].axis}" for k in f.groups)
-        return parts if f.family == "support" else f"{f.family} {parts}"
+        return parts if f.family == "support" or not family else f"{f.family} {parts}"
 
     def _changes(self, f: Fit) -> list[SupportChange]:
         """One entry per part of the fit (two for two supports together), each with the fit's probability."""

@@ -23,13 +23,26 @@ class SupportChange:
     family: str = "support"
     equivalent: tuple[str, ...] = ()
     location: tuple[float, float, float] | None = None
+    # The leading hypothesis only: the other hypotheses the data cannot tell from it ("S13 z": the stated
+    # hypothesis is "this or those"), and the probability of that set (NaN: not the leading hypothesis)
+    alternatives: tuple[str, ...] = ()
+    set_probability: float = float("nan")
+
+    @property
+    def stated_probability(self) -> float:
+        """The probability the diagnosis states for this change: its set's when it leads, else its own."""
+        return self.set_probability if np.isfinite(self.set_probability) else self.probability
 
     def to_dict(self) -> dict[str, Any]:
-        out = {"name": self.name, "axis": self.axis, "change_pct": round(self.change_pct, 3),
-               "interval_pct": [round(self.interval_pct[0], 3), round(self.interval_pct[1], 3)],
-               "probability": round(self.probability, 4), "equivalent": list(self.equivalent)}
+        out: dict[str, Any] = {"name": self.name, "axis": self.axis, "change_pct": round(self.change_pct, 3),
+                               "interval_pct": [round(self.interval_pct[0], 3), round(self.interval_pct[1], 3)],
+                               "probability": round(self.probability, 4), "equivalent": list(self.equivalent)}
         if self.location is not None:
             out["location_m"] = [round(x, 3) for x in self.location]
+        if self.alternatives:
+            out["alternatives"] = list(self.alternatives)
+        if np.isfinite(self.set_probability):
+            out["set_probability"] = round(self.set_probability, 4)
         return out
 
 
@@ -69,6 +82,13 @@ class Diagnosis:
     transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
     since_s: float = float("nan")  # end of the first window combined (the estimated change point lies in that
     # window): "since when" the diagnosed change holds; NaN for no change or a sensor fault
+
+    @property
+    def probability(self) -> float:
+        """The stated probability of the leading hypothesis (NaN when nothing structural is diagnosed)."""
+        top = self.supports[0] if self.supports else self.payload
+        return top.stated_probability if top is not None and self.kind in ("support", "bridge", "payload") \
+            else float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         def num(x: float) -> float | None:

@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.optimize
+import scipy.stats
 
 from ..errors import ConfigError
 from ..modal import align_signs
@@ -104,22 +105,53 @@ class GroupFit(NamedTuple):
     interval: np.ndarray
 
 
+@dataclass(frozen=True)
+class MagnitudePrior:
+    """The prior over a support change's size θ = Δk/k (docs/diagnosis.md, "The probability model"): most changes
+    are moderate (a zero-mean normal of 1-σ `change_std`, truncated to the search range), and a fraction `broken`
+    of them anything in the range with equal density (a broken or removed spring: possible, rare). Bridges and
+    payloads keep a uniform prior over their range."""
+
+    change_std: float = 0.3
+    broken: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.change_std > 0 or not 0 < self.broken <= 1:
+            raise ConfigError(f"magnitude prior needs change_std > 0 and broken in (0, 1], got {self.change_std}, "
+                              f"{self.broken}")
+
+    def log_density(self, theta: float | np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+        """log p(θ) over `bounds` (normalised there)."""
+        lo, hi = bounds
+        sd = self.change_std
+        mass = scipy.stats.norm.cdf(hi / sd) - scipy.stats.norm.cdf(lo / sd)
+        t = np.asarray(theta, float)
+        normal = (1.0 - self.broken) * scipy.stats.norm.pdf(t / sd) / (sd * mass)
+        return np.asarray(np.log(normal + self.broken / (hi - lo)))
+
+
 class Localiser:
     """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first.
 
-    Priors: `family_prior` per family (support 0.6, bridge 0.2, payload 0.2), shared evenly by the family's
-    member hypotheses; of the support family's share, `two_support_prior` is on two supports changing together,
-    shared evenly by every pair of member hypotheses in different groups.
+    Priors (docs/diagnosis.md, "The probability model"): `family_prior` per family (support 0.6, bridge 0.2,
+    payload 0.2), shared evenly by the family's member hypotheses; of the support family's share,
+    `two_support_prior` is on two supports changing together (shared evenly by every pair of member hypotheses in
+    different groups) and `three_support_prior` on three (every triple). Sizes: `magnitude_prior` for support
+    changes, uniform over the range for bridges and payloads.
     """
 
     def __init__(self, model: RigidBodyModel, *, families: Sequence[str] = FAMILIES,
                  family_prior: dict[str, float] | None = None, two_support_prior: float = 0.25,
+                 three_support_prior: float = 0.1, magnitude_prior: MagnitudePrior | None = None,
                  grid: int = 29) -> None:
         unknown = set(families) - set(FAMILIES)
         if unknown:
             raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
-        if not 0 <= two_support_prior < 1:
-            raise ConfigError(f"two_support_prior must be in [0, 1), got {two_support_prior}")
+        if min(two_support_prior, three_support_prior) < 0 or two_support_prior + three_support_prior >= 1:
+            raise ConfigError(f"two_support_prior and three_support_prior must be >= 0 with a sum below 1, got "
+                              f"{two_support_prior}, {three_support_prior}")
+        self.magnitude_prior = magnitude_prior or MagnitudePrior()
+        several = two_support_prior + three_support_prior
         self.family = ModelFamily(model)
         self.rank = int(np.linalg.matrix_rank(self.family.H))
         # Orthonormal basis of the sensor map's range: rigid-body shapes and their errors live there.
@@ -129,7 +161,7 @@ class Localiser:
         prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
         counts = {fam: sum(len(g) for g in self.groups if g[0].family == fam) for fam in families}
         # Each member hypothesis has an equal share of its family's prior; a group carries the sum of its members'.
-        share = {fam: prior.get(fam, 0.0) * (1.0 - two_support_prior if fam == "support" else 1.0) for fam in families}
+        share = {fam: prior.get(fam, 0.0) * (1.0 - several if fam == "support" else 1.0) for fam in families}
         self.log_prior = np.log(np.array([share[g[0].family] * len(g) / counts[g[0].family]
                                           for g in self.groups]) + 1e-300)
         self.width = np.array([g[0].bounds[1] - g[0].bounds[0] for g in self.groups])
@@ -139,6 +171,10 @@ class Localiser:
         sizes = np.array([len(self.groups[k]) for k in self.supports], float)
         n_pairs = (sizes.sum() ** 2 - np.sum(sizes**2)) / 2
         self.pair_prior = prior.get("support", 0.0) * two_support_prior / n_pairs if n_pairs else 0.0
+        # Three: every triple of members in three different groups (elementary symmetric polynomial e3 of sizes).
+        e1, e2, e3 = sizes.sum(), np.sum(sizes**2), np.sum(sizes**3)
+        n_triples = (e1**3 - 3 * e1 * e2 + 2 * e3) / 6
+        self.triple_prior = prior.get("support", 0.0) * three_support_prior / n_triples if n_triples >= 1 else 0.0
         # Predictions on a fixed θ grid per group do not depend on the data: computed once.
         self._grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in self.groups]
         self._pred: list[PredictedChange] = []  # per group, stacked over its grid
@@ -259,9 +295,13 @@ class Localiser:
         least = min((f.log_occam for f in fits if np.isfinite(f.log_occam)), default=0.0)
         fits = [f if np.isfinite(f.log_occam) else replace(f, log_occam=least) for f in fits]
         top = min(fits, key=lambda f: f.chi2 - 2 * self.log_prior[f.groups[0]])
-        fits += self._fit_pairs(data, dof, pairs, top.chi2, float(self.log_prior[top.groups[0]]))
-        prior = np.array([self.log_prior[f.groups[0]] if len(f.groups) == 1 else self._pair_log_prior(*f.groups)
-                          for f in fits])
+        fitted = self._fit_pairs(data, dof, pairs, top.chi2, float(self.log_prior[top.groups[0]]))
+        # Three supports, greedy forward from the best identified pairs that beat the best single change.
+        single = top.chi2 / 2 - self.log_prior[top.groups[0]]
+        lead = sorted((f for f in fitted if f.identified and f.chi2 / 2 - self._pair_log_prior(*f.groups)
+                       - f.log_occam < single), key=lambda f: f.chi2 / 2 - self._pair_log_prior(*f.groups))
+        fits += fitted + self._fit_triples(data, dof, lead[:2])
+        prior = np.array([self._log_prior(f) for f in fits])
         logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
         # A pair the data do not pin down has no valid evidence (and its extra parameter no support): probability 0.
         logp = np.where([f.identified for f in fits], logp, -np.inf)
@@ -283,16 +323,25 @@ class Localiser:
         b = (y2 - y1) / (x2 - x1) - a * (x2 - x1)
         return float(min(y1, max(y1 - b * b / (4 * a), 0.0))) if a > 0 else float(y1)
 
+    def log_density(self, k: int, theta: float) -> float:
+        """log of group k's prior density of its parameter at θ: `magnitude_prior` for a support, uniform over
+        the range otherwise."""
+        h = self.groups[k][0]
+        if h.family == "support":
+            return float(self.magnitude_prior.log_density(theta, h.bounds))
+        return float(-np.log(self.width[k]))
+
     def _single_occam(self, k: int, data: Residuals, theta: float, chi2: float) -> float:
-        """log of the Laplace Occam factor √(2π) σ_θ / width of group k's parameter (σ_θ from the χ² curvature
-        at its best θ), at most 0 (a parameter the data do not constrain costs nothing)."""
+        """log of the Laplace Occam factor √(2π) σ_θ p(θ̂) of group k's parameter (σ_θ from the χ² curvature at
+        its best θ, p its prior density there): the marginal likelihood over θ is exp(−χ²/2) times this. At most
+        0 (a parameter the data do not constrain costs nothing)."""
         h = self.groups[k][0]
         step = 1e-3 * self.width[k]
         curv = (self.chi2(h.d_k, h.d_m, theta + step, data) + self.chi2(h.d_k, h.d_m, theta - step, data)
                 - 2 * chi2) / step**2
         if not curv > 0:
             return 0.0
-        return min(0.0, float(np.log(np.sqrt(2 * np.pi * 2.0 / curv) / self.width[k])))
+        return min(0.0, float(np.log(np.sqrt(2 * np.pi * 2.0 / curv))) + self.log_density(k, theta))
 
     def likelihood_ratio(self, obs: ModalObservation, ref: ModalReference) -> float:
         """χ²(no change) − min over hypotheses and grid of χ²: the generalised likelihood ratio (×2) of the best
@@ -451,22 +500,122 @@ class Localiser:
 
     def _fit_pair(self, data: Residuals, dof: int, ka: int, kb: int, starts: Sequence[np.ndarray],
                   gate: float = np.inf) -> Fit | None:
-        """Two support groups changing together, fitted from the best of the θ pairs `starts`; the fit's parts in
-        the order given. None when the χ² at that start is not below `gate`."""
-        ha, hb = self.groups[ka][0], self.groups[kb][0]
+        """Two support groups changing together (`_fit_parts`)."""
+        return self._fit_parts(data, dof, (ka, kb), starts, gate)
+
+    def _fit_parts(self, data: Residuals, dof: int, ks: tuple[int, ...], starts: Sequence[np.ndarray],
+                   gate: float = np.inf) -> Fit | None:
+        """Several support groups changing together, fitted from the best of the θ vectors `starts`; the fit's
+        parts in the order given, its Occam factor with each part's prior density (`log_density`). None when the
+        χ² at that start is not below `gate`."""
+        hs = [self.groups[k][0] for k in ks]
 
         def c2(x: np.ndarray) -> float:
-            return self.chi2(x[0] * ha.d_k + x[1] * hb.d_k, x[0] * ha.d_m + x[1] * hb.d_m, 1.0, data)
+            return self.chi2(sum((t * h.d_k for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))),
+                             sum((t * h.d_m for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))), 1.0, data)
 
-        bounds = [ha.bounds, hb.bounds]
+        bounds = [h.bounds for h in hs]
         c0, x0 = min(((c2(x), x) for x in starts), key=lambda cx: cx[0])
         if not c0 < gate:
             return None
         res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
         x, chi2 = (res.x, float(res.fun)) if res.fun < c0 else (x0, c0)
-        interval, occam, identified = pair_uncertainty(c2, x, np.array(bounds, float))
-        return Fit("support", (ha.name, hb.name), f"{ha.axis},{hb.axis}", x, interval, chi2, dof - 2,
-                   groups=(ka, kb), log_occam=occam, identified=identified)
+        box = np.array(bounds, float)
+        interval, occam, identified = pair_uncertainty(c2, x, box)
+        occam = min(0.0, occam + float(np.sum(np.log(box[:, 1] - box[:, 0])))
+                    + sum(self.log_density(k, float(t)) for k, t in zip(ks, x, strict=True)))
+        return Fit("support", tuple(h.name for h in hs), ",".join(h.axis for h in hs), x, interval, chi2,
+                   dof - len(ks), groups=tuple(ks), log_occam=occam, identified=identified)
+
+    def _fit_triples(self, data: Residuals, dof: int, pairs: Sequence[Fit], n: int = 2) -> list[Fit]:
+        """Three support groups: greedy forward from the most probable identified pairs. For each, every third
+        support group is screened on its grid against what the pair leaves unexplained (additive, vectorised), and
+        the `n` best by prior and screened χ² are fitted with the full model (`_fit_parts`); a triple is fitted
+        only when its screened χ² beats the pair's by more than the prior it costs."""
+        if self.triple_prior <= 0 or len(self.supports) < 3:
+            return []
+        u, pred = self._whitened(data, self.supports)
+        out: list[Fit] = []
+        for pair in pairs:
+            ka, kb = pair.groups
+            ha, hb = self.groups[ka][0], self.groups[kb][0]
+            p = self.family.predict(pair.theta[0] * ha.d_k + pair.theta[1] * hb.d_k,
+                                    pair.theta[0] * ha.d_m + pair.theta[1] * hb.d_m, 1.0)
+            seen = data.seen
+            pd = p.shape[seen]
+            pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
+            v = np.concatenate([p.frequency[seen] / data.sr[seen], (pd / data.sd[seen, None]).ravel()])
+            rest = u - v
+            c = np.sum((rest - pred) ** 2, axis=2)  # (groups, grid)
+            sizes = np.array([len(self.groups[k]) for k in self.supports], float)
+            cost = pair.chi2 / 2 - self._pair_log_prior(ka, kb)
+            score = c.min(axis=1) / 2 - np.log(self.triple_prior * len(self.groups[ka]) * len(self.groups[kb])
+                                               * sizes)
+            for j in np.argsort(score):
+                kc = self.supports[int(j)]
+                if len(out) >= n * len(pairs) or kc in (ka, kb):
+                    continue
+                if not score[j] < cost:
+                    break
+                t = self._grids[kc][int(np.argmin(c[j, :len(self._grids[kc])]))]
+                fit = self._fit_parts(data, dof, (ka, kb, kc), [np.array([*pair.theta, t])])
+                if fit is not None:
+                    out.append(fit)
+                if sum(1 for f in out if f.groups[:2] == (ka, kb)) >= n:
+                    break
+        return out
+
+    def change_of(self, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
+        """ΔK, ΔM of a fit at its estimate (its parts' changes added)."""
+        d_k, d_m = np.zeros((6, 6)), np.zeros((6, 6))
+        for k, t in zip(fit.groups, fit.theta, strict=True):
+            d_k = d_k + float(t) * self.groups[k][0].d_k
+            d_m = d_m + float(t) * self.groups[k][0].d_m
+        return d_k, d_m
+
+    def separation(self, a: Fit, b: Fit, obs: ModalObservation, ref: ModalReference) -> float:
+        """How far apart the data could tell two fitted hypotheses: the χ² of b's predicted changes against a's,
+        with the observation's uncertainties (the expected Δχ² between them were a true)."""
+        data = self.residuals(obs, ref)
+        if not data.n_seen:
+            return 0.0
+        pa = self.family.predict(*self.change_of(a), 1.0)
+        return self.chi2(*self.change_of(b), 1.0, replace(data, r=pa.frequency, d=pa.shape))
+
+    def credible_set(self, fits: Sequence[Fit], obs: ModalObservation, ref: ModalReference,
+                     max_separation: float = 9.0, min_probability: float = 0.02) -> tuple[list[Fit], float]:
+        """The leading hypothesis and those the data cannot tell from it, with their summed probability.
+
+        Members: the most probable fit, then every other of at least `min_probability` of the same family whose
+        predictions lie within `max_separation` (χ², default 9: 3 σ) of its own (`separation`), e.g. neighbouring
+        supports "S11 or S13". Fits that only add parts to a member (a second support at a size the data do not
+        tell from 0: its interval holds 0) are no other place; their probability goes to the set, they are not
+        named."""
+        if not fits:
+            return [], 0.0
+        lead = fits[0]
+        members, total = [lead], lead.probability
+        for f in fits[1:]:
+            if f.probability < min_probability or not f.identified:
+                continue
+            nests = any(set(m.groups) < set(f.groups) and all(
+                f.interval[i, 0] <= 0 <= f.interval[i, 1] for i, k in enumerate(f.groups) if k not in m.groups)
+                for m in members)
+            if nests:
+                total += f.probability
+            elif f.family == lead.family and len(f.groups) == len(lead.groups) \
+                    and self.separation(lead, f, obs, ref) <= max_separation:
+                members.append(f)
+                total += f.probability
+        return members, min(total, 1.0)
+
+    def _log_prior(self, fit: Fit) -> float:
+        """log prior of a fit's hypothesis (one group, a pair or a triple)."""
+        if len(fit.groups) == 1:
+            return float(self.log_prior[fit.groups[0]])
+        if len(fit.groups) == 2:
+            return self._pair_log_prior(*fit.groups)
+        return float(np.log(self.triple_prior * np.prod([len(self.groups[k]) for k in fit.groups])))
 
 
 # A direction of a two-parameter fit is constrained by the data when its χ² curvature (in units of the parameters'
@@ -477,21 +626,25 @@ AT_BOUND = 1e-6  # a part this close to its bound (fraction of its width) is hel
 
 def pair_uncertainty(c2: Callable[[np.ndarray], float], x: np.ndarray, bounds: np.ndarray,
                      ) -> tuple[np.ndarray, float, bool]:
-    """The 95 % intervals (2, 2), log Occam factor and identifiability of a two-parameter fit at `x` within
-    `bounds` (2, 2), from the χ² Hessian H (finite differences, covariance 2 H⁻¹).
+    """The 95 % intervals (n, 2), log Occam factor and identifiability of a fit of n ≥ 2 parameters (two or three
+    supports) at `x` within `bounds` (n, 2), from the χ² Hessian H (finite differences, covariance 2 H⁻¹).
 
-    Identified only when H is positive definite with every curvature above the prior's (`PRIOR_CURVATURE`) and
-    no part sits at its bound: otherwise the data do not pin the change down (a flat or saddle direction, or an
-    estimate held by the search range), the Laplace approximation behind the Occam factor does not hold, and each
-    part along an unconstrained direction gets its whole range as its interval. An interval never has zero width."""
+    The Occam factor is the Laplace volume (2π)^(n/2) √det Σ over the box of the bounds (uniform prior; the
+    caller replaces the box by its prior density). Identified only when H is positive definite with every
+    curvature above the prior's (`PRIOR_CURVATURE`) and no part sits at its bound: otherwise the data do not pin
+    the change down (a flat or saddle direction, or an estimate held by the search range), the Laplace
+    approximation behind the Occam factor does not hold, and each part along an unconstrained direction gets its
+    whole range as its interval. An interval never has zero width."""
+    n = len(x)
     width = bounds[:, 1] - bounds[:, 0]
     h = 1e-3
-    hess = np.zeros((2, 2))
-    for i in range(2):
-        for j in range(2):
-            ei, ej = np.eye(2)[i] * h * width[i], np.eye(2)[j] * h * width[j]
-            hess[i, j] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej) + c2(x - ei - ej)) / (4 * h * h)
-    val, vec = np.linalg.eigh(hess) if np.all(np.isfinite(hess)) else (np.zeros(2), np.eye(2))
+    hess = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            ei, ej = np.eye(n)[i] * h * width[i], np.eye(n)[j] * h * width[j]
+            hess[i, j] = hess[j, i] = (c2(x + ei + ej) - c2(x + ei - ej) - c2(x - ei + ej)
+                                       + c2(x - ei - ej)) / (4 * h * h)
+    val, vec = np.linalg.eigh(hess) if np.all(np.isfinite(hess)) else (np.zeros(n), np.eye(n))
     loose = val <= PRIOR_CURVATURE
     cov = 2.0 * (vec / np.maximum(val, PRIOR_CURVATURE)) @ vec.T * np.outer(width, width)
     sd = np.sqrt(np.diag(cov))
@@ -500,5 +653,5 @@ def pair_uncertainty(c2: Callable[[np.ndarray], float], x: np.ndarray, bounds: n
     free = np.any(np.abs(vec[:, loose]) > 0.1, axis=1)  # parts with a share in an unconstrained direction
     lo, hi = np.where(free, bounds[:, 0], lo), np.where(free, bounds[:, 1], hi)
     pinned = np.any(np.minimum(x - bounds[:, 0], bounds[:, 1] - x) <= AT_BOUND * width)
-    occam = min(0.0, float(np.log(2 * np.pi * np.sqrt(np.linalg.det(cov)) / np.prod(width))))
+    occam = min(0.0, float(0.5 * n * np.log(2 * np.pi) + 0.5 * np.log(np.linalg.det(cov)) - np.sum(np.log(width))))
     return np.column_stack([lo, hi]), occam, not (loose.any() or pinned)

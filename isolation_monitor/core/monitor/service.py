@@ -205,7 +205,7 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "change (%)": _num(top.change_pct, "+.1f") if top else "",
               "change 95 % low (%)": _num(top.interval_pct[0], "+.1f") if top else "",
               "change 95 % high (%)": _num(top.interval_pct[1], "+.1f") if top else "",
-              "probability": _num(top.probability, ".2f") if top else "",
+              "probability": _num(top.stated_probability, ".2f") if top else "",
               "next most likely": ", ".join(s.name for s in d.supports[1:3]),
               "sensors": ", ".join(s.name for s in d.sensors)}
     return Status(DIAGNOSIS_STATUS_NAME, d.level, d.message, hardware_id, values)

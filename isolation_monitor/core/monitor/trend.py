@@ -157,7 +157,8 @@ class TrendMonitor:
 
 
 def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarray, scale: float,
-                 floor: float = 0.5, trim: float = 0.999, min_windows: int | None = None) -> np.ndarray | None:
+                 floor: float = 0.5, trim: float = 0.999, min_windows: int | None = None,
+                 n_effective: float | None = None) -> np.ndarray | None:
     """Whitening of one mode's unit-shape deviations, (channels, rank − 1), from healthy windows.
 
     `deviation` (windows, channels) are aligned unit shapes minus `mean_shape`, each already divided by its
@@ -167,6 +168,9 @@ def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarra
     window's factor: the tangent-space covariance (unit norm removes the `mean_shape` direction) in units of
     `scale`², trimmed once of windows beyond its `trim` χ² quantile (mis-paired modes), eigenvalues floored at
     `floor` × their mean (a direction seen barely varying in a few dozen windows is not trusted to be exact).
+    With `n_effective` (independent windows behind the estimate), the covariance is scaled by n / (n − p − 1)
+    (p = rank − 1): a deviation whitened by a covariance estimated from n windows has that larger mean χ²
+    (inverse-Wishart mean), so the stated χ² is the χ² the data give.
     None when there are too few windows (fewer than `min_windows`, default 2 × rank)."""
     rank = basis.shape[1]
     if len(deviation) < (2 * rank if min_windows is None else min_windows) or not scale > 0:
@@ -178,6 +182,8 @@ def shape_metric(deviation: np.ndarray, mean_shape: np.ndarray, basis: np.ndarra
     keep = np.einsum("ij,jk,ik->i", y, np.linalg.pinv(cov), y) <= scipy.stats.chi2.ppf(trim, rank - 1)
     if np.sum(keep) >= (2 * rank if min_windows is None else min_windows):
         cov = y[keep].T @ y[keep] / (np.sum(keep) - 1)
+    if n_effective is not None and n_effective > rank + 1:
+        cov = cov * n_effective / (n_effective - rank)
     w, v = np.linalg.eigh(cov)
     w = np.maximum(w, floor * max(float(np.mean(w)), 1e-300))
     return np.asarray(basis @ tangent @ v / np.sqrt(w))
@@ -304,13 +310,14 @@ class Baseline:
             shape = np.nanmean(s, axis=0)
             shape /= np.linalg.norm(shape, axis=1, keepdims=True)
             # Shapes from a rigid-body projection vary only within the rank-6 range of the sensor map.
-            shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / self.shape_rank)
-            metrics = self._shape_metrics(s, sd, shape, reported, shape_scatter)
+            # Unit shapes vary in rank − 1 directions (the norm removes one): the scatter per direction.
+            shape_scatter = np.sqrt(np.nansum(np.nanvar(s, axis=0, ddof=1), axis=1) / max(self.shape_rank - 1, 1))
+            metrics = self._shape_metrics(s, sd, shape, reported, shape_scatter, n_eff)
         return BaselineStatistics(mean, scatter / np.sqrt(n_eff), shape, shape_scatter / np.sqrt(n_eff),
                                   shape_scatter, calib, reported, metrics)
 
     def _shape_metrics(self, s: np.ndarray, sd: np.ndarray, shape: np.ndarray, reported: np.ndarray,
-                       scatter: np.ndarray) -> tuple[np.ndarray | None, ...]:
+                       scatter: np.ndarray, n_eff: np.ndarray) -> tuple[np.ndarray | None, ...]:
         """Per mode, the whitening of a window's shape deviation (see `shape_metric`)."""
         if self.shape_basis is None:
             return (None,) * self.n_modes
@@ -320,7 +327,8 @@ class Baseline:
             ok = np.all(np.isfinite(s[:, i]), axis=1)
             x = s[ok, i]
             dev = (align_signs(x, shape[i]) - shape[i]) / factor[ok, i, None]
-            out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor))
+            out.append(shape_metric(dev, shape[i], self.shape_basis, float(scatter[i]), self.config.shape_floor,
+                                    n_effective=float(n_eff[i])))
         return tuple(out)
 
     def entries(self) -> list[BaselineEntry]:
