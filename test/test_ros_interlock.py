@@ -25,6 +25,7 @@ from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.interlock import NOT_OK, OK, STALE, InterlockClient, judge
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import LATCHED_QOS, init_context, sensor_qos
+from isolation_monitor.status_names import INTERLOCK_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC, absolute
 
 DISCOVERY_S = 20.0  # process start (imports, the diagnosis' hypotheses) + DDS discovery, on a busy machine
@@ -33,7 +34,7 @@ DEADLINE_S = 3.0  # the monitor's default interlock_deadline_s
 
 def start_monitor(namespace: str, *params: str) -> subprocess.Popen:
     args = [sys.executable, "-m", "isolation_monitor.ros.monitor_node", "--ros-args", "-r", f"__ns:={namespace}",
-            "-p", "input_timeout_s:=0.0", "-p", "diagnosis_reference:=model"]
+            "-p", "input_timeout_s:=0.0", "-p", "diagnosis_reference:=model", "-p", "autostart:=true"]
     for p in params:
         args += ["-p", p]
     return subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
@@ -167,7 +168,7 @@ def test_a_monitor_starved_of_sensor_data_reads_not_ok_within_its_timeout(model)
             assert reason.startswith("no sensor data for"), reason
             monitor = suite.node("monitor")
             assert not monitor.interlock.ok and monitor.interlock.reason == reason
-            st = suite.node("probe").statuses["isolation_monitor: interlock"]
+            st = suite.node("probe").statuses[INTERLOCK_STATUS_NAME]
             assert st.values["isolation_ok"] == "false" and st.message == reason
         finally:
             stop.set()

@@ -7,9 +7,10 @@ post-set callback applies accepted changes.
 
 Every shell is a managed node (`rclpy.lifecycle`): `configure` loads the facility and builds the core objects,
 `activate` creates subscriptions, publishers and timers, `deactivate` destroys them, `cleanup` releases the core
-objects. With the parameter `autostart` (default true) `start()` runs configure and activate at once, which is
-what `run_node`, `bringup` and `up` call; a launch file or lifecycle manager sets it false and drives the
-transitions through the node's lifecycle services. Nodes with a facility file also offer `~/reload_facility`
+objects. With the parameter `autostart` `start()` runs configure and activate at once; it is false by default
+(REP-2003-style managed nodes: a launch file or lifecycle manager drives the transitions through the node's
+lifecycle services), and `bringup` and `up`, which drive their nodes themselves, set it true unless told otherwise.
+Nodes with a facility file also offer `~/reload_facility`
 (std_srvs/Trigger): the file is checked, then the node is reconfigured (deactivate, cleanup, configure, activate).
 """
 
@@ -143,8 +144,9 @@ class ParamSpec:
         return d
 
 
-AUTOSTART = ParamSpec("autostart", True, "configure and activate at start-up (false: wait for a lifecycle "
-                      "manager or launch file to drive the transitions)", read_only=True)
+AUTOSTART = ParamSpec("autostart", False, "configure and activate at start-up; false (default): wait for a "
+                      "lifecycle manager or launch file to drive the transitions (up and bringup drive them "
+                      "themselves)", read_only=True)
 
 
 def require(condition: bool, message: str) -> None:
@@ -183,9 +185,10 @@ def topic_names(values: Mapping[str, Any], *names: str) -> None:
 
 def status_prefix(node: Node) -> str:
     """What the statuses of a namespaced node carry before their name on /diagnostics ('lab1/'; '' in the root
-    namespace), as ros/diagnostics' updater prefixes them with the node's name."""
-    ns = node.get_namespace().strip("/")
-    return f"{ns}/" if ns else ""
+    namespace; `status_names.namespace_prefix`)."""
+    from ..status_names import namespace_prefix
+
+    return namespace_prefix(node.get_namespace())
 
 
 class ShellNode(LifecycleNode):
@@ -200,6 +203,7 @@ class ShellNode(LifecycleNode):
         self.active = False
         self.error: str | None = None  # why the latest transition failed
         super().__init__(name, context=context, parameter_overrides=list(parameter_overrides or ()), **kwargs)
+        self._order_overrides(context, kwargs.get("cli_args") or (), parameter_overrides or ())
         for spec in (*self.PARAMS, AUTOSTART):
             try:
                 self.declare_parameter(spec.name, spec.default, spec.descriptor())
@@ -211,8 +215,53 @@ class ShellNode(LifecycleNode):
         self.add_post_set_parameters_callback(self._post_set)
         if any(s.name == "facility_file" for s in self.PARAMS):
             self.create_service(Trigger, "~/reload_facility", self._on_reload)
+        self._answer_every_lifecycle_request()
+
+    def _answer_every_lifecycle_request(self) -> None:
+        """rclpy's `~/change_state` raises RCLError out of the service callback on a transition the state does not
+        allow (configure an active node, activate an unconfigured one): the caller gets no answer and the exception
+        ends the executor's spin, so the node dies. Wrapped, such a request is answered `success: False` with a
+        log line saying why, and the node goes on in its state."""
+        service = getattr(self, "_service_change_state", None)
+        if service is None:  # built without the lifecycle communication interface
+            return
+        inner = service.callback
+
+        def answered(request: Any, response: Any) -> Any:
+            before = self.lifecycle_state
+            try:
+                return inner(request, response)
+            except rclpy_implementation.RCLError:
+                what = request.transition.label or f"transition id {request.transition.id}"
+                self.get_logger().warning(f"lifecycle request {what!r} refused: not a valid transition from the "
+                                          f"state {before!r}; the node stays {self.lifecycle_state}")
+                response.success = False
+                return response
+
+        service.callback = answered
 
     # -- parameters ----------------------------------------------------------------------------------------
+    def _order_overrides(self, context: Context | None, cli_args: Sequence[str],
+                         explicit: Sequence[Parameter]) -> None:
+        """Replace rcl's merge of parameter files and `-p` values by their command-line order, the last mention
+        winning (ros/paramfile.py says why); values passed from Python stay on top."""
+        from .paramfile import context_args, ordered_overrides
+
+        args = [*context_args(context), *cli_args]
+        if not args:
+            return
+        given = {p.name for p in explicit}
+        for name, value in ordered_overrides(args, self.get_fully_qualified_name()).items():
+            if name in given or (isinstance(value, list) and not value):
+                continue
+            try:
+                param = Parameter(name, value=value)
+            except TypeError:  # a value ROS has no type for: rcl's own reading stands
+                continue
+            if name == "use_sim_time":  # declared by rclpy's Node itself, from rcl's merge
+                self.set_parameters([param])
+            self._parameter_overrides[name] = param
+
     def param_values(self, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
         """Current values of this node's parameters, with `changes` applied on top."""
         values = {spec.name: self._value(spec) for spec in self.PARAMS}
@@ -232,6 +281,12 @@ class ShellNode(LifecycleNode):
         """Put accepted run-time changes into effect (called only while configured)."""
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        for p in params:
+            if p.name == "use_sim_time" and self.configured and p.value != self.get_parameter("use_sim_time").value:
+                why = (f"use_sim_time cannot change on a configured node (its timers, windows and statuses run on "
+                       f"the other time base); clean it up first or restart it with use_sim_time:={p.value}")
+                self.get_logger().warning(f"refused parameter change: {why}")
+                return SetParametersResult(successful=False, reason=why)
         mine = [p for p in params if p.name in {s.name for s in self.PARAMS}]
         if not mine:
             return SetParametersResult(successful=True)
@@ -321,6 +376,8 @@ class ShellNode(LifecycleNode):
     def start(self) -> None:
         """Configure and activate if `autostart` (ConfigError with the reason when a transition fails)."""
         if not self.get_parameter("autostart").value:
+            self.get_logger().info(f"unconfigured: waiting for a lifecycle manager (ros2 lifecycle set "
+                                   f"{self.get_fully_qualified_name()} configure), or start with -p autostart:=true")
             return
         for what, trigger in (("configure", self.trigger_configure), ("activate", self.trigger_activate)):
             if trigger() != TransitionCallbackReturn.SUCCESS:
@@ -384,6 +441,9 @@ def init_context(args: Sequence[str], domain_id: int | None = None) -> Context:
     except rclpy_implementation.RCLError as exc:
         detail = str(exc).split("Error:", 1)[-1].split(", at ")[0].strip()
         raise ConfigError(f"ROS arguments {' '.join(args[1:])!r} refused: {detail}") from None
+    from .paramfile import remember_args
+
+    remember_args(context, args)  # so the managed nodes apply files and -p values in the order given
     return context
 
 
