@@ -49,6 +49,8 @@ ROS_TESTS = frozenset({
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+    ("test_diag_probability.py", "test_stated_probability_is_a_frequency_for_neighbouring_supports"),  # 20 seeds
+    ("test_diag_probability.py", "test_two_moderate_changes_are_preferred_to_one_broken_spring"),  # 10 fits
 })
 
 

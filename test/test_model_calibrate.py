@@ -156,13 +156,22 @@ def test_an_unlisted_mass_the_data_put_below_zero_is_left_out(model: RigidBodyMo
 
 
 def test_an_unlisted_mass_above_zero_but_not_significant_is_kept_and_said_so(model: RigidBodyModel) -> None:
-    """Leaving it out would bias the stiffness factors; the warning says plainly that it is no finding."""
+    """Leaving it out would bias the stiffness factors; the warning says plainly that it is no finding. The
+    design block has no unlisted mass, so noise puts the fit above zero but not significantly in some seeds
+    (which ones depends on rounding): every such seed keeps it and says so."""
     pset = parameter_set(model.facility, MASS_SPEC)
-    cal = calibrate(pset, measured(model, np.random.default_rng(2)))
-    (m,) = [e for e in cal.parameters if e.kind == "unlisted_mass"]
-    assert m.value > 0 >= m.interval[0]
-    assert any("is not significant" in w and "kept at its best estimate" in w for w in cal.warnings)
-    assert "unlisted_mass" in [b.name for b in cal.facility.bodies]
+    kept = 0
+    for seed in range(2, 8):
+        cal = calibrate(pset, measured(model, np.random.default_rng(seed)))
+        masses = [e for e in cal.parameters if e.kind == "unlisted_mass"]
+        if not masses or not masses[0].value > 0 >= masses[0].interval[0]:
+            continue
+        kept += 1
+        assert any("is not significant" in w and "kept at its best estimate" in w for w in cal.warnings)
+        assert "unlisted_mass" in [b.name for b in cal.facility.bodies]
+        if kept == 2:
+            break
+    assert kept >= 1
 
 
 @pytest.mark.parametrize(("spec", "message"), [

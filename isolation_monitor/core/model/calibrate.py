@@ -44,6 +44,8 @@ class CalibrationConfig:
     prior_share_limit: float = 0.5  # a parameter whose variance the data reduce by less than this is "prior-bound"
     correlation_limit: float = 0.9  # parameters correlated more than this cannot be told apart
     misfit_limit: float = 9.0  # χ²/dof after the fit above which the parameters do not explain the data
+    # A calibrated mode further than this from its measurement (and beyond 3 σ of both) is reported as not fitted
+    mode_fit_pct: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -559,8 +561,25 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
                                       float(design.frequency_hz[j]), float(mm.frequency_hz[i]), mac_d, mac_c,
                                       m.damping_ratio, float(design.damping_ratio[j]),
                                       float(mm.damping_ratio[i]), float(f_sd[i])))
+    warnings += unfitted_modes(residuals, cfg.mode_fit_pct)
     return Calibration(pset.apply(theta), pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0,
                        chi2, dof, iterations, tuple(warnings), problem.data.source, f_sd)
+
+
+def unfitted_modes(residuals: Sequence[ModeResidual], limit_pct: float) -> list[str]:
+    """One line per measured mode the calibrated model still misses by more than `limit_pct` and by more than
+    3 σ of the measurement and the fit together: the as-built file says which modes it could not fit and why."""
+    out = []
+    for r in residuals:
+        dev = 100 * (r.calibrated_hz / r.measured_hz - 1)
+        sd = float(np.hypot(r.measured_std_hz, np.nan_to_num(r.calibrated_std_hz)))
+        if abs(dev) > limit_pct and abs(r.calibrated_hz - r.measured_hz) > 3 * sd:
+            out.append(f"mode {r.index} ({r.label}) not fitted: calibrated {r.calibrated_hz:.4f} Hz, measured "
+                       f"{r.measured_hz:.4f} Hz ({dev:+.2f} %, {abs(r.calibrated_hz - r.measured_hz) / sd:.0f} σ): "
+                       f"the parameters cannot move it there without missing the other modes (a change they do "
+                       f"not cover, e.g. another support group's stiffness or a mass elsewhere, or a mode "
+                       f"misidentified)")
+    return out
 
 
 def identifiability_warnings(estimates: Sequence[ParameterEstimate], corr: FloatArray,

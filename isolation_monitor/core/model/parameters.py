@@ -315,10 +315,13 @@ DEFAULT_SPEC: dict[str, Any] = {
 
 
 def default_spec(shapes: bool = True, damping: bool = True) -> dict[str, Any]:
-    """The default parameters for what was measured: kx, ky of all supports and kz per quadrant when mode shapes
-    were (how the vertical stiffness is spread shows in the shapes), one kz of all supports when only
-    frequencies were; one damping factor when damping ratios were."""
-    items: list[dict[str, Any]] = ([{"stiffness": "all", "axes": ["x", "y"]}, {"stiffness": "quadrants", "axes": ["z"]}]
+    """The default parameters for what was measured, chosen by what such data can identify: kx, ky of all supports,
+    kz per quadrant and an unlisted mass with its position on the block top when mode shapes were (how the
+    vertical stiffness and the mass are spread shows in the shapes; `calibrate` leaves the mass out again when the
+    data put it at or below zero), one kz of all supports when only frequencies were (a mass and a stiffness then
+    change the frequencies alike); one damping factor when damping ratios were."""
+    items: list[dict[str, Any]] = ([{"stiffness": "all", "axes": ["x", "y"]}, {"stiffness": "quadrants", "axes": ["z"]},
+                                    {"unlisted_mass": {}}]
                                    if shapes else [{"stiffness": "all", "axes": ["x", "y", "z"]}])
     if damping:
         items.append({"damping": "all"})
@@ -326,8 +329,9 @@ def default_spec(shapes: bool = True, damping: bool = True) -> dict[str, Any]:
 
 
 def parameter_set(facility: Facility, spec: Any = None, source: str = "--parameters") -> ParameterSet:
-    """Parse a --parameters mapping (`DEFAULT_SPEC`, i.e. `default_spec()`, when None) into the facility's
-    `ParameterSet`."""
+    """Parse a --parameters mapping into the facility's `ParameterSet`; None: `DEFAULT_SPEC` (the stiffness and
+    damping factors alone; `calibrate` the command fits `default_spec(...)` of what was measured, which adds the
+    unlisted mass when shapes were)."""
     spec = DEFAULT_SPEC if spec is None else spec
     if not isinstance(spec, Mapping):
         raise ParameterSpecError(source, f"expected a mapping with 'parameters: [...]', got {type(spec).__name__}")
