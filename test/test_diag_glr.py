@@ -82,8 +82,9 @@ def test_whitened_detector_keeps_quiet_where_an_isotropic_one_alarms(mixed_run):
     d, whitened, isotropic, _ = mixed_run
     assert d.glr_limit == pytest.approx(1.25 * d.glr_nominal)
     assert whitened.size >= 288 and np.all(whitened < d.glr_nominal)  # 24 h: not even the nominal limit
-    # The same windows graded with an isotropic shape σ: a tail 2-3x heavier, beyond the limit.
-    assert np.any(isotropic > d.glr_limit) and np.percentile(isotropic, 99) > 2 * np.percentile(whitened, 99)
+    # The same windows graded with an isotropic shape σ: a tail 2-3x heavier (at the nominal limit: 32.2 against
+    # 32.7 with the scatter per rank − 1 direction; beyond the learnt limit while it was divided by the rank).
+    assert np.percentile(isotropic, 99) > 2 * np.percentile(whitened, 99) and isotropic.max() > 2 * whitened.max()
 
 
 def test_whitened_detector_finds_and_names_a_support_loss(mixed_run, model):

@@ -155,8 +155,8 @@ def test_a_pair_held_by_its_bound_is_not_identified_but_keeps_a_width():
 
 
 def test_pairs_one_frequency_cannot_split_never_become_a_diagnosis(localiser, model):
-    # Only one mode seen, shapes uninformative: no two-support split is identifiable, so no pair gets probability,
-    # and every pair's interval still has a width.
+    # Only one mode seen, shapes uninformative: no two-support split is identifiable, and every pair's interval
+    # still has a width.
     fam = localiser.family
     changed = scaled_support(scaled_support(model, "S01", "z", 0.7), "S02", "z", 0.7)
     pr, pd = fam.predict(changed.K - fam.K0, changed.M - fam.M0, 1.0)
@@ -168,6 +168,8 @@ def test_pairs_one_frequency_cannot_split_never_become_a_diagnosis(localiser, mo
     pairs = localiser.fit_pairs(obs, ref, n=3)
     assert pairs and not any(p.identified for p in pairs)
     assert all(np.all(p.interval[:, 1] - p.interval[:, 0] > 0.05) for p in pairs)
+    # They keep their evidence (the unconstrained direction integrated over its prior) but none is pinned down, so
+    # none is stated as a diagnosis (the diagnoser words it "location uncertain", never an ERROR).
     fits = localiser.fit_all(obs, ref)
-    assert len(fits[0].groups) == 1
-    assert sum(f.probability for f in fits if len(f.groups) == 2) == 0.0
+    assert not any(f.identified for f in fits if len(f.groups) >= 2)
+    assert sum(f.probability for f in fits) == pytest.approx(1.0)

@@ -502,9 +502,11 @@ class Diagnoser:
         else:
             # ERROR for a large change of a support that is probable whichever hypothesis names it: its group's
             # probability summed over every fit that contains it (a single change and the pairs with it).
-            big = any(abs(100 * float(t)) >= cfg.error_change_pct
-                      and sum(f.probability for f in fits if k in f.groups) >= cfg.error_min_probability
-                      for k, t in zip(best.groups, best.theta, strict=True))
+            # Only hypotheses the data pin down count (an unidentified pair never trips the interlock).
+            big = best.identified and any(
+                abs(100 * float(t)) >= cfg.error_change_pct
+                and sum(f.probability for f in fits if k in f.groups and f.identified) >= cfg.error_min_probability
+                for k, t in zip(best.groups, best.theta, strict=True))
             level = Level.ERROR if big else Level.WARN
             alts = "".join(f" or {a}" for a in alternatives)
             if len(best.groups) > 1:

@@ -296,15 +296,21 @@ class Localiser:
         fits = [f if np.isfinite(f.log_occam) else replace(f, log_occam=least) for f in fits]
         top = min(fits, key=lambda f: f.chi2 - 2 * self.log_prior[f.groups[0]])
         fitted = self._fit_pairs(data, dof, pairs, top.chi2, float(self.log_prior[top.groups[0]]))
-        # Three supports, greedy forward from the best identified pairs that beat the best single change.
+        # Greedy forward: a second support on the two best single support changes, a third on the two best pairs
+        # that beat the best single change.
+        singles = sorted((f for f in fits if f.family == "support"),
+                         key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:2]
+        known = {tuple(sorted(f.groups)) for f in fitted}
+        fitted += [f for f in self._fit_forward(data, dof, singles) if tuple(sorted(f.groups)) not in known]
         single = top.chi2 / 2 - self.log_prior[top.groups[0]]
-        lead = sorted((f for f in fitted if f.identified and f.chi2 / 2 - self._pair_log_prior(*f.groups)
-                       - f.log_occam < single), key=lambda f: f.chi2 / 2 - self._pair_log_prior(*f.groups))
-        fits += fitted + self._fit_triples(data, dof, lead[:2])
+        lead = sorted((f for f in fitted if f.chi2 / 2 - self._log_prior(f) - f.log_occam < single),
+                      key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)
+        fits += fitted + self._fit_forward(data, dof, lead[:2])
         prior = np.array([self._log_prior(f) for f in fits])
         logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
-        # A pair the data do not pin down has no valid evidence (and its extra parameter no support): probability 0.
-        logp = np.where([f.identified for f in fits], logp, -np.inf)
+        # A pair or triple the data do not pin down keeps its evidence with the unconstrained directions integrated
+        # over their prior (`pair_uncertainty`): it may be probable, but is never stated as pinned down (the
+        # diagnoser words it "location uncertain" and never makes it an ERROR).
         p = np.exp(logp - logp.max())
         p /= p.sum()
         fits = [replace(f, probability=float(pi)) for f, pi in zip(fits, p, strict=True)]
@@ -527,42 +533,43 @@ class Localiser:
         return Fit("support", tuple(h.name for h in hs), ",".join(h.axis for h in hs), x, interval, chi2,
                    dof - len(ks), groups=tuple(ks), log_occam=occam, identified=identified)
 
-    def _fit_triples(self, data: Residuals, dof: int, pairs: Sequence[Fit], n: int = 2) -> list[Fit]:
-        """Three support groups: greedy forward from the most probable identified pairs. For each, every third
-        support group is screened on its grid against what the pair leaves unexplained (additive, vectorised), and
-        the `n` best by prior and screened χ² are fitted with the full model (`_fit_parts`); a triple is fitted
-        only when its screened χ² beats the pair's by more than the prior it costs."""
-        if self.triple_prior <= 0 or len(self.supports) < 3:
+    def _fit_forward(self, data: Residuals, dof: int, bases: Sequence[Fit], n: int = 2) -> list[Fit]:
+        """One more support group on each of `bases` (a one-group fit gives pairs, a pair triples): greedy forward
+        search instead of all pairs or triples. For each base, every other support group is screened on its grid
+        against what the base leaves unexplained (additive, vectorised over groups and grid), and the `n` best by
+        prior and screened χ² are fitted with the full model (`_fit_parts`), only when the screened χ² beats the
+        base's by more than the prior the extra part costs."""
+        if len(self.supports) < 2:
             return []
         u, pred = self._whitened(data, self.supports)
+        sizes = np.array([len(self.groups[k]) for k in self.supports], float)
+        seen = data.seen
         out: list[Fit] = []
-        for pair in pairs:
-            ka, kb = pair.groups
-            ha, hb = self.groups[ka][0], self.groups[kb][0]
-            p = self.family.predict(pair.theta[0] * ha.d_k + pair.theta[1] * hb.d_k,
-                                    pair.theta[0] * ha.d_m + pair.theta[1] * hb.d_m, 1.0)
-            seen = data.seen
+        for base in bases:
+            parts = len(base.groups)
+            share = self.pair_prior if parts == 1 else self.triple_prior
+            if parts > 2 or share <= 0:
+                continue
+            p = self.family.predict(*self.change_of(base), 1.0)
             pd = p.shape[seen]
             pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
             v = np.concatenate([p.frequency[seen] / data.sr[seen], (pd / data.sd[seen, None]).ravel()])
-            rest = u - v
-            c = np.sum((rest - pred) ** 2, axis=2)  # (groups, grid)
-            sizes = np.array([len(self.groups[k]) for k in self.supports], float)
-            cost = pair.chi2 / 2 - self._pair_log_prior(ka, kb)
-            score = c.min(axis=1) / 2 - np.log(self.triple_prior * len(self.groups[ka]) * len(self.groups[kb])
-                                               * sizes)
+            c = np.sum((u - v - pred) ** 2, axis=2)  # (groups, grid): the base's changes plus one more group's
+            members = float(np.prod([len(self.groups[k]) for k in base.groups]))
+            score = c.min(axis=1) / 2 - np.log(share * members * sizes)
+            cost = base.chi2 / 2 - self._log_prior(base)
+            added = 0
             for j in np.argsort(score):
                 kc = self.supports[int(j)]
-                if len(out) >= n * len(pairs) or kc in (ka, kb):
+                if kc in base.groups:
                     continue
-                if not score[j] < cost:
+                if added >= n or not score[j] < cost:
                     break
                 t = self._grids[kc][int(np.argmin(c[j, :len(self._grids[kc])]))]
-                fit = self._fit_parts(data, dof, (ka, kb, kc), [np.array([*pair.theta, t])])
-                if fit is not None:
+                fit = self._fit_parts(data, dof, (*base.groups, kc), [np.array([*base.theta, t])])
+                if fit is not None and not any(sorted(f.groups) == sorted(fit.groups) for f in out):
                     out.append(fit)
-                if sum(1 for f in out if f.groups[:2] == (ka, kb)) >= n:
-                    break
+                    added += 1
         return out
 
     def change_of(self, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
@@ -588,23 +595,22 @@ class Localiser:
 
         Members: the most probable fit, then every other of at least `min_probability` of the same family whose
         predictions lie within `max_separation` (χ², default 9: 3 σ) of its own (`separation`), e.g. neighbouring
-        supports "S11 or S13". Fits that only add parts to a member (a second support at a size the data do not
-        tell from 0: its interval holds 0) are no other place; their probability goes to the set, they are not
-        named."""
+        supports "S11 or S13", or one support −45 % and two neighbours −25 % each. Fits that only add parts to a
+        member (a second support at a size the data do not tell from 0: its interval holds 0) are no other
+        place; their probability goes to the set, they are not named."""
         if not fits:
             return [], 0.0
         lead = fits[0]
         members, total = [lead], lead.probability
         for f in fits[1:]:
-            if f.probability < min_probability or not f.identified:
+            if f.probability < min_probability:
                 continue
             nests = any(set(m.groups) < set(f.groups) and all(
                 f.interval[i, 0] <= 0 <= f.interval[i, 1] for i, k in enumerate(f.groups) if k not in m.groups)
                 for m in members)
             if nests:
                 total += f.probability
-            elif f.family == lead.family and len(f.groups) == len(lead.groups) \
-                    and self.separation(lead, f, obs, ref) <= max_separation:
+            elif f.family == lead.family and self.separation(lead, f, obs, ref) <= max_separation:
                 members.append(f)
                 total += f.probability
         return members, min(total, 1.0)
