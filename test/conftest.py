@@ -73,6 +73,8 @@ SLOW_TESTS = frozenset({
         "test_json_onto_a_symlink_writes_its_target_and_keeps_the_link",
         "test_a_rate_the_stamps_deny_is_refused")),
     ("test_diag_falsetrip.py", "test_a_support_loss_the_diagnosis_finds_still_trips_within_two_windows"),  # 2 x 82
+    ("test_diag_probability.py", "test_stated_probability_is_a_frequency_for_neighbouring_supports"),  # 20 seeds
+    ("test_diag_probability.py", "test_two_moderate_changes_are_preferred_to_one_broken_spring"),  # 10 fits
 })
 
 
