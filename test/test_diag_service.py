@@ -3,6 +3,8 @@ assessment, stale statuses, persistence."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,7 @@ from isolation_monitor.core.monitor.assess import assess
 from isolation_monitor.core.monitor.diagnosis import Diagnosis, SupportChange
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, Level, WindowResult
 from isolation_monitor.io.config import default_facility_path, load_facility
-from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME
+from isolation_monitor.status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, ISOLATION_STATUS_NAME
 
 MODEL = RigidBodyModel.from_facility(load_facility(default_facility_path()))
 
@@ -105,7 +107,7 @@ def test_service_grades_waits_goes_stale_and_reports_a_failed_store(localiser):
     graded = service.grade(healthy_window())
     assert graded.isolation_ok and graded.diagnosis.kind == "none" and graded.effectiveness.level == Level.OK
     assert [s.name for s in graded.statuses][-3:] == [DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME,
-                                                      "isolation_monitor: isolation"]
+                                                      ISOLATION_STATUS_NAME]
     assert graded.notes == ("window not stored in the history: disk full",)
     stale = service.stale("no identified window for 900 s")
     assert {s.level for s in stale} == {Level.STALE} and service.statuses == stale
@@ -119,4 +121,6 @@ def test_the_diagnosis_is_calibrated_for_the_windows_own_step(localiser):
     graded = service.grade(healthy_window(900.0, step_s=150.0))  # e.g. an identifier with 300 s windows
     assert graded.notes and "150 s" in graded.notes[0]
     assert service.diagnoser.config.trend.window_step_s == 150.0 and service.diagnoser.glr_limit > limit
-    assert service.diagnoser.config == diagnose.diagnosis_config("model", window_step_s=150.0)
+    # the diagnosis pairs with the assessment's gates (the service passes thresholds.pairing)
+    expected = replace(diagnose.diagnosis_config("model", window_step_s=150.0), pairing=service.thresholds.pairing)
+    assert service.diagnoser.config == expected

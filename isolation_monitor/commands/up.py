@@ -45,21 +45,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--domain-id", type=int, default=None, metavar="N", help="ROS domain id (default: env)")
     parser.add_argument("--namespace", default=None, metavar="NS",
                         help="ROS namespace of the nodes and their topics (default: / ; with --simulate: /sim)")
+    parser.add_argument("--analyzers", metavar="FILE",
+                        help="write diagnostic_aggregator analyzers for this namespace's statuses to FILE (for an "
+                             "aggregator on a ROS install: its groups match only this namespace)")
     parser.add_argument("--duration", type=float, default=0.0, metavar="S",
                         help="stop after this many wall seconds (default: run until Ctrl-C)")
 
 
 def _check(args: argparse.Namespace) -> None:
-    from ..core import limits
     from ..core.errors import ConfigError
+    from ..core.settings import check_options
 
-    for name in ("speed", "rate", "window"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise ConfigError(f"--{name} must be a positive number, got {v!r}")
-    for name, limit in (("rate", limits.RATE_HZ), ("window", limits.WINDOW_S)):
-        if getattr(args, name) is not None:
-            limit.check(getattr(args, name), f"--{name}")  # as the identifier's parameters (core/limits.py)
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise ConfigError(f"--speed must be a positive number, got {args.speed!r}")
+    # as the identifier's parameters (core/settings.py), which check them again with the overlap
+    check_options(args.window, None, args.rate, ("--window", "--overlap", "--rate"))
     if not (math.isfinite(args.duration) and args.duration >= 0):
         raise ConfigError(f"--duration must be >= 0 s, got {args.duration!r}")
     if (args.fault or args.speed != 1.0) and not args.simulate:
@@ -105,7 +105,7 @@ def node_specs(args: argparse.Namespace) -> list:
         ident.update(sensor_reliable=True, qos_depth=1000)  # one process: best effort loses bursts
     monitor = {"accept_simulated": True} if args.simulate else {}
     specs += [NodeSpec("model"), NodeSpec("identifier", parameters=ident), NodeSpec("monitor", parameters=monitor),
-              NodeSpec("probe")]
+              NodeSpec("markers"), NodeSpec("probe")]  # markers: the geometry for RViz / Foxglove
     return specs
 
 
@@ -131,6 +131,12 @@ def run(args: argparse.Namespace) -> int:
     from ..bringup import bringup
 
     params = {"facility_file": str(args.facility)} if args.facility else {}
+    if args.analyzers:
+        from ..ros.analyzers import write
+
+        path = write(args.analyzers, [namespace(args)])
+        print(f"isolation-monitor up: analyzers for {namespace(args)} written to {path} (ros2 run "
+              f"diagnostic_aggregator aggregator_node --ros-args --params-file {path})", file=sys.stderr)
     tty = sys.stdout.isatty()
     if args.simulate:
         from ..io.config import default_facility_path, load_facility

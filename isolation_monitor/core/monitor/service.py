@@ -3,7 +3,7 @@
 `MonitorService.grade(window)` is the one chain `analyze` and the deviation_monitor node share (assess -> Diagnoser
 -> the diagnosis status folded in -> the effectiveness status -> what to persist), so the two cannot grade a window
 differently. Also here: the drivers' shared choices (which reference the diagnosis compares with, the false-alarm
-rate, threshold values from NAME=VALUE text or from parameter values) and the `isolation_monitor: diagnosis`
+rate, threshold values from NAME=VALUE text or from parameter values) and the `deviation_monitor: diagnosis`
 status built from a `Diagnosis`. Pure core: no rclpy, no sqlite (the history is a `HistoryStore`).
 """
 
@@ -28,7 +28,7 @@ from .assess import Assessment, PredictedModes, Thresholds, assess, stale_status
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
-from .interlock import ISOLATION_OK, InterlockState, not_ok
+from .interlock import ISOLATION_OK, ErrorConfirmation, InterlockState, not_ok
 from .localise import Localiser
 from .model_fit import calibrated_config, calibrated_std_pct, model_fit_diagnosis, with_model_value
 
@@ -205,7 +205,7 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "change (%)": _num(top.change_pct, "+.1f") if top else "",
               "change 95 % low (%)": _num(top.interval_pct[0], "+.1f") if top else "",
               "change 95 % high (%)": _num(top.interval_pct[1], "+.1f") if top else "",
-              "probability": _num(top.probability, ".2f") if top else "",
+              "probability": _num(top.stated_probability, ".2f") if top else "",
               "next most likely": ", ".join(s.name for s in d.supports[1:3]),
               "sensors": ", ".join(s.name for s in d.sensors)}
     return Status(DIAGNOSIS_STATUS_NAME, d.level, d.message, hardware_id, values)
@@ -307,7 +307,8 @@ class MonitorService:
         self.thresholds = thresholds or Thresholds()
         self.history = history
         # a calibrated model's predictions carry their fit's σ: a deviation within it is no finding (assessment)
-        ref = PredictedModes.from_model(model)
+        # bounded: a candidate beyond what a physical change of the block can reach is never paired (issue 21)
+        ref = PredictedModes.from_model(model, bounded=True)
         trust = calibrated_std_pct(model.facility, ref.frequency_hz.size)
         ref = ref if trust is None else replace(ref, frequency_std_pct=np.array(trust))
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
@@ -320,11 +321,13 @@ class MonitorService:
         self._checked = True  # the window after a restore was checked against what was replayed
         self.restored = 0  # windows replayed into the diagnoser (for the run's summary)
         self.history_added = self.history_known = 0  # windows stored, and not stored (already in the history)
+        self.history_failed: list[str] = []  # why windows could not be stored (a failed write, other content)
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.confirmation = ErrorConfirmation()  # a mode ERROR stands only with a real change's evidence
         self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
         self.interlock: InterlockState = not_ok(WAITING)
@@ -430,6 +433,7 @@ class MonitorService:
         3·n_sensors): the identified shapes at the sensors if already known (default: from the model's map).
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
+        assessment = self.confirmation.apply(assessment, window, self.reference, self.thresholds, window_step(window))
         notes = self._follow_step(window.step_s)
         notes += self._resume_for(window)
         notes, self._pending = self._pending + notes, []
@@ -467,6 +471,7 @@ class MonitorService:
                 known = self.history.add(record.window, record.diagnosis, (self.facility_digest, window.pipeline_id))
             except IsolationMonitorError as exc:  # the grading stands; the driver reports it
                 notes.append(f"window not stored in the history: {exc}")
+                self.history_failed.append(str(exc))
             else:
                 if known:
                     self.history_known += 1
