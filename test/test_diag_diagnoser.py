@@ -86,18 +86,20 @@ def test_softened_support_is_found_and_named(model, localiser):
         top2 += ("S13", "z") in named(last, 2)
         near += named(last, 1)[0] in NEIGHBOURS
         covered += top.interval_pct[0] <= -30 <= top.interval_pct[1]
+    counts = {"errors": errors, "leading": leading, "top2": top2, "near": near, "covered": covered}
     # ERROR (the interlock trips) needs the change's support probable whichever hypothesis names it: where S13 and
-    # a neighbour share it about evenly the -30 % is a WARN. All seeds but two are ERROR (19 of these 20).
-    assert errors >= len(runs) - 2
+    # a neighbour share it about evenly (or a pair of neighbours explains it as well) the -30 % is a WARN.
+    # At least 3/4 of the seeds are ERROR (19 of these 20 before issue 23's hypotheses of several sizes, 17 after).
+    assert errors >= 0.75 * len(runs), counts
     # The truth is among the two leading changes and the leading one is S13 or a neighbour, in all seeds but at
     # most one (a seed whose second change is held at a few % can change places with a third on another machine).
-    assert top2 >= len(runs) - 1 and near >= len(runs) - 1
+    assert top2 >= len(runs) - 1 and near >= len(runs) - 1, counts
     # Chance among the three neighbours would lead with S13 in 1/3 of seeds; the diagnoser does in at least half
     # (14 of these 20).
-    assert leading >= len(runs) / 2
+    assert leading >= len(runs) / 2, counts
     # The leading change's 95 % interval holds the true -30 % (whichever neighbour it names: they share the
     # magnitude) in at least 15 of 20 seeds: P(X <= 14 | n=20, p=0.95) = 0.03 % (18 of these 20).
-    assert covered >= 15
+    assert covered >= 15, counts
     assert last.to_dict()["since_s"] == pytest.approx(last.since_s)
 
 
