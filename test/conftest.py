@@ -15,7 +15,8 @@ from isolation_monitor.io.config import default_facility_path, load_facility
 # runs. Whole modules by file name, single tests by (file, function name); test_suite_markers.py checks that
 # every name here still exists, so a renamed test cannot silently move into `make test-fast`.
 ROS_MODULES = frozenset({
-    "test_bags_live_offline.py", "test_bags_ros.py", "test_faults_live.py", "test_floor_ros.py",
+    "test_bags_live_offline.py", "test_bags_ros.py", "test_faults_interlock.py", "test_faults_live.py",
+    "test_floor_ros.py",
     "test_ros_deploy.py", "test_ros_e2e.py", "test_ros_identifier.py", "test_ros_processes.py", "test_ros_up.py",
     "test_ros_native.py",
 })
@@ -45,10 +46,33 @@ ROS_TESTS = frozenset({
     ("test_ros_params.py", "test_parameter_file_keys_apply_under_a_namespace"),
     ("test_ros_params.py", "test_parameter_ranges_are_declared_for_ros2_param_describe"),
     ("test_ros_params.py", "test_what_a_user_types_last_wins_a_file_and_p_in_both_orders"),
+    ("test_faults_interlock.py", "test_two_monitors_on_one_interlock_hold_it_false_and_name_each_other"),
+    ("test_faults_interlock.py", "test_a_monitor_resumed_after_a_stall_never_repeats_its_old_true"),
+    ("test_faults_interlock.py",
+     "test_a_lifecycle_request_the_state_does_not_allow_is_answered_false_and_the_node_lives"),
+    ("test_faults_interlock.py", "test_up_answers_an_invalid_lifecycle_request_and_keeps_running"),
+    ("test_faults_interlock.py", "test_a_stopped_clock_source_is_named_as_the_reason"),
+    ("test_faults_interlock.py", "test_a_wrong_message_type_on_a_live_sensor_topic_is_named"),
+    ("test_faults_interlock.py", "test_use_sim_time_cannot_change_on_a_running_node"),
 })
 SLOW_MODULES: frozenset[str] = frozenset()
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
+    ("test_diag_diagnoser.py", "test_slow_drift_is_seen_by_the_rolling_baseline"),  # 348 windows, one localised each
+    ("test_timebase.py", "test_an_archive_stamped_since_boot_shows_no_1970_date"),  # simulate + analyze x 2
+    # whole analyses of a recording, some in their own process (file-size limits, a locked history)
+    *(("test_faults_outputs.py", name) for name in (
+        "test_another_recording_with_the_same_stamps_is_never_taken_for_stored_data",
+        "test_a_history_locked_by_another_writer_fails_the_run",
+        "test_a_full_disk_while_writing_the_history_fails_the_run",
+        "test_a_json_that_cannot_be_written_leaves_the_old_file_whole",
+        "test_calibrate_out_onto_a_symlink_writes_its_target",
+        "test_a_silent_sensor_beside_three_good_ones_is_a_warning_and_the_others_identify",
+        "test_a_new_history_in_a_new_folder_is_created",
+        "test_a_rate_within_the_tolerance_is_used",
+        "test_json_onto_a_symlink_writes_its_target_and_keeps_the_link",
+        "test_a_rate_the_stamps_deny_is_refused")),
+    ("test_diag_falsetrip.py", "test_a_support_loss_the_diagnosis_finds_still_trips_within_two_windows"),  # 2 x 82
     ("test_diag_probability.py", "test_stated_probability_is_a_frequency_for_neighbouring_supports"),  # 20 seeds
     ("test_diag_probability.py", "test_two_moderate_changes_are_preferred_to_one_broken_spring"),  # 10 fits
 })
