@@ -45,12 +45,14 @@ SIDE_TOPICS = (SHAKER_RUNNING_TOPIC, SHAKER_PHASE_TOPIC)
 
 @dataclass(frozen=True)
 class Splitting:
-    """How recordings are cut into parts: chunk size (messages, the serial run's), the fewest chunks in a part,
-    parts per job (smaller parts balance the workers; each costs a warm-up and a tail of re-read chunks) and the
-    warm-up (chunks read before a part's first one)."""
+    """How recordings are cut into parts: chunk size (messages, the serial run's), the fewest and the most chunks in
+    a part (the most bounds a worker's memory, its windows, whatever the recording's length: 256 chunks of 40 000
+    messages are 14 h at 4 sensors x 50 Hz), parts per job (smaller parts balance the workers; each costs a warm-up
+    and a tail of re-read chunks) and the warm-up (chunks read before a part's first one)."""
 
     chunk_messages: int = 40_000
     min_chunks: int = 12
+    max_chunks: int = 256
     parts_per_job: int = 4
     warmup_chunks: int = 2
 
@@ -103,7 +105,8 @@ def plan(recording: Recording, facility: Facility, config: PipelineConfig, rate_
     with ImuBag(recording.paths, facility, chunk_messages=size, side_topics=SIDE_TOPICS) as bag:
         chunks = -(-bag.read_messages // size)
         seekable = bag.seekable
-    n = max(1, min(jobs * splitting.parts_per_job, chunks // max(1, splitting.min_chunks))) if seekable else 1
+    n = max(1, min(jobs * splitting.parts_per_job, chunks // max(1, splitting.min_chunks)),
+            -(-chunks // max(1, splitting.max_chunks))) if seekable else 1
 
     def part(i: int, begin: int | None, end: int | None) -> StreamPart:
         read_from = 0 if begin is None else max(0, begin - splitting.warmup_chunks)

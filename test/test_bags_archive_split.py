@@ -144,3 +144,22 @@ def test_a_dask_local_cluster_grades_one_recording_as_the_serial_run_and_resumes
         # a rerun over the same history (an interrupted run resumed): nothing added twice, the same rows
         analyse(recording, tmp_path / "h.sqlite", jobs=2, executor=client.get_executor())
         assert rows(tmp_path / "h.sqlite") == rows(history)
+
+
+def test_a_run_in_parts_stopped_half_way_and_run_again_leaves_the_serial_history(recording, serial, tmp_path):
+    """Ctrl-C while grading (the workers are ended at once), then the same command again: the history holds the
+    uninterrupted run's rows, row for row (a window already stored is not added twice)."""
+    _, _, history = serial
+    seen = 0
+
+    def stop_half_way(_graded: object) -> None:
+        nonlocal seen
+        seen += 1
+        if seen == 8:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        analyse(recording, tmp_path / "h.sqlite", jobs=2, on_window=stop_half_way)
+    assert 0 < len(rows(tmp_path / "h.sqlite")[0]) < len(rows(history)[0])
+    analyse(recording, tmp_path / "h.sqlite", jobs=2)
+    assert rows(tmp_path / "h.sqlite") == rows(history)
