@@ -28,7 +28,7 @@ from .assess import Assessment, PredictedModes, Thresholds, assess, stale_status
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
-from .interlock import ISOLATION_OK, InterlockState, not_ok
+from .interlock import ISOLATION_OK, ErrorConfirmation, InterlockState, not_ok
 from .localise import Localiser
 from .model_fit import calibrated_config, calibrated_std_pct, model_fit_diagnosis, with_model_value
 
@@ -205,7 +205,7 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "change (%)": _num(top.change_pct, "+.1f") if top else "",
               "change 95 % low (%)": _num(top.interval_pct[0], "+.1f") if top else "",
               "change 95 % high (%)": _num(top.interval_pct[1], "+.1f") if top else "",
-              "probability": _num(top.probability, ".2f") if top else "",
+              "probability": _num(top.stated_probability, ".2f") if top else "",
               "next most likely": ", ".join(s.name for s in d.supports[1:3]),
               "sensors": ", ".join(s.name for s in d.sensors)}
     return Status(DIAGNOSIS_STATUS_NAME, d.level, d.message, hardware_id, values)
@@ -307,7 +307,8 @@ class MonitorService:
         self.thresholds = thresholds or Thresholds()
         self.history = history
         # a calibrated model's predictions carry their fit's σ: a deviation within it is no finding (assessment)
-        ref = PredictedModes.from_model(model)
+        # bounded: a candidate beyond what a physical change of the block can reach is never paired (issue 21)
+        ref = PredictedModes.from_model(model, bounded=True)
         trust = calibrated_std_pct(model.facility, ref.frequency_hz.size)
         ref = ref if trust is None else replace(ref, frequency_std_pct=np.array(trust))
         self.reference = replace(ref, hardware_id=hardware_id) if hardware_id else ref
@@ -326,6 +327,7 @@ class MonitorService:
         self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
+        self.confirmation = ErrorConfirmation()  # a mode ERROR stands only with a real change's evidence
         self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
         self.interlock: InterlockState = not_ok(WAITING)
@@ -431,6 +433,7 @@ class MonitorService:
         3·n_sensors): the identified shapes at the sensors if already known (default: from the model's map).
         DataError (nothing changed) when the window does not fit the predicted modes."""
         assessment = assess(self.reference, window, self.thresholds, identified_sensor_shapes=sensor_shapes)
+        assessment = self.confirmation.apply(assessment, window, self.reference, self.thresholds, window_step(window))
         notes = self._follow_step(window.step_s)
         notes += self._resume_for(window)
         notes, self._pending = self._pending + notes, []

@@ -36,14 +36,13 @@ import numpy as np
 
 from ..model.rigid_body import RigidBodyModel
 from ..results import WindowResult
+from ..settings import RunSettings
+from ..timebase import JUMP_S, QUORUM  # the time rule's one home
 from . import align
 from .align import SensorChunk, StreamAligner
 from .pipeline import PipelineConfig, pipeline_id
 from .shaker import ShakerLog
 from .worker import PipelineWorker
-
-JUMP_S = 1.0  # a sensor's stamps moving by more than this (s) from one sample to the next is a jump
-QUORUM = 2  # sensors that must agree before the data clock jumps (or, in a stream of one sensor, that one)
 
 STAMP_NOT_FINITE = "stamp not finite"
 STAMP_JUMP = "stamp jump"
@@ -154,7 +153,7 @@ class WindowStream:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
-        self.step_s = self.config.window_s * (1.0 - self.config.overlap)  # between window starts
+        self.step_s = RunSettings(self.config.window_s, self.config.overlap, self.fs).step_s  # between window starts
         self.pipeline_id = pipeline_id(self.fs, self.config)
         self.kind = kind
         self.sensor_names = tuple(s.name for s in model.facility.all_sensors)  # block, then floor sensors
@@ -187,7 +186,7 @@ class WindowStream:
         self._accept_k: int | None = None  # rows before this grid index are not identified (until a restart)
         self.paused = False  # no row is identified at all (a part's warm-up), restarts or not
         self._origin_k: int | None = None  # grid index of the first row identified since the last restart
-        self.hop_n = max(1, round(round(self.config.window_s * self.fs) * (1.0 - self.config.overlap)))
+        self.hop_n = RunSettings(self.config.window_s, self.config.overlap, self.fs).hop_n  # rows between windows
 
     def _new_aligner(self) -> StreamAligner:
         return StreamAligner(self.n_sensors, self.fs, max_delay_s=self.max_delay_s)
