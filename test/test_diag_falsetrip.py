@@ -17,6 +17,7 @@ from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.results import IdentifiedMode, Level
 from isolation_monitor.core.sim.generator import generate_facility
+from isolation_monitor.status_names import MODE_STATUS_PREFIX
 from isolation_monitor.testing import synthetic_windows
 from isolation_monitor.testing.synthetic import scaled_support
 
@@ -52,7 +53,7 @@ def _spurious(window, k: int, factor: float):
 
 
 def _mode_status(graded, k: int):
-    return next(s for s in graded.statuses if s.name.startswith(f"isolation_monitor: mode {k + 1} "))
+    return next(s for s in graded.statuses if s.name.startswith(f"{MODE_STATUS_PREFIX}{k + 1} "))
 
 
 def test_a_spurious_pole_in_a_missed_modes_place_is_not_paired_and_never_trips(facility):
@@ -204,3 +205,4 @@ def test_one_window_mode_error_is_a_warning_and_the_second_confirms_it(facility)
     assert not second.isolation_ok and _mode_status(second, k).level == Level.ERROR
     assert service.grade(ws[3]).isolation_ok
     assert service.grade(off(ws[4])).isolation_ok  # a new run: one window again
+
