@@ -25,7 +25,7 @@ from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis, SupportChange
 from ..core.monitor.summary import Record, mode_level
 from ..core.results import Level, WindowResult
-from .analysis import utc
+from ..core.timebase import UNIX_TIME_FROM_S, utc  # the time rule (Unix time or seconds)
 
 LEVEL_COLOURS = {Level.OK: "#2e7d32", Level.WARN: "#ef6c00", Level.ERROR: "#c62828", Level.STALE: "#757575"}
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
@@ -36,26 +36,17 @@ VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azi
          {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
 
 
-# Stamps from this on (1973-03-03) are taken as Unix time and shown as UTC dates; smaller ones (a simulation's
-# clock starting at 0 or 1000 s) as seconds from the recording's start.
-UNIX_TIME_FROM_S = 1e8
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
 VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azim": -70},
          {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
 
 
-# Stamps from this on (1973-03-03) are taken as Unix time and shown as UTC dates; smaller ones (a simulation's
-# clock starting at 0 or 1000 s) as seconds from the recording's start.
-UNIX_TIME_FROM_S = 1e8
 NAMED_COLOUR = "#d50000"
 # Where to look from, by a mode's dominant motion (u, v, w, θx, θy, θz): across the motion, so it shows.
 VIEWS = ({"elev": 20, "azim": -80}, {"elev": 20, "azim": -15}, {"elev": 15, "azim": -70},
          {"elev": 15, "azim": -15}, {"elev": 15, "azim": -80}, {"elev": 75, "azim": -70})
 
 
-# Stamps from this on (1973-03-03) are taken as Unix time and shown as UTC dates; smaller ones (a simulation's
-# clock starting at 0 or 1000 s) as seconds from the recording's start.
-UNIX_TIME_FROM_S = 1e8
 NAMED_COLOUR = "#d50000"
 MAC_NOTE_DIFFERENCE = 0.05  # a graded (close-group subspace) MAC this far from the own-shape MAC is explained
 
