@@ -205,3 +205,4 @@ def test_one_window_mode_error_is_a_warning_and_the_second_confirms_it(facility)
     assert not second.isolation_ok and _mode_status(second, k).level == Level.ERROR
     assert service.grade(ws[3]).isolation_ok
     assert service.grade(off(ws[4])).isolation_ok  # a new run: one window again
+
