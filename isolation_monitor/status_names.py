@@ -51,3 +51,15 @@ def namespace_prefix(namespace: str) -> str:
 def in_namespace(name: str, namespace: str) -> str:
     """The name a node in `namespace` publishes status `name` under (`lab1/deviation_monitor: isolation`)."""
     return namespace_prefix(namespace) + name
+
+
+# Keys of the status values an interlock decision rests on, defined once: the identifier writes `DATA_AGE_KEY` and
+# the monitor reads it (a key spelt differently on one side would read as "no sensor data" or, worse, be ignored);
+# every status from simulated data carries `SIMULATED_KEY` 'true'; the interlock status carries the others.
+DATA_AGE_KEY = "data age (s)"  # seconds since a block sensor last delivered ('' before any)
+SIMULATED_KEY = "simulated"  # 'true' / 'false'
+ISOLATION_OK_KEY = "isolation_ok"  # the interlock status' value, 'true' / 'false'
+REASON_KEY = "reason"  # why the interlock is what it is
+PERIOD_KEY = "period (s)"  # interlock_period_s
+DEADLINE_KEY = "deadline (s)"  # interlock_deadline_s
+DUPLICATE_NODES_KEY = "duplicate node names"  # node names held twice in the monitor's namespace ('' when none)

@@ -10,6 +10,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ..core.results import Level, Status
 from ..io.layout import Dimension, ModeTable
+from ..status_names import SIMULATED_KEY
 
 
 def table_to_msg(table: ModeTable) -> Float64MultiArray:
@@ -34,7 +35,7 @@ def status_to_msg(status: Status, prefix: str = "", simulated: bool = False) -> 
     values = dict(status.values)
     message = status.message
     if simulated:
-        values["simulated"] = "true"
+        values[SIMULATED_KEY] = "true"
         message = f"[simulated] {message}"
     return DiagnosticStatus(level=bytes([int(status.level)]), name=prefix + status.name, message=message,
                             hardware_id=status.hardware_id,

@@ -45,7 +45,7 @@ from ..core.results import SIMULATED_TAG, Level, Status, WindowResult
 from ..io.imu_cdr import decode_many
 from ..io.layout import identified_table
 from ..io.schema import window_to_json
-from ..status_names import IDENTIFIER_NODE, IDENTIFIER_STATUS_NAME
+from ..status_names import DATA_AGE_KEY, IDENTIFIER_NODE, IDENTIFIER_STATUS_NAME, SIMULATED_KEY
 from ..topics import (
     DIAGNOSTICS_TOPIC,
     IDENTIFIED_TOPIC,
@@ -329,8 +329,8 @@ class ModalIdentifierNode(ShellNode):
                   "backlog (s)": f"{counts.pending_rows / self.fs:.1f}", "clock steps back": str(counts.clock_steps),
                   "stamp jumps forward": str(counts.jumps), "worker restarts": str(counts.worker_restarts),
                   # seconds since a block sensor last delivered: the monitor's interlock watches it
-                  "data age (s)": "" if newest is None else f"{now - newest:.2f}",
-                  "simulated": str(self.simulated).lower()}
+                  DATA_AGE_KEY: "" if newest is None else f"{now - newest:.2f}",
+                  SIMULATED_KEY: str(self.simulated).lower()}
         by_reason = counts.dropped_by_reason()
         values.update({f"samples dropped: {reason}": str(n) for reason, n in sorted(by_reason.items())})
         values.update({f"{sensor} samples missing (none in time)": str(n) for sensor, n in counts.missing_samples})

@@ -43,7 +43,18 @@ from ..core.results import SIMULATED_TAG, Level, Status
 from ..interlock import DEFAULT_DEADLINE_S
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
-from ..status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME, MONITOR_NODE
+from ..status_names import (
+    DATA_AGE_KEY,
+    DEADLINE_KEY,
+    DUPLICATE_NODES_KEY,
+    IDENTIFIER_STATUS_NAME,
+    INTERLOCK_STATUS_NAME,
+    ISOLATION_OK_KEY,
+    MONITOR_NODE,
+    PERIOD_KEY,
+    REASON_KEY,
+    SIMULATED_KEY,
+)
 from ..topics import CLOCK_TOPIC, DIAGNOSTICS_TOPIC, ISOLATION_OK_TOPIC, PREDICTED_TOPIC, WINDOW_TOPIC
 from .common import (
     DIAGNOSTICS_QOS,
@@ -374,11 +385,11 @@ class DeviationMonitorNode(ShellNode):
                 continue
             values = {kv.key: kv.value for kv in st.values}
             try:
-                age = float(values["data age (s)"])
+                age = float(values[DATA_AGE_KEY])
             except (KeyError, ValueError):
                 age = None  # no sample yet (or an identifier that does not report it)
             self._ident_heard, self._ident_data_age = time.monotonic(), age
-            self._simulated = self._simulated or values.get("simulated") == "true"
+            self._simulated = self._simulated or values.get(SIMULATED_KEY) == "true"
             self._update_interlock()
 
     def _on_clock(self, msg: ClockMsg) -> None:
@@ -471,10 +482,10 @@ class DeviationMonitorNode(ShellNode):
     def _interlock_status(self) -> Status:
         hardware = self.service.reference.hardware_id if self.service is not None else ""
         return Status(INTERLOCK_STATUS_NAME, Level.OK if self._state.ok else Level.ERROR, self._state.reason,
-                      hardware, {"isolation_ok": str(self._state.ok).lower(), "reason": self._state.reason,
-                                 "period (s)": f"{self.period_s:g}", "deadline (s)": f"{self.deadline_s:g}",
-                                 "simulated": str(self._simulated).lower(),
-                                 "duplicate node names": ", ".join(self._duplicates)})
+                      hardware, {ISOLATION_OK_KEY: str(self._state.ok).lower(), REASON_KEY: self._state.reason,
+                                 PERIOD_KEY: f"{self.period_s:g}", DEADLINE_KEY: f"{self.deadline_s:g}",
+                                 SIMULATED_KEY: str(self._simulated).lower(),
+                                 DUPLICATE_NODES_KEY: ", ".join(self._duplicates)})
 
     def _publish_interlock(self, wait: bool = False) -> None:
         """The reason (its status on /diagnostics), then the value; `wait`: until subscribers acknowledged it."""
