@@ -18,8 +18,9 @@ from ..core.monitor.diagnoser import DiagnosisConfig
 from ..core.monitor.diagnosis import Diagnosis
 from ..core.monitor.summary import Record
 from ..core.results import Level
+from ..core.timebase import stamp_text
 from ..status_names import MODE_STATUS_PREFIX, task_of
-from .analysis import RecordingResult, recording_level, utc
+from .analysis import RecordingResult, recording_level
 from .report_figures import LEVEL_COLOURS, MAC_NOTE_DIFFERENCE, TimeAxis, close_mode_groups, fmt, own_shape_mac
 
 
@@ -159,24 +160,28 @@ def archive_section(records: Sequence[Record], recordings: Sequence[RecordingRes
     e = html.escape
     n_ok = sum(r.windows > 0 and recording_level_of(records, r) == Level.OK for r in recordings)
     first, last = recordings[0].first_stamp_s, max(r.last_stamp_s for r in recordings)
+
+    def at(t: float) -> str:  # a UTC date for Unix-time stamps, else seconds from the archive's start
+        return e(stamp_text(t, first))
+
     parts = [f"<h2>Archive: {len(recordings)} recordings</h2>",
-             f"<p>From {e(utc(first))} to {e(utc(last))}; {len(records)} windows; OK in {n_ok} of "
+             f"<p>From {at(first)} to {at(last)}; {len(records)} windows; OK in {n_ok} of "
              f"{sum(r.windows > 0 for r in recordings)} recordings with windows. One cell per recording, in time "
              "order: the worst isolation status of its windows (hover for the recording).</p>",
              "<table><tr>"]
     for i, r in enumerate(recordings, 1):
         level = recording_level_of(records, r)
-        title = e(f"{i}: {r.name}, {utc(r.first_stamp_s)}, {r.windows} windows, {level.name}"
+        title = e(f"{i}: {r.name}, {stamp_text(r.first_stamp_s, first)}, {r.windows} windows, {level.name}"
                   + (f"; {r.error}" if r.error else ""), quote=True)
         style = f"background:{LEVEL_COLOURS[level]}" if r.error is None else \
             "background:repeating-linear-gradient(45deg,#bdbdbd,#bdbdbd 3px,#fff 3px,#fff 6px)"
         parts.append(f"<td title=\"{title}\" style='{style};width:14px;height:22px;padding:0'></td>")
     parts.append("</tr></table>")
-    parts.append("<table><tr><th>#</th><th>recording</th><th>start (UTC)</th><th>duration (s)</th><th>windows</th>"
+    parts.append("<table><tr><th>#</th><th>recording</th><th>start</th><th>duration (s)</th><th>windows</th>"
                  "<th>isolation OK</th><th>status</th><th>not analysed whole because</th></tr>")
     for i, r in enumerate(recordings, 1):
         graded = records[r.first_window:r.first_window + r.windows]
-        parts.append(f"<tr><td>{i}</td><td><code>{e(r.name)}</code></td><td>{e(utc(r.first_stamp_s))}</td>"
+        parts.append(f"<tr><td>{i}</td><td><code>{e(r.name)}</code></td><td>{at(r.first_stamp_s)}</td>"
                      f"<td>{fmt(r.last_stamp_s - r.first_stamp_s, '.0f')}</td><td>{r.windows}</td>"
                      f"<td>{sum(bool(a.isolation_ok) for _, a in graded)}</td>"
                      f"{level_cell(recording_level_of(records, r))}<td>{e(r.error or '')}</td></tr>")
