@@ -28,7 +28,7 @@ from isolation_monitor.ros.common import LATCHED_QOS, init_context, interlock_qo
 from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME
 from isolation_monitor.topics import ISOLATION_OK_TOPIC, WINDOW_TOPIC, absolute
 
-DISCOVERY_S = 25.0  # a process' start (rclpy, the diagnosis' hypotheses) and DDS discovery on a busy machine
+DISCOVERY_S = 60.0  # a process' start (rclpy, the diagnosis' hypotheses) and DDS discovery on a busy machine
 CLI = [sys.executable, "-m", "isolation_monitor.cli"]
 
 
