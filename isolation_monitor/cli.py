@@ -23,7 +23,7 @@ COMMANDS: dict[str, str] = {
     "analyze": "isolation_monitor.commands.analyze",
     "calibrate": "isolation_monitor.commands.calibrate",
     "up": "isolation_monitor.commands.up",
-    "interlock": "isolation_monitor.commands.interlock",
+    "interlock": "isolation_monitor.commands.read_interlock",
     "replay": "isolation_monitor.commands.replay",
     "record": "isolation_monitor.commands.record",
     "demo": "isolation_monitor.commands.demo",

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from isolation_monitor.core.errors import ConfigError
-from isolation_monitor.core.monitor.interlock import InterlockState, combine, input_condition, not_ok
+from isolation_monitor.core.monitor.interlock_rule import InterlockState, combine, input_condition, not_ok
 from isolation_monitor.core.monitor.service import WAITING, MonitorService, diagnosis_config
 from isolation_monitor.core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
 from isolation_monitor.io.history import History

@@ -22,7 +22,7 @@ from std_msgs.msg import Bool, String
 from test_ros_nodes import window
 
 from isolation_monitor.bringup import NodeSpec, bringup
-from isolation_monitor.interlock import NOT_OK, OK, InterlockClient, judge
+from isolation_monitor.interlock_client import NOT_OK, OK, InterlockClient, judge
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import LATCHED_QOS, init_context, interlock_qos, sensor_qos
 from isolation_monitor.status_names import IDENTIFIER_STATUS_NAME, INTERLOCK_STATUS_NAME

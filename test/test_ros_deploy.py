@@ -19,7 +19,7 @@ from isolation_monitor.bringup import NodeSpec, bringup
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.results import Level
 from isolation_monitor.core.sim.generator import generate_facility
-from isolation_monitor.interlock import NOT_OK, STALE, InterlockClient
+from isolation_monitor.interlock_client import NOT_OK, STALE, InterlockClient
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.status_names import INTERLOCK_STATUS_NAME, ISOLATION_STATUS_NAME, sensor_status_name

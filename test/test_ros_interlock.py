@@ -1,4 +1,4 @@
-"""The interlock fails safe, read as a shaker controller must (isolation_monitor.interlock, docs/DESIGN.md).
+"""The interlock fails safe, read as a shaker controller must (isolation_monitor.interlock_client, docs/DESIGN.md).
 
 Real monitors over DDS: one stopped with SIGINT, one killed with SIGKILL (each its own process), one starved of
 sensor data (the identifier stops receiving). Each must read not OK within its deadline; the reason comes along.
@@ -22,7 +22,7 @@ from std_msgs.msg import String
 from test_ros_nodes import window
 
 from isolation_monitor.bringup import NodeSpec, bringup
-from isolation_monitor.interlock import NOT_OK, OK, STALE, InterlockClient, judge
+from isolation_monitor.interlock_client import NOT_OK, OK, STALE, InterlockClient, judge
 from isolation_monitor.io.imu_cdr import ImuEncoder
 from isolation_monitor.ros.common import LATCHED_QOS, init_context, sensor_qos
 from isolation_monitor.status_names import INTERLOCK_STATUS_NAME

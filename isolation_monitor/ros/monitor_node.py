@@ -37,10 +37,10 @@ from ..core.limits import PERIOD_S
 from ..core.model.rigid_body import RigidBodyModel
 from ..core.monitor.assess import Thresholds
 from ..core.monitor.diagnosis import Diagnosis
-from ..core.monitor.interlock import InterlockState, combine, input_condition, not_ok
+from ..core.monitor.interlock_rule import InterlockState, combine, input_condition, not_ok
 from ..core.monitor.service import MonitorService, diagnosis_config, thresholds_from
 from ..core.results import SIMULATED_TAG, Level, Status
-from ..interlock import DEFAULT_DEADLINE_S
+from ..interlock_client import DEFAULT_DEADLINE_S
 from ..io.history import HistoryFile
 from ..io.schema import window_from_json
 from ..status_names import (

@@ -28,7 +28,7 @@ from .assess import Assessment, PredictedModes, Thresholds, assess, stale_status
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
-from .interlock import ISOLATION_OK, ErrorConfirmation, InterlockState, not_ok
+from .interlock_rule import ISOLATION_OK, ErrorConfirmation, InterlockState, not_ok
 from .localise import Localiser
 from .model_fit import calibrated_config, calibrated_std_pct, model_fit_diagnosis, with_model_value
 

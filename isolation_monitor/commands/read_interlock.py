@@ -7,7 +7,7 @@ import math
 import sys
 import time
 
-from ..interlock import DEFAULT_DEADLINE_S, NOT_OK, OK, STALE
+from ..interlock_client import DEFAULT_DEADLINE_S, NOT_OK, OK, STALE
 
 HELP = "print the interlock state (isolation_ok) and exit 0 only when OK (1 not OK, 3 stale / no monitor)"
 DESCRIPTION = """\
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.node import Node
 
     from ..bringup import normalise_namespace
-    from ..interlock import InterlockClient
+    from ..interlock_client import InterlockClient
     from ..ros.common import init_context, new_executor
 
     namespace = normalise_namespace(args.namespace)
