@@ -145,12 +145,27 @@ def _specificity(key: str) -> tuple[int, int]:
     return (-sum(t in ("*", "**") for t in tokens), len(tokens))
 
 
+def _yaml_load(text: str) -> Any:
+    """YAML as rcl reads parameter values: `1e9` is a double there (YAML 1.2), a string to PyYAML's 1.1 rules."""
+    import re
+
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        pass
+
+    Loader.add_implicit_resolver("tag:yaml.org,2002:float",
+                                 re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+                                 list("-+0123456789"))
+    return yaml.load(text, Loader=Loader)  # a SafeLoader subclass: no arbitrary objects
+
+
 def file_values(path: str | Path, node_fqn: str) -> dict[str, Any]:
     """The parameter values a ROS parameter file gives the node `node_fqn`, its more specific keys winning."""
     import yaml
 
     try:
-        doc = yaml.safe_load(Path(path).read_text()) or {}
+        doc = _yaml_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read parameter file: {exc}") from None
     if not isinstance(doc, dict):
@@ -188,7 +203,7 @@ def ordered_overrides(args: Sequence[str], node_fqn: str) -> dict[str, Any]:
         elif token in ("-p", "--param") and ":=" in value:
             name, text = value.split(":=", 1)
             try:
-                values[name] = yaml.safe_load(text) if text else ""
+                values[name] = _yaml_load(text) if text else ""
             except yaml.YAMLError:
                 values[name] = text
     return values
