@@ -26,7 +26,7 @@ import operator
 import os
 import tempfile
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -576,6 +576,21 @@ class ImuBag:
 
         return mcap_bulk.batches(readers, first, self.chunk_messages, damaged)
 
+    def _by_sensor(self, cids: np.ndarray, stamps: np.ndarray, xyz: np.ndarray, done: np.ndarray,
+                   message: Callable[[int], tuple[Connection, bytes]]) -> list[SensorChunk]:
+        """Decoded rows split into one chunk per sensor; each sensor's first fast-decoded message (`message(k)`:
+        its connection and raw bytes) is checked against rosbags' own decoding."""
+        out = []
+        for cid, sensor in self._sensor_of.items():
+            mask = cids == cid
+            if not mask.any():
+                continue
+            first = int(np.argmax(mask))
+            if done[first]:
+                self._verify(*message(first), stamps[first], xyz[first])
+            out.append(SensorChunk(sensor, stamps[mask], xyz[mask]))
+        return out
+
     def _decode_parts(self, parts: list[mcap_bulk.Block], count: bool = True) -> list[SensorChunk]:
         """`_decode_batch` for blocks of bulk-read chunks: the same chunks, decoded over whole blocks."""
         stamps_l, xyz_l, done_l, cid_l = [], [], [], []
@@ -596,17 +611,13 @@ class ImuBag:
         done = np.concatenate(done_l) if done_l else np.zeros(0, bool)
         cids = np.concatenate(cid_l) if cid_l else np.zeros(0, np.int64)
         edges = np.cumsum([0, *map(len, parts)])
-        out = []
-        for cid, sensor in self._sensor_of.items():
-            mask = cids == cid
-            if not mask.any():
-                continue
-            first = int(np.argmax(mask))
-            if done[first]:
-                p = int(np.searchsorted(edges, first, side="right")) - 1
-                b, i = parts[p], first - int(edges[p])
-                self._verify(self._bulk_conns[int(b.conn[i])], b.raw(i), stamps[first], xyz[first])
-            out.append(SensorChunk(sensor, stamps[mask], xyz[mask]))
+
+        def message(k: int) -> tuple[Connection, bytes]:
+            p = int(np.searchsorted(edges, k, side="right")) - 1
+            blk, i = parts[p], k - int(edges[p])
+            return self._bulk_conns[int(blk.conn[i])], blk.raw(i)
+
+        out = self._by_sensor(cids, stamps, xyz, done, message)
         if count:
             self.messages_read += int((self._bulk_sensor[np.concatenate([b.conn for b in parts])] >= 0).sum()) \
                 if parts else 0
@@ -734,15 +745,7 @@ class ImuBag:
         names: dict[int, str] = {}
         for i in np.flatnonzero(is_sensor & ~done).tolist():
             stamps[i], xyz[i], names[i] = self._deserialise(batch[i][0], raws[i], with_frame=True)
-        out = []
-        for cid, sensor in self._sensor_of.items():
-            mask = cids == cid
-            if not mask.any():
-                continue
-            first = int(np.argmax(mask))
-            if done[first]:
-                self._verify(batch[first][0], raws[first], stamps[first], xyz[first])
-            out.append(SensorChunk(sensor, stamps[mask], xyz[mask]))
+        out = self._by_sensor(cids, stamps, xyz, done, lambda k: (batch[k][0], raws[k]))
         if count:
             self.messages_read += int(is_sensor.sum())
             self._tally(out, cids, frames, names)
