@@ -16,8 +16,10 @@ ideal analyst (the same SSI poles picked by the truth), so the gap to it is one 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
+from dataclasses import asdict
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,6 +40,8 @@ def main() -> None:
                     help="comma-separated generator classes to cycle through (e.g. nonproportional,near_pair; "
                          "'all': every class); default: drawn from the seed")
     ap.add_argument("--no-ideal", action="store_true", help="skip the ideal-analyst reference")
+    ap.add_argument("--dump", default=None, help="write every (window, mode) row of ours and the ideal analyst "
+                    "to this JSON file")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
     args = ap.parse_args()
     n_fac = args.facilities or (8 if args.quick else 30)
@@ -52,6 +56,10 @@ def main() -> None:
           f"{args.window:g} s windows (50 % overlap): {windows} windows")
     for line in report(results):
         print(line)
+    if args.dump:
+        with open(args.dump, "w") as fh:
+            json.dump({who: [asdict(r) for res in results for r in getattr(res, who)] for who in ("ours", "ideal")},
+                      fh)
 
 
 if __name__ == "__main__":

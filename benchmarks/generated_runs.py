@@ -72,6 +72,9 @@ class ModeRow:
     mac: float = float("nan")
     f_std_rel: float = float("nan")  # the method's own 1-σ of the frequency, relative
     unresolved: bool = False  # reported by the method as present but not separable in this window
+    cmac: float = float("nan")  # MAC of the identified complex shape with the true complex shape (sensor channels)
+    z_std_rel: float = float("nan")  # the method's own 1-σ of the damping ratio, relative to the true one
+    swapped: bool = False  # the shape resembles another true mode's more than this one's (complex MAC)
 
     @property
     def resolvable(self) -> bool:
@@ -143,14 +146,19 @@ def match(truth_f: np.ndarray, truth_shapes: np.ndarray, id_f: np.ndarray, id_sh
 
 
 def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps, shapes, t_s: float,
-          unresolved: frozenset[int] = frozenset(), f_std=None) -> list[ModeRow]:
-    """ModeRows of one window of one method (shapes in sensor channels, complex or real)."""
+          unresolved: frozenset[int] = frozenset(), f_std=None, cshapes=None, z_std=None) -> list[ModeRow]:
+    """ModeRows of one window of one method (shapes in sensor channels, complex or real; `cshapes`: the complex
+    ones, scored against the true complex shapes, default `shapes`)."""
     tf = np.array([m.frequency_hz for m in truth])
     tz = np.array([m.damping_ratio for m in truth])
     ts = np.array([h @ m.shape for m in truth])
     idf = np.asarray(freqs, float)
     ids = np.array(shapes).reshape(idf.size, h.shape[0]) if idf.size else np.zeros((0, h.shape[0]))
     pair = match(tf, ts, idf, ids)
+    tc = np.array([h @ m.complex_shape for m in truth])
+    idc = np.array(cshapes if cshapes is not None else shapes, complex).reshape(idf.size, h.shape[0]) \
+        if idf.size else np.zeros((0, h.shape[0]), complex)
+    cm = mac(tc, idc) if idf.size else np.zeros((tf.size, 0))
     rows = []
     for i in range(tf.size):
         others = np.delete(tf, i)
@@ -163,9 +171,11 @@ def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps
                                 unresolved=unres))
             continue
         std = float(f_std[j]) / tf[i] if f_std is not None else float("nan")
+        zstd = float(z_std[j]) / tz[i] if z_std is not None else float("nan")
+        swapped = bool(np.any(np.delete(cm[:, j], i) > cm[i, j]))
         rows.append(ModeRow(case.facility_seed, case.sim_seed, kind, window, i, tf[i], tz[i], au, nearest, True,
                             idf[j] / tf[i] - 1, damps[j] / tz[i] - 1, float(mac(ts[i][None], ids[j][None])[0, 0]),
-                            std))
+                            std, unres, float(cm[i, j]), zstd, swapped))
     return rows
 
 
@@ -274,7 +284,8 @@ def run_case(case: Case) -> CaseResult:
             unresolved = frozenset(k for u in w.unresolved for k in u.modes)
             out.ours += score(case, g.kind, k, truth, h, [m.frequency_hz for m in w.modes],
                               [m.damping_ratio for m in w.modes], [h @ m.shape for m in w.modes], case.window_s,
-                              unresolved, [m.frequency_std_hz for m in w.modes])
+                              unresolved, [m.frequency_std_hz for m in w.modes],
+                              [h @ m.complex_shape for m in w.modes], [m.damping_std for m in w.modes])
             if case.ideal:
                 f, z, s = ideal_analyst(pipeline, rec.data[rows], truth)
                 out.ideal += score(case, g.kind, k, truth, h, f, z, s, case.window_s)
@@ -388,6 +399,71 @@ def identification_figures(name: str, rows: list[ModeRow]) -> list[str]:
     return lines
 
 
+HEAVY = 0.10  # issue 22's high-damping class: modal damping above this
+PAIR = 0.05  # issue 22's pairs: a mode closer than this (relative) to another
+
+
+def issue22_figures(name: str, rows: list[ModeRow]) -> list[str]:
+    """Issue 22's done-when figures of one method: at damping > 10 %, each (facility, mode)'s frequency RMS error
+    against its own max(0.5 %, 2x Au σ), MAC with the true complex shape, damping error bias / RMS and the
+    coverage of its 95 % intervals; for pair members (< 5 % apart, Au-resolvable), the share of windows with a
+    complex MAC >= 0.95 per member, and swapped shapes."""
+    lines = [f"--- {name}, issue 22"]
+    heavy = [r for r in rows if r.zeta > HEAVY and r.resolvable]
+    if heavy:
+        per: dict[tuple[int, int], list[ModeRow]] = {}
+        for r in heavy:
+            per.setdefault((r.facility_seed, r.mode), []).append(r)
+        miss = []
+        for (fac, mode), rs in sorted(per.items()):
+            got = [r for r in rs if r.found]
+            target = max(0.005, 2 * float(np.mean([r.au_rel for r in rs])))
+            if not got:
+                miss.append(f"{fac}/{mode + 1} never found")
+                continue
+            e = np.array([r.f_err for r in got])
+            if _rms(e) > target:
+                miss.append(f"{fac}/{mode + 1} ({100 * rs[0].zeta:.0f} %, {rs[0].f_hz:.2f} Hz) rms "
+                            f"{100 * _rms(e):.2f} % > {100 * target:.2f} % (bias {100 * e.mean():+.2f} %, "
+                            f"sd {100 * e.std():.2f} %)")
+        found = [r for r in heavy if r.found]
+        norm = np.array([r.f_err / max(0.005, 2 * r.au_rel) for r in found])
+        cm = np.array([r.cmac for r in found])
+        z = np.array([r.z_err for r in found])
+        zc = np.array([abs(r.z_err) / r.z_std_rel for r in found if r.z_std_rel > 0])
+        fe = np.array([r.f_err for r in found])
+        lines.append(f"zeta > 10 % ({len(heavy)} resolvable, {len(found)} found = {_pct(len(found) / len(heavy))}): "
+                     f"f RMS {100 * _rms(fe):.2f} % (bias {100 * fe.mean():+.2f} %), RMS of error / own target "
+                     f"{_rms(norm):.2f} (target <= 1); (facility, mode) over their target: {len(miss)} of "
+                     f"{len(per)}")
+        for m in miss[:10]:
+            lines.append(f"  {m}")
+        lines.append(f"zeta > 10 %: complex MAC >= 0.95 in {_pct(np.mean(cm >= 0.95))}, median {np.median(cm):.3f}, "
+                     f"5th pct {np.percentile(cm, 5):.3f}; damping error RMS {_rms(z):.2f} (target <= 0.25), bias "
+                     f"{z.mean():+.3f}; 95 % damping intervals hold the truth in "
+                     f"{_pct(np.mean(zc <= 1.96) if zc.size else np.nan)}")
+    pair = [r for r in rows if r.nearest_rel < PAIR and r.resolvable]
+    if pair:
+        per_m: dict[tuple[int, int, int], list[ModeRow]] = {}
+        for r in pair:
+            per_m.setdefault((r.facility_seed, r.sim_seed, r.mode), []).append(r)
+        ok = {k: np.mean([r.found and r.cmac >= 0.95 for r in v]) for k, v in per_m.items()}
+        good = sum(v >= 0.95 for v in ok.values())
+        swapped = sum(r.swapped for r in pair)
+        cm = np.array([r.cmac for r in pair if r.found])
+        lines.append(f"pair members (< 5 % apart, Au-resolvable: {len(pair)} (window, mode)): complex MAC >= 0.95 in "
+                     f"{_pct(np.mean([r.found and r.cmac >= 0.95 for r in pair]))} of windows; members with it in "
+                     f">= 95 % of their windows: {good} of {len(ok)}; swapped shapes {swapped}; MAC median "
+                     f"{np.median(cm) if cm.size else float('nan'):.3f}")
+        for (fac, seed, mode), v in sorted(ok.items()):
+            if v < 0.95:
+                rs = per_m[(fac, seed, mode)]
+                lines.append(f"  {fac}/{seed} mode {mode + 1} ({100 * rs[0].nearest_rel:.1f} % from its neighbour, "
+                             f"zeta {100 * rs[0].zeta:.1f} %): {_pct(v)}, MAC "
+                             + " ".join(f"{r.cmac:.2f}" if r.found else "-" for r in rs))
+    return lines
+
+
 def _found_resolvable(rows: list[ModeRow]) -> float:
     res = [r.found for r in rows if r.resolvable]
     return float(np.mean(res)) if res else float("nan")
@@ -467,10 +543,11 @@ def report(results: list[CaseResult]) -> list[str]:
     ours = [r for res in results for r in res.ours]
     theirs = [r for res in results for r in res.pyoma]
     windows = [w for res in results for w in res.windows]
-    lines = identification_figures("ours", ours) + spurious_figures(windows)
+    lines = identification_figures("ours", ours) + issue22_figures("ours", ours) + spurious_figures(windows)
     ideal = [r for res in results for r in res.ideal]
     if ideal:
         lines += identification_figures("ideal analyst (our SSI poles, picked by the truth)", ideal)
+        lines += issue22_figures("ideal analyst", ideal)
         lines.append(f"gap to the ideal analyst, modes found where resolvable: "
                      f"{100 * (_found_resolvable(ideal) - _found_resolvable(ours)):+.1f} points (ours "
                      f"{_pct(_found_resolvable(ours))}, ideal {_pct(_found_resolvable(ideal))})")
