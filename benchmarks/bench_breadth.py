@@ -6,7 +6,11 @@ into windows (50 % overlap) identified by `ModalPipeline` and graded by assessme
 grades a recording. Prints issue 14's done-when figures: modes found where the Au law says they are resolvable
 and overall, frequency errors against max(0.5 %, 2x Au) (2 % above 10 % damping), MAC of well-separated
 modes, and ERROR / interlock / diagnosis / WARN windows on these healthy blocks; and the same figures for an
-ideal analyst (the same SSI poles picked by the truth), so the gap to it is one number.
+ideal analyst (the same SSI poles picked by the truth), so the gap to it is one number; with --second also the
+ideal analyst on pLSCF poles (core/oma/plscf.py, the other estimator family) of the same windows. Issue 22's
+figures (per family): at damping > 10 % each mode's frequency RMS against its own max(0.5 %, 2x Au), the MAC
+with the true complex shape, damping bias / RMS / interval coverage; pair members' shape MAC >= 0.95 share where
+the Au law resolves them, "not separable" reports where it does not, and swapped shapes.
 
     nice -n 10 .venv/bin/python benchmarks/bench_breadth.py --jobs 2           # 30 facilities x 2 seeds x 1800 s
     .venv/bin/python benchmarks/bench_breadth.py --quick                       # 8 x 1 (< 2 min)
@@ -39,8 +43,11 @@ def main() -> None:
     ap.add_argument("--kinds", default=None,
                     help="comma-separated generator classes to cycle through (e.g. nonproportional,near_pair; "
                          "'all': every class); default: drawn from the seed")
+    ap.add_argument("--second", action="store_true",
+                    help="also run the ideal analyst on pLSCF poles of the same windows (the second estimator "
+                         "family): where both families' ideal analysts miss a target, one window's data cannot meet it")
     ap.add_argument("--no-ideal", action="store_true", help="skip the ideal-analyst reference")
-    ap.add_argument("--dump", default=None, help="write every (window, mode) row of ours and the ideal analyst "
+    ap.add_argument("--dump", default=None, help="write every (window, mode) row of ours and the ideal analysts "
                     "to this JSON file")
     ap.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 1)), help="worker processes")
     args = ap.parse_args()
@@ -49,7 +56,7 @@ def main() -> None:
     duration = args.duration or (600.0 if args.quick else 1800.0)
     kinds = None if args.kinds is None else KINDS if args.kinds == "all" else tuple(args.kinds.split(","))
     cases = cases_for(n_fac, n_seeds, duration, args.window, pyoma=False, grade=True, kinds=kinds,
-                      ideal=not args.no_ideal)
+                      ideal=not args.no_ideal, second=args.second)
     results = run_cases(cases, args.jobs)
     windows = sum(len(res.windows) for res in results)
     print(f"\n{n_fac} generated healthy facilities x {n_seeds} seeds, {duration:g} s records, "
@@ -58,8 +65,8 @@ def main() -> None:
         print(line)
     if args.dump:
         with open(args.dump, "w") as fh:
-            json.dump({who: [asdict(r) for res in results for r in getattr(res, who)] for who in ("ours", "ideal")},
-                      fh)
+            json.dump({who: [asdict(r) for res in results for r in getattr(res, who)]
+                       for who in ("ours", "ideal", "ideal_plscf")}, fh)
 
 
 if __name__ == "__main__":

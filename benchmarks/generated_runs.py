@@ -31,6 +31,7 @@ from scipy.optimize import linear_sum_assignment
 from isolation_monitor.core.modal import mac_matrix as mac
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
+from isolation_monitor.core.oma.plscf import plscf
 from isolation_monitor.core.oma.preprocess import decimation_factor, preprocess
 from isolation_monitor.core.oma.ssi import ssi_cov
 from isolation_monitor.core.results import Level
@@ -51,6 +52,7 @@ class Case:
     grade: bool = True
     kind: str | None = None  # forced generator class (None: drawn from the facility seed)
     ideal: bool = False  # also run the ideal-analyst reference (ideal_analyst)
+    second: bool = False  # ... and the same reference on pLSCF poles (the second estimator family)
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,7 @@ class CaseResult:
     ours: list[ModeRow] = field(default_factory=list)
     pyoma: list[ModeRow] = field(default_factory=list)
     ideal: list[ModeRow] = field(default_factory=list)  # the ideal analyst on the same SSI poles
+    ideal_plscf: list[ModeRow] = field(default_factory=list)  # the ideal analyst on pLSCF poles of the same window
     windows: list[WindowRow] = field(default_factory=list)
     error: str = ""
 
@@ -182,25 +185,29 @@ def score(case: Case, kind: str, window: int, truth, h: np.ndarray, freqs, damps
 IDEAL_MAC = 0.8  # the ideal analyst takes a pole for a true mode only with at least this MAC with its shape
 
 
-def ideal_analyst(pipeline: ModalPipeline, data: np.ndarray, truth) -> tuple[list, list, list]:
-    """The reference an analyst who knows the truth reaches with our SSI: the same window, preprocessing, Hankel
-    matrix and model orders, but each true mode's poles picked by the truth (at every order the pole nearest its
-    frequency, within FREQ_GATE and with MAC >= IDEAL_MAC with its complex shape), its estimate the median over
-    the upper half of the orders where it was picked (at least 3). Returns (frequencies, damping, sensor shapes)
-    of the modes so found."""
+def ideal_analyst(pipeline: ModalPipeline, data: np.ndarray, truth, family: str = "ssi") -> tuple[list, list, list]:
+    """The reference an analyst who knows the truth reaches with our SSI (`family` 'ssi') or with pLSCF
+    ('plscf', core/oma/plscf.py): the same window and preprocessing (for SSI the same Hankel matrix and model
+    orders), but each true mode's poles picked by the truth (at every order the pole nearest its frequency,
+    within FREQ_GATE and with MAC >= IDEAL_MAC with its complex shape), its estimate the median over the upper
+    half of the orders where it was picked (at least 3). Returns (frequencies, damping, sensor shapes) of the
+    modes so found."""
     cfg = pipeline.config
     prep = preprocess(data, pipeline.fs, pipeline.sensor_map, pipeline.sensor_names, pipeline.band_hz,
                       cfg.preprocess)
     if prep.rejected:
         return [], [], []
-    ssi = ssi_cov(prep.segments, prep.fs, (pipeline.low_hz, pipeline.flat_hz), pipeline.lowest_hz, cfg.ssi,
-                  pipeline.expected)
+    band = (pipeline.low_hz, pipeline.flat_hz)
+    if family == "plscf":
+        poles = plscf(prep.segments, prep.fs, band, pipeline.expected)
+    else:
+        poles = list(ssi_cov(prep.segments, prep.fs, band, pipeline.lowest_hz, cfg.ssi, pipeline.expected).poles)
     h = pipeline.sensor_map
     freqs, damps, shapes = [], [], []
     for m in truth:
         ref = np.r_[m.complex_shape[:3], m.complex_shape[3:] * prep.scale]
         picked = []
-        for p in ssi.poles:
+        for p in poles:
             if p.frequency.size == 0:
                 continue
             d = np.abs(p.frequency / m.frequency_hz - 1)
@@ -289,6 +296,9 @@ def run_case(case: Case) -> CaseResult:
             if case.ideal:
                 f, z, s = ideal_analyst(pipeline, rec.data[rows], truth)
                 out.ideal += score(case, g.kind, k, truth, h, f, z, s, case.window_s)
+            if case.second:
+                f, z, s = ideal_analyst(pipeline, rec.data[rows], truth, "plscf")
+                out.ideal_plscf += score(case, g.kind, k, truth, h, f, z, s, case.window_s)
             matched = sum(r.found for r in out.ours[-len(truth):])
             row = WindowRow(case.facility_seed, case.sim_seed, g.kind, k, len(w.modes), cpu,
                             n_unresolved=len(unresolved), n_spurious=len(w.modes) - matched)
@@ -338,10 +348,11 @@ def _progress(show: bool, done: int, total: int, start: float, r: CaseResult) ->
 
 
 def cases_for(n_facilities: int, n_seeds: int, duration_s: float, window_s: float, pyoma: bool,
-              grade: bool, kinds: tuple[str, ...] | None = None, ideal: bool = False) -> list[Case]:
+              grade: bool, kinds: tuple[str, ...] | None = None, ideal: bool = False,
+              second: bool = False) -> list[Case]:
     """Facility seeds FACILITY_SEED0 + i, classes drawn from the seed or (with `kinds`) cycling through them."""
     return [Case(FACILITY_SEED0 + i, s, duration_s, window_s, pyoma, grade,
-                 None if kinds is None else kinds[i % len(kinds)], ideal)
+                 None if kinds is None else kinds[i % len(kinds)], ideal, second)
             for i in range(n_facilities) for s in range(n_seeds)]
 
 
@@ -461,6 +472,14 @@ def issue22_figures(name: str, rows: list[ModeRow]) -> list[str]:
                 lines.append(f"  {fac}/{seed} mode {mode + 1} ({100 * rs[0].nearest_rel:.1f} % from its neighbour, "
                              f"zeta {100 * rs[0].zeta:.1f} %): {_pct(v)}, MAC "
                              + " ".join(f"{r.cmac:.2f}" if r.found else "-" for r in rs))
+    unres = [r for r in rows if r.nearest_rel < PAIR and not r.resolvable]
+    if unres:
+        told = sum(r.unresolved for r in unres)
+        lines.append(f"pair members the Au law cannot separate ({len(unres)} (window, mode)): reported not separable "
+                     f"in {_pct(told / len(unres))}; found with complex MAC >= 0.95 "
+                     f"{_pct(np.mean([r.found and r.cmac >= 0.95 for r in unres]))}; swapped shapes "
+                     f"{sum(r.swapped for r in unres)}; neither reported nor MAC >= 0.95: "
+                     f"{sum(not r.unresolved and not (r.found and r.cmac >= 0.95) for r in unres)}")
     return lines
 
 
@@ -548,6 +567,10 @@ def report(results: list[CaseResult]) -> list[str]:
     if ideal:
         lines += identification_figures("ideal analyst (our SSI poles, picked by the truth)", ideal)
         lines += issue22_figures("ideal analyst", ideal)
+    second = [r for res in results for r in res.ideal_plscf]
+    if second:
+        lines += issue22_figures("ideal analyst on pLSCF poles (the second family)", second)
+        lines.append(f"ideal analyst on pLSCF poles: found where resolvable {_pct(_found_resolvable(second))}")
         lines.append(f"gap to the ideal analyst, modes found where resolvable: "
                      f"{100 * (_found_resolvable(ideal) - _found_resolvable(ours)):+.1f} points (ours "
                      f"{_pct(_found_resolvable(ours))}, ideal {_pct(_found_resolvable(ideal))})")

@@ -6,7 +6,7 @@ import pytest
 
 from isolation_monitor.core.errors import ConfigError
 from isolation_monitor.core.modal import mac_matrix
-from isolation_monitor.core.oma.plscf import PlscfConfig, correlations, half_spectra, plscf, plscf_poles
+from isolation_monitor.core.oma.plscf import DIRECT_LAGS, PlscfConfig, correlations, half_spectra, plscf, plscf_poles
 
 FS = 20.0
 MODES = ((1.0, 0.15), (1.3, 0.20), (2.2, 0.10))  # (Hz, damping ratio): heavily damped, overlapping
@@ -46,13 +46,15 @@ def test_exact_half_spectra_give_the_poles_and_shapes():
             assert mac_matrix(phi[:, j], p.shapes[i])[0, 0] > 1 - 1e-8
 
 
-def test_correlations_match_the_direct_sums_and_skip_gaps():
+@pytest.mark.parametrize("lags", [5, DIRECT_LAGS + 40])
+def test_correlations_match_the_direct_sums_and_skip_gaps(lags):
+    """Both paths (direct products for few lags, FFT for many) give the unbiased sums within each segment."""
     rng = np.random.default_rng(3)
-    a, b = rng.normal(size=(50, 2)), rng.normal(size=(30, 2))
-    r = correlations((a, b), 5)
-    for k in range(5):
-        direct = (a[k:].T @ a[: 50 - k] + b[k:].T @ b[: 30 - k]) / (80 - 2 * k)
-        np.testing.assert_allclose(r[k], direct, rtol=1e-10, atol=1e-12)
+    a, b = rng.normal(size=(700, 2)), rng.normal(size=(400, 2))
+    r = correlations((a, b), lags)
+    for k in (0, 1, 4, lags - 1):
+        direct = (a[k:].T @ a[: 700 - k] + b[k:].T @ b[: 400 - k]) / (1100 - 2 * k)
+        np.testing.assert_allclose(r[k], direct, rtol=1e-9, atol=1e-12)
 
 
 def _simulate(seed, n):

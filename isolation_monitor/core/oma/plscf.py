@@ -20,6 +20,7 @@ from ..errors import ConfigError
 from .ssi import Poles
 
 WINDOW_END = 0.01  # the exponential window's value at the last lag
+DIRECT_LAGS = 256  # up to this many lags the correlations are summed directly (cheaper than the FFT)
 
 
 @dataclass(frozen=True)
@@ -42,13 +43,19 @@ class PlscfConfig:
 
 def correlations(segments: tuple[np.ndarray, ...], lags: int) -> np.ndarray:
     """Unbiased output correlations R_k = E[y_{t+k} y_tᵀ], k = 0..lags−1, (lags, nch, nch), from gap-free
-    segments (FFT of each zero-padded segment; products never span two segments)."""
+    segments (products never span two segments): direct lag products for few lags, else the FFT of each
+    zero-padded segment."""
     nch = segments[0].shape[1]
     acc = np.zeros((lags, nch, nch))
     count = np.zeros(lags)
     for y in segments:
         n = y.shape[0]
         if n < 2:
+            continue
+        if lags <= DIRECT_LAGS:
+            for k in range(min(lags, n)):
+                acc[k] += y[k:].T @ y[: n - k]
+                count[k] += n - k
             continue
         nfft = 1 << int(np.ceil(np.log2(n + lags)))
         spec = np.fft.rfft(y, nfft, axis=0)  # (nf, nch)
@@ -68,15 +75,20 @@ def half_spectra(cov: np.ndarray, fs: float, freq_hz: np.ndarray, beta: float) -
 
 
 def _normal_blocks(s: np.ndarray, omega: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """R (p+1, p+1), S (outputs, p+1, m(p+1)), T (outputs, m(p+1), m(p+1)) of the unweighted LS problem of
-    every output o: ε_o(f) = x(f) β_o + Y_o(f) α, x = [Ω⁰ … Ωᵖ], Y_o = −x ⊗ S⁺_o (columns: power r,
-    then reference j)."""
+    """R (p+1, p+1), S (outputs, p+1, m(p+1)) and Σ_o T_o (m(p+1), m(p+1)) of the unweighted LS problem of every
+    output o: ε_o(f) = x(f) β_o + Y_o(f) α, x = [Ω⁰ … Ωᵖ], Y_o = −x ⊗ S⁺_o (columns: power r, then reference
+    j). Block (r, s) of each depends on s − r only (Ω^{−r} Ω^s on the unit circle), so all follow from the
+    moments Σ_f Ω_f^d X(f), d = −p..p, of X = 1, S⁺ and S⁺ᴴS⁺."""
     nf, n_out, m = s.shape
-    x = omega[:, None] ** np.arange(p + 1)  # (nf, p+1)
-    r = np.real(np.conj(x).T @ x)
-    yo = -(x[:, None, :, None] * s[:, :, None, :]).reshape(nf, n_out, (p + 1) * m).transpose(1, 0, 2)
-    sm = np.real(np.conj(x).T[None] @ yo)
-    t = np.real(np.conj(yo).transpose(0, 2, 1) @ yo)
+    d = np.arange(-p, p + 1)
+    pw = omega[None, :] ** d[:, None]  # (2p+1, nf)
+    lag = np.subtract.outer(np.arange(p + 1), np.arange(p + 1)) * -1 + p  # index of s − r
+    r = np.real(pw.sum(axis=1))[lag]
+    u = np.real(pw @ s.reshape(nf, n_out * m)).reshape(2 * p + 1, n_out, m)  # Re Σ_f Ω^d S⁺_oj
+    sm = -u[lag].transpose(2, 0, 1, 3).reshape(n_out, p + 1, (p + 1) * m)
+    gram = np.einsum("foi,foj->fij", np.conj(s), s).reshape(nf, m * m)
+    q = np.real(pw @ gram).reshape(2 * p + 1, m, m)
+    t = q[lag].transpose(0, 2, 1, 3).reshape((p + 1) * m, (p + 1) * m)
     return r, sm, t
 
 
@@ -94,7 +106,8 @@ def plscf_poles(s: np.ndarray, freq_hz: np.ndarray, fs: float, beta: float, orde
         c = m * (p + 1)
         rinv = np.linalg.inv(r[: p + 1, : p + 1])
         sp = sm[:, : p + 1, :c]
-        mm = np.sum(t[:, :c, :c], axis=0) - np.einsum("orc,rs,osd->cd", sp, rinv, sp)
+        rsp = rinv[None] @ sp  # (outputs, p+1, c)
+        mm = t[:c, :c] - sp.reshape(-1, c).T @ rsp.reshape(-1, c)
         try:
             alpha = np.vstack([-np.linalg.solve(mm[: m * p, : m * p], mm[: m * p, m * p:]), np.eye(m)])
         except np.linalg.LinAlgError:
@@ -106,9 +119,9 @@ def plscf_poles(s: np.ndarray, freq_hz: np.ndarray, fs: float, beta: float, orde
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             lam = -np.log(root.astype(complex)) * fs + beta
         keep = np.isfinite(lam) & (lam.imag > 0)
-        beta_o = -np.einsum("rs,osd,dj->orj", rinv, sp, alpha)  # (outputs, p+1, m): B_o(Ω) = Σ_r Ω^r β_o,r
-        powers = root[keep][:, None] ** np.arange(p + 1)  # (k, p+1)
-        shapes = np.einsum("kr,orj,jk->ko", powers, beta_o, vec[:m, keep])
+        coef = -(rsp @ alpha) @ vec[:m, keep]  # (outputs, p+1, k): β_o,r v per kept pole
+        powers = root[keep][None, :] ** np.arange(p + 1)[:, None]  # (p+1, k)
+        shapes = np.sum(coef * powers[None], axis=1).T  # (k, outputs)
         lam = lam[keep]
         w = np.abs(lam)
         out.append(Poles(order=p * m, frequency=w / (2 * np.pi), damping=-lam.real / w, shapes=shapes))
@@ -127,3 +140,4 @@ def plscf(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, flo
     freq = np.linspace(band_hz[0], band_hz[1], cfg.lines)
     s = half_spectra(cov, fs, freq, beta)
     return plscf_poles(s, freq, fs, beta, range(cfg.min_order, cfg.max_order + 1))
+
