@@ -40,6 +40,11 @@ class SsiConfig:
 
     block_rows: int = 0  # 0: chosen from the lowest expected mode (`periods` of it)
     periods: float = 1.0
+    # ... times heavy_damping / the median predicted damping in the band where that exceeds heavy_damping, at least
+    # min_periods: heavily damped correlations have died out within a period and longer lags add only noise
+    # (benchmarks/bench_efficiency.py; on the generated heavy classes f RMS -9 %, issue 22). 0: off
+    heavy_damping: float = 0.1
+    min_periods: float = 0.5
     column_factor: float = 1.0  # block columns per block row of the Hankel matrix
     max_order: int = 40
     order_step: int = 2
@@ -73,11 +78,11 @@ class SsiConfig:
             raise ConfigError(f"ssi.n_blocks must be >= {MIN_BLOCKS} for the jackknife, got {self.n_blocks}")
         if self.weighting not in WEIGHTINGS:
             raise ConfigError(f"ssi.weighting must be one of {', '.join(WEIGHTINGS)}, got {self.weighting!r}")
-        for name in ("periods", "column_factor", "freq_tol", "damping_tol", "max_damping", "group_distance",
-                     "harmonic_damping", "regularisation"):
+        for name in ("periods", "min_periods", "column_factor", "freq_tol", "damping_tol", "max_damping",
+                     "group_distance", "harmonic_damping", "regularisation"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"ssi.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("freq_tol_damping", "damping_tol_abs"):
+        for name in ("freq_tol_damping", "damping_tol_abs", "heavy_damping"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"ssi.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("subspace_tol", "min_mpc", "min_fraction", "split_fraction", "duplicate_mac", "prior_fraction"):
@@ -437,23 +442,29 @@ def au_law(frequency_hz: float, damping: float, duration_s: float) -> tuple[floa
     return frequency_hz * rel, rel
 
 
-def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig) -> int:
-    """Block rows: `periods` of the lowest expected mode, and enough for the highest model order."""
-    return cfg.block_rows or max(int(np.ceil(cfg.periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
+def hankel_rows(fs: float, lowest_hz: float, nch: int, cfg: SsiConfig, damping: float = 0.0) -> int:
+    """Block rows: `periods` of the lowest expected mode (fewer on heavily damped blocks: `damping` is the median
+    predicted damping ratio, see SsiConfig.heavy_damping), and enough for the highest model order."""
+    periods = cfg.periods
+    if cfg.heavy_damping > 0 and damping > cfg.heavy_damping:
+        periods = max(cfg.min_periods, periods * cfg.heavy_damping / damping)
+    return cfg.block_rows or max(int(np.ceil(periods * fs / lowest_hz)), int(np.ceil(cfg.max_order / nch)) + 1)
 
 
 def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, float], lowest_hz: float,
             cfg: SsiConfig = SsiConfig(), expected: tuple[tuple[float, float], ...] = ()) -> SsiResult:
     """Identify the modes in `band_hz` from gap-free segments (each (n_k, nch)) sampled at `fs`.
 
-    `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0.
+    `lowest_hz` (the lowest mode expected) sets the time span of the block rows when `cfg.block_rows` is 0 (and
+    the median damping of the expected modes shortens it on heavily damped blocks).
     `expected`: the model's predicted (frequency Hz, damping ratio) per mode, a prior on how many modes a group
     of stable poles holds and on the lowest useful model order (none: the data alone decide).
     """
     if not segments:
         raise DataError("no data segments to identify from")
     nch = segments[0].shape[1]
-    rows = hankel_rows(fs, lowest_hz, nch, cfg)
+    in_band = [(f, z) for f, z in expected if band_hz[0] <= f <= band_hz[1]]
+    rows = hankel_rows(fs, lowest_hz, nch, cfg, float(np.median([z for _, z in in_band])) if in_band else 0.0)
     total = sum(s.shape[0] for s in segments)
     # A jackknife block holds at least 5 block rows of samples: short windows get fewer blocks (the t factor and
     # the Au-law floor widen their uncertainty accordingly).
@@ -461,7 +472,6 @@ def ssi_cov(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, f
     if n_blocks < MIN_BLOCKS or min(s.shape[0] for s in segments) <= 2 * rows:
         raise DataError(f"window too short for SSI: {total} samples at {fs:.3g} Hz with {rows} block rows")
     max_order = min(cfg.max_order, (rows - 1) * nch)
-    in_band = [(f, z) for f, z in expected if band_hz[0] <= f <= band_hz[1]]
     lowest_order = cfg.min_order if cfg.min_order >= 0 else 2 * len(in_band)
     first = max(cfg.order_step, min(lowest_order, max_order // 2) // cfg.order_step * cfg.order_step)
     orders = list(range(first, max_order + 1, cfg.order_step))
