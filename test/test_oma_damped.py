@@ -104,3 +104,29 @@ def test_nonproportional_heavy_damping_modes_are_found_within_their_uncertainty(
     assert resolvable >= 15
     assert found >= 0.9 * resolvable
     assert inside_f >= 0.8 * n and inside_z >= 0.8 * n
+
+
+def test_prior_shapes_take_the_nearest_predicted_modes_when_more_lie_in_the_margin():
+    """A group of two identified modes 20 %-damped with three predicted modes inside its damping margin: the two
+    nearest in frequency lend their shapes' projections (each mode the one it resembles), the third none; a span
+    that does not hold the predicted shapes keeps the data's shapes."""
+    from isolation_monitor.core.oma.pipeline import prior_shapes
+    from isolation_monitor.core.oma.ssi import SsiMode
+
+    rng = np.random.default_rng(5)
+    true = rng.normal(size=(3, 6)) + 0.2j * rng.normal(size=(3, 6))
+    pred_hz = np.array([1.00, 1.04, 1.15])
+    # the identified shapes: mixtures of the first two true shapes (the span is right, the rotation is not)
+    mix = np.array([[0.9, 0.45], [0.4, -0.9]])
+    shapes = mix @ true[:2]
+
+    def mode(f, s):
+        return SsiMode(frequency_hz=f, damping_ratio=0.2, shape=s, mpc=1.0, frequency_std_hz=0.01,
+                       damping_std=0.01, order=10, n_orders=10, group=0)
+
+    out = prior_shapes((mode(1.005, shapes[0]), mode(1.045, shapes[1])), pred_hz, true, 0.9)
+    macs = mac_matrix(true[:2], np.array([m.shape for m in out]))
+    assert np.all(np.diag(macs) > 1 - 1e-9)
+    other = np.linalg.qr(rng.normal(size=(6, 6)))[0][:2] + 0j  # a span far from the predicted shapes
+    kept = prior_shapes((mode(1.005, other[0]), mode(1.045, other[1])), pred_hz, true, 0.9)
+    assert all(np.array_equal(k.shape, o) for k, o in zip(kept, other, strict=True))

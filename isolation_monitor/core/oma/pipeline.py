@@ -375,8 +375,9 @@ def prior_shapes(modes: tuple[SsiMode, ...], predicted_hz: np.ndarray, predicted
                  min_share: float) -> tuple[SsiMode, ...]:
     """Close modes separated from one pole group, with the predicted subspace as prior: the data fix the span of
     the group's shapes well but their rotation within it poorly (the shapes of a pair 1-3 % apart mix from order
-    to order). Where a group's k >= 2 modes match k predicted modes (each within UNRESOLVED_MARGIN or the group's
-    damping of its frequency) whose shapes lie in the identified span (subspace share >= `min_share` each: the data
+    to order). Where a group's k >= 2 modes match k predicted modes (within UNRESOLVED_MARGIN or the group's
+    damping of its span; where more lie there, as on heavily damped blocks, the k nearest the identified modes'
+    frequencies, one-to-one) whose shapes lie in the identified span (subspace share >= `min_share` each: the data
     confirm the subspace), each identified mode takes the projection onto that span of the predicted shape it
     resembles most (one-to-one on the MAC, never by order alone), so a pole never carries its neighbour's shape.
     A subspace the data do not confirm (a changed block) keeps the data's shapes. `predicted_shapes`: complex
@@ -390,6 +391,10 @@ def prior_shapes(modes: tuple[SsiMode, ...], predicted_hz: np.ndarray, predicted
         hi = max(modes[i].frequency_hz for i in idx)
         margin = max(UNRESOLVED_MARGIN, float(np.median([modes[i].damping_ratio for i in idx])))
         pred = [j for j, f in enumerate(predicted_hz) if lo * (1 - margin) <= f <= hi * (1 + margin)]
+        if len(pred) > len(idx):  # heavily damped blocks: the margin holds more; the k nearest (one-to-one)
+            cost = np.abs(np.log(np.array([[modes[i].frequency_hz / predicted_hz[j] for j in pred] for i in idx])))
+            _, cols = linear_sum_assignment(cost)
+            pred = sorted(pred[c] for c in cols)
         if len(pred) != len(idx):
             continue
         basis = np.array([modes[i].shape for i in idx])
