@@ -123,3 +123,16 @@ def test_bad_settings_and_short_data():
         SsiConfig(n_blocks=2).validate()
     with pytest.raises(DataError, match="too short"):
         identify(response(20.0, seed=0))
+
+
+def test_heavy_damping_rows_rule_is_opt_in_and_bounded():
+    """Block rows: one period of the lowest mode by default whatever the damping; with heavy_damping set, fewer
+    where the median predicted damping exceeds it (in proportion), never below min_periods."""
+    from isolation_monitor.core.oma.ssi import SsiConfig, hankel_rows
+
+    fs, f0, nch = 100.0, 1.0, 2  # 100 samples per period; the order bound (max_order 40 / 2 + 1 = 21) is lower
+    assert hankel_rows(fs, f0, nch, SsiConfig(), damping=0.2) == 100
+    on = SsiConfig(heavy_damping=0.1)
+    assert hankel_rows(fs, f0, nch, on, damping=0.05) == 100
+    assert hankel_rows(fs, f0, nch, on, damping=0.16) == 63
+    assert hankel_rows(fs, f0, nch, on, damping=0.4) == 50

@@ -42,8 +42,9 @@ class SsiConfig:
     periods: float = 1.0
     # ... times heavy_damping / the median predicted damping in the band where that exceeds heavy_damping, at least
     # min_periods: heavily damped correlations have died out within a period and longer lags add only noise
-    # (benchmarks/bench_efficiency.py; on the generated heavy classes f RMS -9 %, issue 22). 0: off
-    heavy_damping: float = 0.1
+    # (benchmarks/bench_efficiency.py). 0 (default): off. At 0.1, generated heavy classes gain 9-17 % in f RMS but
+    # show more heavily damped noise groups (docs/identification.md, issue 22): not on until those are vetted
+    heavy_damping: float = 0.0
     min_periods: float = 0.5
     column_factor: float = 1.0  # block columns per block row of the Hankel matrix
     max_order: int = 40
