@@ -31,7 +31,6 @@ from scipy.optimize import linear_sum_assignment
 from isolation_monitor.core.modal import mac_matrix as mac
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import ModalPipeline, PipelineConfig
-from isolation_monitor.core.oma.plscf import plscf
 from isolation_monitor.core.oma.preprocess import decimation_factor, preprocess
 from isolation_monitor.core.oma.ssi import ssi_cov
 from isolation_monitor.core.results import Level
@@ -199,6 +198,8 @@ def ideal_analyst(pipeline: ModalPipeline, data: np.ndarray, truth, family: str 
         return [], [], []
     band = (pipeline.low_hz, pipeline.flat_hz)
     if family == "plscf":
+        from isolation_monitor.core.oma.plscf import plscf  # here: the script also runs older trees without it
+
         poles = plscf(prep.segments, prep.fs, band, pipeline.expected)
     else:
         poles = list(ssi_cov(prep.segments, prep.fs, band, pipeline.lowest_hz, cfg.ssi, pipeline.expected).poles)
