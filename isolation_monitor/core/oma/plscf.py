@@ -132,6 +132,7 @@ def plscf(segments: tuple[np.ndarray, ...], fs: float, band_hz: tuple[float, flo
           expected: tuple[tuple[float, float], ...], cfg: PlscfConfig = PlscfConfig()) -> list[Poles]:
     """Poles per polynomial order of the output half-spectra of `segments` over `band_hz`; the lags (and so the
     window) from the least damped expected mode (frequency Hz, damping ratio)."""
+    cfg.validate()
     tau = max((1.0 / (2 * np.pi * max(z, 0.005) * f) for f, z in expected if f > 0), default=10.0 / band_hz[0])
     shortest = min(seg.shape[0] for seg in segments)
     lags = int(max(16, min(cfg.decay_times * tau * fs, cfg.max_lags_fraction * shortest)))
