@@ -1,9 +1,26 @@
 """Test isolation: ROS traffic stays on this host and on a domain of this test process only."""
 import os
+import zlib
+
+
+def _domain_id() -> int:
+    """A DDS domain of this test process: one per pytest-xdist worker of this run (workers gw0, gw1, ... of one
+    run get consecutive domains from a base drawn from the run's id), else drawn from the process id, so
+    concurrent runs, their workers and developers' shells never see each other's nodes. 100-199: above the
+    domains people use by hand (0-101 is the portable range; Fast DDS' ports stay valid up to 232)."""
+    worker, run = os.environ.get("PYTEST_XDIST_WORKER"), os.environ.get("PYTEST_XDIST_TESTRUNUID")
+    if worker and run:
+        count = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+        slots = max(1, 100 // count)
+        return 100 + (zlib.crc32(run.encode()) % slots) * count + int(worker.lstrip("gw") or 0) % count
+    return 100 + os.getpid() % 100
+
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-# A domain per test process, so concurrent CI runs or developers' shells never see each other.
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+if os.environ.get("PYTEST_XDIST_WORKER"):  # workers of one run must differ, whatever the shell set
+    os.environ["ROS_DOMAIN_ID"] = str(_domain_id())
+else:
+    os.environ.setdefault("ROS_DOMAIN_ID", str(_domain_id()))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest

@@ -193,4 +193,6 @@ def test_replay_loop_keeps_the_clock_running_forward(tmp_path, ros_context):
         spinner.join()
     assert stats.loops == 2 and stats.messages == 2 * 4 * 50
     assert len(got) == 400  # both loops, every topic
-    assert np.all(np.diff(clock) > 0) and clock[-1] - clock[0] > 1.9  # two spans of ~1 s, never backwards
+    # never backwards, and on through the second loop: one loop spans ~1 s (the first /clock messages may go
+    # out before the subscription is matched, so the span is measured from the first one received)
+    assert np.all(np.diff(clock) > 0) and clock[-1] - clock[0] > 1.5
