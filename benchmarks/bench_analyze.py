@@ -58,7 +58,7 @@ def iterate_raw(path: Path, topics: set[str]) -> tuple[float, float]:
 
 def run_analysis(path: Path, model: RigidBodyModel) -> tuple[float, float, Analysis]:
     t0, c0 = time.perf_counter(), time.process_time()
-    result = analyze(path, model, PipelineConfig(), Analysis(model.facility.name, str(path)))
+    result = analyze(path, model, PipelineConfig())
     return time.perf_counter() - t0, time.process_time() - c0, result
 
 

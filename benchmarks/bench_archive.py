@@ -28,11 +28,11 @@ from pathlib import Path
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.sim.simulate import Simulator
-from isolation_monitor.io.analysis import Analysis, document
+from isolation_monitor.io.analysis import document
 from isolation_monitor.io.bagwrite import DEFAULT_START_NS, sidecar_path, write_simulation
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.history import History
-from isolation_monitor.offline import analyze
+from isolation_monitor.offline import Hooks, Options, analyze
 
 DAY_NS = 86_400 * 10**9
 
@@ -91,8 +91,8 @@ def run(paths: list[Path], model: RigidBodyModel, jobs: int, executor: cf.Execut
     """One analysis of the archive: wall and CPU time, its --json document, the workers' peak memory."""
     load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()
-    result = analyze([str(p) for p in paths], model, PipelineConfig(), Analysis(model.facility.name, "archive"),
-                     reference="auto", jobs=jobs, executor=executor)
+    result = analyze([str(p) for p in paths], model, PipelineConfig(), Options(reference="auto", jobs=jobs),
+                     executor=executor)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     doc = document(result, model)
     workers: dict[str, float] = {}
@@ -117,8 +117,8 @@ def resumed(paths: list[Path], model: RigidBodyModel, jobs: int, folder: Path) -
 
         t0 = time.perf_counter()
         with History(history, model.facility.name) as h, contextlib.suppress(KeyboardInterrupt):
-            analyze([str(p) for p in paths], model, PipelineConfig(), Analysis(model.facility.name, "archive"),
-                    reference="auto", history=h, jobs=jobs, on_window=on_window)
+            analyze([str(p) for p in paths], model, PipelineConfig(), Options(reference="auto", jobs=jobs),
+                    history=h, hooks=Hooks(on_window=on_window))
         return time.perf_counter() - t0
 
     def rows(history: Path) -> tuple[list, list]:

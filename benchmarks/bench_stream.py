@@ -30,11 +30,11 @@ from rosbags.typesys import Stores, get_typestore
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.sim.simulate import Simulator
-from isolation_monitor.io.analysis import Analysis, document
+from isolation_monitor.io.analysis import document
 from isolation_monitor.io.bagread import IMU_TYPE
 from isolation_monitor.io.config import default_facility_path, load_facility
 from isolation_monitor.io.imu_cdr import ImuEncoder
-from isolation_monitor.offline import analyze
+from isolation_monitor.offline import Options, analyze
 from isolation_monitor.topics import absolute
 
 T0_S = 1_767_225_600.0  # 2026-01-01 00:00 UTC
@@ -91,8 +91,8 @@ def iterate_raw(paths: list[Path], topics: set[str]) -> tuple[float, float]:
 def run(paths: list[Path], model: RigidBodyModel, jobs: int, executor=None) -> dict:
     load0 = os.getloadavg()[0]
     t0, c0 = time.perf_counter(), time.process_time()
-    result = analyze([str(p) for p in paths], model, PipelineConfig(), Analysis(model.facility.name, "recording"),
-                     reference="auto", jobs=jobs, executor=executor)
+    result = analyze([str(p) for p in paths], model, PipelineConfig(), Options(reference="auto", jobs=jobs),
+                     executor=executor)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     doc = document(result, model)
     keep = {k: doc[k] for k in ("windows", "summary", "diagnosis") if k in doc}

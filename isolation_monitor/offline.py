@@ -178,49 +178,88 @@ def _why(exc: BaseException) -> str:
     return f"failed in its worker: {describe_error(exc)}"
 
 
+@dataclass(frozen=True)
+class Options:
+    """How an offline run identifies and grades, validated once (`analyze`'s and `calibrate`'s options; the
+    window settings are the `PipelineConfig`'s). `rate_hz` None: the rate the header stamps advance at;
+    `reference` None: assessment only, else the diagnosis' reference ('auto', 'model', 'baseline'); `jobs` None:
+    the cores for a large archive, else 1."""
+
+    rate_hz: float | None = None
+    shaker_policy: str = "tag"
+    thresholds: Thresholds | None = None
+    reference: str | None = None
+    false_alarm_days: float = 365.0
+    jobs: int | None = 1
+    splitting: Splitting | None = None
+
+    def __post_init__(self) -> None:
+        from .core import limits
+        from .core.monitor.service import diagnosis_config
+        from .core.oma.shaker import SHAKER_POLICIES
+
+        if self.rate_hz is not None:
+            limits.RATE_HZ.check(self.rate_hz, "--rate")
+        if self.shaker_policy not in SHAKER_POLICIES:
+            raise ConfigError(f"--shaker-policy must be one of {', '.join(SHAKER_POLICIES)}, got "
+                              f"{self.shaker_policy!r}")
+        if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
+            raise ConfigError(f"--jobs must be at least 1, got {self.jobs}")
+        if self.reference is not None:
+            diagnosis_config(self.reference, false_alarm_days=self.false_alarm_days)  # refused before reading
+
+
+@dataclass(frozen=True)
+class Hooks:
+    """What a caller hears while the run goes on: each window graded, each recording started, each bag or
+    recording left out (name, one line why); `progress` shows a bar on stderr."""
+
+    on_window: Callable[[Graded], None] | None = None
+    on_recording: Callable[[RecordingResult], None] | None = None
+    on_skip: Callable[[str, str], None] | None = None
+    progress: bool = False
+
+
 def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, config: PipelineConfig,
-            result: Analysis, *, on_window: Callable[[Graded], None] | None = None,
-            on_recording: Callable[[RecordingResult], None] | None = None,
-            on_skip: Callable[[str, str], None] | None = None, progress: bool = False,
-            shaker_policy: str = "tag", rate_hz: float | None = None, thresholds: Thresholds | None = None,
-            reference: str | None = None, history: HistoryStore | None = None,
-            false_alarm_days: float = 365.0, jobs: int | None = 1, executor: cf.Executor | None = None,
-            splitting: Splitting | None = None) -> Analysis:
-    """Run the analysis of one recording or an archive into `result` (appending records as windows are graded).
+            options: Options | None = None, *, hooks: Hooks | None = None, history: HistoryStore | None = None,
+            executor: cf.Executor | None = None, into: Analysis | None = None) -> Analysis:
+    """Analyse one recording or an archive; returns the analysis (`into`, if given, is filled window by window,
+    so a caller keeps what was graded when the run stops early or raises).
 
     The bags (and the bags in folders) are ordered by their header stamps and grouped into recordings
-    (`io.archive`); each recording is identified on its own: here, streamed, when `jobs` is 1 or there is one
-    recording; else on `executor` (any `concurrent.futures.Executor`, e.g. a Dask cluster's) or on `jobs` worker
-    processes (None: the cores when the archive holds `AUTO_PARALLEL_MESSAGES` or more, else 1). Either way one
-    `MonitorService` grades every window here, in time order, so the results are those of a serial run. With a
-    `reference` ('auto', 'model', 'baseline') each window is also diagnosed (resuming from and adding to `history`
-    if given; 'auto' picks the model when the archive plus the history hold too few windows to learn a baseline);
-    None: assessment only.
+    (`io.archive`); each recording is identified on its own: here, streamed, with one job or one recording; else
+    on `executor` (any `concurrent.futures.Executor`, e.g. a Dask cluster's) or on `options.jobs` worker
+    processes. Either way one `MonitorService` grades every window here, in time order, so the results are those
+    of a serial run, diagnosed too with a `reference` (resuming from and adding to `history` if given).
 
-    One recording: bad input raises (after keeping every finished window in `result`). Several: a recording that
-    cannot be read or identified is reported (`on_skip(name, why)`, one line), kept in `result.recordings` with its
-    error, and the others go on; DataError at the end when no window at all was graded."""
+    One recording: bad input raises (after keeping every finished window). Several: a recording that cannot be
+    read or identified is reported (`hooks.on_skip`), kept in `result.recordings` with its error, and the others
+    go on; DataError at the end when no window at all was graded."""
     from .core.oma.worker import single_threaded_blas
+    from .io.analysis import Analysis
     from .io.archive import find_bags, process_pool, stop
     from .split import Splitting
 
+    options, hooks = options or Options(), hooks or Hooks()
     inputs = [bags] if isinstance(bags, (str, Path)) else list(bags)
+    result = into if into is not None else Analysis(model.facility.name, ", ".join(map(str, inputs)))
     paths = find_bags(inputs)
-    skip = on_skip or (lambda name, why: None)
+    skip = hooks.on_skip or (lambda name, why: None)
     pool, own, bar, finished, service, single = executor, False, None, False, None, False
     try:
-        archive = _archive(paths, model, config, rate_hz, history, executor, jobs or 1, result, skip)
+        archive = _archive(paths, model, config, options, history, executor, result, skip)
         single = archive.single
-        jobs = _jobs(jobs, archive.recs)
+        jobs = _jobs(options.jobs, archive.recs)
         if executor is None and jobs > 1:
             pool, own = process_pool(jobs), True
-        service = _service(model, config, archive, thresholds, reference, false_alarm_days, history, result)
+        with single_threaded_blas():  # the diagnosis' set-up: small matrices (threads only contend for the cores)
+            service = _service(model, options, archive, history, result)
         bar = tqdm(total=sum(r.messages for r in archive.recs), unit="msg", unit_scale=True, desc="analyze",
-                   disable=None if progress else True, leave=False, file=sys.stderr)
-        runs = _identified(archive.recs, model, config, rate_hz, shaker_policy, pool, jobs,
-                           splitting or Splitting(), bar.update)
+                   disable=None if hooks.progress else True, leave=False, file=sys.stderr)
+        runs = _identified(archive.recs, model, config, options, pool, jobs, options.splitting or Splitting(),
+                           bar.update)
         with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
-            for facts in _grade_in_order(runs, service, result, on_window, on_recording, single, archive.resumes):
+            for facts in _grade_in_order(runs, service, result, hooks, single, archive.resumes):
                 if facts.error is not None:
                     skip(facts.name, facts.error)
         finished = True
@@ -253,8 +292,8 @@ class _Archive:
     resumes: dict[int, tuple[Series, float]]  # index of a recording to analyse: where the diagnosis resumes from
 
 
-def _archive(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
-             history: HistoryStore | None, executor: cf.Executor | None, jobs: int, result: Analysis,
+def _archive(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfig, options: Options,
+             history: HistoryStore | None, executor: cf.Executor | None, result: Analysis,
              skip: Callable[[str, str], None]) -> _Archive:
     """Scan the bags (unreadable ones reported), group them into recordings and leave out those the history holds
     whole already (a rerun goes on where the history ends)."""
@@ -266,7 +305,8 @@ def _archive(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfi
         failures.append((name, why))
         skip(name, why)
 
-    recs = recordings(_scan(paths, model.facility, executor, jobs, skipped), config.window_s)
+    rate_hz = options.rate_hz
+    recs = recordings(_scan(paths, model.facility, executor, options.jobs or 1, skipped), config.window_s)
     if not recs:
         raise DataError(f"none of the {len(paths)} bags can be analysed (see above)")
     result.skipped_bags, result.planned = list(failures), len(recs)
@@ -278,7 +318,7 @@ def _archive(paths: Sequence[Path], model: RigidBodyModel, config: PipelineConfi
     step_s = run_settings(config, rate_hz, recs[0]).step_s
     plan = _Archive(recs, len(recs) == 1 and not failures, expected, step_s, series, recs[0].first_s, {})
     if history is not None and len(recs) > 1:
-        todo = _not_in_history(recs, history, model, config, rate_hz, result, skip)
+        todo = _not_in_history(recs, history, model, config, options, result, skip)
         kept, n = {id(r) for r in todo}, 0
         for k, r in enumerate(recs):  # after a recording skipped, the diagnosis resumes from the history
             if id(r) in kept:
@@ -299,39 +339,39 @@ def _jobs(jobs: int | None, recs: Sequence[Recording]) -> int:
     return max(int(jobs), 1)
 
 
-def _service(model: RigidBodyModel, config: PipelineConfig, archive: _Archive, thresholds: Thresholds | None,
-             reference: str | None, false_alarm_days: float, history: HistoryStore | None, result: Analysis
-             ) -> MonitorService:
+def _service(model: RigidBodyModel, options: Options, archive: _Archive, history: HistoryStore | None,
+             result: Analysis) -> MonitorService:
     """The one grading service of the run, resumed from the history before the archive's first recording."""
     from .core.monitor.service import MonitorService, diagnosis_config
 
-    diagnosis = None if reference is None else diagnosis_config(
-        reference, false_alarm_days=false_alarm_days, window_step_s=archive.step_s,
+    diagnosis = None if options.reference is None else diagnosis_config(
+        options.reference, false_alarm_days=options.false_alarm_days, window_step_s=archive.step_s,
         expected_windows=archive.expected)
-    service = MonitorService(model, thresholds, diagnosis, history)
+    service = MonitorService(model, options.thresholds, diagnosis, history)
     result.thresholds = service.thresholds
     result.diagnosis_config = service.diagnoser.config if service.diagnoser is not None else None
     service.restore(archive.series, before_s=archive.first_s)
     return service
 
 
-def _identified(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
-                shaker_policy: str, pool: cf.Executor | None, jobs: int, splitting: Splitting,
+def _identified(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, options: Options,
+                pool: cf.Executor | None, jobs: int, splitting: Splitting,
                 on_progress: Callable[[int], None]) -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
     """Each recording's facts and windows, in time order: streamed here without a pool, else in parts on it."""
     from .io.analysis import RecordingResult
 
     if pool is not None:
-        yield from _in_parts(recs, model, config, rate_hz, shaker_policy, pool, jobs, splitting, on_progress)
+        yield from _in_parts(recs, model, config, options, pool, jobs, splitting, on_progress)
         return
     for rec in recs:
         facts = RecordingResult.of(rec)
-        yield facts, identify(rec.paths, model, config, facts, rate_hz=rate_hz, shaker_policy=shaker_policy,
+        yield facts, identify(rec.paths, model, config, facts, rate_hz=options.rate_hz,
+                              shaker_policy=options.shaker_policy,
                               on_progress=on_progress, chunk_messages=splitting.chunk_messages)
 
 
-def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, rate_hz: float | None,
-              shaker_policy: str, pool: cf.Executor, jobs: int, splitting: Splitting,
+def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, options: Options,
+              pool: cf.Executor, jobs: int, splitting: Splitting,
               on_progress: Callable[[int], None]) -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
     """Each recording cut into parts (`split.plan`), every part of the archive identified on `pool` with at most
     `jobs` + 1 in flight, each recording's windows handed on in time order once its boundaries check out."""
@@ -340,6 +380,7 @@ def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: Pipeline
     from .split import PartResult, StreamPart, identify_part, plan, windows_in_order
 
     planned: list[list[StreamPart]] = []
+    rate_hz, shaker_policy = options.rate_hz, options.shaker_policy
 
     def parts() -> Iterator[StreamPart]:
         for rec in recs:
@@ -394,22 +435,24 @@ def recording_series(recording: Recording, model: RigidBodyModel, config: Pipeli
 
 
 def _not_in_history(recs: list[Recording], history: HistoryStore, model: RigidBodyModel, config: PipelineConfig,
-                    rate_hz: float | None, result: Analysis, on_skip: Callable[[str, str], None]) -> list[Recording]:
+                    options: Options, result: Analysis, on_skip: Callable[[str, str], None]) -> list[Recording]:
     """The recordings the history does not hold whole yet (the others reported, one line each, and kept in
     `result.in_history`). Held whole: the stored windows of its series leave less than a window step less 1.5
     samples of its span uncovered (a complete run leaves at most a step less 2 samples at the tail, a run cut
-    before a window at least a step less 1). Windows overlapping by half or more would hide a missing window inside;
-    a run only ever stores a prefix of a recording, so none is missing."""
+    before a window at least a step less 1), and its first window, identified again, has the stored content
+    (another recording whose stamps coincide, sensors stamping time since boot, is analysed, never skipped).
+    Windows overlapping by half or more would hide a missing window inside; a run only ever stores a prefix of a
+    recording, so none is missing."""
     from .io.analysis import RecordingResult
 
     todo = []
     for rec in recs:
-        series = recording_series(rec, model, config, rate_hz)
-        fs = rate_hz or rec.bags[0].sample_rate_hz
-        step = run_settings(config, rate_hz, rec).step_s
+        series = recording_series(rec, model, config, options.rate_hz)
+        fs = options.rate_hz or rec.bags[0].sample_rate_hz
+        step = run_settings(config, options.rate_hz, rec).step_s
         span = rec.last_s - rec.first_s
         uncovered = (1.0 - history.coverage(series, rec.first_s, rec.last_s)) * span
-        if span > 0 and uncovered < step - 1.5 / fs:
+        if span > 0 and uncovered < step - 1.5 / fs and _same_content(rec, history, series, model, config, options):
             facts = RecordingResult.of(rec)
             facts.windows = history.count(series, before_s=rec.last_s) - history.count(
                 series, before_s=rec.first_s - 0.5 * step)
@@ -421,10 +464,25 @@ def _not_in_history(recs: list[Recording], history: HistoryStore, model: RigidBo
     return todo
 
 
+def _same_content(rec: Recording, history: HistoryStore, series: Series, model: RigidBodyModel,
+                  config: PipelineConfig, options: Options) -> bool:
+    """Whether the recording's first window, identified again (its first window's data read, no more), is stored
+    with the same content; a recording that cannot be read is not (the analysis then reports why)."""
+    from .io.analysis import RecordingResult
+
+    found = identify(rec.paths, model, config, RecordingResult.of(rec), rate_hz=options.rate_hz,
+                     shaker_policy=options.shaker_policy)
+    try:
+        first = next(found, None)
+    except IsolationMonitorError:
+        return False
+    finally:
+        found.close()
+    return first is not None and history.holds(first, series) is True
+
+
 def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]]], service: MonitorService,
-                    result: Analysis, on_window: Callable[[Graded], None] | None,
-                    on_recording: Callable[[RecordingResult], None] | None,
-                    single: bool, resumes: dict[int, tuple[Series, float]] | None = None
+                    result: Analysis, hooks: Hooks, single: bool, resumes: dict[int, tuple[Series, float]] | None = None
                     ) -> Iterator[RecordingResult]:
     """Grade each recording's windows in turn with the one service; yields each recording when it is done. Before
     the recordings of `resumes` (their index: their series and first stamp) the diagnosis resumes from the history
@@ -433,8 +491,8 @@ def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]
         if resumes and i in resumes:
             service.restore(*resumes[i])
         result.start_recording(facts)
-        if on_recording is not None:
-            on_recording(facts)
+        if hooks.on_recording is not None:
+            hooks.on_recording(facts)
         try:
             for window in found:
                 graded = service.grade(window)
@@ -442,8 +500,8 @@ def _grade_in_order(runs: Iterable[tuple[RecordingResult, Iterator[WindowResult]
                     tqdm.write(f"isolation-monitor analyze: warning: {note}", file=sys.stderr)
                 with interrupts.deferred():  # a stop signal lands between windows: every output has the same ones
                     result.keep(graded)
-                    if on_window is not None:
-                        on_window(graded)
+                    if hooks.on_window is not None:
+                        hooks.on_window(graded)
         except IsolationMonitorError as exc:
             if single:
                 raise

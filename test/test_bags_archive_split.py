@@ -65,11 +65,12 @@ def recording(tmp_path_factory):
     return write_recording(tmp_path_factory.mktemp("split"))
 
 
-def analyse(paths, history: Path, **kw) -> tuple[Analysis, dict]:
+def analyse(paths, history: Path, jobs: int, executor=None, on_window=None) -> tuple[Analysis, dict]:
     result = Analysis(FACILITY.name, str(paths[0]))
     with History(history, FACILITY.name) as h:
-        offline.analyze([str(p) for p in paths], MODEL, CONFIG, result, reference="auto", history=h,
-                        splitting=SPLIT, **kw)
+        offline.analyze([str(p) for p in paths], MODEL, CONFIG,
+                        offline.Options(reference="auto", jobs=jobs, splitting=SPLIT), history=h, executor=executor,
+                        hooks=offline.Hooks(on_window=on_window), into=result)
     doc = document(result, MODEL)
     for r in doc.get("recordings", []):
         r.pop("identification", None)

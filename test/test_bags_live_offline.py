@@ -25,12 +25,11 @@ from isolation_monitor.core.monitor.service import Graded
 from isolation_monitor.core.oma.pipeline import PipelineConfig
 from isolation_monitor.core.oma.shaker import RUNNING_TAG
 from isolation_monitor.core.results import Level
-from isolation_monitor.io.analysis import Analysis
 from isolation_monitor.io.config import default_facility_path, load_facility, share_dir
 from isolation_monitor.io.history import History
 from isolation_monitor.io.layout import predicted_table
 from isolation_monitor.io.schema import window_to_dict, window_to_json
-from isolation_monitor.offline import analyze
+from isolation_monitor.offline import Hooks, Options, analyze
 from isolation_monitor.ros.common import init_context
 from isolation_monitor.ros.convert import table_to_msg
 from isolation_monitor.ros.identifier_node import ModalIdentifierNode
@@ -63,8 +62,7 @@ def offline(bag: Path, model: RigidBodyModel, config: PipelineConfig, history: P
     """`analyze`'s path: the bag through WindowStream and MonitorService, graded windows as they come."""
     graded: list[Graded] = []
     with History(history, model.facility.name) as h:
-        analyze(bag, model, config, Analysis(model.facility.name, str(bag)), on_window=graded.append,
-                reference="model", history=h)
+        analyze(bag, model, config, Options(reference="model"), hooks=Hooks(on_window=graded.append), history=h)
     return graded
 
 

@@ -21,7 +21,7 @@ from isolation_monitor.io.analysis import Analysis
 from isolation_monitor.io.config import default_facility_path
 from isolation_monitor.io.history import LEGACY, History, HistoryFile
 from isolation_monitor.io.schema import window_to_dict
-from isolation_monitor.offline import analyze
+from isolation_monitor.offline import Options, analyze
 from isolation_monitor.testing import synthetic_windows
 
 FS = 25.0
@@ -50,7 +50,7 @@ def degraded_long_bag(tmp_path_factory):
 
 def run(bag, history_path, model, config=CONFIG, reference="auto") -> Analysis:
     with History(history_path, FACILITY.name) as h:
-        return analyze(bag, model, config, Analysis(FACILITY.name, str(bag)), reference=reference, history=h)
+        return analyze(bag, model, config, Options(reference=reference), history=h)
 
 
 def test_rerunning_analyze_25_times_gives_the_first_runs_diagnosis(tmp_path, model, degraded_long_bag):

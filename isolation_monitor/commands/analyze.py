@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -94,7 +95,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..core.model.rigid_body import RigidBodyModel
-    from ..core.monitor.service import diagnosis_config, thresholds_from
+    from ..core.monitor.service import thresholds_from
     from ..core.oma.pipeline import PipelineConfig
     from ..core.settings import check_options
     from ..interrupts import describe
@@ -104,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.history import History
     from ..io.outputs import check_inputs
     from ..io.results_bag import ResultsBag
-    from ..offline import analyze
+    from ..offline import Hooks, Options, analyze
 
     check_inputs(args.bags)
     if args.facility == "":
@@ -118,10 +119,9 @@ def run(args: argparse.Namespace) -> int:
     check_options(args.window, args.overlap, args.rate, ("--window", "--overlap", "--rate"))
     overrides = {k: v for k, v in (("window_s", args.window), ("overlap", args.overlap)) if v is not None}
     config = PipelineConfig(**overrides)
-    if args.jobs is not None and args.jobs < 1:
-        raise ConfigError(f"--jobs must be at least 1, got {args.jobs}")
-    thresholds = thresholds_from(args.threshold, option="--threshold")
-    diagnosis_config(args.reference, false_alarm_days=args.false_alarm_days)  # bad values: refused before reading
+    options = Options(rate_hz=args.rate, shaker_policy=args.shaker_policy,
+                      thresholds=thresholds_from(args.threshold, option="--threshold"), reference=args.reference,
+                      false_alarm_days=args.false_alarm_days, jobs=args.jobs)  # bad values: refused before reading
     if args.out and Path(args.out).exists():
         raise ConfigError(f"{args.out}: results bag already exists; choose another --out or remove it")
     _check_outputs(args)
@@ -151,16 +151,13 @@ def run(args: argparse.Namespace) -> int:
     history = None
     executor, close = None, None
     try:
-        jobs = args.jobs
         if args.scheduler:
             executor, workers, close = dask_executor(args.scheduler)
-            jobs = args.jobs or workers
+            options = replace(options, jobs=args.jobs or workers)
         if args.history:
             history = History(args.history, facility.name)
-        analyze(args.bags, model, config, result, on_window=on_window, on_recording=on_recording,
-                on_skip=on_skip, progress=True, shaker_policy=args.shaker_policy, rate_hz=args.rate,
-                thresholds=thresholds, reference=args.reference, history=history,
-                false_alarm_days=args.false_alarm_days, jobs=jobs, executor=executor)
+        analyze(args.bags, model, config, options, history=history, executor=executor, into=result,
+                hooks=Hooks(on_window=on_window, on_recording=on_recording, on_skip=on_skip, progress=True))
     except IsolationMonitorError as exc:
         failure, result.error = exc, str(exc)
     except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM from `timeout` (isolation_monitor.interrupts)
