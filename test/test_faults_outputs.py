@@ -136,6 +136,24 @@ def test_another_recording_with_the_same_stamps_is_never_taken_for_stored_data(c
     assert code == 0 and "0 windows added, 2 not added (already in the history" in outp, err
 
 
+def test_an_archive_rerun_skips_only_recordings_whose_content_is_stored(capsys, bag, other_bag, tmp_path):
+    """An archive (two recordings) into a history, then another archive whose first recording has the same stamps
+    and other data: before, both were 'already in the history' (stamps only) and its windows never reached the
+    trend. Now the recording's first window is identified again and compared: the other data is analysed (and
+    refused by the history, said), the unchanged recording is skipped."""
+    later = write_faulty_bag(tmp_path / "later", duration_s=450.0, seed=5, stamps=lambda k, t: t + 2000.0)
+    history = tmp_path / "h.sqlite"
+    code, outp, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
+    assert code == 0, err
+    code, outp, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
+    assert code == 0 and err.count("already in the history") == 2, err  # the same archive: both skipped
+    code, _, err = analyze(capsys, other_bag, later, *WINDOW, "--history", history)
+    assert code == 2 and "with other content" in err and "2 window(s) not stored in the history" in err, err
+    assert err.count("already in the history") == 1, err  # `later` only
+    with History(history, FACILITY.name) as h:
+        assert len(h) == 4  # the first archive's, untouched
+
+
 def test_a_history_locked_by_another_writer_fails_the_run(bag, tmp_path):
     """A second writer holds the history's write lock for the whole run: each window waits sqlite's 5 s, is not
     stored, and the exit status says so (before: warnings, rc 0, windows lost)."""

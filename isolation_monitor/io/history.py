@@ -279,9 +279,7 @@ class History:
         try:
             with self.db:
                 sid = self._series_id(series)
-                same = self.db.execute("SELECT start_s, end_s, digest FROM windows WHERE series = ? AND start_s > ? "
-                                       "AND start_s < ? LIMIT 1", (sid, window.start_s - 0.5 * step,
-                                                                   window.start_s + 0.5 * step)).fetchone()
+                same = self._stored_at(sid, window)
                 if same is not None and same[2] is not None and same[2] != digest:
                     raise HistoryError(
                         f"{self.path}: window {window.start_s:.3f}-{window.end_s:.3f} s not stored: the history "
@@ -301,6 +299,23 @@ class History:
         except sqlite3.Error as exc:
             raise HistoryError(f"{self.path}: cannot store the window: {exc}") from None
         return None
+
+    def _stored_at(self, sid: int | None, window: WindowResult) -> tuple[float, float, str | None] | None:
+        """The stored window of series `sid` starting within half a step of `window`'s start (start, end, digest)."""
+        step = window_step(window)
+        row = self.db.execute("SELECT start_s, end_s, digest FROM windows WHERE series = ? AND start_s > ? AND "
+                              "start_s < ? LIMIT 1", (sid, window.start_s - 0.5 * step,
+                                                      window.start_s + 0.5 * step)).fetchone()
+        return None if row is None else (float(row[0]), float(row[1]), row[2])
+
+    def holds(self, window: WindowResult, series: Series) -> bool | None:
+        """Whether `window`'s span is stored in `series` with its content (`content_digest`): True the same, False
+        other content (another recording whose stamps coincide), None not stored or stored without a digest."""
+        sid = self._series_id(series, create=False)
+        same = None if sid is None else self._stored_at(sid, window)
+        if same is None or same[2] is None:
+            return None
+        return same[2] == content_digest(window)
 
     def __len__(self) -> int:
         return int(self.db.execute("SELECT COUNT(*) FROM windows").fetchone()[0])
@@ -391,6 +406,10 @@ class HistoryFile:
     def add(self, window: WindowResult, diagnosis: Diagnosis | None = None, series: Series = ("", "")) -> str | None:
         with History(self.path, self.facility) as h:
             return h.add(window, diagnosis, series)
+
+    def holds(self, window: WindowResult, series: Series) -> bool | None:
+        with History(self.path, self.facility) as h:
+            return h.holds(window, series)
 
     def windows(self, last: int | None = None, after_s: float | None = None, *, series: Series | None = None,
                 before_s: float | None = None) -> list[WindowResult]:
