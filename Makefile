@@ -28,13 +28,15 @@ lint: $(STAMP)
 	$(PY) -m ruff check isolation_monitor test benchmarks launch
 	$(PY) -m mypy
 
-# Everything: lint, types, the whole suite (DDS nodes and large bags included).
+# Everything: lint, types, the whole suite (DDS nodes and large bags included), on TEST_JOBS cores
+# (pytest-xdist; each worker its own DDS domain, each test file on one worker so its fixtures are built once).
+TEST_JOBS ?= 2
 test: lint
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_JOBS) --dist loadfile
 
 # The quick loop: no DDS nodes (`ros`), no large bags or long runs (`slow`); see pytest.ini for the markers.
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not ros and not slow"
+	$(PY) -m pytest -n $(TEST_JOBS) --dist loadfile -m "not ros and not slow"
 
 bench: $(STAMP)
 	$(PY) benchmarks/run_all.py
@@ -47,7 +49,7 @@ refresh-pins:
 	$(PINVENV)/bin/python -m pip install -q -r requirements-dev.txt -e . 2>&1 | grep -v "^WARNING: Location" || true
 	$(PINVENV)/bin/python -m ruff check isolation_monitor test benchmarks launch
 	$(PINVENV)/bin/python -m mypy --cache-dir $(PINVENV)/.mypy_cache
-	$(PINVENV)/bin/python -m pytest -p no:cacheprovider
+	$(PINVENV)/bin/python -m pytest -p no:cacheprovider -n $(TEST_JOBS) --dist loadfile
 	{ grep '^#' $(PINS); $(PINVENV)/bin/python -m pip freeze --exclude-editable | grep -v '^#'; } \
 		> $(PINS).new && mv $(PINS).new $(PINS)
 	rm -rf $(PINVENV)

@@ -66,6 +66,15 @@ class Suite:
     executor: Any
     nodes: dict[str, Any]
     domain_id: int | None
+    rounds: list[int] = field(default_factory=lambda: [0])  # spin rounds the executor's thread has begun
+
+    def detach(self, node: Any, timeout_s: float = 5.0) -> None:
+        """Take a node of the caller's off the executor, once the spin thread has begun a round without it: its
+        publishers and subscriptions may then be destroyed (destroyed while in a wait set, rclpy raises
+        InvalidHandle in the spin thread)."""
+        self.executor.remove_node(node)
+        begun = self.rounds[0]
+        self.wait_until(lambda: self.rounds[0] >= begun + 2, timeout_s, poll_s=0.005)
 
     def node(self, kind_or_name: str) -> Any:
         """A node by its kind ('monitor': the first of that kind), its name or its fully qualified name."""
@@ -86,10 +95,11 @@ class Suite:
         return bool(predicate())
 
 
-def _spin(executor: Any, stop: threading.Event, errors: list[BaseException]) -> None:
+def _spin(executor: Any, stop: threading.Event, errors: list[BaseException], rounds: list[int]) -> None:
     from rclpy.executors import ExternalShutdownException
 
     while not stop.is_set():
+        rounds[0] += 1
         try:
             executor.spin_once(timeout_sec=0.05)
         except ExternalShutdownException:
@@ -160,10 +170,11 @@ def bringup(nodes: Sequence[str | NodeSpec], *, domain_id: int | None = None, us
             if start is not None:
                 start()  # configure and activate (unless autostart is false); ConfigError when refused
             executor.add_node(node)
-        thread = threading.Thread(target=_spin, args=(executor, stop, errors), name="isolation_monitor-spin",
-                                  daemon=True)
+        suite = Suite(context, executor, created, domain_id)
+        thread = threading.Thread(target=_spin, args=(executor, stop, errors, suite.rounds),
+                                  name="isolation_monitor-spin", daemon=True)
         thread.start()
-        yield Suite(context, executor, created, domain_id)
+        yield suite
     finally:
         stop.set()
         if thread is not None:

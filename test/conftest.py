@@ -23,10 +23,11 @@ else:
     os.environ.setdefault("ROS_DOMAIN_ID", str(_domain_id()))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import pytest
+# after the environment above: nothing below may start DDS or matplotlib before it is set
+import pytest  # noqa: E402
 
-from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.io.config import default_facility_path, load_facility
+from isolation_monitor.core.model.rigid_body import RigidBodyModel  # noqa: E402
+from isolation_monitor.io.config import default_facility_path, load_facility  # noqa: E402
 
 # Markers (registered in pytest.ini): `ros` for tests that start DDS participants, `slow` for large bags and long
 # runs. Whole modules by file name, single tests by (file, function name); test_suite_markers.py checks that

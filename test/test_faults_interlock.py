@@ -300,15 +300,15 @@ def test_a_stopped_clock_source_is_named_as_the_reason(model):
             node.create_publisher(String, WINDOW_TOPIC, LATCHED_QOS).publish(String(data=window(model)))
             assert suite.wait_until(lambda: client.reading().ok, DISCOVERY_S), client.reading()
             feeder.clock_on.clear()
-            assert suite.wait_until(lambda: client.reading().verdict == NOT_OK, 6.0), client.reading()
-            assert client.reading().reason.startswith("the /clock source stopped: no message on /clock for"), \
-                client.reading().reason
+            # not OK with the clock named (a reading between may still give the state before the stop)
+            assert suite.wait_until(lambda: client.reading().verdict == NOT_OK and client.reading().reason.startswith(
+                "the /clock source stopped: no message on /clock for"), 8.0), client.reading()
             feeder.clock_on.set()
             assert suite.wait_until(lambda: client.reading().ok, 10.0), client.reading()
         finally:
             feeder.close()
+            suite.detach(node)
             client.destroy(node)
-            suite.executor.remove_node(node)
             node.destroy_node()
 
 

@@ -22,8 +22,10 @@ CLI = [sys.executable, "-m", "isolation_monitor.cli"]
 def test_a_live_clock_step_back_is_counted_and_a_stalled_pump_loses_nothing(tmp_path):
     bag = write_faulty_bag(tmp_path / "back", fs=FS, duration_s=DURATION_S,
                            stamps=lambda k, t: np.where(t >= T0 + STEP_AT_S, t - STEP_S, t))
+    # the replay runs at 20x: the aligner's 1 s budget for a late sensor is 20 s of data here (else 50 ms of a
+    # loaded machine's delivery jitter drop samples as late, which is not what this test is about)
     common = {"facility_file": str(default_facility_path()), "rate_hz": FS, "window_s": 150.0,
-              "sensor_reliable": True, "qos_depth": 10000, "worker": "thread"}
+              "sensor_reliable": True, "qos_depth": 10000, "worker": "thread", "max_delay_s": 20.0}
     specs = [NodeSpec("identifier", parameters=common),
              NodeSpec("identifier", name="modal_identifier_stalled", parameters={**common, "pump_period_s": 1.5}),
              NodeSpec("probe")]

@@ -28,7 +28,7 @@ from isolation_monitor.ros.common import LATCHED_QOS, init_context, sensor_qos
 from isolation_monitor.status_names import INTERLOCK_STATUS_NAME
 from isolation_monitor.topics import WINDOW_TOPIC, absolute
 
-DISCOVERY_S = 20.0  # process start (imports, the diagnosis' hypotheses) + DDS discovery, on a busy machine
+DISCOVERY_S = 60.0  # process start (imports, the diagnosis' hypotheses) + DDS discovery, on a busy machine
 DEADLINE_S = 3.0  # the monitor's default interlock_deadline_s
 
 
@@ -172,8 +172,8 @@ def test_a_monitor_starved_of_sensor_data_reads_not_ok_within_its_timeout(model)
             assert st.values["isolation_ok"] == "false" and st.message == reason
         finally:
             stop.set()
+            suite.detach(node)
             client.destroy(node)
-            suite.executor.remove_node(node)
             node.destroy_node()
 
 

@@ -22,7 +22,7 @@ from isolation_monitor.ros.common import LATCHED_QOS
 from isolation_monitor.ros.monitor_node import WINDOW_TOPIC
 from isolation_monitor.status_names import mode_status_name
 
-DISCOVERY_S = 15.0  # process start (imports) + DDS discovery (up to 3 s here)
+DISCOVERY_S = 60.0  # process start (imports) + DDS discovery (up to 3 s here; a deadline, not a wait)
 PAYLOAD = (35000.0, [0.0, 0.0, 6.0])
 
 
