@@ -148,10 +148,12 @@ def setup(fam: Family) -> Setup:
     ex = g.excitation
     if fam.twist in ("sweep", "sine", "random_shaker"):
         ex = replace(ex, shaker=_shaker(g, fam.twist, max(m.frequency_hz for m in design.damped_modes())))
-    # the support whose loss moves the modes most: the one farthest from the centre of the supports
-    pos = np.array([s.position[:2] for s in fac.supports])
+    # the support whose loss moves the modes most: the spring farthest from the centre of the supports (a damper
+    # has no stiffness to lose: a "loss" there changes nothing and would count as a missed detection)
+    springs = [s for s in fac.supports if np.any(np.asarray(s.stiffness) > 0)]
+    pos = np.array([s.position[:2] for s in springs])
     far = int(np.argmax(np.linalg.norm(pos - pos.mean(axis=0), axis=1)))
-    return Setup(design, truth, fs, ex, g.noise, fac.supports[far].name, g.mapping)
+    return Setup(design, truth, fs, ex, g.noise, springs[far].name, g.mapping)
 
 
 class Runner:

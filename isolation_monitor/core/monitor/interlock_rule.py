@@ -9,12 +9,16 @@ its own (lifecycle state, sensor data flowing, simulated data) without deciding 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from ...status_names import ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from ..modal import close_groups
 from ..results import Level, WindowResult
 from .assess import Assessment, PredictedModes, Thresholds, isolation_status
+from .coherence import OneChange
+
+Explain = Callable[[WindowResult, PredictedModes, Thresholds], OneChange | None]
 
 
 @dataclass(frozen=True)
@@ -69,7 +73,12 @@ class Confirmation:
 
     Likewise a mode "not found in this window" because its only candidate lies beyond what a physical change can
     reach (assessment) is OK for one window and at its missing level only when the previous window missed it too:
-    one window that lost a mode says nothing about the block."""
+    one window that lost a mode says nothing about the block.
+
+    One window alone trips when its gross shift is physically coherent (`coherence.one_change`: one bridge or one
+    large support loss of the model family puts every mode where it was seen, in frequency and shape, far beyond
+    the noise): its ERRORs stand, and the isolation status is ERROR with that change even when the moved mode's
+    pole lies beyond the pairing's reach (a bridge moves a mode further than any support change)."""
 
     several: int = 2
     follow_steps: float = 1.5
@@ -113,8 +122,9 @@ class ErrorConfirmation:
     """Holds the previous window's mode ERRORs and applies `Confirmation` to each new assessment (the one
     grading service's state: both drivers grade the same windows in the same order, so the same verdicts)."""
 
-    def __init__(self, rule: Confirmation | None = None) -> None:
+    def __init__(self, rule: Confirmation | None = None, explain: Explain | None = None) -> None:
         self.rule = rule or Confirmation()
+        self.explain = explain  # the single coherent change of one window (`coherence.one_change`), if any
         self._last: set[_Finding] = set()
         self._last_start: float | None = None
 
@@ -129,6 +139,9 @@ class ErrorConfirmation:
                    and 0 < window.start_s - self._last_start <= self.rule.follow_steps * step_s)
         previous = self._last if follows else set()
         self._last, self._last_start = found, float(window.start_s)
+        change = self.explain(window, ref, thresholds) if self.explain is not None else None
+        if change is not None:
+            return _with_change(assessment, change)
         if not found:
             return assessment
         # several modes moved the same way in one window: a change, at once
@@ -154,6 +167,17 @@ class ErrorConfirmation:
         iso = isolation_status(modes, window.modes, window, ref, thresholds, int(old.values.get("modes paired", 0)))
         statuses = [iso if s.name == ISOLATION_STATUS_NAME else s for s in statuses]
         return replace(assessment, statuses=tuple(statuses), isolation_ok=iso.level < Level.ERROR)
+
+
+def _with_change(assessment: Assessment, change: OneChange) -> Assessment:
+    """The assessment of a window one coherent change explains: its ERRORs stand, the isolation status is ERROR."""
+    statuses = []
+    for st in assessment.statuses:
+        if st.name == ISOLATION_STATUS_NAME:
+            message = change.message if st.level < Level.ERROR else f"{st.message}; {change.message}"
+            st = replace(st, level=Level.ERROR, message=message, values={**st.values, "one change": change.message})
+        statuses.append(st)
+    return replace(assessment, statuses=tuple(statuses), isolation_ok=False)
 
 
 __all__ = ["ISOLATION_OK", "Confirmation", "ErrorConfirmation", "InterlockState", "combine", "input_condition",

@@ -25,6 +25,7 @@ from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
 from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .coherence import OneChange, one_change
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
@@ -327,11 +328,19 @@ class MonitorService:
         self._last_diagnosis: Diagnosis | None = None  # what it said then
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
-        self.confirmation = ErrorConfirmation()  # a mode ERROR stands only with a real change's evidence
+        # a mode ERROR stands only with a real change's evidence: persistence, or one window's coherent change
+        self.confirmation = ErrorConfirmation(explain=self._one_change)
         self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
         self.interlock: InterlockState = not_ok(WAITING)
         self.stale(WAITING)
+
+    def _one_change(self, window: WindowResult, ref: PredictedModes, thresholds: Thresholds) -> OneChange | None:
+        """The one harmful change of the model family that explains this window's gross shift, if any (the
+        localiser is built on first need when no diagnosis made one)."""
+        if self._localiser is None:
+            self._localiser = Localiser(self.model)
+        return one_change(window, ref, thresholds, self._localiser)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
         """A fresh Diagnoser with these settings (None: no diagnosis), trusting a calibrated model to its fit

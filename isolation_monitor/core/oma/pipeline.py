@@ -29,6 +29,7 @@ from .efdd import EfddConfig, efdd
 from .isolation import isolation_band, window_isolation
 from .preprocess import PreprocessConfig, decimation_factor, preprocess
 from .ssi import PoleGroup, SsiConfig, SsiMode, SsiResult, ssi_cov
+from .vetting import VettingConfig, vetted
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class PipelineConfig:
     efdd: EfddConfig = field(default_factory=EfddConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     ssi: SsiConfig = field(default_factory=SsiConfig)
+    vetting: VettingConfig = field(default_factory=VettingConfig)  # spurious-pole tests (core/oma/vetting.py)
 
     def __post_init__(self) -> None:
         check_window(self.window_s, self.overlap)
@@ -62,6 +64,7 @@ class PipelineConfig:
         self.preprocess.validate()
         self.ssi.validate()
         self.efdd.validate()
+        self.vetting.validate()
 
 
 def pipeline_id(fs: float, config: PipelineConfig) -> str:
@@ -215,6 +218,8 @@ class ModalPipeline:
             why = str(exc) if isinstance(exc, DataError) else f"identification failed ({type(exc).__name__}: {exc})"
             quality = _with_notes(prep.quality, f"rejected: {why}")
             return WindowResult(start_s=start, end_s=end, modes=(), quality=quality, isolation=iso)
+        kept, dropped = vetted(prep.segments, prep.fs, ssi.modes, len(ssi.poles), self.config.vetting)
+        ssi = replace(ssi, modes=kept)  # a pole that fails the spurious-pole tests is no mode of this window
         duration_s = sum(seg.shape[0] for seg in prep.segments) / prep.fs
         unresolved, floors = unresolved_modes(ssi, self.predicted_hz, self.predicted_damping, duration_s)
         scaled = np.hstack([self.predicted_shapes[:, :3], self.predicted_shapes[:, 3:] * prep.scale])
@@ -222,7 +227,7 @@ class ModalPipeline:
         modes = tuple(self._mode(m.frequency_hz, m.damping_ratio, m.shape, prep.scale, m.mpc,
                                  max(m.frequency_std_hz, floors.get(j, 0.0)), m.damping_std)
                       for j, m in enumerate(ssi.modes))
-        quality = prep.quality
+        quality = _with_notes(prep.quality, *dropped) if dropped else prep.quality
         if self.config.cross_check and ssi.modes:
             quality = _with_notes(quality, *self._cross_check(prep.segments, prep.fs, ssi))
         return WindowResult(start_s=start, end_s=end, modes=modes, quality=quality,
