@@ -1,0 +1,80 @@
+"""Issue 21: one window alone trips the interlock only when one harmful change of the model family explains it
+(core/monitor/coherence.py). Known truth: synthetic identified windows (`testing.synthetic_windows`) of generated
+facilities and of the same facilities with a bridge (a spring from the +x end to the ground), graded by the
+drivers' one grading chain (`MonitorService`, assessment only). The lone-shift case (one mode off, its shape and
+the others as they were: WARN, then ERROR in the next window) is test_diag_falsetrip's."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from isolation_monitor.core.model.rigid_body import RigidBodyModel
+from isolation_monitor.core.monitor.coherence import one_change
+from isolation_monitor.core.monitor.localise import Localiser
+from isolation_monitor.core.monitor.service import MonitorService
+from isolation_monitor.core.sim.faults import apply_structural, parse_faults
+from isolation_monitor.core.sim.generator import generate_facility
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME
+from isolation_monitor.testing import synthetic_windows
+
+STEP = 300.0
+
+
+def _bridged(model: RigidBodyModel, share: float) -> RigidBodyModel:
+    """`share` of the total x stiffness from the block's +x end (at the supports' height) to the ground."""
+    fac = model.facility
+    k_tot = np.sum([np.diag(s.stiffness_matrix()) for s in fac.supports], axis=0)
+    pts = np.array([s.position for s in fac.supports])
+    at = f"{pts[:, 0].max():.6g}/{pts[:, 1].mean():.6g}/{pts[:, 2].mean():.6g}"
+    spec = f"bridge:at={at},kx={share * k_tot[0]:.6g}"
+    return RigidBodyModel.from_facility(apply_structural(fac, parse_faults([spec], fac)))
+
+
+def _windows(model: RigidBodyModel, n: int, seed: int, t0: float):
+    times = t0 + STEP * np.arange(n)
+    return [replace(w, step_s=STEP) for w in synthetic_windows(model, times, np.random.default_rng(seed),
+                                                               p_missing=0.0)]
+
+
+@pytest.fixture(scope="module")
+def block():
+    """A generated block whose bridge of 20 % of the x stiffness moves a mode beyond the error limit."""
+    for seed in range(3100, 3140):
+        model = generate_facility(seed, "random").model
+        f0 = np.array([m.frequency_hz for m in model.damped_modes()])
+        f1 = np.array([m.frequency_hz for m in _bridged(model, 0.2).damped_modes()])
+        if np.max(np.abs(f1 / f0 - 1)) > 0.06:
+            return model, Localiser(model)
+    pytest.skip("no generated block in the range has a bridge moving a mode beyond the error limit")
+
+
+def test_a_bridge_that_moves_a_mode_far_trips_in_its_first_window(block):
+    """Over three noise seeds: healthy windows never trip; the first bridged window does, and the isolation
+    status names a bridge (the change the model family finds)."""
+    model, loc = block
+    for seed in range(3):
+        service = MonitorService(model, localiser=loc)
+        for w in _windows(model, 3, seed, 600.0):
+            assert service.grade(w).isolation_ok
+        graded = service.grade(_windows(_bridged(model, 0.2), 1, 50 + seed, 600.0 + 3 * STEP)[0])
+        iso = next(s for s in graded.statuses if s.name == ISOLATION_STATUS_NAME)
+        assert not graded.isolation_ok and "bridge" in iso.values.get("one change", ""), iso.message
+
+
+def test_healthy_windows_and_a_lone_spurious_pole_have_no_single_change_to_explain(block):
+    """Healthy windows (every mode within its noise of the model): no change is named, over 40 windows; nor when
+    one mode, in turn, is replaced by a pole 14 % above it with its very shape and a small σ (a spurious pole
+    in a missed mode's place: one frequency far off, nothing else as a change would leave it)."""
+    model, loc = block
+    service = MonitorService(model, localiser=loc)
+    windows = _windows(model, 40, 7, 600.0)
+    for w in windows:
+        assert one_change(w, service.reference, service.thresholds, loc) is None
+    for k, w in enumerate(windows[:len(windows[0].modes)]):
+        modes = list(w.modes)
+        f = 1.14 * modes[k].frequency_hz
+        modes[k] = replace(modes[k], frequency_hz=f, frequency_std_hz=0.14 * f / 6.5)
+        assert one_change(replace(w, modes=tuple(modes)), service.reference, service.thresholds, loc) is None
