@@ -9,7 +9,8 @@ a high MAC with some predicted mode (or with a close group's subspace): a shape 
   Welch spectral matrix, `efdd.spectral_matrix`), peaks within the pole's half-power band: a mode is a bell there,
   a spurious pole on the flank of another mode's bell (or in the noise) is not;
 - share of the response energy: at that peak the pole's shape carries at least `min_energy_share` of the
-  spectrum's trace.
+  spectrum's trace, and stands at least `min_snr` times above the spectral matrix's weakest direction there (the
+  noise: a pole in a direction no mode excites is noise only).
 A pole that fails is dropped from the window's modes with a note naming the test: the predicted mode it might
 have paired with is then "not identified" in that window (its missing level), never graded as a shift.
 """
