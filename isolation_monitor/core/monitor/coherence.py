@@ -3,7 +3,8 @@
 An ERROR that trips the interlock needs the evidence a real change leaves. Over two overlapping windows that is
 persistence (`interlock_rule.Confirmation`); within one window it is a shift far beyond the noise that the model
 family explains as a whole: every mode seen where one harmful change (a bridge, or a support losing at least
-`min_loss` of its stiffness) puts it, in frequency and in shape, while "nothing changed" is far off. A lone
+`min_loss` of its stiffness) puts it, in frequency and in shape, while "nothing changed" is far off (a χ² gain
+of `min_gain`) and the change shows besides the moved frequency (another mode or the shapes). A lone
 spurious pole is no such evidence: no single change moves one mode by that much and leaves the others and its
 own shape as they were.
 
@@ -33,7 +34,10 @@ class CoherenceRule:
 
     model_std_pct: float = 1.0  # the model's own 1-σ per mode (a calibrated fit's, when larger)
     shape_std: float = 0.07  # a unit shape's σ per direction against the model (service.MODEL_REFERENCE_SHAPE_STD)
-    min_null_chi2: float = 64.0  # "nothing changed" at least this far off (8 σ)
+    # the change's χ² gain over "nothing changed" at least this (one parameter): ~6 σ, a chance of ~2e-9 per
+    # hypothesis and window, so ~150 hypotheses over a year of 5-minute windows (~1e5) rarely see one by chance
+    min_gain: float = 36.0
+    shape_slack: float = 0.05  # a moved mode's MAC with the change's shape may fall this below the unchanged one's
     max_mode_sigma: float = 3.0  # every seen mode's frequency within this many σ of the change's prediction
     fit_probability: float = 0.999  # the change's χ² within this quantile of its degrees of freedom
     min_probability: float = 0.5  # the change the most probable of the hypotheses
@@ -100,7 +104,7 @@ def one_change(window: WindowResult, ref: PredictedModes, thresholds: Thresholds
         std_pct = np.maximum(std_pct, np.asarray(ref.frequency_std_pct, float))
     mref = ModalReference(ref.frequency_hz, std_pct / 100.0 * ref.frequency_hz, fam.s0, np.full(n, rule.shape_std))
     null = loc.null_chi2(obs, mref)
-    if null < rule.min_null_chi2:
+    if null < rule.min_gain:
         return None
     fits = [f for f in loc.fit_all(obs, mref) if f.identified]
     if not fits:
@@ -113,7 +117,7 @@ def one_change(window: WindowResult, ref: PredictedModes, thresholds: Thresholds
     if not harmful:
         return None
     dof = max(loc.dof(obs) - 1, 1)
-    if best.chi2 > scipy.stats.chi2.ppf(rule.fit_probability, dof):
+    if best.chi2 > scipy.stats.chi2.ppf(rule.fit_probability, dof) or null - best.chi2 < rule.min_gain:
         return None
     # every seen mode where the change puts it, and the moved modes' shapes changed as it says
     h = loc.groups[best.groups[0]][0]
@@ -128,7 +132,7 @@ def one_change(window: WindowResult, ref: PredictedModes, thresholds: Thresholds
                         for i in range(n)])
     mac_old = np.array([mac_matrix(obs.shape[i][None], fam.s0[i][None])[0, 0] if seen[i] else np.nan
                         for i in range(n)])
-    if np.any(mac_new[moved] < mac_old[moved] - 1e-3):
+    if np.any(mac_new[moved] < mac_old[moved] - rule.shape_slack):
         return None  # a moved mode's shape is further from what the change says than from the unchanged one
     # corroborated: besides the moved mode's frequency, the change shows elsewhere as it predicts: another mode
     # shifted beyond the noise the same way, or the shapes changed beyond their noise towards the prediction (a
