@@ -326,6 +326,7 @@ class MonitorService:
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
+        self._diag_alarm_start: float | None = None  # start of the last window whose diagnosis said "not OK"
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         # a mode ERROR stands only with a real change's evidence: persistence, or one window's coherent change
@@ -463,6 +464,7 @@ class MonitorService:
                 against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
                 diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds,
                                                 against_model)
+                diagnosis = self._confirm_diagnosis(diagnosis, assessment, window)
                 self._diagnosed_to, self._last_diagnosis = window.start_s, diagnosis
             if reason is not None:
                 diagnosis = _not_diagnosed(diagnosis, reason)
@@ -493,6 +495,24 @@ class MonitorService:
         self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
                                                                              f"{iso.message}")
         return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
+
+    def _confirm_diagnosis(self, diagnosis: Diagnosis, assessment: Assessment, window: WindowResult) -> Diagnosis:
+        """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1)
+        stands, like a mode ERROR, only with a real change's evidence (issue 21): the previous overlapping window's
+        diagnosis said so too, or the assessment found this window's one coherent change (`coherence`), or a mode
+        lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next window decides."""
+        raw_alarm = not diagnosis.isolation_ok and diagnosis.kind != "sensor"
+        step = window_step(window)
+        follows = self._diag_alarm_start is not None and \
+            0 < window.start_s - self._diag_alarm_start <= self.confirmation.rule.follow_steps * step
+        self._diag_alarm_start = float(window.start_s) if raw_alarm else None
+        if not raw_alarm or diagnosis.n_windows > 1 or not diagnosis.frequency_limit_ok or follows:
+            return diagnosis
+        iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+        if "one change" in iso.values:
+            return diagnosis
+        return replace(diagnosis, level=Level.WARN, isolation_ok=True,
+                       message=f"{diagnosis.message}; not confirmed: one window (the next overlapping window decides)")
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
