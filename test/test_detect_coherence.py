@@ -14,7 +14,7 @@ import pytest
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.coherence import one_change
 from isolation_monitor.core.monitor.localise import Localiser
-from isolation_monitor.core.monitor.service import MonitorService
+from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.sim.faults import apply_structural, parse_faults
 from isolation_monitor.core.sim.generator import generate_facility
 from isolation_monitor.status_names import ISOLATION_STATUS_NAME
@@ -78,3 +78,22 @@ def test_healthy_windows_and_a_lone_spurious_pole_have_no_single_change_to_expla
         f = 1.14 * modes[k].frequency_hz
         modes[k] = replace(modes[k], frequency_hz=f, frequency_std_hz=0.14 * f / 6.5)
         assert one_change(replace(w, modes=tuple(modes)), service.reference, service.thresholds, loc) is None
+
+
+def test_a_diagnosis_from_one_window_alone_waits_for_the_next():
+    """Against the model (reference 'model': one window can carry a verdict), a bridge that moves no mode beyond
+    the error limit (nothing for the single-window rule) but is far beyond the noise: the diagnosis' first
+    window is WARN "not confirmed" (isolation OK), the next overlapping window confirms it (isolation not OK)."""
+    model = generate_facility(3000, "random").model
+    f0 = np.array([m.frequency_hz for m in model.damped_modes()])
+    share = next((s for s in (0.05, 0.08, 0.12, 0.16) if 0.02 < np.max(np.abs(np.array(
+        [m.frequency_hz for m in _bridged(model, s).damped_modes()]) / f0 - 1)) < 0.04), None)
+    if share is None:
+        pytest.skip("no bridge of this block moves its modes by 2-4 %")
+    service = MonitorService(model, diagnosis=diagnosis_config("model", window_step_s=STEP))
+    for w in _windows(model, 2, 1, 600.0):
+        assert service.grade(w).isolation_ok
+    first, second = (service.grade(w) for w in _windows(_bridged(model, share), 2, 2, 600.0 + 2 * STEP))
+    assert first.diagnosis is not None and first.diagnosis.kind == "bridge", first.diagnosis
+    assert first.isolation_ok and "not confirmed" in first.diagnosis.message
+    assert not second.isolation_ok and second.diagnosis.kind == "bridge"
