@@ -20,6 +20,7 @@ window in which the interlock first falls; the 10 % loss: named top-1 within 4 h
 
     nice -n 10 .venv/bin/python benchmarks/bench_soak.py --jobs 2                 # 12 families x 48 h healthy
     .venv/bin/python benchmarks/bench_soak.py --quick                             # CI-sized (< 2 min)
+    .venv/bin/python benchmarks/bench_soak.py --report out1 out2                  # figures of cut/earlier runs
 """
 
 from __future__ import annotations
@@ -325,14 +326,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--healthy-hours", type=float, default=None, help="healthy hours monitored after it (48)")
     ap.add_argument("--fault-hours", type=float, nargs=3, default=None, metavar=("LOSS30", "LOSS10", "BRIDGE"),
                     help="hours after each fault (1 4.5 0.5)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="simulation seed (noise and excitation of every run; another seed, other data)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     ap.add_argument("--out", type=Path, default=None,
                     help="folder: each family's figures so far (rewritten every hour of data), a cut run keeps them")
-    ap.add_argument("--report", type=Path, default=None, help="only print the figures of an --out folder")
+    ap.add_argument("--report", type=Path, nargs="+", default=None,
+                    help="only print the figures of --out folders (several: their runs together)")
     args = ap.parse_args(argv)
     if args.report:
-        results = [json.loads(p.read_text(encoding="utf-8")) for p in sorted(args.report.glob("*.json"))]
-        print(f"bench_soak report of {args.report}: {len(results)} families, "
+        results = [json.loads(p.read_text(encoding="utf-8")) for d in args.report for p in sorted(d.glob("*.json"))]
+        print(f"bench_soak report of {', '.join(map(str, args.report))}: {len(results)} family runs, "
               f"{sum(r['done'] for r in results)} complete")
         for line in report(results, (0.0, 0.0, 0.0)):
             print(line)
@@ -349,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs), mp_context=ctx) as pool:
-        futs = {pool.submit(run_family, f, baseline_h, healthy_h, fault_h, 0,
+        futs = {pool.submit(run_family, f, baseline_h, healthy_h, fault_h, args.seed,
                             str(args.out / f"{f.seed}.json") if args.out else None): f for f in fams}
         for fut in as_completed(futs):
             try:
@@ -363,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{sum(r['level'] >= Level.ERROR for r in h)}, trips {sum(not r['ok'] for r in h)}",
                   file=sys.stderr, flush=True)
     print(f"\nbench_soak: {len(results)} families, baseline {baseline_h:g} h, healthy {healthy_h:g} h, faults "
-          f"{fault_h} h, {time.perf_counter() - t0:.0f} s wall, load {os.getloadavg()[0]:.1f}")
+          f"{fault_h} h, seed {args.seed}, {time.perf_counter() - t0:.0f} s wall, load {os.getloadavg()[0]:.1f}")
     for line in report(results, fault_h):
         print(line)
     return 0
