@@ -227,7 +227,7 @@ def _significant_level(change_pct: float, warn_pct: float, error_pct: float, ref
     return level
 
 
-def _frequency_level(m: Match, th: Thresholds) -> Level:
+def frequency_level(m: Match, th: Thresholds) -> Level:
     """Level of a frequency deviation: beyond the % limits AND beyond frequency_sigma of its 1-σ: the window's,
     combined with the prediction's own where the model is a calibrated one (a deviation within what the fit
     knows the model to is no finding)."""
@@ -235,6 +235,9 @@ def _frequency_level(m: Match, th: Thresholds) -> Level:
     std = math.hypot(std, m.predicted_std_hz) if math.isfinite(std) else std
     return _significant_level(m.deviation_pct, th.frequency_warn_pct, th.frequency_error_pct, m.predicted_hz, std,
                               th.frequency_sigma)
+
+
+_frequency_level = frequency_level  # the name model_fit.py imports
 
 
 def _damping_level(m: Match, th: Thresholds) -> Level:
@@ -276,7 +279,7 @@ def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int
                    "frequency deviation (%)": _fmt(m.deviation_pct, 3), "MAC": _fmt(m.mac, 3),
                    "identified damping ratio": _fmt(idm.damping_ratio, 3),
                    "damping change (%)": _fmt(m.damping_change_pct, 3)})
-    checks = [(_frequency_level(m, th), f"frequency {m.deviation_pct:+.2f} % from predicted"),
+    checks = [(frequency_level(m, th), f"frequency {m.deviation_pct:+.2f} % from predicted"),
               (_mac_level(m, th, duration_s), f"MAC {m.mac:.2f}"),
               (_damping_level(m, th), f"damping {m.damping_change_pct:+.0f} % from predicted")]
     level = max(level for level, _ in checks)

@@ -24,7 +24,7 @@ from ..errors import ConfigError, IsolationMonitorError
 from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .assess import Assessment, PredictedModes, Thresholds, assess, frequency_level, stale_statuses
 from .coherence import OneChange, one_change
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
@@ -326,7 +326,7 @@ class MonitorService:
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
-        self._diag_alarm_start: float | None = None  # start of the last window whose diagnosis said "not OK"
+        self._change_seen_start: float | None = None  # start of the last window that saw a change (diagnosis)
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         # a mode ERROR stands only with a real change's evidence: persistence, or one window's coherent change
@@ -498,17 +498,24 @@ class MonitorService:
 
     def _confirm_diagnosis(self, diagnosis: Diagnosis, assessment: Assessment, window: WindowResult) -> Diagnosis:
         """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1)
-        stands, like a mode ERROR, only with a real change's evidence (issue 21): the previous overlapping window's
-        diagnosis said so too, or the assessment found this window's one coherent change (`coherence`), or a mode
-        lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next window decides."""
+        stands, like a mode ERROR, only with a real change's evidence (issue 21): the previous overlapping window
+        saw a change too (its diagnosis suspected one, a mode's frequency was off beyond its warning limit and
+        noise, or one coherent change explained it), or the assessment found this window's one coherent change
+        (`coherence`), or a mode lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next
+        window decides."""
         raw_alarm = not diagnosis.isolation_ok and diagnosis.kind != "sensor"
         step = window_step(window)
-        follows = self._diag_alarm_start is not None and \
-            0 < window.start_s - self._diag_alarm_start <= self.confirmation.rule.follow_steps * step
-        self._diag_alarm_start = float(window.start_s) if raw_alarm else None
+        follows = self._change_seen_start is not None and \
+            0 < window.start_s - self._change_seen_start <= self.confirmation.rule.follow_steps * step
+        iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+        # this window saw a change (for the next one to lean on): the diagnosis suspects or finds one, a mode's
+        # frequency is off beyond its warning limit and its noise, or one coherent change explains it
+        seen = raw_alarm or "one change" in iso.values or (
+            diagnosis.level >= Level.WARN and diagnosis.kind not in ("none", "sensor")) or any(
+            m.identified is not None and frequency_level(m, self.thresholds) > Level.OK for m in assessment.matches)
+        self._change_seen_start = float(window.start_s) if seen else None
         if not raw_alarm or diagnosis.n_windows > 1 or not diagnosis.frequency_limit_ok or follows:
             return diagnosis
-        iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
         if "one change" in iso.values:
             return diagnosis
         return replace(diagnosis, level=Level.WARN, isolation_ok=True,
