@@ -143,9 +143,9 @@ def test_an_archive_rerun_skips_only_recordings_whose_content_is_stored(capsys, 
     refused by the history, said), the unchanged recording is skipped."""
     later = write_faulty_bag(tmp_path / "later", duration_s=450.0, seed=5, stamps=lambda k, t: t + 2000.0)
     history = tmp_path / "h.sqlite"
-    code, outp, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
+    code, _, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
     assert code == 0, err
-    code, outp, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
+    code, _, err = analyze(capsys, bag, later, *WINDOW, "--history", history)
     assert code == 0 and err.count("already in the history") == 2, err  # the same archive: both skipped
     code, _, err = analyze(capsys, other_bag, later, *WINDOW, "--history", history)
     assert code == 2 and "with other content" in err and "2 window(s) not stored in the history" in err, err
