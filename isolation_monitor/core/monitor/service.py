@@ -24,7 +24,8 @@ from ..errors import ConfigError, IsolationMonitorError
 from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, PredictedModes, Thresholds, assess, stale_statuses
+from .assess import Assessment, PredictedModes, Thresholds, assess, frequency_level, stale_statuses
+from .coherence import OneChange, one_change
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
 from .effectiveness import EffectivenessTracker
@@ -327,13 +328,22 @@ class MonitorService:
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
+        self._change_seen_start: float | None = None  # start of the last window that saw a change (diagnosis)
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
-        self.confirmation = ErrorConfirmation()  # a mode ERROR stands only with a real change's evidence
+        # a mode ERROR stands only with a real change's evidence: persistence, or one window's coherent change
+        self.confirmation = ErrorConfirmation(explain=self._one_change)
         self.last_end_s: float | None = None  # data time of the latest graded window's end
         self.statuses: tuple[Status, ...] = ()
         self.interlock: InterlockState = not_ok(WAITING)
         self.stale(WAITING)
+
+    def _one_change(self, window: WindowResult, ref: PredictedModes, thresholds: Thresholds) -> OneChange | None:
+        """The one harmful change of the model family that explains this window's gross shift, if any (the
+        localiser is built on first need when no diagnosis made one)."""
+        if self._localiser is None:
+            self._localiser = Localiser(self.model)
+        return one_change(window, ref, thresholds, self._localiser)
 
     def set_diagnosis(self, config: DiagnosisConfig | None) -> None:
         """A fresh Diagnoser with these settings (None: no diagnosis), trusting a calibrated model to its fit
@@ -456,6 +466,7 @@ class MonitorService:
                 against_model = self.diagnoser.config.use_model_reference or not self.diagnoser.baseline.ready
                 diagnosis = model_fit_diagnosis(diagnosis, assessment, self.model.facility, self.thresholds,
                                                 against_model)
+                diagnosis = self._confirm_diagnosis(diagnosis, assessment, window)
                 self._diagnosed_to, self._last_diagnosis = window.start_s, diagnosis
             if reason is not None:
                 diagnosis = _not_diagnosed(diagnosis, reason)
@@ -486,6 +497,31 @@ class MonitorService:
         self.interlock = ISOLATION_OK if assessment.isolation_ok else not_ok(f"isolation {iso.level.name}: "
                                                                              f"{iso.message}")
         return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
+
+    def _confirm_diagnosis(self, diagnosis: Diagnosis, assessment: Assessment, window: WindowResult) -> Diagnosis:
+        """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1)
+        stands, like a mode ERROR, only with a real change's evidence (issue 21): the previous overlapping window
+        saw a change too (its diagnosis suspected one, a mode's frequency was off beyond its warning limit and
+        noise, or one coherent change explained it), or the assessment found this window's one coherent change
+        (`coherence`), or a mode lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next
+        window decides."""
+        raw_alarm = not diagnosis.isolation_ok and diagnosis.kind != "sensor"
+        step = window_step(window)
+        follows = self._change_seen_start is not None and \
+            0 < window.start_s - self._change_seen_start <= self.confirmation.rule.follow_steps * step
+        iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
+        # this window saw a change (for the next one to lean on): the diagnosis suspects or finds one, a mode's
+        # frequency is off beyond its warning limit and its noise, or one coherent change explains it
+        seen = raw_alarm or "one change" in iso.values or (
+            diagnosis.level >= Level.WARN and diagnosis.kind not in ("none", "sensor")) or any(
+            m.identified is not None and frequency_level(m, self.thresholds) > Level.OK for m in assessment.matches)
+        self._change_seen_start = float(window.start_s) if seen else None
+        if not raw_alarm or diagnosis.n_windows > 1 or not diagnosis.frequency_limit_ok or follows:
+            return diagnosis
+        if "one change" in iso.values:
+            return diagnosis
+        return replace(diagnosis, level=Level.WARN, isolation_ok=True,
+                       message=f"{diagnosis.message}; not confirmed: one window (the next overlapping window decides)")
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
