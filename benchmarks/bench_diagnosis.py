@@ -199,31 +199,48 @@ def support_model(model: RigidBodyModel, changes: dict[tuple[str, str], float]) 
 
 
 def calibration_cases(model: RigidBodyModel, localiser: Localiser, rng: np.random.Generator, n: int) -> list:
-    """`n` seeded changes of one facility: (label, true model, truth, hours). Truth: (kind, places)."""
+    """`n` seeded changes of one facility: (label, true model, truth, hours). Truth: (kind, places).
+
+    Drawn as the localiser's prior says changes happen (docs/diagnosis.md, "The probability model"), so that a
+    stated p can be checked as a frequency: of every ten, five one-support changes (-10...-50 %) and two of two
+    supports (-20...-30 % each; the issue's case), their axes from `Localiser.axis_probability` (the second of a
+    pair on the first's axis with probability `same_axis`), one bridge, one payload, one sensor fault."""
     sup = [s.name for s in model.facility.supports if np.all(s.stiffness > 0)]
     bridges = [g[0] for g in localiser.groups if g[0].family == "bridge"]
+    group_of = {f"{h.name} {h.axis}": k for k, g in enumerate(localiser.groups) for h in g}
+    axes = list(localiser.axis_probability)
+    weights = np.array([localiser.axis_probability[a] for a in axes])
+
+    def axis() -> str:
+        return str(axes[int(rng.choice(len(axes), p=weights))])
+
     out = []
     for i in range(n):
-        what = i % 8
+        what = i % 10
         hours = float(rng.choice([0.5, 1.0, 2.0, 4.0]))
-        if what in (0, 1, 2):  # one support, z or all axes
-            name = sup[int(rng.integers(len(sup)))]
-            axis = "z" if what < 2 else "xyz"
+        if what < 5:  # one support
+            name, ax = sup[int(rng.integers(len(sup)))], axis()
             f = 1 - rng.uniform(0.1, 0.5)
-            out.append((f"one support {axis} {100 * (f - 1):+.0f} %", support_model(model, {(name, axis): f}),
-                        ("support", (f"{name} {axis}",)), hours))
-        elif what in (3, 4):  # two supports, z, moderate
-            a, b = (sup[int(j)] for j in rng.choice(len(sup), 2, replace=False))
+            out.append((f"one support {ax} {100 * (f - 1):+.0f} %", support_model(model, {(name, ax): f}),
+                        ("support", (f"{name} {ax}",)), hours))
+        elif what < 7:  # two supports, moderate; never two places the data cannot split (one group)
+            while True:
+                a, b = (sup[int(j)] for j in rng.choice(len(sup), 2, replace=False))
+                xa = axis()
+                xb = xa if rng.random() < localiser.same_axis else axis()
+                if group_of.get(f"{a} {xa}") != group_of.get(f"{b} {xb}"):
+                    break
             fa, fb = 1 - rng.uniform(0.2, 0.3, 2)
-            out.append(("two supports z -20...-30 %", support_model(model, {(a, "z"): fa, (b, "z"): fb}),
-                        ("support", (f"{a} z", f"{b} z")), hours))
-        elif what == 5:
+            label = "two supports z -20...-30 %" if xa == xb == "z" else "two supports other axes -20...-30 %"
+            out.append((label, support_model(model, {(a, xa): fa, (b, xb): fb}),
+                        ("support", (f"{a} {xa}", f"{b} {xb}")), hours))
+        elif what == 7:
             h = bridges[int(rng.integers(len(bridges)))]
             frac = rng.uniform(0.1, 0.3)
             bridged_model = RigidBodyModel(model.facility, model.mass_properties, model.M, model.K + frac * h.d_k,
                                            model.C)
             out.append(("bridge 10-30 %", bridged_model, ("bridge", (h.axis,)), min(hours, 0.5)))
-        elif what == 6:
+        elif what == 8:
             frac = rng.uniform(0.02, 0.05)
             heavier = RigidBodyModel(model.facility, model.mass_properties, model.M * (1 + frac), model.K, model.C)
             out.append(("payload +2...5 %", heavier, ("payload", ("uniform",)), hours))
@@ -232,7 +249,7 @@ def calibration_cases(model: RigidBodyModel, localiser: Localiser, rng: np.rando
     return out
 
 
-def calibration_facility(index: int, n_cases: int, model_reference: bool) -> list[dict]:
+def calibration_facility(index: int, n_cases: int, model_reference: bool, first_seed: int = 700) -> list[dict]:
     """The cases of one facility (the reference one for index 0, else a generated one): a baseline learnt from
     4 h of synthetic windows (or the model itself as reference), then each change for its hours; the last
     window's diagnosis against its truth."""
@@ -240,21 +257,21 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool) -> lis
         model = RigidBodyModel.from_facility(load_facility(default_facility_path()))
         label = "reference"
     else:
-        g = generate_facility(700 + index, KINDS[index % len(KINDS)])
+        g = generate_facility(first_seed + index, KINDS[index % len(KINDS)])
         model = RigidBodyModel.from_facility(g.facility)
-        label = f"gen {700 + index} {g.kind} ({len(g.facility.supports)} sup)"
+        label = f"gen {first_seed + index} {g.kind} ({len(g.facility.supports)} sup)"
     loc = Localiser(model)
     sigma = noise_pct(model)
     cfg = (replace(diagnosis_config("model"), model_uncertainty_pct=0.0) if model_reference
            else replace(diagnosis_config("baseline"), baseline=BaselineConfig(min_windows=48)))
-    wr = np.random.default_rng(9000 + index)
+    wr = np.random.default_rng(9000 + index + 13 * (first_seed - 700))
     learnt = Diagnoser(model, cfg, loc)
     t_learn = STEP_S * np.arange(1, 1 if model_reference else 49)
     for w in synthetic_windows(model, t_learn, wr, frequency_std_pct=sigma):
         learnt.observe(w)
     rows = []
     for k, (what, truth_model, truth, hours) in enumerate(calibration_cases(model, loc, wr, n_cases)):
-        rng = np.random.default_rng(10_000 * index + k)
+        rng = np.random.default_rng(10_000 * index + k + 1_000_000 * (first_seed - 700))
         d = copy.deepcopy(learnt)
         d.localiser = loc
         t = (t_learn[-1] if t_learn.size else 0.0) + STEP_S * np.arange(1, int(hours * 3600 / STEP_S) + 1)
@@ -267,7 +284,9 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool) -> lis
         ws = synthetic_windows(truth_model, t, rng, frequency_std_pct=sigma, quality=quality or DataQuality())
         for w in ws[:-1]:
             d.observe(w)
+        cpu = time.process_time()
         dg = d.update(ws[-1])
+        cpu = time.process_time() - cpu
         single_big = (truth[0] == "support" and len(truth[1]) == 2 and dg.kind == "support"
                       and len([c for c in dg.supports if np.isfinite(c.set_probability)]) == 1
                       and dg.supports[0].change_pct < -80)
@@ -276,16 +295,17 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool) -> lis
                      "top_set": hit(dg, truth, loc) or any(
                          truth[0] == "support" and len(truth[1]) == 1 and truth[1][0] in
                          {f"{n} {c.axis}" for n in (c.name, *c.equivalent)} for c in dg.supports[:3]),
-                     "message": dg.message})
+                     "message": dg.message, "cpu": cpu})
     return rows
 
 
-def run_calibration(n_facilities: int, n_cases: int, jobs: int, model_reference: bool) -> list[dict]:
+def run_calibration(n_facilities: int, n_cases: int, jobs: int, model_reference: bool,
+                    first_seed: int = 700) -> list[dict]:
     """Reliability of the stated probability over seeded cases on the reference and generated facilities."""
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(jobs, 1)) as pool:
         parts = list(pool.map(calibration_facility, range(n_facilities), [n_cases] * n_facilities,
-                              [model_reference] * n_facilities))
+                              [model_reference] * n_facilities, [first_seed] * n_facilities))
     rows = [r for part in parts for r in part]
     ref = "the model (exact, no uncertainty)" if model_reference else "a learnt baseline (4 h)"
     print(f"\ncalibration of the stated probability: {len(rows)} cases on {n_facilities} facilities against {ref}, "
@@ -309,8 +329,16 @@ def run_calibration(n_facilities: int, n_cases: int, jobs: int, model_reference:
         if not r["hit"] and np.isfinite(r["p"]):
             print(f"  wrong: {r['facility']}, {r['case']}: p={r['p']:.2f} {r['message'][:200]}")
     two = [r for r in rows if r["case"].startswith("two supports")]
-    print(f"two supports -20...-30 %: the pair leads in {sum(r['hit'] for r in two)}/{len(two)}; a single support "
-          f"beyond -80 % leads in {sum(r['single_big'] for r in two)}")
+    zz = [r for r in two if r["case"].startswith("two supports z")]
+    print(f"two supports -20...-30 %: the pair leads in {sum(r['hit'] for r in two)}/{len(two)} (both z: "
+          f"{sum(r['hit'] for r in zz)}/{len(zz)}); a single support beyond -80 % leads in "
+          f"{sum(r['single_big'] for r in two)}")
+    high = [r for r in stated if r["p"] >= 0.9]
+    if high:
+        print(f"stated p >= 0.9: right {np.mean([r['hit'] for r in high]):.3f} of {len(high)}")
+    cpu = [r["cpu"] for r in rows]
+    print(f"CPU of the diagnosing window (localisation included): median {1e3 * np.median(cpu):.0f} ms, max"
+          f" {1e3 * max(r['cpu'] for r in rows):.0f} ms")
     return rows
 
 
@@ -448,13 +476,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="facilities for --calibration (default 12, quick 4; the first is the reference)")
     ap.add_argument("--cases", type=int, default=None, help="cases per facility for --calibration (default 27, "
                                                              "quick 16)")
+    ap.add_argument("--first-seed", type=int, default=700,
+                    help="--calibration's generated facilities are generate_facility(first_seed + i) and its noise "
+                         "seeds follow it: another value is a hold-out set (default 700)")
     ap.add_argument("--model-reference", action="store_true",
                     help="--calibration against the model itself instead of a learnt baseline")
     args = ap.parse_args(argv)
     if args.calibration:
         n_fac = args.facilities or (4 if args.quick else 12)
         n_cases = args.cases or (16 if args.quick else 27)
-        run_calibration(n_fac, n_cases, args.jobs, args.model_reference)
+        run_calibration(n_fac, n_cases, args.jobs, args.model_reference, args.first_seed)
         return 0
     seeds = args.seeds or (3 if args.quick else 20)
     model = RigidBodyModel.from_facility(load_facility(default_facility_path()))

@@ -25,19 +25,22 @@ def observe(localiser, changed, freq_sd=0.001, shape_sd=0.01, rng=None):
 
 def test_exact_single_support_change_is_recovered(localiser, model):
     obs, ref = observe(localiser, scaled_support(model, "S13", "z", 0.7))
-    best = localiser.fit_all(obs, ref)[0]
+    fits = localiser.fit_all(obs, ref)
+    best = fits[0]
     assert (best.family, best.names, best.axis) == ("support", ("S13",), "z")
     assert best.theta[0] == pytest.approx(-0.3, abs=2e-3)
     assert best.chi2 < 1e-3
     assert best.interval[0, 0] < -0.3 < best.interval[0, 1]
-    assert best.probability > 0.98  # the rest on two-support changes that nest it (a second part ≈ 0)
+    # The rest on two-support changes that nest it (a second part ≈ 0), which the stated set carries.
+    members, stated = localiser.credible_set(fits, obs, ref)
+    assert best.probability > 0.95 and members == [best] and stated > 0.98
 
 
 def test_probabilities_sum_to_one_and_are_sorted(localiser, model):
     obs, ref = observe(localiser, scaled_support(model, "S05", "z", 0.8), 0.003, 0.03, np.random.default_rng(2))
     fits = localiser.fit_all(obs, ref)
     p = np.array([f.probability for f in fits])
-    assert p.sum() == pytest.approx(1.0)
+    assert p.sum() + localiser.unlisted_probability == pytest.approx(1.0)  # the rest: pairs screened, not fitted
     assert np.all(np.diff(p) <= 1e-12)
 
 
@@ -172,4 +175,4 @@ def test_pairs_one_frequency_cannot_split_never_become_a_diagnosis(localiser, mo
     # none is stated as a diagnosis (the diagnoser words it "location uncertain", never an ERROR).
     fits = localiser.fit_all(obs, ref)
     assert not any(f.identified for f in fits if len(f.groups) >= 2)
-    assert sum(f.probability for f in fits) == pytest.approx(1.0)
+    assert sum(f.probability for f in fits) + localiser.unlisted_probability == pytest.approx(1.0)

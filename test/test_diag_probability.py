@@ -55,11 +55,12 @@ def test_posterior_is_normalised_marginal_likelihood_times_prior(localiser, mode
     obs, ref = noisy(localiser, scaled_support(model, "S05", "z", 0.8), np.random.default_rng(3))
     fits = localiser.fit_all(obs, ref)
     p = np.array([f.probability for f in fits])
-    assert p.sum() == pytest.approx(1.0, abs=1e-12)
+    assert p.sum() + localiser.unlisted_probability == pytest.approx(1.0, abs=1e-12)
+    # Every fit keeps its evidence, a pair the data do not pin down too (its loose direction integrated over the
+    # prior, docs/diagnosis.md): it is worded "location uncertain", never dropped.
     log_evidence = np.array([localiser._log_prior(f) + f.log_occam - 0.5 * f.chi2 for f in fits])
-    ok = np.array([f.identified for f in fits])
-    expected = np.where(ok, np.exp(log_evidence - log_evidence[ok].max()), 0.0)
-    assert p == pytest.approx(expected / expected.sum(), abs=1e-9)
+    expected = np.exp(log_evidence - log_evidence.max())
+    assert p == pytest.approx(expected / expected.sum() * (1 - localiser.unlisted_probability), abs=1e-9)
 
 
 def test_places_the_data_cannot_split_are_stated_as_one_set(localiser, model):

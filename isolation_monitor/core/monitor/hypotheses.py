@@ -66,6 +66,8 @@ class ModelFamily:
         self.K0 = model.K
         self.M0 = model.M
         self.C0 = model.C
+        self._minv0 = np.linalg.inv(self.M0)
+        self._damping0 = -self._minv0 @ self.C0
         f, phi = self.modes(self.K0, self.M0)
         self.f0 = f
         self.s0 = unit_shapes(phi, self.H)
@@ -74,8 +76,13 @@ class ModelFamily:
         """Natural frequencies (6,) and real-normalised q-shapes (6, 6) (columns), by frequency; the undamped
         modes when the damping leaves fewer than six oscillating ones."""
         if np.any(self.C0):
-            minv = np.linalg.inv(m)
-            a = np.block([[np.zeros((6, 6)), np.eye(6)], [-minv @ k, -minv @ self.C0]])
+            # Most hypotheses leave the mass alone: its inverse and the damping block are then the model's.
+            same = np.array_equal(m, self.M0)
+            minv = self._minv0 if same else np.linalg.inv(m)
+            a = np.zeros((12, 12))
+            a[:6, 6:] = np.eye(6)
+            a[6:, :6] = -minv @ k
+            a[6:, 6:] = self._damping0 if same else -minv @ self.C0
             lam, vec = np.linalg.eig(a)
             keep = np.nonzero(lam.imag > 1e-9 * np.abs(lam).max())[0]
             if keep.size == 6:

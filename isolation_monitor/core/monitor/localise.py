@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
+import scipy.interpolate
 import scipy.optimize
 import scipy.stats
 
@@ -130,20 +132,99 @@ class MagnitudePrior:
         return np.asarray(np.log(normal + self.broken / (hi - lo)))
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What a `Localiser` computes from the model alone (`_setup`): the model family, the sensor map's rank and
+    range basis, the hypothesis groups and their predicted changes on each group's fixed θ grid (per group, and
+    all groups stacked with grids padded by repeating their last point, for one vectorised evaluation)."""
+
+    family: ModelFamily
+    rank: int
+    basis: np.ndarray
+    groups: list[list[Hypothesis]]
+    grids: list[np.ndarray]
+    pred: list[PredictedChange]
+    all_r: np.ndarray
+    all_d: np.ndarray
+    splines: list[scipy.interpolate.CubicSpline]  # per group: θ -> (modes, 1 + channels), frequency then shape
+
+
+_SETUPS: dict[bytes, _Setup] = {}
+_SETUP_CACHE_SIZE = 8
+
+
+def _model_key(model: RigidBodyModel, families: tuple[str, ...], grid: int) -> bytes:
+    """A digest of everything a `_Setup` depends on: the matrices, the facility (supports, sensors, sizes) and
+    the settings. Two models with the same digest get the same set-up."""
+    h = hashlib.sha256()
+    for a in (model.K, model.M, model.C, model.sensor_map(), model.mass_properties.cg):
+        h.update(np.ascontiguousarray(a, float).tobytes())
+    h.update(repr((model.facility, families, grid)).encode())
+    return h.digest()
+
+
+def _setup(model: RigidBodyModel, families: tuple[str, ...], grid: int) -> _Setup:
+    """The model-only part of a `Localiser`, computed once per model (a few `Localiser`s of one model, e.g. one
+    per diagnoser, restarts or tests, share it; it is never changed after construction)."""
+    key = _model_key(model, families, grid)
+    hit = _SETUPS.get(key)
+    if hit is not None:
+        return hit
+    family = ModelFamily(model)
+    rank = int(np.linalg.matrix_rank(family.H))
+    # Orthonormal basis of the sensor map's range: rigid-body shapes and their errors live there.
+    basis = np.linalg.svd(family.H, full_matrices=False)[0][:, :rank]
+    makers = {"support": support_hypotheses, "bridge": bridge_hypotheses, "payload": payload_hypotheses}
+    groups = [g for fam in families for g in group_hypotheses(makers[fam](model))]
+    grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in groups]
+    pred: list[PredictedChange] = []
+    for g, thetas in zip(groups, grids, strict=True):
+        preds = [family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
+        pred.append(PredictedChange(np.array([p.frequency for p in preds]), np.array([p.shape for p in preds])))
+    width = max(len(t) for t in grids)
+    all_r = np.array([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r, _ in pred])
+    all_d = np.array([np.concatenate([d, np.repeat(d[-1:], width - len(d), axis=0)]) for _, d in pred])
+    for a in (basis, all_r, all_d):
+        a.setflags(write=False)
+    splines = [scipy.interpolate.CubicSpline(t, np.concatenate([p.frequency[:, :, None], p.shape], axis=2), axis=0)
+               for t, p in zip(grids, pred, strict=True)]
+    out = _Setup(family, rank, basis, groups, grids, pred, all_r, all_d, splines)
+    if len(_SETUPS) >= _SETUP_CACHE_SIZE:
+        _SETUPS.pop(next(iter(_SETUPS)))
+    _SETUPS[key] = out
+    return out
+
+
+# Support groups whose pairs the additive screen tries (`Localiser._additive_screen`): those that explain most alone.
+SCREEN_GROUPS = 32
+# A screened pair with a part this close to 0 nests a single change (`Localiser._unlisted`): about one grid step.
+UNLISTED_NEST = 0.04
+# Points of the fine θ grid a one-parameter χ² profile is evaluated on (`Localiser.fit_one`): steps of 0.1 % of
+# the range.
+FINE_GRID = 1001
+# The axis of a support change (docs/diagnosis.md, "The probability model"): vertical only (an air spring losing
+# pressure, a package levelled), every axis alike (springs lost from a package, aging), x or y only (rarer: a
+# lateral restraint).
+AXIS_PRIOR = {"z": 0.4, "xyz": 0.4, "x": 0.1, "y": 0.1}
+
+
 class Localiser:
     """Ranks hypotheses for an observed modal change; `fit_all(obs, ref)` returns fits, most probable first.
 
     Priors (docs/diagnosis.md, "The probability model"): `family_prior` per family (support 0.6, bridge 0.2,
     payload 0.2), shared evenly by the family's member hypotheses; of the support family's share,
-    `two_support_prior` is on two supports changing together (shared evenly by every pair of member hypotheses in
-    different groups) and `three_support_prior` on three (every triple). Sizes: `magnitude_prior` for support
-    changes, uniform over the range for bridges and payloads.
+    `two_support_prior` is on two supports changing together and `three_support_prior` on three (every triple
+    alike). A support change is on an axis drawn from `axis_prior` (vertical only, every axis alike, x or y
+    only), shared evenly by that axis' members; the second of two changing supports changed the same way as the
+    first with probability `same_axis` (a common cause: two air springs losing pressure, two packages aging),
+    else on an axis drawn afresh; each axis combination is shared evenly by its pairs of members in different
+    groups. Sizes: `magnitude_prior` for support changes, uniform over the range for bridges and payloads.
     """
 
     def __init__(self, model: RigidBodyModel, *, families: Sequence[str] = FAMILIES,
                  family_prior: dict[str, float] | None = None, two_support_prior: float = 0.25,
                  three_support_prior: float = 0.1, magnitude_prior: MagnitudePrior | None = None,
-                 grid: int = 29) -> None:
+                 axis_prior: dict[str, float] | None = None, same_axis: float = 0.8, grid: int = 29) -> None:
         unknown = set(families) - set(FAMILIES)
         if unknown:
             raise ConfigError(f"unknown hypothesis families {sorted(unknown)}; choose from {', '.join(FAMILIES)}")
@@ -152,40 +233,74 @@ class Localiser:
                               f"{two_support_prior}, {three_support_prior}")
         self.magnitude_prior = magnitude_prior or MagnitudePrior()
         several = two_support_prior + three_support_prior
-        self.family = ModelFamily(model)
-        self.rank = int(np.linalg.matrix_rank(self.family.H))
-        # Orthonormal basis of the sensor map's range: rigid-body shapes and their errors live there.
-        self.basis = np.linalg.svd(self.family.H, full_matrices=False)[0][:, :self.rank]
-        makers = {"support": support_hypotheses, "bridge": bridge_hypotheses, "payload": payload_hypotheses}
-        self.groups = [g for fam in families for g in group_hypotheses(makers[fam](model))]
+        setup = _setup(model, tuple(families), grid)
+        self.family, self.rank, self.basis, self.groups = setup.family, setup.rank, setup.basis, setup.groups
+        self._grids, self._pred, self._all_r, self._all_d = setup.grids, setup.pred, setup.all_r, setup.all_d
+        self._splines = setup.splines
+        if not 0 <= same_axis <= 1:
+            raise ConfigError(f"same_axis must be in [0, 1], got {same_axis}")
+        self.same_axis = same_axis
+        self.unlisted_probability = 0.0  # of the last `fit_all`: the screened pairs it fitted none of
         prior = {"support": 0.6, "bridge": 0.2, "payload": 0.2} if family_prior is None else dict(family_prior)
         counts = {fam: sum(len(g) for g in self.groups if g[0].family == fam) for fam in families}
-        # Each member hypothesis has an equal share of its family's prior; a group carries the sum of its members'.
-        share = {fam: prior.get(fam, 0.0) * (1.0 - several if fam == "support" else 1.0) for fam in families}
-        self.log_prior = np.log(np.array([share[g[0].family] * len(g) / counts[g[0].family]
-                                          for g in self.groups]) + 1e-300)
-        self.width = np.array([g[0].bounds[1] - g[0].bounds[0] for g in self.groups])
-        # Two supports: every pair of member hypotheses in different groups (a pair within one group is the
-        # group's own one-parameter change) has an equal share.
         self.supports = [k for k, g in enumerate(self.groups) if g[0].family == "support"]
+        axis_share = self._axis_shares(AXIS_PRIOR if axis_prior is None else axis_prior)
+        # Each member hypothesis has an equal share of its family's prior (a support's: of its axis' share); a group
+        # carries the sum of its members'.
+        share = {fam: prior.get(fam, 0.0) * (1.0 - several if fam == "support" else 1.0) for fam in families}
+        self.log_prior = np.log(np.array([share[g[0].family] * len(g) * (
+            axis_share[g[0].axis] if g[0].family == "support" else 1.0 / counts[g[0].family])
+            for g in self.groups]) + 1e-300)
+        self.width = np.array([g[0].bounds[1] - g[0].bounds[0] for g in self.groups])
+        # Two supports: per pair of support groups, the prior of the pair (its members' pairs summed; a pair
+        # within one group is the group's own one-parameter change).
+        self.pair_log_prior = self._pair_priors(prior.get("support", 0.0) * two_support_prior, same_axis)
         sizes = np.array([len(self.groups[k]) for k in self.supports], float)
-        n_pairs = (sizes.sum() ** 2 - np.sum(sizes**2)) / 2
-        self.pair_prior = prior.get("support", 0.0) * two_support_prior / n_pairs if n_pairs else 0.0
+        self.pair_prior = prior.get("support", 0.0) * two_support_prior if len(self.supports) > 1 else 0.0
         # Three: every triple of members in three different groups (elementary symmetric polynomial e3 of sizes).
         e1, e2, e3 = sizes.sum(), np.sum(sizes**2), np.sum(sizes**3)
         n_triples = (e1**3 - 3 * e1 * e2 + 2 * e3) / 6
         self.triple_prior = prior.get("support", 0.0) * three_support_prior / n_triples if n_triples >= 1 else 0.0
-        # Predictions on a fixed θ grid per group do not depend on the data: computed once.
-        self._grids = [np.unique(np.concatenate([np.linspace(*g[0].bounds, grid), [0.0]])) for g in self.groups]
-        self._pred: list[PredictedChange] = []  # per group, stacked over its grid
-        for g, thetas in zip(self.groups, self._grids, strict=True):
-            preds = [self.family.predict(g[0].d_k, g[0].d_m, t) for t in thetas]
-            self._pred.append(PredictedChange(np.array([p.frequency for p in preds]),
-                                              np.array([p.shape for p in preds])))
-        # All groups stacked (grids padded by repeating their last point) for one vectorised evaluation.
-        width = max(len(t) for t in self._grids)
-        self._all_r = np.array([np.concatenate([r, np.repeat(r[-1:], width - len(r), axis=0)]) for r, _ in self._pred])
-        self._all_d = np.array([np.concatenate([d, np.repeat(d[-1:], width - len(d), axis=0)]) for _, d in self._pred])
+
+    def _axis_shares(self, axis_prior: dict[str, float]) -> dict[str, float]:
+        """Per support axis, one member hypothesis' share of a support change: the axis' prior (renormalised over
+        the axes this facility's supports have) over its number of members."""
+        members: dict[str, int] = {}
+        for k in self.supports:
+            members[self.groups[k][0].axis] = members.get(self.groups[k][0].axis, 0) + len(self.groups[k])
+        if any(w < 0 for w in axis_prior.values()) or (members and not sum(axis_prior.get(a, 0.0)
+                                                                           for a in members) > 0):
+            raise ConfigError(f"axis_prior needs weights >= 0 on some of {sorted(members)}, got {axis_prior}")
+        total = sum(axis_prior.get(a, 0.0) for a in members)
+        self.axis_probability = {a: axis_prior.get(a, 0.0) / total for a in members} if members else {}
+        return {a: self.axis_probability[a] / n for a, n in members.items()}
+
+    def _pair_priors(self, two: float, same_axis: float) -> np.ndarray:
+        """log prior of every pair of support groups (supports, supports): the axis combination's probability
+        (`same_axis`, `axis_probability`) shared evenly by its pairs of members in different groups, times the
+        members' pairs the two groups hold. -inf on the diagonal."""
+        axes = [self.groups[k][0].axis for k in self.supports]
+        size = np.array([len(self.groups[k]) for k in self.supports], float)
+        p = self.axis_probability
+        combos: dict[tuple[str, str], float] = {}
+        for a in p:
+            for b in p:
+                key = (min(a, b), max(a, b))
+                combos[key] = combos.get(key, 0.0) + p[a] * (same_axis * (a == b) + (1 - same_axis) * p[b])
+        n = len(self.supports)
+        pairs: dict[tuple[str, str], float] = {}
+        for i in range(n):
+            for j in range(i + 1, n):
+                key = (min(axes[i], axes[j]), max(axes[i], axes[j]))
+                pairs[key] = pairs.get(key, 0.0) + size[i] * size[j]
+        total = sum(combos[c] for c in pairs)
+        out = np.full((n, n), -np.inf)
+        for i in range(n):
+            for j in range(n):
+                key = (min(axes[i], axes[j]), max(axes[i], axes[j]))
+                if i != j and two > 0:
+                    out[i, j] = np.log(two * combos[key] / total * size[i] * size[j] / pairs[key])
+        return out
 
     # -----------------------------------------------------------------------------------------------------
     @staticmethod
@@ -214,6 +329,16 @@ class Localiser:
         c += self._shape_chi2((data.d - pd)[seen], data.sd[seen], data.metric)
         return float(c)
 
+    def whitened_residual(self, d_k: np.ndarray, d_m: np.ndarray, data: Residuals) -> np.ndarray:
+        """The observed changes minus those the model predicts for K₀ + ΔK, M₀ + ΔM, whitened: its squared norm
+        is `chi2` (for Gauss-Newton fits)."""
+        seen = data.seen
+        pr, pd = self.family.predict(d_k, d_m, 1.0)
+        diff = (data.d - pd)[seen]
+        if data.metric is not None:
+            diff = np.einsum("nc,ncm->nm", diff, data.metric)
+        return np.concatenate([(data.r - pr)[seen] / data.sr[seen], (diff / data.sd[seen, None]).ravel()])
+
     def dof(self, obs: ModalObservation) -> int:
         """Independent observations: per seen mode one frequency and rank(H) − 1 shape components (shapes from
         a rigid-body projection live in the rank(H) = 6 dimensional range of the sensor map, at unit norm)."""
@@ -232,41 +357,65 @@ class Localiser:
         return np.asarray(c + self._shape_chi2((data.d - pd)[:, seen], data.sd[seen], data.metric))
 
     def fit_one(self, k: int, data: Residuals) -> GroupFit:
-        """Best θ, its χ² and the 95 % profile interval for group k (grid, then bounded refinement)."""
+        """Best θ, its χ² and the 95 % profile interval for group k: the χ² profile on a fine θ grid from the
+        predictions' cubic splines through the set-up's grid (`profile`; no eigenproblem), then one Newton step on
+        the exact χ² (three eigenproblems, so θ and χ² are the model's own, not the spline's)."""
         h = self.groups[k][0]
-        grid, vals = self._grids[k], self._grid_chi2(k, data)
-        i = int(np.argmin(vals))
-        a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
         lo, hi = h.bounds
-        res = scipy.optimize.minimize_scalar(lambda t: self.chi2(h.d_k, h.d_m, t, data), bounds=(a, b),
-                                             method="bounded", options={"xatol": 1e-4 * (hi - lo)})
-        theta, best = (float(res.x), float(res.fun)) if res.fun < vals[i] else (float(grid[i]), float(vals[i]))
-        return GroupFit(theta, best, self._interval(h, data, theta, best, grid, vals))
+        fine = np.linspace(lo, hi, FINE_GRID)
+        prof = self.profile(k, data, fine)
+        i = int(np.argmin(prof))
+        step = 1e-3 * (hi - lo)
+        t0 = float(np.clip(fine[i], lo + step, hi - step))
+        cm, c0, cp = (self.chi2(h.d_k, h.d_m, t, data) for t in (t0 - step, t0, t0 + step))
+        theta, best = t0, c0
+        curv = (cp + cm - 2 * c0) / step**2
+        if curv > 0:
+            t1 = float(np.clip(t0 - (cp - cm) / (2 * step) / curv, t0 - 2 * step, t0 + 2 * step))
+            c1 = self.chi2(h.d_k, h.d_m, t1, data)
+            if c1 < best:
+                theta, best = t1, c1
+        for t, c in ((t0 - step, cm), (t0 + step, cp)):
+            if c < best:
+                theta, best = t, c
+        return GroupFit(theta, best, self._interval(data, theta, best, fine, prof))
 
-    def _interval(self, h: Hypothesis, data: Residuals, theta: float, best: float, grid: np.ndarray,
-                  vals: np.ndarray) -> np.ndarray:
-        """Where the χ² profile rises by 3.84 (95 %, one parameter), scaled by the fit's Birge ratio when poor."""
+    def profile(self, k: int, data: Residuals, thetas: np.ndarray) -> np.ndarray:
+        """χ² of group k at every θ of `thetas`, from cubic splines of its predicted changes through the set-up's
+        θ grid (smooth in θ: to 10⁻⁶ of a frequency on the reference facility; tested against the exact χ²)."""
+        seen = data.seen
+        spline = self._splines[k]
+        pred = spline(thetas)  # (θ, modes, 1 + channels)
+        pr, pd = pred[:, :, 0], pred[:, :, 1:]
+        c = np.sum(((data.r - pr)[:, seen] / data.sr[seen]) ** 2, axis=1)
+        return np.asarray(c + self._shape_chi2((data.d - pd)[:, seen], data.sd[seen], data.metric))
+
+    def _interval(self, data: Residuals, theta: float, best: float, fine: np.ndarray, prof: np.ndarray,
+                  ) -> np.ndarray:
+        """Where the χ² profile (`prof` on `fine`, put at `best` at its minimum) rises by 3.84 (95 %, one
+        parameter), scaled by the fit's Birge ratio when poor; the range's end where it never does."""
         dof = max(data.n_seen * self.rank - 1, 1)
-        level = best + 3.84 * max(1.0, best / dof)
-
-        def f(t: float) -> float:
-            return self.chi2(h.d_k, h.d_m, t, data) - level
-
-        lo, hi = h.bounds
-        out = np.array([lo, hi], float)
-        left = grid[(grid < theta) & (vals > level)]
+        level = 3.84 * max(1.0, best / dof)
+        rise = prof - prof.min()
+        out = np.array([fine[0], fine[-1]], float)
+        left = np.nonzero((fine < theta) & (rise > level))[0]
         if left.size:
-            out[0] = scipy.optimize.brentq(f, left.max(), theta, xtol=1e-5)
-        right = grid[(grid > theta) & (vals > level)]
+            j = int(left.max())
+            out[0] = np.interp(level, [rise[j + 1], rise[j]], [fine[j + 1], fine[j]])
+        right = np.nonzero((fine > theta) & (rise > level))[0]
         if right.size:
-            out[1] = scipy.optimize.brentq(f, theta, right.min(), xtol=1e-5)
-        return out
+            j = int(right.min())
+            out[1] = np.interp(level, [rise[j - 1], rise[j]], [fine[j - 1], fine[j]])
+        return np.array([min(out[0], theta), max(out[1], theta)])
 
-    def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8, pairs: int = 3) -> list[Fit]:
-        """Every hypothesis group fitted on its grid, the `refine` best refined with intervals, and the `pairs`
-        most promising two-support changes (`fit_pairs`); posterior probabilities over all of them (likelihood
-        times prior times the Laplace Occam factor, so a two-parameter change must earn its extra parameter; a pair
-        the data do not pin down, `pair_uncertainty`, gets 0); most probable first."""
+    def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8, pairs: int = 3,
+                screened: int = 6) -> list[Fit]:
+        """Every hypothesis group fitted on its grid, the `refine` best refined with intervals; two-support changes:
+        the `screened` most promising of each pair screen (`fit_pairs`), every pair of the `pairs` + 1 best single
+        support changes, and a second and third support added forward; posterior probabilities over all of them
+        (likelihood times prior times the Laplace Occam factor, so a two-parameter change must earn its extra
+        parameter; a pair the data do not pin down, `pair_uncertainty`, keeps its evidence), normalised together
+        with the screened pairs none of these fitted (`unlisted_probability`); most probable first."""
         data = self.residuals(obs, ref)
         if not data.n_seen:
             return []
@@ -295,13 +444,28 @@ class Localiser:
         least = min((f.log_occam for f in fits if np.isfinite(f.log_occam)), default=0.0)
         fits = [f if np.isfinite(f.log_occam) else replace(f, log_occam=least) for f in fits]
         top = min(fits, key=lambda f: f.chi2 - 2 * self.log_prior[f.groups[0]])
-        fitted = self._fit_pairs(data, dof, pairs, top.chi2, float(self.log_prior[top.groups[0]]))
+        screen = self._additive_screen(data) if len(self.supports) > 1 and self.pair_prior > 0 else None
+        fitted = self._fit_pairs(data, dof, screened, top.chi2, float(self.log_prior[top.groups[0]]), screen)
         # Greedy forward: a second support on the two best single support changes, a third on the two best pairs
         # that beat the best single change.
         singles = sorted((f for f in fits if f.family == "support"),
                          key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:2]
         known = {tuple(sorted(f.groups)) for f in fitted}
         fitted += [f for f in self._fit_forward(data, dof, singles) if tuple(sorted(f.groups)) not in known]
+        # Two neighbours that each explain the change alone (each overshooting it) are a pair neither screen nor
+        # the forward step may rank first: every pair of the `pairs` best single support changes is fitted too.
+        best = sorted((f for f in fits if f.family == "support"),
+                      key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:pairs + 1]
+        for i, a in enumerate(best):
+            for b in best[i + 1:]:
+                key = tuple(sorted((a.groups[0], b.groups[0])))
+                if key in known or any(tuple(sorted(f.groups)) == key for f in fitted):
+                    continue
+                ta, tb = float(a.theta[0]), float(b.theta[0])
+                fit = self._fit_parts(data, dof, (a.groups[0], b.groups[0]),
+                                      [np.array([ta / 2, tb / 2]), np.array([ta, 0.0]), np.array([0.0, tb])])
+                if fit is not None:
+                    fitted.append(fit)
         single = top.chi2 / 2 - self.log_prior[top.groups[0]]
         lead = sorted((f for f in fitted if f.chi2 / 2 - self._log_prior(f) - f.log_occam < single),
                       key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)
@@ -311,10 +475,33 @@ class Localiser:
         # A pair or triple the data do not pin down keeps its evidence with the unconstrained directions integrated
         # over their prior (`pair_uncertainty`): it may be probable, but is never stated as pinned down (the
         # diagnoser words it "location uncertain" and never makes it an ERROR).
-        p = np.exp(logp - logp.max())
-        p /= p.sum()
+        rest = self._unlisted(fits, screen)
+        top_logp = max(float(logp.max()), float(rest.max(initial=-np.inf)))
+        p = np.exp(logp - top_logp)
+        unlisted = float(np.sum(np.exp(rest - top_logp)))
+        total = p.sum() + unlisted
+        p /= total
+        self.unlisted_probability = unlisted / total
         fits = [replace(f, probability=float(pi)) for f, pi in zip(fits, p, strict=True)]
         return sorted(fits, key=lambda f: -f.probability)
+
+    def _unlisted(self, fits: Sequence[Fit], screen: tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None,
+                  ) -> np.ndarray:
+        """log evidence of the screened pairs that were not fitted (`fit_all` names none of them, but the truth
+        may be among them: they share the probability): the additive screen's χ², the pair's prior and the
+        median Occam factor of the fitted pairs. Pairs with a part the screen holds at 0 are left out (they nest
+        a single change, which is listed)."""
+        pairs = [f for f in fits if len(f.groups) == 2]
+        if screen is None or not pairs:
+            return np.zeros(0)
+        chi2, start = screen[1][0]
+        index = {k: i for i, k in enumerate(self.supports)}
+        mask = np.isfinite(chi2) & np.all(np.abs(start) > UNLISTED_NEST, axis=2)
+        for f in pairs:
+            a, b = (index[k] for k in f.groups)
+            mask[a, b] = mask[b, a] = False
+        occam = float(np.median([f.log_occam for f in pairs]))
+        return np.asarray(self.pair_log_prior[mask] + occam - 0.5 * chi2[mask])
 
     @staticmethod
     def _parabolic_min(grid: np.ndarray, vals: np.ndarray) -> float:
@@ -355,23 +542,31 @@ class Localiser:
         return self.likelihood_ratios([obs], ref)[0]
 
     def likelihood_ratios(self, observations: Sequence[ModalObservation], ref: ModalReference) -> list[float]:
-        """`likelihood_ratio` of several observations against one reference (whitening the predictions once)."""
+        """`likelihood_ratio` of several observations against one reference, all at once: with weights w per
+        mode, χ² = Σ w ‖u − p‖² = null − (2 Σ w u·p − Σ w ‖p‖²), so only the bracket is evaluated over every
+        group and grid point (einsum: these products are slower threaded on a loaded machine)."""
         metric = ref.shape_metric
-        pred = self._all_d if metric is None else np.matmul(self._all_d.transpose(2, 0, 1, 3),
-                                                            metric[:, None]).transpose(1, 2, 0, 3)
-        out = []
-        for obs in observations:
-            res = self.residuals(obs, ref)
-            r, sr, d, sd, seen = res.r, res.sr, res.d, res.sd, res.seen
-            if not res.n_seen:
-                out.append(0.0)
-                continue
-            if metric is not None:
-                d = np.einsum("nc,ncm->nm", d, metric)
-            c = np.sum(((r - self._all_r)[:, :, seen] / sr[seen]) ** 2, axis=2)
-            c += np.sum(np.sum((d - pred)[:, :, seen] ** 2, axis=3) / sd[seen] ** 2, axis=2)
-            null = np.sum((r[seen] / sr[seen]) ** 2) + np.sum(np.sum(d[seen] ** 2, axis=1) / sd[seen] ** 2)
-            out.append(max(float(null - c.min()), 0.0))
+        pred = self._all_d if metric is None else np.einsum("gtnc,ncm->gtnm", self._all_d, metric)
+        out = [0.0] * len(observations)
+        rows = [(i, self.residuals(obs, ref)) for i, obs in enumerate(observations)]
+        rows = [(i, res) for i, res in rows if res.n_seen]
+        if not rows:
+            return out
+        seen = np.array([res.seen for _, res in rows])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            wf = np.where(seen, 1.0 / np.array([res.sr for _, res in rows]) ** 2, 0.0)  # (obs, modes)
+            ws = np.where(seen, 1.0 / np.array([res.sd for _, res in rows]) ** 2, 0.0)
+        r = np.where(seen, np.array([res.r for _, res in rows]), 0.0)
+        d = np.nan_to_num(np.array([res.d for _, res in rows]))
+        if metric is not None:
+            d = np.einsum("onc,ncm->onm", d, metric)
+        d = np.where(seen[:, :, None], d, 0.0)
+        gain = (2 * np.einsum("gtn,on->ogt", self._all_r, wf * r) - np.einsum("gtn,on->ogt", self._all_r**2, wf)
+                + 2 * np.einsum("gtnm,onm->ogt", pred, d * ws[:, :, None])
+                - np.einsum("gtn,on->ogt", np.sum(pred**2, axis=3), ws))
+        best = gain.reshape(len(rows), -1).max(axis=1)
+        for (i, _), b in zip(rows, best, strict=True):
+            out[i] = max(float(b), 0.0)
         return out
 
     def _whitened(self, data: Residuals, groups: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -390,7 +585,8 @@ class Localiser:
         return u, np.concatenate([pr, pd.reshape(*pd.shape[:2], -1)], axis=2)
 
     def _pair_log_prior(self, ka: int, kb: int) -> float:
-        return float(np.log(self.pair_prior * len(self.groups[ka]) * len(self.groups[kb])))
+        index = {k: i for i, k in enumerate(self.supports)}
+        return float(self.pair_log_prior[index[ka], index[kb]])
 
     def fit_pairs(self, obs: ModalObservation, ref: ModalReference, n: int = 3) -> list[Fit]:
         """The `n` most promising changes of two support groups together, fitted (see `fit_all`), whatever the
@@ -398,7 +594,8 @@ class Localiser:
         data = self.residuals(obs, ref)
         return self._fit_pairs(data, self.dof(obs), n, np.inf, -np.inf) if data.n_seen else []
 
-    def _fit_pairs(self, data: Residuals, dof: int, n: int, single_chi2: float, single_log_prior: float) -> list[Fit]:
+    def _fit_pairs(self, data: Residuals, dof: int, n: int, single_chi2: float, single_log_prior: float,
+                   screen: tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None = None) -> list[Fit]:
         """Two support groups changing together: every pair screened two ways (`_additive_screen`,
         `_eigen_screen`), the `n` best of each by prior and screened χ² fitted with the full nonlinear model
         (L-BFGS-B), each with its curvature interval and Occam factor.
@@ -410,11 +607,10 @@ class Localiser:
         sup = self.supports
         if n <= 0 or len(sup) < 2 or self.pair_prior <= 0:
             return []
-        size = np.array([len(self.groups[k]) for k in sup], float)
-        log_prior = np.log(self.pair_prior * np.outer(size, size))
+        log_prior = self.pair_log_prior
         upper = np.triu(np.ones((len(sup), len(sup)), bool), 1)
-        single, screens = self._additive_screen(data)
-        screens.append(self._eigen_screen(data))
+        single, screens = screen if screen is not None else self._additive_screen(data)
+        screens = [*screens, self._eigen_screen(data)]
         # Each screen's `n` best, by prior and screened χ²: pair -> (lowest screened χ², start points).
         found: dict[tuple[int, int], tuple[float, list[np.ndarray]]] = {}
         for chi2, start in screens:
@@ -436,30 +632,37 @@ class Localiser:
                 out.append(fit)
         return out
 
-    def _additive_screen(self, data: Residuals) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
-        """Every pair of support groups on both θ grids with their predicted changes added (exact to first
-        order, vectorised over all pairs): each group's best χ² alone (groups,), and the screen's χ² (groups,
-        groups) with the θ pair at its minimum (groups, groups, 2)."""
+    def _additive_screen(self, data: Residuals, keep: int = SCREEN_GROUPS,
+                         ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """Pairs of support groups on both θ grids with their predicted changes added (exact to first order,
+        vectorised over pairs): each group's best χ² alone (groups,), and the screen's χ² (groups, groups) with
+        the θ pair at its minimum (groups, groups, 2). Only pairs among the `keep` groups that explain most alone
+        are screened (the rest inf): a part that explains nothing alone rarely makes a pair probable, and the
+        eigen-equation screen still sees every pair; screening all costs O(groups²·grid²)."""
         sup = self.supports
         u, pred = self._whitened(data, sup)
         width = pred.shape[1]
-        flat = pred.reshape(-1, pred.shape[2])
         alone = np.sum((u - pred) ** 2, axis=2)  # (groups, grid)
-        extra = (np.sum(flat**2, axis=1) - 2 * flat @ u).reshape(len(sup), width)  # what adding a group costs
+        single = alone.min(axis=1)
         best = np.full((len(sup), len(sup)), np.inf)
         start = np.zeros((len(sup), len(sup), 2))
         grids = np.array([np.concatenate([g, np.repeat(g[-1:], width - len(g))])
                           for g in (self._grids[k] for k in sup)])
-        for a in range(len(sup) - 1):
+        chosen = np.sort(np.argsort(single)[:keep])
+        sub = pred[chosen]
+        flat = sub.reshape(-1, sub.shape[2])
+        # einsum, not BLAS: these small products are slower threaded on a loaded machine than in one loop.
+        extra = (np.sum(flat**2, axis=1) - 2 * np.einsum("gm,m->g", flat, u)).reshape(len(chosen), width)
+        for ia_, a in enumerate(chosen[:-1]):
             # ‖u − p_a − p_b‖² = ‖u − p_a‖² + ‖p_b‖² − 2 u·p_b + 2 p_a·p_b over both grids at once.
-            rest = len(sup) - a - 1
-            c = (alone[a][:, None, None] + extra[None, a + 1:]
-                 + 2 * (pred[a] @ flat[(a + 1) * width:].T).reshape(width, rest, width))
-            idx = np.argmin(c.transpose(1, 0, 2).reshape(rest, -1), axis=1)
-            ia, ib = np.unravel_index(idx, (width, width))
-            best[a, a + 1:] = c[ia, np.arange(rest), ib]
-            start[a, a + 1:] = np.column_stack([grids[a, ia], grids[np.arange(a + 1, len(sup)), ib]])
-        return alone.min(axis=1), [(best, start)]
+            rest = chosen[ia_ + 1:]
+            c = (alone[a][:, None, None] + extra[None, ia_ + 1:]
+                 + 2 * np.einsum("tm,sm->ts", sub[ia_], flat[(ia_ + 1) * width:]).reshape(width, len(rest), width))
+            idx = np.argmin(c.transpose(1, 0, 2).reshape(len(rest), -1), axis=1)
+            ta, tb = np.unravel_index(idx, (width, width))
+            best[a, rest] = c[ta, np.arange(len(rest)), tb]
+            start[a, rest] = np.column_stack([grids[a, ta], grids[rest, tb]])
+        return single, [(best, start)]
 
     def _eigen_screen(self, data: Residuals) -> tuple[np.ndarray, np.ndarray]:
         """Every pair of support groups by the eigen-equation residual: each seen mode, with its observed
@@ -520,13 +723,17 @@ class Localiser:
             return self.chi2(sum((t * h.d_k for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))),
                              sum((t * h.d_m for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))), 1.0, data)
 
+        def vec(x: np.ndarray) -> np.ndarray:
+            return self.whitened_residual(sum((t * h.d_k for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))),
+                                          sum((t * h.d_m for t, h in zip(x, hs, strict=True)), np.zeros((6, 6))),
+                                          data)
+
         bounds = [h.bounds for h in hs]
         c0, x0 = min(((c2(x), x) for x in starts), key=lambda cx: cx[0])
         if not c0 < gate:
             return None
-        res = scipy.optimize.minimize(c2, x0, method="L-BFGS-B", bounds=bounds)
-        x, chi2 = (res.x, float(res.fun)) if res.fun < c0 else (x0, c0)
         box = np.array(bounds, float)
+        x, chi2 = gauss_newton(vec, np.asarray(x0, float), box)
         interval, occam, identified = pair_uncertainty(c2, x, box)
         occam = min(0.0, occam + float(np.sum(np.log(box[:, 1] - box[:, 0])))
                     + sum(self.log_density(k, float(t)) for k, t in zip(ks, x, strict=True)))
@@ -555,8 +762,11 @@ class Localiser:
             pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
             v = np.concatenate([p.frequency[seen] / data.sr[seen], (pd / data.sd[seen, None]).ravel()])
             c = np.sum((u - v - pred) ** 2, axis=2)  # (groups, grid): the base's changes plus one more group's
-            members = float(np.prod([len(self.groups[k]) for k in base.groups]))
-            score = c.min(axis=1) / 2 - np.log(share * members * sizes)
+            if parts == 1:
+                log_prior = self.pair_log_prior[self.supports.index(base.groups[0])]
+            else:
+                log_prior = np.log(share * float(np.prod([len(self.groups[k]) for k in base.groups])) * sizes)
+            score = c.min(axis=1) / 2 - log_prior
             cost = base.chi2 / 2 - self._log_prior(base)
             added = 0
             for j in np.argsort(score):
@@ -597,19 +807,19 @@ class Localiser:
         predictions lie within `max_separation` (χ², default 9: 3 σ) of its own (`separation`), e.g. neighbouring
         supports "S11 or S13", or one support −45 % and two neighbours −25 % each. Fits that only add parts to a
         member (a second support at a size the data do not tell from 0: its interval holds 0) are no other
-        place; their probability goes to the set, they are not named."""
+        place; their probability goes to the set (however small each), they are not named."""
         if not fits:
             return [], 0.0
         lead = fits[0]
         members, total = [lead], lead.probability
         for f in fits[1:]:
-            if f.probability < min_probability:
-                continue
             nests = any(set(m.groups) < set(f.groups) and all(
                 f.interval[i, 0] <= 0 <= f.interval[i, 1] for i, k in enumerate(f.groups) if k not in m.groups)
                 for m in members)
-            if nests:
+            if nests:  # however small each: together they may be a good share
                 total += f.probability
+            elif f.probability < min_probability:
+                continue
             elif f.family == lead.family and self.separation(lead, f, obs, ref) <= max_separation:
                 members.append(f)
                 total += f.probability
@@ -661,3 +871,41 @@ def pair_uncertainty(c2: Callable[[np.ndarray], float], x: np.ndarray, bounds: n
     pinned = np.any(np.minimum(x - bounds[:, 0], bounds[:, 1] - x) <= AT_BOUND * width)
     occam = min(0.0, float(0.5 * n * np.log(2 * np.pi) + 0.5 * np.log(np.linalg.det(cov)) - np.sum(np.log(width))))
     return np.column_stack([lo, hi]), occam, not (loose.any() or pinned)
+
+
+def gauss_newton(vec: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, bounds: np.ndarray,
+                 iterations: int = 30) -> tuple[np.ndarray, float]:
+    """The minimum of ‖vec(x)‖² within `bounds` (n, 2) from x0: projected Gauss-Newton with a forward-difference
+    Jacobian and step halving (a few iterations for a χ² that is nearly quadratic in a few parameters; L-BFGS-B
+    with numerical gradients needed several times the model evaluations). Returns x and the χ² there."""
+    width = bounds[:, 1] - bounds[:, 0]
+    x = np.clip(x0, bounds[:, 0], bounds[:, 1])
+    r = vec(x)
+    best = float(r @ r)
+    for _ in range(iterations):
+        h = 1e-5 * width
+        jac = np.empty((r.size, x.size))
+        for i in range(x.size):
+            step = np.where(np.arange(x.size) == i, h, 0.0)
+            # Step inwards at an upper bound.
+            sign = -1.0 if x[i] + h[i] > bounds[i, 1] else 1.0
+            jac[:, i] = (vec(x + sign * step) - r) / (sign * h[i])
+        # Parameters held at a bound by the downhill direction stay there (projected step).
+        grad = jac.T @ r
+        free = ~(((x <= bounds[:, 0]) & (grad > 0)) | ((x >= bounds[:, 1]) & (grad < 0)))
+        dx = np.zeros_like(x)
+        if free.any():
+            dx[free] = np.linalg.lstsq(jac[:, free], -r, rcond=None)[0]
+        moved = False
+        for _ in range(8):
+            xn = np.clip(x + dx, bounds[:, 0], bounds[:, 1])
+            rn = vec(xn)
+            cn = float(rn @ rn)
+            if cn < best:
+                moved = best - cn > 1e-9 * max(best, 1.0)
+                x, r, best = xn, rn, cn
+                break
+            dx = dx / 2
+        if not moved or np.all(np.abs(dx) < 1e-7 * width):
+            break
+    return x, best

@@ -9,6 +9,7 @@ z values are scaled by the long-run standard deviation of a lag-1 correlated seq
 
 from __future__ import annotations
 
+import functools
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -27,6 +28,7 @@ def cusum_arl(h: float, k: float) -> float:
     return float((np.exp(2 * k * b) - 2 * k * b - 1) / (2 * k * k))
 
 
+@functools.lru_cache(maxsize=64)
 def cusum_threshold(arl0: float, k: float) -> float:
     """Decision interval h giving a two-sided CUSUM (two one-sided charts) the in-control ARL `arl0`."""
     if arl0 <= 1 or k <= 0:
@@ -46,8 +48,10 @@ def ewma_arl(L: float, lam: float, states: int = 101) -> float:
     return float(arl[states // 2])
 
 
+@functools.lru_cache(maxsize=64)
 def ewma_threshold(arl0: float, lam: float) -> float:
-    """Limit L (in units of the EWMA's stationary σ) giving the in-control ARL `arl0`."""
+    """Limit L (in units of the EWMA's stationary σ) giving the in-control ARL `arl0` (cached: every chart set of
+    a configuration has the same, and the Markov chain's solves are most of a diagnoser's set-up)."""
     if arl0 <= 1 or not 0 < lam <= 1:
         raise ConfigError(f"EWMA needs arl0 > 1 and 0 < lambda <= 1, got arl0={arl0}, lambda={lam}")
     return float(scipy.optimize.brentq(lambda L: np.log(ewma_arl(L, lam)) - np.log(arl0), 0.5, 8.0, xtol=1e-3))
