@@ -141,8 +141,17 @@ def test_modes_of_another_facility_are_refused(model: RigidBodyModel) -> None:
 def test_few_modes_give_a_partial_fit_with_warnings(model: RigidBodyModel) -> None:
     data = measured(model)
     cal = calibrate(parameter_set(model.facility), ModalData(data.modes[3:5], ("two modes",)))
-    assert any("not measured" in w for w in cal.warnings)
     assert len(cal.residuals) == 2
+    # The file says which modes it could not fit and how well it still knows them: each unmeasured mode with its
+    # calibrated frequency and the 95 % interval the fit's covariance gives it (the truth, here the design itself,
+    # inside it).
+    line = next(w for w in cal.warnings if w.startswith("not measured, so not fitted"))
+    fitted = model_modes(RigidBodyModel.from_facility(cal.facility)).frequency_hz
+    truth = model_modes(model).frequency_hz
+    for i in (0, 1, 2, 5):
+        pct = 100 * 1.96 * cal.frequency_std_hz[i] / fitted[i]
+        assert f"{i + 1} (" in line and f"{fitted[i]:.4f} Hz ± {pct:.2f} % (95 %)" in line
+        assert abs(fitted[i] - truth[i]) <= 1.96 * cal.frequency_std_hz[i] + 1e-9 * truth[i]
     with pytest.raises(CalibrationError, match="no measured mode"):
         calibrate(parameter_set(model.facility), ModalData((), ("nothing",)))
 

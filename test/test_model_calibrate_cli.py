@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -149,7 +150,11 @@ def test_too_few_modes_give_a_partial_fit_with_a_warning(tmp_path: Path, model: 
     lines = table.read_text(encoding="utf-8").splitlines()
     table.write_text("\n".join(lines[:2] + lines[5:7]) + "\n", encoding="utf-8")  # surge and sway only
     code, text, _ = run(capsys, str(table), "--out", str(tmp_path / "a.yaml"))
-    assert code == 0 and "warning: not measured: model mode 1 (pitch), 2 (roll), 3 (heave), 6 (yaw)" in text
+    line = next(x for x in text.splitlines() if "warning: not measured, so not fitted: model mode" in x)
+    # Each mode it could not fit, with its frequency and the fit's 95 % interval; the measured ones not.
+    assert code == 0 and all(re.search(rf"{k} \({m}\) [0-9.]+ Hz ± [0-9.]+ % \(95 %\)", line)
+                             for k, m in ((1, "pitch"), (2, "roll"), (3, "heave"), (6, "yaw")))
+    assert "(surge)" not in line and "(sway)" not in line
     assert "determined by the prior, not the data: kz[" in text
     one = tmp_path / "none.yaml"
     one.write_text("modes: []\n", encoding="utf-8")

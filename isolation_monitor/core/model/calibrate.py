@@ -466,11 +466,6 @@ def _calibrate(pset: ParameterSet, data: ModalData, config: CalibrationConfig | 
     assert best is not None
     _, theta, problem.targets = best
     problem.cache.clear()
-    unseen = sorted(set(range(problem.modes_at(theta)[0].lam.size)) - set(problem.modes_at(theta)[1].tolist()))
-    if unseen:
-        labels = problem.modes_at(theta)[0].labels
-        warnings.append("not measured: model mode " + ", ".join(f"{i + 1} ({labels[i]})" for i in unseen)
-                        + "; what only it depends on stays near the design")
     return _result(problem, design, theta, r0, iterations, warnings, cfg)
 
 
@@ -562,8 +557,25 @@ def _result(problem: _Problem, design: ModelModes, theta: FloatArray, r0: FloatA
                                       m.damping_ratio, float(design.damping_ratio[j]),
                                       float(mm.damping_ratio[i]), float(f_sd[i])))
     warnings += unfitted_modes(residuals, cfg.mode_fit_pct)
+    unseen = sorted(set(range(mm.lam.size)) - {int(i) for i in idx})
+    if unseen:
+        warnings.append(unmeasured_modes(mm, unseen, f_sd))
     return Calibration(pset.apply(theta), pset.facility, pset, tuple(estimates), cov, corr, tuple(residuals), chi2_0,
                        chi2, dof, iterations, tuple(warnings), problem.data.source, f_sd)
+
+
+def unmeasured_modes(mm: ModelModes, unseen: Sequence[int], frequency_std_hz: FloatArray) -> str:
+    """The line of the as-built file on the model's modes no measured mode fitted: each one's calibrated frequency
+    with the 95 % interval the fit's covariance gives it (`frequency_std_hz`, its modes in order). Nothing ties
+    them to a measurement: they follow from the parameters the measured modes fix, and what only they depend on
+    stays near the design."""
+    parts = []
+    for i in unseen:
+        f, sd = float(mm.frequency_hz[i]), float(frequency_std_hz[i])
+        parts.append(f"{i + 1} ({mm.labels[i]}) {f:.4f} Hz ± {100 * 1.96 * sd / f:.2f} % (95 %)")
+    return ("not measured, so not fitted: model mode " + ", ".join(parts) + "; they follow from the parameters "
+            "the measured modes fix (the interval from the fit's covariance), and what only they depend on stays "
+            "near the design: measure them (a longer or better-excited recording) to fit them")
 
 
 def unfitted_modes(residuals: Sequence[ModeResidual], limit_pct: float) -> list[str]:
@@ -617,4 +629,4 @@ def identifiability_warnings(estimates: Sequence[ParameterEstimate], corr: Float
 
 __all__ = ["Calibration", "CalibrationConfig", "ModeResidual", "ModelModes", "ParameterEstimate", "Sensitivities",
            "calibrate", "identifiability_warnings", "initial_pairing", "matrix_derivatives", "model_modes",
-           "real_unit", "sensitivities", "start_points"]
+           "real_unit", "sensitivities", "start_points", "unmeasured_modes"]
