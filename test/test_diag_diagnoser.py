@@ -12,7 +12,7 @@ from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig
 from isolation_monitor.core.oma.worker import single_threaded_blas
 from isolation_monitor.core.results import ChannelQuality, DataQuality, Level
-from isolation_monitor.testing import scaled_support, synthetic_windows
+from isolation_monitor.testing import diagnose_until_alarm, scaled_support, synthetic_windows
 
 STEP = 300.0
 CONFIG = DiagnosisConfig(baseline=BaselineConfig(min_windows=48))
@@ -51,7 +51,9 @@ def softened_runs(model, localiser, seeds, faulty_windows, config=CONFIG):
             rng = np.random.default_rng(seed)
             d = Diagnoser(model, config, localiser)
             healthy = [d.update(w) for w in synthetic_windows(model, STEP * np.arange(1, 61), rng)]
-            runs.append((healthy, [d.update(w) for w in synthetic_windows(faulty, later(faulty_windows), rng)]))
+            # The windows after the first alarm but the last are only observed (`diagnose_until_alarm`: the same
+            # first alarm and last diagnosis as updating each, without localising windows nobody looks at).
+            runs.append((healthy, diagnose_until_alarm(d, synthetic_windows(faulty, later(faulty_windows), rng))))
     return runs
 
 
@@ -73,7 +75,7 @@ def test_softened_support_is_found_and_named(model, localiser):
     errors, leading, top2, near, covered = 0, 0, 0, 0, 0
     for healthy, results in runs:
         assert {r.level for r in healthy} == {Level.OK}
-        first = next(i for i, r in enumerate(results) if r.level != Level.OK)
+        first = next(i for i, r in enumerate(results) if r is not None and r.level != Level.OK)
         # A 30 % loss moves the vertical modes by several % against a 0.3 % scatter: seen at once, every seed.
         assert first <= 2
         last = results[-1]
@@ -118,7 +120,7 @@ def test_payload_change_is_not_blamed_on_a_support(model, localiser):
     rng = np.random.default_rng(6)
     d, _ = learnt(model, localiser, rng)
     heavier = RigidBodyModel(model.facility, model.mass_properties, model.M * 1.03, model.K, model.C)
-    results = [d.update(w) for w in synthetic_windows(heavier, later(12), rng)]
+    results = diagnose_until_alarm(d, synthetic_windows(heavier, later(12), rng))
     assert results[-1].kind == "payload"
     assert results[-1].payload.change_pct == pytest.approx(3.0, abs=1.0)
 
@@ -149,7 +151,7 @@ def test_to_dict_has_the_agreed_keys(model, localiser):
     rng = np.random.default_rng(9)
     d, _ = learnt(model, localiser, rng)
     faulty = scaled_support(model, "S02", "z", 0.6)
-    r = [d.update(w) for w in synthetic_windows(faulty, later(12), rng)][-1]
+    r = diagnose_until_alarm(d, synthetic_windows(faulty, later(12), rng))[-1]
     out = json.loads(json.dumps(r.to_dict()))
     assert out["kind"] == "support"
     assert {"kind", "supports", "residual", "level", "isolation_ok", "sensors"} <= set(out)
@@ -164,7 +166,7 @@ def test_model_reference_mode_needs_no_baseline(model, localiser):
     cfg = DiagnosisConfig(use_model_reference=True, model_uncertainty_pct=0.0)
     d = Diagnoser(model, cfg, localiser)
     faulty = scaled_support(model, "S19", "z", 0.6)
-    results = [d.update(w) for w in synthetic_windows(faulty, later(12), rng)]
+    results = diagnose_until_alarm(d, synthetic_windows(faulty, later(12), rng))
     assert results[-1].reference == "model"
     assert results[-1].supports[0].name == "S19"
 
@@ -187,11 +189,10 @@ def test_slow_drift_is_seen_by_the_rolling_baseline(model, localiser):
     # S05 loses 30 % of its vertical stiffness linearly over 24 h: no single window stands out.
     rng = np.random.default_rng(13)
     d, _ = learnt(model, localiser, rng)
-    results = []
-    for k in range(288):
-        drifted = scaled_support(model, "S05", "z", 1.0 - 0.3 * k / 287)
-        results += [d.update(w) for w in synthetic_windows(drifted, later(1, after=60 + k), rng)]
-    first = next(i for i, r in enumerate(results) if r.level != Level.OK)
+    windows = [w for k in range(288) for w in synthetic_windows(scaled_support(model, "S05", "z", 1.0 - 0.3 * k / 287),
+                                                                later(1, after=60 + k), rng)]
+    results = diagnose_until_alarm(d, windows)
+    first = next(i for i, r in enumerate(results) if r is not None and r.level != Level.OK)
     assert 288 * 0.1 < first < 288 * 0.75  # seen once the loss reaches 3-22 %
     assert results[-1].kind == "support" and results[-1].supports[0].name == "S05"
 

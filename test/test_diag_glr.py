@@ -8,7 +8,7 @@ import pytest
 from isolation_monitor.core.monitor.diagnoser import Diagnoser, DiagnosisConfig
 from isolation_monitor.core.monitor.trend import BaselineConfig, shape_metric
 from isolation_monitor.core.results import Level
-from isolation_monitor.testing import scaled_support, synthetic_windows
+from isolation_monitor.testing import diagnose_until_alarm, scaled_support, synthetic_windows
 
 STEP = 300.0
 
@@ -91,8 +91,8 @@ def test_whitened_detector_finds_and_names_a_support_loss(mixed_run, model):
     d, _, _, rng = mixed_run
     faulty = scaled_support(model, "S13", "z", 0.75)
     t = STEP * np.arange(361, 373)
-    results = [d.update(w) for w in synthetic_windows(faulty, t, rng, shape_std=0.02, mixing_std=0.15)]
-    first = next(i for i, r in enumerate(results) if r.kind != "none")
+    results = diagnose_until_alarm(d, synthetic_windows(faulty, t, rng, shape_std=0.02, mixing_std=0.15))
+    first = next(i for i, r in enumerate(results) if r is not None and r.kind != "none")
     assert first <= 3 and d.glr > d.glr_limit
     # Named on S13's side: S13 or a neighbour (S11, S15) leads and S13 is among the two leading changes; which of
     # the neighbours leads can turn on one seed's noise (see test_diag_diagnoser.py's properties over 20 seeds).
