@@ -500,13 +500,15 @@ class Diagnoser:
             payload, changes = top, []
             message = f"payload change ({top.name}): mass {self._amount(top)}; update the model's payload"
         else:
-            # ERROR for a large change of a support that is probable whichever hypothesis names it: its group's
-            # probability summed over every fit that contains it (a single change and the pairs with it).
-            # Only hypotheses the data pin down count (an unidentified pair never trips the interlock).
-            big = best.identified and any(
-                abs(100 * float(t)) >= cfg.error_change_pct
-                and sum(f.probability for f in fits if k in f.groups and f.identified) >= cfg.error_min_probability
-                for k, t in zip(best.groups, best.theta, strict=True))
+            # ERROR for a large change that is probable: of one support whichever hypothesis names it (its group's
+            # probability summed over every fit that contains it, a single change and the pairs with it), or of
+            # one of the places the data cannot tell apart (the stated set's probability: "S07 z or S05 z or
+            # S09 z −52 %, p=0.74" is a large loss wherever among them). Only hypotheses the data pin down count
+            # (an unidentified pair never trips the interlock).
+            large = [abs(100 * float(t)) >= cfg.error_change_pct for t in best.theta]
+            big = best.identified and ((any(large) and set_p >= cfg.error_min_probability) or any(
+                ok and sum(f.probability for f in fits if k in f.groups and f.identified) >= cfg.error_min_probability
+                for k, ok in zip(best.groups, large, strict=True)))
             level = Level.ERROR if big else Level.WARN
             alts = "".join(f" or {a}" for a in alternatives)
             if len(best.groups) > 1:
