@@ -197,6 +197,8 @@ def _setup(model: RigidBodyModel, families: tuple[str, ...], grid: int) -> _Setu
 
 # Support groups whose pairs the additive screen tries (`Localiser._additive_screen`): those that explain most alone.
 SCREEN_GROUPS = 32
+# Support groups screened (additively) with every other group, not only with the best `SCREEN_GROUPS`.
+SCREEN_STRONG = 12
 # A screened pair with a part this close to 0 nests a single change (`Localiser._unlisted`): about one grid step.
 UNLISTED_NEST = 0.04
 # Points of the fine θ grid a one-parameter χ² profile is evaluated on (`Localiser.fit_one`): steps of 0.1 % of
@@ -409,7 +411,7 @@ class Localiser:
         return np.array([min(out[0], theta), max(out[1], theta)])
 
     def fit_all(self, obs: ModalObservation, ref: ModalReference, refine: int = 8, pairs: int = 3,
-                screened: int = 6) -> list[Fit]:
+                screened: int = 10) -> list[Fit]:
         """Every hypothesis group fitted on its grid, the `refine` best refined with intervals; two-support changes:
         the `screened` most promising of each pair screen (`fit_pairs`), every pair of the `pairs` + 1 best single
         support changes, and a second and third support added forward; posterior probabilities over all of them
@@ -636,9 +638,9 @@ class Localiser:
                          ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
         """Pairs of support groups on both θ grids with their predicted changes added (exact to first order,
         vectorised over pairs): each group's best χ² alone (groups,), and the screen's χ² (groups, groups) with
-        the θ pair at its minimum (groups, groups, 2). Only pairs among the `keep` groups that explain most alone
-        are screened (the rest inf): a part that explains nothing alone rarely makes a pair probable, and the
-        eigen-equation screen still sees every pair; screening all costs O(groups²·grid²)."""
+        the θ pair at its minimum (groups, groups, 2). Only pairs among the `keep` groups that explain most alone,
+        and pairs of the `SCREEN_STRONG` best with any other, are screened (the rest inf): screening all costs
+        O(groups²·grid²), and the eigen-equation screen still sees every pair."""
         sup = self.supports
         u, pred = self._whitened(data, sup)
         width = pred.shape[1]
@@ -662,6 +664,24 @@ class Localiser:
             ta, tb = np.unravel_index(idx, (width, width))
             best[a, rest] = c[ta, np.arange(len(rest)), tb]
             start[a, rest] = np.column_stack([grids[a, ta], grids[rest, tb]])
+        # The `SCREEN_STRONG` groups that explain most alone also with every other group: a pair's second part
+        # may explain little alone (on a 38-support block the true second part ranked 33rd, 72nd and 79th alone).
+        flat_all = pred.reshape(-1, pred.shape[2])
+        extra_all = (np.sum(flat_all**2, axis=1) - 2 * np.einsum("gm,m->g", flat_all, u)).reshape(len(sup), width)
+        others = np.arange(len(sup))
+        for a in np.argsort(single)[:SCREEN_STRONG]:
+            c = (alone[a][:, None, None] + extra_all[None]
+                 + 2 * np.einsum("tm,sm->ts", pred[a], flat_all).reshape(width, len(sup), width))
+            idx = np.argmin(c.transpose(1, 0, 2).reshape(len(sup), -1), axis=1)
+            ta, tb = np.unravel_index(idx, (width, width))
+            val = c[ta, others, tb]
+            lo, hi = np.minimum(a, others), np.maximum(a, others)
+            better = (others != a) & (val < best[lo, hi])
+            first = a < others
+            best[lo[better], hi[better]] = val[better]
+            pair = np.column_stack([np.where(first, grids[a, ta], grids[others, tb]),
+                                    np.where(first, grids[others, tb], grids[a, ta])])
+            start[lo[better], hi[better]] = pair[better]
         return single, [(best, start)]
 
     def _eigen_screen(self, data: Residuals) -> tuple[np.ndarray, np.ndarray]:
