@@ -156,7 +156,13 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert not res.successful and "diagnosis_reference" in res.reason
         assert monitor.set_parameters([Parameter("diagnosis_reference", value="model")])[0].successful
         bridge = parse_fault("bridge:at=S20,kx=1e7", model.facility)  # +20 % of the total x stiffness
-        pub.publish(String(data=window(RigidBodyModel.from_facility(apply_structural(model.facility, [bridge])))))
+        bridged_model = RigidBodyModel.from_facility(apply_structural(model.facility, [bridge]))
+        # one window alone (these exact modes carry no frequency sigma, so no single-window coherent change) is a
+        # WARN that waits for the next overlapping window (issue 21); the next one confirms it: ERROR
+        pub.publish(String(data=window(bridged_model)))
+        assert suite.wait_until(lambda: "not confirmed" in probe.statuses[DIAGNOSIS_STATUS_NAME].message, TIMEOUT)
+        assert probe.statuses[DIAGNOSIS_STATUS_NAME].level == Level.WARN
+        pub.publish(String(data=window(bridged_model)))
         assert suite.wait_until(lambda: probe.statuses[DIAGNOSIS_STATUS_NAME].level == Level.ERROR, TIMEOUT)
         diag = probe.statuses[DIAGNOSIS_STATUS_NAME]
         assert diag.values["kind"] == "bridge" and diag.values["axis"] == "x", diag.message
@@ -164,7 +170,7 @@ def test_monitor_grades_windows_interlocks_and_goes_stale(model, tmp_path):
         assert probe.statuses[ISOLATION_STATUS_NAME].level == Level.ERROR
         assert suite.wait_until(lambda: probe.isolation_ok is False, TIMEOUT)
     with History(history, model.facility.name) as stored:  # every graded window, with its diagnosis
-        assert len(stored) == 5 and [d["kind"] for d in stored.diagnoses()][-1] == "bridge"
+        assert len(stored) == 6 and [d["kind"] for d in stored.diagnoses()][-1] == "bridge"
 
 
 def test_bringup_leaves_no_threads_behind():
