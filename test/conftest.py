@@ -73,7 +73,14 @@ ROS_TESTS = frozenset({
     ("test_faults_interlock.py", "test_a_wrong_message_type_on_a_live_sensor_topic_is_named"),
     ("test_faults_interlock.py", "test_use_sim_time_cannot_change_on_a_running_node"),
 })
-SLOW_MODULES: frozenset[str] = frozenset()
+# whole analyses of recordings, many seeds or facilities, real processes and signals: the bulk of the suite's time
+# (measured: these 14 modules took 385 of the 524 s `make test-fast` spent before they were marked)
+SLOW_MODULES: frozenset[str] = frozenset({
+    "test_diag_falsetrip.py", "test_faults_time.py", "test_faults_history.py", "test_bags_archive.py",
+    "test_bags_analyze.py", "test_bags_archive_split.py", "test_faults_signals.py", "test_oma_generated.py",
+    "test_bags_calibrate.py", "test_bags_outputs.py", "test_faults_bags.py", "test_bags_report.py",
+    "test_model_calibrate.py", "test_floor_cli.py",
+})
 SLOW_TESTS = frozenset({
     ("test_diag_diagnoser.py", "test_softened_support_is_found_and_named"),  # 20 seeds x 68 windows
     ("test_diag_diagnoser.py", "test_slow_drift_is_seen_by_the_rolling_baseline"),  # 348 windows, one localised each
