@@ -131,17 +131,19 @@ def main(argv: list[str] | None = None) -> int:
     paths = write_recording(folder, model, hours, args.rate, file_mb)
     size_gb = sum(f.stat().st_size for p in paths for f in p.iterdir()) / 1e9
     topics = {absolute(s.topic) for s in model.facility.sensors}
-    cluster = None if args.no_dask else _cluster(2)
     raws, raw_cpu, serial, jobs2, dask = [], [], [], [], []
+    for _ in range(args.repeat):
+        wall, cpu = iterate_raw(paths, topics)
+        raws.append(wall)
+        raw_cpu.append(cpu)
+        serial.append(run(paths, model, 1))
+        jobs2.append(run(paths, model, 2))
+    # the cluster only now: its idle processes and the scheduler's loop in this process cost the other runs a
+    # third of their speed-up when they were up alongside (measured: --jobs 2 1.03x with, 1.44x without)
+    cluster = None if args.no_dask else _cluster(2)
     try:
-        for _ in range(args.repeat):
-            wall, cpu = iterate_raw(paths, topics)
-            raws.append(wall)
-            raw_cpu.append(cpu)
-            serial.append(run(paths, model, 1))
-            jobs2.append(run(paths, model, 2))
-            if cluster is not None:
-                dask.append(run(paths, model, 2, executor=cluster[1].get_executor()))
+        for _ in range(args.repeat if cluster is not None else 0):
+            dask.append(run(paths, model, 2, executor=cluster[1].get_executor()))
     finally:
         if cluster is not None:
             with contextlib.suppress(Exception):
