@@ -53,9 +53,10 @@ def run(bag, history_path, model, config=CONFIG, reference="auto") -> Analysis:
         return analyze(bag, model, config, Options(reference=reference), history=h)
 
 
-def test_rerunning_analyze_25_times_gives_the_first_runs_diagnosis(tmp_path, model, degraded_long_bag):
-    """The issue's loop: one recording analysed into one history again and again. Before, run 3 named a support
-    and run 7 claimed '-16.6 % (95 %: -16.6 ... -16.6 %)' from 75 stored windows, 3 distinct."""
+def test_rerunning_analyze_again_and_again_gives_the_first_runs_diagnosis(tmp_path, model, degraded_long_bag):
+    """The issue's loop: one recording analysed into one history again and again (ten times: the issue's failures
+    came at runs 3 and 7). Before, run 3 named a support and run 7 claimed '-16.6 % (95 %: -16.6 ... -16.6 %)' from
+    75 stored windows, 3 distinct."""
     path = tmp_path / "h.sqlite"
     config = PipelineConfig(window_s=600.0)
     series = (SERIES[0], pipeline_id(FS, config))
@@ -64,7 +65,7 @@ def test_rerunning_analyze_25_times_gives_the_first_runs_diagnosis(tmp_path, mod
     assert d0.kind == "support" and first.history_added == 5
     lo, hi = d0.supports[0].interval_pct
     assert hi - lo > 1.0
-    for _ in range(24):
+    for _ in range(9):
         again = run(degraded_long_bag, path, model, config)
         assert (again.history_added, again.history_known, again.restored_windows) == (0, 5, 0)
         assert [d.to_dict() for d in again.diagnoses] == [d.to_dict() for d in first.diagnoses]
