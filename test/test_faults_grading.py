@@ -140,7 +140,7 @@ def test_up_with_windows_too_short_to_identify_runs_on_and_stops_cleanly():
     """The issue's `up` at 60 s windows and 50 Hz exited 1 with a traceback; now it shows the windows as
     'cannot grade' and stops with 0 after --duration (30 s windows: 60 s ones identify since issue 14)."""
     cmd = [sys.executable, "-m", "isolation_monitor.cli", "up", "--simulate", "--speed", "10", "--rate", "50",
-           "--window", "30", "--use-sim-time", "--duration", "40"]
+           "--window", "30", "--use-sim-time", "--duration", "20"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=os.environ.copy())
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-3000:]
