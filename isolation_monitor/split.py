@@ -53,7 +53,7 @@ class Splitting:
     chunk_messages: int = 40_000
     min_chunks: int = 12
     max_chunks: int = 256
-    parts_per_job: int = 2  # measured on 24 h in 1 GB files, 2 jobs: 4 per job 1.21x the serial wall time's speed-up, 2: 1.62x
+    parts_per_job: int = 2  # 24 h in 1 GB files, --jobs 2 (bench_stream): 4 per job 1.11x serial, 2 per job 1.44x
     warmup_chunks: int = 2
 
 
