@@ -250,12 +250,12 @@ class Feeder:
     """Sensor messages (and optionally /clock, 1 s of sim time per second) from a thread of this process, as a
     driver and a simulator would publish them."""
 
-    def __init__(self, node, facility, clock: bool = False, wrong: str = "") -> None:
+    def __init__(self, node, facility, clock: bool = False, wrong: str = "", best_effort: str = "") -> None:
         from rosgraph_msgs.msg import Clock
 
         self.node = node
-        self.pubs = [node.create_publisher(String if s.name == wrong else Imu, s.topic, sensor_qos(True, 100))
-                     for s in facility.sensors]
+        self.pubs = [node.create_publisher(String if s.name == wrong else Imu, s.topic,
+                                           sensor_qos(s.name != best_effort, 100)) for s in facility.sensors]
         self.encoders = [ImuEncoder(s.name) for s in facility.sensors]
         self.clock = node.create_publisher(Clock, "/clock", 10) if clock else None
         self.clock_on = threading.Event()
@@ -335,6 +335,32 @@ def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
             feeder.close()
             driver.destroy_node()
             context.try_shutdown()
+
+
+def test_a_sensor_publisher_whose_qos_cannot_match_is_named(model):
+    """A4's driver publishes best effort to an identifier told `sensor_reliable` (DDS never matches them). Before:
+    'no messages from A4'."""
+    ns = "/f2_qos"
+    specs = [NodeSpec("identifier", parameters={"worker": "thread", "rate_hz": 50.0, "sensor_reliable": True}),
+             NodeSpec("probe")]
+    with bringup(specs, namespace=ns) as suite:
+        probe = suite.node("probe")
+        node = Node("f2_qos_driver", context=suite.context, namespace=ns)
+        suite.executor.add_node(node)
+        feeder = Feeder(node, model.facility, best_effort="A4")
+        try:
+            def message() -> str:
+                st = probe.statuses.get(IDENTIFIER_STATUS_NAME)
+                return "" if st is None else st.message
+
+            expect = ("no messages from A4 (A4's topic /f2_qos/isolation_block/a4/imu has a publisher whose QoS this "
+                      "subscription cannot match: Best effort publisher and reliable subscription, and "
+                      "sensor_reliable is true)")
+            assert suite.wait_until(lambda: message().startswith(expect), DISCOVERY_S), message()
+        finally:
+            feeder.close()
+            suite.detach(node)
+            node.destroy_node()
 
 
 @pytest.mark.parametrize("kind", ["identifier", "monitor"])

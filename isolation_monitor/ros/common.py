@@ -37,8 +37,10 @@ from rclpy.qos import (
     DurabilityPolicy,
     HistoryPolicy,
     LivelinessPolicy,
+    QoSCompatibility,
     QoSProfile,
     ReliabilityPolicy,
+    qos_check_compatible,
     qos_profile_sensor_data,
 )
 from rclpy.signals import SignalHandlerOptions
@@ -73,6 +75,16 @@ def sensor_qos(reliable: bool = False, depth: int = 0) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth or qos_profile_sensor_data.depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else qos_profile_sensor_data.reliability,
                       durability=qos_profile_sensor_data.durability)
+
+
+def qos_mismatch(offered: QoSProfile, requested: QoSProfile) -> str:
+    """Why a publisher offering `offered` never delivers to a subscription requesting `requested` (rcl's reason,
+    e.g. a best-effort publisher against a reliable subscription), or "" where they match or may match."""
+    compatibility, reason = qos_check_compatible(offered, requested)
+    if compatibility != QoSCompatibility.ERROR:
+        return ""
+    text = reason.removeprefix("ERROR:").strip().rstrip(";").strip()
+    return text or "incompatible QoS"
 
 
 class PolledGroup(CallbackGroup):

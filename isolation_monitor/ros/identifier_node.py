@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Float64MultiArray, String
 
@@ -63,6 +64,7 @@ from .common import (
     PolledGroup,
     ShellNode,
     positive,
+    qos_mismatch,
     require,
     run_node,
     sensor_qos,
@@ -351,7 +353,7 @@ class ModalIdentifierNode(ShellNode):
                     off_rate.append(f"{s.name} at {rate:.4g} Hz")
         level, message = Level.OK, "receiving all sensors"
         if silent:
-            level, message = Level.WARN, f"no messages from {', '.join(silent)}{self._wrong_types(silent)}"
+            level, message = Level.WARN, f"no messages from {', '.join(silent)}{self._why_silent(silent)}"
         if off_rate:
             level = Level.WARN
             message = f"{message}; stamps say {', '.join(off_rate)} but rate_hz is {self.fs:g}"
@@ -373,18 +375,27 @@ class ModalIdentifierNode(ShellNode):
                                                 simulated=self.simulated))
 
 
-    def _wrong_types(self, silent: list[str]) -> str:
-        """What the graph says about silent sensors' topics: a publisher of another message type never delivers
-        (DDS matches by type), so it is named instead of leaving a bare 'no messages'."""
+    def _why_silent(self, silent: list[str]) -> str:
+        """What the graph says about silent sensors' topics: a publisher of another message type, or of the right
+        type with a QoS this subscription cannot match (best effort against `sensor_reliable`), never delivers
+        (DDS matches by type and QoS), so it is named instead of leaving a bare 'no messages'."""
         names = [s.name for s in self.facility.all_sensors]
         found = []
         for i, sub in enumerate(self._sensor_subs):
             if i >= len(names) or names[i] not in silent:
                 continue
-            types = sorted({p.topic_type for p in self.get_publishers_info_by_topic(sub.topic_name)} - {IMU_TYPE})
+            pubs = self.get_publishers_info_by_topic(sub.topic_name)
+            types = sorted({p.topic_type for p in pubs} - {IMU_TYPE})
             if types:
                 found.append(f"{names[i]}'s topic {sub.topic_name} has a publisher of {', '.join(types)}, not "
                              f"{IMU_TYPE}")
+            unmatched = sorted({qos_mismatch(p.qos_profile, sub.qos_profile) for p in pubs
+                                if p.topic_type == IMU_TYPE} - {""})
+            if unmatched:
+                hint = (", and sensor_reliable is true" if sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                        else "")
+                found.append(f"{names[i]}'s topic {sub.topic_name} has a publisher whose QoS this subscription "
+                             f"cannot match: {'; '.join(unmatched)}{hint}")
         return f" ({'; '.join(found)})" if found else ""
 
 
