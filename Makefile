@@ -28,9 +28,11 @@ lint: $(STAMP)
 	$(PY) -m ruff check isolation_monitor test benchmarks launch
 	$(PY) -m mypy
 
-# Everything: lint, types, the whole suite (DDS nodes and large bags included), on TEST_JOBS cores
+# Everything: lint, types, the whole suite (DDS nodes and large bags included), on TEST_JOBS workers
 # (pytest-xdist; each worker its own DDS domain, each test file on one worker so its fixtures are built once).
-TEST_JOBS ?= 2
+# One worker more than the cores, at most 8: the DDS tests spend much of their time waiting on discovery, timers
+# and other processes, which a third worker fills (2 cores: pytest 518 s with 2 workers, 421 s with 3, one run).
+TEST_JOBS ?= $(shell n=$$(nproc 2>/dev/null || echo 2); [ $$n -gt 7 ] && n=7; echo $$((n + 1)))
 test: lint
 	$(PY) -m pytest -n $(TEST_JOBS) --dist loadfile
 
