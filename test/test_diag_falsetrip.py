@@ -98,6 +98,30 @@ def test_spurious_poles_scattered_over_half_a_day_never_trip_the_interlock(facil
     assert trips == 0
 
 
+def test_a_spurious_pole_in_two_overlapping_windows_is_no_evidence_for_the_diagnosis(facility):
+    """With the diagnosis against a learnt baseline (6 h): the top mode missed in two consecutive (overlapping)
+    windows and a pole of its shape 13 % above in its place, with a 1 % σ, as bench_soak found on a heavily damped
+    block (read before as "bridge ...: isolation short-circuited", the overlapping window confirming it, then in
+    every span holding those windows). The diagnosis pairs within the assessment's physical reach too: no ERROR,
+    isolation_ok stays true there and in the healthy windows after."""
+    model = facility.model
+    top = len(model.damped_modes()) - 1
+    service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
+    windows = _windows(model, 72 + 12, seed=7)
+    for w in windows[:72]:
+        service.grade(w)
+    assert service.diagnoser is not None and service.diagnoser.baseline.ready
+    for i, w in enumerate(windows[72:]):
+        if i < 2:
+            w = _spurious(w, top, 1.13)
+            modes = list(w.modes)
+            modes[top] = replace(modes[top], frequency_std_hz=0.01 * modes[top].frequency_hz)
+            w = replace(w, modes=tuple(modes))
+        g = service.grade(w)
+        worst = max(s.level for s in g.statuses)
+        assert g.isolation_ok and worst < Level.ERROR, [s.message for s in g.statuses if s.level == worst]
+
+
 def test_a_subspace_mac_alone_never_admits_a_pole_far_from_its_group():
     """Two modes 1 % apart share a subspace: a pole with a mix of their shapes pairs inside the group's span, but
     not 14 % above it, where only the subspace MAC (not its own-shape MAC) would admit it."""

@@ -131,8 +131,9 @@ class PredictedModes:
 # to a slight stiffening (the support hypotheses' bounds), or a point mass added on the block top (the payload
 # hypotheses' upper bound). Not spanned: a bridge (it is found above the frequency limit and by the diagnosis), a
 # uniform mass change (it moves every mode alike, which a single mode's shift is not) and mass taken away (only a
-# declared payload can leave: `update_predicted`); the diagnosis, which pairs without these ranges, still sees
-# them.
+# declared payload can leave: `update_predicted`). The diagnosis pairs within the same ranges (a pole beyond them
+# is no evidence of anything); a bridge that moves a mode beyond them trips by its one coherent change or the
+# frequency limit, and one within them is seen by the diagnosis.
 def reachable_range(model: RigidBodyModel, frequency_hz: np.ndarray | None = None) -> np.ndarray:
     """(m, 2) lowest and highest frequency each of the model's damped modes (by frequency) reaches under one
     physical change of `hypotheses.support_hypotheses` or a point-mass payload, at their bounds (frequencies are
@@ -319,7 +320,7 @@ def _sensor_statuses(window: WindowResult, ref: PredictedModes, th: Thresholds) 
     return out
 
 
-def _pairing_range(ref: PredictedModes, th: Thresholds) -> np.ndarray | None:
+def pairing_range(ref: PredictedModes, th: Thresholds) -> np.ndarray | None:
     """The frequency interval each predicted mode may pair in: its reachable range widened by
     `pair_range_margin_pct` (a design's own error against the built block) and, for a calibrated model, by
     `frequency_sigma` of the fit's σ; None when unbounded."""
@@ -370,7 +371,7 @@ def assess(model: RigidBodyModel | PredictedModes, window: WindowResult, thresho
                         f"{ref.sensor_shapes.shape[1]}")
     id_f = np.array([m.frequency_hz for m in modes])
     groups = close_groups(ref.frequency_hz, th.close_modes_pct, ref.damping_ratio)
-    reach = _pairing_range(ref, th)
+    reach = pairing_range(ref, th)
     pairs = {p.reference: (p.identified, p.mac)
              for p in pair_modes(ref.frequency_hz, ref.sensor_shapes, id_f, id_shapes, th.pairing,
                                  ref_damping=ref.damping_ratio, ref_range_hz=reach)}

@@ -194,7 +194,7 @@ class Diagnoser:
     """
 
     def __init__(self, model: RigidBodyModel, config: DiagnosisConfig | None = None,
-                 localiser: Localiser | None = None) -> None:
+                 localiser: Localiser | None = None, pair_range_hz: np.ndarray | None = None) -> None:
         self.model = model
         self.config = config or DiagnosisConfig()
         # The localiser depends only on the model: several diagnosers (or restarts) may share one.
@@ -202,6 +202,16 @@ class Diagnoser:
         fam = self.localiser.family
         self.n_modes = len(fam.f0)
         f0, s0, self.predicted_index, self.predicted_damping = damped_reference(model, fam.f0, fam.s0, fam.H)
+        # `pair_range_hz` (damped modes by frequency, 2): the assessment's pairing range (`assess.pairing_range`),
+        # kept relative to each mode's prediction so it follows a learnt baseline's frequencies. A pole no support
+        # or payload change can reach is then no evidence here either (a heavily damped block's spurious pole 13 %
+        # above its top mode was paired and read as a bridge, issue 21); a bridge beyond it trips by its coherent
+        # change or the frequency limit (service).
+        self.pair_range_rel: np.ndarray | None = None
+        if pair_range_hz is not None:
+            damped = np.array([m.frequency_hz for m in model.damped_modes()])
+            rng = np.asarray(pair_range_hz, float).reshape(damped.size, 2)
+            self.pair_range_rel = rng[self.predicted_index] / damped[self.predicted_index, None]
         metric = close_mode_metric(f0, s0, self.localiser.basis, self.config.pairing.close_modes_pct,
                                    self.predicted_damping)
         self.model_reference = ModalReference(f0, f0 * self.model_uncertainty_pct / 100.0, s0,
@@ -301,8 +311,9 @@ class Diagnoser:
         if modes:
             s = unit_shapes(np.array([np.real(m.shape) for m in modes]).T, self.localiser.family.H)
             fid = np.array([m.frequency_hz for m in modes])
+            reach = None if self.pair_range_rel is None else self.pair_range_rel * ref.frequency_hz[:, None]
             for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing,
-                                ref_damping=self.predicted_damping):
+                                ref_damping=self.predicted_damping, ref_range_hz=reach):
                 if p.mode_mac < cfg.min_observed_mac or p.reference in unresolved:
                     continue
                 i, j = p.reference, p.identified

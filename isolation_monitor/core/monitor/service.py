@@ -24,7 +24,15 @@ from ..errors import ConfigError, IsolationMonitorError
 from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
 from ..results import Level, Status, WindowResult
-from .assess import Assessment, PredictedModes, Thresholds, assess, frequency_level, stale_statuses
+from .assess import (
+    Assessment,
+    PredictedModes,
+    Thresholds,
+    assess,
+    frequency_level,
+    pairing_range,
+    stale_statuses,
+)
 from .coherence import OneChange, one_change
 from .diagnoser import Diagnoser, DiagnosisConfig
 from .diagnosis import Diagnosis
@@ -354,8 +362,9 @@ class MonitorService:
             return
         config = calibrated_config(config, self.model.facility, self.reference.frequency_hz.size)
         self._localiser = self._localiser or Localiser(self.model, families=config.families)
-        # the diagnosis pairs identified modes with the assessment's gates (core/modal.py)
-        self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser)
+        # the diagnosis pairs identified modes with the assessment's gates (core/modal.py) and physical reach
+        self.diagnoser = Diagnoser(self.model, replace(config, pairing=self.thresholds.pairing), self._localiser,
+                                   pair_range_hz=pairing_range(self.reference, self.thresholds))
 
     def restore(self, series: Series | None = None, before_s: float | None = None) -> int:
         """Resume the diagnosis from the history: from the windows of `series` (default: this facility's series
@@ -499,8 +508,9 @@ class MonitorService:
         return Graded(window, assessment, diagnosis, record, tuple(notes), reason, known)
 
     def _confirm_diagnosis(self, diagnosis: Diagnosis, assessment: Assessment, window: WindowResult) -> Diagnosis:
-        """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1)
-        stands, like a mode ERROR, only with a real change's evidence (issue 21): the previous overlapping window
+        """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1, or
+        windows that overlap and span less than two window lengths) stands, like a mode ERROR, only with a real
+        change's evidence (issue 21): the previous overlapping window
         saw a change too (its diagnosis suspected one, a mode's frequency was off beyond its warning limit and
         noise, or one coherent change explained it), or the assessment found this window's one coherent change
         (`coherence`), or a mode lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next
@@ -516,12 +526,19 @@ class MonitorService:
             diagnosis.level >= Level.WARN and diagnosis.kind not in ("none", "sensor")) or any(
             m.identified is not None and frequency_level(m, self.thresholds) > Level.OK for m in assessment.matches)
         self._change_seen_start = float(window.start_s) if seen else None
-        if not raw_alarm or diagnosis.n_windows > 1 or not diagnosis.frequency_limit_ok or follows:
+        # the data the verdict rests on: windows that overlap are one piece of evidence until they span two
+        # window lengths (3 windows at 50 % overlap); on two overlapping windows a healthy close-damped block's
+        # likelihood ratio crossed its limit once in 479 windows (bench_soak), a spurious pole in both read as a
+        # bridge (issue 21)
+        length = float(window.end_s - window.start_s)
+        alone = length + (diagnosis.n_windows - 1) * step >= (2.0 - 1e-9) * length
+        if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows:
             return diagnosis
         if "one change" in iso.values:
             return diagnosis
+        what = "one window" if diagnosis.n_windows <= 1 else f"{diagnosis.n_windows} overlapping windows"
         return replace(diagnosis, level=Level.WARN, isolation_ok=True,
-                       message=f"{diagnosis.message}; not confirmed: one window (the next overlapping window decides)")
+                       message=f"{diagnosis.message}; not confirmed: {what} (the next overlapping window decides)")
 
     def _follow_step(self, step_s: float | None) -> list[str]:
         """The diagnosis' false-alarm limits count windows per day: calibrate them for the windows' own step when
