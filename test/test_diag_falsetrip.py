@@ -98,6 +98,40 @@ def test_spurious_poles_scattered_over_half_a_day_never_trip_the_interlock(facil
     assert trips == 0
 
 
+def _beyond_reach(window, k: int, factor: float):
+    """`_spurious` with a 1 % σ: far beyond the mode's σ and its physical reach."""
+    w = _spurious(window, k, factor)
+    modes = list(w.modes)
+    modes[k] = replace(modes[k], frequency_std_hz=0.01 * modes[k].frequency_hz)
+    return replace(w, modes=tuple(modes))
+
+
+def _learnt(model: RigidBodyModel):
+    """A service with the diagnosis against a learnt baseline (6 h of windows), and 12 windows after them."""
+    service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
+    windows = _windows(model, 72 + 12, seed=7)
+    for w in windows[:72]:
+        service.grade(w)
+    assert service.diagnoser is not None and service.diagnoser.baseline.ready
+    return service, windows[72:]
+
+
+def test_a_pole_beyond_reach_that_stays_for_two_window_lengths_is_diagnosed(facility):
+    """The top mode's pole 13 % above, window after window (a bridge moving one mode beyond any support change's
+    reach, as bench_soak's bridges on heavily damped and shaker blocks do): no evidence in the first two
+    (overlapping) windows, seen by the diagnosis in the third, once it has stayed over windows spanning two window
+    lengths (no shared data), with those windows counted. Whether it trips is the localisation's call (here the
+    pole keeps the mode's very shape, which a real bridge does not)."""
+    model = facility.model
+    top = len(model.damped_modes()) - 1
+    service, after = _learnt(model)
+    graded = [service.grade(_beyond_reach(w, top, 1.13)) for w in after[:3]]
+    assert [g.isolation_ok for g in graded[:2]] == [True, True]
+    assert [g.diagnosis.kind for g in graded[:2]] == ["none", "none"]
+    third = graded[2].diagnosis
+    assert third.kind in ("bridge", "support") and third.level >= Level.WARN and third.n_windows >= 3, third.message
+
+
 def test_a_spurious_pole_in_two_overlapping_windows_is_no_evidence_for_the_diagnosis(facility):
     """With the diagnosis against a learnt baseline (6 h): the top mode missed in two consecutive (overlapping)
     windows and a pole of its shape 13 % above in its place, with a 1 % σ, as bench_soak found on a heavily damped
@@ -106,18 +140,9 @@ def test_a_spurious_pole_in_two_overlapping_windows_is_no_evidence_for_the_diagn
     isolation_ok stays true there and in the healthy windows after."""
     model = facility.model
     top = len(model.damped_modes()) - 1
-    service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
-    windows = _windows(model, 72 + 12, seed=7)
-    for w in windows[:72]:
-        service.grade(w)
-    assert service.diagnoser is not None and service.diagnoser.baseline.ready
-    for i, w in enumerate(windows[72:]):
-        if i < 2:
-            w = _spurious(w, top, 1.13)
-            modes = list(w.modes)
-            modes[top] = replace(modes[top], frequency_std_hz=0.01 * modes[top].frequency_hz)
-            w = replace(w, modes=tuple(modes))
-        g = service.grade(w)
+    service, after = _learnt(model)
+    for i, w in enumerate(after):
+        g = service.grade(_beyond_reach(w, top, 1.13) if i < 2 else w)
         worst = max(s.level for s in g.statuses)
         assert g.isolation_ok and worst < Level.ERROR, [s.message for s in g.statuses if s.level == worst]
 

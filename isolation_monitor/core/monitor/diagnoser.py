@@ -11,7 +11,7 @@ import scipy.linalg
 import scipy.stats
 
 from ..errors import ConfigError
-from ..modal import PairingGates, align_signs, close_groups, pair_modes, track_modes, unit_shapes
+from ..modal import Pair, PairingGates, align_signs, close_groups, pair_modes, track_modes, unit_shapes
 from ..model.rigid_body import RigidBodyModel
 from ..results import DataQuality, Level, WindowResult
 from .diagnosis import Diagnosis, SupportChange, SuspectSensor
@@ -212,6 +212,13 @@ class Diagnoser:
             damped = np.array([m.frequency_hz for m in model.damped_modes()])
             rng = np.asarray(pair_range_hz, float).reshape(damped.size, 2)
             self.pair_range_rel = rng[self.predicted_index] / damped[self.predicted_index, None]
+        # per mode, the consecutive windows (and the side) whose only candidate lay beyond that reach: a pole that
+        # stays there over windows spanning two window lengths (no shared data) is what a real change (a bridge)
+        # leaves, and is then seen (`persisted`: that run, for the verdict's window count)
+        self._beyond_run = np.zeros(self.n_modes, int)
+        self._beyond_side = np.zeros(self.n_modes)
+        self._beyond_end = -np.inf
+        self.persisted = 0
         metric = close_mode_metric(f0, s0, self.localiser.basis, self.config.pairing.close_modes_pct,
                                    self.predicted_damping)
         self.model_reference = ModalReference(f0, f0 * self.model_uncertainty_pct / 100.0, s0,
@@ -239,6 +246,8 @@ class Diagnoser:
         self.status = None
         self.glr, self.glr_span = 0.0, 0
         self.gross_run = 0
+        self._beyond_run[:] = 0
+        self.persisted = 0
 
     @property
     def model_uncertainty_pct(self) -> np.ndarray:
@@ -312,20 +321,56 @@ class Diagnoser:
             s = unit_shapes(np.array([np.real(m.shape) for m in modes]).T, self.localiser.family.H)
             fid = np.array([m.frequency_hz for m in modes])
             reach = None if self.pair_range_rel is None else self.pair_range_rel * ref.frequency_hz[:, None]
-            for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing,
-                                ref_damping=self.predicted_damping, ref_range_hz=reach):
-                if p.mode_mac < cfg.min_observed_mac or p.reference in unresolved:
-                    continue
+            pairs = [p for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing,
+                                           ref_damping=self.predicted_damping, ref_range_hz=reach)
+                     if p.mode_mac >= cfg.min_observed_mac and p.reference not in unresolved]
+            if reach is not None:
+                pairs += self._persistent_beyond(window, ref, fid, s, reach, pairs, unresolved)
+            for p in pairs:
                 i, j = p.reference, p.identified
                 f[i] = fid[j]
                 std = modes[j].frequency_std_hz
                 sd[i] = std if np.isfinite(std) and std > 0 else fid[j] * cfg.default_frequency_std_pct / 100
                 shapes[i] = align_signs(s[j], ref.shape[i])
+        elif self.pair_range_rel is not None:
+            self._beyond_run[:] = 0
+            self.persisted = 0
         if not cfg.use_model_reference and self.baseline.ready:
             # No window is trusted to be much more precise than the baseline's typical one (docs/diagnosis.md).
             least = cfg.min_std_fraction * self.baseline.statistics().reported_std_hz
             sd = np.where(np.isfinite(least), np.maximum(sd, least), sd)
         return ModalObservation(f, sd, shapes, self.shape_std(sd, float(window.end_s - window.start_s)), 1)
+
+    def _persistent_beyond(self, window: WindowResult, ref: ModalReference, fid: np.ndarray, s: np.ndarray,
+                           reach: np.ndarray, pairs: list[Pair], unresolved: set[int]) -> list[Pair]:
+        """The pairs, for modes left unpaired by the reach, with a candidate beyond it that has stayed on the same
+        side in consecutive windows spanning at least two window lengths (3 windows at 50 % overlap); counts the
+        runs (called once per window, by `pair`)."""
+        cfg = self.config
+        length = float(window.end_s - window.start_s)
+        step = window.step_s if window.step_s is not None and 0 < window.step_s <= length else 0.5 * length
+        contiguous = float(window.end_s) - self._beyond_end <= 1.5 * step
+        self._beyond_end = float(window.end_s)
+        paired = {p.reference for p in pairs}
+        taken = {p.identified for p in pairs}
+        side = np.zeros(self.n_modes)
+        loose: dict[int, Pair] = {}
+        for p in pair_modes(ref.frequency_hz, ref.shape, fid, s, cfg.pairing, ref_damping=self.predicted_damping):
+            i = p.reference
+            if i in paired or i in unresolved or p.identified in taken or p.mode_mac < cfg.min_observed_mac:
+                continue
+            if fid[p.identified] > reach[i, 1]:
+                side[i] = 1.0
+            elif fid[p.identified] < reach[i, 0]:
+                side[i] = -1.0
+            loose[i] = p
+        same = contiguous & (side != 0) & (side == self._beyond_side)
+        self._beyond_run = np.where(side == 0, 0, np.where(same, self._beyond_run + 1, 1))
+        self._beyond_side = side
+        needed = int(np.ceil(1.0 + length / step - 1e-9))
+        kept = [loose[i] for i in loose if self._beyond_run[i] >= needed]
+        self.persisted = int(max((self._beyond_run[p.reference] for p in kept), default=0))
+        return kept
 
     def combine(self, observations: Sequence[ModalObservation]) -> ModalObservation:
         """Average windows per mode (inverse-variance for frequencies), σ shrunk by the effective count."""
@@ -435,7 +480,7 @@ class Diagnoser:
         observations = [r.observation for r in picked] or [obs]
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
-                              replace(base, n_windows=len(observations), since_s=onset))
+                              replace(base, n_windows=max(len(observations), self.persisted), since_s=onset))
 
     def _same_state(self, run: list[RecentWindow], calib: np.ndarray) -> list[RecentWindow]:
         """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the
