@@ -147,6 +147,28 @@ def test_a_spurious_pole_in_two_overlapping_windows_is_no_evidence_for_the_diagn
         assert g.isolation_ok and worst < Level.ERROR, [s.message for s in g.statuses if s.level == worst]
 
 
+def test_a_close_group_the_baseline_knew_as_one_pole_is_no_change_when_resolved():
+    """A block with three modes within 2.4 % (bench_soak's family 'random (2)'): the learnt baseline saw the
+    group as its lowest pole only, and so do later windows, but with that pole's shape mixed with the next mode's
+    (MAC ~0.93, as identified). How the group shares its span was never learnt: no change, over 3 noise seeds
+    (before: a likelihood ratio of 266 against 42 and an ERROR naming two or three supports)."""
+    model = generate_facility(2111, "random").model
+    f = np.array([m.frequency_hz for m in model.damped_modes()])
+    assert f[5] / f[3] - 1 < 0.03  # the triple this case is about
+    for seed in range(3):
+        service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
+        windows = _windows(model, 72 + 6, seed=10 + seed)
+        for w in windows[:72]:
+            service.grade(replace(w, modes=w.modes[:4]))
+        assert service.diagnoser is not None and service.diagnoser.baseline.ready
+        for w in windows[72:]:
+            modes = list(w.modes)
+            mixed = 0.93 * np.real(modes[3].shape) + 0.37 * np.real(modes[4].shape)
+            modes[3] = replace(modes[3], shape=mixed / np.linalg.norm(mixed))
+            g = service.grade(replace(w, modes=tuple(modes[:4])))
+            assert g.isolation_ok and g.diagnosis.level < Level.ERROR, g.diagnosis.message
+
+
 def test_a_subspace_mac_alone_never_admits_a_pole_far_from_its_group():
     """Two modes 1 % apart share a subspace: a pole with a mix of their shapes pairs inside the group's span, but
     not 14 % above it, where only the subspace MAC (not its own-shape MAC) would admit it."""

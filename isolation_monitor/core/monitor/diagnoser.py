@@ -276,9 +276,19 @@ class Diagnoser:
         m = self.model_reference
         ok = np.isfinite(st.frequency_hz)
         shape = np.where(ok[:, None], st.shape, m.shape)
+        metric = self._shape_metric(st, shape)
+        # A close group the baseline never saw whole (a member never paired: it knew the group as fewer poles)
+        # left how the group's shapes share their span unlearnt: the members' shapes are compared outside that span
+        # only (a healthy block's close triple, known as one pole, resolved later with a mixed shape, MAC 0.93:
+        # likelihood ratio 266 against a limit of 42, bench_soak).
+        for g in close_groups(m.frequency_hz, self.config.pairing.close_modes_pct, self.predicted_damping):
+            if len(g) > 1 and not ok[list(g)].all():
+                span = scipy.linalg.orth(m.shape[list(g)].T)
+                for i in g:
+                    metric[i] = metric[i] - span @ (span.T @ metric[i])
         ref = ModalReference(np.where(ok, st.frequency_hz, m.frequency_hz),
                              np.where(ok, st.frequency_std_hz, m.frequency_std_hz), shape,
-                             np.where(ok, st.shape_std, 0.0), "baseline", self._shape_metric(st, shape))
+                             np.where(ok, st.shape_std, 0.0), "baseline", metric)
         return ref, st.calibration
 
     def _shape_metric(self, st: BaselineStatistics, shape: np.ndarray) -> np.ndarray:
