@@ -238,9 +238,6 @@ def frequency_level(m: Match, th: Thresholds) -> Level:
                               th.frequency_sigma)
 
 
-_frequency_level = frequency_level  # the name model_fit.py imports
-
-
 def _damping_level(m: Match, th: Thresholds) -> Level:
     """Level of a damping change: beyond the % limits AND beyond damping_sigma of its own 1-σ (operational damping
     estimates scatter by tens of per cent, the more the shorter the window)."""

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..model.facility import Facility
 from ..results import Level, Status
-from .assess import Assessment, Thresholds, _frequency_level
+from .assess import Assessment, Thresholds, frequency_level
 from .diagnoser import DiagnosisConfig
 from .diagnosis import Diagnosis
 
@@ -57,7 +57,7 @@ def global_mismatch(assessment: Assessment, thresholds: Thresholds) -> tuple[int
     at least `MIN_MODES_OFF` and half the paired modes off in frequency (beyond the warning limit and their own
     σ) while the shapes still match (median MAC at least the warning limit); else None."""
     paired = [m for m in assessment.matches if m.identified is not None]
-    off = [m for m in paired if _frequency_level(m, thresholds) > Level.OK]
+    off = [m for m in paired if frequency_level(m, thresholds) > Level.OK]
     if len(off) < max(MIN_MODES_OFF, math.ceil(len(paired) / 2)):
         return None
     mac = float(np.median([m.mac for m in paired]))
