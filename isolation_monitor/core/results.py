@@ -107,6 +107,21 @@ class WindowResult:
     pipeline_id: str = ""  # digest of the identification settings (rate, PipelineConfig): part of the history key
 
 
+def window_step(window: WindowResult) -> float:
+    """The step between the starts of consecutive windows of this window's stream (half its length if unknown):
+    a stored window starting less than half a step from it holds the same data."""
+    step = window.step_s
+    length = window.end_s - window.start_s
+    return float(step) if step is not None and 0 < step <= length else 0.5 * length
+
+
+def independent_run(window: WindowResult) -> int:
+    """Consecutive windows of this window's stream whose data span two window lengths, so that the first and
+    the last share none (3 at 50 % overlap, 2 without overlap): one piece of evidence until then (issue 21)."""
+    length = float(window.end_s - window.start_s)
+    return int(np.ceil(1.0 + length / window_step(window) - 1e-9))
+
+
 @dataclass(frozen=True)
 class Status:
     """One diagnostic status (maps onto diagnostic_msgs/DiagnosticStatus)."""

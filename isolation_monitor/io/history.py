@@ -36,8 +36,7 @@ import numpy as np
 
 from ..core.errors import IsolationMonitorError
 from ..core.monitor.diagnosis import Diagnosis
-from ..core.monitor.service import window_step
-from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult
+from ..core.results import ChannelQuality, DataQuality, IdentifiedMode, WindowResult, window_step
 from .schema import window_from_dict, window_to_dict
 
 SCHEMA_VERSION = "3"

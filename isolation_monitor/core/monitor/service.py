@@ -23,7 +23,7 @@ from ...status_names import DIAGNOSIS_STATUS_NAME, EFFECTIVENESS_STATUS_NAME, IS
 from ..errors import ConfigError, IsolationMonitorError
 from ..model.facility import Facility
 from ..model.rigid_body import RigidBodyModel
-from ..results import Level, Status, WindowResult
+from ..results import Level, Status, WindowResult, independent_run, window_step
 from .assess import (
     Assessment,
     PredictedModes,
@@ -94,14 +94,6 @@ def facility_digest(facility: Facility) -> str:
 
     text = json.dumps(plain(facility), sort_keys=True, default=repr)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def window_step(window: WindowResult) -> float:
-    """The step between the starts of consecutive windows of this window's stream (half its length if unknown):
-    a stored window starting less than half a step from it holds the same data."""
-    step = window.step_s
-    length = window.end_s - window.start_s
-    return float(step) if step is not None and 0 < step <= length else 0.5 * length
 
 
 @dataclass(frozen=True)
@@ -530,8 +522,7 @@ class MonitorService:
         # window lengths (3 windows at 50 % overlap); on two overlapping windows a healthy close-damped block's
         # likelihood ratio crossed its limit once in 479 windows (bench_soak), a spurious pole in both read as a
         # bridge (issue 21)
-        length = float(window.end_s - window.start_s)
-        alone = length + (diagnosis.n_windows - 1) * step >= (2.0 - 1e-9) * length
+        alone = diagnosis.n_windows >= independent_run(window)
         if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows:
             return diagnosis
         if "one change" in iso.values:
