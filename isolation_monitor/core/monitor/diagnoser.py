@@ -13,7 +13,7 @@ import scipy.stats
 from ..errors import ConfigError
 from ..modal import Pair, PairingGates, align_signs, close_groups, pair_modes, track_modes, unit_shapes
 from ..model.rigid_body import RigidBodyModel
-from ..results import DataQuality, Level, WindowResult
+from ..results import DataQuality, Level, WindowResult, independent_run, window_step
 from .diagnosis import Diagnosis, SupportChange, SuspectSensor
 from .effectiveness import predicted_isolation
 from .hypotheses import FAMILIES
@@ -219,6 +219,9 @@ class Diagnoser:
         self._beyond_side = np.zeros(self.n_modes)
         self._beyond_end = -np.inf
         self.persisted = 0
+        # the model's close groups (each once; `close_groups` lists a group for each of its members)
+        self._close_groups = sorted({g for g in close_groups(f0, self.config.pairing.close_modes_pct,
+                                                              self.predicted_damping) if len(g) > 1})
         metric = close_mode_metric(f0, s0, self.localiser.basis, self.config.pairing.close_modes_pct,
                                    self.predicted_damping)
         self.model_reference = ModalReference(f0, f0 * self.model_uncertainty_pct / 100.0, s0,
@@ -281,8 +284,8 @@ class Diagnoser:
         # left how the group's shapes share their span unlearnt: the members' shapes are compared outside that span
         # only (a healthy block's close triple, known as one pole, resolved later with a mixed shape, MAC 0.93:
         # likelihood ratio 266 against a limit of 42, bench_soak).
-        for g in close_groups(m.frequency_hz, self.config.pairing.close_modes_pct, self.predicted_damping):
-            if len(g) > 1 and not ok[list(g)].all():
+        for g in self._close_groups:
+            if not ok[list(g)].all():
                 span = scipy.linalg.orth(m.shape[list(g)].T)
                 for i in g:
                     metric[i] = metric[i] - span @ (span.T @ metric[i])
@@ -357,9 +360,7 @@ class Diagnoser:
         side in consecutive windows spanning at least two window lengths (3 windows at 50 % overlap); counts the
         runs (called once per window, by `pair`)."""
         cfg = self.config
-        length = float(window.end_s - window.start_s)
-        step = window.step_s if window.step_s is not None and 0 < window.step_s <= length else 0.5 * length
-        contiguous = float(window.end_s) - self._beyond_end <= 1.5 * step
+        contiguous = float(window.end_s) - self._beyond_end <= 1.5 * window_step(window)
         self._beyond_end = float(window.end_s)
         paired = {p.reference for p in pairs}
         taken = {p.identified for p in pairs}
@@ -377,8 +378,7 @@ class Diagnoser:
         same = contiguous & (side != 0) & (side == self._beyond_side)
         self._beyond_run = np.where(side == 0, 0, np.where(same, self._beyond_run + 1, 1))
         self._beyond_side = side
-        needed = int(np.ceil(1.0 + length / step - 1e-9))
-        kept = [loose[i] for i in loose if self._beyond_run[i] >= needed]
+        kept = [loose[i] for i in loose if self._beyond_run[i] >= independent_run(window)]
         self.persisted = int(max((self._beyond_run[p.reference] for p in kept), default=0))
         return kept
 
