@@ -312,6 +312,12 @@ def test_a_stopped_clock_source_is_named_as_the_reason(model):
             node.destroy_node()
 
 
+def _identifier_message(probe) -> str:
+    """The identifier's status message as the probe last received it ("" before any)."""
+    st = probe.statuses.get(IDENTIFIER_STATUS_NAME)
+    return "" if st is None else st.message
+
+
 def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
     """A4's topic carries std_msgs/String. Before: 'no messages from A4'."""
     ns = "/f2_type"
@@ -323,14 +329,11 @@ def test_a_wrong_message_type_on_a_live_sensor_topic_is_named(model):
         driver = Node("f2_type_driver", context=context, namespace=ns)
         feeder = Feeder(driver, model.facility, wrong="A4")
         try:
-            def message() -> str:
-                st = probe.statuses.get(IDENTIFIER_STATUS_NAME)
-                return "" if st is None else st.message
-
             # once the three good sensors are discovered and deliver, only A4 is silent, with the reason
             expect = ("no messages from A4 (A4's topic /f2_type/isolation_block/a4/imu has a publisher of "
                       "std_msgs/msg/String, not sensor_msgs/msg/Imu)")
-            assert suite.wait_until(lambda: message().startswith(expect), DISCOVERY_S), message()
+            assert suite.wait_until(lambda: _identifier_message(probe).startswith(expect), DISCOVERY_S), \
+                _identifier_message(probe)
         finally:
             feeder.close()
             driver.destroy_node()
@@ -349,14 +352,11 @@ def test_a_sensor_publisher_whose_qos_cannot_match_is_named(model):
         suite.executor.add_node(node)
         feeder = Feeder(node, model.facility, best_effort="A4")
         try:
-            def message() -> str:
-                st = probe.statuses.get(IDENTIFIER_STATUS_NAME)
-                return "" if st is None else st.message
-
             expect = ("no messages from A4 (A4's topic /f2_qos/isolation_block/a4/imu has a publisher whose QoS this "
                       "subscription cannot match: Best effort publisher and reliable subscription, and "
                       "sensor_reliable is true)")
-            assert suite.wait_until(lambda: message().startswith(expect), DISCOVERY_S), message()
+            assert suite.wait_until(lambda: _identifier_message(probe).startswith(expect), DISCOVERY_S), \
+                _identifier_message(probe)
         finally:
             feeder.close()
             suite.detach(node)
