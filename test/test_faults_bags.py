@@ -102,8 +102,13 @@ def test_corrupted_zstd_chunk_is_skipped_counted_and_the_rest_analysed(zstd_bag,
     chunks = [(pos, length) for op, pos, length in mcap_records(zstd_bag) if op == 0x06]
     assert len(chunks) >= 8
     blob = bytearray(zstd_bag.read_bytes())
-    pos, length = chunks[len(chunks) // 2]
-    blob[pos + length // 2:pos + length // 2 + 64] = bytes(64)  # zeros in the middle of its compressed data
+    pos = chunks[len(chunks) // 2][0]
+    # zeros over its zstd frame header, which zstd refuses whatever the data. Zeros in the middle of the
+    # compressed data decoded without error in 1 of ~15 fresh-clone runs: the writer sets no chunk CRC and zstd no
+    # frame checksum, so such damage shows only where the bytes cannot decode (that depends on the data's bits).
+    data = pos + 9 + 8 + 8 + 8 + 4 + 4 + len("zstd") + 8  # op, length, times, size, crc, compression, records len
+    assert blob[data:data + 4] == b"\x28\xb5\x2f\xfd"  # the zstd frame magic
+    blob[data:data + 64] = bytes(64)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(blob))
     code, doc, err = analyze(bad, capsys)
