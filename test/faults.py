@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
@@ -21,18 +21,26 @@ def command(name: str, *args: str) -> list[str]:
     return [str(BIN / name), *args]
 
 
-def _ignore_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a non-interactive shell does to `cmd &`
+def _dispositions(background: bool, nohup: bool) -> Callable[[], None]:
+    """The child's SIGINT and SIGHUP as a shell would leave them, whatever the suite's own are (a suite started
+    under `nohup` passes SIGHUP ignored to every child, and the commands rightly keep it so)."""
+
+    def preexec() -> None:
+        signal.signal(signal.SIGHUP, signal.SIG_IGN if nohup else signal.SIG_DFL)
+        if background:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a non-interactive shell does to `cmd &`
+
+    return preexec
 
 
 @contextmanager
-def started(cmd: Sequence[str], *, background: bool = False, cwd: Path | None = None,
+def started(cmd: Sequence[str], *, background: bool = False, nohup: bool = False, cwd: Path | None = None,
             stdin: int | None = subprocess.DEVNULL) -> Iterator[subprocess.Popen]:
     """Popen(cmd) in its own session (so it and its children can always be killed), text pipes; `background`:
-    SIGINT ignored as in a shell's background job. On exit, whatever is left of the process tree is SIGKILLed."""
+    SIGINT ignored as in a shell's background job; `nohup`: SIGHUP ignored as `nohup` starts it (else at its
+    default). On exit, whatever is left of the process tree is SIGKILLed."""
     proc = subprocess.Popen(list(cmd), stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=stdin, text=True,
-                            env=ENV, cwd=cwd, start_new_session=True,
-                            preexec_fn=_ignore_sigint if background else None)
+                            env=ENV, cwd=cwd, start_new_session=True, preexec_fn=_dispositions(background, nohup))
     try:
         yield proc
     finally:

@@ -40,6 +40,20 @@ def test_analyze_keeps_its_finished_windows_on_any_stop_signal(tmp_path, sig, ba
         assert {c.topic: c.msgcount for c in reader.connections}["/diagnostics"] == len(doc["windows"])
 
 
+def test_analyze_started_under_nohup_runs_on_through_sighup(tmp_path):
+    """`nohup isolation-monitor analyze ...`: the user asked for SIGHUP to be ignored, so a closed terminal does not
+    stop the analysis; it finishes every window (and SIGTERM would still stop it)."""
+    out = tmp_path / "all.json"
+    cmd = command("isolation-monitor", "analyze", str(BUNDLED), "--window", "100", "--overlap", "0", "--json", str(out))
+    with started(cmd, nohup=True) as proc:
+        assert wait_for_line(proc.stdout, "window", 120) is not None
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    doc = json.loads(out.read_text())
+    assert len(doc["windows"]) == 12 and doc["summary"]["complete"] is True
+
+
 def test_simulate_stopped_by_sigterm_leaves_no_partial_bag(tmp_path):
     out = tmp_path / "sim.mcap"
     cmd = command("isolation-monitor", "simulate", "--out", str(out), "--duration", "36000", "--rate", "50")
