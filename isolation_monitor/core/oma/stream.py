@@ -153,7 +153,8 @@ class WindowStream:
         self.model = model
         self.fs = float(fs)
         self.config = config or PipelineConfig()
-        self.step_s = RunSettings(self.config.window_s, self.config.overlap, self.fs).step_s  # between window starts
+        settings = RunSettings(self.config.window_s, self.config.overlap, self.fs)
+        self.step_s = settings.step_s  # between window starts
         self.pipeline_id = pipeline_id(self.fs, self.config)
         self.kind = kind
         self.sensor_names = tuple(s.name for s in model.facility.all_sensors)  # block, then floor sensors
@@ -186,7 +187,7 @@ class WindowStream:
         self._accept_k: int | None = None  # rows before this grid index are not identified (until a restart)
         self.paused = False  # no row is identified at all (a part's warm-up), restarts or not
         self._origin_k: int | None = None  # grid index of the first row identified since the last restart
-        self.hop_n = RunSettings(self.config.window_s, self.config.overlap, self.fs).hop_n  # rows between windows
+        self.hop_n = settings.hop_n  # rows between windows
 
     def _new_aligner(self) -> StreamAligner:
         return StreamAligner(self.n_sensors, self.fs, max_delay_s=self.max_delay_s)
