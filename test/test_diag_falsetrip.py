@@ -17,7 +17,7 @@ from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
 from isolation_monitor.core.results import IdentifiedMode, Level
 from isolation_monitor.core.sim.generator import generate_facility
-from isolation_monitor.status_names import MODE_STATUS_PREFIX
+from isolation_monitor.status_names import ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from isolation_monitor.testing import synthetic_windows
 from isolation_monitor.testing.synthetic import scaled_support
 
@@ -52,6 +52,10 @@ def _spurious(window, k: int, factor: float):
     return replace(window, modes=tuple(modes))
 
 
+def _isolation(graded):
+    return next(s for s in graded.statuses if s.name == ISOLATION_STATUS_NAME)
+
+
 def _mode_status(graded, k: int):
     return next(s for s in graded.statuses if s.name.startswith(f"{MODE_STATUS_PREFIX}{k + 1} "))
 
@@ -74,6 +78,31 @@ def test_a_spurious_pole_in_a_missed_modes_place_is_not_paired_and_never_trips(f
         assert graded.assessment.matches[k].identified is None
         after = service.grade(base[2])
         assert after.isolation_ok and _mode_status(after, k).level == Level.OK
+
+
+def _without(window, k: int):
+    """The window with mode k not identified at all (no pole in its place)."""
+    return replace(window, modes=tuple(m for i, m in enumerate(window.modes) if i != k))
+
+
+def test_a_mode_missed_in_one_window_is_ok_and_a_warning_when_the_next_misses_it_too(facility):
+    """Each mode in turn goes unidentified: in one window it is OK ('one window', the isolation OK, as under
+    ambient excitation a window that lost a mode says nothing about the block); missed again in the next
+    overlapping window it is at its missing level (WARN), and never ERROR or a trip."""
+    model = facility.model
+    n_modes = len(model.damped_modes())
+    service = MonitorService(model)
+    for k in range(n_modes):
+        base = _windows(model, 4, seed=40 + k, t0=600.0 + 4 * k * STEP)
+        assert _isolation(service.grade(base[0])).level == Level.OK
+        once = service.grade(_without(base[1], k))
+        st = _mode_status(once, k)
+        assert once.isolation_ok and "not identified" in st.message and "one window" in st.message
+        assert st.level == Level.OK and _isolation(once).level == Level.OK, _isolation(once).message
+        twice = service.grade(_without(base[2], k))
+        assert twice.isolation_ok and _mode_status(twice, k).level == Level.WARN
+        assert _isolation(twice).level == Level.WARN
+        assert _isolation(service.grade(base[3])).level == Level.OK
 
 
 def test_spurious_poles_scattered_over_half_a_day_never_trip_the_interlock(facility):

@@ -21,6 +21,10 @@ from ..model.rigid_body import RigidBodyModel
 from ..results import IdentifiedMode, Level, Status, UnresolvedModes, WindowResult
 from .hypotheses import ModelFamily, payload_hypotheses, support_hypotheses
 
+# Keys of a mode status' values that say why its mode has no partner in the window (the confirmation reads them)
+WINDOW_NEEDED_KEY = "window needed (s)"  # a close group this window could not separate (OK: not missing)
+IMPLAUSIBLE_KEY = "implausible candidates"  # the only candidates lie beyond any physical change's reach
+
 
 @dataclass(frozen=True)
 class Thresholds:
@@ -262,11 +266,11 @@ def _mode_status(m: Match, ref: PredictedModes, th: Thresholds, group: tuple[int
         values["MAC on the shapes of modes"] = ",".join(str(i + 1) for i in group)
     if m.identified is None:
         if unresolved is not None:  # the window could not tell it apart: not missing, and not a fault
-            values["window needed (s)"] = _fmt(unresolved.window_needed_s, 3)
+            values[WINDOW_NEEDED_KEY] = _fmt(unresolved.window_needed_s, 3)
             return Status(name, Level.OK, f"not separated in this window: {unresolved.reason}", ref.hardware_id,
                           values)
         if implausible:  # a candidate no physical change explains: this window did not find the mode
-            values["implausible candidates"] = implausible
+            values[IMPLAUSIBLE_KEY] = implausible
             return Status(name, th.missing_level, f"not found in this window (predicted {m.predicted_hz:.4g} Hz; "
                           f"not paired: {implausible})", ref.hardware_id, values)
         return Status(name, th.missing_level, f"not identified (predicted {m.predicted_hz:.4g} Hz)",

@@ -14,8 +14,8 @@ from dataclasses import dataclass, replace
 
 from ...status_names import ISOLATION_STATUS_NAME, MODE_STATUS_PREFIX
 from ..modal import close_groups
-from ..results import Level, WindowResult
-from .assess import Assessment, PredictedModes, Thresholds, isolation_status
+from ..results import Level, Status, WindowResult
+from .assess import IMPLAUSIBLE_KEY, WINDOW_NEEDED_KEY, Assessment, Match, PredictedModes, Thresholds, isolation_status
 from .coherence import OneChange
 
 Explain = Callable[[WindowResult, PredictedModes, Thresholds], OneChange | None]
@@ -71,9 +71,10 @@ class Confirmation:
     the mode is WARN, "not confirmed", and the next window decides. A bridge (a certain mode above the frequency
     limit) and the diagnosis (which combines windows with its own false-alarm rate) are not delayed.
 
-    Likewise a mode "not found in this window" because its only candidate lies beyond what a physical change can
-    reach (assessment) is OK for one window and at its missing level only when the previous window missed it too:
-    one window that lost a mode says nothing about the block.
+    Likewise a mode missed in one window, not identified at all or "not found in this window" because its only
+    candidate lies beyond what a physical change can reach (assessment), is OK for one window and at its missing
+    level only when the previous overlapping window missed it too: under ambient excitation one window that lost
+    a mode says nothing about the block (bench_soak: most healthy WARN windows were such single misses).
 
     One window alone trips when its gross shift is physically coherent (`coherence.one_change`: one bridge or one
     large support loss of the model family puts every mode where it was seen, in frequency and shape, far beyond
@@ -84,20 +85,21 @@ class Confirmation:
     follow_steps: float = 1.5
 
 
-NOT_FOUND = 2  # a _Finding's sign for a mode not found in the window (an implausible candidate only)
+NOT_FOUND = 2  # a _Finding's sign for a mode the window missed (no pole, or an implausible candidate only)
 
 
 @dataclass(frozen=True)
 class _Finding:
     mode: str  # the mode status' name
     group: tuple[int, ...]  # the close group it belongs to (0-based modes sharing a subspace: they may swap)
-    sign: int  # of the frequency deviation; 0 for a MAC / damping / missing-mode ERROR; 2: not found (implausible)
+    sign: int  # of the frequency deviation; 0 for a MAC / damping ERROR; NOT_FOUND for a mode the window missed
 
 
 def _findings(assessment: Assessment, ref: PredictedModes, thresholds: Thresholds) -> set[_Finding]:
     """The mode statuses at ERROR, each with the sign of its frequency deviation when that is beyond the error
-    limit (0 when the ERROR is of the MAC, the damping or a missing mode), and those not found for an implausible
-    candidate; each with its close group (`core.modal.close_groups`, as the assessment grades them)."""
+    limit (0 when the ERROR is of the MAC or the damping), and the modes the window missed above OK (not
+    identified, or not found for an implausible candidate; a close group the window could not separate is not
+    missed); each with its close group (`core.modal.close_groups`, as the assessment grades them)."""
     by_number = {m.index: m for m in assessment.matches}
     groups = close_groups(ref.frequency_hz, thresholds.close_modes_pct, ref.damping_ratio)
     out = set()
@@ -107,8 +109,9 @@ def _findings(assessment: Assessment, ref: PredictedModes, thresholds: Threshold
         number = st.name.removeprefix(MODE_STATUS_PREFIX).split(" ", 1)[0]
         m = by_number.get(int(number)) if number.isdigit() else None
         group = groups[m.index - 1] if m is not None and 0 < m.index <= len(groups) else ()
-        if "implausible candidates" in st.values:
-            out.add(_Finding(st.name, group, NOT_FOUND))
+        if _missed(st, m):
+            if st.level > Level.OK or IMPLAUSIBLE_KEY in st.values:
+                out.add(_Finding(st.name, group, NOT_FOUND))
             continue
         if st.level < Level.ERROR:
             continue
@@ -116,6 +119,14 @@ def _findings(assessment: Assessment, ref: PredictedModes, thresholds: Threshold
         big = math.isfinite(dev) and thresholds.frequency_error_pct > 0 and abs(dev) > thresholds.frequency_error_pct
         out.add(_Finding(st.name, group, int(math.copysign(1, dev)) if big else 0))
     return out
+
+
+def _missed(status: Status, match: Match | None) -> bool:
+    """Whether a mode status says the window missed its mode: no partner, and not a close group the window could
+    not separate (that one is OK, not missing)."""
+    if IMPLAUSIBLE_KEY in status.values:
+        return True
+    return match is not None and match.identified is None and WINDOW_NEEDED_KEY not in status.values
 
 
 class ErrorConfirmation:
@@ -152,11 +163,13 @@ class ErrorConfirmation:
         pending = {f.mode for f in found if (f.group, f.sign) not in seen and not (several and f.sign == majority)}
         if not pending:
             return assessment
+        missed = {f.mode for f in found if f.sign == NOT_FOUND}
         statuses = []
         for st in assessment.statuses:
-            if st.name in pending and "implausible candidates" in st.values:
-                st = replace(st, level=Level.OK, message=f"{st.message}; one window", values={**st.values,
-                                                                                          "confirmed": "false"})
+            if st.name in pending and st.name in missed:
+                st = replace(st, level=Level.OK, values={**st.values, "confirmed": "false"},
+                             message=f"{st.message}; one window (a warning when the next overlapping window misses "
+                                     f"it too)")
             elif st.name in pending and st.level >= Level.ERROR:
                 st = replace(st, level=Level.WARN, message=f"{st.message}; not confirmed: one window (an ERROR "
                              f"needs the next overlapping window to agree)", values={**st.values,
