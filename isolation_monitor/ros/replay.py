@@ -37,6 +37,13 @@ class ReplayStats:
     span_s: float
 
 
+def _deep_reliable() -> Any:
+    """RELIABLE, VOLATILE, depth WRITER_DEPTH: what a replayed topic offers unless the recording says otherwise."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
 def offered(conn: Connection) -> Any:
     """The QoS profile to offer for a recorded connection: what its publishers offered (stored in the bag by
     `record`, the results bag and simulated bags): a latched topic stays latched (TRANSIENT_LOCAL, its depth), a
@@ -47,8 +54,7 @@ def offered(conn: Connection) -> Any:
 
     values = replay_values(getattr(conn.ext, "offered_qos_profiles", None) or [])
     if values is None or not values.transient_local:
-        qos = QoSProfile(depth=WRITER_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+        qos = _deep_reliable()
     else:
         qos = QoSProfile(depth=values.depth, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -107,7 +113,9 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         conns = [c for c in conns if c.topic in pubs]
         if not conns:
             raise BagError(f"{path}: no topic of the bag has a message type available here")
-        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, 10) if clock else None
+        # /clock as deep as the data: a subscriber whose side of discovery completes after the replay saw it
+        # (under load, 0.8 s of a run at rate 3) recovers the first ticks from the history, as the sensors do
+        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, _deep_reliable()) if clock else None
         everyone = [*pubs.values(), *([clock_pub] if clock_pub is not None else [])]
         _wait_for_subscribers(everyone, wait_s)  # /clock too: use_sim_time nodes must not miss its start
         on_status(f"replaying {sum(c.msgcount for c in conns)} messages on {len(pubs)} topics over "
