@@ -144,5 +144,7 @@ class InterlockClient:
             return bool(self._reason)
 
     def destroy(self, node: Any) -> None:
+        """Destroy the client's subscriptions on `node`, from the thread that spins it or with it off its executor
+        (`Suite.detach`): destroyed from another thread mid-wait, rclpy raises InvalidHandle in the spinning one."""
         for sub in self._subs:
             node.destroy_subscription(sub)

@@ -105,7 +105,13 @@ def test_record_survives_a_killed_process_with_closed_segments_readable(tmp_path
         assert probe.get_subscription_count() > 0, "recorder never subscribed"
         worker = threading.Thread(target=_publish_imu, args=(node, stop, sent))
         worker.start()
-        time.sleep(4.5)
+        # killed once three 1 s segments are closed (4.5 s after the start on a quiet machine; discovery of the
+        # other topics and a loaded machine can take longer), while the next one is open
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None and sum(
+                (p / "metadata.yaml").is_file() for p in (out.iterdir() if out.is_dir() else ())) < 3:
+            time.sleep(0.1)
+        time.sleep(0.5)
         os.kill(proc.pid, signal.SIGKILL)  # no chance to close the open segment
         proc.wait(timeout=10)
     finally:

@@ -118,7 +118,6 @@ def test_two_monitors_on_one_interlock_hold_it_false_and_name_each_other(model):
             assert suite.wait_until(lambda: client.reading().ok, DISCOVERY_S), client.reading()
         finally:
             ended(second)
-            client.destroy(probe)
 
 
 def test_the_consumer_rule_refuses_more_than_one_publisher():

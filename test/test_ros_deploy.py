@@ -94,7 +94,6 @@ def test_managed_nodes_follow_their_transitions(model):
         assert suite.wait_until(lambda: client.reading().verdict == STALE, 5.0), client.reading()
         assert transition(suite, probe, f"{ns}/rigid_body_model", Transition.TRANSITION_ACTIVE_SHUTDOWN)
         assert state(suite, probe, f"{ns}/rigid_body_model") == "finalized"
-        client.destroy(probe)
 
 
 def stiffer(path: Path, factor: float) -> None:
@@ -144,7 +143,6 @@ def test_rebaseline_and_reload_facility_services(model, tmp_path):
         assert not res.success and "nothing changed" in res.message, res.message
         assert node.lifecycle_state == "active"
         assert node.service.model.facility.supports[0].stiffness[2] == pytest.approx(1.35e6 * 1.21)
-        client.destroy(probe)
 
 
 def test_two_facilities_side_by_side_keep_their_statuses_apart(model, tmp_path):
