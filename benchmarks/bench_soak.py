@@ -213,8 +213,17 @@ def run_family(fam: Family, baseline_h: float, healthy_h: float, fault_h: tuple[
             Path(progress).write_text(json.dumps(out), encoding="utf-8")
 
     service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP_S))
-    out["baseline"] = [_row(run.grade(service, w)) for w in run.windows(s.truth, baseline_h, 10 * sim_seed + 1, 0.0)]
-    t_change = baseline_h * HOUR
+    # the baseline phase lasts `baseline_h` and then until the baseline is learnt (at most twice as long): 6 h of
+    # 600 s windows at a 300 s step are 71 windows, one short of BaselineConfig.min_windows, and a baseline made
+    # ready by the first faulted window (absorbed while not ready) would hide every change's first window
+    out["baseline"], t_change = [], 0.0
+    for w in run.windows(s.truth, 2 * baseline_h, 10 * sim_seed + 1, 0.0):
+        out["baseline"].append(_row(run.grade(service, w)))
+        t_change = float(w.end_s)
+        ready = service.diagnoser is not None and service.diagnoser.baseline.ready
+        if t_change >= baseline_h * HOUR and ready:
+            break
+    out["baseline_ready"] = bool(service.diagnoser is not None and service.diagnoser.baseline.ready)
     learnt = copy.deepcopy(service)
     fac = s.truth.facility
     sup = fac.support(s.support)
@@ -279,8 +288,10 @@ def report(results: list[dict], fault_h: tuple[float, float, float]) -> list[str
     trips = [r for r in healthy if not r["ok"]]
     warn = [r for r in healthy if r["level"] == Level.WARN]
     hours = n * STEP_S / HOUR
+    unlearnt = [res["family"] for res in results if not res.get("baseline_ready", True)]
     lines = [f"families {len(results)}; healthy windows after the baseline {n} (= {hours:.1f} h of data at a "
-             f"{STEP_S:g} s step); baseline windows {sum(len(res['baseline']) for res in results)}",
+             f"{STEP_S:g} s step); baseline windows {sum(len(res['baseline']) for res in results)}; baseline not "
+             f"learnt (graded against the model): {unlearnt}",
              f"HEALTHY: ERROR windows {len(err)} (target 0); isolation_ok false {len(trips)} (target 0); WARN "
              f"{len(warn)} = {100 * len(warn) / max(n, 1):.2f} % (target <= 1 %)"]
     causes = Counter()
