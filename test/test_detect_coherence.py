@@ -97,3 +97,47 @@ def test_a_diagnosis_from_one_window_alone_waits_for_the_next():
     assert first.diagnosis is not None and first.diagnosis.kind == "bridge", first.diagnosis
     assert first.isolation_ok and "not confirmed" in first.diagnosis.message
     assert not second.isolation_ok and second.diagnosis.kind == "bridge"
+
+
+@pytest.mark.parametrize(("seed", "kind"), [(3000, "random"), (3001, "heavy_damping"), (3002, "close_damped"),
+                                            (3003, "three_sensors"), (3004, "rotated_sensors")])
+def test_a_broken_spring_far_beyond_a_learnt_baseline_in_several_modes_trips_in_its_first_window(seed, kind):
+    """Against a learnt baseline (6 h of windows, σ 0.3 %), the most influential support losing half its stiffness
+    on every axis (a broken spring) where that moves at least two modes by more than 3 % (beyond `gross_z` σ): the
+    diagnosis' one window is coherent (several modes far beyond the noise, all where that loss puts them), so
+    isolation_ok is false in the loss' first window, with no overlapping window to wait for; three noise seeds."""
+    from test_diag_falsetrip import _learnt, _loss_case
+
+    g = generate_facility(seed, kind)
+    faulted, _ = _loss_case(g, 0.5)
+    f0 = np.array([m.frequency_hz for m in g.model.damped_modes()])
+    f1 = np.array([m.frequency_hz for m in faulted.damped_modes()])
+    if np.sum(np.abs(f1 / f0 - 1) > 0.03) < 2:
+        pytest.skip("this block's 50 % loss moves fewer than two modes by 3 %")
+    for noise in range(3):
+        service, healthy = _learnt(g.model)
+        assert service.grade(healthy[0]).isolation_ok
+        w = _windows(faulted, 1, 70 + noise, float(healthy[0].end_s) + STEP)[0]
+        graded = service.grade(w)
+        d = graded.diagnosis
+        assert d is not None and d.kind == "support" and d.coherent, d
+        assert not graded.isolation_ok, d.message
+
+
+def test_two_modes_far_off_in_opposite_directions_are_no_single_change_and_wait():
+    """Two modes of a healthy block 4 % off in one window, one up and one down (what no one support change or
+    bridge does: a stiffness change moves every mode the same way): not coherent, so whatever the diagnosis
+    says of that window it does not trip alone; over three noise seeds."""
+    from test_diag_falsetrip import _learnt
+
+    model = generate_facility(3000, "random").model
+    for noise in range(3):
+        service, healthy = _learnt(model)
+        assert service.grade(healthy[0]).isolation_ok
+        w = _windows(model, 1, 80 + noise, float(healthy[0].end_s) + STEP)[0]
+        modes = list(w.modes)
+        for k, factor in ((3, 1.04), (4, 0.96)):
+            modes[k] = replace(modes[k], frequency_hz=modes[k].frequency_hz * factor)
+        g = service.grade(replace(w, modes=tuple(modes)))
+        assert g.diagnosis is not None and not g.diagnosis.coherent, g.diagnosis
+        assert g.isolation_ok, g.diagnosis.message

@@ -44,6 +44,10 @@ class DiagnosisConfig:
     shape_std: float = 0.05  # 1-σ of a window's unit sensor-point shape per direction within the range of H ...
     shape_std_window_s: float = 600.0  # ... in windows this long (a shorter window's shapes scatter √(this/T) more)
     gross_z: float = 8.0  # one window this far from the baseline is a change at once (bridges)
+    # One window's verdict stands alone (no overlapping window to confirm it) when at least this many modes lie
+    # beyond `gross_z` and the stated change explains them all: χ²/dof at most `coherent_max_residual`
+    coherent_modes: int = 2
+    coherent_max_residual: float = 2.0
     pairing: PairingGates = field(default_factory=PairingGates)  # the assessment's (`Thresholds.pairing`)
     min_observed_mac: float = 0.5  # a paired mode whose MAC with its own reference shape is below this is unseen
     sensor_residual_limit: float = 0.25  # a sensor whose non-rigid residual ratio exceeds this is faulty ...
@@ -70,7 +74,7 @@ class DiagnosisConfig:
 
     def __post_init__(self) -> None:
         positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "shape_std_window_s", "gross_z",
-                    "max_separation_chi2",
+                    "max_separation_chi2", "coherent_modes", "coherent_max_residual",
                     "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -102,6 +106,7 @@ class WindowObservation:
     trend: TrendStatus | None
     gross: bool
     sensors: tuple[SuspectSensor, ...]
+    gross_modes: int = 0  # modes beyond `gross_z` σ of a learnt baseline (or of the charted model) in this window
 
 
 # Two windows show one state while no mode's frequencies differ by more than this many σ (for independent
@@ -421,8 +426,10 @@ class Diagnoser:
             self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
             z_all = (obs.frequency_hz - ref.frequency_hz) / np.hypot(sd, ref.frequency_std_hz)
             gross = bool(np.nanmax(np.abs(z_all), initial=0.0) > cfg.gross_z)
+            gross_modes = int(np.sum(np.abs(np.nan_to_num(z_all)) > cfg.gross_z))
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > cfg.model_tolerance_pct)
+            gross_modes = 0
         z_now = self.status.z if charted and self.status is not None else np.full(self.n_modes, np.nan)
         self.recent.append(RecentWindow(t, obs, z_now))
         self.gross_run = self.gross_run + 1 if gross else 0
@@ -437,7 +444,7 @@ class Diagnoser:
             self.baseline.add(t, obs.frequency_hz, obs.frequency_std_hz, obs.shape, absorb=quiet)
             if self.baseline.ready and not was_ready:
                 self.trend.reset()
-        return WindowObservation(obs, self.status if charted else None, gross, suspects)
+        return WindowObservation(obs, self.status if charted else None, gross, suspects, gross_modes)
 
     def _likelihood_ratio(self, ref: ModalReference) -> float:
         """Largest likelihood ratio of a change over the recent spans (and, with `glr_all_windows`, over all the
@@ -490,7 +497,8 @@ class Diagnoser:
         observations = [r.observation for r in picked] or [obs]
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
-                              replace(base, n_windows=max(len(observations), self.persisted), since_s=onset))
+                              replace(base, n_windows=max(len(observations), self.persisted), since_s=onset),
+                              seen.gross_modes if seen.gross else 0)
 
     def _same_state(self, run: list[RecentWindow], calib: np.ndarray) -> list[RecentWindow]:
         """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the
@@ -527,9 +535,10 @@ class Diagnoser:
             start += tau
         return list(self.recent)[start:] or [self.recent[-1]]
 
-    def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis) -> Diagnosis:
+    def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis, gross_modes: int = 0) -> Diagnosis:
         """Fit every hypothesis (one-parameter changes and two supports together) to the combined observation and
-        word the most probable change, naming the runner-up when it is not negligible."""
+        word the most probable change, naming the runner-up when it is not negligible. `gross_modes`: the modes
+        of the newest window beyond `gross_z` (for `Diagnosis.coherent`)."""
         cfg = self.config
         fits = self.localiser.fit_all(obs, ref)
         dof = max(self.localiser.dof(obs), 1)
@@ -593,9 +602,14 @@ class Diagnoser:
             message += f"; a mode at {base.max_frequency_hz:.2f} Hz is above the limit"
         isolation_ok = kind != "bridge" and base.frequency_limit_ok and level != Level.ERROR
         worst = predicted_isolation(self._updated_model(best)).worst_db
+        # what a real change leaves in one window (issue 21): several modes far beyond the noise, all where the one
+        # stated change puts them; a spurious pole moves one mode, two swapped close modes move opposite ways
+        coherent = (not isolation_ok and kind in ("support", "bridge") and conclusive
+                    and gross_modes >= cfg.coherent_modes and residual <= cfg.coherent_max_residual
+                    and set_p >= cfg.error_min_probability)
         return replace(base, kind=kind, level=level, message=message, supports=tuple(changes), residual=residual,
                        null_residual=null / dof, payload=payload, isolation_ok=isolation_ok,
-                       transmissibility_worst_db=worst)
+                       transmissibility_worst_db=worst, coherent=coherent)
 
     def _updated_model(self, fit: Fit) -> RigidBodyModel:
         """The model with the fit's change applied (for its predicted isolation)."""

@@ -82,6 +82,8 @@ class Diagnosis:
     transmissibility_worst_db: float = float("nan")  # predicted worst force transmissibility of the updated model
     since_s: float = float("nan")  # end of the first window combined (the estimated change point lies in that
     # window): "since when" the diagnosed change holds; NaN for no change or a sensor fault
+    coherent: bool = False  # the newest window alone shows the stated change far beyond the noise in several modes
+    # (`Diagnoser._localise`): the verdict needs no overlapping window to confirm it (service._confirm_diagnosis)
 
     @property
     def probability(self) -> float:

@@ -505,7 +505,9 @@ class MonitorService:
         change's evidence (issue 21): the previous overlapping window
         saw a change too (its diagnosis suspected one, a mode's frequency was off beyond its warning limit and
         noise, or one coherent change explained it), or the assessment found this window's one coherent change
-        (`coherence`), or a mode lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next
+        (`coherence`, against the model), or the diagnosis did (`Diagnosis.coherent`: several modes beyond
+        `gross_z` of the learnt baseline, all explained by the stated change), or a mode lies above the frequency
+        limit. Otherwise it is WARN, "not confirmed", and the next
         window decides."""
         raw_alarm = not diagnosis.isolation_ok and diagnosis.kind != "sensor"
         step = window_step(window)
@@ -525,7 +527,7 @@ class MonitorService:
         alone = diagnosis.n_windows >= independent_run(window)
         if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows:
             return diagnosis
-        if "one change" in iso.values:
+        if "one change" in iso.values or diagnosis.coherent:  # one window's coherent change, vs model or baseline
             return diagnosis
         what = "one window" if diagnosis.n_windows <= 1 else f"{diagnosis.n_windows} overlapping windows"
         return replace(diagnosis, level=Level.WARN, isolation_ok=True,
