@@ -306,3 +306,28 @@ def test_one_window_mode_error_is_a_warning_and_the_second_confirms_it(facility)
     assert service.grade(ws[3]).isolation_ok
     assert service.grade(off(ws[4])).isolation_ok  # a new run: one window again
 
+
+
+def test_one_outlier_window_in_two_overlapping_spans_is_one_window_of_evidence():
+    """One healthy window whose modes all read 0.7 % low (σ 0.1 %: the likelihood ratio over its limit, while no
+    mode passes the assessment's warning limit) after a learnt baseline: the diagnosis suspects a change in that
+    window and in the next, whose span shares it; neither verdict trips the interlock (the next window's rests on
+    the same outlier: one window of evidence, not two). Five families x three noise seeds; the scenario must be hit
+    in most of them."""
+    hit = 0
+    for seed, kind in CASES:
+        model = generate_facility(seed, kind).model
+        for noise in range(3):
+            service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
+            windows = [replace(w, step_s=STEP) for w in synthetic_windows(
+                model, _times(78), np.random.default_rng(noise), frequency_std_pct=0.1, p_missing=0.0)]
+            suspected = []
+            for i, w in enumerate(windows):
+                if i == 75:
+                    w = replace(w, modes=tuple(replace(m, frequency_hz=0.993 * m.frequency_hz) for m in w.modes))
+                g = service.grade(w)
+                assert g.isolation_ok, (kind, noise, i, g.diagnosis.message if g.diagnosis else "")
+                if i in (75, 76):
+                    suspected.append(g.diagnosis is not None and g.diagnosis.level >= Level.WARN)
+            hit += all(suspected)
+    assert hit >= 10, hit

@@ -328,7 +328,8 @@ class MonitorService:
         self._pending: list[str] = []  # notes for the next graded window
         self._diagnosed_to: float | None = None  # start of the newest window the diagnoser has seen
         self._last_diagnosis: Diagnosis | None = None  # what it said then
-        self._change_seen_start: float | None = None  # start of the last window that saw a change (diagnosis)
+        # start of the last window whose assessment saw a change (for the next window's diagnosis verdict)
+        self._change_seen_start: float | None = None
         self.set_diagnosis(diagnosis)
         self.windows = 0  # graded so far
         # a mode ERROR stands only with a real change's evidence: persistence, or one window's coherent change
@@ -502,9 +503,11 @@ class MonitorService:
     def _confirm_diagnosis(self, diagnosis: Diagnosis, assessment: Assessment, window: WindowResult) -> Diagnosis:
         """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1, or
         windows that overlap and span less than two window lengths) stands, like a mode ERROR, only with a real
-        change's evidence (issue 21): the previous overlapping window
-        saw a change too (its diagnosis suspected one, a mode's frequency was off beyond its warning limit and
-        noise, or one coherent change explained it), or the assessment found this window's one coherent change
+        change's evidence (issue 21): the previous overlapping window's assessment saw a change too (a mode's
+        frequency off beyond its warning limit and noise, or one coherent change explained it; not that window's
+        own diagnosis, whose windows this verdict shares: one outlier window in two overlapping spans read as two
+        windows of evidence and tripped a healthy close-damped block, bench_soak), or the assessment found this
+        window's one coherent change
         (`coherence`, against the model), or the diagnosis did (`Diagnosis.coherent`: several modes beyond
         `gross_z` of the learnt baseline, all explained by the stated change), or a mode lies above the frequency
         limit. Otherwise it is WARN, "not confirmed", and the next
@@ -514,10 +517,9 @@ class MonitorService:
         follows = self._change_seen_start is not None and \
             0 < window.start_s - self._change_seen_start <= self.confirmation.rule.follow_steps * step
         iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
-        # this window saw a change (for the next one to lean on): the diagnosis suspects or finds one, a mode's
-        # frequency is off beyond its warning limit and its noise, or one coherent change explains it
-        seen = raw_alarm or "one change" in iso.values or (
-            diagnosis.level >= Level.WARN and diagnosis.kind not in ("none", "sensor")) or any(
+        # this window's assessment saw a change (for the next one to lean on): a mode's frequency is off beyond its
+        # warning limit and its noise, or one coherent change explains it
+        seen = "one change" in iso.values or any(
             m.identified is not None and frequency_level(m, self.thresholds) > Level.OK for m in assessment.matches)
         self._change_seen_start = float(window.start_s) if seen else None
         # the data the verdict rests on: windows that overlap are one piece of evidence until they span two
