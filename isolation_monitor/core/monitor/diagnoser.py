@@ -425,8 +425,8 @@ class Diagnoser:
             z = (obs.frequency_hz - ref.frequency_hz) / sd
             self.status = self.trend.update(t, z, ref.frequency_std_hz / sd)
             z_all = (obs.frequency_hz - ref.frequency_hz) / np.hypot(sd, ref.frequency_std_hz)
-            gross = bool(np.nanmax(np.abs(z_all), initial=0.0) > cfg.gross_z)
             gross_modes = int(np.sum(np.abs(np.nan_to_num(z_all)) > cfg.gross_z))
+            gross = gross_modes > 0
         else:
             gross = bool(np.nanmax(np.abs(rel), initial=0.0) * 100 > cfg.model_tolerance_pct)
             gross_modes = 0
@@ -498,7 +498,7 @@ class Diagnoser:
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
                               replace(base, n_windows=max(len(observations), self.persisted), since_s=onset),
-                              seen.gross_modes if seen.gross else 0)
+                              seen.gross_modes)
 
     def _same_state(self, run: list[RecentWindow], calib: np.ndarray) -> list[RecentWindow]:
         """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the

@@ -504,22 +504,19 @@ class MonitorService:
         """A diagnosis that says the isolation is not OK from one window alone (a gross window, `n_windows` 1, or
         windows that overlap and span less than two window lengths) stands, like a mode ERROR, only with a real
         change's evidence (issue 21): the previous overlapping window's assessment saw a change too (a mode's
-        frequency off beyond its warning limit and noise, or one coherent change explained it; not that window's
-        own diagnosis, whose windows this verdict shares: one outlier window in two overlapping spans read as two
-        windows of evidence and tripped a healthy close-damped block, bench_soak), or the assessment found this
-        window's one coherent change
-        (`coherence`, against the model), or the diagnosis did (`Diagnosis.coherent`: several modes beyond
-        `gross_z` of the learnt baseline, all explained by the stated change), or a mode lies above the frequency
-        limit. Otherwise it is WARN, "not confirmed", and the next
-        window decides."""
+        frequency off beyond its warning limit and noise, or one coherent change; not that window's own diagnosis,
+        whose windows this verdict shares: one outlier window in two overlapping spans read as two windows of
+        evidence and tripped a healthy close-damped block, bench_soak), this window has one coherent change
+        (against the model: the assessment's `coherence`; against the learnt baseline: `Diagnosis.coherent`), or a
+        mode lies above the frequency limit. Otherwise it is WARN, "not confirmed", and the next window decides."""
         raw_alarm = not diagnosis.isolation_ok and diagnosis.kind != "sensor"
         step = window_step(window)
         follows = self._change_seen_start is not None and \
             0 < window.start_s - self._change_seen_start <= self.confirmation.rule.follow_steps * step
         iso = next(s for s in assessment.statuses if s.name == ISOLATION_STATUS_NAME)
-        # this window's assessment saw a change (for the next one to lean on): a mode's frequency is off beyond its
-        # warning limit and its noise, or one coherent change explains it
-        seen = "one change" in iso.values or any(
+        one_change_seen = "one change" in iso.values
+        # this window's assessment saw a change (for the next one to lean on)
+        seen = one_change_seen or any(
             m.identified is not None and frequency_level(m, self.thresholds) > Level.OK for m in assessment.matches)
         self._change_seen_start = float(window.start_s) if seen else None
         # the data the verdict rests on: windows that overlap are one piece of evidence until they span two
@@ -527,9 +524,8 @@ class MonitorService:
         # likelihood ratio crossed its limit once in 479 windows (bench_soak), a spurious pole in both read as a
         # bridge (issue 21)
         alone = diagnosis.n_windows >= independent_run(window)
-        if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows:
-            return diagnosis
-        if "one change" in iso.values or diagnosis.coherent:  # one window's coherent change, vs model or baseline
+        if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows or one_change_seen \
+                or diagnosis.coherent:
             return diagnosis
         what = "one window" if diagnosis.n_windows <= 1 else f"{diagnosis.n_windows} overlapping windows"
         return replace(diagnosis, level=Level.WARN, isolation_ok=True,
