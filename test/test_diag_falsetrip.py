@@ -36,9 +36,9 @@ def _times(n: int, t0: float = 600.0) -> np.ndarray:
     return t0 + STEP * np.arange(n)
 
 
-def _windows(model: RigidBodyModel, n: int, seed: int, t0: float = 600.0):
+def _windows(model: RigidBodyModel, n: int, seed: int, t0: float = 600.0, frequency_std_pct: float = 0.3):
     return [replace(w, step_s=STEP) for w in synthetic_windows(model, _times(n, t0), np.random.default_rng(seed),
-                                                               p_missing=0.0)]
+                                                               p_missing=0.0, frequency_std_pct=frequency_std_pct)]
 
 
 def _spurious(window, k: int, factor: float):
@@ -135,10 +135,10 @@ def _beyond_reach(window, k: int, factor: float):
     return replace(w, modes=tuple(modes))
 
 
-def _learnt(model: RigidBodyModel):
+def _learnt(model: RigidBodyModel, seed: int = 7, frequency_std_pct: float = 0.3):
     """A service with the diagnosis against a learnt baseline (6 h of windows), and 12 windows after them."""
     service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
-    windows = _windows(model, 72 + 12, seed=7)
+    windows = _windows(model, 72 + 12, seed, frequency_std_pct=frequency_std_pct)
     for w in windows[:72]:
         service.grade(w)
     assert service.diagnoser is not None and service.diagnoser.baseline.ready
@@ -318,16 +318,14 @@ def test_one_outlier_window_in_two_overlapping_spans_is_one_window_of_evidence()
     for seed, kind in CASES:
         model = generate_facility(seed, kind).model
         for noise in range(3):
-            service = MonitorService(model, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
-            windows = [replace(w, step_s=STEP) for w in synthetic_windows(
-                model, _times(78), np.random.default_rng(noise), frequency_std_pct=0.1, p_missing=0.0)]
+            service, after = _learnt(model, seed=noise, frequency_std_pct=0.1)
             suspected = []
-            for i, w in enumerate(windows):
-                if i == 75:
+            for i, w in enumerate(after[:6]):
+                if i == 3:
                     w = replace(w, modes=tuple(replace(m, frequency_hz=0.993 * m.frequency_hz) for m in w.modes))
                 g = service.grade(w)
                 assert g.isolation_ok, (kind, noise, i, g.diagnosis.message if g.diagnosis else "")
-                if i in (75, 76):
+                if i in (3, 4):
                     suspected.append(g.diagnosis is not None and g.diagnosis.level >= Level.WARN)
             hit += all(suspected)
     assert hit >= 10, hit
