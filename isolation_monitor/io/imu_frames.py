@@ -15,18 +15,26 @@ def frame_ids(block: np.ndarray, cids: np.ndarray, frame_len: int, candidates: S
     """(connection id, messages, frame_id) of an (n, length) block of Imu messages with one frame_id length, whose
     connections are `cids`, among `candidates` (a topic has one frame_id nearly always: one comparison each)."""
     out: list[tuple[int, int, str]] = []
-    names = block[:, 16:16 + max(frame_len - 1, 0)]  # the characters, without the closing NUL
+    width = max(frame_len - 1, 0)  # the characters, without the closing NUL
+    # each row's characters as one opaque scalar: a comparison per message, not per character
+    names = np.ascontiguousarray(block[:, 16:16 + width]).view(f"V{width}").ravel() if width else \
+        np.zeros(len(block), "V1")
     one = bool(cids.size) and bool((cids == cids[0]).all())
     for cid in [int(cids[0])] if one else candidates:
         part = names if one else names[cids == cid]
         if not len(part):
             continue
         if (part == part[0]).all():
-            out.append((cid, len(part), part[0].tobytes().decode("utf-8", "replace")))
+            out.append((cid, len(part), _text(part[0], width)))
         else:
-            rows, counts = np.unique(part, axis=0, return_counts=True)
-            out += [(cid, int(k), r.tobytes().decode("utf-8", "replace")) for r, k in zip(rows, counts, strict=True)]
+            rows, counts = np.unique(part, return_counts=True)
+            out += [(cid, int(k), _text(r, width)) for r, k in zip(rows, counts, strict=True)]
     return out
+
+
+def _text(name: np.void, width: int) -> str:
+    """A frame_id's characters (one opaque row of `frame_ids`) as text."""
+    return name.tobytes().decode("utf-8", "replace") if width else ""
 
 
 def frame_notes(sensors: Sequence, i: int, seen: Counter[str]) -> list[str]:

@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS, McapReader, decompress
 
 from .imu_cdr import ImuLayout
@@ -28,6 +29,10 @@ from .imu_cdr import ImuLayout
 _MESSAGE = 0x05
 _HEAD = 9  # opcode (1) + record length (8)
 _MSG_HEAD = 22  # channel id (2), sequence (4), log time (8), publish time (8)
+# views of byte rows as their fields (unaligned little-endian reads, one pass each)
+_RECORD = np.dtype({"names": ["op", "length"], "formats": ["u1", "<u8"], "offsets": [0, 1], "itemsize": _HEAD})
+_MESSAGE_HEAD = np.dtype({"names": ["channel", "log_ns"], "formats": ["<u2", "<i8"], "offsets": [0, 6],
+                          "itemsize": 14})
 
 
 def bulk_capable(owner: object) -> bool:
@@ -71,6 +76,8 @@ def record_starts(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     chunk's end."""
     n = buf.size
     starts: list[np.ndarray] = []
+    ops: list[np.ndarray] = []
+    lengths: list[np.ndarray] = []
     pos, guess = 0, 64
     while pos < n:
         if pos + _HEAD > n:
@@ -81,17 +88,17 @@ def record_starts(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             raise OverflowError(f"record of {length} bytes at byte {pos} runs past the chunk's end ({n} bytes)")
         m = min((n - pos) // stride, guess)
         at = pos + stride * np.arange(m, dtype=np.int64)
-        heads = buf[at[:, None] + np.arange(_HEAD)]
-        same = (heads[:, 0] == buf[pos]) & (np.ascontiguousarray(heads[:, 1:]).view("<u8")[:, 0] == length)
+        heads = rows(buf, at, _HEAD).view(_RECORD)[:, 0]
+        same = (heads["op"] == buf[pos]) & (heads["length"] == length)
         k = m if same.all() else int(np.argmin(same))
         starts.append(at[:k])
+        ops.append(np.full(k, buf[pos], np.uint8))  # a run is one opcode and one length
+        lengths.append(np.full(k, length, np.int64))
         pos += k * stride
         guess = 4 * guess if k == m else 64
-    at = np.concatenate(starts) if starts else np.zeros(0, np.int64)
-    ops = buf[at] if at.size else np.zeros(0, np.uint8)
-    lengths = (np.ascontiguousarray(buf[at[:, None] + np.arange(1, _HEAD)]).view("<u8")[:, 0].astype(np.int64)
-               if at.size else np.zeros(0, np.int64))
-    return at, ops, lengths
+    if not starts:
+        return np.zeros(0, np.int64), np.zeros(0, np.uint8), np.zeros(0, np.int64)
+    return np.concatenate(starts), np.concatenate(ops), np.concatenate(lengths)
 
 
 class ChunkReader:
@@ -134,9 +141,9 @@ class ChunkReader:
         if not at.size:
             empty = np.zeros(0, np.int64)
             return Block(buf, empty, empty, empty, empty)
-        fields = np.ascontiguousarray(buf[at[:, None] + np.arange(_HEAD, _HEAD + 14)])
-        channel = fields[:, 0:2].view("<u2")[:, 0].astype(np.int64)
-        log_ns = np.ascontiguousarray(fields[:, 6:14]).view("<i8")[:, 0]
+        fields = rows(buf, at + _HEAD, 14).view(_MESSAGE_HEAD)[:, 0]
+        channel = fields["channel"].astype(np.int64)
+        log_ns = fields["log_ns"].astype(np.int64)
         inside = channel < self._lookup.size
         conn = np.full(channel.size, -1, np.int64)
         conn[inside] = self._lookup[channel[inside]]
@@ -169,9 +176,21 @@ def locate(counts: Sequence[Sequence[int]], ordinal: int) -> Position | None:
     return None
 
 
+def rows(buf: np.ndarray, at: np.ndarray, width: int) -> np.ndarray:
+    """Bytes [at, at + width) of `buf` for each start in `at`, as an (n, width) uint8 array. Starts at a constant
+    stride (records of one size, or sensors of one size interleaved: nearly always) are copied through a strided
+    view, ten times faster than indexing each byte."""
+    if at.size > 1:
+        step = int(at[1] - at[0])
+        if step > 0 and int(at[-1]) + width <= buf.size and bool((np.diff(at) == step).all()):
+            view = as_strided(buf[int(at[0]):], shape=(at.size, width), strides=(step, 1), writeable=False)
+            return np.ascontiguousarray(view)
+    return buf[at[:, None] + np.arange(width)]
+
+
 def gather(block: Block, idx: np.ndarray, start: int, width: int) -> np.ndarray:
     """Bytes [start, start + width) of the messages `idx` of a block, as an (n, width) uint8 array."""
-    return block.buf[(block.offsets[idx] + start)[:, None] + np.arange(width)]
+    return rows(block.buf, block.offsets[idx] + start, width)
 
 
 def batches(readers: Sequence[ChunkReader], first: int, size: int,
@@ -216,6 +235,12 @@ def batches(readers: Sequence[ChunkReader], first: int, size: int,
         yield pending
 
 
+def _imu_head(width: int) -> np.dtype:
+    """The fields of an Imu message's first `width` bytes (CDR encapsulation, header stamp, frame_id length)."""
+    return np.dtype({"names": ["little", "sec", "nsec", "frame_len"], "formats": ["u1", "<i4", "<u4", "<u4"],
+                     "offsets": [1, 4, 8, 12], "itemsize": width})
+
+
 def decode_imu(b: Block, is_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                          list[tuple[np.ndarray, np.ndarray, int]]]:
     """(stamps s, xyz, decoded mask, [(header bytes, their message indices, frame_id length)]) of a block's Imu
@@ -226,17 +251,25 @@ def decode_imu(b: Block, is_sensor: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     xyz = np.full((n, 3), np.nan)
     done = np.zeros(n, bool)
     heads = []
-    for length in np.unique(b.lengths[is_sensor]).tolist():
-        idx = np.flatnonzero((b.lengths == length) & is_sensor)
+    sensor_lengths = b.lengths[is_sensor]
+    one = bool(sensor_lengths.size) and bool((sensor_lengths == sensor_lengths[0]).all())  # nearly always
+    for length in [int(sensor_lengths[0])] if one else np.unique(sensor_lengths).tolist():
+        idx = np.flatnonzero(is_sensor) if one else np.flatnonzero((b.lengths == length) & is_sensor)
         layout = ImuLayout.of(b.raw(int(idx[0])))
         if layout is None:
             continue
-        head = gather(b, idx, 0, 16 + max(layout.frame_len - 1, 0))
-        same = (np.ascontiguousarray(head[:, 12:16]).view("<u4")[:, 0] == layout.frame_len) & (head[:, 1] == 1)
-        sec = np.ascontiguousarray(head[:, 4:8]).view("<i4")[:, 0]
-        nsec = np.ascontiguousarray(head[:, 8:12]).view("<u4")[:, 0]
-        acc = np.ascontiguousarray(gather(b, idx, layout.accel_offset, 24)).view("<f8")
-        ok = idx[same]
-        stamps[ok], xyz[ok], done[ok] = (sec + nsec * 1e-9)[same], acc[same], True  # as ImuLayout.decode
-        heads.append((head[same], ok, layout.frame_len))
+        width = 16 + max(layout.frame_len - 1, 0)
+        head = gather(b, idx, 0, width)
+        h = head.view(_imu_head(width))[:, 0]
+        same = (h["frame_len"] == layout.frame_len) & (h["little"] == 1)
+        t = h["sec"] + h["nsec"] * 1e-9  # as ImuLayout.decode
+        acc = gather(b, idx, layout.accel_offset, 24).view("<f8")
+        ok = idx
+        if not same.all():
+            ok, t, acc, head = idx[same], t[same], acc[same], head[same]
+        if ok.size == n:  # every message of the block (nearly always): no scatter
+            stamps, xyz, done = t, acc, np.ones(n, bool)
+        else:
+            stamps[ok], xyz[ok], done[ok] = t, acc, True
+        heads.append((head, ok, layout.frame_len))
     return stamps, xyz, done, heads
