@@ -252,12 +252,13 @@ def analyze(bags: str | Path | Sequence[str | Path], model: RigidBodyModel, conf
         jobs = _jobs(options.jobs, archive.recs)
         if executor is None and jobs > 1:
             pool, own = process_pool(jobs), True
-        with single_threaded_blas():  # the diagnosis' set-up: small matrices (threads only contend for the cores)
-            service = _service(model, options, archive, history, result)
         bar = tqdm(total=sum(r.messages for r in archive.recs), unit="msg", unit_scale=True, desc="analyze",
                    disable=None if hooks.progress else True, leave=False, file=sys.stderr)
+        # on a pool the identification starts here, and the grading's set-up below runs while the workers do
         runs = _identified(archive.recs, model, config, options, pool, jobs, options.splitting or Splitting(),
                            bar.update)
+        with single_threaded_blas():  # the diagnosis' set-up: small matrices (threads only contend for the cores)
+            service = _service(model, options, archive, history, result)
         with single_threaded_blas():  # the grading's linear algebra: small matrices, as identification's
             for facts in _grade_in_order(runs, service, result, hooks, single, archive.resumes):
                 if facts.error is not None:
@@ -357,17 +358,22 @@ def _service(model: RigidBodyModel, options: Options, archive: _Archive, history
 def _identified(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, options: Options,
                 pool: cf.Executor | None, jobs: int, splitting: Splitting,
                 on_progress: Callable[[int], None]) -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
-    """Each recording's facts and windows, in time order: streamed here without a pool, else in parts on it."""
+    """Each recording's facts and windows, in time order: streamed here without a pool (from the first one asked
+    for), else in parts on it (the first parts submitted at once, so the workers start before the grading is set
+    up)."""
     from .io.analysis import RecordingResult
 
     if pool is not None:
-        yield from _in_parts(recs, model, config, options, pool, jobs, splitting, on_progress)
-        return
-    for rec in recs:
-        facts = RecordingResult.of(rec)
-        yield facts, identify(rec.paths, model, config, facts, rate_hz=options.rate_hz,
-                              shaker_policy=options.shaker_policy,
-                              on_progress=on_progress, chunk_messages=splitting.chunk_messages)
+        return _in_parts(recs, model, config, options, pool, jobs, splitting, on_progress)
+
+    def streamed() -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
+        for rec in recs:
+            facts = RecordingResult.of(rec)
+            yield facts, identify(rec.paths, model, config, facts, rate_hz=options.rate_hz,
+                                  shaker_policy=options.shaker_policy,
+                                  on_progress=on_progress, chunk_messages=splitting.chunk_messages)
+
+    return streamed()
 
 
 def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: PipelineConfig, options: Options,
@@ -405,23 +411,27 @@ def _in_parts(recs: Sequence[Recording], model: RigidBodyModel, config: Pipeline
             return PartResult(error=_why(exc))
         return got
 
-    results = (outcome(d) for d in in_order(identify_part, parts(), pool, ahead=jobs + 1))
-    left = [0]  # results of the recording before that its windows did not need (an error ended it)
-    for i, rec in enumerate(recs):
-        for _ in range(left[0]):
-            next(results)
-        facts = RecordingResult.of(rec)
-        first = next(results)  # the recording is planned once its first part has been submitted
-        mine = planned[i]
-        left[0] = len(mine) - 1
+    results = (outcome(d) for d in in_order(identify_part, parts(), pool, ahead=jobs + 1))  # submitted now
 
-        def these(first: PartResult = first) -> Iterator[PartResult]:
-            yield first
-            while left[0]:
-                left[0] -= 1
-                yield next(results)
+    def each() -> Iterator[tuple[RecordingResult, Iterator[WindowResult]]]:
+        left = [0]  # results of the recording before that its windows did not need (an error ended it)
+        for i, rec in enumerate(recs):
+            for _ in range(left[0]):
+                next(results)
+            facts = RecordingResult.of(rec)
+            first = next(results)  # the recording is planned once its first part has been submitted
+            mine = planned[i]
+            left[0] = len(mine) - 1
 
-        yield facts, windows_in_order(mine, these(), run, facts, on_progress)
+            def these(first: PartResult = first) -> Iterator[PartResult]:
+                yield first
+                while left[0]:
+                    left[0] -= 1
+                    yield next(results)
+
+            yield facts, windows_in_order(mine, these(), run, facts, on_progress)
+
+    return each()
 
 
 def recording_series(recording: Recording, model: RigidBodyModel, config: PipelineConfig,

@@ -55,6 +55,8 @@ class Splitting:
     max_chunks: int = 256
     parts_per_job: int = 2  # 24 h in 1 GB files, --jobs 2 (bench_stream): 4 per job 1.11x serial, 2 per job 1.44x
     warmup_chunks: int = 2
+    last_share: float = 0.25  # the last `jobs` parts' size against the others': the client grades the last part's
+    # windows only once it is done, so a short last round shortens the time no worker is busy
 
 
 @dataclass(frozen=True)
@@ -112,15 +114,32 @@ def plan(recording: Recording, facility: Facility, config: PipelineConfig, rate_
         read_from = 0 if begin is None else max(0, begin - splitting.warmup_chunks)
         return StreamPart(recording, facility, config, rate_hz, shaker_policy, size, i, read_from, begin, end)
 
-    edges = [round(i * chunks / n) for i in range(n + 1)]
+    edges = part_edges(chunks, n, jobs, splitting)
     return [part(i, edges[i] if i else None, edges[i + 1] if i + 1 < n else None) for i in range(n)]
+
+
+def part_edges(chunks: int, n: int, jobs: int, splitting: Splitting) -> list[int]:
+    """The chunk numbers where `n` parts of `chunks` chunks begin (and the end): equal parts, but for a last round
+    of `jobs` parts `last_share` the others' size when there are more parts than jobs and every part stays within
+    `min_chunks` ... `max_chunks`."""
+    weights = [1.0] * n
+    if n > jobs:
+        weights[n - jobs:] = [splitting.last_share] * jobs
+        big = chunks / sum(weights)
+        if not (big <= splitting.max_chunks and big * splitting.last_share >= splitting.min_chunks):
+            weights = [1.0] * n
+    total, edges, seen = sum(weights), [0], 0.0
+    for w in weights:
+        seen += w
+        edges.append(round(seen * chunks / total))
+    return edges
 
 
 def identify_part(part: StreamPart) -> PartResult:
     """A worker's job: the windows of one part of a recording (see the module docstring), its counts and tallies,
     the state digests at its boundaries, its cost and the worker's peak memory."""
     from .core.model.rigid_body import RigidBodyModel
-    from .core.oma.worker import single_threaded_blas
+    from .core.oma.worker import reused_heap, single_threaded_blas
     from .io.analysis import RecordingResult
     from .io.bagread import ImuBag
     from .offline import open_stream
@@ -130,8 +149,8 @@ def identify_part(part: StreamPart) -> PartResult:
     facts = RecordingResult.of(part.recording)
     try:
         model = RigidBodyModel.from_facility(part.facility)
-        with ImuBag(part.recording.paths, model.facility, chunk_messages=part.chunk_messages,
-                    side_topics=SIDE_TOPICS) as bag, single_threaded_blas():
+        with reused_heap(), ImuBag(part.recording.paths, model.facility, chunk_messages=part.chunk_messages,
+                                   side_topics=SIDE_TOPICS) as bag, single_threaded_blas():
             facts.storage, facts.duration_s = bag.storage, bag.duration_s
             stream, fs, facts.offset_ns, facts.first_stamp_s = open_stream(
                 bag, model, part.config, rate_hz=part.rate_hz, shaker_policy=part.shaker_policy)

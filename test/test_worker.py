@@ -99,3 +99,36 @@ def test_abandon_drops_queued_rows_and_joins(model, record):
 def test_unknown_kind_is_refused(model):
     with pytest.raises(IsolationMonitorError, match="worker must be one of"):
         PipelineWorker(model, FS, CONFIG, kind="fibre")
+
+
+RSS_PROBE = """
+import numpy as np
+from isolation_monitor.core.oma.worker import reused_heap
+
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * 4096 / 2**20
+
+base = rss_mb()
+with reused_heap():
+    arrays = [np.ones(1 << 17) for _ in range(300)]  # 300 x 1 MiB, above glibc's fixed 128 KiB mmap threshold
+    del arrays
+    kept = rss_mb() - base
+after = rss_mb() - base
+print(f"{kept:.0f} {after:.0f}")
+"""
+
+
+def test_a_task_under_an_eager_trim_threshold_reuses_its_heap_and_trims_it_after():
+    """Dask workers run with MALLOC_TRIM_THRESHOLD_=65536 (every large array mapped anew); within `reused_heap`
+    freed arrays stay on the heap for reuse, and after it the memory is handed back as the cluster wants."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    out = subprocess.run([sys.executable, "-c", RSS_PROBE], env=env, capture_output=True, text=True, timeout=60,
+                         check=True).stdout.split()
+    kept, after = map(float, out)
+    assert kept > 200  # freed, but kept for the next arrays
+    assert after < 50  # trimmed once the task is done

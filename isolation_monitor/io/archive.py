@@ -226,10 +226,19 @@ class Done:
 def in_order(fn: Callable[[T], R], items: Iterable[T], executor: cf.Executor, *, ahead: int,
              on_done: Callable[[int], None] | None = None) -> Iterator[Done]:
     """`fn(item)` for each item on `executor`, yielded in the items' order as `Done` (an exception inside a task is
-    its `error`, the others go on). At most `ahead` tasks are submitted and not yet yielded, so finished results
+    its `error`, the others go on). The first `ahead` tasks are submitted at once, before the first result is asked
+    for (the caller may set up meanwhile); at most `ahead` are submitted and not yet yielded, so finished results
     wait in memory only for the earlier ones; `items` is taken from as tasks are submitted (a generator may plan
     the next ones meanwhile). `on_done(index)` is called as each task finishes, in any order (progress). On an
-    exception of the caller's (Ctrl-C), queued tasks are cancelled."""
+    exception of the caller's (Ctrl-C), or when the iterator is closed or dropped, queued tasks are cancelled."""
+    ordered = _in_order(fn, items, executor, ahead, on_done)
+    next(ordered)  # submits the first tasks; the generator is started, so closing it cancels them
+    return ordered
+
+
+def _in_order(fn: Callable[[T], R], items: Iterable[T], executor: cf.Executor, ahead: int,
+              on_done: Callable[[int], None] | None) -> Iterator[Any]:
+    """`in_order`'s generator: yields None once its first tasks are submitted, then the `Done`s."""
     pending: deque[tuple[int, cf.Future[Any]]] = deque()
     reported: set[int] = set()
     source = iter(items)
@@ -247,6 +256,7 @@ def in_order(fn: Callable[[T], R], items: Iterable[T], executor: cf.Executor, *,
 
     try:
         fill()
+        yield None
         while pending:
             waiting = [f for _, f in pending]
             done, _ = cf.wait(waiting, timeout=0.5, return_when=cf.FIRST_COMPLETED)
@@ -257,13 +267,14 @@ def in_order(fn: Callable[[T], R], items: Iterable[T], executor: cf.Executor, *,
                         on_done(i)
             while pending and pending[0][1].done():
                 i, f = pending.popleft()
+                fill()  # the next task is queued before this result is handled: no worker waits for the caller
                 try:
-                    yield Done(i, result=f.result())
+                    got = Done(i, result=f.result())
                 except cf.CancelledError as exc:
-                    yield Done(i, error=exc)
+                    got = Done(i, error=exc)
                 except Exception as exc:  # the task raised, or its worker died: this item only
-                    yield Done(i, error=exc)
-                fill()
+                    got = Done(i, error=exc)
+                yield got
     finally:
         for _, f in pending:
             f.cancel()

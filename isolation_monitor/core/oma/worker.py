@@ -74,6 +74,40 @@ def single_threaded_blas() -> Iterator[None]:
             set_(n)
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_GLIBC_MMAP_THRESHOLD = 128 * 1024  # glibc's default
+
+
+@contextlib.contextmanager
+def reused_heap() -> Iterator[None]:
+    """Let glibc malloc keep freed memory for reuse meanwhile, where the environment told it to trim eagerly.
+
+    Dask's workers start with MALLOC_TRIM_THRESHOLD_=65536, which also fixes glibc's mmap threshold at 128 KiB: each
+    array above it (a chunk of a bag, a window's matrices) is mapped anew and its pages faulted in, and a part of a
+    recording cost 1.8 x the CPU it costs elsewhere (bench_stream). For the task, freed memory is kept (thresholds
+    256 / 512 MiB); after it the environment's thresholds are restored and the heap trimmed, as the cluster wants.
+    A no-op without those variables or without glibc."""
+    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    mmap = os.environ.get("MALLOC_MMAP_THRESHOLD_")
+    libc = None
+    if trim is not None or mmap is not None:
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL("libc.so.6")
+            libc.mallopt, libc.malloc_trim  # noqa: B018 - glibc only
+    if libc is None:
+        yield
+        return
+    libc.mallopt(_M_MMAP_THRESHOLD, 256 << 20)
+    libc.mallopt(_M_TRIM_THRESHOLD, 512 << 20)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(ValueError):
+            libc.mallopt(_M_MMAP_THRESHOLD, int(mmap) if mmap is not None else _GLIBC_MMAP_THRESHOLD)
+            libc.mallopt(_M_TRIM_THRESHOLD, int(trim) if trim is not None else 2 * _GLIBC_MMAP_THRESHOLD)
+        libc.malloc_trim(0)
+
+
 def _run(model: RigidBodyModel, fs: float, config: PipelineConfig, inbox: Any, outbox: Any, spawned: bool) -> None:
     """Worker body: push rows until None arrives. A user-data error is reported and the next rows are still
     identified; anything else ends the worker (reported as 'fatal'). Every input item is acknowledged ('done').
