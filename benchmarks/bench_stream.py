@@ -166,7 +166,10 @@ def main(argv: list[str] | None = None) -> int:
         w = statistics.median(r["wall"] for r in runs)
         total = statistics.median(r["cpu"] + r["workers_cpu"] for r in runs)
         same = all(r["doc"] == serial[0]["doc"] for r in runs)
-        print(f"{name:9}: {w:.1f} s wall, speed-up {s / w:.2f}x, {data_s / w:.0f}x real time, analyze / raw "
+        # the serial run already keeps ~1.3 cores busy (its identification thread), so its CPU time is the one-core
+        # reference too
+        print(f"{name:9}: {w:.1f} s wall, speed-up {s / w:.2f}x (over one core, the serial CPU time: {scpu / w:.2f}x), "
+              f"{data_s / w:.0f}x real time, analyze / raw "
               f"{w / raw:.2f} (x 2 cores: {2 * w / raw:.2f}); CPU client + workers {total:.1f} s = "
               f"{total / scpu:.2f} x serial "
               f"(2 free cores: speed-up <= {2 * scpu / total:.2f}x, x 2 cores / raw CPU >= {total / rcpu:.2f}); "
