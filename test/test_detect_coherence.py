@@ -14,7 +14,7 @@ import pytest
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
 from isolation_monitor.core.monitor.coherence import one_change
 from isolation_monitor.core.monitor.localise import Localiser
-from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config
+from isolation_monitor.core.monitor.service import MonitorService, diagnosis_config, diagnosis_status
 from isolation_monitor.core.sim.faults import apply_structural, parse_faults
 from isolation_monitor.core.sim.generator import generate_facility
 from isolation_monitor.status_names import ISOLATION_STATUS_NAME
@@ -122,6 +122,8 @@ def test_a_broken_spring_far_beyond_a_learnt_baseline_in_several_modes_trips_in_
         d = graded.diagnosis
         assert d is not None and d.kind == "support" and d.coherent, d
         assert not graded.isolation_ok, d.message
+        assert d.to_dict()["coherent"] is True  # said in --json and in the diagnosis status
+        assert diagnosis_status(d, "block").values["one window suffices"] == "true"
 
 
 def test_two_modes_far_off_in_opposite_directions_are_no_single_change_and_wait():
@@ -141,3 +143,4 @@ def test_two_modes_far_off_in_opposite_directions_are_no_single_change_and_wait(
         g = service.grade(replace(w, modes=tuple(modes)))
         assert g.diagnosis is not None and not g.diagnosis.coherent, g.diagnosis
         assert g.isolation_ok, g.diagnosis.message
+        assert g.diagnosis.to_dict()["coherent"] is False

@@ -105,6 +105,7 @@ class Diagnosis:
             "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
             "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
             "transmissibility_worst_db": num(self.transmissibility_worst_db), "since_s": num(self.since_s),
+            "coherent": self.coherent,
             "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
                       for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
         }

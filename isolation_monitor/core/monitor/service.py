@@ -203,7 +203,7 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "windows combined": str(d.n_windows), "residual (chi2/dof)": _num(d.residual, ".3g"),
               "max frequency (Hz)": _num(d.max_frequency_hz, ".4f"),
               "worst transmissibility (dB)": _num(d.transmissibility_worst_db, ".1f"),
-              "since (s)": _num(d.since_s, ".1f"),
+              "since (s)": _num(d.since_s, ".1f"), "one window suffices": str(d.coherent).lower(),
               "where": top.name if top else "", "axis": top.axis if top else "",
               "change (%)": _num(top.change_pct, "+.1f") if top else "",
               "change 95 % low (%)": _num(top.interval_pct[0], "+.1f") if top else "",
