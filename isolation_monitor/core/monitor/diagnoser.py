@@ -615,11 +615,10 @@ class Diagnoser:
         coherent = (not isolation_ok and kind in ("support", "bridge") and conclusive
                     and gross_modes >= cfg.coherent_modes and residual <= cfg.coherent_max_residual
                     and set_p >= cfg.error_min_probability)
-        # a support loss each window shows alone (not a bridge: one pole off its mode in two overlapping windows,
-        # which share data, fits one; a bridge trips by its coherent change, its persistence or the frequency limit)
-        consistent = (not isolation_ok and kind == "support" and conclusive and set_p >= cfg.error_min_probability
-                      and len(each) >= 2
-                      and all(self._shown(best, o, ref) >= cfg.each_window_delta_chi2 for o in each))
+        strong = not isolation_ok and kind in ("support", "bridge") and conclusive \
+            and set_p >= cfg.error_min_probability
+        consistent = strong and len(each) >= 2 and all(
+            self._shown(best, o, ref) >= cfg.each_window_delta_chi2 for o in each)
         return replace(base, kind=kind, level=level, message=message, supports=tuple(changes), residual=residual,
                        null_residual=null / dof, payload=payload, isolation_ok=isolation_ok,
                        transmissibility_worst_db=worst, coherent=coherent, consistent=consistent)
