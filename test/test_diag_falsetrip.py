@@ -329,32 +329,3 @@ def test_one_outlier_window_in_two_overlapping_spans_is_one_window_of_evidence()
                     suspected.append(g.diagnosis is not None and g.diagnosis.level >= Level.WARN)
             hit += all(suspected)
     assert hit >= 10, hit
-
-
-def test_a_change_each_of_two_overlapping_windows_shows_alone_trips_in_the_second():
-    """Warning limits set wide (10 % / 20 %: the assessment sees nothing of a support loss, only the learnt
-    baseline's diagnosis can), a support losing 30 % (the most influential one): each of the first two windows
-    alone shows the loss (`Diagnosis.consistent`), so the verdict on those two overlapping windows trips in the
-    second, without waiting for a third (the old rule waited for two window lengths: window 3). Five families x
-    three noise seeds; where the second window's verdict is an ERROR it trips there."""
-    from isolation_monitor.core.monitor.assess import Thresholds
-
-    wide = Thresholds(frequency_warn_pct=10.0, frequency_error_pct=20.0)
-    second = total = 0
-    for seed, kind in CASES:
-        g = generate_facility(seed, kind)
-        faulted, _ = _loss_case(g, 0.7)
-        for noise in range(3):
-            service = MonitorService(g.model, wide, diagnosis=diagnosis_config("baseline", window_step_s=STEP))
-            windows = _windows(g.model, 73, noise)
-            for w in windows:
-                service.grade(w)
-            assert service.diagnoser is not None and service.diagnoser.baseline.ready
-            graded = [service.grade(w) for w in _windows(faulted, 2, 300 + noise, float(windows[-1].end_s) + STEP)]
-            d = graded[1].diagnosis
-            raw_error = d is not None and (d.level == Level.ERROR or "not confirmed" in d.message)
-            if not (raw_error and d.n_windows == 2 and d.kind == "support"):
-                continue  # the second window's verdict is no ERROR (or rests on more than these two windows)
-            total += 1
-            second += not graded[1].isolation_ok and d.consistent
-    assert total >= 8 and second >= 0.9 * total, (second, total)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -49,11 +48,6 @@ class DiagnosisConfig:
     # beyond `gross_z` and the stated change explains them all: χ²/dof at most `coherent_max_residual`
     coherent_modes: int = 2
     coherent_max_residual: float = 2.0
-    # A verdict on overlapping windows stands before they span two window lengths when every window it combines
-    # shows the stated change alone: its χ² gain at the stated change over "no change" at least this (3 σ) in each.
-    # A healthy window passes with at most 0.13 % whatever the change (the gain is N(−λ, 4λ): max over λ of
-    # P(≥ 9) at λ = 9); one outlier window beside a healthy one does not (issue 21)
-    each_window_delta_chi2: float = 9.0
     pairing: PairingGates = field(default_factory=PairingGates)  # the assessment's (`Thresholds.pairing`)
     min_observed_mac: float = 0.5  # a paired mode whose MAC with its own reference shape is below this is unseen
     sensor_residual_limit: float = 0.25  # a sensor whose non-rigid residual ratio exceeds this is faulty ...
@@ -80,7 +74,7 @@ class DiagnosisConfig:
 
     def __post_init__(self) -> None:
         positive = ("model_tolerance_pct", "default_frequency_std_pct", "shape_std", "shape_std_window_s", "gross_z",
-                    "max_separation_chi2", "coherent_modes", "coherent_max_residual", "each_window_delta_chi2",
+                    "max_separation_chi2", "coherent_modes", "coherent_max_residual",
                     "sensor_residual_limit", "sensor_residual_outlier", "error_change_pct", "glr_inflation")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -504,7 +498,7 @@ class Diagnoser:
         onset = picked[0].time_s if picked else base.time_s
         return self._localise(self.combine(observations), ref,
                               replace(base, n_windows=max(len(observations), self.persisted), since_s=onset),
-                              seen.gross_modes, observations)
+                              seen.gross_modes)
 
     def _same_state(self, run: list[RecentWindow], calib: np.ndarray) -> list[RecentWindow]:
         """The windows of `run` (oldest first, ending with the newest) back to the first that differs from the
@@ -541,12 +535,10 @@ class Diagnoser:
             start += tau
         return list(self.recent)[start:] or [self.recent[-1]]
 
-    def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis, gross_modes: int = 0,
-                  each: Sequence[ModalObservation] = ()) -> Diagnosis:
+    def _localise(self, obs: ModalObservation, ref: ModalReference, base: Diagnosis, gross_modes: int = 0) -> Diagnosis:
         """Fit every hypothesis (one-parameter changes and two supports together) to the combined observation and
         word the most probable change, naming the runner-up when it is not negligible. `gross_modes`: the modes
-        of the newest window beyond `gross_z` (for `Diagnosis.coherent`); `each`: the windows `obs` combines
-        (for `Diagnosis.consistent`)."""
+        of the newest window beyond `gross_z` (for `Diagnosis.coherent`)."""
         cfg = self.config
         fits = self.localiser.fit_all(obs, ref)
         dof = max(self.localiser.dof(obs), 1)
@@ -615,22 +607,9 @@ class Diagnoser:
         coherent = (not isolation_ok and kind in ("support", "bridge") and conclusive
                     and gross_modes >= cfg.coherent_modes and residual <= cfg.coherent_max_residual
                     and set_p >= cfg.error_min_probability)
-        strong = not isolation_ok and kind in ("support", "bridge") and conclusive \
-            and set_p >= cfg.error_min_probability
-        consistent = strong and len(each) >= 2 and all(
-            self._shown(best, o, ref) >= cfg.each_window_delta_chi2 for o in each)
         return replace(base, kind=kind, level=level, message=message, supports=tuple(changes), residual=residual,
                        null_residual=null / dof, payload=payload, isolation_ok=isolation_ok,
-                       transmissibility_worst_db=worst, coherent=coherent, consistent=consistent)
-
-    def _shown(self, fit: Fit, obs: ModalObservation, ref: ModalReference) -> float:
-        """How far one window alone shows a fit's change: its χ² gain at the fit's estimate over "no change"."""
-        d_k, d_m = self.localiser.change_of(fit)
-        data = self.localiser.residuals(obs, ref)
-        try:
-            return self.localiser.null_chi2(obs, ref) - self.localiser.chi2(d_k, d_m, 1.0, data)
-        except (np.linalg.LinAlgError, ValueError):
-            return -math.inf
+                       transmissibility_worst_db=worst, coherent=coherent)
 
     def _updated_model(self, fit: Fit) -> RigidBodyModel:
         """The model with the fit's change applied (for its predicted isolation)."""

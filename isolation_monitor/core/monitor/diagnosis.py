@@ -84,8 +84,6 @@ class Diagnosis:
     # window): "since when" the diagnosed change holds; NaN for no change or a sensor fault
     coherent: bool = False  # the newest window alone shows the stated change far beyond the noise in several modes
     # (`Diagnoser._localise`): the verdict needs no overlapping window to confirm it (service._confirm_diagnosis)
-    consistent: bool = False  # every window the verdict combines (two or more) shows the stated change alone
-    # (`DiagnosisConfig.each_window_delta_chi2`): overlapping windows need not span two window lengths
 
     @property
     def probability(self) -> float:
@@ -107,7 +105,7 @@ class Diagnosis:
             "isolation_ok": self.isolation_ok, "frequency_limit_ok": self.frequency_limit_ok,
             "max_frequency_hz": num(self.max_frequency_hz), "reference": self.reference, "windows": self.n_windows,
             "transmissibility_worst_db": num(self.transmissibility_worst_db), "since_s": num(self.since_s),
-            "coherent": self.coherent, "consistent": self.consistent,
+            "coherent": self.coherent,
             "modes": [{"index": i + 1, "deviation_pct": num(d), "z": num(z), "alarm": bool(a)}
                       for i, (d, z, a) in enumerate(zip(self.deviation_pct, self.z, self.alarm, strict=True))],
         }

@@ -204,7 +204,6 @@ def diagnosis_status(diagnosis: Diagnosis, hardware_id: str) -> Status:
               "max frequency (Hz)": _num(d.max_frequency_hz, ".4f"),
               "worst transmissibility (dB)": _num(d.transmissibility_worst_db, ".1f"),
               "since (s)": _num(d.since_s, ".1f"), "one window suffices": str(d.coherent).lower(),
-              "each window shows it": str(d.consistent).lower(),
               "where": top.name if top else "", "axis": top.axis if top else "",
               "change (%)": _num(top.change_pct, "+.1f") if top else "",
               "change 95 % low (%)": _num(top.interval_pct[0], "+.1f") if top else "",
@@ -526,7 +525,7 @@ class MonitorService:
         # bridge (issue 21)
         alone = diagnosis.n_windows >= independent_run(window)
         if not raw_alarm or alone or not diagnosis.frequency_limit_ok or follows or one_change_seen \
-                or diagnosis.coherent or diagnosis.consistent:
+                or diagnosis.coherent:
             return diagnosis
         what = "one window" if diagnosis.n_windows <= 1 else f"{diagnosis.n_windows} overlapping windows"
         return replace(diagnosis, level=Level.WARN, isolation_ok=True,
