@@ -183,12 +183,17 @@ class Runner:
         return g
 
 
-def _row(g) -> dict:
+def _row(g, service: MonitorService | None = None) -> dict:
     worst = max(s.level for s in g.statuses)
     causes = [f"{s.name.split(': ', 1)[-1]}: {s.message}" for s in g.statuses if s.level == worst and worst > Level.OK]
+    d = service.diagnoser if service is not None else None
     return {"t": g.window.end_s, "level": int(worst), "ok": bool(g.isolation_ok), "causes": causes[:4],
             "diag": g.diagnosis.kind if g.diagnosis else "none",
-            "top": (g.diagnosis.supports[0].name if g.diagnosis and g.diagnosis.supports else "")}
+            "top": (g.diagnosis.supports[0].name if g.diagnosis and g.diagnosis.supports else ""),
+            # the diagnosis' likelihood ratio (largest over its spans of >= 2 windows) against its false-alarm limit:
+            # what the data give a detector at the product's false-alarm rate
+            "glr": float(d.glr) if d is not None else None, "glr_limit": float(d.glr_limit) if d is not None else None,
+            "coherent": bool(g.diagnosis.coherent) if g.diagnosis else False}
 
 
 def run_family(fam: Family, baseline_h: float, healthy_h: float, fault_h: tuple[float, float, float],
@@ -237,7 +242,7 @@ def run_family(fam: Family, baseline_h: float, healthy_h: float, fault_h: tuple[
             continue
         faulted = RigidBodyModel.from_facility(_apply(fac, spec))
         svc = copy.deepcopy(learnt)
-        out[key] = [_row(run.grade(svc, w)) for w in run.windows(faulted, hours, 10 * sim_seed + 3, t_change)]
+        out[key] = [_row(run.grade(svc, w), svc) for w in run.windows(faulted, hours, 10 * sim_seed + 3, t_change)]
         save()
     if healthy_h > 0:
         for w in run.windows(s.truth, healthy_h, 10 * sim_seed + 2, t_change):
@@ -313,6 +318,16 @@ def report(results: list[dict], fault_h: tuple[float, float, float]) -> list[str
             within = sum(g is not None and g <= limit for g in got)
             lines.append(f"{label}: isolation_ok false within {limit} window(s) in {within}/{len(got)} = "
                          f"{100 * within / len(got):.0f} % (first trip window per family: {got})")
+    # what the data allow: a verdict on two overlapping windows waits for a third (they share half their data, and
+    # an artifact there shows in both), so a trip within 2 windows needs window 1 or 2 to carry it alone (gross,
+    # coherent, or the assessment's); the likelihood ratio over its limit by window 2 says whether the data hold
+    # the change at all by then
+    rows = [res["loss30"] for res in results if "loss30" in res]
+    if rows and all("glr" in r for rr in rows for r in rr):
+        held = [any((r["glr"] or 0) > (r["glr_limit"] or math.inf) for r in rr[:2]) for rr in rows]
+        lines.append(f"30 % support loss: likelihood ratio over its limit by window 2 in {sum(held)}/{len(rows)} "
+                     f"(windows 1-2 per family, ratio / limit: "
+                     f"{[[round(r['glr'] / r['glr_limit'], 2) for r in rr[:2]] for rr in rows]})")
     got = [(_first(res["loss10"], lambda r, s=res["support"]: r["top"] == s), len(res["loss10"]))
            for res in results if "loss10" in res]
     if got:
