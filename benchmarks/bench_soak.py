@@ -322,11 +322,11 @@ def report(results: list[dict], fault_h: tuple[float, float, float]) -> list[str
     # an artifact there shows in both), so a trip within 2 windows needs window 1 or 2 to carry it alone (gross,
     # coherent, or the assessment's); the likelihood ratio over its limit by window 2 says whether the data hold
     # the change at all by then
-    rows = [res["loss30"] for res in results if "loss30" in res]
-    if rows and all("glr" in r for rr in rows for r in rr):
+    rows = [res["loss30"] for res in results if "loss30" in res and res.get("baseline_ready", True)]
+    if rows and all("glr" in r for rr in rows for r in rr):  # only against a learnt baseline (no ratio without)
         held = [any((r["glr"] or 0) > (r["glr_limit"] or math.inf) for r in rr[:2]) for rr in rows]
         lines.append(f"30 % support loss: likelihood ratio over its limit by window 2 in {sum(held)}/{len(rows)} "
-                     f"(windows 1-2 per family, ratio / limit: "
+                     f"families with a learnt baseline (windows 1-2 per family, ratio / limit: "
                      f"{[[round(r['glr'] / r['glr_limit'], 2) for r in rr[:2]] for rr in rows]})")
     got = [(_first(res["loss10"], lambda r, s=res["support"]: r["top"] == s), len(res["loss10"]))
            for res in results if "loss10" in res]
