@@ -15,7 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
 from ..core.errors import ConfigError
-from ..interrupts import describe
+from ..interrupts import Interrupted, as_flag, describe
 from ..io.bagqos import replay_values
 from ..io.bagread import DAMAGE_ERRORS, BagError, bag_paths, describe_error
 from ..topics import CLOCK_TOPIC
@@ -26,6 +26,7 @@ from .record import message_class
 # lose what it has not taken yet, so several seconds' worth; at the end, up to DRAIN_S for the last of them.
 WRITER_DEPTH = 10_000
 DRAIN_S = 30.0
+STOP_POLL_S = 0.1  # how often a wait for the next message looks for a stop signal (s)
 
 
 @dataclass(frozen=True)
@@ -123,29 +124,33 @@ def replay(path: str | Path, *, rate: float = 1.0, clock: bool = False, topics: 
         clock_step = int(1e9 / clock_hz)
         bar = tqdm(total=sum(c.msgcount for c in conns), unit="msg", unit_scale=True, desc="replay", disable=None,
                    leave=False, file=sys.stderr)
+        # a stop signal only sets a flag, checked between messages: a signal landing between a publish and its
+        # count would make the count one short of what subscribers received
         try:
-            while True:
-                offset = loops * (span_ns + clock_step)  # /clock keeps running forward across loops
-                wall0 = time.monotonic()
-                last_clock = None
-                for conn, ts, raw in reader.messages(connections=conns):
-                    due = wall0 + (ts - start_ns) * 1e-9 / rate
-                    delay = due - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    if clock_pub is not None and (last_clock is None or ts - last_clock >= clock_step):
-                        msg = Clock()
-                        t = ts + offset
-                        msg.clock.sec, msg.clock.nanosec = divmod(t, 1_000_000_000)
-                        clock_pub.publish(msg)
-                        last_clock = ts
-                    pubs[conn.topic].publish(raw)
-                    published += 1
-                    if published % 1000 == 0:
-                        bar.update(1000)
-                loops += 1
-                if not loop or (max_loops is not None and loops >= max_loops):
-                    break
+            with as_flag() as stopped:
+                while True:
+                    offset = loops * (span_ns + clock_step)  # /clock keeps running forward across loops
+                    wall0 = time.monotonic()
+                    last_clock = None
+                    for conn, ts, raw in reader.messages(connections=conns):
+                        due = wall0 + (ts - start_ns) * 1e-9 / rate
+                        while (delay := due - time.monotonic()) > 0 and stopped() is None:
+                            time.sleep(min(delay, STOP_POLL_S))
+                        if (sig := stopped()) is not None:
+                            raise Interrupted(sig)
+                        if clock_pub is not None and (last_clock is None or ts - last_clock >= clock_step):
+                            msg = Clock()
+                            t = ts + offset
+                            msg.clock.sec, msg.clock.nanosec = divmod(t, 1_000_000_000)
+                            clock_pub.publish(msg)
+                            last_clock = ts
+                        pubs[conn.topic].publish(raw)
+                        published += 1
+                        if published % 1000 == 0:
+                            bar.update(1000)
+                    loops += 1
+                    if not loop or (max_loops is not None and loops >= max_loops):
+                        break
         except DAMAGE_ERRORS as exc:
             raise BagError(f"{path}: bag is damaged after {published} replayed messages: "
                            f"{describe_error(exc)}") from None
