@@ -86,6 +86,28 @@ def test_shaker_tags_and_policy(model, record):
     assert stream.shaker.policy == "tag"
 
 
+def test_windows_kept_and_skipped_come_in_time_order_when_finished_together(model, record):
+    """Both windows done before the caller asks (a loaded machine): the kept and the skipped ones reach the caller
+    in time order, through `ready`'s windows and `on_skipped` alike (a part's last window depends on it)."""
+    import time
+
+    seen = []
+    stream = WindowStream(model, FS, CONFIG, shaker_policy="skip_running", on_skipped=seen.append)
+    t0 = float(record.t[0])
+    stream.set_running(t0 + 400.0, True)  # windows 2 and 3 (150-450 s, 300-600 s) skipped
+    stream.set_running(t0 + 500.0, False)
+    try:
+        end = round(610.0 * FS)  # rows releasing windows 1-3 (0-300, 150-450, 300-600 s)
+        stream.add([SensorChunk(s, record.t[:end], record.data[:end, 3 * s:3 * s + 3]) for s in range(4)])
+        # let the worker finish all three before asking (< 1 s here; the order must hold however many are done)
+        time.sleep(3.0)
+        for w in stream.ready():
+            seen.append(w)
+    finally:
+        stream.close()
+    assert [w.start_s - t0 for w in seen] == pytest.approx([0, 150, 300])
+
+
 def test_rows_beyond_the_backlog_are_dropped_and_counted(model, record):
     stream = WindowStream(model, FS, CONFIG, max_backlog_s=10.0)
     try:
@@ -93,6 +115,6 @@ def test_rows_beyond_the_backlog_are_dropped_and_counted(model, record):
         counts = stream.counts  # 900 s at once: what exceeds 10 s of backlog is dropped
         assert counts.dropped_rows + counts.pending_rows == record.t.size and counts.pending_rows <= 10 * FS
         windows, errors = stream.poll()
-        assert windows == [] and errors == []
+        assert list(windows) == [] and errors == []
     finally:
         stream.close()

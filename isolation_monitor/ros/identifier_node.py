@@ -290,19 +290,14 @@ class ModalIdentifierNode(ShellNode):
         for w in windows:
             self._publish_window(w)
 
-    def _remember(self, w: WindowResult) -> None:
-        """Keep the 10 most recent windows in time order: a window the policy skips is reported while the stream is
-        still handing out the windows before it (one poll finishes both on a loaded machine)."""
-        self.windows = sorted([*self.windows, w], key=lambda x: x.start_s)[-10:]
-
     def _skipped(self, w: WindowResult) -> None:
-        self._remember(w)
+        self.windows = [*self.windows[-9:], w]
         self.get_logger().info(f"window {w.start_s:.1f}-{w.end_s:.1f} s not assessed ({self.stream.shaker.policy})")
 
     def _publish_window(self, w: WindowResult) -> None:
         if self.simulated and SIMULATED_TAG not in w.tags:
             w = replace(w, tags=(*w.tags, SIMULATED_TAG))
-        self._remember(w)
+        self.windows = [*self.windows[-9:], w]
         table = identified_table(w.modes, self._sensor_map, self.facility.sensor_names)
         self._ident_pub.publish(table_to_msg(table))
         self._window_pub.publish(String(data=window_to_json(w, self._sensor_map)))

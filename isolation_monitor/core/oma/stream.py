@@ -497,16 +497,18 @@ class WindowStream:
                 if self.on_skipped is not None:
                     self.on_skipped(w)
 
-    def ready(self) -> list[WindowResult]:
-        """Windows finished so far (does not wait); raises the first identification error (offline use)."""
-        return list(self._tagged(self._worker.ready()))
+    def ready(self) -> Iterator[WindowResult]:
+        """Windows finished so far (does not wait); raises the first identification error (offline use). Taken one
+        by one, so `on_skipped` sees a skipped window after the kept ones before it: the callers keep both in time
+        order (a part's last window, the node's list)."""
+        return self._tagged(self._worker.ready())
 
-    def poll(self) -> tuple[list[WindowResult], list[str]]:
-        """Windows finished so far and the errors met meanwhile as one-line messages, never raising (live use). With
-        `restart`, a worker that died (could not start, was killed) is started again on its unfinished rows, and
-        one of the messages says so."""
+    def poll(self) -> tuple[Iterator[WindowResult], list[str]]:
+        """Windows finished so far (taken one by one, as `ready`'s) and the errors met meanwhile as one-line
+        messages, never raising (live use). With `restart`, a worker that died (could not start, was killed) is
+        started again on its unfinished rows, and one of the messages says so."""
         windows, errors = self._worker.poll()
-        return list(self._tagged(windows)), errors
+        return self._tagged(windows), errors
 
     def finish(self) -> Iterator[WindowResult]:
         """End of the input: samples still waiting for confirmation are dropped (counted), every row is released,
