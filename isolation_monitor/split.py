@@ -53,7 +53,7 @@ class Splitting:
     chunk_messages: int = 40_000
     min_chunks: int = 12
     max_chunks: int = 256
-    parts_per_job: int = 2  # 24 h in 1 GB files, --jobs 2 (bench_stream): 4 per job 1.11x serial, 2 per job 1.44x
+    parts_per_job: int = 2  # 24 h in 1 GB files, --jobs 2 (bench_stream, before last_share): 4 per job 1.11x, 2 1.44x
     warmup_chunks: int = 2
     last_share: float = 0.25  # the last `jobs` parts' size against the others': the client grades the last part's
     # windows only once it is done, so a short last round shortens the time no worker is busy

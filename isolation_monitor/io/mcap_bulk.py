@@ -15,6 +15,7 @@ before it (`MessagePlan.locate`): what lets a worker read its own part of a long
 
 from __future__ import annotations
 
+import functools
 import itertools
 import os
 from collections.abc import Callable, Iterator, Sequence
@@ -235,6 +236,7 @@ def batches(readers: Sequence[ChunkReader], first: int, size: int,
         yield pending
 
 
+@functools.lru_cache(maxsize=64)
 def _imu_head(width: int) -> np.dtype:
     """The fields of an Imu message's first `width` bytes (CDR encapsulation, header stamp, frame_id length)."""
     return np.dtype({"names": ["little", "sec", "nsec", "frame_len"], "formats": ["u1", "<i4", "<u4", "<u4"],

@@ -75,7 +75,15 @@ def single_threaded_blas() -> Iterator[None]:
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
-_GLIBC_MMAP_THRESHOLD = 128 * 1024  # glibc's default
+_GLIBC_THRESHOLD = 128 * 1024  # glibc's default for both
+
+
+def _env_bytes(name: str) -> int | None:
+    """A malloc threshold the environment sets (bytes), None when unset or not a number (glibc ignores it then)."""
+    try:
+        return int(os.environ[name])
+    except (KeyError, ValueError):
+        return None
 
 
 @contextlib.contextmanager
@@ -87,8 +95,7 @@ def reused_heap() -> Iterator[None]:
     recording cost 1.8 x the CPU it costs elsewhere (bench_stream). For the task, freed memory is kept (thresholds
     256 / 512 MiB); after it the environment's thresholds are restored and the heap trimmed, as the cluster wants.
     A no-op without those variables or without glibc."""
-    trim = os.environ.get("MALLOC_TRIM_THRESHOLD_")
-    mmap = os.environ.get("MALLOC_MMAP_THRESHOLD_")
+    trim, mmap = _env_bytes("MALLOC_TRIM_THRESHOLD_"), _env_bytes("MALLOC_MMAP_THRESHOLD_")
     libc = None
     if trim is not None or mmap is not None:
         with contextlib.suppress(OSError, AttributeError):
@@ -102,9 +109,8 @@ def reused_heap() -> Iterator[None]:
     try:
         yield
     finally:
-        with contextlib.suppress(ValueError):
-            libc.mallopt(_M_MMAP_THRESHOLD, int(mmap) if mmap is not None else _GLIBC_MMAP_THRESHOLD)
-            libc.mallopt(_M_TRIM_THRESHOLD, int(trim) if trim is not None else 2 * _GLIBC_MMAP_THRESHOLD)
+        libc.mallopt(_M_MMAP_THRESHOLD, _GLIBC_THRESHOLD if mmap is None else mmap)
+        libc.mallopt(_M_TRIM_THRESHOLD, _GLIBC_THRESHOLD if trim is None else trim)
         libc.malloc_trim(0)
 
 
