@@ -307,7 +307,6 @@ def test_one_window_mode_error_is_a_warning_and_the_second_confirms_it(facility)
     assert service.grade(off(ws[4])).isolation_ok  # a new run: one window again
 
 
-
 def test_one_outlier_window_in_two_overlapping_spans_is_one_window_of_evidence():
     """One healthy window whose modes all read 0.7 % low (σ 0.1 %: the likelihood ratio over its limit, while no
     mode passes the assessment's warning limit) after a learnt baseline: the diagnosis suspects a change in that
