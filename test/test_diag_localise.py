@@ -1,11 +1,15 @@
 """Localisation on known-truth modal changes of the reference facility (model-generated, with and without noise)."""
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from isolation_monitor.core.model.rigid_body import RigidBodyModel
-from isolation_monitor.core.monitor.localise import ModalObservation, ModalReference, pair_uncertainty
+from isolation_monitor.core.monitor.localise import Localiser, ModalObservation, ModalReference, pair_uncertainty
 from isolation_monitor.core.oma.worker import single_threaded_blas
+from isolation_monitor.core.sim.generator import KINDS, generate_facility
 from isolation_monitor.testing import scaled_support
 
 
@@ -176,3 +180,36 @@ def test_pairs_one_frequency_cannot_split_never_become_a_diagnosis(localiser, mo
     fits = localiser.fit_all(obs, ref)
     assert not any(f.identified for f in fits if len(f.groups) >= 2)
     assert sum(f.probability for f in fits) + localiser.unlisted_probability == pytest.approx(1.0)
+
+
+def _recorded_evidence(case: int) -> tuple[Localiser, ModalObservation, ModalReference, tuple[str, ...]]:
+    """A localisation's evidence recorded by bench_diagnosis --calibration --first-seed 800 (a learnt 4 h
+    baseline, synthetic windows of a two-support change): the facility's localiser, observation, reference and
+    the true places."""
+    data = np.load(Path(__file__).parent / "data" / "localise_pair_evidence.npz")
+
+    def fields(cls: type, part: str) -> dict:
+        return {f.name: data[f"c{case}_{part}_{f.name}"] for f in dataclasses.fields(cls)
+                if f"c{case}_{part}_{f.name}" in data}
+
+    obs = ModalObservation(**{k: v.item() if v.ndim == 0 else v for k, v in fields(ModalObservation, "obs").items()})
+    ref = ModalReference(**{k: v.item() if v.ndim == 0 else v for k, v in fields(ModalReference, "ref").items()})
+    seed = int(data[f"c{case}_facility"])
+    g = generate_facility(seed, KINDS[(seed - 800) % len(KINDS)])
+    return Localiser(RigidBodyModel.from_facility(g.facility)), obs, ref, tuple(data[f"c{case}_truth"])
+
+
+@pytest.mark.parametrize("case", [0, 1], ids=["near-pair-eigen-screen-start", "heavy-damping-pair-inside-triple"])
+def test_the_pair_the_evidence_prefers_is_found(case):
+    # Two recorded evidences where the search once missed the true pair although the data preferred it: a pair one
+    # screen ranks well from a poor start (the other screen's start converges), and a pair found only inside a
+    # triple whose third part is 0 within its interval. The true pair, fitted from the truth, must be listed and
+    # lead: no hypothesis the localiser states is less probable than one it never fitted.
+    loc, obs, ref, truth = _recorded_evidence(case)
+    group_of = {f"{h.name} {h.axis}": k for k, g in enumerate(loc.groups) for h in g}
+    ks = tuple(group_of[p] for p in truth)
+    fits = loc.fit_all(obs, ref)
+    true = loc._fit_parts(loc.residuals(obs, ref), loc.dof(obs), ks, [np.array([-0.25, -0.25])])
+    evidence = [loc._log_prior(f) + f.log_occam - f.chi2 / 2 for f in (true, fits[0])]
+    assert evidence[0] > evidence[1] - 1e-6
+    assert sorted(fits[0].groups) == sorted(ks)

@@ -201,6 +201,8 @@ SCREEN_GROUPS = 32
 SCREEN_STRONG = 12
 # A screened pair with a part this close to 0 nests a single change (`Localiser._unlisted`): about one grid step.
 UNLISTED_NEST = 0.04
+# The step (in θ) by which the forward search finds the directions a base's parameters move its prediction in.
+FORWARD_STEP = 0.01
 # Points of the fine θ grid a one-parameter χ² profile is evaluated on (`Localiser.fit_one`): steps of 0.1 % of
 # the range.
 FINE_GRID = 1001
@@ -472,6 +474,7 @@ class Localiser:
         lead = sorted((f for f in fitted if f.chi2 / 2 - self._log_prior(f) - f.log_occam < single),
                       key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)
         fits += fitted + self._fit_forward(data, dof, lead[:2])
+        fits += self._fit_backward(data, dof, fits)
         prior = np.array([self._log_prior(f) for f in fits])
         logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
         # A pair or triple the data do not pin down keeps its evidence with the unconstrained directions integrated
@@ -613,17 +616,18 @@ class Localiser:
         upper = np.triu(np.ones((len(sup), len(sup)), bool), 1)
         single, screens = screen if screen is not None else self._additive_screen(data)
         screens = [*screens, self._eigen_screen(data)]
-        # Each screen's `n` best, by prior and screened χ²: pair -> (lowest screened χ², start points).
-        found: dict[tuple[int, int], tuple[float, list[np.ndarray]]] = {}
-        for chi2, start in screens:
+        # Each screen's `n` best, by prior and screened χ²; a pair one screen chose gets every screen's start and
+        # lowest χ² (one screen may rank a pair well from a poor start that another screen places well).
+        found: set[tuple[int, int]] = set()
+        for chi2, _ in screens:
             score = np.where(upper, chi2 / 2 - log_prior, np.inf)
-            for flat_i in np.argsort(score, axis=None)[:n]:
-                a, b = (int(i) for i in np.unravel_index(flat_i, score.shape))
-                if np.isfinite(score[a, b]):
-                    low, starts = found.get((a, b), (np.inf, []))
-                    found[(a, b)] = (min(low, float(chi2[a, b])), [*starts, start[a, b]])
+            found.update((int(a), int(b)) for a, b in zip(*np.unravel_index(np.argsort(score, axis=None)[:n],
+                                                                            score.shape), strict=True)
+                         if np.isfinite(score[a, b]))
         out = []
-        for (a, b), (low, starts) in found.items():
+        for a, b in sorted(found):
+            screened = [(float(chi2[a, b]), start[a, b]) for chi2, start in screens if np.isfinite(chi2[a, b])]
+            low, starts = min(c for c, _ in screened), [x for _, x in screened]
             gate = single_chi2 - (single_log_prior - log_prior[a, b])
             # The part that explains more on its own first.
             first = single[a] <= single[b]
@@ -770,18 +774,20 @@ class Localiser:
             return []
         u, pred = self._whitened(data, self.supports)
         sizes = np.array([len(self.groups[k]) for k in self.supports], float)
-        seen = data.seen
         out: list[Fit] = []
         for base in bases:
             parts = len(base.groups)
             share = self.pair_prior if parts == 1 else self.triple_prior
             if parts > 2 or share <= 0:
                 continue
-            p = self.family.predict(*self.change_of(base), 1.0)
-            pd = p.shape[seen]
-            pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
-            v = np.concatenate([p.frequency[seen] / data.sr[seen], (pd / data.sd[seen, None]).ravel()])
-            c = np.sum((u - v - pred) ** 2, axis=2)  # (groups, grid): the base's changes plus one more group's
+            v = self._whitened_prediction(data, base.groups, base.theta)
+            # The base's parts may re-balance when another joins (each alone overshoots what it shares with it):
+            # the directions its parameters move the prediction in are projected out of the screen's residual.
+            q = np.linalg.qr(np.column_stack([
+                self._whitened_prediction(data, base.groups, base.theta + step) - v
+                for step in FORWARD_STEP * np.eye(parts)]))[0]
+            e = u - v - pred
+            c = np.sum(e**2, axis=2) - np.sum((e @ q) ** 2, axis=2)  # (groups, grid): the base plus one group
             if parts == 1:
                 log_prior = self.pair_log_prior[self.supports.index(base.groups[0])]
             else:
@@ -801,6 +807,37 @@ class Localiser:
                     out.append(fit)
                     added += 1
         return out
+
+    def _fit_backward(self, data: Residuals, dof: int, fits: Sequence[Fit], n: int = 4) -> list[Fit]:
+        """The pairs inside the `n` most probable triples that have a part the data do not need (its 95 % interval
+        holds 0), fitted without that part where not listed: the forward search reaches a pair's third part from a
+        pair of wrong neighbours, and a triple must not carry the pair it nests out of the list."""
+        known = {tuple(sorted(f.groups)) for f in fits}
+        out: list[Fit] = []
+        for f in sorted((f for f in fits if len(f.groups) == 3),
+                        key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:n]:
+            for i in range(3):
+                keep = [j for j in range(3) if j != i]
+                key = tuple(sorted(f.groups[j] for j in keep))
+                if key in known or not f.interval[i, 0] <= 0 <= f.interval[i, 1]:
+                    continue
+                fit = self._fit_parts(data, dof, tuple(f.groups[j] for j in keep), [f.theta[keep]])
+                if fit is not None:
+                    known.add(key)
+                    out.append(fit)
+        return out
+
+    def _whitened_prediction(self, data: Residuals, groups: Sequence[int], theta: np.ndarray) -> np.ndarray:
+        """The predicted changes of the groups at θ (their changes added, the full model) as `_whitened`'s
+        vector."""
+        d_k, d_m = np.zeros((6, 6)), np.zeros((6, 6))
+        for k, t in zip(groups, theta, strict=True):
+            d_k, d_m = d_k + float(t) * self.groups[k][0].d_k, d_m + float(t) * self.groups[k][0].d_m
+        p = self.family.predict(d_k, d_m, 1.0)
+        seen = data.seen
+        pd = p.shape[seen]
+        pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
+        return np.concatenate([p.frequency[seen] / data.sr[seen], (pd / data.sd[seen, None]).ravel()])
 
     def change_of(self, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
         """ΔK, ΔM of a fit at its estimate (its parts' changes added)."""
