@@ -249,6 +249,38 @@ def calibration_cases(model: RigidBodyModel, localiser: Localiser, rng: np.rando
     return out
 
 
+class RecordingLocaliser(Localiser):
+    """The localiser, keeping the observation and reference of its last `fit_all`: the bench fits the true change
+    to the same evidence to see whether any search could have led with it."""
+
+    last: tuple | None = None
+
+    def fit_all(self, obs, ref, *args, **kwargs):  # type: ignore[no-untyped-def]
+        self.last = (obs, ref)
+        return super().fit_all(obs, ref, *args, **kwargs)
+
+
+def truth_margin(loc: RecordingLocaliser, places: tuple[str, ...]) -> float:
+    """log evidence of the true several-support change, fitted to the evidence of the last localisation, minus
+    that of the stated (most probable) hypothesis: below 0 the data with the stated prior prefer the stated one,
+    and no search could have led with the truth; above 0 the search missed it. NaN without a localisation."""
+    if loc.last is None:
+        return float("nan")
+    obs, ref = loc.last
+    group_of = {f"{h.name} {h.axis}": k for k, g in enumerate(loc.groups) for h in g}
+    data = loc.residuals(obs, ref)
+    starts = [np.array(x) for x in itertools.product((-0.4, -0.25, -0.1), repeat=len(places))]
+    true = loc._fit_parts(data, loc.dof(obs), tuple(group_of[p] for p in places), starts)
+    fits = loc.fit_all(obs, ref)
+    if true is None or not fits:
+        return float("nan")
+
+    def log_evidence(f) -> float:  # type: ignore[no-untyped-def]
+        return loc._log_prior(f) + f.log_occam - f.chi2 / 2
+
+    return log_evidence(true) - log_evidence(fits[0])
+
+
 def calibration_facility(index: int, n_cases: int, model_reference: bool, first_seed: int = 700) -> list[dict]:
     """The cases of one facility (the reference one for index 0, else a generated one): a baseline learnt from
     4 h of synthetic windows (or the model itself as reference), then each change for its hours; the last
@@ -260,7 +292,7 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool, first_
         g = generate_facility(first_seed + index, KINDS[index % len(KINDS)])
         model = RigidBodyModel.from_facility(g.facility)
         label = f"gen {first_seed + index} {g.kind} ({len(g.facility.supports)} sup)"
-    loc = Localiser(model)
+    loc = RecordingLocaliser(model)
     sigma = noise_pct(model)
     cfg = (replace(diagnosis_config("model"), model_uncertainty_pct=0.0) if model_reference
            else replace(diagnosis_config("baseline"), baseline=BaselineConfig(min_windows=48)))
@@ -284,6 +316,7 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool, first_
         ws = synthetic_windows(truth_model, t, rng, frequency_std_pct=sigma, quality=quality or DataQuality())
         for w in ws[:-1]:
             d.observe(w)
+        loc.last = None
         cpu = time.process_time()
         dg = d.update(ws[-1])
         cpu = time.process_time() - cpu
@@ -295,7 +328,9 @@ def calibration_facility(index: int, n_cases: int, model_reference: bool, first_
                      "top_set": hit(dg, truth, loc) or any(
                          truth[0] == "support" and len(truth[1]) == 1 and truth[1][0] in
                          {f"{n} {c.axis}" for n in (c.name, *c.equivalent)} for c in dg.supports[:3]),
-                     "message": dg.message, "cpu": cpu})
+                     "message": dg.message, "cpu": cpu, "unlisted": loc.unlisted_probability if loc.last else 0.0,
+                     "truth_margin": truth_margin(loc, truth[1]) if truth[0] == "support" and len(truth[1]) == 2
+                     else float("nan")})
     return rows
 
 
@@ -333,6 +368,13 @@ def run_calibration(n_facilities: int, n_cases: int, jobs: int, model_reference:
     print(f"two supports -20...-30 %: the pair leads in {sum(r['hit'] for r in two)}/{len(two)} (both z: "
           f"{sum(r['hit'] for r in zz)}/{len(zz)}); a single support beyond -80 % leads in "
           f"{sum(r['single_big'] for r in two)}")
+    missed = [r for r in two if not r["hit"] and r["detected"]]
+    print(f"  of the {len(two) - sum(r['hit'] for r in two)} others: {sum(not r['detected'] for r in two)} not "
+          f"detected; "
+          f"the true pair, fitted to the same evidence, less probable than the stated hypothesis in "
+          f"{sum(r['truth_margin'] <= 0 for r in missed)} (the data with the stated prior prefer it: no search could "
+          f"lead with the truth), more probable in {sum(r['truth_margin'] > 0 for r in missed)} (missed by the "
+          f"search)")
     high = [r for r in stated if r["p"] >= 0.9]
     if high:
         print(f"stated p >= 0.9: right {np.mean([r['hit'] for r in high]):.3f} of {len(high)}")

@@ -480,7 +480,7 @@ class Localiser:
         # A pair or triple the data do not pin down keeps its evidence with the unconstrained directions integrated
         # over their prior (`pair_uncertainty`): it may be probable, but is never stated as pinned down (the
         # diagnoser words it "location uncertain" and never makes it an ERROR).
-        rest = self._unlisted(fits, screen)
+        rest = self._unlisted(fits, screen, data)
         top_logp = max(float(logp.max()), float(rest.max(initial=-np.inf)))
         p = np.exp(logp - top_logp)
         unlisted = float(np.sum(np.exp(rest - top_logp)))
@@ -491,11 +491,11 @@ class Localiser:
         return sorted(fits, key=lambda f: -f.probability)
 
     def _unlisted(self, fits: Sequence[Fit], screen: tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None,
-                  ) -> np.ndarray:
+                  data: Residuals) -> np.ndarray:
         """log evidence of the screened pairs that were not fitted (`fit_all` names none of them, but the truth
-        may be among them: they share the probability): the additive screen's χ², the pair's prior and the
-        median Occam factor of the fitted pairs. Pairs with a part the screen holds at 0 are left out (they nest
-        a single change, which is listed)."""
+        may be among them: they share the probability): the additive screen's χ², the pair's prior and its own
+        Laplace factor from the screen's linearisation (`_screen_occam`). Pairs with a part the screen holds at
+        0 are left out (they nest a single change, which is listed)."""
         pairs = [f for f in fits if len(f.groups) == 2]
         if screen is None or not pairs:
             return np.zeros(0)
@@ -505,8 +505,38 @@ class Localiser:
         for f in pairs:
             a, b = (index[k] for k in f.groups)
             mask[a, b] = mask[b, a] = False
-        occam = float(np.median([f.log_occam for f in pairs]))
-        return np.asarray(self.pair_log_prior[mask] + occam - 0.5 * chi2[mask])
+        ia, ib = np.nonzero(mask)
+        occam = self._screen_occam(data, ia, ib, start[ia, ib])
+        return np.asarray(self.pair_log_prior[ia, ib] + occam - 0.5 * chi2[ia, ib])
+
+    def _screen_occam(self, data: Residuals, a: np.ndarray, b: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        """log Laplace factor (2π)^(k/2) √det Σ_θ · p(θ_a) p(θ_b) of support-group pairs (indices into
+        `supports`) at their screened θ (pairs, 2), with Σ_θ = (JᵀJ)⁻¹ from the slopes J of the parts' whitened
+        predictions on their grids and each direction's curvature at least the prior's: the first-order version
+        of what `_fit_parts` computes exactly (`pair_uncertainty`), at most 0. Before, every unlisted pair had the
+        median factor of the fitted pairs, about e^2.5 more than its own on a 38-support block: the pairs nobody
+        fitted took half the probability there, and a stated p of 0.5-0.7 was right 79 % of the time."""
+        _, pred = self._whitened(data, self.supports)
+        slope = np.zeros_like(pred)
+        at = np.zeros(theta.shape, int)
+        for i, k in enumerate(self.supports):
+            grid = self._grids[k]
+            slope[i, :len(grid)] = np.gradient(pred[i, :len(grid)], grid, axis=0)
+            for part, idx in ((0, a), (1, b)):
+                sel = idx == i
+                at[sel, part] = np.abs(grid[None, :] - theta[sel, part][:, None]).argmin(axis=1)
+        width = self.width[self.supports]
+        jac = np.stack([slope[a, at[:, 0]] * width[a, None], slope[b, at[:, 1]] * width[b, None]], axis=2)
+        # The χ² Hessian 2 JᵀJ in units of the parts' widths, each curvature at least the prior's (as
+        # `pair_uncertainty` clips an unconstrained direction): Σ_θ's eigenvalues 2 / curvature.
+        curvature = np.maximum(np.linalg.eigvalsh(2 * np.einsum("pmi,pmj->pij", jac, jac)), PRIOR_CURVATURE)
+        log_volume = np.log(2 * np.pi) + 0.5 * np.sum(np.log(2 / curvature), axis=1) + np.log(width[a] * width[b])
+        density = np.zeros(len(a))
+        for i, k in enumerate(self.supports):
+            for part, idx in ((0, a), (1, b)):
+                sel = idx == i
+                density[sel] += self.magnitude_prior.log_density(theta[sel, part], self.groups[k][0].bounds)
+        return np.asarray(np.minimum(0.0, log_volume + density))
 
     @staticmethod
     def _parabolic_min(grid: np.ndarray, vals: np.ndarray) -> float:
@@ -603,9 +633,9 @@ class Localiser:
                    screen: tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]] | None = None) -> list[Fit]:
         """Two support groups changing together: every pair screened two ways (`_additive_screen`,
         `_eigen_screen`), the `n` best of each by prior and screened χ² fitted with the full nonlinear model
-        (L-BFGS-B), each with its curvature interval and Occam factor.
+        (`gauss_newton`, from every screen's start), each with its curvature interval and Occam factor.
 
-        A candidate is fitted only when its screened χ², or the exact one at its screened start, is below the best
+        A candidate is fitted only when its lowest screened χ², or the exact one at its best start, is below the best
         one-parameter fit's (`single_chi2`, prior `single_log_prior`) by at least half of what the pair's lower
         prior costs it: the others could not become probable (the Occam factor of their second parameter costs
         them more again), and fitting them would only take time."""
