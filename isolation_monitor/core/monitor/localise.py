@@ -860,10 +860,7 @@ class Localiser:
     def _whitened_prediction(self, data: Residuals, groups: Sequence[int], theta: np.ndarray) -> np.ndarray:
         """The predicted changes of the groups at θ (their changes added, the full model) as `_whitened`'s
         vector."""
-        d_k, d_m = np.zeros((6, 6)), np.zeros((6, 6))
-        for k, t in zip(groups, theta, strict=True):
-            d_k, d_m = d_k + float(t) * self.groups[k][0].d_k, d_m + float(t) * self.groups[k][0].d_m
-        p = self.family.predict(d_k, d_m, 1.0)
+        p = self.family.predict(*self._change(groups, theta), 1.0)
         seen = data.seen
         pd = p.shape[seen]
         pd = np.einsum("nc,ncm->nm", pd, data.metric) if data.metric is not None else pd @ self.basis
@@ -871,8 +868,12 @@ class Localiser:
 
     def change_of(self, fit: Fit) -> tuple[np.ndarray, np.ndarray]:
         """ΔK, ΔM of a fit at its estimate (its parts' changes added)."""
+        return self._change(fit.groups, fit.theta)
+
+    def _change(self, groups: Sequence[int], theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ΔK, ΔM of the groups at θ, their changes added."""
         d_k, d_m = np.zeros((6, 6)), np.zeros((6, 6))
-        for k, t in zip(fit.groups, fit.theta, strict=True):
+        for k, t in zip(groups, theta, strict=True):
             d_k = d_k + float(t) * self.groups[k][0].d_k
             d_m = d_m + float(t) * self.groups[k][0].d_m
         return d_k, d_m
