@@ -274,11 +274,7 @@ def truth_margin(loc: RecordingLocaliser, places: tuple[str, ...]) -> float:
     fits = loc.fit_all(obs, ref)
     if true is None or not fits:
         return float("nan")
-
-    def log_evidence(f) -> float:  # type: ignore[no-untyped-def]
-        return loc._log_prior(f) + f.log_occam - f.chi2 / 2
-
-    return log_evidence(true) - log_evidence(fits[0])
+    return loc.log_evidence(true) - loc.log_evidence(fits[0])
 
 
 def calibration_facility(index: int, n_cases: int, model_reference: bool, first_seed: int = 700) -> list[dict]:

@@ -210,6 +210,6 @@ def test_the_pair_the_evidence_prefers_is_found(case):
     ks = tuple(group_of[p] for p in truth)
     fits = loc.fit_all(obs, ref)
     true = loc._fit_parts(loc.residuals(obs, ref), loc.dof(obs), ks, [np.array([-0.25, -0.25])])
-    evidence = [loc._log_prior(f) + f.log_occam - f.chi2 / 2 for f in (true, fits[0])]
+    evidence = [loc.log_evidence(f) for f in (true, fits[0])]
     assert evidence[0] > evidence[1] - 1e-6
     assert sorted(fits[0].groups) == sorted(ks)

@@ -58,7 +58,7 @@ def test_posterior_is_normalised_marginal_likelihood_times_prior(localiser, mode
     assert p.sum() + localiser.unlisted_probability == pytest.approx(1.0, abs=1e-12)
     # Every fit keeps its evidence, a pair the data do not pin down too (its loose direction integrated over the
     # prior, docs/diagnosis.md): it is worded "location uncertain", never dropped.
-    log_evidence = np.array([localiser._log_prior(f) + f.log_occam - 0.5 * f.chi2 for f in fits])
+    log_evidence = np.array([localiser.log_evidence(f) for f in fits])
     expected = np.exp(log_evidence - log_evidence.max())
     assert p == pytest.approx(expected / expected.sum() * (1 - localiser.unlisted_probability), abs=1e-9)
 

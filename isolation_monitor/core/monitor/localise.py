@@ -453,13 +453,13 @@ class Localiser:
         # Greedy forward: a second support on the two best single support changes, a third on the two best pairs
         # that beat the best single change.
         singles = sorted((f for f in fits if f.family == "support"),
-                         key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:2]
+                         key=lambda f: -self.log_evidence(f))[:2]
         known = {tuple(sorted(f.groups)) for f in fitted}
         fitted += [f for f in self._fit_forward(data, dof, singles) if tuple(sorted(f.groups)) not in known]
         # Two neighbours that each explain the change alone (each overshooting it) are a pair neither screen nor
         # the forward step may rank first: every pair of the `pairs` best single support changes is fitted too.
         best = sorted((f for f in fits if f.family == "support"),
-                      key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:pairs + 1]
+                      key=lambda f: -self.log_evidence(f))[:pairs + 1]
         for i, a in enumerate(best):
             for b in best[i + 1:]:
                 key = tuple(sorted((a.groups[0], b.groups[0])))
@@ -471,12 +471,11 @@ class Localiser:
                 if fit is not None:
                     fitted.append(fit)
         single = top.chi2 / 2 - self.log_prior[top.groups[0]]
-        lead = sorted((f for f in fitted if f.chi2 / 2 - self._log_prior(f) - f.log_occam < single),
-                      key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)
+        lead = sorted((f for f in fitted if -self.log_evidence(f) < single),
+                      key=lambda f: -self.log_evidence(f))
         fits += fitted + self._fit_forward(data, dof, lead[:2])
         fits += self._fit_backward(data, dof, fits)
-        prior = np.array([self._log_prior(f) for f in fits])
-        logp = prior + np.array([f.log_occam for f in fits]) - 0.5 * np.array([f.chi2 for f in fits])
+        logp = np.array([self.log_evidence(f) for f in fits])
         # A pair or triple the data do not pin down keeps its evidence with the unconstrained directions integrated
         # over their prior (`pair_uncertainty`): it may be probable, but is never stated as pinned down (the
         # diagnoser words it "location uncertain" and never makes it an ERROR).
@@ -518,24 +517,21 @@ class Localiser:
         fitted took half the probability there, and a stated p of 0.5-0.7 was right 79 % of the time."""
         _, pred = self._whitened(data, self.supports)
         slope = np.zeros_like(pred)
-        at = np.zeros(theta.shape, int)
+        at = np.zeros(theta.shape, int)  # each part's grid point
+        density = np.zeros(len(a))  # log p(θ_a) + log p(θ_b)
         for i, k in enumerate(self.supports):
             grid = self._grids[k]
             slope[i, :len(grid)] = np.gradient(pred[i, :len(grid)], grid, axis=0)
             for part, idx in ((0, a), (1, b)):
                 sel = idx == i
                 at[sel, part] = np.abs(grid[None, :] - theta[sel, part][:, None]).argmin(axis=1)
+                density[sel] += self.magnitude_prior.log_density(theta[sel, part], self.groups[k][0].bounds)
         width = self.width[self.supports]
         jac = np.stack([slope[a, at[:, 0]] * width[a, None], slope[b, at[:, 1]] * width[b, None]], axis=2)
         # The χ² Hessian 2 JᵀJ in units of the parts' widths, each curvature at least the prior's (as
         # `pair_uncertainty` clips an unconstrained direction): Σ_θ's eigenvalues 2 / curvature.
         curvature = np.maximum(np.linalg.eigvalsh(2 * np.einsum("pmi,pmj->pij", jac, jac)), PRIOR_CURVATURE)
         log_volume = np.log(2 * np.pi) + 0.5 * np.sum(np.log(2 / curvature), axis=1) + np.log(width[a] * width[b])
-        density = np.zeros(len(a))
-        for i, k in enumerate(self.supports):
-            for part, idx in ((0, a), (1, b)):
-                sel = idx == i
-                density[sel] += self.magnitude_prior.log_density(theta[sel, part], self.groups[k][0].bounds)
         return np.asarray(np.minimum(0.0, log_volume + density))
 
     @staticmethod
@@ -845,7 +841,7 @@ class Localiser:
         known = {tuple(sorted(f.groups)) for f in fits}
         out: list[Fit] = []
         for f in sorted((f for f in fits if len(f.groups) == 3),
-                        key=lambda f: f.chi2 / 2 - self._log_prior(f) - f.log_occam)[:n]:
+                        key=lambda f: -self.log_evidence(f))[:n]:
             for i in range(3):
                 keep = [j for j in range(3) if j != i]
                 key = tuple(sorted(f.groups[j] for j in keep))
@@ -912,6 +908,11 @@ class Localiser:
                 members.append(f)
                 total += f.probability
         return members, min(total, 1.0)
+
+    def log_evidence(self, fit: Fit) -> float:
+        """log of a fit's unnormalised posterior: its hypothesis' prior times the marginal likelihood over its
+        sizes (the Laplace approximation: exp(−χ²/2) times the Occam factor)."""
+        return self._log_prior(fit) + fit.log_occam - 0.5 * fit.chi2
 
     def _log_prior(self, fit: Fit) -> float:
         """log prior of a fit's hypothesis (one group, a pair or a triple)."""
